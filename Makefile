@@ -1,0 +1,14 @@
+# The two README commands.  Both run scripts/bootstrap.sh first, which sets up
+# a fresh machine (libllvm19 + .venv) and does nothing when already set up.
+.PHONY: demo test bootstrap
+
+DEMO_OUT ?= runs/demo
+
+bootstrap:
+	@scripts/bootstrap.sh
+
+demo: bootstrap
+	.venv/bin/mirrorlab demo --out $(DEMO_OUT)
+
+test: bootstrap
+	.venv/bin/python -m pytest -n 2 -q

@@ -1,0 +1,126 @@
+"""STEP/STL export of a mirror body with a JSON summary (mm, mirror frame)."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..design.mirror import MirrorDesign
+from ..serialize import write_json_atomic
+
+__all__ = ["export_design", "DEFAULT_DENSITY_G_CM3"]
+
+# Objet VeroWhitePlus (RGD835) datasheet density, 1.17-1.18 g/cm^3; an assumption for Jud et al.'s print material
+DEFAULT_DENSITY_G_CM3 = 1.18
+
+
+def _mesh_errors(design: MirrorDesign, v: np.ndarray, tri: np.ndarray, refl: np.ndarray) -> dict[str, float]:
+    """Sag errors (mm) of the reflective triangles against the analytic profile.
+
+    ``vertex``: at the STL vertices (they lie on the exact B-rep surface).
+    ``facet``: at triangle centroids and edge midpoints, i.e. the chordal
+    deviation the tessellation tolerance bounds.
+    """
+    prof = design.profile
+    t = tri[refl]
+    vi = np.unique(t)
+    pv = v[vi]
+    err_v = np.abs(pv[:, 2] - prof.z(np.hypot(pv[:, 0], pv[:, 1])))
+    a, b, c = v[t[:, 0]], v[t[:, 1]], v[t[:, 2]]
+    samples = np.concatenate([(a + b + c) / 3, (a + b) / 2, (b + c) / 2, (c + a) / 2])
+    err_f = np.abs(samples[:, 2] - prof.z(np.hypot(samples[:, 0], samples[:, 1])))
+    return {"vertex_max_mm": float(err_v.max()), "facet_max_mm": float(err_f.max()),
+            "facet_rms_mm": float(np.sqrt(np.mean(err_f**2)))}
+
+
+def export_design(
+    design: MirrorDesign,
+    out_dir: str | os.PathLike,
+    tolerance: float = 0.002,
+    angular_tolerance: float = 0.1,
+    density_g_cm3: float = DEFAULT_DENSITY_G_CM3,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Write ``OUT/<name>.step``, binary ``OUT/<name>.stl`` and ``OUT/<name>.json``; return the summary.
+
+    ``tolerance`` is the tessellation's linear deflection (mm) and
+    ``angular_tolerance`` its angular deflection (rad).  The summary holds the
+    volume (mesh, B-rep and analytic), mass, triangle count, watertightness and
+    winding (trimesh), the sag error of the STL on the reflective surface, the
+    B-rep surface error and the wall clearances.  Every file is written under a
+    temporary name and renamed, so an interrupted export leaves no partial file.
+    """
+    import trimesh
+
+    from .solid import build_solid
+
+    say = progress or (lambda _m: None)
+    if not tolerance > 0:
+        raise ValueError(f"tolerance must be positive, got {tolerance}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    name = design.name
+    t0 = time.perf_counter()
+    say(f"{name}: building B-rep")
+    ms = build_solid(design)
+    t_build = time.perf_counter() - t0
+
+    say(f"{name}: writing STEP")
+    t1 = time.perf_counter()
+    step = out / f"{name}.step"
+    tmp_step = out / f".{name}.tmp.step"
+    ms.export_step(str(tmp_step))
+    os.replace(tmp_step, step)
+    t_step = time.perf_counter() - t1
+
+    say(f"{name}: tessellating (tolerance {tolerance} mm)")
+    t2 = time.perf_counter()
+    v, tri, refl = ms.tessellate(tolerance, angular_tolerance)
+    errors = _mesh_errors(design, v, tri, refl)
+    mesh = trimesh.Trimesh(v, tri, process=False)
+    mesh.merge_vertices()
+    keep = mesh.nondegenerate_faces()  # OCC repeats the pole node of faces that reach the axis
+    n_degenerate = int((~keep).sum())
+    mesh.update_faces(keep)
+    mesh.remove_unreferenced_vertices()
+    stl = out / f"{name}.stl"
+    tmp_stl = out / f".{name}.tmp.stl"
+    tmp_stl.write_bytes(mesh.export(file_type="stl"))
+    os.replace(tmp_stl, stl)
+    t_stl = time.perf_counter() - t2
+
+    analytic = design.revolved_volume_mm3()
+    vol = float(mesh.volume)
+    summary: dict[str, Any] = {
+        "schema": "mirrorlab.cad-export/1",
+        "design": design.to_dict(),
+        "files": {"step": step.name, "stl": stl.name},
+        "units": "mm (mirror frame: z = mirror axis towards the viewing camera, origin at the vertex)",
+        "tessellation": {"tolerance_mm": tolerance, "angular_tolerance_rad": angular_tolerance,
+                         "triangles": int(len(mesh.faces)), "vertices": int(len(mesh.vertices)),
+                         "degenerate_pole_triangles_dropped": n_degenerate},
+        "watertight": bool(mesh.is_watertight),
+        "winding_consistent": bool(mesh.is_winding_consistent),
+        "volume_mm3": {"stl": vol, "brep": ms.volume_mm3(), "analytic": analytic,
+                       "stl_error_percent": 100.0 * (vol - analytic) / analytic},
+        "density_g_cm3": density_g_cm3,
+        "mass_g": vol * density_g_cm3 / 1000.0,
+        "reflective_surface": {
+            "brep_max_error_um": 1000.0 * ms.surface_error_mm(),
+            "stl_vertex_max_sag_error_um": 1000.0 * errors["vertex_max_mm"],
+            "stl_facet_max_sag_error_um": 1000.0 * errors["facet_max_mm"],
+            "stl_facet_rms_sag_error_um": 1000.0 * errors["facet_rms_mm"],
+            "area_mm2": design.surface_area_mm2(),
+            "faces": len(ms.reflective),
+        },
+        "walls_mm": {"min_wall": design.body.min_wall,
+                     **{k: v_ for k, v_ in design.wall_clearances().items() if np.isfinite(v_)}},
+        "bounds_mm": np.asarray(mesh.bounds).tolist(),
+        "timing_s": {"build": t_build, "step": t_step, "tessellate_and_stl": t_stl, "total": time.perf_counter() - t0},
+    }
+    write_json_atomic(out / f"{name}.json", summary)
+    return summary

@@ -1,0 +1,187 @@
+"""``mirrorlab`` command line: a thin shell over the library.
+
+Bad input (a design or spec file with a wrong field, an unknown preset) ends
+with ``error: FILE: FIELD: message`` on stderr and exit status 2; nothing
+already written is removed.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import click
+
+from .errors import InputError
+
+
+def _fail(e: Exception) -> None:
+    click.echo(f"error: {e}", err=True)
+    sys.exit(2)
+
+
+class _Group(click.Group):
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except InputError as e:
+            _fail(e)
+
+
+def _parse_grid(value: str | None, name: str) -> tuple[int, int] | None:
+    if value is None:
+        return None
+    try:
+        a, b = (int(x) for x in value.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"expected NRxNPHI such as 256x1024, got {value!r}", param_hint=name) from None
+    if a < 2 or b < 3:
+        raise click.BadParameter("need at least 2 radii and 3 angles", param_hint=name)
+    return a, b
+
+
+@click.group(cls=_Group)
+@click.version_option(package_name="mirrorlab")
+def main() -> None:
+    """mirrorlab: design, make, render and calibrate catadioptric stereo mirrors (mm, rad)."""
+
+
+# ----------------------------------------------------------------------------- cad
+@main.group(cls=_Group)
+def cad() -> None:
+    """Mirror designs: presets and STEP/STL export."""
+
+
+@cad.command("list")
+@click.option("--provenance/--no-provenance", default=True, help="Print where each value comes from.")
+def cad_list(provenance: bool) -> None:
+    """Print the preset designs (design files in cad/) with their key values."""
+    from .design import cad_dir, load_design, preset_names
+
+    click.echo(f"presets in {cad_dir()}:")
+    for name in preset_names():
+        d = load_design(name)
+        p = d.profile
+        rim = (f"rim {p.aperture_radius:g}-{p.rim_junction_radius:g} mm (inner slope {p.rim_inner_slope:g})"
+               if p.has_rim else "no rim")
+        click.echo(f"\n{name}: {d.description}")
+        click.echo(f"  a = {p.a:g} mm, b = {p.b:g} mm, c = {p.c:.1f} mm, r0 = {p.r0:g} mm, "
+                   f"diameter {2 * p.outer_radius:g} mm, aperture radius {p.aperture_radius:g} mm, {rim}")
+        click.echo(f"  viewpoint z = {d.viewpoint_z:.1f} mm, body depth {d.body.depth:g} mm, "
+                   f"flange radius {d.body.flange_radius:g} mm, {d.body.bolt_count} bolt holes"
+                   + (f", camera pocket {d.body.pocket_width:g} x {d.body.pocket_height:g} x {d.body.pocket_depth:g} mm"
+                      if d.body.has_pocket else ""))
+        if provenance:
+            for k, v in d.provenance.items():
+                click.echo(f"    {k}: {v}")
+
+
+def _deformation(design, seed: int, spec_file: str | None, overrides: dict[str, Any] | None = None):
+    from .deform import Deformation, load_deformation_spec
+
+    return Deformation(design, load_deformation_spec(spec_file, seed, **(overrides or {})))
+
+
+@cad.command("export")
+@click.argument("design")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
+@click.option("--tolerance", default=0.002, show_default=True, type=float, help="Tessellation linear deflection (mm).")
+@click.option("--angular-tolerance", default=0.1, show_default=True, type=float, help="Tessellation angular deflection (rad).")
+@click.option("--density", default=None, type=float, help="Material density for the mass (g/cm^3); default 1.18 (VeroWhitePlus).")
+@click.option("--deform", "deform_seed", default=None, type=int, help="Also write the as-made surface of this deformation seed.")
+@click.option("--deform-spec", default=None, type=click.Path(dir_okay=False), help="Deformation spec TOML (default: Objet print + hand sanding).")
+@click.option("--mesh", "mesh_res", default="256x1024", show_default=True, help="Surface mesh grid NRxNPHI for --deform.")
+def cad_export(design: str, out_dir: str, tolerance: float, angular_tolerance: float, density: float | None,
+               deform_seed: int | None, deform_spec: str | None, mesh_res: str) -> None:
+    """Write OUT/<name>.step, binary OUT/<name>.stl and OUT/<name>.json for DESIGN (preset name or file)."""
+    from .cad import DEFAULT_DENSITY_G_CM3, export_design
+    from .design import load_design
+
+    d = load_design(design)
+    res = _parse_grid(mesh_res, "--mesh")
+    deformation = _deformation(d, deform_seed, deform_spec) if deform_seed is not None else None
+    s = export_design(d, out_dir, tolerance, angular_tolerance, density or DEFAULT_DENSITY_G_CM3,
+                      progress=lambda m: click.echo(f"  {m}", err=True))
+    rs = s["reflective_surface"]
+    click.echo(f"{d.name}: {s['tessellation']['triangles']} triangles, watertight={s['watertight']}, "
+               f"volume {s['volume_mm3']['stl']:.1f} mm^3 ({s['volume_mm3']['stl_error_percent']:+.4f} % vs analytic), "
+               f"mass {s['mass_g']:.1f} g")
+    click.echo(f"  reflective surface: B-rep error {rs['brep_max_error_um']:.2g} um, STL vertices {rs['stl_vertex_max_sag_error_um']:.2g} um, "
+               f"facets {rs['stl_facet_max_sag_error_um']:.3f} um (tolerance {tolerance * 1000:g} um)")
+    if deformation is not None:
+        from .deform.products import write_deformation_products
+
+        click.echo(f"  writing the as-made surface of deformation seed {deform_seed}", err=True)
+        ds = write_deformation_products(deformation, out_dir, mesh_resolution=res)
+        _echo_deformation(ds)
+    click.echo(f"wrote {Path(out_dir) / d.name}.{{step,stl,json}}")
+
+
+def _echo_deformation(ds: dict[str, Any]) -> None:
+    st = ds["stats"]
+    click.echo(f"  deformation seed {ds['spec']['seed']}: deviation from rotational average max |.| "
+               f"{st['asym_max_abs_mm'] * 1000:.1f} um, from design {st['total_min_mm'] * 1000:.1f} .. "
+               f"{st['total_max_mm'] * 1000:.1f} um; files: {', '.join(ds['files'].values())}")
+    for w in ds["warnings"]:
+        click.echo(f"  warning: {w}", err=True)
+
+
+# ----------------------------------------------------------------------------- deform
+@main.command()
+@click.argument("design")
+@click.option("--seed", required=True, type=int, help="Deformation seed (same seed, same surface).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@click.option("--spec", "spec_file", default=None, type=click.Path(dir_okay=False), help="Deformation spec TOML.")
+@click.option("--layer-height", default=None, type=float, help="Print layer height (mm).")
+@click.option("--amplitude", default=None, type=float, help="Sanding asymmetry amplitude (mm).")
+@click.option("--smoothing", default=None, type=float, help="Sanding smoothing width (mm).")
+@click.option("--grid", default=None, help="Ground-truth grid NRxNPHI.")
+@click.option("--mesh", "mesh_res", default="256x1024", show_default=True, help="Render mesh grid NRxNPHI.")
+def deform(design: str, seed: int, out_dir: str, spec_file: str | None, layer_height: float | None,
+           amplitude: float | None, smoothing: float | None, grid: str | None, mesh_res: str) -> None:
+    """Make the seeded as-manufactured surface of DESIGN: height field (EXR), mesh, deviation plot."""
+    from .deform.products import write_deformation_products
+    from .design import load_design
+
+    d = load_design(design)
+    g = _parse_grid(grid, "--grid")
+    ov = {"printing.layer_height": layer_height, "sanding.amplitude": amplitude, "sanding.smoothing": smoothing,
+          "grid.n_r": g[0] if g else None, "grid.n_phi": g[1] if g else None}
+    ds = write_deformation_products(_deformation(d, seed, spec_file, ov), out_dir, mesh_resolution=_parse_grid(mesh_res, "--mesh"))
+    _echo_deformation(ds)
+
+
+# ----------------------------------------------------------------------------- demo
+@main.command()
+@click.option("--out", "out_dir", default="runs/demo", show_default=True, type=click.Path(file_okay=False))
+@click.option("--design", default="jud2014-bottom", show_default=True, help="Preset name or design file.")
+@click.option("--seed", default=1, show_default=True, type=int, help="Deformation seed.")
+def demo(out_dir: str, design: str, seed: int) -> None:
+    """End to end at small size: design -> CAD export -> deformation -> deviation plot."""
+    from .pipeline import run_demo
+
+    summary = run_demo(out_dir, design, seed, echo=lambda m: click.echo(m, err=True))
+    click.echo(json.dumps(summary["headline"], indent=2))
+    click.echo(f"run directory: {out_dir} (redo with: {summary['redo']})")
+
+
+# ----------------------------------------------------------------------------- doctor
+@main.command()
+@click.option("--prefer", default="auto", type=click.Choice(["auto", "llvm", "scalar", "cuda"]))
+def doctor(prefer: str) -> None:
+    """Say which Mitsuba variant and libLLVM rendering will use, and why."""
+    from .render.backend import llvm_candidates, select_variant
+
+    click.echo("libLLVM candidates (newest first): " + (", ".join(llvm_candidates()) or "none"))
+    choice = select_variant(prefer)
+    for p in choice.probes:
+        click.echo(f"  probe {p.get('path') or p.get('variant')}: {'ok' if p['ok'] else 'FAILED'} ({p['reason']})"
+                   f"{' [cached]' if p.get('cached') else ''}")
+    click.echo(f"variant: {choice.variant}" + (f" with {choice.llvm_path}" if choice.llvm_path else ""))
+    click.echo(f"reason: {choice.reason}")
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

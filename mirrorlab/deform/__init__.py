@@ -1,0 +1,16 @@
+"""Deform stage: seeded manufacturing deformations (print, sanding, coat) and assembly errors."""
+
+from .assembly import AssemblyErrors, AssemblyTolerance, PoseError
+from .manufacturing import (CoatSpec, Deformation, DeformationSpec, GridSpec, PrintSpec, SandingSpec,
+                            load_deformation_spec, smoothed_sawtooth)
+
+__all__ = ["AssemblyErrors", "AssemblyTolerance", "PoseError", "CoatSpec", "Deformation", "DeformationSpec",
+           "GridSpec", "load_deformation_spec", "PrintSpec", "SandingSpec", "smoothed_sawtooth", "write_deformation_products"]
+
+
+def __getattr__(name: str):  # keep matplotlib/OpenEXR out of a plain `import mirrorlab.deform`
+    if name == "write_deformation_products":
+        from .products import write_deformation_products
+
+        return write_deformation_products
+    raise AttributeError(name)

@@ -1,0 +1,440 @@
+"""Seeded manufacturing deformations: print layer steps, sanding, chrome coat.
+
+The ground-truth surface of a made mirror is ``design + dz`` with (all mm)::
+
+    dz = steps_after_sanding + (-removal) + coat
+
+* **Print layer steps.**  Layers of height ``h`` are stacked along the print
+  direction ``u`` (mirror frame).  A layer is printed where its mid-plane cuts
+  the design solid, so along ``u`` the printed boundary sits at the nearest
+  layer boundary: the displacement along ``u`` is ``-h saw(w / h)`` with
+  ``w = p . u + phase h`` and ``saw(x) = x - round(x)``, exact for any solid
+  that is a height field along ``u``.  As a sag change that is
+  ``-h saw(w/h) (n . u) / n_z`` (first order in the step).  Steps of exactly
+  ``h`` along ``u`` result.
+* **Sanding, smoothing.**  Sanding rounds the steps away: the sawtooth is
+  convolved with a Gaussian of width ``sigma`` (mm) along the surface, i.e.
+  of width ``kappa = sigma |grad_s w| / h`` periods, evaluated in closed form
+  (a sum of normal CDFs for small ``kappa``, the damped Fourier series
+  ``exp(-2 pi^2 n^2 kappa^2)`` otherwise).  ``sigma`` varies smoothly over the
+  surface (hand sanding is not uniform).  Where the surface is nearly
+  perpendicular to ``u`` (flat tops) the terraces are wide and survive.
+* **Sanding, removal.**  Material removed (mm, >= ``min_removal`` everywhere):
+  a smooth rotationally symmetric part plus a rotationally asymmetric part
+  (random Fourier harmonics in phi with smooth radial profiles, plus
+  localised pressure spots).  The asymmetric part is scaled so that its largest
+  deviation from the rotational average over the reflective surface is exactly
+  ``amplitude`` (default 0.25 mm, the range of Jud et al. Fig. 10), measured
+  on a fixed reference grid so the field does not depend on output resolution.
+* **Chrome coat.**  A uniform layer of ``thickness`` along the normal (sag
+  change ``thickness / n_z``) and a roughness kept for rendering.
+
+Every random draw comes from ``numpy.random.SeedSequence(seed)``, one child
+stream per component, so the same seed gives the same surface bit for bit and
+changing one component's settings leaves the others' draws unchanged.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping
+
+import numpy as np
+from scipy.special import i0e, ndtr
+
+from ..design.mirror import MirrorDesign
+from ..errors import DeformationError
+from ..serialize import dataclass_from_dict, dataclass_to_dict
+from ..surfaces.design import DesignSurface
+from ..surfaces.heightfield import HeightField
+
+__all__ = [
+    "PrintSpec", "SandingSpec", "CoatSpec", "GridSpec", "DeformationSpec", "Deformation",
+    "smoothed_sawtooth", "load_deformation_spec",
+]
+
+
+@dataclass(frozen=True)
+class PrintSpec:
+    """Layer steps of a 3D print.
+
+    ``layer_height`` in mm (default 0.016: the Objet Eden 350V used by Jud et
+    al.; FDM prints use 0.1 to 0.3).  ``direction``: build direction in the
+    mirror frame (normalised).  ``phase``: offset of the layer grid in layers,
+    ``[0, 1)``; ``None`` draws it from the seed.
+    """
+
+    layer_height: float = 0.016
+    direction: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    phase: float | None = None
+
+
+@dataclass(frozen=True)
+class SandingSpec:
+    """Hand sanding after printing (mm unless noted).
+
+    ``smoothing``: Gaussian width that rounds the layer steps (0: none).
+    ``smoothing_variation``: relative spatial variation of it (0..1).
+    ``amplitude``: max deviation of the removal from its rotational average.
+    ``radial_variation``: peak-to-valley of the rotationally symmetric removal.
+    ``min_removal``: least material removed anywhere.
+    ``max_harmonic``, ``spectral_slope``: asymmetric harmonics ``m = 1..M``
+    with amplitude ``~ m^-slope``.  ``radial_modes``: smooth radial profiles
+    per harmonic.  ``spots``, ``spot_size``: localised pressure spots (Gaussian
+    sigma in mm).
+    """
+
+    smoothing: float = 0.3
+    smoothing_variation: float = 0.5
+    amplitude: float = 0.25
+    radial_variation: float = 0.05
+    min_removal: float = 0.01
+    max_harmonic: int = 6
+    spectral_slope: float = 1.2
+    radial_modes: int = 4
+    spots: int = 6
+    spot_size: float = 3.0
+
+
+@dataclass(frozen=True)
+class CoatSpec:
+    """Vacuum-deposited chrome: ``thickness`` (mm) and GGX ``roughness`` (alpha) for rendering."""
+
+    thickness: float = 0.0002
+    roughness: float = 0.005
+    material: str = "Cr"
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """Resolution of the ground-truth height field over the reflective surface."""
+
+    n_r: int = 384
+    n_phi: int = 1024
+
+
+@dataclass(frozen=True)
+class DeformationSpec:
+    """Everything that defines a deformation, with its seed.  ``printing``/``sanding`` may be ``None`` (off)."""
+
+    seed: int
+    printing: PrintSpec | None = field(default_factory=PrintSpec)
+    sanding: SandingSpec | None = field(default_factory=SandingSpec)
+    coat: CoatSpec = field(default_factory=CoatSpec)
+    grid: GridSpec = field(default_factory=GridSpec)
+
+    def __post_init__(self) -> None:
+        E = DeformationError
+        if self.seed < 0:
+            raise E(f"must be >= 0, got {self.seed}", field="seed")
+        p = self.printing
+        if p is not None:
+            if not p.layer_height > 0:
+                raise E(f"must be positive, got {p.layer_height}", field="printing.layer_height")
+            if p.layer_height > 1.0:
+                raise E(f"{p.layer_height} mm is not a print layer (expected 0.005 to 1 mm)", field="printing.layer_height")
+            if not np.linalg.norm(p.direction) > 0:
+                raise E("must be a non-zero vector", field="printing.direction")
+            if p.phase is not None and not 0.0 <= p.phase < 1.0:
+                raise E(f"must be in [0, 1), got {p.phase}", field="printing.phase")
+        s = self.sanding
+        if s is not None:
+            for name in ("smoothing", "amplitude", "radial_variation", "min_removal", "spot_size"):
+                if getattr(s, name) < 0:
+                    raise E(f"must be >= 0, got {getattr(s, name)}", field=f"sanding.{name}")
+            if not 0.0 <= s.smoothing_variation < 1.0:
+                raise E(f"must be in [0, 1), got {s.smoothing_variation}", field="sanding.smoothing_variation")
+            if s.amplitude > 0 and s.max_harmonic < 1 and s.spots < 1:
+                raise E("an asymmetric amplitude needs max_harmonic >= 1 or spots >= 1", field="sanding.amplitude")
+            if s.max_harmonic < 0 or s.radial_modes < 1 or s.spots < 0:
+                raise E("max_harmonic >= 0, radial_modes >= 1 and spots >= 0 required", field="sanding")
+        if self.coat.thickness < 0 or self.coat.roughness < 0:
+            raise E("thickness and roughness must be >= 0", field="coat")
+        if self.grid.n_r < 4 or self.grid.n_phi < 8:
+            raise E(f"grid too coarse ({self.grid.n_r} x {self.grid.n_phi}); need n_r >= 4, n_phi >= 8", field="grid")
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclass_to_dict_keep_none(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str | None = None) -> "DeformationSpec":
+        try:
+            return dataclass_from_dict(cls, d, err=DeformationError)
+        except DeformationError as e:
+            raise e.with_source(source) if source else e
+
+
+def dataclass_to_dict_keep_none(spec: DeformationSpec) -> dict[str, Any]:
+    """Like :func:`dataclass_to_dict` but keeps ``printing``/``sanding`` = None (meaning off)."""
+    out: dict[str, Any] = {"seed": spec.seed}
+    for name in ("printing", "sanding", "coat", "grid"):
+        v = getattr(spec, name)
+        out[name] = None if v is None else dataclass_to_dict(v)
+        if name == "printing" and v is not None and v.phase is None:
+            out[name]["phase"] = None
+    return out
+
+
+def smoothed_sawtooth(x: np.ndarray, kappa: np.ndarray) -> np.ndarray:
+    """``E[saw(x + kappa Z)]``, ``Z ~ N(0, 1)``, ``saw(x) = x - round(x)``, elementwise.
+
+    ``kappa`` is the Gaussian width in periods; ``kappa = 0`` gives the exact
+    sawtooth.  Accurate to ~1e-12 for all ``kappa`` >= 0.
+    """
+    x, kappa = np.broadcast_arrays(np.asarray(x, float), np.asarray(kappa, float))
+    k0 = np.round(x)
+    fx = x - k0
+    out = np.empty_like(fx)
+    small = kappa < 0.25
+    if np.any(small):
+        f, kap = fx[small], kappa[small]
+        s = f.copy()
+        pos = kap > 0
+        if np.any(pos):
+            fp, kp = f[pos], kap[pos]
+            corr = np.zeros_like(fp)
+            for j in range(4):
+                corr += ndtr((fp - 0.5 - j) / kp) - ndtr((-0.5 - j - fp) / kp)
+            s[pos] = fp - corr
+        out[small] = s
+    big = ~small
+    if np.any(big):
+        f, kap = fx[big], kappa[big]
+        s = np.zeros_like(f)
+        for n in range(1, 9):
+            s += ((-1.0) ** (n + 1)) * np.sin(2 * np.pi * n * f) / (np.pi * n) * np.exp(-2 * np.pi**2 * n * n * kap * kap)
+        out[big] = s
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class Deformation:
+    """A realised manufacturing deformation of one design (a ground-truth generator).
+
+    ``deviation(r, phi)`` is the analytic sag change (mm) at any point;
+    :meth:`ground_truth` samples it into the :class:`HeightField` that the
+    renderer and the scoring use.
+    """
+
+    design: MirrorDesign
+    spec: DeformationSpec
+
+    # -- random draws (one child stream per component) ---------------------------------
+    @functools.cached_property
+    def _streams(self) -> list[np.random.Generator]:
+        return [np.random.default_rng(s) for s in np.random.SeedSequence(self.spec.seed).spawn(4)]
+
+    @functools.cached_property
+    def layer_phase(self) -> float:
+        """Layer grid offset in layers, ``[0, 1)`` (given or drawn from the seed)."""
+        p = self.spec.printing
+        draw = float(self._streams[0].uniform())
+        return draw if p is None or p.phase is None else float(p.phase)
+
+    @property
+    def r_in(self) -> float:
+        return self.design.profile.inner_radius
+
+    @property
+    def r_out(self) -> float:
+        return self.design.profile.outer_radius
+
+    def _rho(self, r: np.ndarray) -> np.ndarray:
+        return np.clip((r - self.r_in) / (self.r_out - self.r_in), 0.0, 1.0)
+
+    @functools.cached_property
+    def _removal_draws(self) -> dict[str, np.ndarray]:
+        s = self.spec.sanding or SandingSpec(amplitude=0.0, radial_variation=0.0, spots=0)
+        g = self._streams[1]
+        M, J = s.max_harmonic, s.radial_modes
+        harm = g.standard_normal((max(M, 0), J, 2))
+        decay = (np.arange(1, M + 1, dtype=float) ** -s.spectral_slope)[:, None, None] / (1.0 + np.arange(J))[None, :, None]
+        axis = g.standard_normal(J)
+        axis[0] = 0.0  # the mean is set by min_removal below
+        axis = axis / (1.0 + np.arange(J))
+        g2 = self._streams[2]
+        n = s.spots
+        spot_r = np.sqrt(g2.uniform(self.r_in**2, self.r_out**2, n))
+        spot_phi = g2.uniform(0.0, 2 * np.pi, n)
+        spot_w = g2.uniform(0.5, 1.0, n)
+        spot_sigma = s.spot_size * g2.uniform(0.6, 1.4, n)
+        g3 = self._streams[3]
+        smooth = g3.standard_normal((3, 3, 2))
+        return {"harm": harm * decay, "axis": axis, "spot_x": spot_r * np.cos(spot_phi), "spot_y": spot_r * np.sin(spot_phi),
+                "spot_w": spot_w, "spot_sigma": spot_sigma, "smooth": smooth}
+
+    def _raw_asym(self, r: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """Unscaled asymmetric removal with zero mean over phi at every radius."""
+        d = self._removal_draws
+        r, phi = np.broadcast_arrays(np.asarray(r, float), np.asarray(phi, float))
+        rho = self._rho(r)
+        H = d["harm"]
+        out = np.zeros(r.shape)
+        if H.size:
+            radial = np.stack([np.cos(j * np.pi * rho) for j in range(H.shape[1])], -1)  # (..., J)
+            for m in range(1, H.shape[0] + 1):
+                out = out + (radial @ H[m - 1, :, 0]) * np.cos(m * phi) + (radial @ H[m - 1, :, 1]) * np.sin(m * phi)
+        if d["spot_w"].size:
+            x, y = r * np.cos(phi), r * np.sin(phi)
+            for sx, sy, w, sg in zip(d["spot_x"], d["spot_y"], d["spot_w"], d["spot_sigma"]):
+                rk = math.hypot(sx, sy)
+                spot = np.exp(-((x - sx) ** 2 + (y - sy) ** 2) / (2 * sg * sg))
+                # its mean over phi at radius r, in closed form (modified Bessel I0)
+                ring = np.exp(-((r - rk) ** 2) / (2 * sg * sg)) * i0e(r * rk / (sg * sg))
+                out = out + 1.5 * w * (spot - ring)
+        return out
+
+    def _raw_axis(self, r: np.ndarray) -> np.ndarray:
+        a = self._removal_draws["axis"]
+        rho = self._rho(r)
+        return sum(a[j] * np.cos(j * np.pi * rho) for j in range(len(a)))
+
+    @functools.cached_property
+    def _removal_norm(self) -> tuple[float, float, float]:
+        """(asym scale, axisymmetric scale, offset) fixed on a reference grid, independent of output grids."""
+        s = self.spec.sanding
+        if s is None:
+            return 0.0, 0.0, 0.0
+        r = np.linspace(self.r_in, self.r_out, 257)
+        phi = 2 * np.pi * np.arange(720) / 720
+        R, P = np.meshgrid(r, phi, indexing="ij")
+        asym = self._raw_asym(R, P)
+        peak = float(np.abs(asym).max())
+        sa = s.amplitude / peak if peak > 0 else 0.0
+        ax = self._raw_axis(r)
+        ptp = float(ax.max() - ax.min())
+        sx = s.radial_variation / ptp if ptp > 0 else 0.0
+        total = sa * asym + sx * ax[:, None]
+        offset = s.min_removal - float(total.min())
+        return sa, sx, offset
+
+    # -- components (all mm, shape of broadcast(r, phi)) --------------------------------------
+    def removal(self, r: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """Material removed by sanding (mm, >= ``min_removal``), along -z."""
+        r, phi = np.broadcast_arrays(np.asarray(r, float), np.asarray(phi, float))
+        if self.spec.sanding is None:
+            return np.zeros(r.shape)
+        sa, sx, off = self._removal_norm
+        return sa * self._raw_asym(r, phi) + sx * self._raw_axis(r) + off
+
+    def smoothing_sigma(self, r: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """Local sanding smoothing width (mm), a smooth field around ``sanding.smoothing``."""
+        s = self.spec.sanding
+        if s is None or s.smoothing == 0:
+            return np.zeros(np.broadcast(r, phi).shape)
+        c = self._removal_draws["smooth"]
+        rho = self._rho(np.asarray(r, float))
+        f = np.zeros(np.broadcast(r, phi).shape)
+        for m in range(3):
+            for j in range(3):
+                rad = np.cos(j * np.pi * rho)
+                f = f + rad * (c[m, j, 0] * np.cos(m * phi) + c[m, j, 1] * np.sin(m * phi))
+        f = np.tanh(f / 3.0)  # smooth, in (-1, 1)
+        return s.smoothing * (1.0 + s.smoothing_variation * f)
+
+    def steps(self, r: np.ndarray, phi: np.ndarray, smoothed: bool = True) -> np.ndarray:
+        """Sag change (mm) from the print layer steps, after sanding smoothing unless ``smoothed=False``."""
+        r, phi = np.broadcast_arrays(np.asarray(r, float), np.asarray(phi, float))
+        p = self.spec.printing
+        if p is None:
+            return np.zeros(r.shape)
+        surf = DesignSurface.of(self.design)
+        u = np.asarray(p.direction, float)
+        u = u / np.linalg.norm(u)
+        pt = surf.point(r, phi)
+        n = surf.normal(r, phi)
+        h = p.layer_height
+        w = (pt @ u) / h + self.layer_phase
+        un = n @ u
+        grad_w = np.sqrt(np.clip(1.0 - un * un, 0.0, None))  # |tangential gradient of p.u|
+        kappa = (self.smoothing_sigma(r, phi) * grad_w / h) if smoothed else np.zeros(r.shape)
+        along_u = -h * smoothed_sawtooth(w, kappa)
+        return along_u * un / n[..., 2]
+
+    def coat(self, r: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """Sag change (mm) of the chrome coat (uniform thickness along the normal)."""
+        n = DesignSurface.of(self.design).normal(r, phi)
+        return self.spec.coat.thickness / n[..., 2]
+
+    def deviation(self, r: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """Total sag change ``dz`` (mm) of the made mirror against the design at ``(r, phi)``."""
+        return self.steps(r, phi) - self.removal(r, phi) + self.coat(r, phi)
+
+    # -- products -----------------------------------------------------------------------
+    def ground_truth(self, n_r: int | None = None, n_phi: int | None = None) -> HeightField:
+        """The made mirror as a :class:`HeightField` over the reflective surface (design base + grid)."""
+        g = self.spec.grid
+        return HeightField.sample(self.deviation, self.r_in, self.r_out, n_r or g.n_r, n_phi or g.n_phi,
+                                  base=DesignSurface.of(self.design))
+
+    def resolution_warnings(self, n_r: int | None = None) -> list[str]:
+        """Warnings when the height-field grid cannot represent what is left of the layer steps."""
+        p = self.spec.printing
+        if p is None:
+            return []
+        n_r = n_r or self.spec.grid.n_r
+        hr = (self.r_out - self.r_in) / (n_r - 1)
+        r = np.linspace(self.r_in, self.r_out, 4 * n_r)
+        phi = np.zeros_like(r)
+        raw = self.steps(r, phi, smoothed=True)
+        amp = float(np.abs(raw).max())
+        if amp < 1e-4:  # 0.1 um: below anything that matters for rendering or scoring
+            return []
+        # radial period of the steps: h / |d(p.u)/dr|
+        surf = DesignSurface.of(self.design)
+        u = np.asarray(p.direction, float) / np.linalg.norm(p.direction)
+        dz = surf.derivatives(r, phi).z_r
+        dw_dr = np.abs(u[0] * np.cos(phi) + u[1] * np.sin(phi) + u[2] * dz)
+        period = p.layer_height / np.maximum(dw_dr, 1e-12)
+        worst = float(period[np.abs(raw) > 0.5 * amp].min()) if np.any(np.abs(raw) > 0.5 * amp) else float(period.min())
+        if worst < 4 * hr:
+            return [f"residual layer steps of up to {amp * 1000:.2f} um with a radial period down to {worst:.3f} mm "
+                    f"are not resolved by the {n_r}-sample radial grid (spacing {hr:.3f} mm); increase grid.n_r "
+                    f"to at least {int(math.ceil(4 * (self.r_out - self.r_in) / worst)) + 1} for a faithful height field"]
+        return []
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"schema": "mirrorlab.deformation/1", "design": self.design.to_dict(), "spec": self.spec.to_dict(),
+                "layer_phase": self.layer_phase}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str | None = None) -> "Deformation":
+        design = MirrorDesign.from_dict(d["design"], source=source)
+        return cls(design, DeformationSpec.from_dict(d["spec"], source=source))
+
+
+def load_deformation_spec(path: str | None, seed: int, **overrides: Any) -> DeformationSpec:
+    """Deformation spec from a TOML file (sections ``printing``, ``sanding``, ``coat``, ``grid``).
+
+    A section with ``enabled = false`` switches that process off.  ``seed``
+    (and any ``section.field`` overrides, e.g. ``{"sanding.amplitude": 0.1}``)
+    take precedence over the file.  Errors name the file and field.
+    """
+    import tomllib
+    from pathlib import Path
+
+    data: dict[str, Any] = {}
+    src = None
+    if path is not None:
+        src = str(path)
+        try:
+            data = tomllib.loads(Path(path).read_text())
+        except tomllib.TOMLDecodeError as e:
+            raise DeformationError(f"invalid TOML: {e}", source=src) from e
+        except OSError as e:
+            raise DeformationError(f"cannot read deformation spec: {e.strerror}", source=src) from e
+    data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
+    for sec in ("printing", "sanding"):
+        if isinstance(data.get(sec), dict) and data[sec].pop("enabled", True) is False:
+            data[sec] = None
+    for key, val in overrides.items():
+        if val is None:
+            continue
+        sec, _, name = key.partition(".")
+        if data.get(sec) is None and sec in data:
+            continue  # that process is off: the override has nothing to act on
+        data.setdefault(sec, {})[name] = val
+    data["seed"] = seed
+    return DeformationSpec.from_dict(data, source=src)

@@ -1,0 +1,70 @@
+"""Files of a realised deformation: ground-truth EXR, render mesh, deviation plot, JSON."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..io.exr import write_heightfield_exr
+from ..plots import deviation_stats, plot_deviation_map
+from ..serialize import write_json_atomic
+from ..surfaces.mesh import surface_mesh
+from .manufacturing import Deformation
+
+__all__ = ["write_deformation_products"]
+
+
+def write_deformation_products(
+    deformation: Deformation,
+    out_dir: str | Path,
+    stem: str | None = None,
+    mesh_resolution: tuple[int, int] = (256, 1024),
+    write_stl: bool = True,
+) -> dict[str, Any]:
+    """Write the ground truth of ``deformation`` into ``out_dir``; return a summary.
+
+    Files (``STEM`` defaults to ``<design>.deform<seed>``):
+
+    * ``STEM.json``: the deformation (design, spec with seed, layer phase) and statistics,
+    * ``STEM.heightfield.exr``: the ground-truth height field (design base + ``dz`` grid),
+    * ``STEM.surface.ply``: render mesh with analytic per-vertex normals,
+    * ``STEM.surface.stl``: the same surface for CAD viewers (no normals),
+    * ``STEM.deviation.png``: deviation map like Jud et al. Fig. 10.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    d = deformation
+    stem = stem or f"{d.design.name}.deform{d.spec.seed}"
+    t0 = time.perf_counter()
+    hf = d.ground_truth()
+    t_gt = time.perf_counter() - t0
+    p = d.design.profile
+    stats = deviation_stats(hf, p.inner_radius, p.outer_radius)
+    files = {
+        "heightfield": f"{stem}.heightfield.exr",
+        "mesh_ply": f"{stem}.surface.ply",
+        "deviation_plot": f"{stem}.deviation.png",
+    }
+    write_heightfield_exr(out / files["heightfield"], hf, {"design": d.design.name, "seed": str(d.spec.seed)})
+    n_r, n_phi = mesh_resolution
+    mesh = surface_mesh(hf, p.inner_radius, p.outer_radius, n_r, n_phi)
+    mesh.write(out / files["mesh_ply"])
+    if write_stl:
+        files["mesh_stl"] = f"{stem}.surface.stl"
+        mesh.write(out / files["mesh_stl"])
+    plot_deviation_map(hf, d.design, out / files["deviation_plot"],
+                       title=f"{d.design.name}, deformation seed {d.spec.seed}: deviation (Jud et al. Fig. 10 style)")
+    summary = {
+        **d.to_dict(),
+        "files": files,
+        "grid": {"n_r": hf.shape[0], "n_phi": hf.shape[1], "r_min_mm": hf.r_min, "r_max_mm": hf.r_max},
+        "mesh": {"n_r": n_r, "n_phi": n_phi, "vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))},
+        "stats": stats,
+        "warnings": d.resolution_warnings(),
+        "timing_s": {"ground_truth": t_gt, "total": time.perf_counter() - t0},
+    }
+    write_json_atomic(out / f"{stem}.json", summary)
+    return summary

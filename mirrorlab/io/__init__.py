@@ -1,0 +1,1 @@
+"""File formats: EXR height fields (and, later, images and datasets)."""

@@ -1,0 +1,143 @@
+"""The end-to-end job behind ``mirrorlab demo``: a run directory that can be redone.
+
+Run directory layout::
+
+    RUN/design.toml            the design as used (a copy, so the run does not depend on cad/)
+    RUN/deformation.toml       the deformation spec with its seed
+    RUN/cad/<name>.{step,stl,json}
+    RUN/deform/<name>.deform<seed>.{json,heightfield.exr,surface.ply,surface.stl,deviation.png}
+    RUN/run.json               steps, status, timing, versions, headline numbers
+
+Later stages (render, calibrate, score) add their steps here.  A step that
+fails is recorded with its reason in ``run.json``; what earlier steps wrote
+stays.
+"""
+
+from __future__ import annotations
+
+import platform
+import sys
+import time
+import traceback
+from importlib import metadata
+from pathlib import Path
+from typing import Any, Callable
+
+from .errors import Failure
+from .serialize import write_json_atomic
+
+__all__ = ["run_demo", "versions"]
+
+# demo sizes: small enough to finish in well under a minute on 2 cores
+DEMO_TOLERANCE_MM = 0.005
+DEMO_GRID = (192, 512)
+DEMO_MESH = (128, 512)
+
+
+def versions() -> dict[str, str]:
+    """Versions of Python and the packages a run depends on."""
+    out = {"python": platform.python_version()}
+    for pkg in ("mirrorlab", "numpy", "scipy", "trimesh", "cadquery", "mitsuba", "drjit", "OpenEXR", "matplotlib"):
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
+             echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Design -> CAD export -> deformation -> deviation plot, into ``out_dir``; returns ``run.json``'s content."""
+    import tomli_w
+    from tqdm import tqdm
+
+    from .cad import export_design
+    from .deform import Deformation, DeformationSpec, GridSpec
+    from .deform.products import write_deformation_products
+    from .design import load_design
+
+    say = echo or (lambda _m: None)
+    run = Path(out_dir)
+    run.mkdir(parents=True, exist_ok=True)
+    manifest: dict[str, Any] = {
+        "schema": "mirrorlab.run/1",
+        "command": " ".join(["mirrorlab"] + sys.argv[1:]) if sys.argv and sys.argv[0].endswith("mirrorlab") else None,
+        "redo": f"mirrorlab demo --out {run} --design {run / 'design.toml'} --seed {seed}",
+        "versions": versions(),
+        "steps": [],
+        "status": "running",
+    }
+    state: dict[str, Any] = {}
+
+    def step_design() -> dict[str, Any]:
+        d = load_design(design)
+        d.save(run / "design.toml")
+        state["design"] = d
+        return {"name": d.name, "file": "design.toml"}
+
+    def step_cad() -> dict[str, Any]:
+        s = export_design(state["design"], run / "cad", tolerance=DEMO_TOLERANCE_MM, progress=say)
+        state["cad"] = s
+        return {"dir": "cad", "triangles": s["tessellation"]["triangles"], "watertight": s["watertight"],
+                "volume_error_percent": s["volume_mm3"]["stl_error_percent"],
+                "stl_facet_max_sag_error_um": s["reflective_surface"]["stl_facet_max_sag_error_um"],
+                "seconds": s["timing_s"]["total"]}
+
+    def step_deform() -> dict[str, Any]:
+        spec = DeformationSpec(seed=seed, grid=GridSpec(*DEMO_GRID))
+        (run / "deformation.toml").write_text(tomli_w.dumps(_toml_safe(spec.to_dict())))
+        s = write_deformation_products(Deformation(state["design"], spec), run / "deform", mesh_resolution=DEMO_MESH)
+        state["deform"] = s
+        return {"dir": "deform", "files": s["files"], "stats": s["stats"], "warnings": s["warnings"]}
+
+    steps: list[tuple[str, Callable[[], dict[str, Any]]]] = [
+        ("design", step_design), ("cad-export", step_cad), ("deformation", step_deform)]
+    ok = True
+    with tqdm(total=len(steps), desc="demo", unit="step", file=sys.stderr, disable=echo is None) as bar:
+        for name, fn in steps:
+            bar.set_postfix_str(name)
+            t0 = time.perf_counter()
+            try:
+                info = fn()
+                manifest["steps"].append({"step": name, "ok": True, "seconds": time.perf_counter() - t0, **info})
+            except Exception as e:  # noqa: BLE001 - recorded as a failed step, earlier results kept
+                fail = Failure(stage=name, reason=f"{type(e).__name__}: {e}",
+                               detail={"traceback": traceback.format_exc(limit=6)})
+                manifest["steps"].append({"step": name, "ok": False, "seconds": time.perf_counter() - t0, **fail.to_dict()})
+                ok = False
+            write_json_atomic(run / "run.json", manifest)
+            bar.update()
+            if not ok:
+                break
+    manifest["status"] = "ok" if ok else "failed"
+    if ok:
+        st = state["deform"]["stats"]
+        cad = state["cad"]
+        manifest["headline"] = {
+            "design": state["design"].name,
+            "stl_triangles": cad["tessellation"]["triangles"],
+            "stl_watertight": cad["watertight"],
+            "stl_volume_error_percent": round(cad["volume_mm3"]["stl_error_percent"], 5),
+            "stl_facet_max_sag_error_um": round(cad["reflective_surface"]["stl_facet_max_sag_error_um"], 3),
+            "deformation_seed": seed,
+            "deviation_from_rotational_average_max_um": round(st["asym_max_abs_mm"] * 1000, 2),
+            "deviation_plot": f"deform/{state['deform']['files']['deviation_plot']}",
+        }
+    else:
+        manifest["headline"] = {"failed": manifest["steps"][-1]}
+    write_json_atomic(run / "run.json", manifest)
+    return manifest
+
+
+def _toml_safe(d: Any) -> Any:
+    """TOML has no null: drop None values (a None process section becomes ``enabled = false``)."""
+    if isinstance(d, dict):
+        out = {}
+        for k, v in d.items():
+            if v is None:
+                if k in ("printing", "sanding"):
+                    out[k] = {"enabled": False}
+                continue
+            out[k] = _toml_safe(v)
+        return out
+    return d

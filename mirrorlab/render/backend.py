@@ -1,0 +1,251 @@
+"""Choosing a Mitsuba variant that works on this machine, without ever aborting.
+
+Mitsuba's fast CPU variant ``llvm_ad_rgb`` JIT-compiles through whatever
+libLLVM drjit finds.  On Debian 12 the system's libLLVM 14 is refused by drjit
+(a catchable ImportError) and libLLVM 15 *aborts the whole process* inside a
+kernel (``LLVM ERROR: Cannot select ... fminimum``), which no Python code can
+catch.  libLLVM 19 (Debian package ``libllvm19``) works.  So:
+
+1. list candidate libLLVM files (``DRJIT_LIBLLVM_PATH`` first, then the
+   system's library folders, newest version first; versions <= 15 skipped),
+2. probe each in a *subprocess* that renders a tiny scene using the kernels
+   that trip old LLVMs, and cache the verdict per file and drjit version,
+3. point ``DRJIT_LIBLLVM_PATH`` at the first that passes, before drjit is
+   imported in this process.
+
+Without a working libLLVM the choice falls back to ``scalar_rgb`` (several
+times slower) with one warning.  ``cuda_ad_rgb`` is used only when asked for
+and a probe shows a GPU.  ``MIRRORLAB_VARIANT`` forces a variant.
+
+This module imports neither drjit nor mitsuba itself; :func:`load_mitsuba`
+does, after the choice.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+import warnings
+from dataclasses import dataclass, field
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+__all__ = ["VariantChoice", "llvm_candidates", "probe_llvm", "select_variant", "load_mitsuba", "cache_path"]
+
+LLVM_VARIANT = "llvm_ad_rgb"
+SCALAR_VARIANT = "scalar_rgb"
+CUDA_VARIANT = "cuda_ad_rgb"
+
+# versions known not to work with drjit 1.5 on this kind of machine
+_KNOWN_BAD = {14: "refused by drjit (needs LLVM >= 15)", 15: "aborts the process (LLVM ERROR: Cannot select fminimum)"}
+
+_SEARCH = (
+    "/usr/lib/x86_64-linux-gnu/libLLVM*.so*",
+    "/usr/lib/aarch64-linux-gnu/libLLVM*.so*",
+    "/usr/lib/llvm-*/lib/libLLVM*.so*",
+    "/usr/lib64/libLLVM*.so*",
+    "/usr/lib/libLLVM*.so*",
+    "/usr/local/lib/libLLVM*.so*",
+    "/opt/homebrew/opt/llvm/lib/libLLVM*.dylib",
+)
+
+_PROBE_CODE = r"""
+import sys
+import mitsuba as mi
+mi.set_variant(sys.argv[1])
+T = mi.ScalarTransform4f
+scene = mi.load_dict({
+    'type': 'scene', 'integrator': {'type': 'path', 'max_depth': 4},
+    'sensor': {'type': 'perspective', 'fov': 40, 'fov_axis': 'x',
+               'to_world': T().look_at(origin=[0, 0, 5], target=[0, 0, 0], up=[0, 1, 0]),
+               'film': {'type': 'hdrfilm', 'width': 16, 'height': 16, 'rfilter': {'type': 'box'}}},
+    'ball': {'type': 'sphere', 'bsdf': {'type': 'roughconductor', 'alpha': 0.05}},
+    'board': {'type': 'rectangle', 'to_world': T().translate([0, 0, -2]).scale(5),
+              'bsdf': {'type': 'diffuse', 'reflectance': {'type': 'checkerboard'}}},
+    'sky': {'type': 'constant'},
+})
+img = mi.render(scene, spp=4)
+import numpy as np
+v = float(np.array(img).mean())
+assert np.isfinite(v) and v > 0, v
+print('MIRRORLAB_PROBE_OK', v)
+"""
+
+_warned_fallback = False
+
+
+@dataclass(frozen=True)
+class VariantChoice:
+    """The chosen Mitsuba variant, the libLLVM it uses (if any) and why."""
+
+    variant: str
+    llvm_path: str | None
+    reason: str
+    probes: tuple[dict[str, Any], ...] = field(default=())
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"variant": self.variant, "llvm_path": self.llvm_path, "reason": self.reason, "probes": list(self.probes)}
+
+
+def _version_of(path: str) -> int | None:
+    m = re.search(r"libLLVM[-.]?(?:so\.)?(\d+)", os.path.basename(path))
+    return int(m.group(1)) if m else None
+
+
+def llvm_candidates() -> list[str]:
+    """Candidate libLLVM files, ``DRJIT_LIBLLVM_PATH`` first, then newest version first (<= 15 skipped)."""
+    out: list[str] = []
+    env = os.environ.get("DRJIT_LIBLLVM_PATH")
+    if env:
+        out.append(env)
+    found: dict[str, int] = {}
+    for pat in _SEARCH:
+        for p in glob.glob(pat):
+            v = _version_of(p)
+            if v is None or v in _KNOWN_BAD or v < 14:
+                continue
+            real = os.path.realpath(p)
+            if real not in found:
+                found[real] = v
+    for real, _v in sorted(found.items(), key=lambda kv: (-kv[1], kv[0])):
+        if real not in out:
+            out.append(real)
+    return out
+
+
+def cache_path() -> Path:
+    """File caching probe verdicts (``MIRRORLAB_CACHE_DIR`` or ``~/.cache/mirrorlab``)."""
+    base = os.environ.get("MIRRORLAB_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "mirrorlab")
+    return Path(base) / "llvm-probe.json"
+
+
+def _versions() -> str:
+    try:
+        return f"drjit-{metadata.version('drjit')}/mitsuba-{metadata.version('mitsuba')}"
+    except metadata.PackageNotFoundError:
+        return "unknown"
+
+
+def _cache_key(path: str) -> str:
+    try:
+        st = os.stat(path)
+        return f"{os.path.realpath(path)}|{st.st_size}|{int(st.st_mtime)}|{_versions()}"
+    except OSError:
+        return f"{path}|missing|{_versions()}"
+
+
+def _load_cache(cp: Path) -> dict[str, Any]:
+    try:
+        return json.loads(cp.read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def _store_cache(cp: Path, data: dict[str, Any]) -> None:
+    try:
+        cp.parent.mkdir(parents=True, exist_ok=True)
+        tmp = cp.with_name(f".{cp.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(data, indent=1))
+        os.replace(tmp, cp)
+    except OSError:
+        pass  # a cache is an optimisation; a read-only home must not break rendering
+
+
+def probe_llvm(path: str | None, variant: str = LLVM_VARIANT, timeout: float = 120.0, use_cache: bool = True) -> dict[str, Any]:
+    """Render a tiny scene with ``variant`` in a subprocess using libLLVM ``path``.
+
+    Returns ``{"path", "ok", "reason", "seconds", "cached"}``; never raises and
+    never takes this process down, whatever the library does.
+    """
+    cp = cache_path()
+    key = _cache_key(path or "<default>") + f"|{variant}"
+    if use_cache:
+        hit = _load_cache(cp).get(key)
+        if hit is not None:
+            return {**hit, "path": path, "cached": True}
+    if path is not None and not os.path.exists(path):
+        return {"path": path, "ok": False, "reason": "file does not exist", "seconds": 0.0, "cached": False}
+    env = dict(os.environ)
+    if path is not None:
+        env["DRJIT_LIBLLVM_PATH"] = path
+    t0 = time.perf_counter()
+    try:
+        proc = subprocess.run([sys.executable, "-c", _PROBE_CODE, variant], env=env, capture_output=True,
+                              text=True, timeout=timeout)
+        ok = proc.returncode == 0 and "MIRRORLAB_PROBE_OK" in proc.stdout
+        if ok:
+            reason = "renders"
+        else:
+            tail = (proc.stderr or proc.stdout).strip().splitlines()
+            last = next((ln for ln in tail if "LLVM ERROR" in ln), tail[-1] if tail else "")
+            sig = f"killed by signal {-proc.returncode}" if proc.returncode < 0 else f"exit {proc.returncode}"
+            reason = f"{sig}: {last[:200]}"
+    except subprocess.TimeoutExpired:
+        ok, reason = False, f"probe timed out after {timeout:.0f} s"
+    except OSError as e:
+        ok, reason = False, f"probe could not start: {e}"
+    res = {"path": path, "ok": ok, "reason": reason, "seconds": time.perf_counter() - t0}
+    if use_cache and "timed out" not in reason:
+        data = _load_cache(cp)
+        data[key] = res
+        _store_cache(cp, data)
+    return {**res, "cached": False}
+
+
+def select_variant(prefer: str | None = None, candidates: list[str] | None = None, warn: bool = True) -> VariantChoice:
+    """Choose the variant for this process and, for LLVM, set ``DRJIT_LIBLLVM_PATH``.
+
+    ``prefer``: ``None``/``"auto"`` (LLVM, else scalar), ``"llvm"``,
+    ``"scalar"`` or ``"cuda"`` (CUDA if a probe shows it works, else as auto).
+    ``MIRRORLAB_VARIANT`` (a Mitsuba variant name) overrides everything.
+    Falling back to scalar warns once per process.
+    """
+    global _warned_fallback
+    forced = os.environ.get("MIRRORLAB_VARIANT")
+    if forced:
+        return VariantChoice(forced, os.environ.get("DRJIT_LIBLLVM_PATH"), "forced by MIRRORLAB_VARIANT")
+    prefer = (prefer or "auto").lower()
+    if prefer in ("scalar", SCALAR_VARIANT):
+        return VariantChoice(SCALAR_VARIANT, None, "asked for")
+    probes: list[dict[str, Any]] = []
+    if prefer in ("cuda", CUDA_VARIANT):
+        pr = probe_llvm(None, variant=CUDA_VARIANT)
+        probes.append({**pr, "variant": CUDA_VARIANT})
+        if pr["ok"]:
+            return VariantChoice(CUDA_VARIANT, None, "asked for; a GPU probe rendered", tuple(probes))
+    if "drjit" in sys.modules:
+        # too late to choose a library: drjit has loaded one already (or none)
+        current = os.environ.get("DRJIT_LIBLLVM_PATH")
+        pr = probe_llvm(current)
+        probes.append(pr)
+        if pr["ok"]:
+            return VariantChoice(LLVM_VARIANT, current, "drjit already imported with a working libLLVM", tuple(probes))
+    else:
+        for path in (llvm_candidates() if candidates is None else candidates):
+            pr = probe_llvm(path)
+            probes.append(pr)
+            if pr["ok"]:
+                os.environ["DRJIT_LIBLLVM_PATH"] = path
+                return VariantChoice(LLVM_VARIANT, path, f"libLLVM {_version_of(path) or '?'} renders", tuple(probes))
+    reason = ("no working libLLVM found (" + "; ".join(f"{p['path']}: {p['reason']}" for p in probes if p.get("path"))
+              + "); install Debian's libllvm19 for the fast llvm_ad_rgb variant") if probes else \
+        "no libLLVM found; install Debian's libllvm19 for the fast llvm_ad_rgb variant"
+    if warn and not _warned_fallback:
+        warnings.warn(f"mirrorlab: rendering with scalar_rgb (several times slower): {reason}", RuntimeWarning, stacklevel=2)
+        _warned_fallback = True
+    return VariantChoice(SCALAR_VARIANT, None, reason, tuple(probes))
+
+
+def load_mitsuba(prefer: str | None = None):
+    """Import mitsuba with the chosen variant set; returns ``(mitsuba_module, VariantChoice)``."""
+    choice = select_variant(prefer)
+    import mitsuba as mi
+
+    mi.set_variant(choice.variant)
+    return mi, choice
