@@ -1,11 +1,11 @@
 """The cadquery adapter: the only module in mirrorlab that imports cadquery / OpenCascade.
 
-Builds the mirror body as an exact B-rep in the mirror frame (mm): the
-reflective profile is revolved from exact curves (the rim as a quadratic
-Bezier, which *is* the rim polynomial; the main part as an OpenCascade
-hyperbola arc, which *is* eq. 1), so the CAD surface equals the analytic
-profile to rounding error.  Then the aperture bore, the camera pocket, the
-back flange and its bolt holes.
+Builds the mirror body as an exact B-rep in the mirror frame (mm).  The
+reflective profile is revolved from exact curves: the rim as a quadratic
+Bezier (which *is* the rim polynomial) and the main part as an OpenCascade
+hyperbola arc (which *is* eq. 1), written as its exact rational B-spline.  So
+the CAD surface equals the analytic profile to rounding error.  Then the
+aperture bore, the camera pocket, the back flange and its bolt holes.
 """
 
 from __future__ import annotations
@@ -21,6 +21,7 @@ from OCP.BRepAdaptor import BRepAdaptor_Surface
 from OCP.BRepBuilderAPI import BRepBuilderAPI_MakeEdge
 from OCP.BRepMesh import BRepMesh_IncrementalMesh
 from OCP.GC import GC_MakeArcOfHyperbola
+from OCP.GeomConvert import GeomConvert
 from OCP.gp import gp_Ax2, gp_Dir, gp_Hypr, gp_Pnt
 from OCP.TopAbs import TopAbs_Orientation
 from OCP.TopLoc import TopLoc_Location
@@ -104,7 +105,9 @@ def _hyperbola_edge(a: float, b: float, r0: float, r1: float, r2: float) -> "cq.
     hyp = gp_Hypr(ax, b, a)
     u1, u2 = math.asinh((r1 - r0) / a), math.asinh((r2 - r0) / a)
     arc = GC_MakeArcOfHyperbola(hyp, u1, u2, True).Value()
-    return cq.Edge(BRepBuilderAPI_MakeEdge(arc).Edge())
+    # as a rational quadratic B-spline: still exact (a conic), and unlike a STEP HYPERBOLA entity
+    # revolved into a SURFACE_OF_REVOLUTION it survives a STEP round trip through OpenCascade
+    return cq.Edge(BRepBuilderAPI_MakeEdge(GeomConvert.CurveToBSplineCurve_s(arc)).Edge())
 
 
 def _profile_edges(design: MirrorDesign) -> list["cq.Edge"]:

@@ -274,8 +274,12 @@ class Deformation:
         out = np.zeros(r.shape)
         if H.size:
             radial = np.stack([np.cos(j * np.pi * rho) for j in range(H.shape[1])], -1)  # (..., J)
+            # harmonic m tapers like r^m towards the axis, so the field is single-valued and smooth there
+            # (matters for mirrors without an aperture); r_c = 10 % of the outer radius
+            taper = 1.0 - np.exp(-((r / (0.1 * self.r_out)) ** 2))
             for m in range(1, H.shape[0] + 1):
-                out = out + (radial @ H[m - 1, :, 0]) * np.cos(m * phi) + (radial @ H[m - 1, :, 1]) * np.sin(m * phi)
+                tm = taper ** (m / 2.0)
+                out = out + tm * ((radial @ H[m - 1, :, 0]) * np.cos(m * phi) + (radial @ H[m - 1, :, 1]) * np.sin(m * phi))
         if d["spot_w"].size:
             x, y = r * np.cos(phi), r * np.sin(phi)
             for sx, sy, w, sg in zip(d["spot_x"], d["spot_y"], d["spot_w"], d["spot_sigma"]):
@@ -369,31 +373,37 @@ class Deformation:
         return HeightField.sample(self.deviation, self.r_in, self.r_out, n_r or g.n_r, n_phi or g.n_phi,
                                   base=DesignSurface.of(self.design))
 
-    def resolution_warnings(self, n_r: int | None = None) -> list[str]:
-        """Warnings when the height-field grid cannot represent what is left of the layer steps."""
-        p = self.spec.printing
-        if p is None:
+    def interpolation_error(self, hf: HeightField, n_angles: int = 16) -> dict[str, float]:
+        """How well the grid of ``hf`` represents this deformation: the largest |error| (mm) at cell centres.
+
+        Evaluated at the centre of every radial cell on ``n_angles`` angles
+        (also at cell centres in phi), against the analytic :meth:`deviation`.
+        """
+        n_r, n_phi = hf.shape
+        r = hf.radii[:-1] + 0.5 * (hf.radii[1] - hf.radii[0])
+        step = max(1, n_phi // n_angles)
+        phi = hf.angles[::step] + np.pi / n_phi
+        R, P = np.meshgrid(r, phi, indexing="ij")
+        err = np.abs(hf.deviation_derivatives(R, P).z - self.deviation(R, P))
+        i = np.unravel_index(int(np.argmax(err)), err.shape)
+        return {"max_mm": float(err[i]), "at_r_mm": float(R[i]), "at_phi_rad": float(P[i]),
+                "rms_mm": float(np.sqrt(np.mean(err**2)))}
+
+    def resolution_warnings(self, hf: HeightField | None = None, limit_mm: float = 1e-3) -> list[str]:
+        """Warnings when the height-field grid misrepresents the deformation by more than ``limit_mm``.
+
+        The default, 1 um, is a fifth of the calibration target for the
+        recovered surface (5 um RMS); the default grid stays below it for the
+        default deformation (worst case: the flat terraces at a vertex ring).
+        """
+        hf = hf if hf is not None else self.ground_truth()
+        e = self.interpolation_error(hf)
+        if e["max_mm"] <= limit_mm:
             return []
-        n_r = n_r or self.spec.grid.n_r
-        hr = (self.r_out - self.r_in) / (n_r - 1)
-        r = np.linspace(self.r_in, self.r_out, 4 * n_r)
-        phi = np.zeros_like(r)
-        raw = self.steps(r, phi, smoothed=True)
-        amp = float(np.abs(raw).max())
-        if amp < 1e-4:  # 0.1 um: below anything that matters for rendering or scoring
-            return []
-        # radial period of the steps: h / |d(p.u)/dr|
-        surf = DesignSurface.of(self.design)
-        u = np.asarray(p.direction, float) / np.linalg.norm(p.direction)
-        dz = surf.derivatives(r, phi).z_r
-        dw_dr = np.abs(u[0] * np.cos(phi) + u[1] * np.sin(phi) + u[2] * dz)
-        period = p.layer_height / np.maximum(dw_dr, 1e-12)
-        worst = float(period[np.abs(raw) > 0.5 * amp].min()) if np.any(np.abs(raw) > 0.5 * amp) else float(period.min())
-        if worst < 4 * hr:
-            return [f"residual layer steps of up to {amp * 1000:.2f} um with a radial period down to {worst:.3f} mm "
-                    f"are not resolved by the {n_r}-sample radial grid (spacing {hr:.3f} mm); increase grid.n_r "
-                    f"to at least {int(math.ceil(4 * (self.r_out - self.r_in) / worst)) + 1} for a faithful height field"]
-        return []
+        n_r, n_phi = hf.shape
+        return [f"the {n_r} x {n_phi} height field misses the analytic deformation by up to {e['max_mm'] * 1000:.2f} um "
+                f"(at r = {e['at_r_mm']:.2f} mm; residual layer steps the grid does not resolve); raise grid.n_r / "
+                f"grid.n_phi if that region matters"]
 
     def to_dict(self) -> dict[str, Any]:
         return {"schema": "mirrorlab.deformation/1", "design": self.design.to_dict(), "spec": self.spec.to_dict(),

@@ -63,7 +63,8 @@ def write_deformation_products(
         "grid": {"n_r": hf.shape[0], "n_phi": hf.shape[1], "r_min_mm": hf.r_min, "r_max_mm": hf.r_max},
         "mesh": {"n_r": n_r, "n_phi": n_phi, "vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))},
         "stats": stats,
-        "warnings": d.resolution_warnings(),
+        "heightfield_interpolation_error": d.interpolation_error(hf),
+        "warnings": d.resolution_warnings(hf),
         "timing_s": {"ground_truth": t_gt, "total": time.perf_counter() - t0},
     }
     write_json_atomic(out / f"{stem}.json", summary)

@@ -56,7 +56,7 @@ def read_heightfield_exr(path: str | os.PathLike) -> HeightField:
     path = Path(path)
     try:
         with OpenEXR.File(str(path)) as f:
-            header = f.header()
+            header = dict(f.header())  # a copy: the file object clears its header on close
             ch = f.channels()
             if "dz" not in ch:
                 raise InputError(f"no 'dz' channel (channels: {', '.join(ch)})", field="dz", source=str(path))

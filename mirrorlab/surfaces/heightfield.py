@@ -6,15 +6,16 @@
 * ``r_i = r_min + i (r_max - r_min) / (n_r - 1)``, ``i = 0 .. n_r - 1`` (mm),
 * ``phi_j = 2 pi j / n_phi``, ``j = 0 .. n_phi - 1`` (rad),
 
-and interpolated by a tensor-product cubic B-spline: periodic in phi, natural
-end conditions in r.  The spline passes through every sample, is C2, and its
+and interpolated by a tensor-product cubic B-spline: periodic in phi; in r the
+end second derivatives are estimated from the samples (see ``_radial_coeffs_1d``).  The spline passes through every sample, is C2, and its
 gradient and second derivatives are the exact derivatives of the interpolant,
 so normals and sag are always consistent.  Storing only the deviation keeps the
 large-scale shape analytic (exact) and the grid's values small, so float32
 storage (EXR) loses nothing that matters (~1e-8 mm for +-0.25 mm).
 
-Outside ``[r_min, r_max]`` the deviation is held at its value on the edge
-circle (continuous; the radial derivative of ``dz`` is zero there).
+Outside ``[r_min, r_max]`` the deviation continues linearly in ``r`` from the
+edge circle (value and slope continuous), so points a rounding error outside
+the grid get the same normal as points just inside.
 """
 
 from __future__ import annotations
@@ -32,26 +33,38 @@ from .base import Sag, Surface, register_surface, surface_from_dict
 __all__ = ["HeightField", "bspline_coefficients"]
 
 
-def _natural_coeffs_1d(f: np.ndarray) -> np.ndarray:
-    """Cubic B-spline coefficients along axis 0 with natural ends; returns ``(n + 2, ...)`` incl. ghosts."""
+def _radial_coeffs_1d(f: np.ndarray) -> np.ndarray:
+    """Cubic B-spline coefficients along axis 0; returns ``(n + 2, ...)`` including the two ghosts.
+
+    End conditions: the second derivative at each end is set to its one-sided
+    second-order estimate from the samples, ``(2 f0 - 5 f1 + 4 f2 - f3) / h^2``
+    (``n >= 4``), so the ends are as accurate as the interior (O(h^4)) instead
+    of being forced flat as a natural spline would; natural ends for ``n < 4``.
+    """
     n = f.shape[0]
-    C = np.empty((n + 2,) + f.shape[1:])
     if n < 2:
         raise ValueError("need at least 2 radial samples")
-    C[1] = f[0]
-    C[n] = f[-1]
+    C = np.empty((n + 2,) + f.shape[1:])
+    if n >= 4:
+        d0 = 2 * f[0] - 5 * f[1] + 4 * f[2] - f[3]        # h^2 f''(r_min)
+        d1 = 2 * f[-1] - 5 * f[-2] + 4 * f[-3] - f[-4]    # h^2 f''(r_max)
+    else:
+        d0 = d1 = np.zeros(f.shape[1:])
+    # with C_-1 - 2 C_0 + C_1 = d0 and C_-1 + 4 C_0 + C_1 = 6 f_0:  C_0 = f_0 - d0 / 6
+    C[1] = f[0] - d0 / 6.0
+    C[n] = f[-1] - d1 / 6.0
     if n > 2:
         m = n - 2
         rhs = 6.0 * f[1:-1].copy()
-        rhs[0] -= f[0]
-        rhs[-1] -= f[-1]
+        rhs[0] -= C[1]
+        rhs[-1] -= C[n]
         ab = np.zeros((3, m))
         ab[0, 1:] = 1.0
         ab[1, :] = 4.0
         ab[2, :-1] = 1.0
         C[2:n] = solve_banded((1, 1), ab, rhs.reshape(m, -1)).reshape(rhs.shape)
-    C[0] = 2.0 * C[1] - C[2]
-    C[n + 1] = 2.0 * C[n] - C[n - 1]
+    C[0] = d0 + 2.0 * C[1] - C[2]
+    C[n + 1] = d1 + 2.0 * C[n] - C[n - 1]
     return C
 
 
@@ -67,7 +80,7 @@ def _periodic_coeffs(f: np.ndarray, axis: int) -> np.ndarray:
 
 def bspline_coefficients(values: np.ndarray) -> np.ndarray:
     """Coefficients ``(n_r + 2, n_phi)`` interpolating ``values`` ``(n_r, n_phi)``."""
-    return _natural_coeffs_1d(_periodic_coeffs(np.asarray(values, float), axis=1))
+    return _radial_coeffs_1d(_periodic_coeffs(np.asarray(values, float), axis=1))
 
 
 def _basis(t: np.ndarray, order: int) -> tuple[np.ndarray, ...]:
@@ -169,15 +182,19 @@ class HeightField(Surface):
         def contract(br: np.ndarray, bp: np.ndarray) -> np.ndarray:
             return np.einsum("...k,...kl,...l->...", br, C, bp)
 
-        z = contract(Br[0], Bp[0])
-        z_r = np.where(inside, contract(Br[1], Bp[0]) / hr, 0.0)
-        z_p = contract(Br[0], Bp[1]) / hp
+        # beyond the grid the deviation continues linearly in r from the edge circle (C1)
+        dr = r - np.clip(r, self.r_min, self.r_max)
+        z0 = contract(Br[0], Bp[0])
+        zr0 = contract(Br[1], Bp[0]) / hr
+        zp0 = contract(Br[0], Bp[1]) / hp
+        zrp0 = contract(Br[1], Bp[1]) / (hr * hp)
+        z = z0 + dr * zr0
+        z_p = zp0 + dr * zrp0
         if order < 2:
-            return Sag(z, z_r, z_p)
+            return Sag(z, zr0, z_p)
         z_rr = np.where(inside, contract(Br[2], Bp[0]) / (hr * hr), 0.0)
-        z_rp = np.where(inside, contract(Br[1], Bp[1]) / (hr * hp), 0.0)
-        z_pp = contract(Br[0], Bp[2]) / (hp * hp)
-        return Sag(z, z_r, z_p, z_rr, z_rp, z_pp)
+        z_pp = contract(Br[0], Bp[2]) / (hp * hp) + dr * contract(Br[1], Bp[2]) / (hr * hp * hp)
+        return Sag(z, zr0, z_p, z_rr, zrp0, z_pp)
 
     def derivatives(self, r: np.ndarray, phi: np.ndarray, order: int = 1) -> Sag:
         d = self.deviation_derivatives(r, phi, order)

@@ -1,0 +1,112 @@
+"""The command line: presets, export, deform, demo, and errors that name file and field."""
+
+import json
+
+import numpy as np
+
+import pytest
+from click.testing import CliRunner
+
+from mirrorlab.cli import main
+
+
+@pytest.fixture
+def run():
+    runner = CliRunner()
+
+    def _run(*args):
+        return runner.invoke(main, list(args), catch_exceptions=False)
+
+    return _run
+
+
+def test_cad_list_prints_presets_with_provenance(run):
+    r = run("cad", "list")
+    assert r.exit_code == 0
+    for name in ("vstone-vs-c450mr", "jud2014-top", "jud2014-bottom"):
+        assert name in r.output
+    assert "Ozawa et al. 2023, Table 1" in r.output and "assumption:" in r.output
+    assert "a = 29 mm, b = 40 mm, c = 49.4 mm" in r.output
+
+
+@pytest.mark.cad
+def test_cad_export_with_deformation(run, tmp_path):
+    r = run("cad", "export", "vstone-vs-c450mr", "--out", str(tmp_path), "--tolerance", "0.01",
+            "--deform", "3", "--mesh", "32x64")
+    assert r.exit_code == 0, r.output
+    for f in ("vstone-vs-c450mr.step", "vstone-vs-c450mr.stl", "vstone-vs-c450mr.json",
+              "vstone-vs-c450mr.deform3.json", "vstone-vs-c450mr.deform3.heightfield.exr",
+              "vstone-vs-c450mr.deform3.surface.ply", "vstone-vs-c450mr.deform3.surface.stl",
+              "vstone-vs-c450mr.deform3.deviation.png"):
+        assert (tmp_path / f).stat().st_size > 0, f
+    s = json.loads((tmp_path / "vstone-vs-c450mr.json").read_text())
+    assert s["watertight"] and s["tessellation"]["tolerance_mm"] == 0.01
+    ds = json.loads((tmp_path / "vstone-vs-c450mr.deform3.json").read_text())
+    assert ds["spec"]["seed"] == 3 and ds["mesh"]["vertices"] == 1 + 31 * 64
+    import trimesh
+
+    ply_path = tmp_path / "vstone-vs-c450mr.deform3.surface.ply"
+    header = ply_path.read_bytes()[:400].split(b"end_header")[0]
+    assert b"property float nx" in header  # the analytic normals travel with the render mesh
+    ply = trimesh.load(ply_path, process=False)
+    assert ply.vertices.shape == (1 + 31 * 64, 3)
+    from mirrorlab.io.exr import read_heightfield_exr
+
+    hf = read_heightfield_exr(tmp_path / "vstone-vs-c450mr.deform3.heightfield.exr")
+    v = ply.vertices
+    r, phi = (v[:, 0] ** 2 + v[:, 1] ** 2) ** 0.5, np.arctan2(v[:, 1], v[:, 0])
+    ring = r > 1.0  # off the axis, where (r, phi) of a float32 vertex is well defined
+    n_file = np.asarray(ply.vertex_normals)[ring]
+    assert np.abs(n_file - hf.normal(r[ring], phi[ring])).max() < 1e-5  # float32 file vs float32-grid EXR
+
+
+def test_bad_design_file_error_names_file_and_field(run, tmp_path):
+    f = tmp_path / "mine.toml"
+    f.write_text('name = "mine"\n[profile]\na = 30.0\nb = 40.0\nouter_radius = 20.0\naperture_radius = 25.0\n'
+                 "[body]\ndepth = 20.0\nflange_radius = 22.0\nflange_thickness = 2.0\n")
+    r = CliRunner().invoke(main, ["cad", "export", str(f), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2
+    assert f"{f}: profile.aperture_radius:" in r.output
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+    r = CliRunner().invoke(main, ["cad", "export", "nonexistent-preset", "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "no design file or preset" in r.output
+
+
+def test_deform_command_and_spec_errors(run, tmp_path):
+    r = run("deform", "jud2014-top", "--seed", "2", "--out", str(tmp_path), "--grid", "96x256", "--mesh", "24x64",
+            "--amplitude", "0.1")
+    assert r.exit_code == 0, r.output
+    ds = json.loads((tmp_path / "jud2014-top.deform2.json").read_text())
+    assert abs(ds["stats"]["asym_max_abs_mm"] - 0.1) < 0.002
+    spec = tmp_path / "bad.toml"
+    spec.write_text("[sanding]\nsmoothing_variation = 1.5\n")
+    r = CliRunner().invoke(main, ["deform", "jud2014-top", "--seed", "2", "--out", str(tmp_path), "--spec", str(spec)])
+    assert r.exit_code == 2 and f"{spec}: sanding.smoothing_variation:" in r.output
+
+
+@pytest.mark.cad
+def test_demo_writes_a_redoable_run_directory(run, tmp_path):
+    out = tmp_path / "demo"
+    r = run("demo", "--out", str(out))
+    assert r.exit_code == 0, r.output
+    m = json.loads((out / "run.json").read_text())
+    assert m["status"] == "ok" and [s["step"] for s in m["steps"]] == ["design", "cad-export", "deformation"]
+    assert (out / "design.toml").exists() and (out / "deformation.toml").exists()
+    assert (out / m["headline"]["deviation_plot"]).stat().st_size > 10000
+    assert m["headline"]["stl_watertight"] is True
+    # redo from the run directory's own files gives the same surface
+    from mirrorlab.deform import Deformation, load_deformation_spec
+    from mirrorlab.design import load_design
+    from mirrorlab.io.exr import read_heightfield_exr
+
+    d = load_design(out / "design.toml")
+    spec = load_deformation_spec(out / "deformation.toml", seed=m["headline"]["deformation_seed"])
+    hf = read_heightfield_exr(next((out / "deform").glob("*.heightfield.exr")))
+    again = Deformation(d, spec).ground_truth()
+    assert abs(again.values - hf.values).max() < 1e-7  # float32 storage only
+
+
+def test_doctor_reports_a_variant(run):
+    r = run("doctor")
+    assert r.exit_code == 0
+    assert "variant:" in r.output
