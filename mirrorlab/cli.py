@@ -167,6 +167,22 @@ def demo(out_dir: str, design: str, seed: int) -> None:
     click.echo(f"run directory: {out_dir} (redo with: {summary['redo']})")
 
 
+# ----------------------------------------------------------------------------- report
+@main.group(cls=_Group)
+def report() -> None:
+    """Regenerate the reference tables and plots committed under results/."""
+
+
+@report.command("foundation")
+@click.option("--out", "out_dir", default="results/foundation", show_default=True, type=click.Path(file_okay=False))
+def report_foundation(out_dir: str) -> None:
+    """CAD export accuracy, default deformations, polynomial capacity (results/foundation)."""
+    from .report import foundation_report
+
+    foundation_report(out_dir, echo=lambda m: click.echo(f"  {m}", err=True))
+    click.echo(f"wrote {out_dir}/cad_export.md, deformation.md, poly_capacity.md, foundation.json and deviation maps")
+
+
 # ----------------------------------------------------------------------------- doctor
 @main.command()
 @click.option("--prefer", default="auto", type=click.Choice(["auto", "llvm", "scalar", "cuda"]))

@@ -202,3 +202,12 @@ def test_assembly_errors_are_seeded_per_part():
     assert abs(dx.std() - tol.mirror_decentre) < 0.15 * tol.mirror_decentre
     with pytest.raises(DeformationError, match="assembly.mirror_tilt"):
         AssemblyTolerance(mirror_tilt=-1.0)
+
+
+def test_two_mirrors_made_with_one_seed_are_different_prints():
+    top, bottom = load_design("jud2014-top"), load_design("jud2014-bottom")
+    assert top.profile == bottom.profile  # same shape, different parts
+    R, P = _grid(top)
+    a = Deformation(top, DeformationSpec(seed=1)).deviation(R, P)
+    b = Deformation(bottom, DeformationSpec(seed=1)).deviation(R, P)
+    assert np.abs(a - b).max() > 0.05

@@ -29,15 +29,18 @@ The ground-truth surface of a made mirror is ``design + dz`` with (all mm)::
 * **Chrome coat.**  A uniform layer of ``thickness`` along the normal (sag
   change ``thickness / n_z``) and a roughness kept for rendering.
 
-Every random draw comes from ``numpy.random.SeedSequence(seed)``, one child
-stream per component, so the same seed gives the same surface bit for bit and
-changing one component's settings leaves the others' draws unchanged.
+Every random draw comes from ``numpy.random.SeedSequence([seed, crc32(design
+name)])``, one child stream per component: the same seed and design give the
+same surface bit for bit, two mirrors made with one seed are still two
+different prints, and changing one component's settings leaves the others'
+draws unchanged.
 """
 
 from __future__ import annotations
 
 import functools
 import math
+import zlib
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
@@ -80,8 +83,10 @@ class SandingSpec:
     ``amplitude``: max deviation of the removal from its rotational average.
     ``radial_variation``: peak-to-valley of the rotationally symmetric removal.
     ``min_removal``: least material removed anywhere.
-    ``max_harmonic``, ``spectral_slope``: asymmetric harmonics ``m = 1..M``
-    with amplitude ``~ m^-slope``.  ``radial_modes``: smooth radial profiles
+    ``max_harmonic``, ``corner_harmonic``, ``spectral_slope``: asymmetric
+    harmonics ``m = 1..M`` with amplitude ``~ 1 / (1 + (m / m_c)^slope)``: flat
+    up to about ``m_c``, so the field is not dominated by the ``m = 1`` term
+    (which, with a constant radial profile, is only a tilt).  ``radial_modes``: smooth radial profiles
     per harmonic.  ``spots``, ``spot_size``: localised pressure spots (Gaussian
     sigma in mm).
     """
@@ -91,8 +96,9 @@ class SandingSpec:
     amplitude: float = 0.25
     radial_variation: float = 0.05
     min_removal: float = 0.01
-    max_harmonic: int = 6
-    spectral_slope: float = 1.2
+    max_harmonic: int = 8
+    corner_harmonic: float = 2.5
+    spectral_slope: float = 2.0
     radial_modes: int = 4
     spots: int = 6
     spot_size: float = 3.0
@@ -148,6 +154,8 @@ class DeformationSpec:
                 raise E(f"must be in [0, 1), got {s.smoothing_variation}", field="sanding.smoothing_variation")
             if s.amplitude > 0 and s.max_harmonic < 1 and s.spots < 1:
                 raise E("an asymmetric amplitude needs max_harmonic >= 1 or spots >= 1", field="sanding.amplitude")
+            if s.corner_harmonic <= 0:
+                raise E(f"must be positive, got {s.corner_harmonic}", field="sanding.corner_harmonic")
             if s.max_harmonic < 0 or s.radial_modes < 1 or s.spots < 0:
                 raise E("max_harmonic >= 0, radial_modes >= 1 and spots >= 0 required", field="sanding")
         if self.coat.thickness < 0 or self.coat.roughness < 0:
@@ -224,7 +232,9 @@ class Deformation:
     # -- random draws (one child stream per component) ---------------------------------
     @functools.cached_property
     def _streams(self) -> list[np.random.Generator]:
-        return [np.random.default_rng(s) for s in np.random.SeedSequence(self.spec.seed).spawn(4)]
+        # the design's name is mixed in: two mirrors made with the same seed are still two different prints
+        root = np.random.SeedSequence([self.spec.seed, zlib.crc32(self.design.name.encode())])
+        return [np.random.default_rng(s) for s in root.spawn(4)]
 
     @functools.cached_property
     def layer_phase(self) -> float:
@@ -250,7 +260,8 @@ class Deformation:
         g = self._streams[1]
         M, J = s.max_harmonic, s.radial_modes
         harm = g.standard_normal((max(M, 0), J, 2))
-        decay = (np.arange(1, M + 1, dtype=float) ** -s.spectral_slope)[:, None, None] / (1.0 + np.arange(J))[None, :, None]
+        m = np.arange(1, M + 1, dtype=float)
+        decay = (1.0 / (1.0 + (m / s.corner_harmonic) ** s.spectral_slope))[:, None, None] / (1.0 + np.arange(J))[None, :, None]
         axis = g.standard_normal(J)
         axis[0] = 0.0  # the mean is set by min_removal below
         axis = axis / (1.0 + np.arange(J))
