@@ -56,7 +56,7 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
     from .deform.products import write_deformation_products
     from .design import load_design
 
-    say = echo or (lambda _m: None)
+    say = (lambda m: tqdm.write(m, file=sys.stderr)) if echo is not None else (lambda _m: None)
     run = Path(out_dir)
     run.mkdir(parents=True, exist_ok=True)
     manifest: dict[str, Any] = {

@@ -183,3 +183,15 @@ def test_mesh_has_analytic_normals_and_consistent_winding():
     np.testing.assert_allclose(c.normals[0], [0, 0, 1], atol=1e-12)
     v = c.vertices[c.faces]
     assert np.all(np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])[:, 2] > 0)
+
+
+def test_periodic_series_equals_the_weights_form():
+    from mirrorlab.surfaces.hyperbolas import periodic_series
+
+    g = np.random.default_rng(4)
+    phi = g.uniform(-4, 4, 300)
+    for n in (1, 2, 3, 4, 5, 8):
+        f = g.normal(size=n)
+        got = periodic_series(f, phi, 2)
+        for deriv in range(3):
+            np.testing.assert_allclose(got[deriv], periodic_weights(phi, n, deriv) @ f, atol=1e-12)

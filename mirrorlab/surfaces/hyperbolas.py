@@ -16,7 +16,34 @@ import numpy as np
 
 from .base import Sag, Surface, register_surface
 
-__all__ = ["InterpolatedHyperbolas", "periodic_weights"]
+__all__ = ["InterpolatedHyperbolas", "periodic_series", "periodic_weights"]
+
+
+def periodic_series(samples: np.ndarray, phi: np.ndarray, order: int = 2) -> tuple[np.ndarray, ...]:
+    """Trigonometric interpolant of ``samples`` ``(n,)`` at ``2 pi k / n`` and its phi-derivatives.
+
+    Same interpolant as :func:`periodic_weights` (``f = W(phi) @ samples``),
+    evaluated through its Fourier coefficients: ``O(n)`` work per point
+    instead of ``O(n^2)``.  Returns ``(f, f', f'')`` up to ``order``.
+    """
+    f = np.asarray(samples, dtype=float)
+    n = len(f)
+    phi = np.asarray(phi, dtype=float)
+    out = [np.full(phi.shape, f.mean())] + [np.zeros(phi.shape) for _ in range(order)]
+    if n == 1:
+        return tuple(out)
+    c = np.fft.rfft(f) / n  # c_m = (1/n) sum_k f_k exp(-i m phi_k)
+    for m in range(1, n // 2 + 1):
+        nyq = n % 2 == 0 and m == n // 2
+        a = (1.0 if nyq else 2.0) * c[m].real
+        b = 0.0 if nyq else -2.0 * c[m].imag
+        cm, sm = np.cos(m * phi), np.sin(m * phi)
+        out[0] = out[0] + a * cm + b * sm
+        if order >= 1:
+            out[1] = out[1] + m * (-a * sm + b * cm)
+        if order >= 2:
+            out[2] = out[2] - m * m * (a * cm + b * sm)
+    return tuple(out)
 
 
 def periodic_weights(phi: np.ndarray, n: int, deriv: int = 0) -> np.ndarray:
@@ -88,12 +115,8 @@ class InterpolatedHyperbolas(Surface):
 
     def derivatives(self, r: np.ndarray, phi: np.ndarray, order: int = 1) -> Sag:
         r, phi = np.broadcast_arrays(np.asarray(r, float), np.asarray(phi, float))
-        A = np.asarray(self.a)
-        B = np.asarray(self.b)
-        w0 = periodic_weights(phi, self.n, 0)
-        w1 = periodic_weights(phi, self.n, 1)
-        a, b = w0 @ A, w0 @ B
-        a1, b1 = w1 @ A, w1 @ B
+        a, a1, *a2 = periodic_series(self.a, phi, max(order, 1))
+        b, b1, *b2 = periodic_series(self.b, phi, max(order, 1))
         u = r - self.r0
         q = np.sqrt(u * u + a * a)
         # z = b - (b/a) q = b (1 - q/a)
@@ -107,8 +130,7 @@ class InterpolatedHyperbolas(Surface):
         z_phi = b1 * g + b * g_a * a1
         if order < 2:
             return Sag(z, z_r, z_phi)
-        w2 = periodic_weights(phi, self.n, 2)
-        a2, b2 = w2 @ A, w2 @ B
+        a2, b2 = a2[0], b2[0]
         q_rr = a * a / q**3
         q_ra = -u * a / q**3
         q_aa = u * u / q**3
