@@ -164,7 +164,7 @@ class DeformationSpec:
             raise E(f"grid too coarse ({self.grid.n_r} x {self.grid.n_phi}); need n_r >= 4, n_phi >= 8", field="grid")
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclass_to_dict_keep_none(self)
+        return _spec_to_dict(self)
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str | None = None) -> "DeformationSpec":
@@ -174,7 +174,7 @@ class DeformationSpec:
             raise e.with_source(source) if source else e
 
 
-def dataclass_to_dict_keep_none(spec: DeformationSpec) -> dict[str, Any]:
+def _spec_to_dict(spec: DeformationSpec) -> dict[str, Any]:
     """Like :func:`dataclass_to_dict` but keeps ``printing``/``sanding`` = None (meaning off)."""
     out: dict[str, Any] = {"seed": spec.seed}
     for name in ("printing", "sanding", "coat", "grid"):
