@@ -118,7 +118,7 @@ def test_sanding_smoothing_matches_a_convolution_along_the_surface(jud):
     got = d.steps(r[idx], 0.0)
     assert disp.shape == raw.shape
     # the local-linear model (constant step period over +-3 sigma) holds to a few % of the layer height
-    assert np.abs(got - ref).max() < 0.03 * h
+    assert np.abs(got - ref).max() < 0.01 * h  # measured 0.0014 h
     assert np.abs(got).max() < 0.5 * np.abs(raw).max()  # and sanding did round the steps
 
 
