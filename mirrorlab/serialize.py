@@ -89,7 +89,6 @@ def dataclass_from_dict(
     *,
     prefix: str = "",
     err: type[InputError] = InputError,
-    ignore: tuple[str, ...] = (),
 ) -> Any:
     """Build dataclass ``cls`` from ``data``, checking names and types of all fields.
 
@@ -102,7 +101,7 @@ def dataclass_from_dict(
         raise err(f"expected a table of fields, got {type(data).__name__}", field=prefix or None)
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
-    unknown = sorted(set(data) - set(fields) - set(ignore))
+    unknown = sorted(set(data) - set(fields))
     if unknown:
         name = f"{prefix}.{unknown[0]}" if prefix else unknown[0]
         raise err(f"unknown field (known fields of {where}: {', '.join(sorted(fields))})", field=name)

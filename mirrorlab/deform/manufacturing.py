@@ -400,15 +400,17 @@ class Deformation:
         return {"max_mm": float(err[i]), "at_r_mm": float(R[i]), "at_phi_rad": float(P[i]),
                 "rms_mm": float(np.sqrt(np.mean(err**2)))}
 
-    def resolution_warnings(self, hf: HeightField | None = None, limit_mm: float = 1e-3) -> list[str]:
+    def resolution_warnings(self, hf: HeightField | None = None, limit_mm: float = 1e-3,
+                            error: dict[str, float] | None = None) -> list[str]:
         """Warnings when the height-field grid misrepresents the deformation by more than ``limit_mm``.
 
         The default, 1 um, is a fifth of the calibration target for the
         recovered surface (5 um RMS); the default grid stays below it for the
         default deformation (worst case: the flat terraces at a vertex ring).
+        ``error``: an :meth:`interpolation_error` result already computed for ``hf``.
         """
         hf = hf if hf is not None else self.ground_truth()
-        e = self.interpolation_error(hf)
+        e = error if error is not None else self.interpolation_error(hf)
         if e["max_mm"] <= limit_mm:
             return []
         n_r, n_phi = hf.shape

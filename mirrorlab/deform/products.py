@@ -43,6 +43,7 @@ def write_deformation_products(
     t_gt = time.perf_counter() - t0
     p = d.design.profile
     stats = deviation_stats(hf, p.inner_radius, p.outer_radius)
+    interp = d.interpolation_error(hf)
     files = {
         "heightfield": f"{stem}.heightfield.exr",
         "mesh_ply": f"{stem}.surface.ply",
@@ -63,8 +64,8 @@ def write_deformation_products(
         "grid": {"n_r": hf.shape[0], "n_phi": hf.shape[1], "r_min_mm": hf.r_min, "r_max_mm": hf.r_max},
         "mesh": {"n_r": n_r, "n_phi": n_phi, "vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))},
         "stats": stats,
-        "heightfield_interpolation_error": d.interpolation_error(hf),
-        "warnings": d.resolution_warnings(hf),
+        "heightfield_interpolation_error": interp,
+        "warnings": d.resolution_warnings(hf, error=interp),
         "timing_s": {"ground_truth": t_gt, "total": time.perf_counter() - t0},
     }
     write_json_atomic(out / f"{stem}.json", summary)

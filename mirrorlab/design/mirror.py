@@ -160,10 +160,6 @@ class BodyDesign:
         return -self.depth + self.pocket_depth
 
 
-# fields whose absence from a design file means "none"
-_OPTIONAL_TOP = ("description", "viewpoint_z", "provenance")
-
-
 @dataclass(frozen=True)
 class MirrorDesign:
     """A complete, validated mirror design.
