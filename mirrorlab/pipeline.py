@@ -48,7 +48,6 @@ def versions() -> dict[str, str]:
 def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
              echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Design -> CAD export -> deformation -> deviation plot, into ``out_dir``; returns ``run.json``'s content."""
-    import tomli_w
     from tqdm import tqdm
 
     from .cad import export_design
@@ -85,7 +84,7 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
 
     def step_deform() -> dict[str, Any]:
         spec = DeformationSpec(seed=seed, grid=GridSpec(*DEMO_GRID))
-        (run / "deformation.toml").write_text(tomli_w.dumps(_toml_safe(spec.to_dict())))
+        spec.save(run / "deformation.toml")
         s = write_deformation_products(Deformation(state["design"], spec), run / "deform", mesh_resolution=DEMO_MESH)
         state["deform"] = s
         return {"dir": "deform", "files": s["files"], "stats": s["stats"], "warnings": s["warnings"]}
@@ -128,16 +127,3 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
     write_json_atomic(run / "run.json", manifest)
     return manifest
 
-
-def _toml_safe(d: Any) -> Any:
-    """TOML has no null: drop None values (a None process section becomes ``enabled = false``)."""
-    if isinstance(d, dict):
-        out = {}
-        for k, v in d.items():
-            if v is None:
-                if k in ("printing", "sanding"):
-                    out[k] = {"enabled": False}
-                continue
-            out[k] = _toml_safe(v)
-        return out
-    return d

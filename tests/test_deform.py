@@ -211,3 +211,10 @@ def test_two_mirrors_made_with_one_seed_are_different_prints():
     a = Deformation(top, DeformationSpec(seed=1)).deviation(R, P)
     b = Deformation(bottom, DeformationSpec(seed=1)).deviation(R, P)
     assert np.abs(a - b).max() > 0.05
+
+
+def test_spec_save_and_load_round_trip(tmp_path):
+    spec = DeformationSpec(seed=9, printing=PrintSpec(layer_height=0.1, phase=0.25), sanding=None, grid=GridSpec(64, 128))
+    assert load_deformation_spec(spec.save(tmp_path / "s.toml"), seed=9) == spec
+    default = DeformationSpec(seed=3)
+    assert load_deformation_spec(default.save(tmp_path / "d.toml"), seed=3) == default

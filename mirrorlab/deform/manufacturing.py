@@ -40,8 +40,10 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 import zlib
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
@@ -165,6 +167,19 @@ class DeformationSpec:
 
     def to_dict(self) -> dict[str, Any]:
         return _spec_to_dict(self)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the TOML form that :func:`load_deformation_spec` reads (a process that is off: ``enabled = false``)."""
+        import tomli_w
+
+        data: dict[str, Any] = {"seed": self.seed}
+        for name, sec in self.to_dict().items():
+            if name == "seed":
+                continue
+            data[name] = {"enabled": False} if sec is None else {k: v for k, v in sec.items() if v is not None}
+        path = Path(path)
+        path.write_text(tomli_w.dumps(data))
+        return path
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str | None = None) -> "DeformationSpec":
