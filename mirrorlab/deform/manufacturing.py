@@ -451,7 +451,6 @@ def load_deformation_spec(path: str | None, seed: int, **overrides: Any) -> Defo
     take precedence over the file.  Errors name the file and field.
     """
     import tomllib
-    from pathlib import Path
 
     data: dict[str, Any] = {}
     src = None
