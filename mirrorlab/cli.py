@@ -167,6 +167,49 @@ def demo(out_dir: str, design: str, seed: int) -> None:
     click.echo(f"run directory: {out_dir} (redo with: {summary['redo']})")
 
 
+# ----------------------------------------------------------------------------- render
+@main.command()
+@click.option("--scene", "scene", default=None, help="Scene file or name in scenes/ (jud2014-compact, ozawa2023-vertical).")
+@click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False), help="Dataset folder.")
+@click.option("--pairs", default=None, type=int, help="Frames (board poses) to render; default: the scene's.")
+@click.option("--scale", default=1.0, show_default=True, type=float, help="Resolution factor (intrinsics follow).")
+@click.option("--spp", default=None, type=int, help="Samples per pixel (stratified: rounded to a power of 4).")
+@click.option("--seed", default=None, type=int, help="Board-pose and render seed; default: the scene's.")
+@click.option("--deform-seed", default=None, type=int, help="Deformation seed; default: the scene's.")
+@click.option("--deform/--no-deform", default=None, help="Mirrors with the seeded deformation (default: the scene's).")
+@click.option("--assembly/--no-assembly", default=None, help="Seeded assembly errors (default: the scene's).")
+@click.option("--variant", default=None, type=click.Choice(["auto", "llvm", "scalar", "cuda"]))
+@click.option("--check", "check_dir", default=None, type=click.Path(file_okay=False, exists=True),
+              help="Instead of rendering: compare detected corners with the ground truth of dataset DIR.")
+def render(scene, out_dir, pairs, scale, spp, seed, deform_seed, deform, assembly, variant, check_dir) -> None:
+    """Render a dataset (images, EXR depth/region maps, ground-truth corners), or --check one."""
+    if check_dir is not None:
+        from .render.check import check_dataset
+
+        r = check_dataset(check_dir)
+        o = r["overall"]
+        if not o.get("n"):
+            click.echo("no corners could be measured", err=True)
+            sys.exit(1)
+        for cam, st in r["per_camera"].items():
+            click.echo(f"{cam}: n={st['n']} mean={st['mean_px']:.4f} px median={st['median_px']:.4f} "
+                       f"p95={st['p95_px']:.4f} max={st['max_px']:.4f}")
+        click.echo(f"overall: n={o['n']} mean={o['mean_px']:.4f} px max={o['max_px']:.4f} px "
+                   f"(bounds {r['bounds']['mean_px']} / {r['bounds']['max_px']}): {'PASS' if r['passed'] else 'FAIL'}")
+        click.echo(f"wrote {Path(check_dir) / 'check.json'}")
+        sys.exit(0 if r["passed"] else 1)
+    if scene is None or out_dir is None:
+        raise click.UsageError("give --scene and --out (or --check DIR)")
+    from .render.dataset import render_dataset
+
+    m = render_dataset(scene, out_dir, pairs=pairs, scale=scale, spp=spp, seed=seed, deform_seed=deform_seed,
+                       deform=deform, assembly=assembly, variant=variant,
+                       echo=lambda msg: click.echo(msg, err=True))
+    t = m["timing_s"]
+    click.echo(f"{len(m['frames'])} frames, {t['rendered_views']} views rendered, {t['skipped_views']} already done; "
+               f"{t['total']:.1f} s; manifest: {Path(out_dir) / 'manifest.json'}")
+
+
 # ----------------------------------------------------------------------------- report
 @main.group(cls=_Group)
 def report() -> None:
@@ -181,6 +224,23 @@ def report_foundation(out_dir: str) -> None:
 
     foundation_report(out_dir, echo=lambda m: click.echo(f"  {m}", err=True))
     click.echo(f"wrote {out_dir}/cad_export.md, deformation.md, poly_capacity.md, foundation.json and deviation maps")
+
+
+@report.command("render")
+@click.option("--out", "out_dir", default="results/render", show_default=True, type=click.Path(file_okay=False))
+@click.option("--work", "work_dir", default="runs/render-report", show_default=True, type=click.Path(file_okay=False),
+              help="Where the datasets are rendered (kept; re-running skips finished views).")
+@click.option("--pairs", default=2, show_default=True, type=int)
+@click.option("--scale", default=1.0, show_default=True, type=float)
+def report_render(out_dir: str, work_dir: str, pairs: int, scale: float) -> None:
+    """Render fidelity of both seed rigs at full resolution (results/render)."""
+    from .report import render_report
+
+    s = render_report(out_dir, work_dir, pairs=pairs, scale=scale, echo=lambda m: click.echo(f"  {m}", err=True))
+    for name, r in s["scenes"].items():
+        o = r["check"]["overall"]
+        click.echo(f"{name}: mean {o['mean_px']:.3f} px, max {o['max_px']:.3f} px ({'pass' if r['check']['passed'] else 'FAIL'})")
+    click.echo(f"wrote {out_dir}/fidelity.md, fidelity.json and overlays")
 
 
 # ----------------------------------------------------------------------------- doctor

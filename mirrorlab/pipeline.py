@@ -32,6 +32,9 @@ __all__ = ["run_demo", "versions"]
 DEMO_TOLERANCE_MM = 0.005
 DEMO_GRID = (192, 512)
 DEMO_MESH = (128, 512)
+DEMO_SCENE = "jud2014-compact"
+DEMO_PAIRS = 1
+DEMO_SCALE = 0.5
 
 
 def versions() -> dict[str, str]:
@@ -47,7 +50,8 @@ def versions() -> dict[str, str]:
 
 def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
              echo: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Design -> CAD export -> deformation -> deviation plot, into ``out_dir``; returns ``run.json``'s content."""
+    """Design -> CAD export -> deformation -> deviation plot -> a small rendered dataset of the compact rig
+    (with the fidelity check), into ``out_dir``; returns ``run.json``'s content."""
     from tqdm import tqdm
 
     from .cad import export_design
@@ -89,8 +93,20 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
         state["deform"] = s
         return {"dir": "deform", "files": s["files"], "stats": s["stats"], "warnings": s["warnings"]}
 
+    def step_render() -> dict[str, Any]:
+        from .render.check import check_dataset
+        from .render.dataset import render_dataset
+
+        m = render_dataset(DEMO_SCENE, run / "render", pairs=DEMO_PAIRS, scale=DEMO_SCALE, deform_seed=seed,
+                           progress=False, echo=say)
+        chk = check_dataset(run / "render")
+        state["render"] = {"manifest": m, "check": chk}
+        return {"dir": "render", "scene": DEMO_SCENE, "frames": len(m["frames"]), "scale": DEMO_SCALE,
+                "views": sum(len(f["views"]) for f in m["frames"]), "variant": m["variant"]["variant"],
+                "corner_check": chk["overall"]}
+
     steps: list[tuple[str, Callable[[], dict[str, Any]]]] = [
-        ("design", step_design), ("cad-export", step_cad), ("deformation", step_deform)]
+        ("design", step_design), ("cad-export", step_cad), ("deformation", step_deform), ("render", step_render)]
     ok = True
     with tqdm(total=len(steps), desc="demo", unit="step", file=sys.stderr, disable=echo is None) as bar:
         for name, fn in steps:
@@ -121,6 +137,10 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
             "deformation_seed": seed,
             "deviation_from_rotational_average_max_um": round(st["asym_max_abs_mm"] * 1000, 2),
             "deviation_plot": f"deform/{state['deform']['files']['deviation_plot']}",
+            "render_dataset": "render/manifest.json",
+            "render_views": sum(len(f["views"]) for f in state["render"]["manifest"]["frames"]),
+            "render_corner_check_mean_px": round(state["render"]["check"]["overall"].get("mean_px", float("nan")), 4),
+            "render_corner_check_max_px": round(state["render"]["check"]["overall"].get("max_px", float("nan")), 4),
         }
     else:
         manifest["headline"] = {"failed": manifest["steps"][-1]}

@@ -107,3 +107,102 @@ def foundation_report(out_dir: str | Path, tolerances: tuple[float, ...] = (0.00
                "versions": versions(), "cad_export": rows_cad, "deformation": rows_def, "poly_capacity": rows_poly}
     write_json_atomic(out / "foundation.json", summary)
     return summary
+
+
+# ----------------------------------------------------------------------------- render fidelity
+RENDER_SCENES = ("jud2014-compact", "ozawa2023-vertical")
+
+
+def _overlay(ds: Path, view: dict[str, Any], out_png: Path, pad: int = 40) -> None:
+    """Crop of a view around its board with ground-truth (red) and refined (green) corners, 4x."""
+    import cv2
+
+    from .io.images import read_png
+    from .render.check import _refine
+    from .render.truth import square_px
+    from .serialize import read_json
+
+    gt = read_json(ds / view["gt"])
+    img = read_png(ds / view["image"])
+    grey = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    px = np.array([[np.nan, np.nan] if c is None else c for c in gt["corners_px"]], float)
+    cols, rows = gt["board_pattern"]
+    ref, _ = _refine(grey, px, square_px(px, cols, rows), 3.0)
+    ok = np.isfinite(px[:, 0])
+    x0, y0 = np.maximum(np.floor(px[ok].min(0)).astype(int) - pad, 0)
+    x1, y1 = np.ceil(px[ok].max(0)).astype(int) + pad
+    crop = np.ascontiguousarray(img[y0:y1, x0:x1, ::-1])
+    k = 4
+    big = cv2.resize(crop, None, fx=k, fy=k, interpolation=cv2.INTER_NEAREST)
+    for p, q in zip(px[ok], ref[ok]):
+        c = ((p - [x0, y0]) + 0.5) * k - 0.5
+        cv2.drawMarker(big, tuple(int(round(v)) for v in c), (0, 0, 255), cv2.MARKER_CROSS, 10, 1)
+        if np.all(np.isfinite(q)):
+            d = ((q - [x0, y0]) + 0.5) * k - 0.5
+            cv2.circle(big, tuple(int(round(v)) for v in d), 4, (0, 200, 0), 1)
+    cv2.imwrite(str(out_png), big)
+
+
+def render_report(out_dir: str | Path = "results/render", work_dir: str | Path = "runs/render-report",
+                  pairs: int = 2, scale: float = 1.0, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Render both seed rigs at ``scale`` with deformation and assembly errors on, run the
+    fidelity check, and write ``fidelity.md``, ``fidelity.json`` and overlay crops to ``out_dir``."""
+    import cv2
+
+    from .io.images import read_png
+    from .render.check import MAX_BOUND_PX, MEAN_BOUND_PX, check_dataset
+    from .render.dataset import render_dataset
+
+    say = echo or (lambda m: None)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    work = Path(work_dir)
+    rows = []
+    summary: dict[str, Any] = {"schema": "mirrorlab.render-report/1", "pairs": pairs, "scale": scale, "scenes": {}}
+    for name in RENDER_SCENES:
+        say(f"rendering {name} ({pairs} pairs, scale {scale:g})")
+        ds = work / name
+        m = render_dataset(name, ds, pairs=pairs, scale=scale, echo=say)
+        chk = check_dataset(ds)
+        views = [v for f in m["frames"] for v in f["views"]]
+        rt = [v["seconds"]["render"] for v in views]
+        mt = [v["seconds"]["maps"] for v in views]
+        K = next(iter(m["rig"]["cameras"].values()))["intrinsics"]
+        summary["scenes"][name] = {"check": {k: chk[k] for k in ("overall", "per_camera", "passed", "spp")},
+                                   "resolution": [K["width"], K["height"]], "variant": m["variant"]["variant"],
+                                   "render_s_per_view": float(np.mean(rt)), "maps_s_per_view": float(np.mean(mt)),
+                                   "feature_spp": m["scene"]["render"]["feature_spp"],
+                                   "deformation_seed": next(iter(m["rig"]["mirrors"].values()))["deformation"]["seed"]}
+        o = chk["overall"]
+        rows.append(f"| {name} | {K['width']}x{K['height']} | {len(views)} | {o['n']} | {o['mean_px']:.3f} | "
+                    f"{o['median_px']:.3f} | {o['p95_px']:.3f} | {o['max_px']:.3f} | {'pass' if chk['passed'] else 'FAIL'} | "
+                    f"{np.mean(rt):.1f} | {np.mean(mt):.1f} |")
+        _overlay(ds, views[0], out / f"{name}.corners.png")
+        img = read_png(ds / views[0]["image"])
+        small = cv2.resize(np.ascontiguousarray(img[..., ::-1]), None, fx=0.25, fy=0.25, interpolation=cv2.INTER_AREA)
+        cv2.imwrite(str(out / f"{name}.{views[0]['camera']}.quarter.png"), small)
+    md = [
+        "# Render fidelity: rendered corners against the exact ground truth",
+        "",
+        f"Regenerate: `mirrorlab report render --out {out}` (renders into `{work}`; {pairs} image pairs per rig, "
+        f"scale {scale:g}, default deformation `objet-sanded` and assembly errors on, sensor noise on).",
+        "",
+        "Ground truth: exact non-central projection of each board corner through the ground-truth (deformed) "
+        "mirror surface.  Measured: `cv2.cornerSubPix` started at the nearest integer pixel, window about a third "
+        "of the local square, on the 8-bit sRGB image.  This includes the detector's own floor (about 0.06 px on "
+        "clean renders).",
+        "",
+        f"Bounds (issue): mean <= {MEAN_BOUND_PX} px, max <= {MAX_BOUND_PX} px at full resolution on both rigs.",
+        "",
+        "| scene | resolution | views | corners | mean px | median px | p95 px | max px | result | render s/view | maps s/view |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+        *rows,
+        "",
+        "Render time: base pass at the scene's `spp` plus the board window at `feature_spp`; maps: per-pixel depth "
+        "and region maps (two traced rays per pixel).  Overlays: `*.corners.png` (red cross: ground truth, green "
+        "circle: refined corner, 4x nearest-neighbour zoom).",
+        "",
+    ]
+    (out / "fidelity.md").write_text("\n".join(md))
+    write_json_atomic(out / "fidelity.json", summary)
+    return summary

@@ -23,7 +23,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["dataclass_from_dict", "dataclass_to_dict", "encode_array", "decode_array", "write_json_atomic", "read_json"]
+__all__ = ["dataclass_from_dict", "dataclass_to_dict", "fields_to_dict", "encode_array", "decode_array", "write_json_atomic", "read_json"]
 
 
 def _type_name(tp: Any) -> str:
@@ -113,7 +113,23 @@ def dataclass_from_dict(
                 raise err("missing required field", field=full)
             continue
         kwargs[name] = _coerce(data[name], hints[name], full, err)
-    return cls(**kwargs)
+    try:
+        return cls(**kwargs)
+    except InputError as e:
+        # a class validates its own fields by their bare names: give them their place in the file
+        if prefix and e.field and not e.field.startswith(prefix + ".") and not e.source:
+            raise type(e)(e.message, field=f"{prefix}.{e.field}") from None
+        raise
+
+
+def fields_to_dict(obj: Any) -> dict[str, Any]:
+    """:func:`dataclass_to_dict` of ``obj``'s own fields (for use inside an ``obj.to_dict``)."""
+    out = {}
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        if v is not None:
+            out[f.name] = dataclass_to_dict(v)
+    return out
 
 
 def dataclass_to_dict(obj: Any) -> Any:

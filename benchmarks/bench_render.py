@@ -1,0 +1,131 @@
+"""Render benchmark -> results/bench/render.json.
+
+Measured side by side in one run (these machines are noisy):
+
+1. samples per second, ``llvm_ad_rgb`` against ``scalar_rgb``, same scene (the tiny test rig at
+   200x150, 16 spp); scalar runs in a subprocess because a process holds one variant;
+2. seconds per 2592x1944 view of the Jud compact rig ready for corner detection (base pass at
+   the scene's spp plus the board window at feature_spp), and for other base sample counts and
+   samplers, each after one warm-up render (kernel compilation excluded and reported apart);
+3. seconds for the per-pixel depth/region maps of one full view.
+
+Run: ``.venv/bin/python benchmarks/bench_render.py [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SAMPLES_CODE = r"""
+import sys, time, json
+import numpy as np
+from mirrorlab.scene import load_scene
+from mirrorlab.scene.realise import realise
+from mirrorlab.render.dataset import _prepare_assets, _read_ply
+from mirrorlab.render.scene_dict import build_scene_dict
+from mirrorlab.render.mitsuba_adapter import Renderer
+from pathlib import Path
+prefer, out, scale, spp = sys.argv[1], Path(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
+sc = load_scene(sys.argv[5]); rr = realise(sc, scale=scale)
+assets = _prepare_assets(out, rr, lambda m: None)
+bodies = {n: _read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
+T = np.eye(4); T[:3, 3] = sc.world.room.hi - 1.0
+r = Renderer(build_scene_dict(rr, assets, sc.render, sc.world.board, T, bodies=bodies), prefer=prefer)
+cam = next(iter(rr.cameras)); K = rr.cameras[cam].intrinsics
+t = time.perf_counter(); r.render(cam, spp=spp, seed=1); first = time.perf_counter() - t
+t = time.perf_counter(); r.render(cam, spp=spp, seed=2); dt = time.perf_counter() - t
+print(json.dumps({"variant": r.choice.variant, "pixels": K.width * K.height, "spp": spp, "seconds": dt,
+                  "first_call_seconds": first, "samples_per_s": K.width * K.height * spp / dt}))
+"""
+
+
+def samples_per_second(prefer: str, scene: str, scale: float, spp: int, tmp: Path) -> dict:
+    env = dict(os.environ)
+    if prefer == "scalar":
+        env["MIRRORLAB_VARIANT"] = "scalar_rgb"
+    p = subprocess.run([sys.executable, "-c", SAMPLES_CODE, prefer, str(tmp), str(scale), str(spp), scene],
+                       capture_output=True, text=True, env=env, cwd=ROOT)
+    if p.returncode != 0:
+        return {"failed": True, "stderr": p.stderr[-2000:]}
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def full_view(tmp: Path, quick: bool) -> dict:
+    from mirrorlab.render.dataset import _draw_board, _prepare_assets, _read_ply, _render_view
+    from mirrorlab.render.mitsuba_adapter import Renderer
+    from mirrorlab.render.scene_dict import build_scene_dict, valid_spp
+    from mirrorlab.render.truth import view_maps
+    from mirrorlab.scene import load_scene
+    from mirrorlab.scene.realise import realise
+
+    sc = load_scene("jud2014-compact")
+    rr = realise(sc)
+    assets = _prepare_assets(tmp, rr, lambda m: None)
+    bodies = {n: _read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
+    T0 = np.eye(4)
+    T0[:3, 3] = sc.world.room.hi - 1.0
+    t = time.perf_counter()
+    r = Renderer(build_scene_dict(rr, assets, sc.render, sc.world.board, T0, bodies=bodies))
+    load = time.perf_counter() - t
+    T, truths, _, _ = _draw_board(rr, r, 0, 0)
+    r.set_board(T)
+    cam = "bottom"
+    out: dict = {"camera": cam, "resolution": [2592, 1944], "variant": r.choice.variant, "scene_load_s": load}
+    fspp = valid_spp(sc.render.feature_spp, sc.render.sampler)
+    t = time.perf_counter()
+    _render_view(rr, r, cam, sc.render.spp, fspp, 1, truths[cam])
+    out["first_view_with_compilation_s"] = time.perf_counter() - t
+    runs = []
+    configs = [(sc.render.spp, fspp)] if quick else [(sc.render.spp, fspp), (1, fspp), (16, fspp), (16, 16)]
+    for spp, fs in configs:
+        _render_view(rr, r, cam, spp, fs, 2, truths[cam])  # warm-up (compilation)
+        t = time.perf_counter()
+        _, info = _render_view(rr, r, cam, spp, fs, 3, truths[cam])
+        runs.append({"spp": spp, "feature_spp": fs, "seconds": time.perf_counter() - t, **info})
+    out["views"] = runs
+    out["default"] = runs[0]
+    t = time.perf_counter()
+    view_maps(rr, r, cam)
+    out["maps_s"] = time.perf_counter() - t
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--quick", action="store_true", help="default configuration only")
+    ap.add_argument("--out", default=str(ROOT / "results" / "bench" / "render.json"))
+    a = ap.parse_args()
+    from mirrorlab.pipeline import versions
+    from mirrorlab.serialize import write_json_atomic
+
+    with tempfile.TemporaryDirectory() as td:
+        tmp = Path(td)
+        tiny = str(ROOT / "tests" / "data" / "tiny-vertical.toml")
+        llvm = samples_per_second("llvm", tiny, 0.25, 16, tmp / "a")
+        scalar = samples_per_second("scalar", tiny, 0.25, 16, tmp / "b")
+        res = {"schema": "mirrorlab.bench-render/1", "machine": {"cpus": os.cpu_count()}, "versions": versions(),
+               "samples_per_second": {"scene": "tests/data/tiny-vertical.toml at 200x150, 16 spp",
+                                      "llvm": llvm, "scalar": scalar,
+                                      "llvm_over_scalar": (llvm.get("samples_per_s", 0) / scalar["samples_per_s"])
+                                      if scalar.get("samples_per_s") else None},
+               "full_view": full_view(tmp / "c", a.quick), "target_seconds_per_view": 5.0}
+    write_json_atomic(a.out, res)
+    fv = res["full_view"]["default"]
+    print(json.dumps({"llvm_over_scalar": res["samples_per_second"]["llvm_over_scalar"],
+                      "seconds_per_view": fv["seconds"], "maps_s": res["full_view"]["maps_s"]}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

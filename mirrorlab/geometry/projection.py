@@ -1,0 +1,157 @@
+"""Non-central catadioptric projection through any mirror surface (pure array code).
+
+Forward: a point ``x_mirror`` is seen by a pinhole at ``c_mirror`` via the
+point ``p`` of the surface ``z = s(x, y)`` where the optical path
+``|p - c| + |p - x|`` is stationary (Fermat); for a convex mirror it is a
+minimum, so a damped 2-D Newton on ``(x, y)`` converges from a central start.
+The start is a 1-D search along the azimuth of ``x`` over a radius range the
+caller chooses (that range also picks *which* image of the point is meant
+when a mirror region folds: stereo part or inner rim).
+
+Backward: pixel -> camera ray -> surface hit -> reflected ray.
+
+All coordinates in the mirror frame of :mod:`mirrorlab.frames` (mm),
+vectorised over leading dimensions ``(...,)``.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+
+from ..frames import apply_R, apply_T, invert_T
+from ..surfaces.base import Surface
+from .rays import intersect_surface, reflect
+
+__all__ = ["Reflection", "reflection_points", "project_points", "BackProjection", "backproject"]
+
+
+class Reflection(NamedTuple):
+    """Solution of the reflection-point problem; all ``(...,)`` or ``(..., 3)``."""
+
+    point: np.ndarray       # p_mirror of the reflection point (mm)
+    normal: np.ndarray      # unit normal there
+    converged: np.ndarray   # bool: Newton step below tol, inside the radius range, both points in front
+    gradient: np.ndarray    # |grad of the path length| at the solution (dimensionless)
+    iterations: int
+
+
+def _path_terms(surface: Surface, xy: np.ndarray, c: np.ndarray, x: np.ndarray, order: int):
+    z, zx, zy, *second = surface.derivatives_xy(xy[..., 0], xy[..., 1], order=order)
+    p = np.stack([xy[..., 0], xy[..., 1], z], axis=-1)
+    return p, zx, zy, second
+
+
+def reflection_points(surface: Surface, c_mirror: np.ndarray, x_mirror: np.ndarray,
+                      r_range: tuple[float, float], n_search: int = 96, tol: float = 1e-12,
+                      max_iter: int = 30) -> Reflection:
+    """Reflection points for pinholes ``c_mirror`` and world points ``x_mirror`` ``(..., 3)`` (mm).
+
+    ``r_range``: radii (mm) of the surface region that may carry the image;
+    the Newton start is the best of ``n_search`` radii along the azimuth of
+    ``x_mirror`` (relative to the pinhole's axis position).
+    """
+    c = np.asarray(c_mirror, float)
+    x = np.asarray(x_mirror, float)
+    c, x = np.broadcast_arrays(c, x)
+    shape = c.shape[:-1]
+    c = c.reshape(-1, 3)
+    x = x.reshape(-1, 3)
+    r_lo, r_hi = float(r_range[0]), float(r_range[1])
+    # -- start: 1-D search along the azimuth of x seen from the axis ---------------
+    phi = np.arctan2(x[:, 1] - 0.0, x[:, 0] - 0.0)
+    rs = np.linspace(r_lo, r_hi, n_search)
+    R = np.broadcast_to(rs, (len(phi), n_search))
+    P = np.broadcast_to(phi[:, None], R.shape)
+    z = surface.sag(R, P)
+    pts = np.stack([R * np.cos(P), R * np.sin(P), z], axis=-1)
+    L = np.linalg.norm(pts - c[:, None], axis=-1) + np.linalg.norm(pts - x[:, None], axis=-1)
+    k = np.argmin(L, axis=1)
+    r_start = rs[k]
+    xy = np.stack([r_start * np.cos(phi), r_start * np.sin(phi)], axis=-1)
+    # -- damped Newton on the path length (only on points not yet converged) ------
+    done = np.zeros(len(phi), bool)
+    lim = 0.25 * max(r_hi, 1.0)
+    it = 0
+    for it in range(1, max_iter + 1):
+        a = np.nonzero(~done)[0]
+        if a.size == 0:
+            break
+        ca, xa, xya = c[a], x[a], xy[a]
+        p, zx, zy, (zxx, zxy, zyy) = _path_terms(surface, xya, ca, xa, order=2)
+        v1, v2 = p - ca, p - xa
+        d1 = np.linalg.norm(v1, axis=-1)
+        d2 = np.linalg.norm(v2, axis=-1)
+        u1, u2 = v1 / d1[:, None], v2 / d2[:, None]
+        s = u1 + u2
+        Px = np.stack([np.ones_like(zx), np.zeros_like(zx), zx], axis=-1)
+        Py = np.stack([np.zeros_like(zy), np.ones_like(zy), zy], axis=-1)
+        gx, gy = np.sum(s * Px, -1), np.sum(s * Py, -1)
+
+        def quad(a_, b_):
+            # a^T [(I - u1 u1^T)/d1 + (I - u2 u2^T)/d2] b
+            ab = np.sum(a_ * b_, -1)
+            return ((ab - np.sum(a_ * u1, -1) * np.sum(b_ * u1, -1)) / d1
+                    + (ab - np.sum(a_ * u2, -1) * np.sum(b_ * u2, -1)) / d2)
+
+        hxx = quad(Px, Px) + s[:, 2] * zxx
+        hxy = quad(Px, Py) + s[:, 2] * zxy
+        hyy = quad(Py, Py) + s[:, 2] * zyy
+        det = hxx * hyy - hxy * hxy
+        ok = (det > 0) & (hxx > 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            sx = np.where(ok, -(hyy * gx - hxy * gy) / det, -gx)
+            sy = np.where(ok, -(-hxy * gx + hxx * gy) / det, -gy)
+        n = np.hypot(sx, sy)
+        scale = np.where(n > lim, lim / np.maximum(n, 1e-300), 1.0)
+        xy[a] = xya + np.stack([sx * scale, sy * scale], axis=-1)
+        fin = (n < tol * max(1.0, r_hi)) | ~np.isfinite(n)
+        done[a[fin]] = True
+    p, zx, zy, _ = _path_terms(surface, xy, c, x, order=1)
+    nrm = np.stack([-zx, -zy, np.ones_like(zx)], axis=-1)
+    nrm /= np.linalg.norm(nrm, axis=-1, keepdims=True)
+    u1 = (p - c) / np.linalg.norm(p - c, axis=-1, keepdims=True)
+    u2 = (p - x) / np.linalg.norm(p - x, axis=-1, keepdims=True)
+    s = u1 + u2
+    grad = np.hypot(s[:, 0] + s[:, 2] * zx, s[:, 1] + s[:, 2] * zy)
+    r = np.hypot(xy[:, 0], xy[:, 1])
+    front = (np.sum((c - p) * nrm, -1) > 0) & (np.sum((x - p) * nrm, -1) > 0)
+    conv = done & (r >= r_lo - 1e-9) & (r <= r_hi + 1e-9) & front & np.isfinite(r) & (grad < 1e-6)
+    return Reflection(p.reshape(shape + (3,)), nrm.reshape(shape + (3,)), conv.reshape(shape),
+                      grad.reshape(shape), it)
+
+
+def project_points(surface: Surface, camera, T_mirror_cam: np.ndarray, x_mirror: np.ndarray,
+                   r_range: tuple[float, float], **kw) -> tuple[np.ndarray, Reflection]:
+    """Pixels ``(..., 2)`` of mirror-frame points ``(..., 3)`` seen through ``surface``.
+
+    ``camera``: a :class:`~mirrorlab.scene.camera.PinholeCamera`;
+    ``T_mirror_cam`` ``(4, 4)`` places it.  Pixels of points with no converged
+    reflection point in ``r_range`` are NaN.
+    """
+    c = np.broadcast_to(T_mirror_cam[:3, 3], np.shape(x_mirror))
+    refl = reflection_points(surface, c, x_mirror, r_range, **kw)
+    p_cam = apply_T(invert_T(T_mirror_cam), refl.point)
+    px = camera.project(p_cam)
+    px[~refl.converged] = np.nan
+    return px, refl
+
+
+class BackProjection(NamedTuple):
+    """Reflected rays for pixels, in the mirror frame; ``(...,)`` or ``(..., 3)``."""
+
+    origin: np.ndarray     # reflection point p_mirror (mm)
+    direction: np.ndarray  # unit reflected direction
+    normal: np.ndarray     # unit surface normal at the reflection point
+    hit: np.ndarray        # bool: the camera ray met the surface
+
+
+def backproject(surface: Surface, camera, T_mirror_cam: np.ndarray, px: np.ndarray) -> BackProjection:
+    """Reflected rays of pixels ``(..., 2)`` (camera ray -> surface hit -> mirror reflection)."""
+    d_cam = camera.rays(px)
+    d = apply_R(T_mirror_cam, d_cam)
+    o = np.broadcast_to(T_mirror_cam[:3, 3], d.shape)
+    hit = intersect_surface(surface, o, d)
+    out = reflect(d, hit.normal)
+    return BackProjection(hit.point, out, hit.normal, hit.converged & (hit.t > 0))

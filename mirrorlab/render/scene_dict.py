@@ -1,0 +1,238 @@
+"""The Mitsuba scene as a plain dict (no renderer import): tests inspect it without rendering.
+
+Transforms appear as ``{"transform": 4x4 nested list}`` and meshes built in
+memory as ``{"type": "mirrorlab_mesh", ...arrays...}``; the adapter
+(:mod:`mirrorlab.render.mitsuba_adapter`) turns them into Mitsuba objects.
+Shape keys say what each shape is: ``mirror__<name>``, ``mirror_body__<name>``,
+``camera_lens__<name>``, ``camera_front__<name>``, ``camera_body__<name>``, ``part__<name>``,
+``room__<wall>``, ``board__<piece>``, ``led__<name>``, ``target__<name>``; sensors
+are ``sensor__<camera>``.
+
+Lighting: every non-mirror surface is self-lit (area emitter, black BSDF);
+mirrors are smooth conductors.  Units: mm.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+
+from ..frames import make_T
+from ..scene.camera import PinholeCamera
+from ..scene.world import BoardSpec
+
+__all__ = ["valid_spp", "MITSUBA_FROM_OPENCV", "render_intrinsics", "build_scene_dict", "sensor_dict", "rect_T"]
+
+#: Mitsuba's camera frame (image u along -x, v along -y, looking along +z) from OpenCV's
+MITSUBA_FROM_OPENCV = np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+def _tf(T: np.ndarray) -> dict[str, Any]:
+    return {"transform": np.asarray(T, float).tolist()}
+
+
+def _selflit(value: float | list[float] | dict) -> dict[str, Any]:
+    rad = value if isinstance(value, dict) else {"type": "rgb", "value": [float(value)] * 3 if np.isscalar(value) else list(value)}
+    return {"bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
+            "emitter": {"type": "area", "radiance": rad}}
+
+
+def render_intrinsics(K: PinholeCamera, margin_px: float = 2.0) -> tuple[PinholeCamera, tuple[int, int]]:
+    """The ideal pinhole the renderer uses for camera ``K``, and the offset ``(ox, oy)`` of ``K``'s
+    pixel grid inside it.  Without distortion it is ``K`` itself; with distortion it has ``K``'s
+    focal lengths and covers every pixel of ``K`` after undistortion (plus a margin)."""
+    if abs(K.fx - K.fy) > 1e-9 * K.fx:
+        from ..errors import InputError
+
+        raise InputError("the renderer needs square pixels (fx == fy)", field="fy")
+    if not K.has_distortion:
+        return K, (0, 0)
+    H, W = K.height, K.width
+    edge = np.concatenate([np.stack([np.arange(W), np.zeros(W)], -1), np.stack([np.arange(W), np.full(W, H - 1)], -1),
+                           np.stack([np.zeros(H), np.arange(H)], -1), np.stack([np.full(H, W - 1), np.arange(H)], -1)]).astype(float)
+    d = K.rays(edge)
+    u = K.fx * d[:, 0] / d[:, 2] + K.cx
+    v = K.fy * d[:, 1] / d[:, 2] + K.cy
+    ox = int(math.ceil(max(0.0, -u.min()) + margin_px))
+    oy = int(math.ceil(max(0.0, -v.min()) + margin_px))
+    w = int(math.ceil(max(W - 1, u.max()) + margin_px)) + ox + 1
+    h = int(math.ceil(max(H - 1, v.max()) + margin_px)) + oy + 1
+    return PinholeCamera(w, h, K.fx, K.fy, K.cx + ox, K.cy + oy), (ox, oy)
+
+
+def valid_spp(spp: int, sampler: str) -> int:
+    """Mitsuba's ``stratified`` sampler needs a power of 4; other samplers take ``spp`` as is."""
+    if sampler != "stratified":
+        return int(spp)
+    k = max(0, round(math.log(max(int(spp), 1), 4)))
+    return 4**k
+
+
+def sensor_dict(K_render: PinholeCamera, T_world_cam: np.ndarray, spp: int, sampler: str, seed: int = 0) -> dict[str, Any]:
+    """A Mitsuba ``perspective`` sensor reproducing ``K_render`` exactly (OpenCV pixel convention)."""
+    W, H = K_render.width, K_render.height
+    spp = valid_spp(spp, sampler)
+    fov = math.degrees(2.0 * math.atan(W / (2.0 * K_render.fx)))
+    return {
+        "type": "perspective",
+        "fov_axis": "x",
+        "fov": fov,
+        # Mitsuba: pixel centres at (i + 0.5) / W; its offset has the opposite sign of OpenCV's
+        "principal_point_offset_x": -(K_render.cx - (W / 2.0 - 0.5)) / W,
+        "principal_point_offset_y": -(K_render.cy - (H / 2.0 - 0.5)) / H,
+        "near_clip": 0.05,
+        "far_clip": 1.0e6,
+        "to_world": _tf(np.asarray(T_world_cam) @ MITSUBA_FROM_OPENCV),
+        "sampler": {"type": sampler, "sample_count": int(spp), "seed": int(seed)},
+        "film": {"type": "hdrfilm", "width": int(W), "height": int(H), "rfilter": {"type": "box"},
+                 "pixel_format": "rgb", "component_format": "float32"},
+    }
+
+
+def rect_T(centre: np.ndarray, half_u: np.ndarray, half_v: np.ndarray) -> np.ndarray:
+    """``to_world`` of Mitsuba's ``rectangle`` ([-1, 1]^2, normal +z) spanning ``centre +- half_u +- half_v``;
+    it faces ``half_u x half_v``."""
+    n = np.cross(half_u, half_v)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = half_u, half_v, n / np.linalg.norm(n), centre
+    return T
+
+
+def _cylinder_mesh(p0, p1, radius, sections: int = 48) -> tuple[np.ndarray, np.ndarray]:
+    """Closed cylinder (with caps) from ``p0`` to ``p1`` (mm), outward wound."""
+    import trimesh
+
+    m = trimesh.creation.cylinder(radius=float(radius), segment=np.array([p0, p1], float), sections=sections)
+    return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
+
+
+def _box_mesh(lo, hi, T_world_frame) -> tuple[np.ndarray, np.ndarray]:
+    from .assets import box_mesh
+
+    v, f, _ = box_mesh(np.asarray(lo, float), np.asarray(hi, float))
+    return v @ T_world_frame[:3, :3].T + T_world_frame[:3, 3], f
+
+
+def _sphere_mesh(centre, radius) -> tuple[np.ndarray, np.ndarray]:
+    import trimesh
+
+    m = trimesh.creation.icosphere(subdivisions=3, radius=float(radius))
+    return np.asarray(m.vertices, float) + np.asarray(centre, float), np.asarray(m.faces, np.int64)
+
+
+def _merged(pieces: list[tuple[str, np.ndarray, np.ndarray, Any]]) -> dict[str, Any]:
+    """One self-lit mesh from ``(name, vertices, faces, shade)`` pieces; the shade becomes a
+    per-vertex colour (Mitsuba ``mesh_attribute``), so the renderer has one emitter, not dozens
+    (each emitter instance costs a virtual-call branch per sample)."""
+    verts, faces, cols, index = [], [], [], []
+    n_v = n_f = 0
+    for name, v, f, shade in pieces:
+        rgb = np.broadcast_to(np.asarray([shade] * 3 if np.isscalar(shade) else shade, float), (len(v), 3))
+        verts.append(v)
+        faces.append(f + n_v)
+        cols.append(rgb)
+        index.append({"name": name, "faces": [n_f, n_f + len(f)]})
+        n_v += len(v)
+        n_f += len(f)
+    return {"type": "mirrorlab_mesh", "vertices": np.concatenate(verts), "faces": np.concatenate(faces),
+            "normals": None, "uv": None, "colors": np.concatenate(cols), "pieces": index,
+            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
+            "emitter": {"type": "area", "radiance": {"type": "mesh_attribute", "name": "vertex_color"}}}
+
+
+def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec | None,
+                     T_world_board: np.ndarray | None, seed: int = 0,
+                     bodies: dict[str, tuple[np.ndarray, np.ndarray]] | None = None) -> dict[str, Any]:
+    """Scene dict of a realised rig (:class:`~mirrorlab.scene.realise.RealRig`) in its world.
+
+    ``assets``: file paths by key (``mirror__<name>`` meshes, ``room__<wall>`` and ``target__<name>``
+    textures); ``bodies``: non-reflective CAD body meshes ``(vertices, faces)`` per mirror (mirror frame).
+    All self-lit solids (camera bodies, mirror bodies, parts, LEDs) become one mesh ``static__solids``
+    with per-vertex colours; its ``pieces`` list says which faces belong to what.  ``settings``: :class:`~mirrorlab.scene.scene.RenderSettings`.
+    The board (if any) is an in-memory mesh placed at ``T_world_board``.
+    """
+    from .assets import board_meshes
+
+    sc = rr.scene
+    world = sc.world
+    d: dict[str, Any] = {"type": "scene",
+                         "integrator": {"type": "mirrorlab_selflit", "max_depth": int(settings.max_depth)}}
+    pieces: list[tuple[str, np.ndarray, np.ndarray, Any]] = []
+    for name, c in rr.cameras.items():
+        Kr, _ = render_intrinsics(c.intrinsics)
+        d[f"sensor__{name}"] = sensor_dict(Kr, c.T_world_cam, settings.spp, settings.sampler, seed)
+        # body: lens barrel (closed cylinder) + housing, behind the pinhole (camera frame, +z forward)
+        T = c.T_world_cam
+        z0, z1 = -c.lens_front_mm, -c.lens_front_mm - c.lens_length_mm
+        p0 = T[:3, :3] @ [0, 0, z0] + T[:3, 3]
+        p1 = T[:3, :3] @ [0, 0, z1] + T[:3, 3]
+        pieces.append((f"camera_lens__{name}", *_cylinder_mesh(p1, p0, c.lens_radius_mm), 0.02))
+        bx, by, bz = c.body_size_mm
+        pieces.append((f"camera_body__{name}", *_box_mesh([-bx / 2, -by / 2, z1 - bz], [bx / 2, by / 2, z1], T), 0.05))
+    for name, m in rr.mirrors.items():
+        d[f"mirror__{name}"] = {"type": "ply", "filename": assets[f"mirror__{name}"], "face_normals": False,
+                               "to_world": _tf(m.T_world_mirror),
+                               "bsdf": {"type": "conductor", "material": rr.scene.rig.mirror(name).material}}
+        body = bodies.get(name) if bodies else None
+        if body is not None:
+            v, f = body
+            pieces.append((f"mirror_body__{name}", v @ m.T_world_mirror[:3, :3].T + m.T_world_mirror[:3, 3], f, 0.3))
+    for part in sc.rig.parts:
+        T = rr.T_world_rig if part.frame == "rig" else np.eye(4)
+        if part.kind == "cylinder":
+            p0 = T[:3, :3] @ np.array(part.p0_mm) + T[:3, 3]
+            p1 = T[:3, :3] @ np.array(part.p1_mm) + T[:3, 3]
+            pieces.append((f"part__{part.name}", *_cylinder_mesh(p0, p1, part.radius_mm), part.shade))
+        else:
+            c = np.array(part.centre_mm)
+            h = np.array(part.size_mm) / 2
+            pieces.append((f"part__{part.name}", *_box_mesh(c - h, c + h, T), part.shade))
+    for led in world.leds:
+        pieces.append((f"led__{led.name}", *_sphere_mesh(led.position_mm, led.radius_mm),
+                       [led.intensity * v for v in led.colour]))
+    if pieces:
+        d["static__solids"] = _merged(pieces)
+    # room: six inward-facing textured walls
+    lo, hi = world.room.lo, world.room.hi
+    c = (lo + hi) / 2
+    hx, hy, hz = (hi - lo) / 2
+    X, Y, Z = np.eye(3)
+    walls = {"floor": (np.array([c[0], c[1], lo[2]]), hx * X, hy * Y),
+             "ceiling": (np.array([c[0], c[1], hi[2]]), hx * X, -hy * Y),
+             "wall_xmin": (np.array([lo[0], c[1], c[2]]), hy * Y, hz * Z),
+             "wall_xmax": (np.array([hi[0], c[1], c[2]]), -hy * Y, hz * Z),
+             "wall_ymin": (np.array([c[0], lo[1], c[2]]), -hx * X, hz * Z),
+             "wall_ymax": (np.array([c[0], hi[1], c[2]]), hx * X, hz * Z)}
+    for wall, (ctr, u, v) in walls.items():
+        tex = {"type": "bitmap", "filename": assets[f"room__{wall}"], "raw": True, "filter_type": "bilinear",
+               "wrap_mode": "clamp"}
+        d[f"room__{wall}"] = {"type": "rectangle", "to_world": _tf(rect_T(ctr, u, v)), **_selflit(tex)}
+    for t in world.targets:
+        T = t.T_world_target(rr.T_world_rig)
+        w, h = t.size_mm
+        # faces the rig: its normal is the target frame's +z
+        R = T[:3, :3]
+        tex = {"type": "bitmap", "filename": assets[f"target__{t.name}"], "raw": True, "filter_type": "bilinear"}
+        d[f"target__{t.name}"] = {"type": "rectangle", "to_world": _tf(rect_T(T[:3, 3], R[:, 0] * w / 2, R[:, 1] * h / 2)),
+                                 **_selflit(tex)}
+    if board_spec is not None and T_world_board is not None:
+        shades = {"margin": board_spec.white, "back": 0.2}
+        Tb = np.asarray(T_world_board, float)
+        parts = board_meshes(board_spec)
+        v, f, n, uv = parts["checker"]
+        d["board__checker"] = {"type": "mirrorlab_mesh", "vertices": v @ Tb[:3, :3].T + Tb[:3, 3], "faces": f,
+                               "normals": n @ Tb[:3, :3].T, "uv": uv, "board_vertices": v, "board_normals": n,
+                               **_selflit({"type": "checkerboard",
+                                           "color0": {"type": "rgb", "value": [board_spec.black] * 3},
+                                           "color1": {"type": "rgb", "value": [board_spec.white] * 3}})}
+        # margin and back in one self-lit mesh with per-vertex shades; flat, so no normals needed
+        vm, fm, nm, _ = parts["margin"]
+        vb, fb, nb, _ = parts["back"]
+        vv = np.concatenate([vm, vb])
+        nn = np.concatenate([nm, nb])
+        m = _merged([("margin", vm, fm, shades["margin"]), ("back", vb, fb, shades["back"])])
+        m.update(vertices=vv @ Tb[:3, :3].T + Tb[:3, 3], normals=nn @ Tb[:3, :3].T, board_vertices=vv, board_normals=nn)
+        d["board__surround"] = m
+    return d

@@ -1,0 +1,142 @@
+"""Pinhole camera with optional radial-tangential distortion (pure array code).
+
+Camera frame as in :mod:`mirrorlab.frames` (OpenCV: ``x`` right, ``y`` down,
+``z`` forward).  Pixels follow OpenCV: the centre of the top-left pixel is
+``(0, 0)``, so a centred principal point is ``cx = (width - 1) / 2``.
+Distortion is OpenCV's five-parameter model ``(k1, k2, p1, p2, k3)`` applied
+to normalised coordinates ``(x/z, y/z)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..errors import InputError
+from ..serialize import dataclass_from_dict, fields_to_dict
+
+__all__ = ["PinholeCamera"]
+
+
+@dataclass(frozen=True)
+class PinholeCamera:
+    """Intrinsics in pixels; ``dist`` = ``(k1, k2, p1, p2, k3)`` (all zero: ideal pinhole)."""
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    dist: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if self.width < 1 or self.height < 1:
+            raise InputError(f"image size must be positive, got {self.width}x{self.height}", field="width")
+        if not (self.fx > 0 and self.fy > 0):
+            raise InputError(f"focal lengths must be > 0 px, got fx={self.fx}, fy={self.fy}", field="fx")
+        if len(self.dist) != 5:
+            raise InputError("dist must have 5 values (k1, k2, p1, p2, k3)", field="dist")
+        object.__setattr__(self, "dist", tuple(float(v) for v in self.dist))
+
+    @classmethod
+    def from_lens(cls, width: int, height: int, focal_mm: float, pixel_um: float,
+                  cx: float | None = None, cy: float | None = None, dist=(0.0,) * 5) -> "PinholeCamera":
+        """Square pixels of ``pixel_um`` micrometres behind a lens of ``focal_mm``; centred by default."""
+        f = focal_mm / (pixel_um * 1e-3)
+        return cls(width, height, f, f, (width - 1) / 2.0 if cx is None else cx,
+                   (height - 1) / 2.0 if cy is None else cy, tuple(dist))
+
+    @property
+    def K(self) -> np.ndarray:
+        """``(3, 3)`` intrinsic matrix."""
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def has_distortion(self) -> bool:
+        return any(v != 0.0 for v in self.dist)
+
+    def scaled(self, s: float) -> "PinholeCamera":
+        """Resolution times ``s`` (intrinsics follow; pixel centres keep the OpenCV convention)."""
+        w, h = max(1, int(round(self.width * s))), max(1, int(round(self.height * s)))
+        sx, sy = w / self.width, h / self.height
+        return PinholeCamera(w, h, self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5,
+                             (self.cy + 0.5) * sy - 0.5, self.dist)
+
+    def undistorted(self) -> "PinholeCamera":
+        return PinholeCamera(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
+
+    # -- normalised coordinates ---------------------------------------------------
+    def distort(self, xn: np.ndarray) -> np.ndarray:
+        """Apply distortion to normalised coordinates ``(..., 2)``."""
+        if not self.has_distortion:
+            return np.asarray(xn, float)
+        k1, k2, p1, p2, k3 = self.dist
+        x, y = xn[..., 0], xn[..., 1]
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        return np.stack([xd, yd], axis=-1)
+
+    def undistort(self, xd: np.ndarray, iters: int = 30) -> np.ndarray:
+        """Invert :meth:`distort` by Newton iteration (numerical Jacobian-free fixed point + Newton)."""
+        xd = np.asarray(xd, float)
+        if not self.has_distortion:
+            return xd
+        x = xd.copy()
+        h = 1e-7
+        for _ in range(iters):
+            f = self.distort(x) - xd
+            jx = (self.distort(x + [h, 0.0]) - self.distort(x - [h, 0.0])) / (2 * h)
+            jy = (self.distort(x + [0.0, h]) - self.distort(x - [0.0, h])) / (2 * h)
+            det = jx[..., 0] * jy[..., 1] - jy[..., 0] * jx[..., 1]
+            dx = (jy[..., 1] * f[..., 0] - jy[..., 0] * f[..., 1]) / det
+            dy = (-jx[..., 1] * f[..., 0] + jx[..., 0] * f[..., 1]) / det
+            x = x - np.stack([dx, dy], axis=-1)
+            if np.nanmax(np.abs(f)) < 1e-15:
+                break
+        return x
+
+    # -- projection ---------------------------------------------------------------
+    def project(self, p_cam: np.ndarray) -> np.ndarray:
+        """Pixels ``(..., 2)`` of camera-frame points ``(..., 3)`` (mm); NaN behind the camera."""
+        p = np.asarray(p_cam, float)
+        z = p[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            xn = p[..., :2] / np.where(z > 0, z, np.nan)[..., None]
+        xd = self.distort(xn)
+        return np.stack([self.fx * xd[..., 0] + self.cx, self.fy * xd[..., 1] + self.cy], axis=-1)
+
+    def rays(self, px: np.ndarray) -> np.ndarray:
+        """Unit camera-frame directions ``(..., 3)`` through pixels ``(..., 2)``."""
+        px = np.asarray(px, float)
+        xd = np.stack([(px[..., 0] - self.cx) / self.fx, (px[..., 1] - self.cy) / self.fy], axis=-1)
+        xn = self.undistort(xd)
+        d = np.concatenate([xn, np.ones(xn.shape[:-1] + (1,))], axis=-1)
+        return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+    def pixel_grid(self) -> np.ndarray:
+        """``(height, width, 2)`` pixel-centre coordinates."""
+        u, v = np.meshgrid(np.arange(self.width, dtype=float), np.arange(self.height, dtype=float))
+        return np.stack([u, v], axis=-1)
+
+    def in_image(self, px: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        """Whether pixels ``(..., 2)`` lie at least ``margin`` px inside the image (NaN: False)."""
+        px = np.asarray(px, float)
+        with np.errstate(invalid="ignore"):
+            return ((px[..., 0] >= -0.5 + margin) & (px[..., 0] <= self.width - 0.5 - margin)
+                    & (px[..., 1] >= -0.5 + margin) & (px[..., 1] <= self.height - 0.5 - margin))
+
+    def half_fov_x(self) -> float:
+        return math.atan(max(self.cx + 0.5, self.width - 0.5 - self.cx) / self.fx)
+
+    def to_dict(self) -> dict[str, Any]:
+        return fields_to_dict(self)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], prefix: str = "camera") -> "PinholeCamera":
+        return dataclass_from_dict(cls, d, prefix=prefix, err=InputError)

@@ -1,0 +1,150 @@
+"""The as-built rig: designs, ground-truth surfaces and actual poses, in world coordinates.
+
+``realise(scene)`` turns a scene file into what the renderer and the
+ground-truth projection use: per mirror its design, its ground-truth
+surface (the seeded deformation's height field, or the design itself) and
+``T_world_mirror`` with the seeded assembly error; per camera its
+intrinsics (scaled) and ``T_world_cam``.  Pure numpy, no renderer.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from ..deform.assembly import AssemblyErrors
+from ..design.mirror import MirrorDesign
+from ..design.presets import load_design
+from ..errors import InputError
+from ..frames import apply_T, invert_T
+from ..surfaces.base import Surface
+from ..surfaces.design import DesignSurface
+from .camera import PinholeCamera
+from .scene import Scene
+
+__all__ = ["RealMirror", "RealCamera", "RealRig", "realise"]
+
+
+@dataclass(frozen=True, eq=False)
+class RealMirror:
+    name: str
+    design: MirrorDesign
+    surface: Surface                 # ground truth (mirror frame, mm)
+    T_world_mirror: np.ndarray       # as built
+    T_world_mirror_nominal: np.ndarray
+    deformation: Any = None          # mirrorlab.deform.Deformation or None
+
+    @property
+    def r_stereo(self) -> tuple[float, float]:
+        p = self.design.profile
+        return (p.stereo_inner_radius, p.outer_radius)
+
+    @property
+    def r_rim(self) -> tuple[float, float] | None:
+        p = self.design.profile
+        return (p.aperture_radius, p.rim_junction_radius) if p.has_rim else None
+
+
+@dataclass(frozen=True, eq=False)
+class RealCamera:
+    name: str
+    mirror: str                      # name of the mirror it views
+    intrinsics: PinholeCamera        # at the dataset's scale
+    T_world_cam: np.ndarray          # as built
+    T_world_cam_nominal: np.ndarray
+    lens_radius_mm: float
+    lens_front_mm: float
+    lens_length_mm: float
+    body_size_mm: tuple[float, float, float]
+
+
+@dataclass(frozen=True, eq=False)
+class RealRig:
+    scene: Scene
+    mirrors: dict[str, RealMirror]
+    cameras: dict[str, RealCamera]
+    T_world_rig: np.ndarray
+    assembly: AssemblyErrors | None
+    scale: float
+
+    def T_mirror_cam(self, camera: str) -> np.ndarray:
+        c = self.cameras[camera]
+        return invert_T(self.mirrors[c.mirror].T_world_mirror) @ c.T_world_cam
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "scale": self.scale,
+            "T_world_rig": self.T_world_rig.tolist(),
+            "assembly": self.assembly.to_dict() if self.assembly else None,
+            "mirrors": {n: {"design": m.design.to_dict(), "T_world_mirror": m.T_world_mirror.tolist(),
+                            "T_world_mirror_nominal": m.T_world_mirror_nominal.tolist(),
+                            "deformation": m.deformation.spec.to_dict() if m.deformation is not None else None}
+                        for n, m in self.mirrors.items()},
+            "cameras": {n: {"mirror": c.mirror, "intrinsics": c.intrinsics.to_dict(), "T_world_cam": c.T_world_cam.tolist(),
+                            "T_world_cam_nominal": c.T_world_cam_nominal.tolist()}
+                        for n, c in self.cameras.items()},
+        }
+
+
+def realise(scene: Scene, scale: float = 1.0, deform: bool | None = None, assembly: bool | None = None,
+            deform_seed: int | None = None) -> RealRig:
+    """Build the as-built rig of ``scene``.  ``deform``/``assembly`` default to the scene's settings;
+    ``deform_seed`` overrides the deformation seed (assembly errors keep their own seed)."""
+    from ..deform.manufacturing import Deformation, load_deformation_spec
+
+    rig = scene.rig
+    src = scene.source
+    use_def = scene.deformation.enabled if deform is None else deform
+    use_asm = scene.assembly.enabled if assembly is None else assembly
+    T_world_rig = rig.T_world_rig
+    asm = (AssemblyErrors.sample(scene.assembly.tolerance, scene.assembly.seed,
+                                 mirrors=[m.name for m in rig.mirrors], cameras=[c.name for c in rig.cameras])
+           if use_asm else None)
+    spec = None
+    if use_def:
+        seed = scene.deformation.seed if deform_seed is None else deform_seed
+        spec = load_deformation_spec(str(scene.deformation_spec_path()), seed)
+    mirrors: dict[str, RealMirror] = {}
+    for i, mm in enumerate(rig.mirrors):
+        try:
+            design = load_design(scene.design_ref(mm.name))
+        except InputError as e:
+            raise InputError(f"mirror {mm.name!r}: {e}", field=f"rig.mirrors[{i}].design", source=src) from e
+        deformation = Deformation(design, spec) if spec is not None else None
+        surf = deformation.ground_truth() if deformation is not None else DesignSurface.of(design)
+        T_nom = T_world_rig @ mm.T_rig_mirror
+        T_act = T_nom @ (asm.T_nominal_actual(f"mirror:{mm.name}") if asm else np.eye(4))
+        mirrors[mm.name] = RealMirror(mm.name, design, surf, T_act, T_nom, deformation)
+    cameras: dict[str, RealCamera] = {}
+    for cm in rig.cameras:
+        m = mirrors[cm.mirror]
+        T_nom = m.T_world_mirror_nominal @ cm.T_mirror_cam(m.design.viewpoint_z)
+        T_act = T_nom @ (asm.T_nominal_actual(f"camera:{cm.name}") if asm else np.eye(4))
+        K = cm.intrinsics().scaled(scale) if scale != 1.0 else cm.intrinsics()
+        cameras[cm.name] = RealCamera(cm.name, cm.mirror, K, T_act, T_nom, cm.lens_radius_mm, cm.lens_front_mm,
+                                      cm.lens_length_mm, cm.body_size_mm)
+    return RealRig(scene, mirrors, cameras, T_world_rig, asm, scale)
+
+
+def pinhole_world(rr: RealRig, camera: str) -> np.ndarray:
+    return rr.cameras[camera].T_world_cam[:3, 3]
+
+
+def elevation_band(rr: RealRig, camera: str, n: int = 200) -> tuple[np.ndarray, np.ndarray]:
+    """Elevations (rad, seen from the reflection points) of the stereo part along one image radius:
+    ``(r_mirror, elevation)`` for a quick look at what a camera sees."""
+    from ..geometry.projection import backproject
+
+    c = rr.cameras[camera]
+    m = rr.mirrors[c.mirror]
+    K = c.intrinsics
+    T_mc = invert_T(m.T_world_mirror) @ c.T_world_cam
+    px = np.stack([np.linspace(K.cx, K.width - 1, n), np.full(n, K.cy)], axis=-1)
+    bp = backproject(m.surface, K, T_mc, px)
+    d_w = bp.direction @ m.T_world_mirror[:3, :3].T
+    r = np.hypot(bp.origin[:, 0], bp.origin[:, 1])
+    el = np.arctan2(d_w[:, 2], np.hypot(d_w[:, 0], d_w[:, 1]))
+    ok = bp.hit & (r >= m.r_stereo[0]) & (r <= m.r_stereo[1])
+    return r[ok], el[ok]

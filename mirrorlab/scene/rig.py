@@ -1,0 +1,199 @@
+"""Rigs: mirrors, cameras and the parts that hold them, as plain data.
+
+Frames (see :mod:`mirrorlab.frames`): the rig frame has ``z`` up along the
+stereo axis; ``T_world_rig`` places the rig in the room, ``T_rig_mirror``
+each mirror (mirror frame: origin at the vertex, ``+z`` towards the camera
+that looks at it), ``T_mirror_cam`` each camera relative to the mirror it
+views.  Nominal poses come from the file; as-built poses add the seeded
+assembly errors of :mod:`mirrorlab.deform.assembly`
+(``T_rig_part_actual = T_rig_part @ T_nominal_actual``).  mm and radians
+inside; degrees only in file fields whose names end in ``_deg``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError
+from ..frames import make_T, rotation_from_rotvec
+from .camera import PinholeCamera
+
+__all__ = ["MirrorMount", "CameraMount", "Part", "Rig", "frame_from_axis"]
+
+
+def frame_from_axis(axis: np.ndarray, clocking: float = 0.0) -> np.ndarray:
+    """Rotation ``(3, 3)`` whose ``z`` column is ``axis``; ``x`` is the parent's ``x`` (or ``y``)
+    projected perpendicular to it, then turned by ``clocking`` (rad) about ``z``."""
+    z = np.asarray(axis, float)
+    z = z / np.linalg.norm(z)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = ref - np.dot(ref, z) * z
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z], axis=1)
+    return R @ rotation_from_rotvec(np.array([0.0, 0.0, clocking]))
+
+
+def _vec3(v, name: str) -> np.ndarray:
+    a = np.asarray(v, float)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise InputError(f"expected 3 finite numbers, got {v!r}", field=name)
+    return a
+
+
+@dataclass(frozen=True)
+class MirrorMount:
+    """A mirror of the rig: its design (preset name or file) and nominal pose in the rig frame.
+
+    ``axis``: direction of the mirror's ``+z`` (towards the camera viewing it)
+    in rig coordinates; ``vertex_mm``: position of the mirror frame origin.
+    """
+
+    name: str
+    design: str
+    vertex_mm: tuple[float, float, float]
+    axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    clocking_deg: float = 0.0
+    material: str = "Cr"
+
+    def __post_init__(self) -> None:
+        a = _vec3(self.axis, "axis")
+        if np.linalg.norm(a) < 1e-9:
+            raise InputError("axis must not be zero", field="axis")
+
+    @property
+    def T_rig_mirror(self) -> np.ndarray:
+        return make_T(frame_from_axis(np.array(self.axis), math.radians(self.clocking_deg)), np.array(self.vertex_mm))
+
+
+@dataclass(frozen=True)
+class CameraMount:
+    """A camera looking at ``mirror``: intrinsics, nominal pose relative to that mirror, body.
+
+    Nominal pose: pinhole on the mirror axis at ``distance_mm`` from the vertex
+    (default: the design's ``viewpoint_z``), optical axis along the mirror's
+    ``-z``; then ``decentre_mm`` (x, y in the mirror frame), ``tilt_deg``
+    (about the camera's x and y) and ``roll_deg`` (about its optical axis).
+    Intrinsics: ``focal_mm`` and ``pixel_um`` (square pixels) unless ``fx`` is
+    given; principal point centred unless ``cx``/``cy`` are given.
+    Body (occluder, camera frame, mm): a lens barrel of ``lens_radius_mm``
+    from ``lens_front_mm`` behind the pinhole over ``lens_length_mm``, then a
+    housing box ``body_size_mm`` (x, y, z) behind the barrel.
+    """
+
+    name: str
+    mirror: str
+    width: int
+    height: int
+    focal_mm: float = 0.0
+    pixel_um: float = 0.0
+    fx: float | None = None
+    fy: float | None = None
+    cx: float | None = None
+    cy: float | None = None
+    dist: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
+    distance_mm: float | None = None
+    decentre_mm: tuple[float, float] = (0.0, 0.0)
+    tilt_deg: tuple[float, float] = (0.0, 0.0)
+    roll_deg: float = 0.0
+    lens_radius_mm: float = 6.0
+    lens_front_mm: float = 0.5
+    lens_length_mm: float = 10.0
+    body_size_mm: tuple[float, float, float] = (30.0, 30.0, 20.0)
+    model: str = ""
+
+    def __post_init__(self) -> None:
+        if self.fx is None and not (self.focal_mm > 0 and self.pixel_um > 0):
+            raise InputError("give focal_mm and pixel_um (both > 0), or fx", field="focal_mm")
+        if self.lens_front_mm <= 0:
+            raise InputError("must be > 0 (the lens would cut the pinhole)", field="lens_front_mm")
+
+    def intrinsics(self) -> PinholeCamera:
+        if self.fx is not None:
+            fy = self.fy if self.fy is not None else self.fx
+            return PinholeCamera(self.width, self.height, self.fx, fy,
+                                 (self.width - 1) / 2.0 if self.cx is None else self.cx,
+                                 (self.height - 1) / 2.0 if self.cy is None else self.cy, self.dist)
+        return PinholeCamera.from_lens(self.width, self.height, self.focal_mm, self.pixel_um, self.cx, self.cy, self.dist)
+
+    def T_mirror_cam(self, viewpoint_z: float) -> np.ndarray:
+        """Nominal ``(4, 4)`` pose of this camera in the frame of the mirror it views (mm)."""
+        dz = viewpoint_z if self.distance_mm is None else self.distance_mm
+        base = make_T(np.diag([1.0, -1.0, -1.0]), [self.decentre_mm[0], self.decentre_mm[1], dz])
+        tx, ty = (math.radians(v) for v in self.tilt_deg)
+        R = rotation_from_rotvec(np.array([tx, ty, 0.0])) @ rotation_from_rotvec(np.array([0.0, 0.0, math.radians(self.roll_deg)]))
+        return base @ make_T(R)
+
+
+@dataclass(frozen=True)
+class Part:
+    """A non-reflective occluder: ``cylinder`` (``p0_mm`` to ``p1_mm``, ``radius_mm``) or
+    ``box`` (``centre_mm``, ``size_mm``, axis-aligned in its ``frame``), in the ``rig`` or ``world`` frame.
+
+    ``shade``: its self-lit grey level (0 black .. 1 white).
+    """
+
+    name: str
+    kind: str
+    frame: str = "rig"
+    p0_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    p1_mm: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    radius_mm: float = 1.0
+    centre_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    size_mm: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    shade: float = 0.15
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("cylinder", "box"):
+            raise InputError(f"unknown part kind {self.kind!r} (cylinder, box)", field="kind")
+        if self.frame not in ("rig", "world"):
+            raise InputError(f"frame must be 'rig' or 'world', got {self.frame!r}", field="frame")
+        if self.kind == "cylinder" and (self.radius_mm <= 0 or np.allclose(self.p0_mm, self.p1_mm)):
+            raise InputError("a cylinder needs radius_mm > 0 and p0_mm != p1_mm", field="radius_mm")
+        if self.kind == "box" and min(self.size_mm) <= 0:
+            raise InputError("a box needs positive size_mm", field="size_mm")
+
+
+@dataclass(frozen=True)
+class Rig:
+    """Mirrors, cameras and parts; ``position_mm``/``yaw_deg`` place the rig frame in the world."""
+
+    name: str
+    mirrors: tuple[MirrorMount, ...]
+    cameras: tuple[CameraMount, ...]
+    parts: tuple[Part, ...] = ()
+    position_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    yaw_deg: float = 0.0
+    baseline_mm: float | None = None
+    description: str = ""
+
+    def __post_init__(self) -> None:
+        names = [m.name for m in self.mirrors]
+        if len(set(names)) != len(names):
+            raise InputError(f"mirror names must be unique, got {names}", field="mirrors")
+        cams = [c.name for c in self.cameras]
+        if len(set(cams)) != len(cams):
+            raise InputError(f"camera names must be unique, got {cams}", field="cameras")
+        if not self.cameras:
+            raise InputError("a rig needs at least one camera", field="cameras")
+        for i, c in enumerate(self.cameras):
+            if c.mirror not in names:
+                raise InputError(f"camera {c.name!r} views mirror {c.mirror!r}, which the rig does not have "
+                                 f"(mirrors: {', '.join(names)})", field=f"cameras[{i}].mirror")
+
+    @property
+    def T_world_rig(self) -> np.ndarray:
+        return make_T(rotation_from_rotvec(np.array([0.0, 0.0, math.radians(self.yaw_deg)])), np.array(self.position_mm))
+
+    def mirror(self, name: str) -> MirrorMount:
+        return next(m for m in self.mirrors if m.name == name)
+
+    def camera(self, name: str) -> CameraMount:
+        for c in self.cameras:
+            if c.name == name:
+                return c
+        raise InputError(f"no camera {name!r} (cameras: {', '.join(c.name for c in self.cameras)})", field="camera")

@@ -1,0 +1,202 @@
+"""Scene files: rig + world + sensor + render settings + deformation, one TOML file in ``scenes/``.
+
+A SCENE argument is a path or the stem of a file in the ``scenes/`` folder
+(found next to the package, inside it as ``mirrorlab/_scenes`` in a wheel,
+or at ``MIRRORLAB_SCENES_DIR``).  Every error names the file and the dotted
+field.  The format is documented in ``scenes/README.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+from ..deform.assembly import AssemblyTolerance
+from ..errors import InputError
+from ..serialize import dataclass_from_dict, fields_to_dict
+from .rig import Rig
+from .world import World
+
+__all__ = ["SensorModel", "RenderSettings", "DeformationSettings", "AssemblySettings", "Scene",
+           "scenes_dir", "scene_names", "load_scene"]
+
+SCHEMA = "mirrorlab.scene/1"
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """Image sensor after the optics (applied to the linear render).
+
+    A radiance of 1 fills ``exposure`` of the full well of ``full_well_e``
+    electrons; with ``noise`` on, shot noise (Poisson) and read noise
+    (Gaussian, ``read_noise_e`` electrons rms) are added; the result is
+    encoded with ``response`` (``linear`` or ``srgb``) and quantised to
+    ``bits`` (8 or 16).
+    """
+
+    noise: bool = True
+    full_well_e: float = 8000.0
+    read_noise_e: float = 3.0
+    exposure: float = 0.85
+    bits: int = 8
+    response: str = "srgb"
+
+    def __post_init__(self) -> None:
+        if self.bits not in (8, 16):
+            raise InputError(f"must be 8 or 16, got {self.bits}", field="sensor.bits")
+        if self.response not in ("linear", "srgb"):
+            raise InputError(f"must be 'linear' or 'srgb', got {self.response!r}", field="sensor.response")
+        if self.full_well_e <= 0 or self.exposure <= 0 or self.read_noise_e < 0:
+            raise InputError("full_well_e and exposure must be > 0, read_noise_e >= 0", field="sensor.full_well_e")
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """Mitsuba settings.  ``mesh_grid``: (radial, angular) vertices of each mirror's render mesh.
+
+    ``spp`` samples per pixel everywhere; ``feature_spp`` in a window around the board's image
+    (the calibration features), re-rendered with the same pixels and pasted in, so corners get
+    clean anti-aliasing without paying for it over the whole frame.  ``max_depth = 3`` follows
+    camera -> mirror -> (other mirror) -> self-lit surface; the ``stratified`` sampler rounds
+    sample counts to a power of 4.
+    """
+
+    spp: int = 1
+    feature_spp: int = 64
+    sampler: str = "stratified"
+    max_depth: int = 3
+    mesh_grid: tuple[int, int] = (384, 1536)
+    variant: str = "auto"
+    maps: bool = True
+    body_tolerance_mm: float = 0.05
+
+    def __post_init__(self) -> None:
+        if self.spp < 1:
+            raise InputError("must be >= 1", field="render.spp")
+        if self.feature_spp < 1:
+            raise InputError("must be >= 1", field="render.feature_spp")
+        if self.sampler not in ("stratified", "independent", "multijitter", "ldsampler", "orthogonal"):
+            raise InputError(f"unknown sampler {self.sampler!r}", field="render.sampler")
+        if min(self.mesh_grid) < 8:
+            raise InputError("mesh grid too coarse (need >= 8 per axis)", field="render.mesh_grid")
+
+
+@dataclass(frozen=True)
+class DeformationSettings:
+    """Manufacturing deformation applied to every mirror (``spec``: a file in ``cad/deformations``
+    by stem, or a path relative to the scene file); each mirror gets its own print because the
+    design name enters the seed."""
+
+    enabled: bool = True
+    spec: str = "objet-sanded"
+    seed: int = 1
+
+
+@dataclass(frozen=True)
+class AssemblySettings:
+    enabled: bool = True
+    seed: int = 1
+    tolerance: AssemblyTolerance = field(default_factory=AssemblyTolerance)
+
+
+@dataclass(frozen=True)
+class Scene:
+    name: str
+    rig: Rig
+    world: World = field(default_factory=World)
+    sensor: SensorModel = field(default_factory=SensorModel)
+    render: RenderSettings = field(default_factory=RenderSettings)
+    deformation: DeformationSettings = field(default_factory=DeformationSettings)
+    assembly: AssemblySettings = field(default_factory=AssemblySettings)
+    pairs: int = 4
+    seed: int = 0
+    description: str = ""
+    provenance: dict[str, str] = field(default_factory=dict)
+    schema: str = SCHEMA
+    source: str | None = field(default=None, compare=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = fields_to_dict(self)
+        d.pop("source", None)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str | None = None) -> "Scene":
+        try:
+            if d.get("schema", SCHEMA) != SCHEMA:
+                raise InputError(f"unsupported schema {d.get('schema')!r} (this version reads {SCHEMA})", field="schema")
+            sc = dataclass_from_dict(cls, {k: v for k, v in d.items() if k != "source"}, err=InputError)
+        except InputError as e:
+            raise e.with_source(source) if source else e
+        except (TypeError, ValueError) as e:
+            raise InputError(str(e), source=source) from e
+        return _with_source(sc, source)
+
+    def base_dir(self) -> Path:
+        return Path(self.source).parent if self.source else Path.cwd()
+
+    def deformation_spec_path(self) -> Path:
+        from ..design.presets import cad_dir
+
+        p = Path(self.deformation.spec)
+        for cand in (self.base_dir() / p, cad_dir() / "deformations" / f"{self.deformation.spec}.toml", p):
+            if cand.suffix == ".toml" and cand.is_file():
+                return cand
+        raise InputError(f"no deformation spec file or preset {self.deformation.spec!r} "
+                         f"(presets in {cad_dir() / 'deformations'})", field="deformation.spec", source=self.source)
+
+    def design_ref(self, mirror_name: str) -> str:
+        """Design reference of a mirror, resolved relative to the scene file when it is a path."""
+        ref = self.rig.mirror(mirror_name).design
+        p = self.base_dir() / ref
+        return str(p) if ref.endswith(".toml") and p.is_file() else ref
+
+
+def _with_source(sc: Scene, source: str | None) -> Scene:
+    object.__setattr__(sc, "source", source)
+    return sc
+
+
+def scenes_dir() -> Path:
+    env = os.environ.get("MIRRORLAB_SCENES_DIR")
+    if env:
+        return Path(env)
+    pkg = Path(__file__).resolve().parents[1]
+    for cand in (pkg.parent / "scenes", pkg / "_scenes"):
+        if cand.is_dir():
+            return cand
+    return pkg.parent / "scenes"
+
+
+def scene_names() -> list[str]:
+    return sorted(p.stem for p in scenes_dir().glob("*.toml"))
+
+
+def load_scene(scene: str | os.PathLike | Scene) -> Scene:
+    """Load a scene from a path or a name in :func:`scenes_dir`; errors name the file and field."""
+    if isinstance(scene, Scene):
+        return scene
+    p = Path(scene)
+    if p.is_dir() and (p / "scene.json").is_file():
+        p = p / "scene.json"
+    if not p.is_file():
+        cand = scenes_dir() / f"{scene}.toml"
+        if cand.is_file():
+            p = cand
+        else:
+            raise InputError(f"no scene file or scene of that name (scenes: {', '.join(scene_names())})",
+                             source=str(scene))
+    try:
+        text = p.read_text()
+        data = json.loads(text) if p.suffix == ".json" else tomllib.loads(text)
+    except json.JSONDecodeError as e:
+        raise InputError(f"invalid JSON: {e}", source=str(p)) from e
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(f"invalid TOML: {e}", source=str(p)) from e
+    except OSError as e:
+        raise InputError(f"cannot read scene file: {e.strerror}", source=str(p)) from e
+    return Scene.from_dict(data, source=str(p))

@@ -1,0 +1,220 @@
+"""The world around a rig: room, calibration board, LEDs and flat targets (plain data).
+
+World frame: ``z`` up, the floor at ``z = 0``; mm and radians inside.
+
+Everything in the world is *self-lit* (an emitter with a black BSDF): path
+traced diffuse lighting needs about 1000 spp for 5 % noise on this kind of
+machine, self-lit textures give clean corners at 16 spp, and noise realism
+comes from the sensor model instead.
+
+Board frame (OpenCV's convention): origin at inner corner ``(row 0, col 0)``,
+``x`` along a row (``cols`` corners), ``y`` down the rows, the printed face
+looks towards ``-z``.  Corner ``k = i * cols + j`` sits at
+``(j * square_mm, i * square_mm, 0)``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import InputError
+from ..frames import make_T, rotation_from_rotvec
+
+__all__ = ["Room", "BoardSpec", "BoardPlacement", "Led", "FlatTarget", "World", "board_pose_facing"]
+
+
+@dataclass(frozen=True)
+class Room:
+    """Axis-aligned room ``size_mm`` (x, y, z) with its floor centre at ``centre_xy_mm``.
+
+    Walls, floor and ceiling carry seeded multi-scale noise textures (grey
+    levels in ``shade``) with features down to ``feature_mm`` so that stereo
+    matching has something to match.
+    """
+
+    size_mm: tuple[float, float, float] = (4000.0, 3000.0, 2600.0)
+    centre_xy_mm: tuple[float, float] = (0.0, 0.0)
+    texture_seed: int = 0
+    feature_mm: float = 8.0
+    shade: tuple[float, float] = (0.12, 0.8)
+    texels: int = 2048
+
+    def __post_init__(self) -> None:
+        if min(self.size_mm) <= 0:
+            raise InputError("room size must be positive", field="size_mm")
+        if not (0.0 <= self.shade[0] < self.shade[1]):
+            raise InputError("shade must be [low, high] with 0 <= low < high", field="shade")
+
+    @property
+    def lo(self) -> np.ndarray:
+        return np.array([self.centre_xy_mm[0] - self.size_mm[0] / 2, self.centre_xy_mm[1] - self.size_mm[1] / 2, 0.0])
+
+    @property
+    def hi(self) -> np.ndarray:
+        return np.array([self.centre_xy_mm[0] + self.size_mm[0] / 2, self.centre_xy_mm[1] + self.size_mm[1] / 2, self.size_mm[2]])
+
+    def contains(self, p: np.ndarray, margin: float = 0.0) -> np.ndarray:
+        p = np.asarray(p, float)
+        return np.all((p >= self.lo + margin) & (p <= self.hi - margin), axis=-1)
+
+
+@dataclass(frozen=True)
+class BoardSpec:
+    """Checkerboard: ``cols`` x ``rows`` inner corners, squares of ``square_mm``, white margin."""
+
+    cols: int = 8
+    rows: int = 6
+    square_mm: float = 25.0
+    margin_mm: float = 15.0
+    thickness_mm: float = 5.0
+    black: float = 0.03
+    white: float = 0.9
+
+    def __post_init__(self) -> None:
+        if self.cols < 2 or self.rows < 2:
+            raise InputError("a board needs at least 2 x 2 inner corners", field="cols")
+        if self.square_mm <= 0:
+            raise InputError("must be > 0", field="square_mm")
+
+    def corners_board(self) -> np.ndarray:
+        """``(rows * cols, 3)`` inner corners in the board frame, row-major (mm)."""
+        j, i = np.meshgrid(np.arange(self.cols), np.arange(self.rows))
+        return np.stack([j.ravel() * self.square_mm, i.ravel() * self.square_mm, np.zeros(j.size)], axis=-1)
+
+    def centre_board(self) -> np.ndarray:
+        return np.array([(self.cols - 1) * self.square_mm / 2, (self.rows - 1) * self.square_mm / 2, 0.0])
+
+    def outline_board(self) -> np.ndarray:
+        """``(4, 3)`` outer corners of the board including the margin (mm)."""
+        e = self.square_mm + self.margin_mm
+        x0, x1 = -e, (self.cols - 1) * self.square_mm + e
+        y0, y1 = -e, (self.rows - 1) * self.square_mm + e
+        return np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]])
+
+
+def board_pose_facing(spec: BoardSpec, centre_world: np.ndarray, towards_world: np.ndarray,
+                      yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
+    """``T_world_board`` with the board centre at ``centre_world`` and its face towards ``towards_world``
+    (a point), then turned by ``yaw`` (about world z), ``pitch`` (about the board's x) and ``roll``
+    (about its normal), radians.  Board ``y`` points down (world ``-z``) before the turns."""
+    c = np.asarray(centre_world, float)
+    look = np.asarray(towards_world, float) - c
+    look[2] = 0.0 if np.linalg.norm(look[:2]) > 1e-9 else look[2]
+    zb = -look / np.linalg.norm(look)          # board z points away from the viewer
+    yb = np.array([0.0, 0.0, -1.0])
+    yb = yb - np.dot(yb, zb) * zb
+    yb /= np.linalg.norm(yb)
+    xb = np.cross(yb, zb)
+    R = np.stack([xb, yb, zb], axis=1)
+    R = rotation_from_rotvec(np.array([0.0, 0.0, yaw])) @ R
+    R = R @ rotation_from_rotvec(np.array([pitch, 0.0, 0.0])) @ rotation_from_rotvec(np.array([0.0, 0.0, roll]))
+    t = c - R @ spec.centre_board()
+    return make_T(R, t)
+
+
+@dataclass(frozen=True)
+class BoardPlacement:
+    """How ground-truth board poses are drawn (seeded) around the rig.
+
+    Centre at a horizontal distance in ``distance_mm`` from the rig axis and
+    an elevation in ``elevation_deg`` seen from ``elevation_origin_mm`` (rig
+    frame), facing the axis, then turned by up to ``yaw_deg``, ``pitch_deg``
+    and ``roll_deg``.  A pose is kept when at least ``min_visible_fraction``
+    of the corners are visible in *every* camera with image squares of at
+    least ``min_square_px`` (at full resolution); after ``max_tries`` draws
+    without one, the dataset is refused.
+    """
+
+    distance_mm: tuple[float, float] = (400.0, 1000.0)
+    elevation_deg: tuple[float, float] = (-20.0, 10.0)
+    elevation_origin_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    azimuth_deg: tuple[float, float] = (-180.0, 180.0)
+    yaw_deg: float = 25.0
+    pitch_deg: float = 25.0
+    roll_deg: float = 20.0
+    min_visible_fraction: float = 1.0
+    min_square_px: float = 6.0
+    max_tries: int = 300
+
+    def __post_init__(self) -> None:
+        if not (0 < self.distance_mm[0] <= self.distance_mm[1]):
+            raise InputError("need 0 < min <= max", field="distance_mm")
+        if not (0.0 < self.min_visible_fraction <= 1.0):
+            raise InputError("must be in (0, 1]", field="min_visible_fraction")
+        if self.max_tries < 1:
+            raise InputError("must be >= 1", field="max_tries")
+
+    def draw(self, spec: BoardSpec, rng: np.random.Generator, T_world_rig: np.ndarray) -> np.ndarray:
+        """One candidate ``T_world_board`` ``(4, 4)``."""
+        az = math.radians(rng.uniform(*self.azimuth_deg))
+        el = math.radians(rng.uniform(*self.elevation_deg))
+        dist = rng.uniform(*self.distance_mm)
+        o_rig = np.array(self.elevation_origin_mm, float)
+        c_rig = o_rig + np.array([dist * math.cos(az), dist * math.sin(az), dist * math.tan(el)])
+        c = T_world_rig[:3, :3] @ c_rig + T_world_rig[:3, 3]
+        axis_pt = T_world_rig[:3, :3] @ np.array([0.0, 0.0, c_rig[2]]) + T_world_rig[:3, 3]
+        yaw, pitch, roll = (math.radians(rng.uniform(-v, v)) for v in (self.yaw_deg, self.pitch_deg, self.roll_deg))
+        return board_pose_facing(spec, c, axis_pt, yaw, pitch, roll)
+
+
+@dataclass(frozen=True)
+class Led:
+    """A small coloured emitter (sphere) at ``position_mm`` (world); ``colour`` RGB radiance."""
+
+    name: str
+    position_mm: tuple[float, float, float]
+    colour: tuple[float, float, float] = (1.0, 0.1, 0.1)
+    radius_mm: float = 4.0
+    intensity: float = 4.0
+
+    def __post_init__(self) -> None:
+        if self.radius_mm <= 0:
+            raise InputError("must be > 0", field="radius_mm")
+
+
+@dataclass(frozen=True)
+class FlatTarget:
+    """A flat textured target (Ozawa et al.'s cardboard) facing the rig axis.
+
+    Its centre is ``distance_mm`` from the rig axis at ``azimuth_deg`` and at
+    height ``height_mm`` above the floor; ``size_mm`` (width, height).
+    """
+
+    name: str
+    distance_mm: float
+    azimuth_deg: float = 0.0
+    height_mm: float = 1000.0
+    size_mm: tuple[float, float] = (600.0, 450.0)
+    texture_seed: int = 1
+    feature_mm: float = 6.0
+
+    def __post_init__(self) -> None:
+        if self.distance_mm <= 0 or min(self.size_mm) <= 0:
+            raise InputError("distance and size must be > 0", field="distance_mm")
+
+    def T_world_target(self, T_world_rig: np.ndarray) -> np.ndarray:
+        """Target frame: origin at its centre, ``z`` towards the rig axis, ``y`` down."""
+        az = math.radians(self.azimuth_deg)
+        c_rig = np.array([self.distance_mm * math.cos(az), self.distance_mm * math.sin(az), 0.0])
+        c = T_world_rig[:3, :3] @ c_rig + T_world_rig[:3, 3]
+        c[2] = self.height_mm
+        axis = T_world_rig[:3, 3].copy()
+        axis[2] = self.height_mm
+        z = axis - c
+        z /= np.linalg.norm(z)
+        y = np.array([0.0, 0.0, -1.0])
+        x = np.cross(y, z)
+        return make_T(np.stack([x, y, z], axis=1), c)
+
+
+@dataclass(frozen=True)
+class World:
+    room: Room = field(default_factory=Room)
+    board: BoardSpec = field(default_factory=BoardSpec)
+    placement: BoardPlacement = field(default_factory=BoardPlacement)
+    leds: tuple[Led, ...] = ()
+    targets: tuple[FlatTarget, ...] = ()
+    boards: bool = True

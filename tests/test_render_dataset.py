@@ -1,0 +1,193 @@
+"""Rendered datasets at small scale: the contract, ground truth against the rendered corners,
+depth/region maps, determinism, resuming, refusing to overwrite.  Renders take a few seconds each
+(llvm variant); the whole module stays within about two minutes on 2 cores."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mirrorlab.errors import InputError
+from mirrorlab.serialize import read_json
+
+DATA = Path(__file__).parent / "data"
+TINY = DATA / "tiny-vertical.toml"
+
+pytestmark = pytest.mark.render
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    from mirrorlab.render.dataset import render_dataset
+
+    out = tmp_path_factory.mktemp("tiny")
+    man = render_dataset(TINY, out, progress=False)
+    return out, man
+
+
+@pytest.fixture(scope="module")
+def compact(tmp_path_factory):
+    """Both seed rigs render: the compact rig at 1/4 resolution, deformation and assembly errors on."""
+    from mirrorlab.render.dataset import render_dataset
+
+    out = tmp_path_factory.mktemp("compact")
+    man = render_dataset("jud2014-compact", out, pairs=1, scale=0.25, spp=4, progress=False)
+    return out, man
+
+
+def _sha(p: Path) -> str:
+    return hashlib.sha256(p.read_bytes()).hexdigest()
+
+
+def test_dataset_contract(tiny, compact):
+    from mirrorlab.io.images import read_view_exr
+
+    for out, man in (tiny, compact):
+        assert man["schema"] == "mirrorlab.dataset/1" and man["status"] == "complete"
+        for key in ("rig", "scene", "settings", "variant", "versions", "redo", "ground_truth_surfaces"):
+            assert key in man
+        assert man["rig"]["mirrors"] and all(m["deformation"]["seed"] is not None for m in man["rig"]["mirrors"].values())
+        assert (out / "scene.json").is_file() and (out / "deformation.toml").is_file()
+        for surf in man["ground_truth_surfaces"].values():
+            assert (out / surf).is_file()
+        cams = set(man["rig"]["cameras"])
+        for f in man["frames"]:
+            assert {v["camera"] for v in f["views"]} == cams
+            for v in f["views"]:
+                img = out / v["image"]
+                assert img.is_file() and (out / v["exr"]).is_file()
+                gt = read_json(out / v["gt"])
+                cols, rows = gt["board_pattern"]
+                assert len(gt["corners_px"]) == cols * rows == len(gt["corners_world"])
+                assert gt["square_mm"] == man["board"]["square_mm"]
+                assert np.asarray(gt["T_world_board"]).shape == (4, 4)
+                vis = [c for c in gt["corners_px"] if c is not None]
+                assert len(vis) == v["n_visible"] > 0
+                ch = read_view_exr(out / v["exr"])
+                assert {"rgb", "depth", "mask"} <= set(ch) and ch["rgb"].shape[-1] == 3
+                K = gt["intrinsics"]
+                assert ch["depth"].shape == (K["height"], K["width"])
+                codes = set(np.unique(ch["mask"]).astype(int))
+                assert 1 in codes and codes <= {0, 1, 2, 3, 4}
+
+
+def test_ground_truth_corners_match_the_rendered_image(tiny):
+    """cornerSubPix on the rendered 800x600 image agrees with the exact projection.
+
+    Bounds: mean <= 0.15 px and max <= 0.6 px at this small size (the detector's own floor on
+    clean renders is about 0.06 px; sensor noise and 12 to 20 px squares add to it).  A wrong
+    pixel convention (0.5 px), a flipped frame or mesh without analytic normals fails this.
+    """
+    from mirrorlab.render.check import check_dataset
+
+    out, _ = tiny
+    r = check_dataset(out)
+    o = r["overall"]
+    assert o["n"] >= 30
+    assert o["mean_px"] <= 0.15 and o["max_px"] <= 0.6, o
+    assert (out / "check.json").is_file()
+
+
+def test_depth_map_points_land_on_the_board(tiny):
+    """Pixels that see the board: reflection point + depth * reflected direction lies on the board plane."""
+    from mirrorlab.frames import apply_T, invert_T
+    from mirrorlab.geometry.projection import backproject
+    from mirrorlab.io.images import read_view_exr
+    from mirrorlab.render.truth import REGION_CODES
+    from mirrorlab.scene import load_scene
+    from mirrorlab.scene.realise import realise
+
+    out, man = tiny
+    rr = realise(load_scene(out / "scene.json"))
+    v = man["frames"][0]["views"][0]
+    gt = read_json(out / v["gt"])
+    ch = read_view_exr(out / v["exr"])
+    px = np.array([c for c in gt["corners_px"] if c is not None])
+    c0 = px.mean(axis=0)  # the middle of the visible corners is on the board
+    uv = np.rint(c0 + np.array([[dx, dy] for dx in (-2, 0, 2) for dy in (-2, 0, 2)])).astype(int)
+    assert np.all(ch["mask"][uv[:, 1], uv[:, 0]] == REGION_CODES["stereo"])
+    cam = rr.cameras[v["camera"]]
+    mir = rr.mirrors[cam.mirror]
+    T_mc = invert_T(mir.T_world_mirror) @ cam.T_world_cam
+    bp = backproject(mir.surface, cam.intrinsics, T_mc, uv.astype(float))
+    X_m = bp.origin + ch["depth"][uv[:, 1], uv[:, 0]][:, None] * bp.direction
+    X_board = apply_T(invert_T(np.array(gt["T_world_board"]) @ np.eye(4)), apply_T(mir.T_world_mirror, X_m))
+    # the reflected-ray depth comes from the render mesh; 1 mm covers mesh and float32 error at ~0.5 m
+    assert np.max(np.abs(X_board[:, 2])) < 1.0
+
+
+def test_rerun_skips_checked_views_and_redoes_damaged_ones(tiny, tmp_path):
+    from mirrorlab.render.dataset import render_dataset
+
+    src, man = tiny
+    out = tmp_path / "copy"
+    shutil.copytree(src, out)
+    again = render_dataset(out / "scene.json", out, pairs=1, progress=False)
+    assert again["timing_s"]["rendered_views"] == 0 and again["timing_s"]["skipped_views"] == 2
+    # damage one image: only that view is rendered again, bit-identical (same seeds)
+    v = man["frames"][0]["views"][1]
+    good = _sha(out / v["image"])
+    (out / v["image"]).write_bytes(b"broken")
+    third = render_dataset(out / "scene.json", out, pairs=1, progress=False)
+    assert third["timing_s"]["rendered_views"] == 1
+    assert _sha(out / v["image"]) == good
+    assert not list(out.rglob("*.tmp*"))
+
+
+def test_other_settings_never_overwrite(tiny, tmp_path):
+    from mirrorlab.render.dataset import render_dataset
+
+    src, _ = tiny
+    out = tmp_path / "copy"
+    shutil.copytree(src, out)
+    before = {p: _sha(p) for p in out.rglob("*") if p.is_file()}
+    with pytest.raises(InputError, match="other settings"):
+        render_dataset(out / "scene.json", out, pairs=1, spp=16, progress=False)
+    assert {p: _sha(p) for p in out.rglob("*") if p.is_file()} == before
+
+
+def test_interrupted_run_keeps_finished_views(tmp_path, monkeypatch):
+    """A crash in the second view leaves the first one complete in the manifest, nothing half-written."""
+    import mirrorlab.render.truth as truth
+    from mirrorlab.render.dataset import _view_ok, render_dataset
+
+    calls = {"n": 0}
+    real = truth.view_maps
+
+    def flaky(*a, **k):
+        calls["n"] += 1
+        if calls["n"] == 2:
+            raise KeyboardInterrupt("simulated interruption")
+        return real(*a, **k)
+
+    monkeypatch.setattr(truth, "view_maps", flaky)
+    out = tmp_path / "ds"
+    with pytest.raises(KeyboardInterrupt):
+        render_dataset(TINY, out, scale=0.5, spp=4, progress=False)
+    man = read_json(out / "manifest.json")
+    assert man["status"] == "running"
+    views = man["frames"][0]["views"]
+    assert len(views) == 1 and _view_ok(out, views[0])
+    assert not list(out.rglob("*.tmp*"))
+    monkeypatch.setattr(truth, "view_maps", real)
+    done = render_dataset(TINY, out, scale=0.5, spp=4, progress=False)
+    assert done["timing_s"]["rendered_views"] == 1 and done["timing_s"]["skipped_views"] == 1
+
+
+def test_no_board_pose_is_refused_with_a_reason(tmp_path):
+    from mirrorlab.render.dataset import RigError, render_dataset
+
+    text = TINY.read_text().replace("elevation_deg = [-40.0, -30.0]", "elevation_deg = [60.0, 70.0]")
+    text = text.replace("min_square_px = 5.0", "min_square_px = 5.0\nmax_tries = 5")
+    p = tmp_path / "up.toml"
+    p.write_text(text)
+    with pytest.raises(RigError, match=r"no board pose visible in all cameras after 5 tries") as e:
+        render_dataset(p, tmp_path / "ds", scale=0.25, spp=1, progress=False)
+    assert "world.placement" in str(e.value)
+    man = read_json(tmp_path / "ds" / "manifest.json")
+    assert man["status"] == "failed" and "after 5 tries" in man["failure"]["reason"]

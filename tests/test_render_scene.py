@@ -1,0 +1,179 @@
+"""Scene files, cameras, non-central projection and the Mitsuba scene dict (no rendering)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mirrorlab.errors import InputError
+from mirrorlab.frames import apply_T, invert_T, make_T
+from mirrorlab.geometry.projection import backproject, project_points
+from mirrorlab.geometry.rays import closest_distance_to_point, reflect
+from mirrorlab.scene import PinholeCamera, load_scene, scene_names
+from mirrorlab.scene.realise import realise
+
+DATA = Path(__file__).parent / "data"
+
+
+def test_both_seed_rigs_load_and_are_possible():
+    from mirrorlab.render.dataset import check_rig
+
+    assert {"jud2014-compact", "ozawa2023-vertical"} <= set(scene_names())
+    for name in ("jud2014-compact", "ozawa2023-vertical"):
+        sc = load_scene(name)
+        rr = realise(sc, deform=False)
+        check_rig(rr)  # raises on an impossible rig
+        assert len(rr.cameras) == 2 and len(rr.mirrors) == 2
+    oz = realise(load_scene("ozawa2023-vertical"), deform=False, assembly=False)
+    c = oz.cameras["lower"].intrinsics
+    assert (c.width, c.height) == (5472, 3648) and c.fx == pytest.approx(12.0 / 2.4e-3)
+    # baseline between the two viewpoints (inner foci, z = b - c in each mirror frame) is 246 mm
+    foci = [apply_T(m.T_world_mirror, [0, 0, m.design.profile.b - m.design.profile.c]) for m in oz.mirrors.values()]
+    assert np.linalg.norm(foci[0] - foci[1]) == pytest.approx(246.0, abs=1e-9)
+    jud = realise(load_scene("jud2014-compact"), deform=False, assembly=False)
+    assert jud.cameras["bottom"].intrinsics.width == 2592 and jud.cameras["bottom"].intrinsics.height == 1944
+    # each Jud camera sits at the design viewpoint of the mirror it views, inside the other mirror
+    for cam in jud.cameras.values():
+        p = apply_T(invert_T(jud.mirrors[cam.mirror].T_world_mirror), cam.T_world_cam[:3, 3])
+        assert p == pytest.approx([0, 0, jud.mirrors[cam.mirror].design.viewpoint_z], abs=1e-9)
+
+
+def test_assembly_errors_and_deformation_are_applied():
+    sc = load_scene("jud2014-compact")
+    rr = realise(sc)
+    for m in rr.mirrors.values():
+        assert not np.allclose(m.T_world_mirror, m.T_world_mirror_nominal)
+        assert type(m.surface).__name__ == "HeightField"
+    nominal = realise(sc, deform=False, assembly=False)
+    for m in nominal.mirrors.values():
+        assert np.array_equal(m.T_world_mirror, m.T_world_mirror_nominal)
+
+
+def test_camera_distortion_round_trip_and_scaling():
+    K = PinholeCamera(640, 480, 500.0, 500.0, 319.5, 239.5, (-0.2, 0.05, 0.001, -0.0005, 0.0))
+    rng = np.random.default_rng(0)
+    px = rng.uniform([0, 0], [640, 480], (500, 2))
+    d = K.rays(px)
+    assert np.max(np.abs(K.project(d) - px)) < 1e-9
+    # the OpenCV pixel convention survives scaling: the image centre stays the image centre
+    Ks = PinholeCamera(2592, 1944, 2727.0, 2727.0, 1295.5, 971.5).scaled(0.25)
+    assert (Ks.width, Ks.height, Ks.cx, Ks.cy) == (648, 486, 323.5, 242.5)
+
+
+def test_projection_round_trip_on_deformed_surface_off_axis_camera():
+    """Forward (Fermat, Newton) then backward hits the world point to 1e-8 mm; the reflection law holds."""
+    rr = realise(load_scene("jud2014-compact"))
+    cam = rr.cameras["bottom"]
+    mir = rr.mirrors[cam.mirror]
+    T_mc = invert_T(mir.T_world_mirror) @ cam.T_world_cam
+    assert np.linalg.norm(T_mc[:2, 3]) > 0.05  # the assembly error puts the camera off the axis
+    rng = np.random.default_rng(1)
+    az = rng.uniform(-np.pi, np.pi, 400)
+    X_w = np.stack([800 * np.cos(az), 800 * np.sin(az), rng.uniform(100, 260, 400)], axis=1)
+    X_m = apply_T(invert_T(mir.T_world_mirror), X_w)
+    px, refl = project_points(mir.surface, cam.intrinsics, T_mc, X_m, mir.r_stereo)
+    ok = refl.converged
+    assert ok.mean() > 0.9
+    bp = backproject(mir.surface, cam.intrinsics, T_mc, px[ok])
+    assert np.max(closest_distance_to_point(bp.origin, bp.direction, X_m[ok])) < 1e-8
+    # reflection law at the solved point: the reflected camera ray points at the world point
+    d_in = refl.point[ok] - T_mc[:3, 3]
+    d_out = reflect(d_in / np.linalg.norm(d_in, axis=1, keepdims=True), refl.normal[ok])
+    to_x = X_m[ok] - refl.point[ok]
+    to_x /= np.linalg.norm(to_x, axis=1, keepdims=True)
+    assert np.max(np.linalg.norm(d_out - to_x, axis=1)) < 1e-9
+
+
+def _write(tmp_path, text):
+    p = tmp_path / "scene.toml"
+    p.write_text(text)
+    return p
+
+
+def _base_text():
+    return (DATA / "tiny-vertical.toml").read_text()
+
+
+def test_bad_scene_files_name_file_and_field(tmp_path):
+    p = _write(tmp_path, _base_text().replace("width = 800\n", "", 1))
+    with pytest.raises(InputError) as e:
+        load_scene(p)
+    assert str(p) in str(e.value) and "rig.cameras[0].width" in str(e.value) and "missing" in str(e.value)
+    p = _write(tmp_path, _base_text().replace("square_mm = 60.0", "square_mm = \"big\""))
+    with pytest.raises(InputError, match=r"world\.board\.square_mm: expected a number"):
+        load_scene(p)
+    p = _write(tmp_path, _base_text().replace('mirror = "upper"', 'mirror = "middle"'))
+    with pytest.raises(InputError, match=r"rig\.cameras\[0\]\.mirror"):
+        load_scene(p)
+    p = _write(tmp_path, _base_text().replace("[world.board]", "[world.board]\ncolour = 3"))
+    with pytest.raises(InputError, match=r"world\.board\.colour: unknown field"):
+        load_scene(p)
+    p = _write(tmp_path, _base_text().replace("lens_front_mm = 2.0", "lens_front_mm = -1.0", 1))
+    with pytest.raises(InputError, match=r"rig\.cameras\[0\]\.lens_front_mm"):
+        load_scene(p)
+    with pytest.raises(InputError, match="no scene file"):
+        load_scene("no-such-scene")
+
+
+def test_impossible_rigs_are_refused(tmp_path):
+    from mirrorlab.render.dataset import RigError, check_rig
+
+    # camera pinhole 5 mm behind the vertex: inside the glass of a mirror without aperture
+    p = _write(tmp_path, _base_text().replace("lens_front_mm = 2.0", "lens_front_mm = 2.0\ndistance_mm = -5.0", 1))
+    with pytest.raises(RigError, match="inside the body of mirror 'upper'") as e:
+        check_rig(realise(load_scene(p)))
+    assert "rig.cameras[0]" in str(e.value)
+    p = _write(tmp_path, _base_text() + '\n[[world.leds]]\nname = "out"\nposition_mm = [9000.0, 0.0, 100.0]\n')
+    with pytest.raises(RigError, match="behind a wall"):
+        check_rig(realise(load_scene(p)))
+    p = _write(tmp_path, _base_text().replace('name = "upper"\nmirror = "upper"', 'name = "upper"\nmirror = "upper"\ntilt_deg = [80.0, 0.0]'))
+    with pytest.raises(RigError, match="does not see mirror"):
+        check_rig(realise(load_scene(p)))
+
+
+def test_scene_dict_is_inspectable_without_rendering():
+    from mirrorlab.render.scene_dict import MITSUBA_FROM_OPENCV, build_scene_dict
+
+    sc = load_scene(DATA / "tiny-vertical.toml")
+    rr = realise(sc, deform=False)
+    assets = {k: f"/nonexistent/{k}" for k in
+              [f"mirror__{m}" for m in rr.mirrors] + [f"room__{w}" for w in
+               ("floor", "ceiling", "wall_xmin", "wall_xmax", "wall_ymin", "wall_ymax")]}
+    d = build_scene_dict(rr, assets, sc.render, sc.world.board, np.eye(4))
+    for name, cam in rr.cameras.items():
+        s = d[f"sensor__{name}"]
+        K = cam.intrinsics
+        assert s["fov_axis"] == "x" and s["fov"] == pytest.approx(math.degrees(2 * math.atan(K.width / (2 * K.fx))))
+        assert s["film"]["rfilter"]["type"] == "box"
+        assert np.allclose(s["to_world"]["transform"], cam.T_world_cam @ MITSUBA_FROM_OPENCV)
+    for name in rr.mirrors:
+        m = d[f"mirror__{name}"]
+        assert m["bsdf"]["type"] == "conductor" and m["face_normals"] is False and "emitter" not in m
+    # everything else is self-lit with a black BSDF
+    others = [v for k, v in d.items() if isinstance(v, dict) and k.split("__")[0] in ("room", "board", "static", "target")]
+    assert len(others) == 6 + 2 + 1  # walls, board (checker + surround), merged solids
+    pieces = {p["name"] for p in d["static__solids"]["pieces"]}
+    assert {f"camera_lens__{c}" for c in rr.cameras} | {f"camera_body__{c}" for c in rr.cameras} <= pieces
+    assert d["static__solids"]["emitter"]["radiance"]["type"] == "mesh_attribute"
+    for v in others:
+        assert v["emitter"]["type"] == "area" and v["bsdf"]["reflectance"]["value"] == [0.0, 0.0, 0.0]
+
+
+def test_mitsuba_sensor_matches_opencv_pixel_convention():
+    """Rays Mitsuba generates for pixel centres equal PinholeCamera.rays (off-centre principal point)."""
+    from mirrorlab.render.backend import load_mitsuba
+    from mirrorlab.render.scene_dict import sensor_dict
+
+    mi, _ = load_mitsuba()
+    K = PinholeCamera(64, 48, 50.0, 50.0, 30.0, 20.0)
+    T = make_T(np.eye(3), [1.0, 2.0, 3.0])
+    sd = sensor_dict(K, T, 4, "independent")
+    sd["to_world"] = mi.ScalarTransform4f(sd["to_world"]["transform"])
+    s = mi.load_dict(sd)
+    for u, v in [(0, 0), (10, 30), (63, 47), (30, 20)]:
+        ray, _ = s.sample_ray(0.0, 0.5, mi.Point2f((u + 0.5) / K.width, (v + 0.5) / K.height), mi.Point2f(0.5, 0.5))
+        d = np.array(ray.d, float).ravel()
+        assert d == pytest.approx(K.rays(np.array([u, v], float)), abs=2e-6)
