@@ -90,7 +90,11 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
     r = run("demo", "--out", str(out))
     assert r.exit_code == 0, r.output
     m = json.loads((out / "run.json").read_text())
-    assert m["status"] == "ok" and [s["step"] for s in m["steps"]] == ["design", "cad-export", "deformation"]
+    assert m["status"] == "ok" and [s["step"] for s in m["steps"]] == ["design", "cad-export", "deformation", "render"]
+    # the demo now also renders one image pair of the compact rig and checks its corners
+    rman = json.loads((out / m["headline"]["render_dataset"]).read_text())
+    assert rman["schema"] == "mirrorlab.dataset/1" and m["headline"]["render_views"] == 2
+    assert m["headline"]["render_corner_check_mean_px"] < 0.2
     assert (out / "design.toml").exists() and (out / "deformation.toml").exists()
     assert (out / m["headline"]["deviation_plot"]).stat().st_size > 10000
     assert m["headline"]["stl_watertight"] is True

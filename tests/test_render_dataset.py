@@ -40,14 +40,24 @@ def compact(tmp_path_factory):
     return out, man
 
 
+@pytest.fixture(scope="module")
+def ozawa(tmp_path_factory):
+    """The Ozawa rig at 1/10 resolution (547x365), deformation and assembly errors on."""
+    from mirrorlab.render.dataset import render_dataset
+
+    out = tmp_path_factory.mktemp("ozawa")
+    man = render_dataset("ozawa2023-vertical", out, pairs=1, scale=0.1, progress=False)
+    return out, man
+
+
 def _sha(p: Path) -> str:
     return hashlib.sha256(p.read_bytes()).hexdigest()
 
 
-def test_dataset_contract(tiny, compact):
+def test_dataset_contract(tiny, compact, ozawa):
     from mirrorlab.io.images import read_view_exr
 
-    for out, man in (tiny, compact):
+    for out, man in (tiny, compact, ozawa):
         assert man["schema"] == "mirrorlab.dataset/1" and man["status"] == "complete"
         for key in ("rig", "scene", "settings", "variant", "versions", "redo", "ground_truth_surfaces"):
             assert key in man
@@ -191,3 +201,36 @@ def test_no_board_pose_is_refused_with_a_reason(tmp_path):
     assert "world.placement" in str(e.value)
     man = read_json(tmp_path / "ds" / "manifest.json")
     assert man["status"] == "failed" and "after 5 tries" in man["failure"]["reason"]
+
+
+def test_cli_check_and_bad_scene(tiny, tmp_path):
+    from click.testing import CliRunner
+
+    from mirrorlab.cli import main
+
+    out, _ = tiny
+    r = CliRunner().invoke(main, ["render", "--check", str(out)])
+    assert r.exit_code == 0 and "PASS" in r.output
+    bad = tmp_path / "bad.toml"
+    bad.write_text(TINY.read_text().replace("[world.board]", "[world.board]\nsquares = 3"))
+    r = CliRunner().invoke(main, ["render", "--scene", str(bad), "--out", str(tmp_path / "o")])
+    assert r.exit_code == 2 and "world.board.squares: unknown field" in r.output and str(bad) in r.output
+    assert not (tmp_path / "o").exists()
+
+
+def test_lens_distortion_is_rendered_where_the_model_says(tmp_path):
+    """With radial-tangential distortion the render is resampled from a wider ideal pinhole; the
+    corners still land on the distorted ground truth (bounds as for the undistorted test)."""
+    from mirrorlab.render.check import check_dataset
+    from mirrorlab.render.dataset import render_dataset
+
+    text = TINY.read_text().replace('lens_front_mm = 2.0\nlens_length_mm = 25.0',
+                                    'lens_front_mm = 2.0\nlens_length_mm = 25.0\ndist = [-0.08, 0.01, 0.0005, -0.0003, 0.0]')
+    assert text.count("dist = ") == 2
+    p = tmp_path / "dist.toml"
+    p.write_text(text)
+    man = render_dataset(p, tmp_path / "ds", progress=False)
+    gt = read_json(tmp_path / "ds" / man["frames"][0]["views"][0]["gt"])
+    assert gt["intrinsics"]["dist"][0] == -0.08
+    o = check_dataset(tmp_path / "ds")["overall"]
+    assert o["n"] >= 30 and o["mean_px"] <= 0.15 and o["max_px"] <= 0.6, o

@@ -177,3 +177,22 @@ def test_mitsuba_sensor_matches_opencv_pixel_convention():
         ray, _ = s.sample_ray(0.0, 0.5, mi.Point2f((u + 0.5) / K.width, (v + 0.5) / K.height), mi.Point2f(0.5, 0.5))
         d = np.array(ray.d, float).ravel()
         assert d == pytest.approx(K.rays(np.array([u, v], float)), abs=2e-6)
+
+
+def test_sensor_noise_statistics_and_quantisation():
+    """Shot noise is Poisson in electrons, read noise Gaussian; checked on a flat field
+    (4e4 pixels: the variance estimate is good to about 1.5 %, bound 5 %)."""
+    from mirrorlab.render.sensor import apply_sensor
+    from mirrorlab.scene.scene import SensorModel
+
+    m = SensorModel(noise=True, full_well_e=8000.0, read_noise_e=3.0, exposure=0.5, bits=16, response="linear")
+    flat = np.full((200, 200, 1), 0.6)
+    dn = apply_sensor(flat, m, seed=4).astype(float)
+    e = dn / 65535.0 * m.full_well_e
+    mean_e = 0.6 * 0.5 * 8000.0
+    assert e.mean() == pytest.approx(mean_e, rel=2e-3)
+    assert e.var() == pytest.approx(mean_e + 3.0**2, rel=0.05)
+    assert np.array_equal(dn, apply_sensor(flat, m, seed=4))           # seeded
+    assert not np.array_equal(dn, apply_sensor(flat, m, seed=5))
+    clean = apply_sensor(flat, SensorModel(noise=False, bits=8, response="linear", exposure=1.0), seed=0)
+    assert clean.dtype == np.uint8 and np.all(clean == round(0.6 * 255))

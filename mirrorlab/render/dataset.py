@@ -226,22 +226,25 @@ def _view_seed(seed: int, frame: int, camera: str) -> int:
     return zlib.crc32(f"{seed}:{frame}:{camera}".encode()) & 0x7FFFFFFF
 
 
-def _feature_window(K, Kr, offset, truths: dict[str, Any], spec, cols: int, rows: int) -> tuple[int, int, int, int] | None:
-    """Window ``(x0, y0, w, h)`` of the render camera ``Kr`` around the board's image: the visible
-    corners' bounding box grown by two local square sizes (outer squares and margin) plus 4 px."""
+def _feature_window(K, Kr, truths: dict[str, Any], outline_px: np.ndarray | None, spec) -> tuple[int, int, int, int] | None:
+    """Window ``(x0, y0, w, h)`` of the render camera ``Kr`` around the board's image: the bounding
+    box of the projected board outline (margin included) and of the visible corners, plus 2 px and
+    one local square size (for outline points whose image fell outside the stereo part)."""
     from .truth import square_px
 
     px = truths["px"]
-    ok = np.isfinite(px[:, 0])
-    if not ok.any():
+    pts = px[np.isfinite(px[:, 0])]
+    if outline_px is not None:
+        pts = np.concatenate([pts, outline_px[np.isfinite(outline_px[:, 0])]])
+    if not len(pts):
         return None
     if Kr is not K:
-        d = K.rays(px[ok])
+        d = K.rays(pts)
         q = np.stack([Kr.fx * d[:, 0] / d[:, 2] + Kr.cx, Kr.fy * d[:, 1] / d[:, 2] + Kr.cy], axis=1)
     else:
-        q = px[ok]
-    sq = np.nanmax(square_px(px, cols, rows))
-    grow = 2.0 * (sq if np.isfinite(sq) else 10.0) + 4.0
+        q = pts
+    sq = np.nanmax(square_px(px, spec.cols, spec.rows)) if np.isfinite(px[:, 0]).any() else np.nan
+    grow = (sq if np.isfinite(sq) else 10.0) + 2.0
     x0 = int(max(0, np.floor(q[:, 0].min() - grow)))
     y0 = int(max(0, np.floor(q[:, 1].min() - grow)))
     x1 = int(min(Kr.width, np.ceil(q[:, 0].max() + grow) + 1))
@@ -270,7 +273,11 @@ def _render_view(rr: RealRig, renderer, camera: str, spp: int, feature_spp: int,
     img = renderer.render(camera, spp=spp, seed=seed)
     info: dict[str, Any] = {"spp": spp, "seconds_base": time.perf_counter() - t0}
     spec = rr.scene.world.board
-    win = _feature_window(K, Kr, off, truths, spec, spec.cols, spec.rows) if truths is not None and feature_spp > spp else None
+    win = None
+    if truths is not None and feature_spp > spp:
+        from .truth import board_outline_px
+
+        win = _feature_window(K, Kr, truths, board_outline_px(rr, camera, spec, truths["T_world_board"]), spec)
     if win is not None:
         t1 = time.perf_counter()
         x0, y0, w, h = win

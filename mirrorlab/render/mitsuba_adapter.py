@@ -243,19 +243,20 @@ class Renderer:
             sensor.parameters_changed(["film"])
 
     # -- ray queries ---------------------------------------------------------------
-    def trace(self, origins: np.ndarray, directions: np.ndarray, chunk: int = 4_000_000) -> dict[str, np.ndarray]:
+    def trace(self, origins: np.ndarray, directions: np.ndarray, chunk: int = 4_000_000,
+              fields: tuple[str, ...] = ("t", "shape", "point", "normal")) -> dict[str, np.ndarray]:
         """First hits of rays ``(N, 3)`` (world, mm): ``t`` (inf: none), ``shape`` (index into
-        :attr:`shape_names`, -1: none), ``point`` ``(N, 3)``, ``normal`` (shading normal) ``(N, 3)``."""
+        :attr:`shape_names`, -1: none), ``point`` ``(N, 3)``, ``normal`` (shading normal) ``(N, 3)``;
+        only the requested ``fields`` are transferred back."""
         o = np.asarray(origins, np.float64).reshape(-1, 3)
         d = np.asarray(directions, np.float64).reshape(-1, 3)
         d = d / np.linalg.norm(d, axis=1, keepdims=True)
         n = len(o)
-        t = np.full(n, np.inf)
-        shape = np.full(n, -1, np.int64)
-        pt = np.full((n, 3), np.nan)
-        nr = np.full((n, 3), np.nan)
+        res: dict[str, np.ndarray] = {"t": np.full(n, np.inf), "shape": np.full(n, -1, np.int64),
+                                      "point": np.full((n, 3), np.nan), "normal": np.full((n, 3), np.nan)}
         if not self.vectorised:
-            return self._trace_scalar(o, d, t, shape, pt, nr)
+            out = self._trace_scalar(o, d, res["t"], res["shape"], res["point"], res["normal"])
+            return {k: out[k] for k in fields}
         mi, dr = self.mi, self.dr
         lut_keys = np.array(self._shape_ids, np.int64)
         order = np.argsort(lut_keys)
@@ -263,20 +264,27 @@ class Renderer:
             b = min(n, a + chunk)
             ray = mi.Ray3f(mi.Point3f(o[a:b].T.astype(np.float32)), mi.Vector3f(d[a:b].T.astype(np.float32)))
             si = self.scene.ray_intersect(ray)
-            valid = np.array(si.is_valid(), bool)
-            ids = np.array(dr.reinterpret_array(mi.UInt32, si.shape), np.int64)
-            tt = np.array(si.t, np.float64)
-            p = np.array(si.p, np.float64).T
-            nn = np.array(si.sh_frame.n, np.float64).T
-            pos = np.searchsorted(lut_keys[order], ids)
-            pos = np.clip(pos, 0, len(order) - 1)
-            idx = np.where(lut_keys[order][pos] == ids, order[pos], -1)
-            idx[~valid] = -1
-            t[a:b] = np.where(valid, tt, np.inf)
-            shape[a:b] = idx
-            pt[a:b][valid] = p[valid]
-            nr[a:b][valid] = nn[valid]
-        return {"t": t, "shape": shape, "point": pt, "normal": nr}
+            want = {"valid": si.is_valid(), "t": si.t}
+            if "shape" in fields:
+                want["shape"] = dr.reinterpret_array(mi.UInt32, si.shape)
+            if "point" in fields:
+                want["point"] = si.p
+            if "normal" in fields:
+                want["normal"] = si.sh_frame.n
+            dr.eval(*want.values())  # one kernel for all outputs (converting one by one would trace again each time)
+            valid = np.array(want["valid"], bool)
+            res["t"][a:b] = np.where(valid, np.array(want["t"], np.float64), np.inf)
+            if "shape" in fields:
+                ids = np.array(want["shape"], np.int64)
+                pos = np.clip(np.searchsorted(lut_keys[order], ids), 0, len(order) - 1)
+                idx = np.where(lut_keys[order][pos] == ids, order[pos], -1)
+                idx[~valid] = -1
+                res["shape"][a:b] = idx
+            for k in ("point", "normal"):
+                if k in fields:
+                    v = np.array(want[k], np.float64).T
+                    res[k][a:b][valid] = v[valid]
+        return {k: res[k] for k in fields}
 
     def _trace_scalar(self, o, d, t, shape, pt, nr):
         mi = self.mi
@@ -298,5 +306,5 @@ class Renderer:
         v = p1 - p0
         L = np.linalg.norm(v, axis=1)
         d = v / L[:, None]
-        hit = self.trace(p0 + eps0 * d, d)
+        hit = self.trace(p0 + eps0 * d, d, fields=("t",))
         return hit["t"] < (L - eps0 - eps1)

@@ -16,7 +16,7 @@ import numpy as np
 from ..frames import apply_T, invert_T
 from ..geometry.projection import project_points
 
-__all__ = ["REGION_CODES", "corner_truth", "view_maps"]
+__all__ = ["REGION_CODES", "corner_truth", "board_outline_px", "view_maps"]
 
 #: codes of the per-pixel region mask
 REGION_CODES = {"nothing": 0, "stereo": 1, "rim": 2, "aperture": 3, "body": 4}
@@ -59,7 +59,22 @@ def corner_truth(rr, renderer, camera: str, spec, T_world_board: np.ndarray, ima
         reason[todo] = r
     visible = reason == ""
     px = np.where(visible[:, None], px, np.nan)
-    return {"px": px, "visible": visible, "reason": reason, "X_world": X_world, "P_world": P_world}
+    return {"px": px, "visible": visible, "reason": reason, "X_world": X_world, "P_world": P_world,
+            "T_world_board": np.asarray(T_world_board, float)}
+
+
+def board_outline_px(rr, camera: str, spec, T_world_board: np.ndarray, per_edge: int = 16) -> np.ndarray:
+    """Pixels ``(M, 2)`` of points along the board's outer edge (margin included) seen through the
+    stereo part of the mirror; NaN where a point has no image there."""
+    cam = rr.cameras[camera]
+    mir = rr.mirrors[cam.mirror]
+    o = spec.outline_board()
+    t = np.linspace(0.0, 1.0, per_edge, endpoint=False)[:, None]
+    pts = np.concatenate([o[i] + t * (o[(i + 1) % 4] - o[i]) for i in range(4)])
+    T_mirror_world = invert_T(mir.T_world_mirror)
+    X_m = apply_T(T_mirror_world @ T_world_board, pts)
+    px, _ = project_points(mir.surface, cam.intrinsics, T_mirror_world @ cam.T_world_cam, X_m, mir.r_stereo)
+    return px
 
 
 def square_px(px: np.ndarray, cols: int, rows: int) -> np.ndarray:
@@ -139,7 +154,7 @@ def view_maps(rr, renderer, camera: str, rows_per_chunk: int = 256) -> dict[str,
             n /= np.linalg.norm(n, axis=1, keepdims=True)
             dd = d_w[idx]
             refl = dd - 2.0 * np.sum(dd * n, axis=1, keepdims=True) * n
-            h2 = renderer.trace(hit["point"][idx] + 1e-3 * refl, refl)
+            h2 = renderer.trace(hit["point"][idx] + 1e-3 * refl, refl, fields=("t",))
             dep[idx] = h2["t"] + 1e-3
         depth[y0:y1] = dep.reshape(y1 - y0, W)
         mask[y0:y1] = code.reshape(y1 - y0, W)

@@ -60,11 +60,12 @@ class PinholeCamera:
         return any(v != 0.0 for v in self.dist)
 
     def scaled(self, s: float) -> "PinholeCamera":
-        """Resolution times ``s`` (intrinsics follow; pixel centres keep the OpenCV convention)."""
+        """Pixels ``s`` times as many per mm of sensor: intrinsics times ``s`` (pixel centres keep
+        the OpenCV convention), image size rounded to whole pixels (so the edge may lose a fraction
+        of a pixel of field; square pixels stay square)."""
         w, h = max(1, int(round(self.width * s))), max(1, int(round(self.height * s)))
-        sx, sy = w / self.width, h / self.height
-        return PinholeCamera(w, h, self.fx * sx, self.fy * sy, (self.cx + 0.5) * sx - 0.5,
-                             (self.cy + 0.5) * sy - 0.5, self.dist)
+        return PinholeCamera(w, h, self.fx * s, self.fy * s, (self.cx + 0.5) * s - 0.5,
+                             (self.cy + 0.5) * s - 0.5, self.dist)
 
     def undistorted(self) -> "PinholeCamera":
         return PinholeCamera(self.width, self.height, self.fx, self.fy, self.cx, self.cy)
