@@ -143,13 +143,46 @@ def _overlay(ds: Path, view: dict[str, Any], out_png: Path, pad: int = 40) -> No
     cv2.imwrite(str(out_png), big)
 
 
+def plot_view_maps(ds: Path, view: dict[str, Any], out_png: Path) -> None:
+    """Three panels of one view: the image, the region mask and the depth along the reflected ray."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm
+
+    from .io.images import read_png, read_view_exr
+    from .render.truth import REGION_CODES
+
+    img = read_png(ds / view["image"])
+    ch = read_view_exr(ds / view["exr"])
+    step = max(1, img.shape[1] // 1200)
+    fig, ax = plt.subplots(1, 3, figsize=(16, 4.6), constrained_layout=True)
+    ax[0].imshow(img[::step, ::step])
+    ax[0].set_title(f"{view['camera']}: rendered image")
+    names = sorted(REGION_CODES, key=REGION_CODES.get)
+    cmap = ListedColormap(["#202020", "#2b83ba", "#fdae61", "#d7191c", "#a0a0a0"])
+    im = ax[1].imshow(ch["mask"][::step, ::step], cmap=cmap, norm=BoundaryNorm(np.arange(-0.5, 5), 5), interpolation="nearest")
+    cb = fig.colorbar(im, ax=ax[1], ticks=range(5), shrink=0.8)
+    cb.ax.set_yticklabels(names)
+    ax[1].set_title("mirror region each pixel sees")
+    dep = ch["depth"][::step, ::step]
+    fin = dep[np.isfinite(dep) & (dep > 0)]
+    im = ax[2].imshow(np.where(np.isfinite(dep) & (dep > 0), dep, np.nan) / 1000.0, cmap="viridis",
+                      norm=LogNorm(vmin=max(fin.min() / 1000, 0.05), vmax=fin.max() / 1000) if fin.size else None)
+    fig.colorbar(im, ax=ax[2], shrink=0.8, label="m")
+    ax[2].set_title("depth along the reflected ray (m)")
+    for a in ax:
+        a.set_xticks([])
+        a.set_yticks([])
+    fig.savefig(out_png, dpi=90)
+    plt.close(fig)
+
+
 def render_report(out_dir: str | Path = "results/render", work_dir: str | Path = "runs/render-report",
                   pairs: int = 2, scale: float = 1.0, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Render both seed rigs at ``scale`` with deformation and assembly errors on, run the
     fidelity check, and write ``fidelity.md``, ``fidelity.json`` and overlay crops to ``out_dir``."""
-    import cv2
-
-    from .io.images import read_png
     from .render.check import MAX_BOUND_PX, MEAN_BOUND_PX, check_dataset
     from .render.dataset import render_dataset
 
@@ -178,9 +211,7 @@ def render_report(out_dir: str | Path = "results/render", work_dir: str | Path =
                     f"{o['median_px']:.3f} | {o['p95_px']:.3f} | {o['max_px']:.3f} | {'pass' if chk['passed'] else 'FAIL'} | "
                     f"{np.mean(rt):.1f} | {np.mean(mt):.1f} |")
         _overlay(ds, views[0], out / f"{name}.corners.png")
-        img = read_png(ds / views[0]["image"])
-        small = cv2.resize(np.ascontiguousarray(img[..., ::-1]), None, fx=0.25, fy=0.25, interpolation=cv2.INTER_AREA)
-        cv2.imwrite(str(out / f"{name}.{views[0]['camera']}.quarter.png"), small)
+        plot_view_maps(ds, views[0], out / f"{name}.{views[0]['camera']}.maps.png")
     md = [
         "# Render fidelity: rendered corners against the exact ground truth",
         "",
@@ -200,7 +231,7 @@ def render_report(out_dir: str | Path = "results/render", work_dir: str | Path =
         "",
         "Render time: base pass at the scene's `spp` plus the board window at `feature_spp`; maps: per-pixel depth "
         "and region maps (two traced rays per pixel).  Overlays: `*.corners.png` (red cross: ground truth, green "
-        "circle: refined corner, 4x nearest-neighbour zoom).",
+        "circle: refined corner, 4x nearest-neighbour zoom); `*.maps.png`: image, region mask and depth map of one view.",
         "",
     ]
     (out / "fidelity.md").write_text("\n".join(md))

@@ -234,3 +234,40 @@ def test_lens_distortion_is_rendered_where_the_model_says(tmp_path):
     assert gt["intrinsics"]["dist"][0] == -0.08
     o = check_dataset(tmp_path / "ds")["overall"]
     assert o["n"] >= 30 and o["mean_px"] <= 0.15 and o["max_px"] <= 0.6, o
+
+
+def test_board_behind_a_wall_is_refused(tmp_path):
+    """Board poses beyond the room's walls are never used; when every draw is outside, the dataset
+    is refused and the reason says so (the room is 4 m wide, boards asked for at 2.5 m)."""
+    from mirrorlab.render.dataset import RigError, render_dataset
+
+    text = TINY.read_text().replace("distance_mm = [450.0, 550.0]", "distance_mm = [2500.0, 2600.0]")
+    text = text.replace("min_square_px = 5.0", "min_square_px = 5.0\nmax_tries = 4")
+    p = tmp_path / "far.toml"
+    p.write_text(text)
+    with pytest.raises(RigError, match=r"board outside the room \(4x\)"):
+        render_dataset(p, tmp_path / "ds", scale=0.25, spp=1, progress=False)
+
+
+def test_led_ground_truth_matches_the_rendered_blob(tiny):
+    """The red LED's image centroid (red excess, linear EXR) lies within 0.3 px of the projected
+    LED centre (an 8 mm sphere at about 0.6 m: its blob is a few pixels wide and round to well
+    under 0.1 px at this size)."""
+    from mirrorlab.io.images import read_view_exr
+
+    out, man = tiny
+    seen = 0
+    for v in man["frames"][0]["views"]:
+        gt = read_json(out / v["gt"])
+        led = next(x for x in gt["leds"] if x["name"] == "red")
+        if led["px_stereo"] is None:
+            continue
+        seen += 1
+        rgb = read_view_exr(out / v["exr"])["rgb"]
+        u, w = np.rint(led["px_stereo"]).astype(int)
+        win = rgb[w - 12:w + 13, u - 12:u + 13]
+        red = np.clip(win[..., 0] - 0.5 * (win[..., 1] + win[..., 2]) - 0.05, 0, None)
+        yy, xx = np.mgrid[w - 12:w + 13, u - 12:u + 13]
+        c = np.array([np.sum(red * xx), np.sum(red * yy)]) / red.sum()
+        assert np.linalg.norm(c - led["px_stereo"]) < 0.3, (c, led)
+    assert seen == 2

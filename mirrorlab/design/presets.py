@@ -17,16 +17,23 @@ from .mirror import MirrorDesign
 __all__ = ["cad_dir", "preset_names", "load_design", "resolve_design_path"]
 
 
-def cad_dir() -> Path:
-    """The folder holding preset design files."""
-    env = os.environ.get("MIRRORLAB_CAD_DIR")
+def data_dir(name: str, env_var: str) -> Path:
+    """A top-level data folder of the project (``cad``, ``scenes``): ``env_var`` if set, else next
+    to the package source (checkout, editable install), else inside the package as ``_<name>``
+    (wheel)."""
+    env = os.environ.get(env_var)
     if env:
         return Path(env)
     pkg = Path(__file__).resolve().parents[1]
-    for cand in (pkg.parent / "cad", pkg / "_cad"):
+    for cand in (pkg.parent / name, pkg / f"_{name}"):
         if cand.is_dir():
             return cand
-    return pkg.parent / "cad"
+    return pkg.parent / name
+
+
+def cad_dir() -> Path:
+    """The folder holding preset design files."""
+    return data_dir("cad", "MIRRORLAB_CAD_DIR")
 
 
 def preset_names() -> list[str]:

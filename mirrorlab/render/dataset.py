@@ -259,9 +259,28 @@ def _feature_window(K, Kr, truths: dict[str, Any], outline_px: np.ndarray | None
     return (x0, y0, w, h)
 
 
+def _led_windows(K, Kr, leds: list[dict[str, Any]], half: int = 32) -> list[tuple[int, int, int, int]]:
+    """Fixed 64 x 64 px windows (one kernel size) around each LED image, render-camera pixels."""
+    out = []
+    for led in leds:
+        for region in ("stereo", "rim"):
+            p = led.get(f"px_{region}")
+            if p is None:
+                continue
+            q = np.asarray(p, float)
+            if Kr is not K:
+                d = K.rays(q)
+                q = np.array([Kr.fx * d[0] / d[2] + Kr.cx, Kr.fy * d[1] / d[2] + Kr.cy])
+            w, h = min(2 * half, Kr.width), min(2 * half, Kr.height)
+            x0 = int(np.clip(round(q[0]) - half, 0, Kr.width - w))
+            y0 = int(np.clip(round(q[1]) - half, 0, Kr.height - h))
+            out.append((x0, y0, w, h))
+    return out
+
+
 def _render_view(rr: RealRig, renderer, camera: str, spp: int, feature_spp: int, seed: int,
-                 truths: dict[str, Any] | None) -> tuple[np.ndarray, dict[str, Any]]:
-    """Linear RGB at the camera's pixels: ``spp`` everywhere, ``feature_spp`` in the board window;
+                 truths: dict[str, Any] | None, leds: list[dict[str, Any]] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+    """Linear RGB at the camera's pixels: ``spp`` everywhere, ``feature_spp`` in the board and LED windows;
     distortion applied by resampling the ideal render.  Returns ``(image, info)``."""
     import cv2
 
@@ -278,11 +297,15 @@ def _render_view(rr: RealRig, renderer, camera: str, spp: int, feature_spp: int,
         from .truth import board_outline_px
 
         win = _feature_window(K, Kr, truths, board_outline_px(rr, camera, spec, truths["T_world_board"]), spec)
-    if win is not None:
+    windows = [win] if win is not None else []
+    if leds and feature_spp > spp:
+        windows += _led_windows(K, Kr, leds)
+    if windows:
         t1 = time.perf_counter()
-        x0, y0, w, h = win
-        img[y0:y0 + h, x0:x0 + w] = renderer.render(camera, spp=feature_spp, seed=seed + 1, crop=win)
-        info.update(feature_window=list(win), feature_spp=feature_spp, seconds_feature=time.perf_counter() - t1)
+        for k, (x0, y0, w, h) in enumerate(windows):
+            img[y0:y0 + h, x0:x0 + w] = renderer.render(camera, spp=feature_spp, seed=seed + 1 + k, crop=(x0, y0, w, h))
+        info.update(feature_window=list(win) if win is not None else None, led_windows=[list(w) for w in windows[1 if win else 0:]],
+                    feature_spp=feature_spp, seconds_feature=time.perf_counter() - t1)
     if Kr is not K:
         g = K.pixel_grid()
         d = K.rays(g)
@@ -403,7 +426,10 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
                     continue
                 t0 = time.perf_counter()
                 vseed = _view_seed(seed, k, cam)
-                lin, rinfo = _render_view(rr, renderer, cam, spp, fspp, vseed, truths[cam])
+                from .truth import led_truth
+
+                leds = led_truth(rr, renderer, cam)
+                lin, rinfo = _render_view(rr, renderer, cam, spp, fspp, vseed, truths[cam], leds)
                 t_render = time.perf_counter() - t0
                 img = apply_sensor(lin, sc.sensor, vseed + 1)
                 maps = view_maps(rr, renderer, cam) if sc.render.maps else {}
@@ -420,7 +446,7 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
                       "intrinsics": rr.cameras[cam].intrinsics.to_dict(),
                       "T_world_cam": rr.cameras[cam].T_world_cam.tolist(),
                       "T_world_mirror": rr.mirrors[rr.cameras[cam].mirror].T_world_mirror.tolist(),
-                      "region": "stereo", "scale": scale, "render_seed": vseed}
+                      "region": "stereo", "scale": scale, "render_seed": vseed, "leds": leds}
                 gt["reflection_points_world"] = [None if not v else p for p, v in
                                                  zip(gt["reflection_points_world"], tr["visible"])]
                 write_png(out / f"{rel}.png", img)

@@ -16,7 +16,7 @@ import numpy as np
 from ..frames import apply_T, invert_T
 from ..geometry.projection import project_points
 
-__all__ = ["REGION_CODES", "corner_truth", "board_outline_px", "view_maps"]
+__all__ = ["REGION_CODES", "corner_truth", "led_truth", "board_outline_px", "view_maps"]
 
 #: codes of the per-pixel region mask
 REGION_CODES = {"nothing": 0, "stereo": 1, "rim": 2, "aperture": 3, "body": 4}
@@ -61,6 +61,43 @@ def corner_truth(rr, renderer, camera: str, spec, T_world_board: np.ndarray, ima
     px = np.where(visible[:, None], px, np.nan)
     return {"px": px, "visible": visible, "reason": reason, "X_world": X_world, "P_world": P_world,
             "T_world_board": np.asarray(T_world_board, float)}
+
+
+def led_truth(rr, renderer, camera: str, image_margin_px: float = 2.0) -> list[dict[str, Any]]:
+    """Ground-truth pixel of each LED's centre in ``camera``, through the stereo part and through
+    the inner rim (``None`` with a reason where it has no unoccluded image there)."""
+    cam = rr.cameras[camera]
+    mir = rr.mirrors[cam.mirror]
+    leds = rr.scene.world.leds
+    if not leds:
+        return []
+    X_world = np.array([led.position_mm for led in leds], float)
+    T_mirror_world = invert_T(mir.T_world_mirror)
+    T_mc = T_mirror_world @ cam.T_world_cam
+    out = [{"name": led.name, "colour": list(led.colour), "radius_mm": led.radius_mm,
+            "position_world": list(map(float, led.position_mm))} for led in leds]
+    for region, rng in (("stereo", mir.r_stereo), ("rim", mir.r_rim)):
+        if rng is None:
+            for o in out:
+                o[f"px_{region}"], o[f"reason_{region}"] = None, "this mirror has no inner rim"
+            continue
+        px, refl = project_points(mir.surface, cam.intrinsics, T_mc, apply_T(T_mirror_world, X_world), rng)
+        P_world = apply_T(mir.T_world_mirror, refl.point)
+        ok = refl.converged & cam.intrinsics.in_image(px, image_margin_px)
+        C = np.broadcast_to(cam.T_world_cam[:3, 3], X_world.shape)
+        blocked_in = renderer.segment_blocked(C, P_world, eps0=0.1, eps1=0.05)
+        radius = np.array([led.radius_mm for led in leds])
+        d = X_world - P_world
+        L = np.linalg.norm(d, axis=1, keepdims=True)
+        X_front = P_world + d * (1.0 - (radius[:, None] + 0.2) / np.maximum(L, 1e-9))
+        blocked_out = renderer.segment_blocked(P_world, X_front, eps0=0.05, eps1=0.0)
+        for i, o in enumerate(out):
+            why = (None if ok[i] and not blocked_in[i] and not blocked_out[i] else
+                   "no reflection point there" if not refl.converged[i] else
+                   "outside the image" if not ok[i] else "occluded")
+            o[f"px_{region}"] = None if why else [float(px[i, 0]), float(px[i, 1])]
+            o[f"reason_{region}"] = why
+    return out
 
 
 def board_outline_px(rr, camera: str, spec, T_world_board: np.ndarray, per_edge: int = 16) -> np.ndarray:

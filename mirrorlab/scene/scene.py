@@ -162,14 +162,10 @@ def _with_source(sc: Scene, source: str | None) -> Scene:
 
 
 def scenes_dir() -> Path:
-    env = os.environ.get("MIRRORLAB_SCENES_DIR")
-    if env:
-        return Path(env)
-    pkg = Path(__file__).resolve().parents[1]
-    for cand in (pkg.parent / "scenes", pkg / "_scenes"):
-        if cand.is_dir():
-            return cand
-    return pkg.parent / "scenes"
+    """The folder holding scene files (``MIRRORLAB_SCENES_DIR`` overrides)."""
+    from ..design.presets import data_dir
+
+    return data_dir("scenes", "MIRRORLAB_SCENES_DIR")
 
 
 def scene_names() -> list[str]:
