@@ -5,8 +5,8 @@ Measured side by side in one run (these machines are noisy):
 1. samples per second, ``llvm_ad_rgb`` against ``scalar_rgb``, same scene (the tiny test rig at
    200x150, 16 spp); scalar runs in a subprocess because a process holds one variant;
 2. seconds per 2592x1944 view of the Jud compact rig ready for corner detection (base pass at
-   the scene's spp plus the board window at feature_spp), and for other base sample counts and
-   samplers, each after one warm-up render (kernel compilation excluded and reported apart);
+   the scene's spp plus the board window at feature_spp), and for 4 and 16 spp frames; each the
+   median of three renders after one warm-up (kernel compilation excluded and reported apart);
 3. seconds for the per-pixel depth/region maps of one full view.
 
 Run: ``.venv/bin/python benchmarks/bench_render.py [--quick]``.
@@ -88,12 +88,15 @@ def full_view(tmp: Path, quick: bool) -> dict:
     _render_view(rr, r, cam, sc.render.spp, fspp, 1, truths[cam])
     out["first_view_with_compilation_s"] = time.perf_counter() - t
     runs = []
-    configs = [(sc.render.spp, fspp)] if quick else [(sc.render.spp, fspp), (1, fspp), (16, fspp), (16, 16)]
+    configs = [(sc.render.spp, fspp)] if quick else [(sc.render.spp, fspp), (4, fspp), (16, fspp), (16, 16)]
     for spp, fs in configs:
         _render_view(rr, r, cam, spp, fs, 2, truths[cam])  # warm-up (compilation)
-        t = time.perf_counter()
-        _, info = _render_view(rr, r, cam, spp, fs, 3, truths[cam])
-        runs.append({"spp": spp, "feature_spp": fs, "seconds": time.perf_counter() - t, **info})
+        times, info = [], {}
+        for rep in range(3):
+            t = time.perf_counter()
+            _, info = _render_view(rr, r, cam, spp, fs, 3 + rep, truths[cam])
+            times.append(time.perf_counter() - t)
+        runs.append({"spp": spp, "feature_spp": fs, "seconds": float(np.median(times)), "seconds_all": times, **info})
     out["views"] = runs
     out["default"] = runs[0]
     t = time.perf_counter()

@@ -463,6 +463,8 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
                 bar.update()
                 write_json_atomic(mpath, manifest)
             write_json_atomic(mpath, manifest)
+    # frames of an earlier, longer run stay listed (their files are untouched): never drop data
+    manifest["frames"] += [f for i, f in sorted(old_frames.items()) if i >= pairs]
     manifest["status"] = "complete"
     manifest["timing_s"] = {"total": time.perf_counter() - t_start, "rendered_views": done_views,
                             "skipped_views": skipped, "render_per_view_mean": float(np.mean(view_times)) if view_times else None,
