@@ -196,3 +196,23 @@ def test_sensor_noise_statistics_and_quantisation():
     assert not np.array_equal(dn, apply_sensor(flat, m, seed=5))
     clean = apply_sensor(flat, SensorModel(noise=False, bits=8, response="linear", exposure=1.0), seed=0)
     assert clean.dtype == np.uint8 and np.all(clean == round(0.6 * 255))
+
+
+def test_embedded_cameras_follow_their_host_mirror_when_the_baseline_changes(tmp_path):
+    from mirrorlab.render.dataset import check_rig
+
+    text = (Path(load_scene("jud2014-compact").source)).read_text()
+    text = text.replace("vertex_mm = [0.0, 0.0, 45.0]", "vertex_mm = [0.0, 0.0, 60.0]")
+    text = text.replace("vertex_mm = [0.0, 0.0, -45.0]", "vertex_mm = [0.0, 0.0, -60.0]")
+    text = text.replace("p0_mm = [41.0, 0.0, -72.0]", "p0_mm = [41.0, 0.0, -87.0]")
+    p = tmp_path / "wide.toml"
+    p.write_text(text)
+    rr = realise(load_scene(p), deform=False, assembly=False)
+    check_rig(rr)
+    for cam in rr.cameras.values():
+        host = rr.mirrors[cam.name]  # each camera is embedded in the mirror of its own name
+        p_host = apply_T(invert_T(host.T_world_mirror), cam.T_world_cam[:3, 3])
+        assert p_host == pytest.approx([0.0, 0.0, -8.0], abs=1e-9)
+        # 120 mm baseline: the viewed mirror is now 128 mm away, not the design's 98 mm
+        p_view = apply_T(invert_T(rr.mirrors[cam.mirror].T_world_mirror), cam.T_world_cam[:3, 3])
+        assert p_view[2] == pytest.approx(128.0, abs=1e-9)

@@ -77,6 +77,10 @@ class CameraMount:
     (default: the design's ``viewpoint_z``), optical axis along the mirror's
     ``-z``; then ``decentre_mm`` (x, y in the mirror frame), ``tilt_deg``
     (about the camera's x and y) and ``roll_deg`` (about its optical axis).
+    A camera embedded in another mirror (Jud et al.) names it in ``embedded_in``
+    instead: its pinhole sits ``embed_depth_mm`` behind that host mirror's vertex on
+    the host's axis, looking along the host's ``+z`` (towards the mirror it views),
+    so it follows its host when the baseline changes.
     Intrinsics: ``focal_mm`` and ``pixel_um`` (square pixels) unless ``fx`` is
     given; principal point centred unless ``cx``/``cy`` are given.
     Body (occluder, camera frame, mm): a lens barrel of ``lens_radius_mm``
@@ -96,6 +100,8 @@ class CameraMount:
     cy: float | None = None
     dist: tuple[float, float, float, float, float] = (0.0, 0.0, 0.0, 0.0, 0.0)
     distance_mm: float | None = None
+    embedded_in: str | None = None
+    embed_depth_mm: float = 8.0
     decentre_mm: tuple[float, float] = (0.0, 0.0)
     tilt_deg: tuple[float, float] = (0.0, 0.0)
     roll_deg: float = 0.0
@@ -119,13 +125,19 @@ class CameraMount:
                                  (self.height - 1) / 2.0 if self.cy is None else self.cy, self.dist)
         return PinholeCamera.from_lens(self.width, self.height, self.focal_mm, self.pixel_um, self.cx, self.cy, self.dist)
 
+    def _turn(self) -> np.ndarray:
+        tx, ty = (math.radians(v) for v in self.tilt_deg)
+        return make_T(rotation_from_rotvec(np.array([tx, ty, 0.0])) @ rotation_from_rotvec(np.array([0.0, 0.0, math.radians(self.roll_deg)])))
+
+    def T_host_cam(self) -> np.ndarray:
+        """Nominal ``(4, 4)`` pose of an embedded camera in its host mirror's frame (mm)."""
+        return make_T(np.eye(3), [self.decentre_mm[0], self.decentre_mm[1], -self.embed_depth_mm]) @ self._turn()
+
     def T_mirror_cam(self, viewpoint_z: float) -> np.ndarray:
         """Nominal ``(4, 4)`` pose of this camera in the frame of the mirror it views (mm)."""
         dz = viewpoint_z if self.distance_mm is None else self.distance_mm
         base = make_T(np.diag([1.0, -1.0, -1.0]), [self.decentre_mm[0], self.decentre_mm[1], dz])
-        tx, ty = (math.radians(v) for v in self.tilt_deg)
-        R = rotation_from_rotvec(np.array([tx, ty, 0.0])) @ rotation_from_rotvec(np.array([0.0, 0.0, math.radians(self.roll_deg)]))
-        return base @ make_T(R)
+        return base @ self._turn()
 
 
 @dataclass(frozen=True)
@@ -181,6 +193,11 @@ class Rig:
         if not self.cameras:
             raise InputError("a rig needs at least one camera", field="cameras")
         for i, c in enumerate(self.cameras):
+            if c.embedded_in is not None and c.embedded_in not in names:
+                raise InputError(f"camera {c.name!r} is embedded in mirror {c.embedded_in!r}, which the rig does not have",
+                                 field=f"cameras[{i}].embedded_in")
+            if c.embedded_in is not None and c.distance_mm is not None:
+                raise InputError("give either embedded_in or distance_mm, not both", field=f"cameras[{i}].distance_mm")
             if c.mirror not in names:
                 raise InputError(f"camera {c.name!r} views mirror {c.mirror!r}, which the rig does not have "
                                  f"(mirrors: {', '.join(names)})", field=f"cameras[{i}].mirror")
