@@ -5,7 +5,7 @@ Measured side by side in one run (these machines are noisy):
 1. samples per second, ``llvm_ad_rgb`` against ``scalar_rgb``, same scene (the tiny test rig at
    200x150, 16 spp); scalar runs in a subprocess because a process holds one variant;
 2. seconds per 2592x1944 view of the Jud compact rig ready for corner detection (base pass at
-   the scene's spp plus the board window at feature_spp), and for 4 and 16 spp frames; each the
+   the scene's spp plus the board and LED windows at feature_spp), and for 4 and 16 spp frames; each the
    median of three renders after one warm-up (kernel compilation excluded and reported apart);
 3. seconds for the per-pixel depth/region maps of one full view.
 
@@ -79,22 +79,25 @@ def full_view(tmp: Path, quick: bool) -> dict:
     t = time.perf_counter()
     r = Renderer(build_scene_dict(rr, assets, sc.render, sc.world.board, T0, bodies=bodies))
     load = time.perf_counter() - t
+    from mirrorlab.render.truth import led_truth
+
     T, truths, _, _ = _draw_board(rr, r, 0, 0)
     r.set_board(T)
     cam = "bottom"
+    leds = led_truth(rr, r, cam)
     out: dict = {"camera": cam, "resolution": [2592, 1944], "variant": r.choice.variant, "scene_load_s": load}
     fspp = valid_spp(sc.render.feature_spp, sc.render.sampler)
     t = time.perf_counter()
-    _render_view(rr, r, cam, sc.render.spp, fspp, 1, truths[cam])
+    _render_view(rr, r, cam, sc.render.spp, fspp, 1, truths[cam], leds)
     out["first_view_with_compilation_s"] = time.perf_counter() - t
     runs = []
     configs = [(sc.render.spp, fspp)] if quick else [(sc.render.spp, fspp), (4, fspp), (16, fspp), (16, 16)]
     for spp, fs in configs:
-        _render_view(rr, r, cam, spp, fs, 2, truths[cam])  # warm-up (compilation)
+        _render_view(rr, r, cam, spp, fs, 2, truths[cam], leds)  # warm-up (compilation)
         times, info = [], {}
         for rep in range(3):
             t = time.perf_counter()
-            _, info = _render_view(rr, r, cam, spp, fs, 3 + rep, truths[cam])
+            _, info = _render_view(rr, r, cam, spp, fs, 3 + rep, truths[cam], leds)
             times.append(time.perf_counter() - t)
         runs.append({"spp": spp, "feature_spp": fs, "seconds": float(np.median(times)), "seconds_all": times, **info})
     out["views"] = runs
