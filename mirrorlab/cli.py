@@ -194,7 +194,13 @@ def render(scene, out_dir, pairs, scale, spp, seed, deform_seed, deform, assembl
         for cam, st in r["per_camera"].items():
             click.echo(f"{cam}: n={st['n']} mean={st['mean_px']:.4f} px median={st['median_px']:.4f} "
                        f"p95={st['p95_px']:.4f} max={st['max_px']:.4f}")
-        click.echo(f"overall: n={o['n']} mean={o['mean_px']:.4f} px max={o['max_px']:.4f} px "
+        b = r["sb"]
+        if b.get("n"):
+            click.echo(f"findChessboardCornersSB (independent): {b['views_found']} views found, {b['views_not_found']} not; "
+                       f"n={b['n']} mean={b['mean_px']:.4f} px max={b['max_px']:.4f} px")
+        else:
+            click.echo(f"findChessboardCornersSB (independent): no board found in {b['views_not_found']} views")
+        click.echo(f"overall (cornerSubPix): n={o['n']} mean={o['mean_px']:.4f} px max={o['max_px']:.4f} px "
                    f"(bounds {r['bounds']['mean_px']} / {r['bounds']['max_px']}): {'PASS' if r['passed'] else 'FAIL'}")
         click.echo(f"wrote {Path(check_dir) / 'check.json'}")
         sys.exit(0 if r["passed"] else 1)

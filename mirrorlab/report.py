@@ -206,10 +206,14 @@ def render_report(out_dir: str | Path = "results/render", work_dir: str | Path =
                                    "render_s_per_view": float(np.mean(rt)), "maps_s_per_view": float(np.mean(mt)),
                                    "feature_spp": m["scene"]["render"]["feature_spp"],
                                    "deformation_seed": next(iter(m["rig"]["mirrors"].values()))["deformation"]["seed"]}
-        o = chk["overall"]
-        rows.append(f"| {name} | {K['width']}x{K['height']} | {len(views)} | {o['n']} | {o['mean_px']:.3f} | "
+        o, b = chk["overall"], chk["sb"]
+        summary["scenes"][name]["check"]["sb"] = b
+        rows.append(f"| {name} | {K['width']}x{K['height']} | {len(views)} | subpix | {o['n']} | {o['mean_px']:.3f} | "
                     f"{o['median_px']:.3f} | {o['p95_px']:.3f} | {o['max_px']:.3f} | {'pass' if chk['passed'] else 'FAIL'} | "
                     f"{np.mean(rt):.1f} | {np.mean(mt):.1f} |")
+        if b.get("n"):
+            rows.append(f"| | | {b['views_found']} found, {b['views_not_found']} not | SB | {b['n']} | {b['mean_px']:.3f} | "
+                        f"{b['median_px']:.3f} | {b['p95_px']:.3f} | {b['max_px']:.3f} | | | |")
         _overlay(ds, views[0], out / f"{name}.corners.png")
         plot_view_maps(ds, views[0], out / f"{name}.{views[0]['camera']}.maps.png")
     md = [
@@ -219,18 +223,22 @@ def render_report(out_dir: str | Path = "results/render", work_dir: str | Path =
         f"scale {scale:g}, default deformation `objet-sanded` and assembly errors on, sensor noise on).",
         "",
         "Ground truth: exact non-central projection of each board corner through the ground-truth (deformed) "
-        "mirror surface.  Measured: `cv2.cornerSubPix` started at the nearest integer pixel, window about a third "
-        "of the local square, on the 8-bit sRGB image.  This includes the detector's own floor (about 0.06 px on "
-        "clean renders).",
+        "mirror surface.  Measured two ways on the 8-bit sRGB image: *subpix* = `cv2.cornerSubPix` started at the "
+        "nearest integer pixel, window about a third of the local square (its floor is about 0.06 px on clean "
+        "renders); *SB* = `cv2.findChessboardCornersSB` (exhaustive, accuracy) on a 3x upscaled crop around the "
+        "board, an independent detection with no start from the ground truth, matched one to one to the nearest "
+        "ground-truth corner.",
         "",
         f"Bounds (issue): mean <= {MEAN_BOUND_PX} px, max <= {MAX_BOUND_PX} px at full resolution on both rigs.",
         "",
-        "| scene | resolution | views | corners | mean px | median px | p95 px | max px | result | render s/view | maps s/view |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| scene | resolution | views | method | corners | mean px | median px | p95 px | max px | result | render s/view | maps s/view |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
         *rows,
         "",
-        "Render time: base pass at the scene's `spp` plus the board window at `feature_spp`; maps: per-pixel depth "
-        "and region maps (two traced rays per pixel).  Overlays: `*.corners.png` (red cross: ground truth, green "
+        "Render time: frame at the scene's `spp` plus the board and LED windows at `feature_spp`, mean over the views "
+        "as recorded when they were rendered (the first view of a run also compiles the kernels, 1 to 3 s; warm "
+        "single-view figures are in `results/bench/render.json`); maps: per-pixel depth and region maps (two traced "
+        "rays per pixel).  Overlays: `*.corners.png` (red cross: ground truth, green "
         "circle: refined corner, 4x nearest-neighbour zoom); `*.maps.png`: image, region mask and depth map of one view.",
         "",
     ]

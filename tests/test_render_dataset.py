@@ -100,6 +100,10 @@ def test_ground_truth_corners_match_the_rendered_image(tiny):
     o = r["overall"]
     assert o["n"] >= 30
     assert o["mean_px"] <= 0.15 and o["max_px"] <= 0.6, o
+    # the independent detection (findChessboardCornersSB, no start from the ground truth) agrees to
+    # the same bounds where it finds the board (at 800x600 it misses one of the two 5x4 boards)
+    b = r["sb"]
+    assert b["views_found"] >= 1 and b["mean_px"] <= 0.15 and b["max_px"] <= 0.6, b
     assert (out / "check.json").is_file()
 
 
