@@ -18,6 +18,7 @@ never overwritten.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -307,12 +308,18 @@ def _render_view(rr: RealRig, renderer, camera: str, spp: int, feature_spp: int,
         info.update(feature_window=list(win) if win is not None else None, led_windows=[list(w) for w in windows[1 if win else 0:]],
                     feature_spp=feature_spp, seconds_feature=time.perf_counter() - t1)
     if Kr is not K:
-        g = K.pixel_grid()
-        d = K.rays(g)
-        mx = (Kr.fx * d[..., 0] / d[..., 2] + Kr.cx).astype(np.float32)
-        my = (Kr.fy * d[..., 1] / d[..., 2] + Kr.cy).astype(np.float32)
+        mx, my = _remap_grid(K, Kr)
         img = cv2.remap(img, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return img, info
+
+
+@functools.lru_cache(maxsize=4)
+def _remap_grid(K, Kr) -> tuple[np.ndarray, np.ndarray]:
+    """Where each pixel of the distorted camera ``K`` samples the ideal render ``Kr`` (cached per
+    camera: undistorting every pixel takes seconds at 5 Mpx)."""
+    d = K.rays(K.pixel_grid())
+    return ((Kr.fx * d[..., 0] / d[..., 2] + Kr.cx).astype(np.float32),
+            (Kr.fy * d[..., 1] / d[..., 2] + Kr.cy).astype(np.float32))
 
 
 def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None = None, scale: float = 1.0,
@@ -327,7 +334,7 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
     from .mitsuba_adapter import Renderer
     from .scene_dict import build_scene_dict
     from .sensor import apply_sensor
-    from .truth import REGION_CODES, view_maps
+    from .truth import REGION_CODES, corner_truth, led_truth, view_maps
 
     say = echo or (lambda m: None)
     sc = load_scene(scene)
@@ -403,8 +410,6 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
                     T = np.array(prev["T_world_board"])
                     tries = prev.get("tries")
                     renderer.set_board(T)
-                    from .truth import corner_truth
-
                     truths = {c: corner_truth(rr, renderer, c, spec, T) for c in cams}
                 else:
                     T, truths, tries, _why = _draw_board(rr, renderer, k, seed)
@@ -426,8 +431,6 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
                     continue
                 t0 = time.perf_counter()
                 vseed = _view_seed(seed, k, cam)
-                from .truth import led_truth
-
                 leds = led_truth(rr, renderer, cam)
                 lin, rinfo = _render_view(rr, renderer, cam, spp, fspp, vseed, truths[cam], leds)
                 t_render = time.perf_counter() - t0

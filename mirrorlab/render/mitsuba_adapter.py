@@ -105,13 +105,7 @@ class Renderer:
             self._tmp = tempfile.TemporaryDirectory(prefix="mirrorlab-scalar-")
         self.scene = self.mi.load_dict(self._convert(self._scalar_meshes(scene_dict) if not self.vectorised else scene_dict))
         self.load_seconds = time.perf_counter() - t0
-        self.sensors = {s.id(): s for s in self.scene.sensors()}
-        self.shape_names: list[str] = []
-        self._shape_ids: list[int] = []
-        for s in self.scene.shapes():
-            self.shape_names.append(s.id())
-            self._shape_ids.append(self._ptr_id(s))
-        self._id_to_index = {sid: i for i, sid in enumerate(self._shape_ids)}
+        self._index_scene()
         self.params = self.mi.traverse(self.scene) if self.vectorised else None
 
     # -- dict conversion -----------------------------------------------------------
@@ -185,6 +179,14 @@ class Renderer:
                                                                "face_normals": n is None, "bsdf": v["bsdf"], "emitter": e}
         return out
 
+    def _index_scene(self) -> None:
+        """Sensors by id; shape names and the ids ray queries report, in one order."""
+        self.sensors = {s.id(): s for s in self.scene.sensors()}
+        shapes = list(self.scene.shapes())
+        self.shape_names: list[str] = [s.id() for s in shapes]
+        self._shape_ids: list[int] = [self._ptr_id(s) for s in shapes]
+        self._name_index = {n: i for i, n in enumerate(self.shape_names)}
+
     def _ptr_id(self, shape) -> int:
         if self.vectorised:
             return int(self.dr.reinterpret_array(self.mi.UInt32, self.mi.ShapePtr(shape))[0])
@@ -202,10 +204,7 @@ class Renderer:
                 v, n = self._board_local[k]
                 self._dict[k] = {**self._dict[k], "vertices": v @ T[:3, :3].T + T[:3, 3], "normals": n @ T[:3, :3].T}
             self.scene = self.mi.load_dict(self._convert(self._scalar_meshes(self._dict)))
-            self.sensors = {s.id(): s for s in self.scene.sensors()}
-            self.shape_names = [s.id() for s in self.scene.shapes()]
-            self._shape_ids = [self._ptr_id(s) for s in self.scene.shapes()]
-            self._id_to_index = {sid: i for i, sid in enumerate(self._shape_ids)}
+            self._index_scene()
             return
         for k in self._board_keys:
             v, n = self._board_local[k]
@@ -288,7 +287,6 @@ class Renderer:
 
     def _trace_scalar(self, o, d, t, shape, pt, nr):
         mi = self.mi
-        self._name_index = {n: i for i, n in enumerate(self.shape_names)}
         for i in range(len(o)):
             si = self.scene.ray_intersect(mi.Ray3f(mi.Point3f(*o[i]), mi.Vector3f(*d[i])))
             if si.is_valid():

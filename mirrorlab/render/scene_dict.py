@@ -138,8 +138,7 @@ def _merged(pieces: list[tuple[str, np.ndarray, np.ndarray, Any]]) -> dict[str, 
         n_f += len(f)
     return {"type": "mirrorlab_mesh", "vertices": np.concatenate(verts), "faces": np.concatenate(faces),
             "normals": None, "uv": None, "colors": np.concatenate(cols), "pieces": index,
-            "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
-            "emitter": {"type": "area", "radiance": {"type": "mesh_attribute", "name": "vertex_color"}}}
+            **_selflit({"type": "mesh_attribute", "name": "vertex_color"})}
 
 
 def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec | None,
