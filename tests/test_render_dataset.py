@@ -275,3 +275,19 @@ def test_led_ground_truth_matches_the_rendered_blob(tiny):
         c = np.array([np.sum(red * xx), np.sum(red * yy)]) / red.sum()
         assert np.linalg.norm(c - led["px_stereo"]) < 0.3, (c, led)
     assert seen == 2
+
+
+def test_world_without_board_renders_depth_only_views(tmp_path):
+    """``boards = false``: no board is drawn or rendered; views still get images, maps and LED truth."""
+    from mirrorlab.io.images import read_view_exr
+    from mirrorlab.render.dataset import render_dataset
+
+    text = TINY.read_text().replace("[world.room]", "[world]\nboards = false\n\n[world.room]")
+    p = tmp_path / "noboard.toml"
+    p.write_text(text)
+    man = render_dataset(p, tmp_path / "ds", scale=0.25, progress=False)
+    f = man["frames"][0]
+    assert f["T_world_board"] is None and len(f["views"]) == 2
+    gt = read_json(tmp_path / "ds" / f["views"][0]["gt"])
+    assert gt["corners_px"] == [] and gt["board_pattern"] is None and gt["leds"][0]["name"] == "red"
+    assert np.isfinite(read_view_exr(tmp_path / "ds" / f["views"][0]["exr"])["depth"]).any()

@@ -96,6 +96,8 @@ def check_dataset(dataset: str | Path, min_square_px: float = 6.0, write: bool =
     for f in man["frames"]:
         for v in f["views"]:
             gt = read_json(ds / v["gt"])
+            if not gt.get("corners_px"):
+                continue  # a view without a board
             img = read_png(ds / v["image"], grey=True).astype(np.float32)
             px = np.array([[np.nan, np.nan] if c is None else c for c in gt["corners_px"]], float)
             cols, rows = gt["board_pattern"]

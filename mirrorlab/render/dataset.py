@@ -406,7 +406,9 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
                 write_json_atomic(mpath, manifest)
                 continue
             try:
-                if prev is not None:
+                if not sc.world.boards:
+                    T, truths, tries = None, {c: None for c in cams}, 0
+                elif prev is not None:
                     T = np.array(prev["T_world_board"])
                     tries = prev.get("tries")
                     renderer.set_board(T)
@@ -418,9 +420,10 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
                 manifest["failure"] = {"frame": k, "reason": e.message}
                 write_json_atomic(mpath, manifest)
                 raise
-            renderer.set_board(T)
+            if T is not None:
+                renderer.set_board(T)
             fdir.mkdir(parents=True, exist_ok=True)
-            frame = {"index": k, "T_world_board": T.tolist(), "tries": tries, "views": []}
+            frame = {"index": k, "T_world_board": None if T is None else T.tolist(), "tries": tries, "views": []}
             manifest["frames"].append(frame)  # filled view by view: an interrupted frame keeps its finished views
             for cam in cams:
                 vp = views_prev.get(cam)
@@ -440,18 +443,20 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
                 rel = f"frames/{k:04d}/{cam}"
                 tr = truths[cam]
                 gt = {"schema": GT_SCHEMA, "camera": cam, "mirror": rr.cameras[cam].mirror,
-                      "board_pattern": [spec.cols, spec.rows], "square_mm": spec.square_mm,
-                      "T_world_board": T.tolist(),
-                      "corners_px": [None if not v else [float(p[0]), float(p[1])] for p, v in zip(tr["px"], tr["visible"])],
-                      "corners_reason": [r or None for r in tr["reason"]],
-                      "corners_world": tr["X_world"].tolist(),
-                      "reflection_points_world": np.where(tr["visible"][:, None], tr["P_world"], np.nan).tolist(),
                       "intrinsics": rr.cameras[cam].intrinsics.to_dict(),
                       "T_world_cam": rr.cameras[cam].T_world_cam.tolist(),
                       "T_world_mirror": rr.mirrors[rr.cameras[cam].mirror].T_world_mirror.tolist(),
-                      "region": "stereo", "scale": scale, "render_seed": vseed, "leds": leds}
-                gt["reflection_points_world"] = [None if not v else p for p, v in
-                                                 zip(gt["reflection_points_world"], tr["visible"])]
+                      "region": "stereo", "scale": scale, "render_seed": vseed, "leds": leds,
+                      "board_pattern": None, "square_mm": None, "T_world_board": None, "corners_px": [],
+                      "corners_reason": [], "corners_world": [], "reflection_points_world": []}
+                if tr is not None:
+                    vis = tr["visible"]
+                    gt.update({"board_pattern": [spec.cols, spec.rows], "square_mm": spec.square_mm,
+                               "T_world_board": T.tolist(),
+                               "corners_px": [[float(p[0]), float(p[1])] if v else None for p, v in zip(tr["px"], vis)],
+                               "corners_reason": [r or None for r in tr["reason"]],
+                               "corners_world": tr["X_world"].tolist(),
+                               "reflection_points_world": [p.tolist() if v else None for p, v in zip(tr["P_world"], vis)]})
                 write_png(out / f"{rel}.png", img)
                 write_view_exr(out / f"{rel}.exr", lin, maps, meta={"camera": cam, "frame": str(k)})
                 write_json_atomic(out / f"{rel}.gt.json", gt)
@@ -459,7 +464,7 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
                 view_times.append(t_render)
                 frame["views"].append({
                     "camera": cam, "image": f"{rel}.png", "exr": f"{rel}.exr", "gt": f"{rel}.gt.json",
-                    "n_visible": int(tr["visible"].sum()), "render": rinfo,
+                    "n_visible": int(tr["visible"].sum()) if tr is not None else 0, "render": rinfo,
                     "seconds": {"render": t_render, "maps": t_maps, "total": dt},
                     "sha256": {x: _sha(out / f"{rel}{ext}") for x, ext in (("image", ".png"), ("exr", ".exr"), ("gt", ".gt.json"))}})
                 done_views += 1

@@ -212,6 +212,8 @@ class FlatTarget:
 
 @dataclass(frozen=True)
 class World:
+    """Room, calibration board (``boards = false``: none, e.g. for depth-only datasets), LEDs, targets."""
+
     room: Room = field(default_factory=Room)
     board: BoardSpec = field(default_factory=BoardSpec)
     placement: BoardPlacement = field(default_factory=BoardPlacement)
