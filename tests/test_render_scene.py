@@ -216,3 +216,18 @@ def test_embedded_cameras_follow_their_host_mirror_when_the_baseline_changes(tmp
         # 120 mm baseline: the viewed mirror is now 128 mm away, not the design's 98 mm
         p_view = apply_T(invert_T(rr.mirrors[cam.mirror].T_world_mirror), cam.T_world_cam[:3, 3])
         assert p_view[2] == pytest.approx(128.0, abs=1e-9)
+
+
+def test_render_camera_covers_distorted_and_non_square_cameras():
+    """The ideal square-pixel render camera sees every pixel of the real camera (so resampling
+    never reads outside the render), and is the camera itself when nothing needs resampling."""
+    from mirrorlab.render.scene_dict import render_intrinsics
+
+    K = PinholeCamera(640, 480, 500.0, 500.0, 319.5, 239.5)
+    assert render_intrinsics(K)[0] is K
+    for K in (PinholeCamera(640, 480, 500.0, 520.0, 300.0, 250.0),
+              PinholeCamera(640, 480, 500.0, 500.0, 319.5, 239.5, (-0.25, 0.08, 0.001, 0.0, 0.0))):
+        Kr, _ = render_intrinsics(K)
+        assert Kr.fx == Kr.fy == max(K.fx, K.fy)
+        q = Kr.project(K.rays(K.pixel_grid().reshape(-1, 2)))
+        assert q.min() >= 0.0 and q[:, 0].max() <= Kr.width - 1 and q[:, 1].max() <= Kr.height - 1

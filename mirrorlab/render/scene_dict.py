@@ -41,25 +41,25 @@ def _selflit(value: float | list[float] | dict) -> dict[str, Any]:
 
 def render_intrinsics(K: PinholeCamera, margin_px: float = 2.0) -> tuple[PinholeCamera, tuple[int, int]]:
     """The ideal pinhole the renderer uses for camera ``K``, and the offset ``(ox, oy)`` of ``K``'s
-    pixel grid inside it.  Without distortion it is ``K`` itself; with distortion it has ``K``'s
-    focal lengths and covers every pixel of ``K`` after undistortion (plus a margin)."""
-    if abs(K.fx - K.fy) > 1e-9 * K.fx:
-        from ..errors import InputError
-
-        raise InputError("the renderer needs square pixels (fx == fy)", field="fy")
-    if not K.has_distortion:
+    pixel grid inside it.  For an undistorted camera with square pixels it is ``K`` itself;
+    otherwise (distortion, or ``fx != fy``: Mitsuba's camera has square pixels) it has square pixels
+    of focal length ``max(fx, fy)`` and covers every pixel of ``K`` after undistortion plus a
+    margin, and the image is resampled from it."""
+    square = abs(K.fx - K.fy) <= 1e-12 * K.fx
+    if not K.has_distortion and square:
         return K, (0, 0)
+    f = max(K.fx, K.fy)
     H, W = K.height, K.width
     edge = np.concatenate([np.stack([np.arange(W), np.zeros(W)], -1), np.stack([np.arange(W), np.full(W, H - 1)], -1),
                            np.stack([np.zeros(H), np.arange(H)], -1), np.stack([np.full(H, W - 1), np.arange(H)], -1)]).astype(float)
     d = K.rays(edge)
-    u = K.fx * d[:, 0] / d[:, 2] + K.cx
-    v = K.fy * d[:, 1] / d[:, 2] + K.cy
-    ox = int(math.ceil(max(0.0, -u.min()) + margin_px))
-    oy = int(math.ceil(max(0.0, -v.min()) + margin_px))
-    w = int(math.ceil(max(W - 1, u.max()) + margin_px)) + ox + 1
-    h = int(math.ceil(max(H - 1, v.max()) + margin_px)) + oy + 1
-    return PinholeCamera(w, h, K.fx, K.fy, K.cx + ox, K.cy + oy), (ox, oy)
+    u = f * d[:, 0] / d[:, 2]
+    v = f * d[:, 1] / d[:, 2]
+    ox = int(math.ceil(-u.min() + margin_px))
+    oy = int(math.ceil(-v.min() + margin_px))
+    w = int(math.ceil(u.max() + margin_px)) + ox + 1
+    h = int(math.ceil(v.max() + margin_px)) + oy + 1
+    return PinholeCamera(w, h, f, f, float(ox), float(oy)), (ox, oy)
 
 
 def valid_spp(spp: int, sampler: str) -> int:
