@@ -216,6 +216,41 @@ def render(scene, out_dir, pairs, scale, spp, seed, deform_seed, deform, assembl
                f"{t['total']:.1f} s; manifest: {Path(out_dir) / 'manifest.json'}")
 
 
+@main.group(cls=_Group)
+def scene() -> None:
+    """Scene files: list them, or describe what a rig's cameras see."""
+
+
+@scene.command("list")
+def scene_list() -> None:
+    """Scene files in scenes/."""
+    from .scene import load_scene, scene_names
+
+    for n in scene_names():
+        click.echo(f"{n}: {load_scene(n).description}")
+
+
+@scene.command("describe")
+@click.argument("scene_ref")
+@click.option("--distance", default=1000.0, show_default=True, type=float, help="Distance from the rig axis (mm) for the overlap.")
+@click.option("--deform/--no-deform", default=False, show_default=True, help="Use the as-built (deformed) surfaces.")
+def scene_describe(scene_ref: str, distance: float, deform: bool) -> None:
+    """Mirror size in each image, stereo elevation bands, and the stereo overlap at a distance."""
+    from .scene import load_scene
+    from .scene.describe import describe_rig
+    from .scene.realise import realise
+
+    d = describe_rig(realise(load_scene(scene_ref), deform=deform), distance_mm=distance)
+    for name, c in d["cameras"].items():
+        el = c["stereo_elevation_deg"]
+        click.echo(f"camera {name} (views mirror {c['mirror']}, {c['image'][0]}x{c['image'][1]}): mirror rim radius "
+                   f"{c['rim_radius_px']:.0f} px{'' if c['rim_inside_image'] else ' (rim leaves the image)'}; "
+                   f"stereo part sees elevations {el[0]:+.1f} to {el[1]:+.1f} deg" if el else "no stereo part visible")
+    h = d["overlap"]["heights_mm"]
+    click.echo(f"at {distance:.0f} mm from the axis every camera sees heights " +
+               (f"{h[0]:.0f} to {h[1]:.0f} mm (world z)" if h else "nowhere: no stereo overlap") + " (occlusion ignored)")
+
+
 # ----------------------------------------------------------------------------- report
 @main.group(cls=_Group)
 def report() -> None:

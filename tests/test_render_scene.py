@@ -231,3 +231,24 @@ def test_render_camera_covers_distorted_and_non_square_cameras():
         assert Kr.fx == Kr.fy == max(K.fx, K.fy)
         q = Kr.project(K.rays(K.pixel_grid().reshape(-1, 2)))
         assert q.min() >= 0.0 and q[:, 0].max() <= Kr.width - 1 and q[:, 1].max() <= Kr.height - 1
+
+
+def test_describe_rig_reports_mirror_size_bands_and_overlap():
+    """The compact rig's stereo bands meet only near the horizon (the two cameras look in opposite
+    directions); the overlap at 1 m contains the rig centre; the Vstone rim image radius is
+    f * R / (viewpoint_z - s(R)) = 5000 * 22.5 / 100.0 = 1125 px (1 % for assembly errors)."""
+    from click.testing import CliRunner
+
+    from mirrorlab.cli import main
+    from mirrorlab.scene.describe import describe_rig
+
+    d = describe_rig(realise(load_scene("jud2014-compact"), deform=False), distance_mm=1000.0)
+    bot, top = d["cameras"]["bottom"]["stereo_elevation_deg"], d["cameras"]["top"]["stereo_elevation_deg"]
+    assert bot[1] < 15 and top[0] > -15 and bot[0] < -60 and top[1] > 60
+    lo, hi = d["overlap"]["heights_mm"]
+    assert lo < 175.0 < hi and hi - lo < 600
+    oz = describe_rig(realise(load_scene("ozawa2023-vertical"), deform=False, assembly=False))
+    assert oz["cameras"]["lower"]["rim_radius_px"] == pytest.approx(1125.0, rel=0.01)
+    assert all(c["rim_inside_image"] for c in oz["cameras"].values())
+    r = CliRunner().invoke(main, ["scene", "describe", "jud2014-compact"])
+    assert r.exit_code == 0 and "every camera sees heights" in r.output

@@ -1,0 +1,71 @@
+"""What each camera of a rig sees, for rig design: mirror size in the image, the elevation band of
+the stereo part, and the heights at which a point at a given distance is seen by every camera
+(the stereo overlap).  Pure numpy on the as-built rig; no renderer (occlusion is not considered)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from ..frames import apply_T, invert_T
+from ..geometry.projection import backproject, project_points
+from .realise import RealRig
+
+__all__ = ["describe_rig"]
+
+
+def _elevations(rr: RealRig, camera: str, n: int = 256) -> np.ndarray:
+    """Elevations (rad, world) of the reflected rays of the stereo part along eight image radii."""
+    c = rr.cameras[camera]
+    m = rr.mirrors[c.mirror]
+    K = c.intrinsics
+    T_mc = invert_T(m.T_world_mirror) @ c.T_world_cam
+    centre = K.project(apply_T(invert_T(c.T_world_cam), m.T_world_mirror[:3, 3]))
+    out = []
+    for a in np.linspace(0, 2 * np.pi, 8, endpoint=False):
+        t = np.linspace(0, max(K.width, K.height), n)
+        px = centre + t[:, None] * [np.cos(a), np.sin(a)]
+        px = px[K.in_image(px)]
+        bp = backproject(m.surface, K, T_mc, px)
+        r = np.hypot(bp.origin[:, 0], bp.origin[:, 1])
+        ok = bp.hit & (r >= m.r_stereo[0]) & (r <= m.r_stereo[1])
+        d_w = bp.direction[ok] @ m.T_world_mirror[:3, :3].T
+        out.append(np.arctan2(d_w[:, 2], np.hypot(d_w[:, 0], d_w[:, 1])))
+    return np.concatenate(out)
+
+
+def describe_rig(rr: RealRig, distance_mm: float = 1000.0, n_heights: int = 801) -> dict[str, Any]:
+    """Per camera: mirror rim radius in the image (px), stereo elevation band (deg); and the heights
+    (world z, mm) at which a point ``distance_mm`` from the rig axis is imaged by the stereo part of
+    every camera, at eight azimuths (the stereo overlap, ignoring occlusion)."""
+    cams: dict[str, Any] = {}
+    for name, c in rr.cameras.items():
+        m = rr.mirrors[c.mirror]
+        K = c.intrinsics
+        prof = m.design.profile
+        phi = np.linspace(0, 2 * np.pi, 64, endpoint=False)
+        rim_m = np.stack([prof.outer_radius * np.cos(phi), prof.outer_radius * np.sin(phi),
+                          m.surface.sag(np.full(64, prof.outer_radius), phi)], axis=1)
+        rim_px = K.project(apply_T(invert_T(c.T_world_cam) @ m.T_world_mirror, rim_m))
+        centre = K.project(apply_T(invert_T(c.T_world_cam), m.T_world_mirror[:3, 3]))
+        el = np.degrees(_elevations(rr, name))
+        cams[name] = {"mirror": c.mirror, "image": [K.width, K.height],
+                      "rim_radius_px": float(np.mean(np.linalg.norm(rim_px - centre, axis=1))),
+                      "rim_inside_image": bool(np.all(K.in_image(rim_px))),
+                      "stereo_elevation_deg": [float(el.min()), float(el.max())] if el.size else None}
+    axis = rr.T_world_rig[:3, 3]
+    room = rr.scene.world.room
+    z = np.linspace(max(room.lo[2], axis[2] - 2.5 * distance_mm), min(room.hi[2], axis[2] + 2.5 * distance_mm), n_heights)
+    seen_all = np.ones_like(z, bool)
+    for az in np.linspace(0, 2 * np.pi, 8, endpoint=False):
+        X = np.stack([axis[0] + distance_mm * np.cos(az) * np.ones_like(z),
+                      axis[1] + distance_mm * np.sin(az) * np.ones_like(z), z], axis=1)
+        for name, c in rr.cameras.items():
+            m = rr.mirrors[c.mirror]
+            T_mw = invert_T(m.T_world_mirror)
+            px, refl = project_points(m.surface, c.intrinsics, T_mw @ c.T_world_cam, apply_T(T_mw, X), m.r_stereo)
+            seen_all &= refl.converged & c.intrinsics.in_image(px)
+    band = [float(z[seen_all].min()), float(z[seen_all].max())] if seen_all.any() else None
+    return {"cameras": cams, "overlap": {"distance_mm": distance_mm, "heights_mm": band,
+                                         "note": "world z (within the room) seen through the stereo part of every camera at 8 azimuths; occlusion ignored"}}
