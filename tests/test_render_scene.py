@@ -252,3 +252,49 @@ def test_describe_rig_reports_mirror_size_bands_and_overlap():
     assert all(c["rim_inside_image"] for c in oz["cameras"].values())
     r = CliRunner().invoke(main, ["scene", "describe", "jud2014-compact"])
     assert r.exit_code == 0 and "every camera sees heights" in r.output
+
+
+def test_projection_jacobians_match_finite_differences():
+    """Implicit-function derivatives of the non-central projection against central differences
+    (h = 1e-4 mm / 1e-7 rad; the Newton solve converges to ~1e-12 mm, so the differences are good
+    to about 1e-9 relative for points and centre and 2e-6 for the rotation step; bound 1e-5 relative to the largest entry), on the deformed surface
+    with an off-axis, distorted camera."""
+    from mirrorlab.frames import rotation_from_rotvec
+    from mirrorlab.geometry.projection import project_points_jacobian
+
+    rr = realise(load_scene("jud2014-compact"))
+    cam = rr.cameras["bottom"]
+    mir = rr.mirrors[cam.mirror]
+    K = PinholeCamera(cam.intrinsics.width, cam.intrinsics.height, cam.intrinsics.fx, cam.intrinsics.fy,
+                      cam.intrinsics.cx, cam.intrinsics.cy, (-0.1, 0.02, 0.001, -0.0005, 0.0))
+    T = invert_T(mir.T_world_mirror) @ cam.T_world_cam
+    rng = np.random.default_rng(3)
+    az = rng.uniform(-np.pi, np.pi, 40)
+    X_w = np.stack([700 * np.cos(az), 700 * np.sin(az), rng.uniform(120, 230, 40)], axis=1)
+    X = apply_T(invert_T(mir.T_world_mirror), X_w)
+    J = project_points_jacobian(mir.surface, K, T, X, mir.r_stereo)
+    ok = J.reflection.converged
+    assert ok.mean() > 0.9
+    for D in (J.d_point, J.d_centre, J.d_rotation):
+        assert np.all(np.isfinite(D[ok])) and np.abs(D[ok]).max() > 0
+
+    def px_of(Tm, Xm):
+        return project_points(mir.surface, K, Tm, Xm, mir.r_stereo)[0]
+
+    for k in range(3):
+        e = np.zeros(3)
+        e[k] = 1e-4
+        fd = (px_of(T, X + e) - px_of(T, X - e)) / 2e-4
+        assert np.nanmax(np.abs(fd[ok] - J.d_point[ok][:, :, k])) < 1e-5 * np.nanmax(np.abs(J.d_point[ok]))
+        Tp, Tm = T.copy(), T.copy()
+        Tp[:3, 3] += e
+        Tm[:3, 3] -= e
+        fd = (px_of(Tp, X) - px_of(Tm, X)) / 2e-4
+        assert np.nanmax(np.abs(fd[ok] - J.d_centre[ok][:, :, k])) < 1e-5 * np.nanmax(np.abs(J.d_centre[ok]))
+        w = np.zeros(3)
+        w[k] = 1e-7
+        Tp, Tm = T.copy(), T.copy()
+        Tp[:3, :3] = T[:3, :3] @ rotation_from_rotvec(w)
+        Tm[:3, :3] = T[:3, :3] @ rotation_from_rotvec(-w)
+        fd = (px_of(Tp, X) - px_of(Tm, X)) / 2e-7
+        assert np.nanmax(np.abs(fd[ok] - J.d_rotation[ok][:, :, k])) < 1e-5 * np.nanmax(np.abs(J.d_rotation[ok]))

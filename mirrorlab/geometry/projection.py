@@ -24,7 +24,8 @@ from ..frames import apply_R, apply_T, invert_T
 from ..surfaces.base import Surface
 from .rays import intersect_surface, reflect
 
-__all__ = ["Reflection", "reflection_points", "project_points", "BackProjection", "backproject"]
+__all__ = ["Reflection", "reflection_points", "project_points", "ProjectionJacobian", "project_points_jacobian",
+           "BackProjection", "backproject"]
 
 
 class Reflection(NamedTuple):
@@ -136,6 +137,68 @@ def project_points(surface: Surface, camera, T_mirror_cam: np.ndarray, x_mirror:
     px = camera.project(p_cam)
     px[~refl.converged] = np.nan
     return px, refl
+
+
+class ProjectionJacobian(NamedTuple):
+    """Pixels and their derivatives; ``(N, 2)`` and ``(N, 2, 3)``, mirror frame, mm and rad."""
+
+    px: np.ndarray
+    d_point: np.ndarray      # d px / d x_mirror (world point)
+    d_centre: np.ndarray     # d px / d c_mirror (pinhole position; camera orientation fixed)
+    d_rotation: np.ndarray   # d px / d omega, camera turned by exp([omega]x) in its own frame
+    reflection: Reflection
+
+
+def project_points_jacobian(surface: Surface, camera, T_mirror_cam: np.ndarray, x_mirror: np.ndarray,
+                            r_range: tuple[float, float], **kw) -> ProjectionJacobian:
+    """:func:`project_points` with derivatives by implicit differentiation of the reflection condition.
+
+    The reflection point ``y = (x, y)`` solves ``g(y; c, X) = grad_y L = 0`` with the optical path
+    ``L = |P(y) - c| + |P(y) - X|``, so ``dy/dq = -H^-1 dg/dq`` with ``H`` the path's Hessian and
+    ``dg_i/dX = -P_i^T (I - u2 u2^T) / d2``, ``dg_i/dc = -P_i^T (I - u1 u1^T) / d1``
+    (``P_i = dP/dy_i``, ``u1``, ``u2`` unit vectors from ``c`` and ``X`` to ``P``, ``d1``, ``d2`` the
+    distances).  The surface parameters are held fixed (their derivatives belong to each model).
+    Rows of points without a converged reflection point are NaN.
+    """
+    x = np.asarray(x_mirror, float).reshape(-1, 3)
+    px, refl = project_points(surface, camera, T_mirror_cam, x, r_range, **kw)
+    P = refl.point
+    R, c = T_mirror_cam[:3, :3], T_mirror_cam[:3, 3]
+    _z, zx, zy, zxx, zxy, zyy = surface.derivatives_xy(P[:, 0], P[:, 1], order=2)
+    Py = np.stack([np.stack([np.ones_like(zx), np.zeros_like(zx), zx], -1),
+                   np.stack([np.zeros_like(zy), np.ones_like(zy), zy], -1)], axis=1)   # (N, 2, 3): rows P_x, P_y
+    v1, v2 = P - c, P - x
+    d1 = np.linalg.norm(v1, axis=1)
+    d2 = np.linalg.norm(v2, axis=1)
+    u1, u2 = v1 / d1[:, None], v2 / d2[:, None]
+    I = np.eye(3)
+    A1 = (I - u1[:, :, None] * u1[:, None, :]) / d1[:, None, None]
+    A2 = (I - u2[:, :, None] * u2[:, None, :]) / d2[:, None, None]
+    s = u1 + u2
+    H = Py @ (A1 + A2) @ np.transpose(Py, (0, 2, 1))
+    H[:, 0, 0] += s[:, 2] * zxx
+    H[:, 0, 1] += s[:, 2] * zxy
+    H[:, 1, 0] += s[:, 2] * zxy
+    H[:, 1, 1] += s[:, 2] * zyy
+    Hinv = np.linalg.inv(H)
+    dy_dX = Hinv @ (Py @ A2)            # = -H^-1 dg/dX
+    dy_dc = Hinv @ (Py @ A1)
+    Pt = np.transpose(Py, (0, 2, 1))    # (N, 3, 2): dP/dy
+    dP_dX = Pt @ dy_dX
+    dP_dc = Pt @ dy_dc
+    p_cam = (P - c) @ R                 # R^T (P - c)
+    Jp = camera.project_jacobian(p_cam)  # (N, 2, 3)
+    JR = Jp @ R.T                        # d px / d P (mirror frame)
+    d_point = JR @ dP_dX
+    d_centre = JR @ (dP_dc - I)
+    skew = np.zeros((len(P), 3, 3))
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -p_cam[:, 2], p_cam[:, 1], -p_cam[:, 0]
+    skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = p_cam[:, 2], -p_cam[:, 1], p_cam[:, 0]
+    d_rotation = Jp @ skew               # p_cam(omega) = exp(-[omega]x) p_cam  =>  d p_cam / d omega = [p_cam]x
+    bad = ~refl.converged
+    for J in (d_point, d_centre, d_rotation):
+        J[bad] = np.nan
+    return ProjectionJacobian(px, d_point, d_centre, d_rotation, refl)
 
 
 class BackProjection(NamedTuple):

@@ -112,6 +112,38 @@ class PinholeCamera:
         xd = self.distort(xn)
         return np.stack([self.fx * xd[..., 0] + self.cx, self.fy * xd[..., 1] + self.cy], axis=-1)
 
+    def distort_jacobian(self, xn: np.ndarray) -> np.ndarray:
+        """``(..., 2, 2)`` derivative of :meth:`distort` at normalised coordinates ``(..., 2)``."""
+        xn = np.asarray(xn, float)
+        J = np.zeros(xn.shape[:-1] + (2, 2))
+        if not self.has_distortion:
+            J[..., 0, 0] = J[..., 1, 1] = 1.0
+            return J
+        k1, k2, p1, p2, k3 = self.dist
+        x, y = xn[..., 0], xn[..., 1]
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        dradial_dr2 = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+        J[..., 0, 0] = radial + x * dradial_dr2 * 2 * x + 2 * p1 * y + 6 * p2 * x
+        J[..., 0, 1] = x * dradial_dr2 * 2 * y + 2 * p1 * x + 2 * p2 * y
+        J[..., 1, 0] = y * dradial_dr2 * 2 * x + 2 * p1 * x + 2 * p2 * y
+        J[..., 1, 1] = radial + y * dradial_dr2 * 2 * y + 6 * p1 * y + 2 * p2 * x
+        return J
+
+    def project_jacobian(self, p_cam: np.ndarray) -> np.ndarray:
+        """``(..., 2, 3)`` derivative of :meth:`project` (pixels per mm) at camera-frame points ``(..., 3)``."""
+        p = np.asarray(p_cam, float)
+        z = p[..., 2]
+        xn = p[..., :2] / z[..., None]
+        dxn = np.zeros(p.shape[:-1] + (2, 3))
+        dxn[..., 0, 0] = dxn[..., 1, 1] = 1.0 / z
+        dxn[..., 0, 2] = -xn[..., 0] / z
+        dxn[..., 1, 2] = -xn[..., 1] / z
+        J = self.distort_jacobian(xn) @ dxn
+        J[..., 0, :] *= self.fx
+        J[..., 1, :] *= self.fy
+        return J
+
     def rays(self, px: np.ndarray) -> np.ndarray:
         """Unit camera-frame directions ``(..., 3)`` through pixels ``(..., 2)``."""
         px = np.asarray(px, float)
