@@ -181,7 +181,11 @@ def demo(out_dir: str, design: str, seed: int) -> None:
 @click.option("--variant", default=None, type=click.Choice(["auto", "llvm", "scalar", "cuda"]))
 @click.option("--check", "check_dir", default=None, type=click.Path(file_okay=False, exists=True),
               help="Instead of rendering: compare detected corners with the ground truth of dataset DIR.")
-def render(scene, out_dir, pairs, scale, spp, seed, deform_seed, deform, assembly, variant, check_dir) -> None:
+@click.option("--pinhole", "pinhole_camera", default=None,
+              help="Render pinhole calibration images of this rig camera alone (no mirror), for intrinsics.")
+@click.option("--views", default=12, show_default=True, type=int, help="With --pinhole: number of images.")
+def render(scene, out_dir, pairs, scale, spp, seed, deform_seed, deform, assembly, variant, check_dir,
+           pinhole_camera, views) -> None:
     """Render a dataset (images, EXR depth/region maps, ground-truth corners), or --check one."""
     if check_dir is not None:
         from .render.check import check_dataset
@@ -206,6 +210,13 @@ def render(scene, out_dir, pairs, scale, spp, seed, deform_seed, deform, assembl
         sys.exit(0 if r["passed"] else 1)
     if scene is None or out_dir is None:
         raise click.UsageError("give --scene and --out (or --check DIR)")
+    if pinhole_camera is not None:
+        from .render.pinhole import render_pinhole_dataset
+
+        m = render_pinhole_dataset(scene, pinhole_camera, out_dir, views=views, scale=scale, spp=spp,
+                                   seed=seed or 0, echo=lambda msg: click.echo(msg, err=True))
+        click.echo(f"{len(m['frames'])} pinhole views of camera {pinhole_camera}; manifest: {Path(out_dir) / 'manifest.json'}")
+        return
     from .render.dataset import render_dataset
 
     m = render_dataset(scene, out_dir, pairs=pairs, scale=scale, spp=spp, seed=seed, deform_seed=deform_seed,

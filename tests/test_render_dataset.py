@@ -291,3 +291,48 @@ def test_world_without_board_renders_depth_only_views(tmp_path):
     gt = read_json(tmp_path / "ds" / f["views"][0]["gt"])
     assert gt["corners_px"] == [] and gt["board_pattern"] is None and gt["leds"][0]["name"] == "red"
     assert np.isfinite(read_view_exr(tmp_path / "ds" / f["views"][0]["exr"])["depth"]).any()
+
+
+def test_pinhole_calibration_images_recover_the_intrinsics(tmp_path):
+    """Pinhole images of a rig camera alone (for pre-calibrating intrinsics, as Jud et al. did):
+    OpenCV finds every board where the ground truth says (mean <= 0.06, max <= 0.15 px), and
+    calibrateCamera on those detections recovers the camera: RMS < 0.1 px, fx and fy within 0.2 %,
+    cx and cy within 2 px (10 views of an 800x600 camera with distortion)."""
+    import cv2
+    from click.testing import CliRunner
+
+    from mirrorlab.cli import main
+    from mirrorlab.io.images import read_png
+
+    text = TINY.read_text().replace('lens_front_mm = 2.0\nlens_length_mm = 25.0',
+                                    'lens_front_mm = 2.0\nlens_length_mm = 25.0\ndist = [-0.08, 0.01, 0.0005, -0.0003, 0.0]')
+    p = tmp_path / "pin.toml"
+    p.write_text(text)
+    out = tmp_path / "pin"
+    r = CliRunner().invoke(main, ["render", "--scene", str(p), "--pinhole", "lower", "--views", "10", "--out", str(out)])
+    assert r.exit_code == 0, r.output
+    man = read_json(out / "manifest.json")
+    assert man["kind"] == "pinhole" and len(man["frames"]) == 10
+    obj, img_pts, errs = [], [], []
+    for f in man["frames"]:
+        gt = read_json(out / f["views"][0]["gt"])
+        cols, rows = gt["board_pattern"]
+        g = read_png(out / f["views"][0]["image"], grey=True)
+        ok, c = cv2.findChessboardCornersSB(g, (cols, rows), flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
+        assert ok
+        c = c.reshape(-1, 2)
+        px = np.array(gt["corners_px"])
+        if np.linalg.norm(c[0] - px[0]) > np.linalg.norm(c[0] - px[-1]):
+            c = c[::-1]  # the detector may number the corners from the other end
+        errs.append(np.linalg.norm(c - px, axis=1))
+        j, i = np.meshgrid(np.arange(cols), np.arange(rows))
+        obj.append(np.stack([j.ravel(), i.ravel(), 0 * j.ravel()], 1).astype(np.float32) * gt["square_mm"])
+        img_pts.append(c.astype(np.float32))
+    e = np.concatenate(errs)
+    assert e.mean() <= 0.06 and e.max() <= 0.15, (e.mean(), e.max())
+    K0 = man["intrinsics"]
+    rms, Kc, _dist, _, _ = cv2.calibrateCamera(obj, img_pts, (K0["width"], K0["height"]), None, None,
+                                               flags=cv2.CALIB_FIX_K3)
+    assert rms < 0.1
+    assert Kc[0, 0] == pytest.approx(K0["fx"], rel=2e-3) and Kc[1, 1] == pytest.approx(K0["fy"], rel=2e-3)
+    assert abs(Kc[0, 2] - K0["cx"]) < 2.0 and abs(Kc[1, 2] - K0["cy"]) < 2.0

@@ -1,0 +1,165 @@
+"""Pinhole calibration datasets: one rig camera alone in the room, looking at the board directly.
+
+Jud et al. calibrated the cameras' intrinsics with OpenCV beforehand, from ordinary checkerboard
+images; this renders such images with the camera's exact intrinsics, distortion and sensor model
+(mirrors, bodies and parts removed), with ground-truth corners by plain projection.  The dataset
+has the contract of :mod:`mirrorlab.render.dataset` (``manifest.json`` with ``"kind": "pinhole"``,
+per view PNG, linear EXR and GT JSON), so the same loaders and ``mirrorlab render --check`` work.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import InputError
+from ..frames import apply_T, invert_T, make_T, rotation_from_rotvec
+from ..serialize import write_json_atomic
+from ..scene.realise import RealRig, realise
+from ..scene.scene import Scene, load_scene
+
+__all__ = ["render_pinhole_dataset"]
+
+
+def _camera_pose(room) -> np.ndarray:
+    """Camera at the room's centre, 1 m up (or mid-height), looking along world +x, image y down."""
+    c = np.array([(room.lo[0] + room.hi[0]) / 2, (room.lo[1] + room.hi[1]) / 2, min(1000.0, room.hi[2] / 2)])
+    z = np.array([1.0, 0.0, 0.0])
+    y = np.array([0.0, 0.0, -1.0])
+    return make_T(np.stack([np.cross(y, z), y, z], axis=1), c)
+
+
+def _draw_pose(K, spec, T_world_cam: np.ndarray, rng: np.random.Generator, fill: tuple[float, float],
+               tilt_deg: float) -> np.ndarray:
+    """A board pose in front of the camera: its width fills a fraction ``fill`` of the image width,
+    centred anywhere it stays in view, tilted up to ``tilt_deg`` about both board axes."""
+    width_mm = (spec.cols + 1) * spec.square_mm
+    frac = rng.uniform(*fill)
+    d = width_mm * K.fx / (frac * K.width)
+    u = rng.uniform(0.15, 0.85) * K.width   # reach towards the corners, where distortion shows
+    v = rng.uniform(0.15, 0.85) * K.height
+    ray = np.array([(u - K.cx) / K.fx, (v - K.cy) / K.fy, 1.0])
+    centre_cam = ray / np.linalg.norm(ray) * d
+    t = math.radians(tilt_deg)
+    R_cam_board = rotation_from_rotvec(np.array([rng.uniform(-t, t), rng.uniform(-t, t), 0.0])) @ \
+        rotation_from_rotvec(np.array([0.0, 0.0, rng.uniform(-0.35, 0.35)]))
+    T_cam_board = make_T(R_cam_board, centre_cam - R_cam_board @ spec.centre_board())
+    return T_world_cam @ T_cam_board
+
+
+def render_pinhole_dataset(scene: str | Path | Scene, camera: str, out: str | Path, views: int = 12,
+                           scale: float = 1.0, spp: int | None = None, board_spp: int = 16, seed: int = 0,
+                           fill: tuple[float, float] = (0.3, 0.6), tilt_deg: float = 40.0, max_tries: int = 200,
+                           progress: bool = True, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Render ``views`` images of the scene's board seen directly by rig camera ``camera``.
+
+    The frame is rendered at ``spp`` (default: the scene's), the board's window at ``board_spp``
+    (its squares are tens of pixels here, so 16 spp suffices; the mirror datasets use 64)."""
+    from tqdm import tqdm
+
+    from ..io.images import write_png, write_view_exr
+    from ..pipeline import versions
+    from .dataset import DATASET_SCHEMA, GT_SCHEMA, _prepare_assets, _remap_grid, _sha
+    from .mitsuba_adapter import Renderer
+    from .scene_dict import build_scene_dict, render_intrinsics, valid_spp
+    from .sensor import apply_sensor
+
+    say = echo or (lambda m: None)
+    sc = load_scene(scene)
+    sc.rig.camera(camera)  # names the camera in the error if it is not there
+    if views < 1:
+        raise InputError("must be >= 1", field="--views")
+    # the camera alone: no mirrors, parts, LEDs or targets in view
+    alone = dataclasses.replace(sc, rig=dataclasses.replace(sc.rig, parts=()),
+                                world=dataclasses.replace(sc.world, leds=(), targets=()))
+    rr_full = realise(alone, scale=scale, deform=False, assembly=False)
+    room = alone.world.room
+    T_wc = _camera_pose(room)
+    cam0 = rr_full.cameras[camera]
+    cam = dataclasses.replace(cam0, T_world_cam=T_wc, T_world_cam_nominal=T_wc)
+    rr = RealRig(alone, {}, {camera: cam}, rr_full.T_world_rig, None, scale)
+    K = cam.intrinsics
+    spec = alone.world.board
+    spp = valid_spp(alone.render.spp if spp is None else int(spp), alone.render.sampler)
+    fspp = valid_spp(board_spp, alone.render.sampler)
+    out = Path(out)
+    if (out / "manifest.json").exists():
+        raise InputError("folder already holds a dataset; choose another --out", source=str(out / "manifest.json"))
+    out.mkdir(parents=True, exist_ok=True)
+    assets = _prepare_assets(out, rr, say)
+    T0 = np.eye(4)
+    T0[:3, 3] = room.hi - 1.0
+    renderer = Renderer(build_scene_dict(rr, assets, alone.render, spec, T0, seed, bodies={}), prefer=alone.render.variant)
+    Kr, _ = render_intrinsics(K)
+    manifest: dict[str, Any] = {
+        "schema": DATASET_SCHEMA, "kind": "pinhole", "status": "running", "scene_name": sc.name,
+        "scene_source": sc.source, "camera": camera, "intrinsics": K.to_dict(), "T_world_cam": T_wc.tolist(),
+        "settings": {"views": views, "scale": scale, "spp": spp, "feature_spp": fspp, "seed": seed, "deform": False,
+                     "fill": list(fill), "tilt_deg": tilt_deg},
+        "board": {"pattern": [spec.cols, spec.rows], "square_mm": spec.square_mm},
+        "sensor": dataclasses.asdict(alone.sensor), "variant": renderer.choice.to_dict(), "versions": versions(),
+        "rig": {"cameras": {camera: {"intrinsics": K.to_dict(), "T_world_cam": T_wc.tolist()}}, "mirrors": {}},
+        "frames": [],
+    }
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x9140]))
+    X_board = spec.corners_board()
+    T_cw = invert_T(T_wc)
+    t_start = time.perf_counter()
+    with tqdm(total=views, desc=f"pinhole {camera}", unit="view", file=sys.stderr, disable=not progress) as bar:
+        for k in range(views):
+            for _ in range(max_tries):
+                T = _draw_pose(K, spec, T_wc, rng, fill, tilt_deg)
+                p_cam = apply_T(T_cw @ T, X_board)
+                px = K.project(p_cam)
+                n_cam = (T_cw @ T)[:3, :3] @ np.array([0.0, 0.0, -1.0])
+                facing = np.dot(n_cam, -apply_T(T_cw @ T, spec.centre_board())) > 0
+                outline = K.project(apply_T(T_cw @ T, spec.outline_board()))
+                if facing and np.all(K.in_image(px, 5.0)) and np.all(K.in_image(outline, 1.0)):
+                    break
+            else:
+                raise InputError(f"no board pose fully in view after {max_tries} tries", field="world.board",
+                                 source=sc.source)
+            renderer.set_board(T)
+            vseed = (seed * 1_000_003 + k) & 0x7FFFFFFF
+            t0 = time.perf_counter()
+            img = renderer.render(camera, spp=spp, seed=vseed)
+            # the board at feature_spp: window around its outline (render-camera pixels)
+            d = K.rays(outline)
+            q = np.stack([Kr.fx * d[:, 0] / d[:, 2] + Kr.cx, Kr.fy * d[:, 1] / d[:, 2] + Kr.cy], axis=1)
+            x0, y0 = np.maximum(np.floor(q.min(0) - 4).astype(int), 0)
+            x1 = min(Kr.width, int(np.ceil(q[:, 0].max() + 5)))
+            y1 = min(Kr.height, int(np.ceil(q[:, 1].max() + 5)))
+            if fspp > spp and x1 > x0 and y1 > y0:
+                img[y0:y1, x0:x1] = renderer.render(camera, spp=fspp, seed=vseed + 1, crop=(x0, y0, x1 - x0, y1 - y0))
+            if Kr is not K:
+                import cv2
+
+                mx, my = _remap_grid(K, Kr)
+                img = cv2.remap(img, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            t_render = time.perf_counter() - t0
+            rel = f"frames/{k:04d}/{camera}"
+            (out / rel).parent.mkdir(parents=True, exist_ok=True)
+            write_png(out / f"{rel}.png", apply_sensor(img, alone.sensor, vseed + 2))
+            write_view_exr(out / f"{rel}.exr", img, None, meta={"camera": camera, "frame": str(k)})
+            gt = {"schema": GT_SCHEMA, "kind": "pinhole", "camera": camera, "mirror": None,
+                  "board_pattern": [spec.cols, spec.rows], "square_mm": spec.square_mm, "T_world_board": T.tolist(),
+                  "corners_px": px.tolist(), "corners_reason": [None] * len(px),
+                  "corners_world": apply_T(T, X_board).tolist(), "intrinsics": K.to_dict(),
+                  "T_world_cam": T_wc.tolist(), "scale": scale, "render_seed": vseed, "leds": []}
+            write_json_atomic(out / f"{rel}.gt.json", gt)
+            manifest["frames"].append({"index": k, "T_world_board": T.tolist(), "views": [{
+                "camera": camera, "image": f"{rel}.png", "exr": f"{rel}.exr", "gt": f"{rel}.gt.json",
+                "n_visible": len(px), "seconds": {"render": t_render},
+                "sha256": {x: _sha(out / f"{rel}{ext}") for x, ext in (("image", ".png"), ("exr", ".exr"), ("gt", ".gt.json"))}}]})
+            write_json_atomic(out / "manifest.json", manifest)
+            bar.update()
+    manifest["status"] = "complete"
+    manifest["timing_s"] = {"total": time.perf_counter() - t_start}
+    write_json_atomic(out / "manifest.json", manifest)
+    return manifest
