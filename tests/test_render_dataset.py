@@ -336,3 +336,34 @@ def test_pinhole_calibration_images_recover_the_intrinsics(tmp_path):
     assert rms < 0.1
     assert Kc[0, 0] == pytest.approx(K0["fx"], rel=2e-3) and Kc[1, 1] == pytest.approx(K0["fy"], rel=2e-3)
     assert abs(Kc[0, 2] - K0["cx"]) < 2.0 and abs(Kc[1, 2] - K0["cy"]) < 2.0
+
+
+def test_scalar_fallback_renders_the_same_dataset(tmp_path):
+    """The scalar_rgb fallback (no LLVM) renders the same scene: same ground truth, the same region
+    mask in at least 99.9 % of pixels, and an image within a few grey levels (Monte Carlo and
+    float differences) at 1/4 scale.  Runs in a subprocess: a process holds one variant."""
+    import subprocess
+    import sys
+
+    import os
+
+    code = ("from mirrorlab.render.dataset import render_dataset; import sys; "
+            "render_dataset(sys.argv[1], sys.argv[2], scale=0.25, progress=False, variant=sys.argv[3])")
+    base = {k: v for k, v in os.environ.items() if k != "MIRRORLAB_VARIANT"}
+    for variant, out, env in (("scalar", tmp_path / "s", {**base, "MIRRORLAB_VARIANT": "scalar_rgb"}),
+                              ("llvm", tmp_path / "l", base)):
+        p = subprocess.run([sys.executable, "-c", code, str(TINY), str(out), variant], env=env,
+                           capture_output=True, text=True)
+        assert p.returncode == 0, p.stderr[-2000:]
+    from mirrorlab.io.images import read_png, read_view_exr
+
+    ms, ml = read_json(tmp_path / "s" / "manifest.json"), read_json(tmp_path / "l" / "manifest.json")
+    assert ms["variant"]["variant"] == "scalar_rgb" and ml["variant"]["variant"].startswith("llvm")
+    for vs, vl in zip(ms["frames"][0]["views"], ml["frames"][0]["views"]):
+        gs, gl = read_json(tmp_path / "s" / vs["gt"]), read_json(tmp_path / "l" / vl["gt"])
+        assert gs["corners_px"] == gl["corners_px"]
+        es, el = read_view_exr(tmp_path / "s" / vs["exr"]), read_view_exr(tmp_path / "l" / vl["exr"])
+        assert np.mean(es["mask"] == el["mask"]) > 0.999
+        a = read_png(tmp_path / "s" / vs["image"]).astype(float)
+        b = read_png(tmp_path / "l" / vl["image"]).astype(float)
+        assert np.median(np.abs(a - b)) <= 3.0
