@@ -22,6 +22,7 @@ from typing import Any
 
 import numpy as np
 
+from ..detect.chessboard import _sb
 from ..errors import InputError
 from ..serialize import read_json, write_json_atomic
 
@@ -60,14 +61,10 @@ def _detect_sb(grey: np.ndarray, gt: np.ndarray, cols: int, rows: int, up: int =
     x1, y1 = np.ceil(gt.max(0)).astype(int) + pad
     crop = np.ascontiguousarray(grey[y0:y1, x0:x1])
     big = cv2.resize(crop, None, fx=up, fy=up, interpolation=cv2.INTER_CUBIC)
-    big8 = np.clip(big, 0, 255).astype(np.uint8)
-    flags = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
-    found, c = cv2.findChessboardCornersSB(big8, (cols, rows), flags=flags)
-    if not found:
-        found, c = cv2.findChessboardCornersSB(big8, (rows, cols), flags=flags)
-    if not found:
+    c = _sb(np.clip(big, 0, 255).astype(np.uint8), cols, rows, accuracy=True)
+    if c is None:
         return None
-    c = (c.reshape(-1, 2) + 0.5) / up - 0.5 + [x0, y0]  # pixel centres of the upscaled crop
+    c = (c + 0.5) / up - 0.5 + [x0, y0]  # pixel centres of the upscaled crop
     d = np.linalg.norm(c[:, None, :] - gt[None], axis=2)
     j = d.argmin(axis=1)
     if len(set(j.tolist())) != len(gt):

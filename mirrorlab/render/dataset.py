@@ -239,11 +239,7 @@ def _feature_window(K, Kr, truths: dict[str, Any], outline_px: np.ndarray | None
         pts = np.concatenate([pts, outline_px[np.isfinite(outline_px[:, 0])]])
     if not len(pts):
         return None
-    if Kr is not K:
-        d = K.rays(pts)
-        q = np.stack([Kr.fx * d[:, 0] / d[:, 2] + Kr.cx, Kr.fy * d[:, 1] / d[:, 2] + Kr.cy], axis=1)
-    else:
-        q = pts
+    q = pts if Kr is K else Kr.project(K.rays(pts))
     sq = np.nanmax(square_px(px, spec.cols, spec.rows)) if np.isfinite(px[:, 0]).any() else np.nan
     grow = (sq if np.isfinite(sq) else 10.0) + 2.0
     x0 = int(max(0, np.floor(q[:, 0].min() - grow)))
@@ -270,8 +266,7 @@ def _led_windows(K, Kr, leds: list[dict[str, Any]], half: int = 32) -> list[tupl
                 continue
             q = np.asarray(p, float)
             if Kr is not K:
-                d = K.rays(q)
-                q = np.array([Kr.fx * d[0] / d[2] + Kr.cx, Kr.fy * d[1] / d[2] + Kr.cy])
+                q = Kr.project(K.rays(q))
             w, h = min(2 * half, Kr.width), min(2 * half, Kr.height)
             x0 = int(np.clip(round(q[0]) - half, 0, Kr.width - w))
             y0 = int(np.clip(round(q[1]) - half, 0, Kr.height - h))
@@ -317,9 +312,8 @@ def _render_view(rr: RealRig, renderer, camera: str, spp: int, feature_spp: int,
 def _remap_grid(K, Kr) -> tuple[np.ndarray, np.ndarray]:
     """Where each pixel of the distorted camera ``K`` samples the ideal render ``Kr`` (cached per
     camera: undistorting every pixel takes seconds at 5 Mpx)."""
-    d = K.rays(K.pixel_grid())
-    return ((Kr.fx * d[..., 0] / d[..., 2] + Kr.cx).astype(np.float32),
-            (Kr.fy * d[..., 1] / d[..., 2] + Kr.cy).astype(np.float32))
+    q = Kr.project(K.rays(K.pixel_grid())).astype(np.float32)
+    return np.ascontiguousarray(q[..., 0]), np.ascontiguousarray(q[..., 1])
 
 
 def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None = None, scale: float = 1.0,

@@ -95,8 +95,8 @@ class Renderer:
         _register_selflit(self.mi, dr)
         self.vectorised = not self.choice.variant.startswith("scalar")
         t0 = time.perf_counter()
-        self._board_keys = [k for k, v in scene_dict.items() if isinstance(v, dict) and v.get("type") == "mirrorlab_mesh"]
-        self._board_keys = [k for k in self._board_keys if "board_vertices" in scene_dict[k]]
+        self._board_keys = [k for k, v in scene_dict.items() if isinstance(v, dict) and v.get("type") == "mirrorlab_mesh"
+                            and "board_vertices" in v]
         self._board_local = {k: (scene_dict[k]["board_vertices"], scene_dict[k]["board_normals"]) for k in self._board_keys}
         self._dict = scene_dict
         if not self.vectorised:

@@ -18,7 +18,7 @@ from ..deform.assembly import AssemblyErrors
 from ..design.mirror import MirrorDesign
 from ..design.presets import load_design
 from ..errors import InputError
-from ..frames import apply_T, invert_T
+from ..frames import invert_T
 from ..surfaces.base import Surface
 from ..surfaces.design import DesignSurface
 from .camera import PinholeCamera
@@ -129,25 +129,3 @@ def realise(scene: Scene, scale: float = 1.0, deform: bool | None = None, assemb
         cameras[cm.name] = RealCamera(cm.name, cm.mirror, K, T_act, T_nom, cm.lens_radius_mm, cm.lens_front_mm,
                                       cm.lens_length_mm, cm.body_size_mm)
     return RealRig(scene, mirrors, cameras, T_world_rig, asm, scale)
-
-
-def pinhole_world(rr: RealRig, camera: str) -> np.ndarray:
-    return rr.cameras[camera].T_world_cam[:3, 3]
-
-
-def elevation_band(rr: RealRig, camera: str, n: int = 200) -> tuple[np.ndarray, np.ndarray]:
-    """Elevations (rad, seen from the reflection points) of the stereo part along one image radius:
-    ``(r_mirror, elevation)`` for a quick look at what a camera sees."""
-    from ..geometry.projection import backproject
-
-    c = rr.cameras[camera]
-    m = rr.mirrors[c.mirror]
-    K = c.intrinsics
-    T_mc = invert_T(m.T_world_mirror) @ c.T_world_cam
-    px = np.stack([np.linspace(K.cx, K.width - 1, n), np.full(n, K.cy)], axis=-1)
-    bp = backproject(m.surface, K, T_mc, px)
-    d_w = bp.direction @ m.T_world_mirror[:3, :3].T
-    r = np.hypot(bp.origin[:, 0], bp.origin[:, 1])
-    el = np.arctan2(d_w[:, 2], np.hypot(d_w[:, 0], d_w[:, 1]))
-    ok = bp.hit & (r >= m.r_stereo[0]) & (r <= m.r_stereo[1])
-    return r[ok], el[ok]
