@@ -184,8 +184,9 @@ def demo(out_dir: str, design: str, seed: int) -> None:
 @click.option("--pinhole", "pinhole_camera", default=None,
               help="Render pinhole calibration images of this rig camera alone (no mirror), for intrinsics.")
 @click.option("--views", default=12, show_default=True, type=int, help="With --pinhole: number of images.")
+@click.option("--maps/--no-maps", default=None, help="Depth/region maps in the EXR (default: the scene's).")
 def render(scene, out_dir, pairs, scale, spp, seed, deform_seed, deform, assembly, variant, check_dir,
-           pinhole_camera, views) -> None:
+           pinhole_camera, views, maps) -> None:
     """Render a dataset (images, EXR depth/region maps, ground-truth corners), or --check one."""
     if check_dir is not None:
         from .render.check import check_dataset
@@ -220,7 +221,7 @@ def render(scene, out_dir, pairs, scale, spp, seed, deform_seed, deform, assembl
     from .render.dataset import render_dataset
 
     m = render_dataset(scene, out_dir, pairs=pairs, scale=scale, spp=spp, seed=seed, deform_seed=deform_seed,
-                       deform=deform, assembly=assembly, variant=variant,
+                       deform=deform, assembly=assembly, variant=variant, maps=maps,
                        echo=lambda msg: click.echo(msg, err=True))
     t = m["timing_s"]
     click.echo(f"{len(m['frames'])} frames, {t['rendered_views']} views rendered, {t['skipped_views']} already done; "
@@ -293,6 +294,47 @@ def report_render(out_dir: str, work_dir: str, pairs: int, scale: float) -> None
         o = r["check"]["overall"]
         click.echo(f"{name}: mean {o['mean_px']:.3f} px, max {o['max_px']:.3f} px ({'pass' if r['check']['passed'] else 'FAIL'})")
     click.echo(f"wrote {out_dir}/fidelity.md, fidelity.json and overlays")
+
+
+# ----------------------------------------------------------------------------- calibrate / score
+@main.command()
+@click.argument("train_dir", type=click.Path(file_okay=False, exists=True))
+@click.option("--model", required=True, help="hyperbola:N, poly:K, polyfourier:K,M or spline:NR,NPHI.")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="CALIB.json to write.")
+@click.option("--reg", "reg_weight", default=None, type=float, help="Spline smoothness weight (1/mm).")
+@click.option("--max-frames", default=None, type=int, help="Use only the first N frames.")
+@click.option("--workers", default=2, show_default=True, type=int, help="Processes for corner detection.")
+def calibrate(train_dir, model, out_path, reg_weight, max_frames, workers) -> None:
+    """Calibrate a rendered rig dataset (mirror shapes, rig poses, board poses) from detected corners."""
+    from .calibrate.dataset import calibrate_dataset
+    from .calibrate.run import DEFAULT_REG
+
+    doc = calibrate_dataset(train_dir, model, out_path, reg_weight=DEFAULT_REG if reg_weight is None else reg_weight,
+                            echo=lambda m: click.echo(m, err=True), workers=workers, max_frames=max_frames)
+    if "train_reprojection_rms_px" not in doc:
+        click.echo(f"calibration failed: {doc['reason']}; wrote {out_path}", err=True)
+        sys.exit(1)
+    t = doc["timing_s"]
+    click.echo(f"{doc['model']}: train reprojection rms {doc['train_reprojection_rms_px']:.4f} px over {doc['n_points']} "
+               f"corners, {len(doc['rejected'])} rejected; {'converged' if doc['converged'] else 'NOT converged'} "
+               f"({doc['reason']}); solve {t['solve_s']:.1f} s, detection {t['detection_s']:.1f} s; wrote {out_path}")
+
+
+@main.command()
+@click.argument("calib", type=click.Path(dir_okay=False, exists=True))
+@click.option("--test", "test_dir", required=True, type=click.Path(file_okay=False, exists=True))
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="SCORE.json to write.")
+@click.option("--max-frames", default=None, type=int)
+def score(calib, test_dir, out_path, max_frames) -> None:
+    """Score a calibration on an independent test dataset against the ground truth."""
+    from .score import score_calibration
+
+    doc = score_calibration(calib, test_dir, out_path, echo=lambda m: click.echo(m, err=True), max_frames=max_frames)
+    ms = "; ".join(f"{n}: height rms {e['height_rms_um']:.2f} um, max {e['height_max_um']:.2f} um, normals "
+                   f"{e['normal_rms_mrad']:.3f} mrad" for n, e in doc["mirrors"].items())
+    tri = doc["triangulation_rms_mm"]
+    click.echo(f"{doc['model']}: test reprojection rms {doc['test_reprojection_rms_px']:.4f} px; triangulation rms "
+               f"{'n/a' if tri is None else f'{tri:.3f} mm'}; {ms}; wrote {out_path}")
 
 
 # ----------------------------------------------------------------------------- doctor

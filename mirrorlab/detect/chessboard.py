@@ -84,14 +84,29 @@ def _spacing(c: np.ndarray, cols: int, rows: int) -> float:
     return float(np.median(d))
 
 
-def detect_board(image: np.ndarray, pattern: tuple[int, int], upscale: int = 3) -> BoardDetection:
-    """Find a ``pattern = (cols, rows)`` inner-corner checkerboard in ``image`` (grey or RGB)."""
+def detect_board(image: np.ndarray, pattern: tuple[int, int], upscale: int = 3,
+                 locate_max_px: int | None = 1600) -> BoardDetection:
+    """Find a ``pattern = (cols, rows)`` inner-corner checkerboard in ``image`` (grey or RGB).
+
+    ``locate_max_px``: images larger than this are searched at a reduced size first (the search
+    is what costs: 2.5 s for a 2592x1944 frame at full size); the refinement always runs at full
+    resolution.  If the reduced search finds nothing, the full-size image is searched.
+    """
     import cv2
 
     t0 = time.perf_counter()
     cols, rows = (int(v) for v in pattern)
     img = _u8(image)
-    coarse, method = _sb(img, cols, rows, accuracy=False), "sb"
+    coarse, method = None, "sb"
+    big = max(img.shape[:2])
+    if locate_max_px and big > locate_max_px:
+        f = locate_max_px / big
+        small = cv2.resize(img, None, fx=f, fy=f, interpolation=cv2.INTER_AREA)
+        c = _sb(small, cols, rows, accuracy=False)
+        if c is not None:
+            coarse, method = (c + 0.5) / f - 0.5, f"sb@{f:.2f}"
+    if coarse is None:
+        coarse, method = _sb(img, cols, rows, accuracy=False), "sb"
     if coarse is None:
         coarse, method = _classic(img, cols, rows), "classic"
     if coarse is None:

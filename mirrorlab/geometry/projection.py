@@ -46,12 +46,15 @@ def _path_terms(surface: Surface, xy: np.ndarray, c: np.ndarray, x: np.ndarray, 
 
 def reflection_points(surface: Surface, c_mirror: np.ndarray, x_mirror: np.ndarray,
                       r_range: tuple[float, float], n_search: int = 96, tol: float = 1e-12,
-                      max_iter: int = 30) -> Reflection:
+                      max_iter: int = 30, start_xy: np.ndarray | None = None) -> Reflection:
     """Reflection points for pinholes ``c_mirror`` and world points ``x_mirror`` ``(..., 3)`` (mm).
 
     ``r_range``: radii (mm) of the surface region that may carry the image;
     the Newton start is the best of ``n_search`` radii along the azimuth of
-    ``x_mirror`` (relative to the pinhole's axis position).
+    ``x_mirror`` (relative to the pinhole's axis position).  ``start_xy``
+    ``(..., 2)`` (mm) replaces that search by a given start (a warm start from
+    a previous solve, as a solver iterating on nearby parameters has); points
+    whose warm start does not converge are solved again from the search.
     """
     c = np.asarray(c_mirror, float)
     x = np.asarray(x_mirror, float)
@@ -60,6 +63,19 @@ def reflection_points(surface: Surface, c_mirror: np.ndarray, x_mirror: np.ndarr
     c = c.reshape(-1, 3)
     x = x.reshape(-1, 3)
     r_lo, r_hi = float(r_range[0]), float(r_range[1])
+    if start_xy is not None:
+        xy0 = np.broadcast_to(np.asarray(start_xy, float), shape + (2,)).reshape(-1, 2).copy()
+        warm = _newton(surface, c, x, xy0, r_lo, r_hi, tol, max_iter)
+        bad = ~warm.converged
+        if not bad.any():
+            return Reflection(warm.point.reshape(shape + (3,)), warm.normal.reshape(shape + (3,)),
+                              warm.converged.reshape(shape), warm.gradient.reshape(shape), warm.iterations)
+        cold = reflection_points(surface, c[bad], x[bad], r_range, n_search, tol, max_iter)
+        out = [a.copy() for a in warm[:4]]
+        for o, v in zip(out, cold[:4]):
+            o[bad] = v
+        return Reflection(out[0].reshape(shape + (3,)), out[1].reshape(shape + (3,)), out[2].reshape(shape),
+                          out[3].reshape(shape), max(warm.iterations, cold.iterations))
     # -- start: 1-D search along the azimuth of x seen from the axis ---------------
     phi = np.arctan2(x[:, 1] - 0.0, x[:, 0] - 0.0)
     rs = np.linspace(r_lo, r_hi, n_search)
@@ -71,8 +87,16 @@ def reflection_points(surface: Surface, c_mirror: np.ndarray, x_mirror: np.ndarr
     k = np.argmin(L, axis=1)
     r_start = rs[k]
     xy = np.stack([r_start * np.cos(phi), r_start * np.sin(phi)], axis=-1)
+    ref = _newton(surface, c, x, xy, r_lo, r_hi, tol, max_iter)
+    return Reflection(ref.point.reshape(shape + (3,)), ref.normal.reshape(shape + (3,)), ref.converged.reshape(shape),
+                      ref.gradient.reshape(shape), ref.iterations)
+
+
+def _newton(surface: Surface, c: np.ndarray, x: np.ndarray, xy: np.ndarray, r_lo: float, r_hi: float,
+            tol: float, max_iter: int) -> Reflection:
+    """Damped Newton on the optical path from starts ``xy`` ``(N, 2)``; flat ``(N, ...)`` results."""
     # -- damped Newton on the path length (only on points not yet converged) ------
-    done = np.zeros(len(phi), bool)
+    done = np.zeros(len(xy), bool)
     lim = 0.25 * max(r_hi, 1.0)
     it = 0
     for it in range(1, max_iter + 1):
@@ -119,8 +143,7 @@ def reflection_points(surface: Surface, c_mirror: np.ndarray, x_mirror: np.ndarr
     r = np.hypot(xy[:, 0], xy[:, 1])
     front = (np.sum((c - p) * nrm, -1) > 0) & (np.sum((x - p) * nrm, -1) > 0)
     conv = done & (r >= r_lo - 1e-9) & (r <= r_hi + 1e-9) & front & np.isfinite(r) & (grad < 1e-6)
-    return Reflection(p.reshape(shape + (3,)), nrm.reshape(shape + (3,)), conv.reshape(shape),
-                      grad.reshape(shape), it)
+    return Reflection(p, nrm, conv, grad, it)
 
 
 def project_points(surface: Surface, camera, T_mirror_cam: np.ndarray, x_mirror: np.ndarray,
@@ -147,17 +170,21 @@ class ProjectionJacobian(NamedTuple):
     d_centre: np.ndarray     # d px / d c_mirror (pinhole position; camera orientation fixed)
     d_rotation: np.ndarray   # d px / d omega, camera turned by exp([omega]x) in its own frame
     reflection: Reflection
+    d_params: np.ndarray | None = None   # d px / d surface parameters (N, 2, P), when asked for
 
 
 def project_points_jacobian(surface: Surface, camera, T_mirror_cam: np.ndarray, x_mirror: np.ndarray,
-                            r_range: tuple[float, float], **kw) -> ProjectionJacobian:
+                            r_range: tuple[float, float], param_derivatives=None, **kw) -> ProjectionJacobian:
     """:func:`project_points` with derivatives by implicit differentiation of the reflection condition.
 
     The reflection point ``y = (x, y)`` solves ``g(y; c, X) = grad_y L = 0`` with the optical path
     ``L = |P(y) - c| + |P(y) - X|``, so ``dy/dq = -H^-1 dg/dq`` with ``H`` the path's Hessian and
     ``dg_i/dX = -P_i^T (I - u2 u2^T) / d2``, ``dg_i/dc = -P_i^T (I - u1 u1^T) / d1``
     (``P_i = dP/dy_i``, ``u1``, ``u2`` unit vectors from ``c`` and ``X`` to ``P``, ``d1``, ``d2`` the
-    distances).  The surface parameters are held fixed (their derivatives belong to each model).
+    distances).  ``param_derivatives(x, y) -> (dz, dz_x, dz_y)``, each ``(N, P)``, gives the
+    model's sag and slope derivatives with respect to its parameters ``theta``; with it the
+    result also has ``d px / d theta``: ``dg_i/dtheta = P_i^T (A1 + A2) e_z z_theta + s_z z_i,theta``
+    and the reflection point moves by ``dP/dtheta = P_y dy/dtheta + e_z z_theta``.
     Rows of points without a converged reflection point are NaN.
     """
     x = np.asarray(x_mirror, float).reshape(-1, 3)
@@ -195,10 +222,20 @@ def project_points_jacobian(surface: Surface, camera, T_mirror_cam: np.ndarray, 
     skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -p_cam[:, 2], p_cam[:, 1], -p_cam[:, 0]
     skew[:, 1, 0], skew[:, 2, 0], skew[:, 2, 1] = p_cam[:, 2], -p_cam[:, 1], p_cam[:, 0]
     d_rotation = Jp @ skew               # p_cam(omega) = exp(-[omega]x) p_cam  =>  d p_cam / d omega = [p_cam]x
+    d_params = None
+    if param_derivatives is not None:
+        dz, dzx, dzy = param_derivatives(P[:, 0], P[:, 1])             # (N, Q) each
+        AA = A1 + A2
+        ez_term = (Py @ AA[:, :, 2:3])[:, :, 0]                          # (N, 2): P_i^T (A1 + A2) e_z
+        dg = ez_term[:, :, None] * dz[:, None, :] + s[:, 2, None, None] * np.stack([dzx, dzy], axis=1)  # (N, 2, Q)
+        dy = -Hinv @ dg                                                   # (N, 2, Q)
+        dP = Pt @ dy                                                      # (N, 3, Q)
+        dP[:, 2, :] += dz
+        d_params = JR @ dP                                                # (N, 2, Q)
     bad = ~refl.converged
-    for J in (d_point, d_centre, d_rotation):
+    for J in (d_point, d_centre, d_rotation) + ((d_params,) if d_params is not None else ()):
         J[bad] = np.nan
-    return ProjectionJacobian(px, d_point, d_centre, d_rotation, refl)
+    return ProjectionJacobian(px, d_point, d_centre, d_rotation, refl, d_params)
 
 
 class BackProjection(NamedTuple):

@@ -319,8 +319,13 @@ def _remap_grid(K, Kr) -> tuple[np.ndarray, np.ndarray]:
 def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None = None, scale: float = 1.0,
                    spp: int | None = None, seed: int | None = None, deform_seed: int | None = None,
                    deform: bool | None = None, assembly: bool | None = None, variant: str | None = None,
-                   progress: bool = True, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Render ``pairs`` frames (one board pose each, every camera) into ``out``; returns the manifest."""
+                   progress: bool = True, echo: Callable[[str], None] | None = None,
+                   maps: bool | None = None) -> dict[str, Any]:
+    """Render ``pairs`` frames (one board pose each, every camera) into ``out``; returns the manifest.
+
+    ``maps`` overrides the scene's ``render.maps`` (depth/region maps in the EXR; off for calibration
+    datasets, which need only images and corners); the override is kept in the folder's scene.json.
+    """
     from tqdm import tqdm
 
     from ..io.images import write_png, write_view_exr
@@ -332,6 +337,10 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
 
     say = echo or (lambda m: None)
     sc = load_scene(scene)
+    if maps is not None and bool(maps) != sc.render.maps:
+        import dataclasses
+
+        sc = dataclasses.replace(sc, render=dataclasses.replace(sc.render, maps=bool(maps)))
     if scale <= 0:
         raise InputError("must be > 0", field="--scale")
     pairs = sc.pairs if pairs is None else int(pairs)

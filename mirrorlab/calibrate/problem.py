@@ -1,0 +1,376 @@
+"""The calibration problem: rig state, observations, parameter layout, residuals and Jacobian.
+
+Frames (see :mod:`mirrorlab.frames`): everything is expressed in the *reference frame*, the
+frame of mirror 0 (``T_ref_mirror[0]`` is the identity).  Mirror ``m`` sits at
+``T_ref_mirror[m]``, camera ``c`` at ``T_ref_cam[c]`` and board pose ``f`` at
+``T_ref_board[f]``; a board corner ``x_board`` (mm) is seen by camera ``c`` through the mirror it
+looks at by the non-central projection of :mod:`mirrorlab.geometry.projection`.
+
+Parameters are *increments* applied to the current state and folded into it after every
+accepted step (so every Jacobian is taken at a zero increment):
+
+* mirror ``m >= 1``: ``T_ref_mirror <- T_ref_mirror @ [R(w) | t]`` (in the mirror's own frame);
+* camera ``c``: ``T_ref_cam <- [R(w) | t] @ T_ref_cam`` (in the reference frame);
+* board ``f``: ``T_ref_board <- T_ref_board @ C [R(w) | t] C^-1`` (in the board frame, turning
+  about the board's centre ``C``: about its first corner, rotation and translation would be
+  strongly coupled);
+* surfaces: ``params <- params + d``; intrinsics: ``fx, fy, cx, cy, k1..k3 <- + d``.
+
+Gauge freedoms that the images cannot observe are removed from the layout, not left to the
+damping: the pose of the reference frame itself (mirror 0 is the frame); for a rotationally
+symmetric mirror ``m >= 1`` its rotation about its own axis (``w_z``); for a rotationally
+symmetric mirror 0 the rotation of everything else about its axis (``w_z`` of camera 0).
+Units: mm, rad, px.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..frames import invert_T, rotation_from_rotvec
+from ..geometry.projection import project_points_jacobian
+from ..scene.camera import PinholeCamera
+from ..surfaces.base import Surface, surface_from_dict
+from .models import is_symmetric, regularisation_rows, surface_param_derivatives
+
+__all__ = ["RigState", "Observations", "Layout", "Evaluation", "evaluate", "apply_step", "skew", "INTRINSIC_NAMES"]
+
+INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """``(..., 3, 3)`` cross-product matrices: ``skew(v) @ w = v x w``."""
+    v = np.asarray(v, float)
+    S = np.zeros(v.shape[:-1] + (3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return S
+
+
+def _pose_delta(d: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = rotation_from_rotvec(d[:3])
+    T[:3, 3] = d[3:]
+    return T
+
+
+@dataclass(frozen=True, eq=False)
+class RigState:
+    """Mirrors (surfaces in their own frames), cameras (intrinsics, poses), all in the reference frame."""
+
+    mirror_names: tuple[str, ...]
+    surfaces: tuple[Surface, ...]
+    r_ranges: tuple[tuple[float, float], ...]        # radii (mm) of each mirror's stereo region
+    T_ref_mirror: tuple[np.ndarray, ...]             # [0] is the identity
+    camera_names: tuple[str, ...]
+    camera_mirror: tuple[int, ...]                   # index of the mirror each camera looks at
+    intrinsics: tuple[PinholeCamera, ...]
+    T_ref_cam: tuple[np.ndarray, ...]
+
+    def T_mirror_cam(self, c: int) -> np.ndarray:
+        return invert_T(self.T_ref_mirror[self.camera_mirror[c]]) @ self.T_ref_cam[c]
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "reference_frame": f"frame of mirror {self.mirror_names[0]!r}",
+            "mirrors": [{"name": n, "surface": s.to_dict(), "r_range_mm": list(r), "T_ref_mirror": T.tolist()}
+                        for n, s, r, T in zip(self.mirror_names, self.surfaces, self.r_ranges, self.T_ref_mirror)],
+            "cameras": [{"name": n, "mirror": self.mirror_names[m], "intrinsics": K.to_dict(), "T_ref_cam": T.tolist()}
+                        for n, m, K, T in zip(self.camera_names, self.camera_mirror, self.intrinsics, self.T_ref_cam)],
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "RigState":
+        ms, cs = d["mirrors"], d["cameras"]
+        names = tuple(m["name"] for m in ms)
+        return cls(names, tuple(surface_from_dict(m["surface"]) for m in ms), tuple(tuple(m["r_range_mm"]) for m in ms),
+                   tuple(np.array(m["T_ref_mirror"], float) for m in ms), tuple(c["name"] for c in cs),
+                   tuple(names.index(c["mirror"]) for c in cs), tuple(PinholeCamera.from_dict(c["intrinsics"]) for c in cs),
+                   tuple(np.array(c["T_ref_cam"], float) for c in cs))
+
+
+@dataclass(frozen=True, eq=False)
+class Observations:
+    """Detected corners: observation ``i`` is corner ``corner[i]`` of board pose ``frame[i]`` seen by
+    camera ``camera[i]`` at pixel ``px[i]`` ``(2,)``; ``board_points`` ``(C, 3)`` (mm, board frame)."""
+
+    frame: np.ndarray
+    camera: np.ndarray
+    corner: np.ndarray
+    px: np.ndarray
+    board_points: np.ndarray
+    frame_labels: tuple[str, ...]
+
+    @property
+    def n(self) -> int:
+        return len(self.frame)
+
+    @property
+    def n_frames(self) -> int:
+        return len(self.frame_labels)
+
+    def subset(self, keep: np.ndarray) -> "Observations":
+        return replace(self, frame=self.frame[keep], camera=self.camera[keep], corner=self.corner[keep], px=self.px[keep])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"frame": self.frame.tolist(), "camera": self.camera.tolist(), "corner": self.corner.tolist(),
+                "px": self.px.tolist(), "board_points_mm": self.board_points.tolist(), "frame_labels": list(self.frame_labels)}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "Observations":
+        return cls(np.array(d["frame"], int), np.array(d["camera"], int), np.array(d["corner"], int),
+                   np.array(d["px"], float).reshape(-1, 2), np.array(d["board_points_mm"], float).reshape(-1, 3),
+                   tuple(d["frame_labels"]))
+
+
+@dataclass(frozen=True)
+class Block:
+    kind: str          # "surface", "mirror_pose", "camera_pose", "intrinsics", "board"
+    index: int
+    start: int
+    mask: tuple[int, ...]   # which components of the block's full vector are free
+
+    @property
+    def size(self) -> int:
+        return len(self.mask)
+
+
+@dataclass(frozen=True, eq=False)
+class Layout:
+    """Which parameters are free, and where they sit in the increment vector."""
+
+    blocks: tuple[Block, ...]
+    n: int
+    n_shared: int            # the columns before the first board block
+    gauge: tuple[str, ...]   # gauge freedoms removed, in words
+    board_centre: tuple[float, float, float] = (0.0, 0.0, 0.0)   # board-frame point boards turn about (mm)
+
+    @classmethod
+    def build(cls, state: RigState, n_frames: int, surfaces: bool = True, rig: bool = True,
+              intrinsics: dict[int, tuple[str, ...]] | None = None, boards: bool = True,
+              fixed_surfaces: tuple[int, ...] = (), board_centre=(0.0, 0.0, 0.0)) -> "Layout":
+        blocks: list[Block] = []
+        gauge = [f"pose of the reference frame (mirror {state.mirror_names[0]!r} defines it)"]
+        k = 0
+
+        def add(kind, idx, mask):
+            nonlocal k
+            if mask:
+                blocks.append(Block(kind, idx, k, tuple(mask)))
+                k += len(mask)
+
+        if surfaces:
+            for m, s in enumerate(state.surfaces):
+                if m not in fixed_surfaces:
+                    add("surface", m, list(range(s.n_params)))
+        if rig:
+            for m in range(1, len(state.surfaces)):
+                mask = [0, 1, 2, 3, 4, 5]
+                if is_symmetric(state.surfaces[m]):
+                    mask.remove(2)
+                    gauge.append(f"rotation of mirror {state.mirror_names[m]!r} about its axis (symmetric model)")
+                add("mirror_pose", m, mask)
+            for c in range(len(state.camera_names)):
+                mask = [0, 1, 2, 3, 4, 5]
+                if c == 0 and is_symmetric(state.surfaces[0]):
+                    mask.remove(2)
+                    gauge.append(f"rotation of the rig about the axis of mirror {state.mirror_names[0]!r} "
+                                 f"(symmetric model; camera {state.camera_names[0]!r} roll held)")
+                add("camera_pose", c, mask)
+        for c, names in (intrinsics or {}).items():
+            add("intrinsics", c, [INTRINSIC_NAMES.index(n) for n in names])
+        n_shared = k
+        if boards:
+            for f in range(n_frames):
+                add("board", f, [0, 1, 2, 3, 4, 5])
+        return cls(tuple(blocks), k, n_shared, tuple(gauge), tuple(float(v) for v in board_centre))
+
+    def names(self, state: RigState) -> list[str]:
+        out = []
+        pose = ("wx", "wy", "wz", "tx", "ty", "tz")
+        for b in self.blocks:
+            if b.kind == "surface":
+                pn = state.surfaces[b.index].param_names
+                out += [f"{state.mirror_names[b.index]}.{pn[i]}" for i in b.mask]
+            elif b.kind == "mirror_pose":
+                out += [f"{state.mirror_names[b.index]}.pose.{pose[i]}" for i in b.mask]
+            elif b.kind == "camera_pose":
+                out += [f"{state.camera_names[b.index]}.pose.{pose[i]}" for i in b.mask]
+            elif b.kind == "intrinsics":
+                out += [f"{state.camera_names[b.index]}.{INTRINSIC_NAMES[i]}" for i in b.mask]
+            else:
+                out += [f"board{b.index}.{pose[i]}" for i in b.mask]
+        return out
+
+
+@dataclass(eq=False)
+class Evaluation:
+    residual: np.ndarray          # (2N,) predicted - observed (px)
+    valid: np.ndarray             # (N,) a reflection point was found
+    J: sp.csr_matrix | None       # (2N, n) or None when only residuals were asked for
+    reg_residual: np.ndarray      # regularisation rows (px-equivalent)
+    reg_J: np.ndarray | None      # (R, n)
+    start_xy: np.ndarray          # (N, 2) reflection points (mirror frame x, y): the next warm start
+    px: np.ndarray                # (N, 2) predicted pixels (NaN where invalid)
+
+
+def _intrinsics_vector(K: PinholeCamera) -> np.ndarray:
+    return np.array([K.fx, K.fy, K.cx, K.cy, *K.dist])
+
+
+def _with_intrinsics(K: PinholeCamera, v: np.ndarray) -> PinholeCamera:
+    return PinholeCamera(K.width, K.height, float(v[0]), float(v[1]), float(v[2]), float(v[3]), tuple(float(x) for x in v[4:9]))
+
+
+def evaluate(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: Layout | None,
+             start_xy: np.ndarray | None = None, reg_weight: float = 0.0) -> Evaluation:
+    """Residuals (and, with a ``layout``, the sparse Jacobian) at the current state.
+
+    ``T_ref_board``: ``(F, 4, 4)`` board poses.  ``start_xy``: warm start ``(N, 2)`` for the
+    reflection points (NaN rows are searched from scratch).
+    """
+    N = obs.n
+    res = np.zeros((N, 2))
+    px_all = np.full((N, 2), np.nan)
+    valid = np.zeros(N, bool)
+    new_start = np.full((N, 2), np.nan)
+    blocks = {} if layout is None else {(b.kind, b.index): b for b in layout.blocks}
+    rows, cols, vals = [], [], []
+
+    def put(idx: np.ndarray, block: Block | None, D: np.ndarray) -> None:
+        # D: (n, 2, full_size) derivatives for observations idx; keep the free components
+        if block is None:
+            return
+        D = D[:, :, list(block.mask)]
+        r = (2 * idx[:, None, None] + np.arange(2)[None, :, None]) * np.ones((1, 1, block.size), int)
+        c = block.start + np.arange(block.size)[None, None, :] * np.ones((len(idx), 2, 1), int)
+        rows.append(r.ravel())
+        cols.append(c.ravel())
+        vals.append(D.ravel())
+
+    for c in range(len(state.camera_names)):
+        m = state.camera_mirror[c]
+        sel = np.nonzero(obs.camera == c)[0]
+        if sel.size == 0:
+            continue
+        surf = state.surfaces[m]
+        K = state.intrinsics[c]
+        T_m_ref = invert_T(state.T_ref_mirror[m])
+        T_m_c = T_m_ref @ state.T_ref_cam[c]
+        Tb = T_ref_board[obs.frame[sel]]                                   # (n, 4, 4)
+        xb = obs.board_points[obs.corner[sel]]                             # (n, 3)
+        X_ref = np.einsum("nij,nj->ni", Tb[:, :3, :3], xb) + Tb[:, :3, 3]
+        X_m = X_ref @ T_m_ref[:3, :3].T + T_m_ref[:3, 3]
+        want_sb = (("surface", m) in blocks)
+        kw = {}
+        if start_xy is not None:
+            st = start_xy[sel]
+            if np.all(np.isfinite(st)):
+                kw["start_xy"] = st
+        lo, hi = state.r_ranges[m]
+        span = hi - lo   # the models extend smoothly past the stereo region: a point the start model puts
+        r_ext = (max(0.0, lo - 0.15 * span), hi + 0.15 * span)  # just outside it must not flicker in and out
+        J = project_points_jacobian(surf, K, T_m_c, X_m, r_ext,
+                                    param_derivatives=(lambda x, y, s=surf: surface_param_derivatives(s, x, y)) if want_sb and layout else None,
+                                    **kw)
+        ok = J.reflection.converged & np.all(np.isfinite(J.px), axis=1)
+        valid[sel] = ok
+        px_all[sel] = J.px
+        res[sel] = np.where(ok[:, None], J.px - obs.px[sel], 0.0)
+        new_start[sel] = J.reflection.point[:, :2]
+        if layout is None:
+            continue
+        z = lambda D: np.where(ok[:, None, None], D, 0.0)  # noqa: E731
+        dP, dC, dW = z(J.d_point), z(J.d_centre), z(J.d_rotation)
+        R_m_c = T_m_c[:3, :3]
+        if ("surface", m) in blocks:
+            put(sel, blocks[("surface", m)], z(J.d_params))
+        if ("mirror_pose", m) in blocks:
+            c_m = T_m_c[:3, 3]
+            d_w = dP @ skew(X_m) + dC @ skew(c_m)[None] - dW @ R_m_c.T[None]
+            d_t = -(dP + dC)
+            put(sel, blocks[("mirror_pose", m)], np.concatenate([d_w, d_t], axis=2))
+        if ("camera_pose", c) in blocks:
+            c_ref = state.T_ref_cam[c][:3, 3]
+            R_ref_c = state.T_ref_cam[c][:3, :3]
+            A = dC @ T_m_ref[:3, :3][None]
+            d_w = A @ (-skew(c_ref))[None] + dW @ R_ref_c.T[None]
+            put(sel, blocks[("camera_pose", c)], np.concatenate([d_w, A], axis=2))
+        if ("intrinsics", c) in blocks:
+            p_cam = (J.reflection.point - T_m_c[:3, 3]) @ R_m_c
+            v0 = _intrinsics_vector(K)
+            D = np.zeros((sel.size, 2, 9))
+            for i in blocks[("intrinsics", c)].mask:
+                h = 1e-6 * max(1.0, abs(v0[i]))
+                vp, vm = v0.copy(), v0.copy()
+                vp[i] += h
+                vm[i] -= h
+                D[:, :, i] = (_with_intrinsics(K, vp).project(p_cam) - _with_intrinsics(K, vm).project(p_cam)) / (2 * h)
+            put(sel, blocks[("intrinsics", c)], z(D))
+        B = np.einsum("ij,njk->nik", T_m_ref[:3, :3], Tb[:, :3, :3])          # R_m_ref R_ref_b
+        A = dP @ B
+        d_w = A @ (-skew(xb - np.array(layout.board_centre)))
+        D_board = np.concatenate([d_w, A], axis=2)
+        fr = obs.frame[sel]
+        for f in np.unique(fr):
+            b = blocks.get(("board", int(f)))
+            if b is not None:
+                i = fr == f
+                put(sel[i], b, D_board[i])
+    Jm = None
+    if layout is not None:
+        if rows:
+            Jm = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(2 * N, layout.n))
+        else:
+            Jm = sp.csr_matrix((2 * N, layout.n))
+    reg_r, reg_J = np.zeros(0), None
+    if reg_weight > 0:
+        parts_r, parts_J = [], []
+        for m, s in enumerate(state.surfaces):
+            rr = regularisation_rows(s, reg_weight)
+            if rr is None:
+                continue
+            A, b0 = rr
+            parts_r.append(A @ s.params - b0)
+            if layout is not None:
+                Jr = np.zeros((len(A), layout.n))
+                blk = blocks.get(("surface", m))
+                if blk is not None:
+                    Jr[:, blk.start:blk.start + blk.size] = A[:, list(blk.mask)]
+                parts_J.append(Jr)
+        if parts_r:
+            reg_r = np.concatenate(parts_r)
+            reg_J = np.vstack(parts_J) if parts_J else None
+    return Evaluation(res.ravel(), valid, Jm, reg_r, reg_J, new_start, px_all)
+
+
+def apply_step(state: RigState, T_ref_board: np.ndarray, layout: Layout, delta: np.ndarray) -> tuple[RigState, np.ndarray]:
+    """Fold the increment ``delta`` ``(layout.n,)`` into a new state and new board poses."""
+    surfaces = list(state.surfaces)
+    T_mir = list(state.T_ref_mirror)
+    T_cam = list(state.T_ref_cam)
+    Ks = list(state.intrinsics)
+    Tb = T_ref_board.copy()
+    C = np.eye(4)
+    C[:3, 3] = layout.board_centre
+    Ci = invert_T(C)
+    for b in layout.blocks:
+        full = np.zeros(9 if b.kind == "intrinsics" else (surfaces[b.index].n_params if b.kind == "surface" else 6))
+        full[list(b.mask)] = delta[b.start:b.start + b.size]
+        if b.kind == "surface":
+            surfaces[b.index] = surfaces[b.index].with_params(surfaces[b.index].params + full)
+        elif b.kind == "mirror_pose":
+            T_mir[b.index] = T_mir[b.index] @ _pose_delta(full)
+        elif b.kind == "camera_pose":
+            T_cam[b.index] = _pose_delta(full) @ T_cam[b.index]
+        elif b.kind == "intrinsics":
+            Ks[b.index] = _with_intrinsics(Ks[b.index], _intrinsics_vector(Ks[b.index]) + full)
+        else:
+            Tb[b.index] = Tb[b.index] @ C @ _pose_delta(full) @ Ci
+    return replace(state, surfaces=tuple(surfaces), T_ref_mirror=tuple(T_mir), T_ref_cam=tuple(T_cam),
+                   intrinsics=tuple(Ks)), Tb
+

@@ -1,0 +1,123 @@
+"""The calibration protocol: start from the CAD design, fit boards, then everything.
+
+Stages (each a Levenberg-Marquardt solve of :mod:`.solver`):
+
+1. board poses alone, rig and mirrors held at the design (start values from :mod:`.setup`);
+2. mirror shape, rig poses (camera-to-mirror, mirror-to-mirror), free intrinsics and board poses;
+3. for ``spline:NR,NPHI`` only: stage 2 first runs with the base model (``hyperbola:1``), then
+   the spline deviation is added on top of the fitted base and solved again.
+
+:func:`calibrate_observations` is the pure core (arrays in, result out); the dataset and CLI
+front ends are in :mod:`.dataset` and :mod:`.single`.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import InputError
+from .models import ModelSpec, initial_surface, parse_model
+from .problem import Layout, Observations, RigState
+from .setup import init_board_poses
+from .solver import SolveOptions, SolveResult, solve
+
+__all__ = ["CalibrationResult", "calibrate_observations", "model_state", "DEFAULT_REG"]
+
+#: spline smoothness weight (1/mm), see models.regularisation_rows: a 1 um kink per grid step
+#: costs as much as 0.02 px of reprojection error
+DEFAULT_REG = 20.0
+
+
+@dataclass(eq=False)
+class CalibrationResult:
+    model: str
+    result: SolveResult | None
+    stages: list[dict[str, Any]] = field(default_factory=list)
+    failed_frames: dict[str, str] = field(default_factory=dict)
+    converged: bool = False
+    reason: str = ""
+    seconds: float = 0.0
+
+    @property
+    def state(self) -> RigState | None:
+        return None if self.result is None else self.result.state
+
+
+def model_state(state: RigState, spec: ModelSpec, refs: dict[int, Any] | None = None,
+                hyperbolas: dict[int, tuple[float, float, float]] | None = None,
+                bases: dict[int, Any] | None = None) -> RigState:
+    """``state`` with every mirror's surface replaced by the start surface of model ``spec``."""
+    surfs = []
+    for m, s in enumerate(state.surfaces):
+        ref = (refs or {}).get(m, s)
+        surfs.append(initial_surface(spec, ref, state.r_ranges[m], (hyperbolas or {}).get(m), (bases or {}).get(m)))
+    return replace(state, surfaces=tuple(surfs))
+
+
+def _stage(name: str, r: SolveResult) -> dict[str, Any]:
+    return {"stage": name, "converged": r.converged, "reason": r.reason, "iterations": r.iterations,
+            "rms_px": r.rms_px, "n_obs": int(r.obs.n), "rejected": len(r.rejected), "seconds": r.seconds}
+
+
+def calibrate_observations(state0: RigState, obs: Observations, pattern: tuple[int, int], model: str | ModelSpec,
+                           hyperbolas: dict[int, tuple[float, float, float]] | None = None,
+                           intrinsics: dict[int, tuple[str, ...]] | None = None,
+                           options: SolveOptions | None = None, reg_weight: float = DEFAULT_REG,
+                           min_frames: int = 3, log: Callable[[str], None] | None = None,
+                           T_ref_board0: np.ndarray | None = None) -> CalibrationResult:
+    """Calibrate ``model`` from detected corners; ``state0`` holds the design (start) surfaces and poses.
+
+    ``hyperbolas``: per mirror ``(a, b, r0)`` of the design's main part (exact hyperbola start).
+    ``intrinsics``: per camera index, the intrinsic names to estimate (default: none, fixed).
+    Never raises on a calibration that fails: the result says why.
+    """
+    t0 = time.perf_counter()
+    spec = parse_model(model) if isinstance(model, str) else model
+    opt = options or SolveOptions()
+    say = log or (lambda m: None)
+    if obs.n == 0:
+        raise InputError("no corners were detected in any image", field="corners")
+    n_frames_used = len(set(obs.frame.tolist()))
+    if n_frames_used < min_frames:
+        raise InputError(f"{n_frames_used} board pose(s) with detected corners; at least {min_frames} are needed",
+                         field="corners")
+    if not np.all(np.isfinite(obs.px)):
+        raise InputError("corner pixels contain NaN or infinite values", field="corners")
+    out = CalibrationResult(spec.name, None)
+    base_spec = parse_model("hyperbola:1") if spec.kind == "spline" else spec
+    state = model_state(state0, base_spec, hyperbolas=hyperbolas)
+    if T_ref_board0 is None:
+        Tb, obs, failed = init_board_poses(state, obs, pattern)
+    else:
+        Tb, failed = np.array(T_ref_board0, float), {}
+    out.failed_frames = {obs.frame_labels[f]: why for f, why in failed.items()}
+    for f, why in failed.items():
+        say(f"board pose {obs.frame_labels[f]}: not initialised ({why})")
+    if len(set(obs.frame.tolist())) < min_frames:
+        out.reason = f"only {len(set(obs.frame.tolist()))} board poses could be initialised (need {min_frames})"
+        out.seconds = time.perf_counter() - t0
+        return out
+    stage_opt = replace(opt, outlier_rounds=0, max_iter=8)
+    say("stage 1: board poses at the design")
+    lay = Layout.build(state, obs.n_frames, surfaces=False, rig=False, board_centre=obs.board_points.mean(0))
+    r = solve(state, Tb, obs, lay, stage_opt, log=say)
+    out.stages.append(_stage("boards", r))
+    say(f"stage 2: {base_spec.name} mirrors, rig and boards")
+    lay = Layout.build(state, obs.n_frames, intrinsics=intrinsics, board_centre=obs.board_points.mean(0))
+    r = solve(r.state, r.T_ref_board, obs, lay, replace(opt, reg_weight=0.0), log=say)
+    out.stages.append(_stage(base_spec.name, r))
+    if spec.kind == "spline" and r.state is not None:
+        say(f"stage 3: {spec.name} on the fitted {base_spec.name}")
+        st = model_state(r.state, spec, bases={m: s for m, s in enumerate(r.state.surfaces)})
+        lay = Layout.build(st, obs.n_frames, intrinsics=intrinsics, board_centre=obs.board_points.mean(0))
+        r = solve(st, r.T_ref_board, obs, lay, replace(opt, reg_weight=reg_weight), log=say)
+        out.stages.append(_stage(spec.name, r))
+    out.result = r
+    out.converged = bool(r.converged)
+    out.reason = r.reason
+    out.seconds = time.perf_counter() - t0
+    return out

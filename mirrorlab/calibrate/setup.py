@@ -1,0 +1,211 @@
+"""Start values for a calibration: the nominal rig in a model, and board poses from the detections.
+
+* :func:`state_from_rig` turns a realised rig (:mod:`mirrorlab.scene.realise`) into a
+  :class:`~.problem.RigState` in the reference frame (mirror 0's frame); with the nominal rig
+  and design surfaces this is the CAD start Jud et al. used; with the as-built rig and the
+  ground-truth surfaces it is the truth (tests and scoring).
+* :func:`init_board_poses` gives each board pose from the detected corners under the start
+  model: back-project the corners, treat the rays as central around their closest common
+  point, solve a planar PnP (IPPE) in a virtual pinhole looking along the mean ray, and pick the
+  corner numbering (OpenCV may start from any end of the board, and a mirror flips handedness)
+  that fits best; the other cameras of the same frame take the numbering that fits that pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+
+from ..frames import invert_T
+from ..geometry.projection import backproject
+from .problem import Observations, RigState
+
+__all__ = ["state_from_rig", "init_board_poses", "numberings"]
+
+
+def state_from_rig(rr, surfaces: dict | None = None, nominal: bool = True, intrinsics: dict | None = None) -> RigState:
+    """RigState of a :class:`~mirrorlab.scene.realise.RealRig` (mirror order as in the rig file).
+
+    ``nominal``: the poses without assembly errors (the CAD start); else as built.
+    ``surfaces``: per mirror name the surface to use (default: each mirror's ground truth).
+    """
+    names = tuple(rr.mirrors)
+    Tw = {n: (m.T_world_mirror_nominal if nominal else m.T_world_mirror) for n, m in rr.mirrors.items()}
+    T_ref_world = invert_T(Tw[names[0]])
+    cams = tuple(rr.cameras)
+    return RigState(
+        mirror_names=names,
+        surfaces=tuple((surfaces or {}).get(n, rr.mirrors[n].surface) for n in names),
+        r_ranges=tuple(rr.mirrors[n].r_stereo for n in names),
+        T_ref_mirror=tuple(T_ref_world @ Tw[n] for n in names),
+        camera_names=cams,
+        camera_mirror=tuple(names.index(rr.cameras[c].mirror) for c in cams),
+        intrinsics=tuple((intrinsics or {}).get(c, rr.cameras[c].intrinsics) for c in cams),
+        T_ref_cam=tuple(T_ref_world @ (rr.cameras[c].T_world_cam_nominal if nominal else rr.cameras[c].T_world_cam)
+                        for c in cams),
+    )
+
+
+def numberings(cols: int, rows: int) -> list[np.ndarray]:
+    """Index maps ``detected k -> board corner`` for the ways a ``cols x rows`` grid can be numbered."""
+    i, j = np.divmod(np.arange(cols * rows), cols)
+    out = []
+    for fi in (False, True):
+        for fj in (False, True):
+            ii = rows - 1 - i if fi else i
+            jj = cols - 1 - j if fj else j
+            out.append(ii * cols + jj)
+    if cols == rows:
+        out += [jj * cols + ii for ii, jj in ((i, j), (rows - 1 - i, j), (i, cols - 1 - j), (rows - 1 - i, cols - 1 - j))]
+    return out
+
+
+def _rays_ref(state: RigState, c: int, px: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    m = state.camera_mirror[c]
+    bp = backproject(state.surfaces[m], state.intrinsics[c], state.T_mirror_cam(c), px)
+    T = state.T_ref_mirror[m]
+    o = bp.origin @ T[:3, :3].T + T[:3, 3]
+    d = bp.direction @ T[:3, :3].T
+    return o, d, bp.hit
+
+
+def _central_pnp(o: np.ndarray, d: np.ndarray, X_board: np.ndarray, perms: list[np.ndarray]):
+    """Best (error, perm index, T_ref_board) of a planar PnP on nearly central rays."""
+    import cv2
+
+    M = np.zeros((3, 3))
+    b = np.zeros(3)
+    for oi, di in zip(o, d):
+        P = np.eye(3) - np.outer(di, di)
+        M += P
+        b += P @ oi
+    centre = np.linalg.lstsq(M, b, rcond=None)[0]
+    z = d.mean(0)
+    z /= np.linalg.norm(z)
+    a = np.array([1.0, 0, 0]) if abs(z[0]) < 0.9 else np.array([0, 1.0, 0])
+    x = np.cross(a, z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    Rv = np.stack([x, y, z])
+    dv = d @ Rv.T
+    if np.any(dv[:, 2] <= 1e-6):
+        return None
+    u = dv[:, :2] / dv[:, 2:3]
+    best = None
+    for k, perm in enumerate(perms):
+        obj = X_board[perm].astype(np.float64)
+        try:
+            ok, rvec, tvec = cv2.solvePnP(obj, u.astype(np.float64), np.eye(3), None, flags=cv2.SOLVEPNP_IPPE)
+        except cv2.error:
+            ok = False
+        if not ok:
+            continue
+        R, _ = cv2.Rodrigues(rvec)
+        proj = obj @ R.T + tvec.ravel()
+        if np.any(proj[:, 2] <= 0):
+            continue
+        err = float(np.sqrt(np.mean(np.sum((proj[:, :2] / proj[:, 2:3] - u) ** 2, axis=1))))
+        if best is None or err < best[0]:
+            T = np.eye(4)
+            T[:3, :3] = Rv.T @ R
+            T[:3, 3] = Rv.T @ tvec.ravel() + centre
+            best = (err, k, T)
+    return best
+
+
+def _triangulate_common(ra, lab_a, rb, lab_b):
+    """Midpoints of closest approach of rays of two cameras that see the same board corners."""
+    sa, oa, da, _ = ra
+    sb, ob, db = rb[:3]
+    common, ia, ib = np.intersect1d(lab_a, lab_b, return_indices=True)
+    if len(common) < 4:
+        return None
+    o1, d1, o2, d2 = oa[ia], da[ia], ob[ib], db[ib]
+    w = o1 - o2
+    a, b, c = np.sum(d1 * d1, 1), np.sum(d1 * d2, 1), np.sum(d2 * d2, 1)
+    dd, e = np.sum(d1 * w, 1), np.sum(d2 * w, 1)
+    den = a * c - b * b
+    if np.any(den < 1e-12):
+        return None
+    t1 = (b * e - c * dd) / den
+    t2 = (a * e - b * dd) / den
+    if np.any(t1 <= 0) or np.any(t2 <= 0):
+        return None
+    return 0.5 * (o1 + t1[:, None] * d1 + o2 + t2[:, None] * d2), common
+
+
+def _kabsch(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, float]:
+    """Rigid ``T`` with ``B ~ T A`` (rows are points) and the RMS distance (mm)."""
+    ca, cb = A.mean(0), B.mean(0)
+    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = cb - R @ ca
+    return T, float(np.sqrt(np.mean(np.sum((A @ R.T + T[:3, 3] - B) ** 2, 1))))
+
+
+def init_board_poses(state: RigState, obs: Observations, pattern: tuple[int, int],
+                     fix_numbering: bool = True) -> tuple[np.ndarray, Observations, dict[int, str]]:
+    """Board poses ``(F, 4, 4)`` from the detections, the observations renumbered to board corners,
+    and the frames that could not be initialised (index -> reason; their observations are dropped)."""
+    cols, rows = pattern
+    perms = numberings(cols, rows) if fix_numbering else [np.arange(cols * rows)]
+    X_board = obs.board_points
+    F = obs.n_frames
+    T = np.tile(np.eye(4), (F, 1, 1))
+    corner = obs.corner.copy()
+    failed: dict[int, str] = {}
+    for f in range(F):
+        sel_f = np.nonzero(obs.frame == f)[0]
+        cams = sorted(set(obs.camera[sel_f].tolist()), key=lambda c: -np.sum(obs.camera[sel_f] == c))
+        rays = {}
+        for c in cams:
+            s = sel_f[obs.camera[sel_f] == c]
+            o, d, hit = _rays_ref(state, c, obs.px[s])
+            rays[c] = (s, o, d, hit)
+        best = None
+        for c in cams:
+            s, o, d, hit = rays[c]
+            if hit.sum() < 6 or not hit.all():
+                continue
+            # detections carry full boards in detection order: corner[s] = 0..n-1
+            r = _central_pnp(o, d, X_board, [p[obs.corner[s]] for p in perms])
+            if r is not None:
+                best = (c, r)
+                break
+        if best is None:
+            failed[f] = "no camera's corners back-project onto the mirror under the start model"
+            continue
+        c0, (err, k, Tf) = best
+        T[f] = Tf
+        s0 = rays[c0][0]
+        corner[s0] = perms[k][obs.corner[s0]]
+        for c in cams:
+            if c == c0:
+                continue
+            s, o, d, hit = rays[c]
+            if not hit.all():
+                continue
+            # numbering of this camera: the one whose corners triangulate with c0's into a rigid board
+            best_c = None
+            for p in perms:
+                lab = p[obs.corner[s]]
+                tri = _triangulate_common(rays[c0], corner[s0], (s, o, d), lab)
+                if tri is None:
+                    continue
+                Xr, ids = tri
+                Tk, rms = _kabsch(X_board[ids], Xr)
+                if best_c is None or rms < best_c[0]:
+                    best_c = (rms, lab, Tk)
+            if best_c is not None:
+                corner[s] = best_c[1]
+                if best_c[0] < 0.5 * np.ptp(obs.board_points, axis=0).max():   # stereo pose: better depth than one camera's PnP
+                    T[f] = best_c[2]
+    new = replace(obs, corner=corner)
+    if failed:
+        keep = ~np.isin(new.frame, list(failed))
+        new = new.subset(keep)
+    return T, new, failed

@@ -1,0 +1,211 @@
+"""Levenberg-Marquardt over the calibration problem, with a robust loss and outlier rejection.
+
+The normal equations ``(J^T W J + lambda diag(J^T W J)) d = -J^T W r`` are formed from the sparse
+Jacobian of :mod:`.problem` (board poses touch only their own rows) and solved densely (a few
+hundred unknowns).  Marquardt's diagonal scaling makes the step independent of parameter units
+(mm, rad, px, polynomial coefficients).  The loss is Huber on each corner's reprojection distance
+(IRLS weights), so a wrong corner pulls linearly, not quadratically.  After convergence,
+corners further than ``max(outlier_min_px, outlier_sigmas * sigma)`` from their prediction
+(``sigma`` from the median distance, Rayleigh) are rejected with their reason and the solve
+is repeated; a calibration that cannot proceed returns a :class:`SolveResult` with
+``converged = False`` and a reason, never raises.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+import scipy.linalg as sla
+
+from .problem import Layout, Observations, RigState, apply_step, evaluate
+
+__all__ = ["SolveOptions", "SolveResult", "solve", "per_point_errors"]
+
+
+@dataclass(frozen=True)
+class SolveOptions:
+    max_iter: int = 100
+    huber_px: float = 1.0            # Huber threshold on a corner's distance (at least 3 robust sigmas)
+    outlier_sigmas: float = 5.0
+    outlier_min_px: float = 0.5
+    outlier_rounds: int = 3
+    reg_weight: float = 0.0          # spline smoothness (see models.regularisation_rows)
+    ftol: float = 1e-10              # relative cost decrease that ends the iterations
+    xtol: float = 1e-12
+
+    def to_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+@dataclass(eq=False)
+class SolveResult:
+    state: RigState
+    T_ref_board: np.ndarray
+    obs: Observations                      # the observations kept (inliers)
+    converged: bool
+    reason: str
+    iterations: int
+    rms_px: float                          # per-point Euclidean RMS over the kept observations
+    errors_px: np.ndarray                  # per kept observation, distance (px)
+    residuals_px: np.ndarray               # (N, 2) predicted - observed
+    rejected: list[dict[str, Any]] = field(default_factory=list)
+    history: list[dict[str, float]] = field(default_factory=list)
+    seconds: float = 0.0
+    layout: Layout | None = None
+
+
+def per_point_errors(res: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(res.reshape(-1, 2), axis=1)
+
+
+def _cost(ev, k: float) -> float:
+    e = per_point_errors(ev.residual)[ev.valid]
+    rho = np.where(e <= k, e * e, 2 * k * e - k * k)
+    return float(rho.sum() + np.sum(ev.reg_residual ** 2))
+
+
+#: largest rotation (rad) and translation (mm) one step may give a pose: a board seen under a wrong
+#: start model can ask for a 1 rad turn along its weakly determined direction, far outside the
+#: linear range; clipping that board alone keeps one bad board from stalling the whole step
+_POSE_CLIP = {"board": (0.05, 20.0), "mirror_pose": (0.02, 2.0), "camera_pose": (0.02, 2.0)}
+
+
+def _clip_pose_steps(step: np.ndarray, layout: Layout) -> np.ndarray:
+    step = step.copy()
+    for b in layout.blocks:
+        lim = _POSE_CLIP.get(b.kind)
+        if lim is None:
+            continue
+        seg = step[b.start:b.start + b.size]
+        full = np.zeros(6)
+        full[list(b.mask)] = seg
+        f = min(1.0, lim[0] / max(np.linalg.norm(full[:3]), 1e-300), lim[1] / max(np.linalg.norm(full[3:]), 1e-300))
+        step[b.start:b.start + b.size] = seg * f
+    return step
+
+
+def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt: SolveOptions,
+        history: list, log: Callable[[str], None] | None):
+    ev = evaluate(state, Tb, obs, layout, None, opt.reg_weight)
+    if not ev.valid.any():
+        return state, Tb, ev, False, "no corner has a reflection point on the mirror under the start model", 0
+    e0 = per_point_errors(ev.residual)[ev.valid]
+    # Huber threshold: the given one, or 3 robust sigmas when the fit is still far off (a threshold
+    # below the typical error turns IRLS into a slow, linearly converging iteration)
+    k = max(opt.huber_px, 3.0 * float(np.median(e0)) / 1.1774)
+    cost = _cost(ev, k)
+    lam = 1e-3
+    reason = "iteration limit"
+    conv = False
+    it = 0
+    for it in range(1, opt.max_iter + 1):
+        e = per_point_errors(ev.residual)
+        w = np.where(ev.valid, np.where(e <= k, 1.0, k / np.maximum(e, 1e-300)), 0.0)
+        W = np.repeat(w, 2)
+        J = ev.J
+        JW = J.multiply(W[:, None]).tocsr()
+        A = (J.T @ JW).toarray()
+        g = J.T @ (W * ev.residual)
+        if ev.reg_J is not None:
+            A += ev.reg_J.T @ ev.reg_J
+            g += ev.reg_J.T @ ev.reg_residual
+        d = np.diag(A).copy()
+        d[d <= 0] = 1.0
+        accepted = False
+        nu = 2.0
+        while lam < 1e12:
+            M = A + lam * np.diag(d)
+            try:
+                step = -sla.cho_solve(sla.cho_factor(M, check_finite=False), g, check_finite=False)
+            except (np.linalg.LinAlgError, ValueError):
+                lam *= 10
+                continue
+            step = _clip_pose_steps(step, layout)
+            s2, Tb2 = apply_step(state, Tb, layout, step)
+            try:
+                ev2 = evaluate(s2, Tb2, obs, layout, ev.start_xy, opt.reg_weight)
+            except (ValueError, FloatingPointError) as ex:  # a step that leaves a model's domain
+                lam *= 10
+                if log:
+                    log(f"  step refused ({ex})")
+                continue
+            lost = int(ev.valid.sum() - (ev2.valid & ev.valid).sum())
+            cost2 = _cost(ev2, k) if lost == 0 else np.inf
+            if cost2 < cost:
+                accepted = True
+                break
+            lam *= nu   # Nielsen's update: grow faster after repeated failures
+            nu *= 2
+        if not accepted:
+            conv = True
+            reason = "converged (no step decreases the cost)"
+            break
+        rel = (cost - cost2) / max(cost, 1e-300)
+        pred = -(2.0 * step @ g + step @ (A @ step))     # decrease the (IRLS) quadratic model predicts
+        rho = (cost - cost2) / pred if pred > 0 else 0.0
+        state, Tb, ev, cost = s2, Tb2, ev2, cost2
+        lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
+        rms = float(np.sqrt(np.mean(per_point_errors(ev.residual)[ev.valid] ** 2)))
+        history.append({"iteration": len(history) + 1, "cost": cost, "rms_px": rms, "lambda": lam})
+        if log:
+            log(f"  iteration {len(history)}: rms {rms:.4f} px, cost {cost:.6g}, lambda {lam:.2g}")
+        if rel < opt.ftol or np.linalg.norm(step) < opt.xtol:
+            conv = True
+            reason = "converged (relative cost decrease below ftol)"
+            break
+    return state, Tb, ev, conv, reason, it
+
+
+def solve(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: Layout,
+          options: SolveOptions | None = None, log: Callable[[str], None] | None = None) -> SolveResult:
+    """Minimise the robust reprojection cost; reject outliers between rounds (each with its reason)."""
+    opt = options or SolveOptions()
+    t0 = time.perf_counter()
+    history: list[dict[str, float]] = []
+    rejected: list[dict[str, Any]] = []
+    Tb = np.array(T_ref_board, float)
+    conv, reason, its = False, "", 0
+    for rnd in range(opt.outlier_rounds + 1):
+        try:
+            state, Tb, ev, conv, reason, it = _lm(state, Tb, obs, layout, opt, history, log)
+        except (np.linalg.LinAlgError, FloatingPointError, ValueError) as ex:
+            return SolveResult(state, Tb, obs, False, f"solver failed: {ex}", its, float("nan"), np.zeros(0),
+                               np.zeros((0, 2)), rejected, history, time.perf_counter() - t0, layout)
+        its += it
+        e = per_point_errors(ev.residual)
+        bad_refl = ~ev.valid
+        ev_ok = e[ev.valid]
+        if ev_ok.size == 0:
+            return SolveResult(state, Tb, obs, False, reason, its, float("nan"), np.zeros(0), np.zeros((0, 2)),
+                               rejected, history, time.perf_counter() - t0, layout)
+        sigma = float(np.median(ev_ok)) / 1.1774
+        thr = max(opt.outlier_min_px, opt.outlier_sigmas * sigma)
+        out = ev.valid & (e > thr)
+        drop = out | bad_refl
+        if not drop.any() or rnd == opt.outlier_rounds:
+            break
+        for i in np.nonzero(drop)[0]:
+            rejected.append({"frame": obs.frame_labels[obs.frame[i]], "camera": int(obs.camera[i]),
+                             "corner": int(obs.corner[i]), "px": obs.px[i].tolist(), "round": rnd + 1,
+                             "reason": ("no reflection point on the stereo part under the fitted model" if bad_refl[i]
+                                        else f"reprojection error {e[i]:.3f} px > {thr:.3f} px "
+                                             f"({opt.outlier_sigmas:g} sigma, sigma {sigma:.3f} px)")})
+        if log:
+            log(f"round {rnd + 1}: rejected {int(drop.sum())} observations (threshold {thr:.3f} px)")
+        obs = obs.subset(~drop)
+    keep = ev.valid
+    e = per_point_errors(ev.residual)[keep]
+    res = ev.residual.reshape(-1, 2)[keep]
+    if (~keep).any():
+        for i in np.nonzero(~keep)[0]:
+            rejected.append({"frame": obs.frame_labels[obs.frame[i]], "camera": int(obs.camera[i]), "corner": int(obs.corner[i]),
+                             "px": obs.px[i].tolist(), "round": "final",
+                             "reason": "no reflection point on the stereo part under the fitted model"})
+        obs = obs.subset(keep)
+    rms = float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan")
+    if not np.isfinite(rms):
+        conv, reason = False, "non-finite residuals"
+    return SolveResult(state, Tb, obs, conv, reason, its, rms, e, res, rejected, history, time.perf_counter() - t0, layout)

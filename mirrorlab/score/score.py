@@ -1,0 +1,255 @@
+"""Score a calibration on an independent test dataset, against the renderer's ground truth.
+
+Protocol (Jud et al.: calibrate on one set of images, evaluate on another):
+
+1. detect the test boards; estimate each test board pose with the calibrated rig held fixed
+   (both cameras); ``test_reprojection_rms_px`` is the per-corner Euclidean RMS of that fit;
+2. triangulate every test corner seen by two cameras (midpoint of the two back-projected rays of
+   the calibrated model) and compare with the true 3D corner (``triangulation_rms_mm``);
+3. compare each calibrated mirror surface with the true (deformed) one over the region the
+   cameras use (the radii of the test reflection points), after removing the gauge freedom:
+   board poses are free, so the images do not fix where the rig as a whole is -- one rigid
+   transform of the calibrated rig (6 DOF, shared by both mirrors; it includes the rotation
+   about the axis that symmetric models leave open) is fitted to the true surfaces and removed.
+   Nothing per mirror is removed: a mirror placed wrongly relative to the other shows up.
+   ``height_*`` are heights in the true mirror frame (um), ``normal_rms_mrad`` the angle between
+   the calibrated and the true normals.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..calibrate.dataset import detect_dataset, load_dataset, observations_from_views
+from ..calibrate.problem import Layout, RigState
+from ..calibrate.setup import init_board_poses
+from ..calibrate.solver import SolveOptions, per_point_errors, solve
+from ..errors import InputError
+from ..frames import invert_T, rotation_from_rotvec
+from ..geometry.projection import backproject
+from ..serialize import read_json, write_json_atomic
+
+__all__ = ["SCORE_SCHEMA", "score_calibration", "align_gauge", "surface_errors", "GAUGE_NOTE"]
+
+SCORE_SCHEMA = "mirrorlab.score/1"
+GAUGE_NOTE = ("one rigid transform (6 DOF) of the whole calibrated rig, fitted to the true mirror surfaces: the board "
+              "poses are free, so the images do not observe where the rig is; it includes the rotation about the axis "
+              "that rotationally symmetric models cannot observe. Nothing is removed per mirror.")
+
+
+def _delta(p: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = rotation_from_rotvec(p[:3])
+    T[:3, 3] = p[3:]
+    return T
+
+
+def _heights(state: RigState, T_true_ref: dict[int, np.ndarray], true_surfaces, G: np.ndarray, samples):
+    """Height errors (mm) of calibrated samples mapped by ``G`` (ref_cal -> ref_true) into each true mirror frame."""
+    out = []
+    for m, (R, P) in samples.items():
+        s = state.surfaces[m]
+        q = s.point(R, P).reshape(-1, 3)
+        T = T_true_ref[m] @ G @ state.T_ref_mirror[m]    # cal mirror frame -> true mirror frame
+        p = q @ T[:3, :3].T + T[:3, 3]
+        out.append(p[:, 2] - true_surfaces[m].sag_xy(p[:, 0], p[:, 1]))
+    return out
+
+
+def align_gauge(state: RigState, T_true_ref: dict[int, np.ndarray], true_surfaces, samples, iters: int = 8) -> np.ndarray:
+    """Rigid ``G`` (ref_cal -> ref_true) minimising the height errors of all mirrors together."""
+    G = np.eye(4)
+    for _ in range(iters):
+        h0 = np.concatenate(_heights(state, T_true_ref, true_surfaces, G, samples))
+        J = np.empty((len(h0), 6))
+        for k in range(6):
+            d = np.zeros(6)
+            d[k] = 1e-6
+            J[:, k] = (np.concatenate(_heights(state, T_true_ref, true_surfaces, _delta(d) @ G, samples)) - h0) / 1e-6
+        step = -np.linalg.lstsq(J, h0, rcond=None)[0]
+        G = _delta(step) @ G
+        if np.linalg.norm(step) < 1e-12:
+            break
+    return G
+
+
+def surface_errors(state: RigState, T_true_ref, true_surfaces, G, r_bands: dict[int, tuple[float, float]],
+                   n_r: int = 60, n_phi: int = 360) -> dict[int, dict[str, Any]]:
+    """Per mirror: height error map (um) and its statistics over ``r_bands`` (mm, calibrated frame)."""
+    res = {}
+    for m, (r0, r1) in r_bands.items():
+        r = np.linspace(r0, r1, n_r)
+        phi = 2 * np.pi * np.arange(n_phi) / n_phi
+        R, P = np.meshgrid(r, phi, indexing="ij")
+        s = state.surfaces[m]
+        q = s.point(R, P).reshape(-1, 3)
+        nq = s.normal(R, P).reshape(-1, 3)
+        T = T_true_ref[m] @ G @ state.T_ref_mirror[m]
+        p = q @ T[:3, :3].T + T[:3, 3]
+        n_cal = nq @ T[:3, :3].T
+        h = p[:, 2] - true_surfaces[m].sag_xy(p[:, 0], p[:, 1])
+        n_true = true_surfaces[m].normal_xy(p[:, 0], p[:, 1])
+        ang = np.arccos(np.clip(np.sum(n_cal * n_true, axis=1), -1, 1))
+        E = h.reshape(R.shape) * 1e3
+        res[m] = {"r": R, "phi": P, "error_um": E, "rms_um": float(np.sqrt(np.mean(E ** 2))),
+                  "max_um": float(np.max(np.abs(E))), "normal_rms_mrad": float(np.sqrt(np.mean(ang ** 2)) * 1e3),
+                  "r_band_mm": [float(r0), float(r1)]}
+    return res
+
+
+def _true_rig(d: Path, man: dict[str, Any]):
+    from ..scene.realise import realise
+    from ..scene.scene import load_scene
+
+    s = man["settings"]
+    sc = load_scene(d / man.get("scene_file", "scene.json"))
+    return realise(sc, scale=float(s["scale"]), deform=bool(s["deform"]), assembly=bool(s["assembly"]),
+                   deform_seed=s.get("deform_seed"))
+
+
+def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | Path,
+                      echo: Callable[[str], None] | None = None, workers: int = 2, plot: bool = True,
+                      max_frames: int | None = None) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    say = echo or (lambda m: None)
+    calib_path = Path(calib_path)
+    cal = read_json(calib_path)
+    if "state" not in cal:
+        raise InputError(f"the calibration has no result to score ({cal.get('reason', 'failed')})", field="state",
+                         source=str(calib_path))
+    state = RigState.from_dict(cal["state"])
+    d, man = load_dataset(test_dir)
+    if max_frames is not None:
+        man = dict(man, frames=man["frames"][:max_frames])
+    if man.get("scene_name") != cal["data"].get("scene"):
+        raise InputError(f"the test dataset is of scene {man.get('scene_name')!r}, the calibration of "
+                         f"{cal['data'].get('scene')!r}", field="scene_name", source=str(Path(test_dir) / "manifest.json"))
+    if sorted(state.camera_names) != sorted(man["rig"]["cameras"]):
+        raise InputError("the test dataset's cameras differ from the calibration's", field="rig.cameras",
+                         source=str(Path(test_dir) / "manifest.json"))
+    cols, rows = man["board"]["pattern"]
+    sq = float(man["board"]["square_mm"])
+    j, i = np.meshgrid(np.arange(cols), np.arange(rows))
+    board = np.stack([j.ravel() * sq, i.ravel() * sq, np.zeros(j.size)], axis=-1)
+    out = Path(out)
+    views = detect_dataset(d, man, out.with_name(out.stem + ".detections.json"), workers, echo)
+    obs = observations_from_views(views, state, board)
+    Tb, obs, failed = init_board_poses(state, obs, (cols, rows))
+    lay = Layout.build(state, obs.n_frames, surfaces=False, rig=False, board_centre=board.mean(0))
+    r = solve(state, Tb, obs, lay, SolveOptions(), log=None)
+    say(f"test: {r.obs.n} corners in {r.obs.n_frames} board poses, reprojection rms {r.rms_px:.4f} px")
+    # -- truth ---------------------------------------------------------------------------------
+    rt = _true_rig(d, man)
+    names = state.mirror_names
+    T_world_true = {m: rt.mirrors[n].T_world_mirror for m, n in enumerate(names)}
+    T_true_ref = {m: invert_T(T_world_true[m]) @ T_world_true[0] for m in range(len(names))}  # true ref -> true mirror m
+    true_surf = {m: rt.mirrors[n].surface for m, n in enumerate(names)}
+    # region the cameras use: radii of the test reflection points on each mirror
+    bands = {}
+    from ..calibrate.problem import evaluate
+
+    ev = evaluate(r.state, r.T_ref_board, r.obs, None)
+    for c in range(len(state.camera_names)):
+        m = state.camera_mirror[c]
+        s = (r.obs.camera == c) & ev.valid
+        if s.any():
+            rad = np.hypot(ev.start_xy[s, 0], ev.start_xy[s, 1])
+            lo, hi = float(rad.min()), float(rad.max())
+            if m in bands:
+                lo, hi = min(lo, bands[m][0]), max(hi, bands[m][1])
+            bands[m] = (lo, hi)
+    samples = {}
+    for m, (lo, hi) in bands.items():
+        R, P = np.meshgrid(np.linspace(lo, hi, 24), 2 * np.pi * np.arange(96) / 96, indexing="ij")
+        samples[m] = (R, P)
+    G = align_gauge(state, T_true_ref, true_surf, samples)
+    surf = surface_errors(state, T_true_ref, true_surf, G, bands)
+    # -- triangulation of corners seen by two cameras --------------------------------------------
+    tri = _triangulation(r, views, d, state, G, T_world_true[0])
+    doc: dict[str, Any] = {
+        "schema": SCORE_SCHEMA, "calibration": str(calib_path), "model": cal["model"], "test_dataset": str(d),
+        "test_reprojection_rms_px": r.rms_px, "n_test_points": int(r.obs.n), "n_test_boards": int(r.obs.n_frames),
+        "test_rejected": len(r.rejected), "test_fit_converged": r.converged,
+        "train_reprojection_rms_px": cal.get("train_reprojection_rms_px"),
+        "triangulation_rms_mm": tri.get("rms_mm"), "triangulation": tri,
+        "mirrors": {names[m]: {k: v for k, v in e.items() if k not in ("r", "phi", "error_um")} for m, e in surf.items()},
+        "gauge_removed": GAUGE_NOTE,
+        "gauge_transform_ref_cal_to_ref_true": G.tolist(),
+        "gauge_translation_mm": float(np.linalg.norm(G[:3, 3])),
+        "gauge_rotation_mrad": float(np.arccos(np.clip((np.trace(G[:3, :3]) - 1) / 2, -1, 1)) * 1e3),
+        "failed_frames": {obs.frame_labels[f]: w for f, w in failed.items()},
+        "timing_s": time.perf_counter() - t0,
+    }
+    for n, e in doc["mirrors"].items():
+        say(f"mirror {n}: height rms {e['rms_um']:.2f} um, max {e['max_um']:.2f} um, normals {e['normal_rms_mrad']:.3f} mrad "
+            f"over r {e['r_band_mm'][0]:.1f}..{e['r_band_mm'][1]:.1f} mm")
+        e["height_rms_um"], e["height_max_um"] = e.pop("rms_um"), e.pop("max_um")
+    if tri.get("rms_mm") is not None:
+        say(f"triangulation: rms {tri['rms_mm']:.3f} mm over {tri['n']} corners")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out, doc)
+    if plot:
+        from ..calibrate.plots import residual_maps, surface_error_maps
+
+        residual_maps(r, out.with_name(out.stem + ".residuals.png"), f"test residuals, {cal['model']}")
+        surface_error_maps({names[m]: e for m, e in surf.items()}, out.with_name(out.stem + ".surface.png"),
+                           f"{cal['model']}: calibrated - true surface")
+    return doc
+
+
+def _triangulation(r, views, d: Path, state: RigState, G: np.ndarray, T_world_reftrue: np.ndarray) -> dict[str, Any]:
+    """Triangulate test corners seen by two cameras; compare with the true corners (ground truth)."""
+    obs = r.obs
+    gt = {}
+    for v in views:
+        p = d / v["image"].replace(".png", ".gt.json")
+        if p.exists():
+            g = read_json(p)
+            px = np.array([c if c is not None else [np.nan, np.nan] for c in g["corners_px"]], float)
+            gt[(f"frame{v['frame']:04d}", v["camera"])] = (px, np.array(g["corners_world"], float))
+    T_world_refcal = T_world_reftrue @ G
+    errs = []
+    for f, lab in enumerate(obs.frame_labels):
+        cams = sorted(set(obs.camera[obs.frame == f].tolist()))
+        if len(cams) < 2:
+            continue
+        ca, cb = cams[:2]
+        rays = {}
+        for c in (ca, cb):
+            s = np.nonzero((obs.frame == f) & (obs.camera == c))[0]
+            m = state.camera_mirror[c]
+            bp = backproject(state.surfaces[m], state.intrinsics[c], state.T_mirror_cam(c), obs.px[s])
+            T = T_world_refcal @ state.T_ref_mirror[m]
+            rays[c] = (obs.corner[s], bp.origin @ T[:3, :3].T + T[:3, 3], bp.direction @ T[:3, :3].T, obs.px[s], bp.hit)
+        key = (lab, state.camera_names[ca])
+        if key not in gt:
+            continue
+        la, oa, da, pa, ha = rays[ca]
+        lb, ob, db, _, hb = rays[cb]
+        common, ia, ib = np.intersect1d(la, lb, return_indices=True)
+        if common.size == 0:
+            continue
+        o1, d1, o2, d2 = oa[ia], da[ia], ob[ib], db[ib]
+        w = o1 - o2
+        a, b, c2 = np.sum(d1 * d1, 1), np.sum(d1 * d2, 1), np.sum(d2 * d2, 1)
+        dd, e = np.sum(d1 * w, 1), np.sum(d2 * w, 1)
+        den = a * c2 - b * b
+        t1 = (b * e - c2 * dd) / den
+        t2 = (a * e - b * dd) / den
+        X = 0.5 * (o1 + t1[:, None] * d1 + o2 + t2[:, None] * d2)
+        # the true corner: the ground-truth corner nearest to the detected pixel in camera a
+        gpx, gworld = gt[key]
+        dist = np.linalg.norm(pa[ia][:, None, :] - gpx[None], axis=2)
+        dist[np.isnan(dist)] = np.inf
+        k = np.argmin(dist, axis=1)
+        ok = (dist[np.arange(len(k)), k] < 2.0) & ha[ia] & hb[ib] & (t1 > 0) & (t2 > 0)
+        errs.append(np.linalg.norm(X[ok] - gworld[k[ok]], axis=1))
+    if not errs:
+        return {"n": 0, "rms_mm": None, "reason": "no test corner was seen by two cameras"}
+    e = np.concatenate(errs)
+    return {"n": int(e.size), "rms_mm": float(np.sqrt(np.mean(e ** 2))), "median_mm": float(np.median(e)),
+            "max_mm": float(e.max()), "rule": "midpoint of the two calibrated rays vs the true corner (world)"}
