@@ -33,7 +33,9 @@ DEMO_TOLERANCE_MM = 0.005
 DEMO_GRID = (192, 512)
 DEMO_MESH = (128, 512)
 DEMO_SCENE = "jud2014-compact"
-DEMO_PAIRS = 1
+DEMO_PAIRS = 4          # training pairs (a calibration needs >= 3 board poses)
+DEMO_TEST_PAIRS = 3     # an independent test set for the score
+DEMO_MODEL = "hyperbola:2"
 DEMO_SCALE = 0.5
 
 
@@ -51,7 +53,8 @@ def versions() -> dict[str, str]:
 def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
              echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Design -> CAD export -> deformation -> deviation plot -> a small rendered dataset of the compact rig
-    (with the fidelity check), into ``out_dir``; returns ``run.json``'s content."""
+    (with the fidelity check) -> calibration on it -> score on an independent test set, into ``out_dir``;
+    returns ``run.json``'s content."""
     from tqdm import tqdm
 
     from .cad import export_design
@@ -105,8 +108,30 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
                 "views": sum(len(f["views"]) for f in m["frames"]), "variant": m["variant"]["variant"],
                 "corner_check": chk["overall"]}
 
+    def step_calibrate() -> dict[str, Any]:
+        from .calibrate.dataset import calibrate_dataset
+        from .render.dataset import render_dataset
+
+        sc_seed = state["render"]["manifest"]["settings"]["seed"]
+        render_dataset(DEMO_SCENE, run / "render-test", pairs=DEMO_TEST_PAIRS, scale=DEMO_SCALE, deform_seed=seed,
+                       seed=sc_seed + 1000, progress=False, echo=say)
+        doc = calibrate_dataset(run / "render", DEMO_MODEL, run / "calib.json", echo=say, plot=True)
+        state["calib"] = doc
+        return {"file": "calib.json", "model": DEMO_MODEL, "converged": doc["converged"], "reason": doc["reason"],
+                "train_reprojection_rms_px": doc.get("train_reprojection_rms_px"), "test_dataset": "render-test"}
+
+    def step_score() -> dict[str, Any]:
+        from .score import score_calibration
+
+        doc = score_calibration(run / "calib.json", run / "render-test", run / "score.json", echo=say)
+        state["score"] = doc
+        return {"file": "score.json", "test_reprojection_rms_px": doc["test_reprojection_rms_px"],
+                "triangulation_rms_mm": doc["triangulation_rms_mm"],
+                "height_rms_um": {n: e["height_rms_um"] for n, e in doc["mirrors"].items()}}
+
     steps: list[tuple[str, Callable[[], dict[str, Any]]]] = [
-        ("design", step_design), ("cad-export", step_cad), ("deformation", step_deform), ("render", step_render)]
+        ("design", step_design), ("cad-export", step_cad), ("deformation", step_deform), ("render", step_render),
+        ("calibrate", step_calibrate), ("score", step_score)]
     ok = True
     with tqdm(total=len(steps), desc="demo", unit="step", file=sys.stderr, disable=echo is None) as bar:
         for name, fn in steps:
@@ -141,6 +166,12 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
             "render_views": sum(len(f["views"]) for f in state["render"]["manifest"]["frames"]),
             "render_corner_check_mean_px": round(state["render"]["check"]["overall"].get("mean_px", float("nan")), 4),
             "render_corner_check_max_px": round(state["render"]["check"]["overall"].get("max_px", float("nan")), 4),
+            "calibration_model": DEMO_MODEL,
+            "train_reprojection_rms_px": round(state["calib"]["train_reprojection_rms_px"], 4),
+            "test_reprojection_rms_px": round(state["score"]["test_reprojection_rms_px"], 4),
+            "triangulation_rms_mm": (None if state["score"]["triangulation_rms_mm"] is None
+                                     else round(state["score"]["triangulation_rms_mm"], 3)),
+            "height_rms_um": {n: round(e["height_rms_um"], 2) for n, e in state["score"]["mirrors"].items()},
         }
     else:
         manifest["headline"] = {"failed": manifest["steps"][-1]}

@@ -100,6 +100,11 @@ def detect_dataset(d: Path, man: dict[str, Any], cache: Path | None, workers: in
     return views
 
 
+def detection_cache(out: Path, man: dict[str, Any]) -> Path:
+    """Where detections of a dataset are cached: beside the output, one file per dataset (its config hash)."""
+    return Path(out).parent / f".detections-{str(man.get('config_hash', 'unknown'))[:16]}.json"
+
+
 def nominal_state(d: Path, man: dict[str, Any]):
     """The CAD start (design surfaces, nominal rig) and the realised nominal rig of a dataset."""
     from ..scene.realise import realise
@@ -151,7 +156,7 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
     board = np.stack([j.ravel() * sq, i.ravel() * sq, np.zeros(j.size)], axis=-1)
     if max_frames is not None:
         man = dict(man, frames=man["frames"][:max_frames])
-    views = detect_dataset(d, man, out.with_name(out.stem + ".detections.json"), workers, echo)
+    views = detect_dataset(d, man, detection_cache(out, man), workers, echo)
     t_det = time.perf_counter() - t0
     st0, hyp, sc, rn = nominal_state(d, man)
     obs = observations_from_views(views, st0, board)
@@ -189,8 +194,16 @@ def calibration_document(res, st0: RigState, obs0: Observations, views, options:
                           "method": det.get("method"), "reason": det.get("reason"),
                           "n_detected": 0 if det.get("corners_px") is None else len(det["corners_px"])})
     if r is not None:
+        from .problem import evaluate
+
         doc["train_reprojection_rms_px"] = r.rms_px
         doc["n_points"] = int(r.obs.n)
+        # the same over every detected corner, rejected ones included (board poses as fitted)
+        obs_all = res.obs_all if getattr(res, "obs_all", None) is not None else r.obs
+        ev = evaluate(r.state, r.T_ref_board, obs_all, None)
+        e_all = per_point_errors(ev.residual)[ev.valid]
+        doc["train_reprojection_rms_all_px"] = float(np.sqrt(np.mean(e_all ** 2))) if e_all.size else None
+        doc["n_points_all"] = int(ev.valid.sum())
         doc["state"] = r.state.to_dict()
         doc["T_ref_board"] = {r.obs.frame_labels[f]: r.T_ref_board[f].tolist() for f in range(r.obs.n_frames)}
         doc["rejected"] = r.rejected

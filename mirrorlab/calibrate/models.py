@@ -162,11 +162,13 @@ def _heightfield_param_derivatives(hf: HeightField, x: np.ndarray, y: np.ndarray
     w_z = (Br0[:, :, None] * Bp0[:, None, :] + dr[:, None, None] * Br1[:, :, None] * Bp0[:, None, :] / hr).reshape(-1, 16)
     w_r = (Br1[:, :, None] * Bp0[:, None, :] / hr).reshape(-1, 16)
     w_p = (Br0[:, :, None] * Bp1[:, None, :] / hp + dr[:, None, None] * Br1[:, :, None] * Bp1[:, None, :] / (hr * hp)).reshape(-1, 16)
+    import scipy.sparse as sps
+
     M = _coeff_map(n_r, n_phi)            # (n_coeff, P)
-    Mi = M[idx]                           # (N, 16, P)
-    dz = np.einsum("nk,nkp->np", w_z, Mi)
-    dzr = np.einsum("nk,nkp->np", w_r, Mi)
-    dzp = np.einsum("nk,nkp->np", w_p, Mi)
+    rows = np.repeat(np.arange(len(r)), 16)
+    shape = (len(r), M.shape[0])
+    # each point touches 16 coefficients: a sparse (N, n_coeff) map times the dense coefficient map
+    dz, dzr, dzp = (sps.csr_matrix((w.ravel(), (rows, idx.ravel())), shape=shape) @ M for w in (w_z, w_r, w_p))
     c, s = np.cos(phi)[:, None], np.sin(phi)[:, None]
     return dz, c * dzr - s * dzp / r[:, None], s * dzr + c * dzp / r[:, None]
 

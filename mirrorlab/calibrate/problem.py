@@ -152,7 +152,9 @@ class Layout:
     @classmethod
     def build(cls, state: RigState, n_frames: int, surfaces: bool = True, rig: bool = True,
               intrinsics: dict[int, tuple[str, ...]] | None = None, boards: bool = True,
-              fixed_surfaces: tuple[int, ...] = (), board_centre=(0.0, 0.0, 0.0)) -> "Layout":
+              fixed_surfaces: tuple[int, ...] = (), board_centre=(0.0, 0.0, 0.0),
+              camera_fixed: dict[int, tuple[int, ...]] | None = None) -> "Layout":
+        """``camera_fixed``: per camera, pose components (0-2 rotation, 3-5 translation) held fixed."""
         blocks: list[Block] = []
         gauge = [f"pose of the reference frame (mirror {state.mirror_names[0]!r} defines it)"]
         k = 0
@@ -180,6 +182,9 @@ class Layout:
                     mask.remove(2)
                     gauge.append(f"rotation of the rig about the axis of mirror {state.mirror_names[0]!r} "
                                  f"(symmetric model; camera {state.camera_names[0]!r} roll held)")
+                for i in (camera_fixed or {}).get(c, ()):
+                    if i in mask:
+                        mask.remove(i)
                 add("camera_pose", c, mask)
         for c, names in (intrinsics or {}).items():
             add("intrinsics", c, [INTRINSIC_NAMES.index(n) for n in names])
@@ -195,13 +200,13 @@ class Layout:
         for b in self.blocks:
             if b.kind == "surface":
                 pn = state.surfaces[b.index].param_names
-                out += [f"{state.mirror_names[b.index]}.{pn[i]}" for i in b.mask]
+                out += [f"mirror:{state.mirror_names[b.index]}.{pn[i]}" for i in b.mask]
             elif b.kind == "mirror_pose":
-                out += [f"{state.mirror_names[b.index]}.pose.{pose[i]}" for i in b.mask]
+                out += [f"mirror:{state.mirror_names[b.index]}.pose.{pose[i]}" for i in b.mask]
             elif b.kind == "camera_pose":
-                out += [f"{state.camera_names[b.index]}.pose.{pose[i]}" for i in b.mask]
+                out += [f"camera:{state.camera_names[b.index]}.pose.{pose[i]}" for i in b.mask]
             elif b.kind == "intrinsics":
-                out += [f"{state.camera_names[b.index]}.{INTRINSIC_NAMES[i]}" for i in b.mask]
+                out += [f"camera:{state.camera_names[b.index]}.{INTRINSIC_NAMES[i]}" for i in b.mask]
             else:
                 out += [f"board{b.index}.{pose[i]}" for i in b.mask]
         return out

@@ -3,9 +3,11 @@
 Stages (each a Levenberg-Marquardt solve of :mod:`.solver`):
 
 1. board poses alone, rig and mirrors held at the design (start values from :mod:`.setup`);
-2. mirror shape, rig poses (camera-to-mirror, mirror-to-mirror), free intrinsics and board poses;
-3. for ``spline:NR,NPHI`` only: stage 2 first runs with the base model (``hyperbola:1``), then
-   the spline deviation is added on top of the fitted base and solved again.
+2. ``hyperbola:1`` mirrors (rotationally symmetric), rig poses (camera-to-mirror,
+   mirror-to-mirror), free intrinsics and board poses, from the design;
+3. the requested model started from the fitted stage 2 (uniform hyperbolas, a polynomial fitted
+   to the fitted hyperbola, Fourier terms at zero, or a zero spline deviation on top of it),
+   with outlier rejection.
 
 :func:`calibrate_observations` is the pure core (arrays in, result out); the dataset and CLI
 front ends are in :mod:`.dataset` and :mod:`.single`.
@@ -38,6 +40,7 @@ class CalibrationResult:
     result: SolveResult | None
     stages: list[dict[str, Any]] = field(default_factory=list)
     failed_frames: dict[str, str] = field(default_factory=dict)
+    obs_all: Observations | None = None      # every detected corner, numbered as the boards were initialised
     converged: bool = False
     reason: str = ""
     seconds: float = 0.0
@@ -56,6 +59,25 @@ def model_state(state: RigState, spec: ModelSpec, refs: dict[int, Any] | None = 
         ref = (refs or {}).get(m, s)
         surfs.append(initial_surface(spec, ref, state.r_ranges[m], (hyperbolas or {}).get(m), (bases or {}).get(m)))
     return replace(state, surfaces=tuple(surfs))
+
+
+def _spline_on_band(surf, r: SolveResult, m: int, margin: float = 0.1):
+    """Put a (zero) spline deviation's grid on the radii mirror ``m``'s observations actually use
+    (plus ``margin`` of that band each side), so its nodes sit where the data are; beyond the grid
+    the deviation continues linearly (see HeightField)."""
+    from ..surfaces.heightfield import HeightField
+    from .problem import evaluate
+
+    ev = evaluate(r.state, r.T_ref_board, r.obs, None)
+    cams = [c for c, mm in enumerate(r.state.camera_mirror) if mm == m]
+    sel = np.isin(r.obs.camera, cams) & ev.valid
+    if not sel.any() or not isinstance(surf, HeightField):
+        return surf
+    rad = np.hypot(ev.start_xy[sel, 0], ev.start_xy[sel, 1])
+    lo, hi = float(rad.min()), float(rad.max())
+    span = max(hi - lo, 1e-3)
+    lo, hi = max(0.0, lo - margin * span), hi + margin * span
+    return HeightField(np.zeros(surf.shape), lo, hi, surf.base)
 
 
 def _stage(name: str, r: SolveResult) -> dict[str, Any]:
@@ -88,33 +110,49 @@ def calibrate_observations(state0: RigState, obs: Observations, pattern: tuple[i
     if not np.all(np.isfinite(obs.px)):
         raise InputError("corner pixels contain NaN or infinite values", field="corners")
     out = CalibrationResult(spec.name, None)
-    base_spec = parse_model("hyperbola:1") if spec.kind == "spline" else spec
+    # coarse to fine: every model starts from a fitted rotationally symmetric hyperbola (hyperbola:1),
+    # which has few parameters, converges from the CAD start and leaves fewer local minima to the
+    # richer model that follows
+    base_spec = parse_model("hyperbola:1")
     state = model_state(state0, base_spec, hyperbolas=hyperbolas)
     if T_ref_board0 is None:
         Tb, obs, failed = init_board_poses(state, obs, pattern)
     else:
         Tb, failed = np.array(T_ref_board0, float), {}
     out.failed_frames = {obs.frame_labels[f]: why for f, why in failed.items()}
+    out.obs_all = obs
     for f, why in failed.items():
         say(f"board pose {obs.frame_labels[f]}: not initialised ({why})")
     if len(set(obs.frame.tolist())) < min_frames:
         out.reason = f"only {len(set(obs.frame.tolist()))} board poses could be initialised (need {min_frames})"
         out.seconds = time.perf_counter() - t0
         return out
+    centre = obs.board_points.mean(0)
     stage_opt = replace(opt, outlier_rounds=0, max_iter=8)
     say("stage 1: board poses at the design")
-    lay = Layout.build(state, obs.n_frames, surfaces=False, rig=False, board_centre=obs.board_points.mean(0))
+    lay = Layout.build(state, obs.n_frames, surfaces=False, rig=False, board_centre=centre)
     r = solve(state, Tb, obs, lay, stage_opt, log=say)
     out.stages.append(_stage("boards", r))
+    final_base = spec == base_spec
     say(f"stage 2: {base_spec.name} mirrors, rig and boards")
-    lay = Layout.build(state, obs.n_frames, intrinsics=intrinsics, board_centre=obs.board_points.mean(0))
-    r = solve(r.state, r.T_ref_board, obs, lay, replace(opt, reg_weight=0.0), log=say)
+    lay = Layout.build(state, obs.n_frames, intrinsics=intrinsics, board_centre=centre)
+    # as a start for a richer model the symmetric fit need not be converged to the last digit: its
+    # (a, b, camera distance) valley is long and flat and costs hundreds of iterations to crawl along
+    r = solve(r.state, r.T_ref_board, obs, lay, replace(opt, reg_weight=0.0) if final_base else
+              replace(opt, reg_weight=0.0, outlier_rounds=0, max_iter=40), log=say)
     out.stages.append(_stage(base_spec.name, r))
-    if spec.kind == "spline" and r.state is not None:
-        say(f"stage 3: {spec.name} on the fitted {base_spec.name}")
-        st = model_state(r.state, spec, bases={m: s for m, s in enumerate(r.state.surfaces)})
-        lay = Layout.build(st, obs.n_frames, intrinsics=intrinsics, board_centre=obs.board_points.mean(0))
-        r = solve(st, r.T_ref_board, obs, lay, replace(opt, reg_weight=reg_weight), log=say)
+    if not final_base:
+        fitted = {m: s for m, s in enumerate(r.state.surfaces)}
+        hyp = {m: (s.a[0], s.b[0], s.r0) for m, s in fitted.items()}
+        if spec.kind == "spline":
+            st = model_state(r.state, spec, bases=fitted)
+            st = replace(st, surfaces=tuple(_spline_on_band(s, r, m) for m, s in enumerate(st.surfaces)))
+        else:
+            st = model_state(r.state, spec, refs=fitted, hyperbolas=hyp)
+        say(f"stage 3: {spec.name} from the fitted {base_spec.name}")
+        lay = Layout.build(st, obs.n_frames, intrinsics=intrinsics, board_centre=centre)
+        r = solve(st, r.T_ref_board, obs, lay, replace(opt, reg_weight=reg_weight if spec.kind == "spline" else 0.0),
+                  log=say)
         out.stages.append(_stage(spec.name, r))
     out.result = r
     out.converged = bool(r.converged)

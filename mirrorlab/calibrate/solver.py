@@ -35,6 +35,8 @@ class SolveOptions:
     reg_weight: float = 0.0          # spline smoothness (see models.regularisation_rows)
     ftol: float = 1e-10              # relative cost decrease that ends the iterations
     xtol: float = 1e-12
+    geodesic: bool = False           # geodesic acceleration (one extra residual evaluation per step)
+    pose_clip: float = 1.0           # scale of the per-step pose limits (_POSE_CLIP); 0 disables them
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -73,7 +75,7 @@ def _cost(ev, k: float) -> float:
 _POSE_CLIP = {"board": (0.05, 20.0), "mirror_pose": (0.02, 2.0), "camera_pose": (0.02, 2.0)}
 
 
-def _clip_pose_steps(step: np.ndarray, layout: Layout) -> np.ndarray:
+def _clip_pose_steps(step: np.ndarray, layout: Layout, factor: float = 1.0) -> np.ndarray:
     step = step.copy()
     for b in layout.blocks:
         lim = _POSE_CLIP.get(b.kind)
@@ -82,9 +84,50 @@ def _clip_pose_steps(step: np.ndarray, layout: Layout) -> np.ndarray:
         seg = step[b.start:b.start + b.size]
         full = np.zeros(6)
         full[list(b.mask)] = seg
-        f = min(1.0, lim[0] / max(np.linalg.norm(full[:3]), 1e-300), lim[1] / max(np.linalg.norm(full[3:]), 1e-300))
+        f = min(1.0, factor * lim[0] / max(np.linalg.norm(full[:3]), 1e-300),
+                factor * lim[1] / max(np.linalg.norm(full[3:]), 1e-300))
         step[b.start:b.start + b.size] = seg * f
+        if f < 1.0:
+            _CLIPPED[0] += 1
     return step
+
+
+_CLIPPED = [0]
+
+
+def _normal_matrix(J, W: np.ndarray, n_shared: int) -> np.ndarray:
+    """``J^T W J`` with the shared columns dense (BLAS) and the board columns sparse (block diagonal)."""
+    n = J.shape[1]
+    Js = J[:, :n_shared].toarray()
+    Jb = J[:, n_shared:].tocsc()
+    A = np.empty((n, n))
+    WJs = Js * W[:, None]
+    A[:n_shared, :n_shared] = Js.T @ WJs
+    C = (Jb.T @ WJs)                       # (n_board, n_shared)
+    A[n_shared:, :n_shared] = C
+    A[:n_shared, n_shared:] = C.T
+    A[n_shared:, n_shared:] = (Jb.T @ Jb.multiply(W[:, None]).tocsc()).toarray()
+    return A
+
+
+def _geodesic(v: np.ndarray, cf, state, Tb, obs, layout, ev, J, W, opt) -> np.ndarray:
+    """Add Transtrum's geodesic acceleration to the LM step ``v`` (curved, narrow valleys).
+
+    ``r''_v ~ (2/h) ((r(x + h v) - r(x)) / h - J v)``; ``a = -(J^T W J + lambda D)^-1 J^T W r''_v``;
+    the step becomes ``v + a / 2`` when ``2 |a| / |v| <= 0.75`` (else ``v`` unchanged).
+    """
+    h = 0.1
+    try:
+        s2, Tb2 = apply_step(state, Tb, layout, h * v)
+        r2 = evaluate(s2, Tb2, obs, None, ev.start_xy, 0.0).residual
+    except (ValueError, FloatingPointError):
+        return v
+    rpp = (2.0 / h) * ((r2 - ev.residual) / h - J @ v)
+    rpp[~np.repeat(ev.valid, 2)] = 0.0
+    a = -sla.cho_solve(cf, J.T @ (W * rpp), check_finite=False)
+    if 2.0 * np.linalg.norm(a) <= 0.75 * np.linalg.norm(v):
+        return v + 0.5 * a
+    return v
 
 
 def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt: SolveOptions,
@@ -106,8 +149,7 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
         w = np.where(ev.valid, np.where(e <= k, 1.0, k / np.maximum(e, 1e-300)), 0.0)
         W = np.repeat(w, 2)
         J = ev.J
-        JW = J.multiply(W[:, None]).tocsr()
-        A = (J.T @ JW).toarray()
+        A = _normal_matrix(J, W, layout.n_shared)
         g = J.T @ (W * ev.residual)
         if ev.reg_J is not None:
             A += ev.reg_J.T @ ev.reg_J
@@ -119,11 +161,15 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
         while lam < 1e12:
             M = A + lam * np.diag(d)
             try:
-                step = -sla.cho_solve(sla.cho_factor(M, check_finite=False), g, check_finite=False)
+                cf = sla.cho_factor(M, check_finite=False)
+                step = -sla.cho_solve(cf, g, check_finite=False)
             except (np.linalg.LinAlgError, ValueError):
                 lam *= 10
                 continue
-            step = _clip_pose_steps(step, layout)
+            if opt.geodesic:
+                step = _geodesic(step, cf, state, Tb, obs, layout, ev, J, W, opt)
+            if opt.pose_clip > 0:
+                step = _clip_pose_steps(step, layout, opt.pose_clip)
             s2, Tb2 = apply_step(state, Tb, layout, step)
             try:
                 ev2 = evaluate(s2, Tb2, obs, layout, ev.start_xy, opt.reg_weight)
@@ -147,11 +193,12 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
         pred = -(2.0 * step @ g + step @ (A @ step))     # decrease the (IRLS) quadratic model predicts
         rho = (cost - cost2) / pred if pred > 0 else 0.0
         state, Tb, ev, cost = s2, Tb2, ev2, cost2
-        lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-9)
+        lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12)
         rms = float(np.sqrt(np.mean(per_point_errors(ev.residual)[ev.valid] ** 2)))
         history.append({"iteration": len(history) + 1, "cost": cost, "rms_px": rms, "lambda": lam})
         if log:
-            log(f"  iteration {len(history)}: rms {rms:.4f} px, cost {cost:.6g}, lambda {lam:.2g}")
+            log(f"  iteration {len(history)}: rms {rms:.4f} px, cost {cost:.6g}, lambda {lam:.2g}, clipped {_CLIPPED[0]}, rho {rho:.3f}")
+        _CLIPPED[0] = 0
         if rel < opt.ftol or np.linalg.norm(step) < opt.xtol:
             conv = True
             reason = "converged (relative cost decrease below ftol)"

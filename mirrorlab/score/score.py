@@ -136,7 +136,9 @@ def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | P
     j, i = np.meshgrid(np.arange(cols), np.arange(rows))
     board = np.stack([j.ravel() * sq, i.ravel() * sq, np.zeros(j.size)], axis=-1)
     out = Path(out)
-    views = detect_dataset(d, man, out.with_name(out.stem + ".detections.json"), workers, echo)
+    from ..calibrate.dataset import detection_cache
+
+    views = detect_dataset(d, man, detection_cache(out, man), workers, echo)
     obs = observations_from_views(views, state, board)
     Tb, obs, failed = init_board_poses(state, obs, (cols, rows))
     lay = Layout.build(state, obs.n_frames, surfaces=False, rig=False, board_centre=board.mean(0))

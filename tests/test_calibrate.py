@@ -1,0 +1,219 @@
+"""Calibration: model names, projection round trips and derivatives on every model, recovery of a
+known perturbation from noise-free corners, failures as clear errors, and a real single-mirror camera."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mirrorlab.calibrate.models import initial_surface, parse_model, surface_param_derivatives
+from mirrorlab.calibrate.problem import Layout, Observations, apply_step, evaluate
+from mirrorlab.calibrate.run import calibrate_observations, model_state
+from mirrorlab.calibrate.setup import state_from_rig
+from mirrorlab.calibrate.synthetic import board_grid, boards_around, synthetic_observations
+from mirrorlab.errors import InputError
+from mirrorlab.frames import apply_T, invert_T
+from mirrorlab.geometry.projection import backproject, project_points, project_points_jacobian
+from mirrorlab.scene.realise import realise
+from mirrorlab.scene.scene import load_scene
+from mirrorlab.surfaces.design import DesignSurface
+
+REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
+MODELS = ["hyperbola:1", "hyperbola:4", "poly:6", "polyfourier:4,3", "spline:6,16"]
+
+
+@pytest.fixture(scope="module")
+def rigs():
+    sc = load_scene("jud2014-compact")
+    return realise(sc), realise(sc, deform=False, assembly=False)
+
+
+def _hyp(rn, names):
+    return {m: (rn.mirrors[n].design.profile.a, rn.mirrors[n].design.profile.b, rn.mirrors[n].design.profile.r0)
+            for m, n in enumerate(names)}
+
+
+def _model_surface(name, rt, seed=0):
+    cam = rt.cameras["bottom"]
+    mir = rt.mirrors[cam.mirror]
+    p = mir.design.profile
+    s = initial_surface(parse_model(name), DesignSurface.of(mir.design), mir.r_stereo, hyperbola=(p.a, p.b, p.r0))
+    g = np.random.default_rng(seed)
+    return s.with_params(s.params + g.normal(0, 1e-3, s.n_params)), cam, mir
+
+
+def _points(mir, n=60, seed=1):
+    g = np.random.default_rng(seed)
+    az = g.uniform(0, 2 * np.pi, n)
+    Xw = np.stack([900 * np.cos(az), 900 * np.sin(az), 175 + g.uniform(-40, 40, n)], -1)
+    return apply_T(invert_T(mir.T_world_mirror), Xw)
+
+
+def test_model_names_parse_and_bad_names_are_clear_errors():
+    assert parse_model("hyperbola:4").args == (4,)
+    assert parse_model("polyfourier:4,3").name == "polyfourier:4,3"
+    assert parse_model(" spline : 8 , 32 ").args == (8, 32)
+    for bad in ("hyperbola", "hyperbolas:4", "poly:4,2", "spline:8", "poly:0", "fourier:3"):
+        with pytest.raises(InputError) as e:
+            parse_model(bad)
+        assert "--model" in str(e.value)
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_projection_round_trip_on_every_model(rigs, name):
+    """Forward (reflection point by Newton) then backward (pixel -> reflected ray) hits the point."""
+    rt, _ = rigs
+    s, cam, mir = _model_surface(name, rt)
+    T = invert_T(mir.T_world_mirror) @ cam.T_world_cam  # off-axis: the as-built camera
+    X = _points(mir)
+    px, refl = project_points(s, cam.intrinsics, T, X, mir.r_stereo)
+    ok = refl.converged
+    assert ok.sum() > 50
+    bp = backproject(s, cam.intrinsics, T, px[ok])
+    v = X[ok] - bp.origin
+    miss = np.linalg.norm(v - np.sum(v * bp.direction, 1)[:, None] * bp.direction, axis=1)
+    assert miss.max() < 1e-6  # mm at ~0.9 m: the reflection solve converges to ~1e-12
+
+
+@pytest.mark.parametrize("name", MODELS)
+def test_pixel_derivatives_with_respect_to_surface_parameters_match_finite_differences(rigs, name):
+    rt, _ = rigs
+    s, cam, mir = _model_surface(name, rt)
+    T = invert_T(mir.T_world_mirror) @ cam.T_world_cam
+    X = _points(mir, 30)
+    J = project_points_jacobian(s, cam.intrinsics, T, X, mir.r_stereo,
+                                param_derivatives=lambda x, y: surface_param_derivatives(s, x, y))
+    ok = np.isfinite(J.px[:, 0])
+    p = s.params
+    worst = 0.0
+    for k in range(s.n_params):
+        h = 1e-6
+        q = p.copy()
+        q[k] += h
+        a, _ = project_points(s.with_params(q), cam.intrinsics, T, X, mir.r_stereo)
+        q[k] -= 2 * h
+        b, _ = project_points(s.with_params(q), cam.intrinsics, T, X, mir.r_stereo)
+        fd = (a - b) / (2 * h)
+        scale = max(1.0, np.abs(fd[ok]).max())
+        worst = max(worst, np.abs(fd[ok] - J.d_params[ok, :, k]).max() / scale)
+    # central differences with h = 1e-6 carry ~1e-7 of rounding here (measured 4e-7 .. 1e-5 relative)
+    assert worst < 1e-4
+
+
+def _problem(rigs, model="hyperbola:2", n_boards=8, seed=3):
+    rt, rn = rigs
+    nominal = state_from_rig(rn, surfaces={n: DesignSurface.of(m.design) for n, m in rn.mirrors.items()})
+    hyp = _hyp(rn, nominal.mirror_names)
+    truth = model_state(state_from_rig(rt, nominal=False), parse_model(model), hyperbolas=hyp,
+                        refs={m: DesignSurface.of(rn.mirrors[n].design) for m, n in enumerate(nominal.mirror_names)})
+    g = np.random.default_rng(seed)
+    truth = replace(truth, surfaces=tuple(s.with_params(s.params * (1 + g.normal(0, 2e-3, s.n_params)))
+                                          for s in truth.surfaces))
+    board = board_grid(7, 5, 20.0)
+    T_ref_world = invert_T(rt.mirrors[nominal.mirror_names[0]].T_world_mirror)
+    Tw = boards_around(n_boards, board, g, height_mm=175.0)
+    Tb = np.einsum("ij,njk->nik", T_ref_world, Tw)
+    obs = synthetic_observations(truth, Tb, board)
+    return nominal, hyp, truth, Tb, obs, board
+
+
+def test_problem_jacobian_matches_finite_differences_for_every_block(rigs):
+    nominal, hyp, truth, Tb, obs, board = _problem(rigs, "hyperbola:2")
+    st = replace(truth, intrinsics=truth.intrinsics)
+    lay = Layout.build(st, obs.n_frames, intrinsics={0: ("fx", "cx", "k1"), 1: ("fy", "cy")}, board_centre=board.mean(0))
+    Tb2 = Tb.copy()
+    Tb2[:, :3, 3] += 1.0   # away from the exact solution
+    ev = evaluate(st, Tb2, obs, lay)
+    J = ev.J.toarray()
+    v = np.repeat(ev.valid, 2)
+    kinds = {}
+    for b in lay.blocks:
+        if b.kind == "board" and b.index > 1:
+            continue
+        for i in range(b.size):
+            k = b.start + i
+            h = 1e-6
+            d = np.zeros(lay.n)
+            d[k] = h
+            r1 = evaluate(*apply_step(st, Tb2, lay, d), obs, None).residual
+            r2 = evaluate(*apply_step(st, Tb2, lay, -d), obs, None).residual
+            fd = (r1 - r2) / (2 * h)
+            err = np.abs(fd[v] - J[v, k]).max() / max(1.0, np.abs(fd[v]).max())
+            kinds[b.kind] = max(kinds.get(b.kind, 0.0), err)
+    assert set(kinds) == {"surface", "mirror_pose", "camera_pose", "intrinsics", "board"}
+    assert max(kinds.values()) < 1e-5, kinds
+
+
+@pytest.mark.parametrize("model", ["hyperbola:1", "hyperbola:4"])
+def test_recovers_a_known_perturbation_from_noise_free_corners(rigs, model):
+    """Truth: mirrors of the model (perturbed parameters), the as-built rig poses; start: the CAD design.
+    (poly:K and hyperbola:2 also fit, but crawl along near-degenerate valleys -- monomials over a narrow
+    band; a cos(phi) shape change against a mirror tilt -- and stop at ~1e-3 px within 100 iterations.)"""
+    nominal, hyp, truth, Tb, obs, board = _problem(rigs, model, n_boards=10)
+    res = calibrate_observations(nominal, obs, (7, 5), model, hyperbolas=hyp)
+    assert res.converged, res.reason
+    r = res.result
+    assert r.rms_px < 1e-7 and not r.rejected
+    for s_fit, s_true in zip(r.state.surfaces, truth.surfaces):
+        assert np.abs(s_fit.params - s_true.params).max() < 1e-5   # mm (a, b of each hyperbola)
+    # symmetric mirrors leave rotations about their axes open (the gauge the layout removes by holding
+    # camera 0's roll and mirror 1's roll at the start): compare after turning the truth about the axis
+    Rz = np.eye(4)
+    if model == "hyperbola:1":
+        from mirrorlab.frames import rotation_from_rotvec, rotvec_from_rotation
+
+        w = rotvec_from_rotation(r.state.T_ref_cam[0][:3, :3] @ truth.T_ref_cam[0][:3, :3].T)
+        Rz[:3, :3] = rotation_from_rotvec(np.array([0.0, 0.0, w[2]]))
+    for T_fit, T_true in zip(r.state.T_ref_cam, truth.T_ref_cam):
+        T_true = Rz @ T_true
+        assert np.abs(T_fit[:3, 3] - T_true[:3, 3]).max() < 1e-5   # mm
+        assert np.abs(T_fit[:3, :3] - T_true[:3, :3]).max() < 1e-7
+    for T_fit, T_true in zip(r.state.T_ref_mirror, truth.T_ref_mirror):
+        T_true = Rz @ T_true
+        assert np.abs(T_fit[:3, 3] - T_true[:3, 3]).max() < 1e-5   # mm
+        assert np.abs(T_fit[:3, 2] - T_true[:3, 2]).max() < 1e-7   # the axis (the roll about it is the gauge)
+
+
+def test_bad_calibration_inputs_are_clear_errors(rigs):
+    nominal, hyp, truth, Tb, obs, board = _problem(rigs, "hyperbola:1", n_boards=4)
+    empty = obs.subset(np.zeros(obs.n, bool))
+    with pytest.raises(InputError, match="no corners"):
+        calibrate_observations(nominal, empty, (7, 5), "hyperbola:1", hyperbolas=hyp)
+    two = obs.subset(obs.frame < 2)
+    with pytest.raises(InputError, match="at least 3"):
+        calibrate_observations(nominal, two, (7, 5), "hyperbola:1", hyperbolas=hyp)
+    px = obs.px.copy()
+    px[3] = np.nan
+    with pytest.raises(InputError, match="NaN"):
+        calibrate_observations(nominal, replace(obs, px=px), (7, 5), "hyperbola:1", hyperbolas=hyp)
+    with pytest.raises(InputError, match="unknown model"):
+        calibrate_observations(nominal, obs, (7, 5), "ellipse:2", hyperbolas=hyp)
+
+
+def test_calibrate_cli_names_the_folder_without_a_manifest(tmp_path):
+    from click.testing import CliRunner
+
+    from mirrorlab.cli import main
+
+    r = CliRunner().invoke(main, ["calibrate", str(tmp_path), "--model", "hyperbola:1", "--out", str(tmp_path / "c.json")])
+    assert r.exit_code == 2 and "no manifest.json" in r.output and str(tmp_path) in r.output
+    (tmp_path / "manifest.json").write_text('{"schema": "mirrorlab.dataset/1", "frames": []}')
+    r = CliRunner().invoke(main, ["calibrate", str(tmp_path), "--model", "hyperbola:1", "--out", str(tmp_path / "c.json")])
+    assert r.exit_code == 2 and "no frames" in r.output
+
+
+@pytest.mark.skipif(not (REAL / "ocamcalib_VMRImage").exists(), reason="needs ../shared/data/real beside the checkout")
+def test_real_single_mirror_camera_beats_the_toolbox_reference(tmp_path):
+    """OCamCalib VMRImage set with the toolbox's own sub-pixel corners: OCamCalib reached 0.386 px,
+    Urban's bundle adjustment 0.347 px (per-point RMS, 420 corners); the bar here is 0.35 px over all corners."""
+    from mirrorlab.calibrate.single import calibrate_single
+
+    d = REAL / "ocamcalib_VMRImage"
+    doc = calibrate_single(d, (6, 7), 30.0, "poly:4", tmp_path / "c.json", corners=d / "corners_ocam_subpixel.npz")
+    assert doc["converged"], doc["reason"]
+    assert doc["n_points_all"] == 420 and len(doc["images_used"]) == 10
+    assert doc["rms_all_px"] <= 0.35
+    assert (tmp_path / "c.residuals.png").stat().st_size > 10000
