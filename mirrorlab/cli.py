@@ -296,6 +296,60 @@ def report_render(out_dir: str, work_dir: str, pairs: int, scale: float) -> None
     click.echo(f"wrote {out_dir}/fidelity.md, fidelity.json and overlays")
 
 
+@report.command("calibration")
+@click.option("--out", "out_dir", default="results/calibration", show_default=True, type=click.Path(file_okay=False))
+@click.option("--work", "work_dir", default="runs/calib", show_default=True, type=click.Path(file_okay=False),
+              help="Where the train/test datasets and per-model calibrations go (kept; rendering resumes).")
+@click.option("--scene", default="jud2014-compact", show_default=True)
+@click.option("--pairs", default=50, show_default=True, type=int, help="Image pairs in each of the train and test sets.")
+@click.option("--models", default=None, help="Comma-free list separated by ';' (default: Jud's models, polyfourier, spline).")
+@click.option("--real/--no-real", default=True, show_default=True, help="Also the real image sets (real.md).")
+@click.option("--real-only", is_flag=True, help="Only the real image sets.")
+def report_calibration(out_dir, work_dir, scene, pairs, models, real, real_only) -> None:
+    """Jud Table 1 reproduced on renders with surface errors, plus real images (results/calibration)."""
+    from .calibrate.report import DEFAULT_MODELS, calibration_report, real_report
+
+    say = lambda m: click.echo(f"  {m}", err=True)  # noqa: E731
+    if not real_only:
+        ms = tuple(m.strip() for m in models.split(";")) if models else DEFAULT_MODELS
+        s = calibration_report(out_dir, work_dir, scene=scene, pairs=pairs, models=ms, echo=say)
+        for r in s["rows"]:
+            click.echo(f"{r['model']}: test {r.get('test_px')} px, train {r.get('train_px')} px")
+    if real or real_only:
+        s = real_report(out_dir, echo=None)
+        for r in s["rows"]:
+            click.echo(f"{r['set']} {r['model']}: rms all {r['rms_all_px']:.4f} px ({r['n_all']} corners)")
+    click.echo(f"wrote {out_dir}")
+
+
+@main.command("calibrate-single")
+@click.argument("images_dir", type=click.Path(file_okay=False, exists=True))
+@click.option("--pattern", required=True, help="Inner corners COLSxROWS, e.g. 6x7.")
+@click.option("--square-mm", required=True, type=float)
+@click.option("--corners", default=None, type=click.Path(dir_okay=False, exists=True),
+              help="Corners file (image_names, corners_xy, board_xy_mm); without it corners are detected.")
+@click.option("--model", required=True, help="hyperbola:1, poly:K, polyfourier:K,M or spline:NR,NPHI.")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False))
+@click.option("--distance-mm", default=100.0, show_default=True, type=float,
+              help="Pinhole-to-vertex distance held fixed (the scale gauge).")
+def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_path, distance_mm) -> None:
+    """Calibrate a real single-mirror catadioptric camera from checkerboard images."""
+    from .calibrate.single import calibrate_single
+
+    try:
+        cols, rows = (int(v) for v in pattern.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"expected COLSxROWS such as 6x7, got {pattern!r}", param_hint="--pattern") from None
+    doc = calibrate_single(images_dir, (cols, rows), square_mm, model, out_path, corners=corners,
+                           distance_mm=distance_mm, echo=lambda m: None)
+    if "rms_px" not in doc:
+        click.echo(f"calibration failed: {doc['reason']}; wrote {out_path}", err=True)
+        sys.exit(1)
+    click.echo(f"{doc['model']}: rms {doc['rms_all_px']:.4f} px over all {doc['n_points_all']} corners "
+               f"({doc['rms_px']:.4f} px over {doc['n_points']} kept), {len(doc['images_used'])} images; "
+               f"{'converged' if doc['converged'] else 'NOT converged'}; wrote {out_path}")
+
+
 # ----------------------------------------------------------------------------- calibrate / score
 @main.command()
 @click.argument("train_dir", type=click.Path(file_okay=False, exists=True))

@@ -35,7 +35,7 @@ DEMO_MESH = (128, 512)
 DEMO_SCENE = "jud2014-compact"
 DEMO_PAIRS = 4          # training pairs (a calibration needs >= 3 board poses)
 DEMO_TEST_PAIRS = 3     # an independent test set for the score
-DEMO_MODEL = "hyperbola:2"
+DEMO_MODEL = "hyperbola:1"
 DEMO_SCALE = 0.5
 
 

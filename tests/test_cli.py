@@ -90,10 +90,18 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
     r = run("demo", "--out", str(out))
     assert r.exit_code == 0, r.output
     m = json.loads((out / "run.json").read_text())
-    assert m["status"] == "ok" and [s["step"] for s in m["steps"]] == ["design", "cad-export", "deformation", "render"]
+    assert m["status"] == "ok" and [s["step"] for s in m["steps"]] == ["design", "cad-export", "deformation", "render",
+                                                                       "calibrate", "score"]
     # the demo now also renders one image pair of the compact rig and checks its corners
     rman = json.loads((out / m["headline"]["render_dataset"]).read_text())
-    assert rman["schema"] == "mirrorlab.dataset/1" and m["headline"]["render_views"] == 2
+    assert rman["schema"] == "mirrorlab.dataset/1" and m["headline"]["render_views"] == 8
+    # ... and ends with a calibration on those 4 pairs, scored on 3 independent pairs (half resolution,
+    # hyperbola:1 against a deformed surface: a few tenths of a pixel to a pixel, see the closing note)
+    h = m["headline"]
+    assert 0 < h["train_reprojection_rms_px"] < 1.5 and 0 < h["test_reprojection_rms_px"] < 3.0
+    score = json.loads((out / "score.json").read_text())
+    assert score["schema"] == "mirrorlab.score/1" and score["n_test_points"] > 100
+    assert set(score["mirrors"]) == {"top", "bottom"} and (out / "score.surface.png").exists()
     assert m["headline"]["render_corner_check_mean_px"] < 0.2
     assert (out / "design.toml").exists() and (out / "deformation.toml").exists()
     assert (out / m["headline"]["deviation_plot"]).stat().st_size > 10000

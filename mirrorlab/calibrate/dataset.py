@@ -162,12 +162,17 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
     obs = observations_from_views(views, st0, board)
     say(f"{obs.n} corners in {obs.n_frames} board poses; model {spec.name}")
     t1 = time.perf_counter()
+    tol = sc.assembly.tolerance
+    prior_sigma = (float(np.sqrt(2.0) * max(tol.mirror_tilt, tol.mirror_clocking, tol.camera_rotation)),
+                   float(np.sqrt(2.0) * max(tol.mirror_decentre, tol.mirror_axial, tol.camera_offset)))
+    say(f"rig pose prior: the CAD rig, sigma {prior_sigma[0] * 1e3:.1f} mrad / {prior_sigma[1]:.2f} mm (assembly tolerance)")
     res = calibrate_observations(st0, obs, (cols, rows), spec, hyperbolas=hyp, options=options, reg_weight=reg_weight,
-                                 log=say)
+                                 log=say, prior_sigma=prior_sigma)
     t_solve = time.perf_counter() - t1
     doc = calibration_document(res, st0, obs, views, options or SolveOptions(), reg_weight,
                                {"dataset": str(d), "scene": man.get("scene_name"), "pattern": [cols, rows], "square_mm": sq,
-                                "scale": man["settings"]["scale"], "frames": len(man["frames"])},
+                                "scale": man["settings"]["scale"], "frames": len(man["frames"]),
+                                "rig_pose_prior_sigma": {"rad": prior_sigma[0], "mm": prior_sigma[1]}},
                                {"detection_s": t_det, "solve_s": t_solve, "total_s": time.perf_counter() - t0})
     doc["redo"] = f"mirrorlab calibrate {d} --model {spec.name} --out {out}"
     out.parent.mkdir(parents=True, exist_ok=True)

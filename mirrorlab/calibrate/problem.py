@@ -37,7 +37,8 @@ from ..scene.camera import PinholeCamera
 from ..surfaces.base import Surface, surface_from_dict
 from .models import is_symmetric, regularisation_rows, surface_param_derivatives
 
-__all__ = ["RigState", "Observations", "Layout", "Evaluation", "evaluate", "apply_step", "skew", "INTRINSIC_NAMES"]
+__all__ = ["RigState", "Observations", "Layout", "Evaluation", "evaluate", "apply_step", "skew", "INTRINSIC_NAMES",
+           "PosePrior"]
 
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 
@@ -125,6 +126,60 @@ class Observations:
         return cls(np.array(d["frame"], int), np.array(d["camera"], int), np.array(d["corner"], int),
                    np.array(d["px"], float).reshape(-1, 2), np.array(d["board_points_mm"], float).reshape(-1, 3),
                    tuple(d["frame_labels"]))
+
+
+@dataclass(frozen=True, eq=False)
+class PosePrior:
+    """A Gaussian prior on the rig poses: the CAD (nominal) poses with the assembly tolerance.
+
+    A near-central catadioptric camera sees almost the same images when its mirror is scaled about
+    the pinhole together with its distance (only the small non-centrality changes), so without a
+    prior the calibration can slide along that valley: sub-pixel reprojection, millimetres of
+    surface position error.  Residuals: mirror ``m >= 1``: ``(rotvec, t)`` of
+    ``T_prior^-1 T`` (mirror frame); camera: ``(rotvec(R R_prior^T), c - c_prior)`` (reference
+    frame); divided by ``sigma_rad`` and ``sigma_mm``.
+    """
+
+    T_ref_mirror: tuple[np.ndarray, ...]
+    T_ref_cam: tuple[np.ndarray, ...]
+    sigma_rad: float
+    sigma_mm: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"sigma_rad": self.sigma_rad, "sigma_mm": self.sigma_mm,
+                "T_ref_mirror": [T.tolist() for T in self.T_ref_mirror], "T_ref_cam": [T.tolist() for T in self.T_ref_cam]}
+
+
+def _prior_rows(state: RigState, prior: PosePrior, blocks: dict, n: int | None):
+    from ..frames import rotvec_from_rotation
+
+    res, rows = [], []
+    for m in range(1, len(state.T_ref_mirror)):
+        D = invert_T(prior.T_ref_mirror[m]) @ state.T_ref_mirror[m]
+        res.append(np.concatenate([rotvec_from_rotation(D[:3, :3]) / prior.sigma_rad, D[:3, 3] / prior.sigma_mm]))
+        if n is not None:
+            J = np.zeros((6, n))
+            b = blocks.get(("mirror_pose", m))
+            if b is not None:
+                full = np.diag([1 / prior.sigma_rad] * 3 + [1 / prior.sigma_mm] * 3)
+                full[3:, 3:] = D[:3, :3] / prior.sigma_mm
+                J[:, b.start:b.start + b.size] = full[:, list(b.mask)]
+            rows.append(J)
+    for c in range(len(state.T_ref_cam)):
+        T, T0 = state.T_ref_cam[c], prior.T_ref_cam[c]
+        res.append(np.concatenate([rotvec_from_rotation(T[:3, :3] @ T0[:3, :3].T) / prior.sigma_rad,
+                                   (T[:3, 3] - T0[:3, 3]) / prior.sigma_mm]))
+        if n is not None:
+            J = np.zeros((6, n))
+            b = blocks.get(("camera_pose", c))
+            if b is not None:
+                full = np.zeros((6, 6))
+                full[:3, :3] = np.eye(3) / prior.sigma_rad
+                full[3:, :3] = -skew(T[:3, 3]) / prior.sigma_mm
+                full[3:, 3:] = np.eye(3) / prior.sigma_mm
+                J[:, b.start:b.start + b.size] = full[:, list(b.mask)]
+            rows.append(J)
+    return np.concatenate(res), (np.vstack(rows) if n is not None else None)
 
 
 @dataclass(frozen=True)
@@ -232,7 +287,7 @@ def _with_intrinsics(K: PinholeCamera, v: np.ndarray) -> PinholeCamera:
 
 
 def evaluate(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: Layout | None,
-             start_xy: np.ndarray | None = None, reg_weight: float = 0.0) -> Evaluation:
+             start_xy: np.ndarray | None = None, reg_weight: float = 0.0, prior: PosePrior | None = None) -> Evaluation:
     """Residuals (and, with a ``layout``, the sparse Jacobian) at the current state.
 
     ``T_ref_board``: ``(F, 4, 4)`` board poses.  ``start_xy``: warm start ``(N, 2)`` for the
@@ -271,7 +326,8 @@ def evaluate(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout
         X_ref = np.einsum("nij,nj->ni", Tb[:, :3, :3], xb) + Tb[:, :3, 3]
         X_m = X_ref @ T_m_ref[:3, :3].T + T_m_ref[:3, 3]
         want_sb = (("surface", m) in blocks)
-        kw = {}
+        lo, hi = state.r_ranges[m]
+        kw = {"search_range": (lo, hi)}
         if start_xy is not None:
             st = start_xy[sel]
             if np.all(np.isfinite(st)):
@@ -350,6 +406,11 @@ def evaluate(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout
         if parts_r:
             reg_r = np.concatenate(parts_r)
             reg_J = np.vstack(parts_J) if parts_J else None
+    if prior is not None:
+        pr, pJ = _prior_rows(state, prior, blocks, None if layout is None else layout.n)
+        reg_r = np.concatenate([reg_r, pr])
+        if pJ is not None:
+            reg_J = pJ if reg_J is None else np.vstack([reg_J, pJ])
     return Evaluation(res.ravel(), valid, Jm, reg_r, reg_J, new_start, px_all)
 
 

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import InputError
 from .models import ModelSpec, initial_surface, parse_model
-from .problem import Layout, Observations, RigState
+from .problem import Layout, Observations, PosePrior, RigState
 from .setup import init_board_poses
 from .solver import SolveOptions, SolveResult, solve
 
@@ -90,11 +90,14 @@ def calibrate_observations(state0: RigState, obs: Observations, pattern: tuple[i
                            intrinsics: dict[int, tuple[str, ...]] | None = None,
                            options: SolveOptions | None = None, reg_weight: float = DEFAULT_REG,
                            min_frames: int = 3, log: Callable[[str], None] | None = None,
-                           T_ref_board0: np.ndarray | None = None) -> CalibrationResult:
+                           T_ref_board0: np.ndarray | None = None,
+                           prior_sigma: tuple[float, float] | None = None) -> CalibrationResult:
     """Calibrate ``model`` from detected corners; ``state0`` holds the design (start) surfaces and poses.
 
     ``hyperbolas``: per mirror ``(a, b, r0)`` of the design's main part (exact hyperbola start).
     ``intrinsics``: per camera index, the intrinsic names to estimate (default: none, fixed).
+    ``prior_sigma = (rad, mm)``: a Gaussian prior holding the rig poses near ``state0``'s (the CAD
+    rig) with the assembly tolerance (see :class:`.problem.PosePrior`); None: no prior.
     Never raises on a calibration that fails: the result says why.
     """
     t0 = time.perf_counter()
@@ -128,6 +131,8 @@ def calibrate_observations(state0: RigState, obs: Observations, pattern: tuple[i
         out.seconds = time.perf_counter() - t0
         return out
     centre = obs.board_points.mean(0)
+    prior = (PosePrior(state0.T_ref_mirror, state0.T_ref_cam, float(prior_sigma[0]), float(prior_sigma[1]))
+             if prior_sigma is not None else None)
     stage_opt = replace(opt, outlier_rounds=0, max_iter=8)
     say("stage 1: board poses at the design")
     lay = Layout.build(state, obs.n_frames, surfaces=False, rig=False, board_centre=centre)
@@ -139,7 +144,7 @@ def calibrate_observations(state0: RigState, obs: Observations, pattern: tuple[i
     # as a start for a richer model the symmetric fit need not be converged to the last digit: its
     # (a, b, camera distance) valley is long and flat and costs hundreds of iterations to crawl along
     r = solve(r.state, r.T_ref_board, obs, lay, replace(opt, reg_weight=0.0) if final_base else
-              replace(opt, reg_weight=0.0, outlier_rounds=0, max_iter=40), log=say)
+              replace(opt, reg_weight=0.0, outlier_rounds=0, max_iter=40), log=say, prior=prior)
     out.stages.append(_stage(base_spec.name, r))
     if not final_base:
         fitted = {m: s for m, s in enumerate(r.state.surfaces)}
@@ -152,7 +157,7 @@ def calibrate_observations(state0: RigState, obs: Observations, pattern: tuple[i
         say(f"stage 3: {spec.name} from the fitted {base_spec.name}")
         lay = Layout.build(st, obs.n_frames, intrinsics=intrinsics, board_centre=centre)
         r = solve(st, r.T_ref_board, obs, lay, replace(opt, reg_weight=reg_weight if spec.kind == "spline" else 0.0),
-                  log=say)
+                  log=say, prior=prior)
         out.stages.append(_stage(spec.name, r))
     out.result = r
     out.converged = bool(r.converged)

@@ -20,7 +20,7 @@ from typing import Any, Callable
 import numpy as np
 import scipy.linalg as sla
 
-from .problem import Layout, Observations, RigState, apply_step, evaluate
+from .problem import Layout, Observations, PosePrior, RigState, apply_step, evaluate
 
 __all__ = ["SolveOptions", "SolveResult", "solve", "per_point_errors"]
 
@@ -33,7 +33,7 @@ class SolveOptions:
     outlier_min_px: float = 0.5
     outlier_rounds: int = 3
     reg_weight: float = 0.0          # spline smoothness (see models.regularisation_rows)
-    ftol: float = 1e-10              # relative cost decrease that ends the iterations
+    ftol: float = 1e-6               # relative cost decrease of one accepted step that ends the iterations
     xtol: float = 1e-12
     geodesic: bool = False           # geodesic acceleration (one extra residual evaluation per step)
     pose_clip: float = 1.0           # scale of the per-step pose limits (_POSE_CLIP); 0 disables them
@@ -131,8 +131,9 @@ def _geodesic(v: np.ndarray, cf, state, Tb, obs, layout, ev, J, W, opt) -> np.nd
 
 
 def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt: SolveOptions,
-        history: list, log: Callable[[str], None] | None):
-    ev = evaluate(state, Tb, obs, layout, None, opt.reg_weight)
+        history: list, log: Callable[[str], None] | None, prior: PosePrior | None = None,
+        start_xy: np.ndarray | None = None):
+    ev = evaluate(state, Tb, obs, layout, start_xy, opt.reg_weight, prior)
     if not ev.valid.any():
         return state, Tb, ev, False, "no corner has a reflection point on the mirror under the start model", 0
     e0 = per_point_errors(ev.residual)[ev.valid]
@@ -172,7 +173,7 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
                 step = _clip_pose_steps(step, layout, opt.pose_clip)
             s2, Tb2 = apply_step(state, Tb, layout, step)
             try:
-                ev2 = evaluate(s2, Tb2, obs, layout, ev.start_xy, opt.reg_weight)
+                ev2 = evaluate(s2, Tb2, obs, layout, ev.start_xy, opt.reg_weight, prior)
             except (ValueError, FloatingPointError) as ex:  # a step that leaves a model's domain
                 lam *= 10
                 if log:
@@ -207,7 +208,8 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
 
 
 def solve(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: Layout,
-          options: SolveOptions | None = None, log: Callable[[str], None] | None = None) -> SolveResult:
+          options: SolveOptions | None = None, log: Callable[[str], None] | None = None,
+          prior: PosePrior | None = None) -> SolveResult:
     """Minimise the robust reprojection cost; reject outliers between rounds (each with its reason)."""
     opt = options or SolveOptions()
     t0 = time.perf_counter()
@@ -215,9 +217,11 @@ def solve(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: L
     rejected: list[dict[str, Any]] = []
     Tb = np.array(T_ref_board, float)
     conv, reason, its = False, "", 0
+    start = None   # warm start of the reflection points, kept across rounds (a cold search could pick
+    #               another stationary point of a model far outside the data, e.g. a spline's extension)
     for rnd in range(opt.outlier_rounds + 1):
         try:
-            state, Tb, ev, conv, reason, it = _lm(state, Tb, obs, layout, opt, history, log)
+            state, Tb, ev, conv, reason, it = _lm(state, Tb, obs, layout, opt, history, log, prior, start)
         except (np.linalg.LinAlgError, FloatingPointError, ValueError) as ex:
             return SolveResult(state, Tb, obs, False, f"solver failed: {ex}", its, float("nan"), np.zeros(0),
                                np.zeros((0, 2)), rejected, history, time.perf_counter() - t0, layout)
@@ -243,6 +247,7 @@ def solve(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: L
         if log:
             log(f"round {rnd + 1}: rejected {int(drop.sum())} observations (threshold {thr:.3f} px)")
         obs = obs.subset(~drop)
+        start = ev.start_xy[~drop]
     keep = ev.valid
     e = per_point_errors(ev.residual)[keep]
     res = ev.residual.reshape(-1, 2)[keep]

@@ -46,7 +46,8 @@ def _path_terms(surface: Surface, xy: np.ndarray, c: np.ndarray, x: np.ndarray, 
 
 def reflection_points(surface: Surface, c_mirror: np.ndarray, x_mirror: np.ndarray,
                       r_range: tuple[float, float], n_search: int = 96, tol: float = 1e-12,
-                      max_iter: int = 30, start_xy: np.ndarray | None = None) -> Reflection:
+                      max_iter: int = 30, start_xy: np.ndarray | None = None,
+                      search_range: tuple[float, float] | None = None) -> Reflection:
     """Reflection points for pinholes ``c_mirror`` and world points ``x_mirror`` ``(..., 3)`` (mm).
 
     ``r_range``: radii (mm) of the surface region that may carry the image;
@@ -54,7 +55,8 @@ def reflection_points(surface: Surface, c_mirror: np.ndarray, x_mirror: np.ndarr
     ``x_mirror`` (relative to the pinhole's axis position).  ``start_xy``
     ``(..., 2)`` (mm) replaces that search by a given start (a warm start from
     a previous solve, as a solver iterating on nearby parameters has); points
-    whose warm start does not converge are solved again from the search.
+    whose warm start does not converge are solved again from the search.  ``search_range``
+    (mm) limits the start search to a narrower band than the one accepted (default: ``r_range``).
     """
     c = np.asarray(c_mirror, float)
     x = np.asarray(x_mirror, float)
@@ -70,7 +72,7 @@ def reflection_points(surface: Surface, c_mirror: np.ndarray, x_mirror: np.ndarr
         if not bad.any():
             return Reflection(warm.point.reshape(shape + (3,)), warm.normal.reshape(shape + (3,)),
                               warm.converged.reshape(shape), warm.gradient.reshape(shape), warm.iterations)
-        cold = reflection_points(surface, c[bad], x[bad], r_range, n_search, tol, max_iter)
+        cold = reflection_points(surface, c[bad], x[bad], r_range, n_search, tol, max_iter, search_range=search_range)
         out = [a.copy() for a in warm[:4]]
         for o, v in zip(out, cold[:4]):
             o[bad] = v
@@ -78,7 +80,7 @@ def reflection_points(surface: Surface, c_mirror: np.ndarray, x_mirror: np.ndarr
                           out[3].reshape(shape), max(warm.iterations, cold.iterations))
     # -- start: 1-D search along the azimuth of x seen from the axis ---------------
     phi = np.arctan2(x[:, 1] - 0.0, x[:, 0] - 0.0)
-    rs = np.linspace(r_lo, r_hi, n_search)
+    rs = np.linspace(*(search_range or (r_lo, r_hi)), n_search)
     R = np.broadcast_to(rs, (len(phi), n_search))
     P = np.broadcast_to(phi[:, None], R.shape)
     z = surface.sag(R, P)

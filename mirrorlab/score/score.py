@@ -70,7 +70,10 @@ def align_gauge(state: RigState, T_true_ref: dict[int, np.ndarray], true_surface
             d = np.zeros(6)
             d[k] = 1e-6
             J[:, k] = (np.concatenate(_heights(state, T_true_ref, true_surfaces, _delta(d) @ G, samples)) - h0) / 1e-6
-        step = -np.linalg.lstsq(J, h0, rcond=None)[0]
+        # damped: a direction the surfaces do not constrain (the rotation about the axis of nearly
+        # symmetric mirrors) must not take a large step that the linearisation cannot follow
+        A = J.T @ J
+        step = -np.linalg.solve(A + 1e-6 * np.trace(A) / 6 * np.eye(6), J.T @ h0)
         G = _delta(step) @ G
         if np.linalg.norm(step) < 1e-12:
             break
@@ -249,9 +252,20 @@ def _triangulation(r, views, d: Path, state: RigState, G: np.ndarray, T_world_re
         dist[np.isnan(dist)] = np.inf
         k = np.argmin(dist, axis=1)
         ok = (dist[np.arange(len(k)), k] < 2.0) & ha[ia] & hb[ib] & (t1 > 0) & (t2 > 0)
-        errs.append(np.linalg.norm(X[ok] - gworld[k[ok]], axis=1))
+        errs.append((X[ok], gworld[k[ok]]))
     if not errs:
         return {"n": 0, "rms_mm": None, "reason": "no test corner was seen by two cameras"}
-    e = np.concatenate(errs)
+    from ..calibrate.setup import _kabsch
+
+    Xc = np.concatenate([a for a, _ in errs])
+    Xt = np.concatenate([b for _, b in errs])
+    direct = np.linalg.norm(Xc - Xt, axis=1)
+    Ta, _ = _kabsch(Xc, Xt)
+    e = np.linalg.norm(Xc @ Ta[:3, :3].T + Ta[:3, 3] - Xt, axis=1)
     return {"n": int(e.size), "rms_mm": float(np.sqrt(np.mean(e ** 2))), "median_mm": float(np.median(e)),
-            "max_mm": float(e.max()), "rule": "midpoint of the two calibrated rays vs the true corner (world)"}
+            "max_mm": float(e.max()),
+            "rms_in_surface_gauge_mm": float(np.sqrt(np.mean(direct ** 2))),
+            "rule": "midpoint of the two calibrated rays vs the true corner, after one rigid alignment of all test "
+                    "corners (the rig's placement is not observed; with a nearly symmetric mirror the surface gauge "
+                    "leaves the rotation about the axis loose, which moves far points by metres); "
+                    "rms_in_surface_gauge_mm: the same in the surface-fitted gauge"}

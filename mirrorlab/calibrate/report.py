@@ -1,0 +1,147 @@
+"""``mirrorlab report calibration``: Jud et al. Table 1 on renders, with the surface errors the paper
+could not measure, and the real-image calibrations (results/calibration/).
+
+One command regenerates everything: it renders the train and test sets if they are missing
+(resumable), calibrates every model on the train set, scores each on the test set, and writes
+``table.md`` / ``table.json`` / plots; ``--real`` adds ``real.md`` from the real image sets.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+__all__ = ["calibration_report", "real_report", "JUD_TABLE1", "DEFAULT_MODELS"]
+
+#: Jud et al. Table 1, test reprojection RMS on real images (px)
+JUD_TABLE1 = {"hyperbola:1": 2.72, "hyperbola:2": 2.66, "hyperbola:4": 2.2, "hyperbola:8": 2.36,
+              "poly:2": 3.93, "poly:4": 3.37, "poly:6": 3.25, "poly:8": 3.23, "poly:10": 3.21}
+DEFAULT_MODELS = ("hyperbola:1", "hyperbola:2", "hyperbola:4", "hyperbola:8", "poly:2", "poly:4", "poly:6", "poly:8",
+                  "poly:10", "polyfourier:4,3", "spline:8,32")
+
+
+def _fmt(v, nd=3):
+    return "n/a" if v is None else f"{v:.{nd}f}"
+
+
+def calibration_report(out_dir: str | Path = "results/calibration", work_dir: str | Path = "runs/calib",
+                       scene: str = "jud2014-compact", pairs: int = 50, models=DEFAULT_MODELS, train_seed: int = 101,
+                       test_seed: int = 202, reg_weight: float = 2.0, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+    from ..render.dataset import render_dataset
+    from ..score import score_calibration
+    from .dataset import calibrate_dataset
+
+    say = echo or (lambda m: None)
+    out, work = Path(out_dir), Path(work_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    tag = scene.replace("/", "_")
+    train, test = work / f"{tag}-train", work / f"{tag}-test"
+    for d, seed in ((train, train_seed), (test, test_seed)):
+        say(f"dataset {d} ({pairs} pairs, seed {seed})")
+        render_dataset(scene, d, pairs=pairs, seed=seed, maps=False, echo=say)
+    rows = []
+    for model in models:
+        t0 = time.perf_counter()
+        safe = model.replace(":", "-").replace(",", "_")
+        cal_p, sc_p = work / f"{tag}.{safe}.calib.json", work / f"{tag}.{safe}.score.json"
+        say(f"calibrate {model}")
+        cal = calibrate_dataset(train, model, cal_p, reg_weight=reg_weight, echo=say)
+        row: dict[str, Any] = {"model": model, "paper_px": JUD_TABLE1.get(model), "converged": cal["converged"],
+                               "reason": cal["reason"], "train_px": cal.get("train_reprojection_rms_px"),
+                               "train_all_px": cal.get("train_reprojection_rms_all_px"),
+                               "rejected": len(cal.get("rejected", [])), "n_train": cal.get("n_points"),
+                               "solve_s": cal["timing_s"]["solve_s"]}
+        if "state" in cal:
+            say(f"score {model}")
+            sc = score_calibration(cal_p, test, sc_p, echo=say)
+            row.update({"test_px": sc["test_reprojection_rms_px"], "n_test": sc["n_test_points"],
+                        "test_rejected": sc["test_rejected"], "triangulation_mm": sc["triangulation_rms_mm"],
+                        "mirrors": sc["mirrors"]})
+            for suffix in (".residuals.png", ".surface.png"):
+                src = sc_p.with_name(sc_p.stem + suffix)
+                if src.exists():
+                    shutil.copy(src, out / f"{tag}.{safe}{suffix}")
+        row["seconds"] = time.perf_counter() - t0
+        rows.append(row)
+        _write_table(out, tag, scene, pairs, rows, reg_weight)
+    return {"rows": rows}
+
+
+def _write_table(out: Path, tag: str, scene: str, pairs: int, rows: list[dict[str, Any]], reg_weight: float) -> None:
+    (out / f"{tag}.table.json").write_text(json.dumps({"scene": scene, "pairs": pairs, "rows": rows}, indent=1) + "\n")
+    names = sorted({n for r in rows for n in (r.get("mirrors") or {})})
+    lines = [f"# Calibration on renders: {scene}, {pairs} training and {pairs} test image pairs",
+             "",
+             "Regenerate: `mirrorlab report calibration` (renders the two sets if missing, then calibrates and scores "
+             "every model; see mirrorlab/calibrate/report.py).  Default deformation (`objet-sanded`) and assembly "
+             "errors on, full resolution, corners detected (never the renderer's).  Test reprojection: board poses "
+             "re-estimated with the calibrated rig held fixed (Jud et al.'s protocol).  Paper: Jud et al. Table 1, "
+             "real images.  Surface errors: calibrated minus true height over the radii the test corners use, after "
+             "removing one rigid transform of the whole rig (the gauge; see SCORE.json).  `train all` includes the "
+             "corners rejected as outliers.",
+             "",
+             "| model | paper test (px) | test (px) | train (px) | train all (px) | rejected | triangulation (mm) | "
+             + " | ".join(f"{n} height rms / max (um) | {n} normals (mrad)" for n in names) + " | solve (s) | converged |",
+             "|---|---|---|---|---|---|---|" + "---|---|" * len(names) + "---|---|"]
+    for r in rows:
+        ms = r.get("mirrors") or {}
+        cells = []
+        for n in names:
+            e = ms.get(n)
+            cells += ([f"{e['height_rms_um']:.1f} / {e['height_max_um']:.1f}", f"{e['normal_rms_mrad']:.2f}"] if e else ["n/a", "n/a"])
+        lines.append(f"| {r['model']} | {_fmt(r['paper_px'], 2)} | {_fmt(r.get('test_px'))} | {_fmt(r.get('train_px'))} | "
+                     f"{_fmt(r.get('train_all_px'))} | {r['rejected']} | {_fmt(r.get('triangulation_mm'))} | "
+                     + " | ".join(cells) + f" | {r['solve_s']:.0f} | {'yes' if r['converged'] else 'no: ' + r['reason']} |")
+    lines += ["", f"Spline smoothness weight: {reg_weight} (1/mm).  Rig pose prior: the CAD rig with the scene's assembly "
+              "tolerance (see CALIB.json data.rig_pose_prior_sigma)."]
+    (out / f"{tag}.table.md").write_text("\n".join(lines) + "\n")
+
+
+def real_report(out_dir: str | Path = "results/calibration", real_dir: str | Path | None = None,
+                models=("hyperbola:1", "poly:4", "poly:6", "polyfourier:4,2"), echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Single-mirror calibrations of the real image sets, side by side with the toolbox references."""
+    from ..errors import InputError
+    from .single import calibrate_single
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    real = Path(real_dir) if real_dir else Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"
+    if not real.exists():
+        raise InputError("real image sets not found (expected ../shared/data/real beside the checkout)", source=str(real))
+    rows = []
+    oc = real / "ocamcalib_VMRImage"
+    ref = json.loads((oc / "REFERENCE_ocamcalib_urban.json").read_text())["cases"]
+    for model in models:
+        safe = model.replace(":", "-").replace(",", "_")
+        d = calibrate_single(oc, (6, 7), 30.0, model, out / f"real.ocamcalib.{safe}.json",
+                             corners=oc / "corners_ocam_subpixel.npz", echo=echo)
+        rows.append({"set": "ocamcalib_VMRImage", "corners": "corners_ocam_subpixel.npz", "model": model, **_single_row(d)})
+    cv = real / "opencv_gsoc_omnidir_images"
+    for model in models[:2]:
+        safe = model.replace(":", "-").replace(",", "_")
+        d = calibrate_single(cv, (6, 9), 80.0, model, out / f"real.opencv.{safe}.json", echo=echo)
+        rows.append({"set": "opencv_gsoc_omnidir_images", "corners": "detected", "model": model, **_single_row(d)})
+    lines = ["# Real single-mirror catadioptric cameras", "",
+             "Regenerate: `mirrorlab report calibration --real-only`.  Same non-central model and solver as the rig "
+             "calibration (one mirror, camera tilt and decentre, principal point; camera distance and focal length "
+             "held, see mirrorlab/calibrate/single.py).  RMS: per-point Euclidean over all corners (`all`) and over "
+             "the corners kept after outlier rejection (`kept`).", "",
+             "| set | corners | model | rms all (px) | rms kept (px) | points (all / kept) | images | reference |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        refs = (f"OCamCalib {ref['ocamcalib_subpixel']['rms_per_point_px']:.3f}; Urban BA {ref['urban_BA_subpixel']['rms_per_point_px']:.3f}"
+                if r["set"].startswith("ocam") else "OpenCV omnidir (Mei) ~0.74, measured once (README)")
+        lines.append(f"| {r['set']} | {r['corners']} | {r['model']} | {_fmt(r['rms_all_px'])} | {_fmt(r['rms_px'])} | "
+                     f"{r['n_all']} / {r['n']} | {r['images']} | {refs} |")
+    (out / "real.md").write_text("\n".join(lines) + "\n")
+    (out / "real.json").write_text(json.dumps(rows, indent=1) + "\n")
+    return {"rows": rows}
+
+
+def _single_row(d: dict[str, Any]) -> dict[str, Any]:
+    return {"rms_all_px": d.get("rms_all_px"), "rms_px": d.get("rms_px"), "n_all": d.get("n_points_all"),
+            "n": d.get("n_points"), "images": len(d.get("images_used", [])), "converged": d.get("converged"),
+            "reason": d.get("reason")}
