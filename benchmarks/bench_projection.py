@@ -6,7 +6,9 @@ mirror; points lie around the rig at 0.3 to 2 m in the stereo band.  Cases, each
 points: the cold solve (radius search along the azimuth, then Newton) and the warm-started solve
 a calibration uses (Newton from the previous iteration's reflection points), each through the
 ground-truth height field and through the calibration models; plus the projection Jacobian
-(implicit differentiation) the solver evaluates with every residual.
+(implicit differentiation) the solver evaluates with every residual; and, for ``hyperbola:N`` and
+``poly:K``, the compiled (numba) kernel of :mod:`mirrorlab.geometry.kernels`, cold (central start)
+and warm.
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ def _time(f, repeats):
     return float(np.median(ts))
 
 
-def main(n: int = 100_000, repeats: int = 3) -> dict:
+def main(n: int = 50_000, repeats: int = 3) -> dict:
     rr = realise(load_scene("jud2014-compact"))
     cam = rr.cameras["bottom"]
     mir = rr.mirrors[cam.mirror]
@@ -62,15 +64,31 @@ def main(n: int = 100_000, repeats: int = 3) -> dict:
         cold = _time(lambda: project_points(s, cam.intrinsics, T, X, mir.r_stereo), repeats)
         warm_start = start + g.normal(0, 0.01, start.shape)   # as after a small parameter step
         warm = _time(lambda: project_points(s, cam.intrinsics, T, X, mir.r_stereo, start_xy=warm_start), repeats)
+        # the ground truth is not a calibration model (393k grid values): pose derivatives only
+        pd = None if name.startswith("ground") else (lambda x, y, s=s: surface_param_derivatives(s, x, y))
         jac = _time(lambda: project_points_jacobian(s, cam.intrinsics, T, X, mir.r_stereo, start_xy=warm_start,
-                                                    param_derivatives=lambda x, y: surface_param_derivatives(s, x, y)),
-                    1)
-        out["cases"][name] = {"converged": ok, "cold_Mpts_per_s": n / cold / 1e6, "warm_Mpts_per_s": n / warm / 1e6,
+                                                    param_derivatives=pd), 1)
+        extra = {}
+        from mirrorlab.geometry import kernels
+
+        if kernels.supports(s):
+            kernels.project_points_compiled(s, cam.intrinsics, T, X[:10], mir.r_stereo)   # compile (cached)
+            ccold = _time(lambda: kernels.project_points_compiled(s, cam.intrinsics, T, X, mir.r_stereo), repeats)
+            cwarm = _time(lambda: kernels.project_points_compiled(s, cam.intrinsics, T, X, mir.r_stereo,
+                                                                  start_xy=warm_start), repeats)
+            extra = {"numba_cold_Mpts_per_s": n / ccold / 1e6, "numba_warm_Mpts_per_s": n / cwarm / 1e6,
+                     "numba_cold_over_numpy_cold": cold / ccold, "numba_warm_over_numpy_warm": warm / cwarm}
+        out["cases"][name] = {**extra, "converged": ok, "cold_Mpts_per_s": n / cold / 1e6, "warm_Mpts_per_s": n / warm / 1e6,
                               "warm_over_cold": cold / warm, "jacobian_warm_Mpts_per_s": n / jac / 1e6,
                               "n_params": s.n_params}
         print(f"{name:28s} cold {n / cold / 1e6:6.3f} M/s  warm {n / warm / 1e6:6.3f} M/s  "
               f"jacobian {n / jac / 1e6:6.3f} M/s  ({ok} of {n} converged)")
+        if extra:
+            print(f"{'':28s} numba: cold {extra['numba_cold_Mpts_per_s']:6.3f} M/s (central start)  "
+                  f"warm {extra['numba_warm_Mpts_per_s']:6.3f} M/s")
     out["target_Mpts_per_s"] = 5.0
+    out["note"] = ("timed side by side in one run; absolute rates depend on machine load (compare ratios); "
+                   "numba threads: " + str(__import__("os").environ.get("NUMBA_NUM_THREADS", "default")))
     out["machine"] = {"python": platform.python_version(), "numpy": np.__version__, "cpus": __import__("os").cpu_count()}
     dest = Path(__file__).resolve().parents[1] / "results" / "bench" / "projection.json"
     dest.parent.mkdir(parents=True, exist_ok=True)

@@ -90,3 +90,26 @@ def test_real_opencv_omnidir_images_are_found():
         g = cv2.imread(str(REAL / "opencv_gsoc_omnidir_images" / name), cv2.IMREAD_GRAYSCALE)
         r = detect_board(g, (6, 9))
         assert r.found and r.corners_px.shape == (54, 2), (name, r.reason)
+
+
+@pytest.mark.skipif(not (REAL / "ocamcalib_VMRImage").exists(), reason="needs ../shared/data/real beside the checkout")
+def test_polar_unwrapping_fallback_finds_real_boards_alone():
+    """The fallback for boards too curved for the image detectors: locate on a polar unwrapping about
+    the image centre, map back, cornerSubPix.  Forced on its own here, it finds 9 of the 10 OCamCalib
+    boards (measured), agreeing with the normal path to a median of ~0.1 px."""
+    import cv2
+
+    found, med = 0, []
+    for f in sorted((REAL / "ocamcalib_VMRImage").glob("VMRImage*.jpg")):
+        img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+        a = detect_board(img, (6, 7))
+        b = detect_board(img, (6, 7), unwrap="only")
+        assert a.found
+        if b.found:
+            assert b.method == "unwrap+subpix"
+            found += 1
+            d = np.linalg.norm(b.corners_px[:, None] - a.corners_px[None], axis=2).min(1)
+            med.append(np.median(d))
+        else:
+            assert "unwrapping" in b.reason
+    assert found >= 8 and max(med) < 0.2

@@ -20,7 +20,7 @@ __all__ = ["calibration_report", "real_report", "JUD_TABLE1", "DEFAULT_MODELS"]
 JUD_TABLE1 = {"hyperbola:1": 2.72, "hyperbola:2": 2.66, "hyperbola:4": 2.2, "hyperbola:8": 2.36,
               "poly:2": 3.93, "poly:4": 3.37, "poly:6": 3.25, "poly:8": 3.23, "poly:10": 3.21}
 DEFAULT_MODELS = ("hyperbola:1", "hyperbola:2", "hyperbola:4", "hyperbola:8", "poly:2", "poly:4", "poly:6", "poly:8",
-                  "poly:10", "polyfourier:4,3", "spline:8,32")
+                  "poly:10", "polyfourier:4,3", "spline:8,64")
 
 
 def _fmt(v, nd=3):
@@ -58,6 +58,7 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
             say(f"score {model}")
             sc = score_calibration(cal_p, test, sc_p, echo=say)
             row.update({"test_px": sc["test_reprojection_rms_px"], "n_test": sc["n_test_points"],
+                        "test_all_px": sc["test_reprojection_rms_all_px"], "n_test_all": sc["n_test_points_all"],
                         "test_rejected": sc["test_rejected"], "triangulation_mm": sc["triangulation_rms_mm"],
                         "mirrors": sc["mirrors"]})
             for suffix in (".residuals.png", ".surface.png"):
@@ -81,18 +82,19 @@ def _write_table(out: Path, tag: str, scene: str, pairs: int, rows: list[dict[st
              "re-estimated with the calibrated rig held fixed (Jud et al.'s protocol).  Paper: Jud et al. Table 1, "
              "real images.  Surface errors: calibrated minus true height over the radii the test corners use, after "
              "removing one rigid transform of the whole rig (the gauge; see SCORE.json).  `train all` includes the "
-             "corners rejected as outliers.",
+             "corners rejected as outliers (`rejected`: train outliers); `test all` likewise on the test set.",
              "",
-             "| model | paper test (px) | test (px) | train (px) | train all (px) | rejected | triangulation (mm) | "
+             "| model | paper test (px) | test (px) | test all (px) | train (px) | train all (px) | rejected | triangulation (mm) | "
              + " | ".join(f"{n} height rms / max (um) | {n} normals (mrad)" for n in names) + " | solve (s) | converged |",
-             "|---|---|---|---|---|---|---|" + "---|---|" * len(names) + "---|---|"]
+             "|---|---|---|---|---|---|---|---|" + "---|---|" * len(names) + "---|---|"]
     for r in rows:
         ms = r.get("mirrors") or {}
         cells = []
         for n in names:
             e = ms.get(n)
             cells += ([f"{e['height_rms_um']:.1f} / {e['height_max_um']:.1f}", f"{e['normal_rms_mrad']:.2f}"] if e else ["n/a", "n/a"])
-        lines.append(f"| {r['model']} | {_fmt(r['paper_px'], 2)} | {_fmt(r.get('test_px'))} | {_fmt(r.get('train_px'))} | "
+        lines.append(f"| {r['model']} | {_fmt(r['paper_px'], 2)} | {_fmt(r.get('test_px'))} | {_fmt(r.get('test_all_px'))} | "
+                     f"{_fmt(r.get('train_px'))} | "
                      f"{_fmt(r.get('train_all_px'))} | {r['rejected']} | {_fmt(r.get('triangulation_mm'))} | "
                      + " | ".join(cells) + f" | {r['solve_s']:.0f} | {'yes' if r['converged'] else 'no: ' + r['reason']} |")
     lines += ["", f"Spline smoothness weight: {reg_weight} (1/mm).  Rig pose prior: the CAD rig with the scene's assembly "

@@ -84,13 +84,55 @@ def _spacing(c: np.ndarray, cols: int, rows: int) -> float:
     return float(np.median(d))
 
 
+def _unwrap_locate(img: np.ndarray, cols: int, rows: int, centre: tuple[float, float] | None,
+                   radii: tuple[float, float] | None, n_angle: int = 2048) -> np.ndarray | None:
+    """Locate the board on a polar unwrapping of the image about ``centre`` (px).
+
+    A board near the rim of a convex mirror is curved and sheared in the image; along the
+    mirror's azimuth and radius it is close to a plain perspective view, which the detectors
+    handle.  Returns corner pixels in the original image (row-major), or None.
+    """
+    import cv2
+
+    H, W = img.shape[:2]
+    cx, cy = centre if centre is not None else ((W - 1) / 2.0, (H - 1) / 2.0)
+    r0, r1 = radii if radii is not None else (0.05 * min(W, H), 0.5 * np.hypot(W, H))
+    n_r = int(np.ceil(r1 - r0))
+    th = 2 * np.pi * np.arange(n_angle) / n_angle
+    rr = r0 + np.arange(n_r)
+    # panorama rows = radius (outwards), columns = azimuth; wrap 10 % so a board across 0 stays whole
+    ext = int(0.1 * n_angle)
+    thx = np.concatenate([th, th[:ext] + 2 * np.pi])
+    mx = (cx + rr[:, None] * np.cos(thx)[None]).astype(np.float32)
+    my = (cy + rr[:, None] * np.sin(thx)[None]).astype(np.float32)
+    pano = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderValue=0)
+    for flip in (False, True):
+        p = pano[::-1] if flip else pano
+        c = _sb(p, cols, rows, accuracy=False)
+        if c is None:
+            c = _classic(p, cols, rows)
+        if c is None:
+            continue
+        u, v = c[:, 0], c[:, 1]
+        v = (p.shape[0] - 1 - v) if flip else v
+        ang = 2 * np.pi * u / n_angle
+        rad = r0 + v
+        return np.stack([cx + rad * np.cos(ang), cy + rad * np.sin(ang)], axis=-1)
+    return None
+
+
 def detect_board(image: np.ndarray, pattern: tuple[int, int], upscale: int = 3,
-                 locate_max_px: int | None = 1600) -> BoardDetection:
+                 locate_max_px: int | None = 1600, unwrap: bool | str = True,
+                 centre: tuple[float, float] | None = None,
+                 radii: tuple[float, float] | None = None) -> BoardDetection:
     """Find a ``pattern = (cols, rows)`` inner-corner checkerboard in ``image`` (grey or RGB).
 
     ``locate_max_px``: images larger than this are searched at a reduced size first (the search
     is what costs: 2.5 s for a 2592x1944 frame at full size); the refinement always runs at full
     resolution.  If the reduced search finds nothing, the full-size image is searched.
+    ``unwrap``: when the image detectors find nothing, locate the board on a polar unwrapping
+    about ``centre`` (default: the image centre) between ``radii`` (px) and refine the mapped
+    corners with cornerSubPix in the image; ``"only"`` goes straight to the unwrapping (tests).
     """
     import cv2
 
@@ -105,13 +147,25 @@ def detect_board(image: np.ndarray, pattern: tuple[int, int], upscale: int = 3,
         c = _sb(small, cols, rows, accuracy=False)
         if c is not None:
             coarse, method = (c + 0.5) / f - 0.5, f"sb@{f:.2f}"
-    if coarse is None:
-        coarse, method = _sb(img, cols, rows, accuracy=False), "sb"
-    if coarse is None:
-        coarse, method = _classic(img, cols, rows), "classic"
+    if unwrap == "only":
+        coarse, method = None, "unwrap"
+    else:
+        if coarse is None:
+            coarse, method = _sb(img, cols, rows, accuracy=False), "sb"
+        if coarse is None:
+            coarse, method = _classic(img, cols, rows), "classic"
+    if coarse is None and unwrap:
+        c = _unwrap_locate(img, cols, rows, centre, radii)
+        if c is not None:
+            sp = _spacing(c, cols, rows)
+            w = int(np.clip(sp / 3.0, 2, 15))
+            ref = cv2.cornerSubPix(img.astype(np.float32), c.astype(np.float32).reshape(-1, 1, 2), (w, w), (-1, -1),
+                                   (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-4)).reshape(-1, 2)
+            return BoardDetection(True, (cols, rows), ref.astype(float), "unwrap+subpix", None, time.perf_counter() - t0)
     if coarse is None:
         return BoardDetection(False, (cols, rows), None, "none", f"no {cols}x{rows} board found by "
-                              "findChessboardCornersSB or findChessboardCorners", time.perf_counter() - t0)
+                              "findChessboardCornersSB or findChessboardCorners" + (", nor on a polar unwrapping of "
+                              "the image" if unwrap else ""), time.perf_counter() - t0)
     sp = _spacing(coarse, cols, rows)
     pad = int(np.ceil(2.0 * sp + 10))
     x0, y0 = np.maximum(np.floor(coarse.min(0)).astype(int) - pad, 0)

@@ -25,7 +25,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..calibrate.dataset import detect_dataset, load_dataset, observations_from_views
-from ..calibrate.problem import Layout, RigState
+from ..calibrate.problem import Layout, RigState, evaluate
 from ..calibrate.setup import init_board_poses
 from ..calibrate.solver import SolveOptions, per_point_errors, solve
 from ..errors import InputError
@@ -146,7 +146,11 @@ def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | P
     Tb, obs, failed = init_board_poses(state, obs, (cols, rows))
     lay = Layout.build(state, obs.n_frames, surfaces=False, rig=False, board_centre=board.mean(0))
     r = solve(state, Tb, obs, lay, SolveOptions(), log=None)
-    say(f"test: {r.obs.n} corners in {r.obs.n_frames} board poses, reprojection rms {r.rms_px:.4f} px")
+    ev_all = evaluate(r.state, r.T_ref_board, obs, None)
+    e_all = per_point_errors(ev_all.residual)[ev_all.valid]
+    rms_all = float(np.sqrt(np.mean(e_all ** 2))) if e_all.size else None
+    say(f"test: {r.obs.n} corners in {r.obs.n_frames} board poses, reprojection rms {r.rms_px:.4f} px "
+        f"({rms_all:.4f} px over all {e_all.size} detected corners)")
     # -- truth ---------------------------------------------------------------------------------
     rt = _true_rig(d, man)
     names = state.mirror_names
@@ -155,8 +159,6 @@ def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | P
     true_surf = {m: rt.mirrors[n].surface for m, n in enumerate(names)}
     # region the cameras use: radii of the test reflection points on each mirror
     bands = {}
-    from ..calibrate.problem import evaluate
-
     ev = evaluate(r.state, r.T_ref_board, r.obs, None)
     for c in range(len(state.camera_names)):
         m = state.camera_mirror[c]
@@ -178,6 +180,7 @@ def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | P
     doc: dict[str, Any] = {
         "schema": SCORE_SCHEMA, "calibration": str(calib_path), "model": cal["model"], "test_dataset": str(d),
         "test_reprojection_rms_px": r.rms_px, "n_test_points": int(r.obs.n), "n_test_boards": int(r.obs.n_frames),
+        "test_reprojection_rms_all_px": rms_all, "n_test_points_all": int(e_all.size),
         "test_rejected": len(r.rejected), "test_fit_converged": r.converged,
         "train_reprojection_rms_px": cal.get("train_reprojection_rms_px"),
         "triangulation_rms_mm": tri.get("rms_mm"), "triangulation": tri,
