@@ -358,13 +358,17 @@ def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_pat
 @click.option("--reg", "reg_weight", default=None, type=float, help="Spline smoothness weight (1/mm).")
 @click.option("--max-frames", default=None, type=int, help="Use only the first N frames.")
 @click.option("--workers", default=2, show_default=True, type=int, help="Processes for corner detection.")
-def calibrate(train_dir, model, out_path, reg_weight, max_frames, workers) -> None:
+@click.option("--intrinsics", "intrinsics_dirs", multiple=True, type=click.Path(file_okay=False, exists=True),
+              help="Pinhole dataset of one camera (mirrorlab render --pinhole): pre-calibrate its intrinsics "
+                   "with OpenCV instead of taking the rig file's. Repeat per camera.")
+def calibrate(train_dir, model, out_path, reg_weight, max_frames, workers, intrinsics_dirs) -> None:
     """Calibrate a rendered rig dataset (mirror shapes, rig poses, board poses) from detected corners."""
     from .calibrate.dataset import calibrate_dataset
     from .calibrate.run import DEFAULT_REG
 
     doc = calibrate_dataset(train_dir, model, out_path, reg_weight=DEFAULT_REG if reg_weight is None else reg_weight,
-                            echo=lambda m: click.echo(m, err=True), workers=workers, max_frames=max_frames)
+                            echo=lambda m: click.echo(m, err=True), workers=workers, max_frames=max_frames,
+                            intrinsics_dirs=intrinsics_dirs)
     if "train_reprojection_rms_px" not in doc:
         click.echo(f"calibration failed: {doc['reason']}; wrote {out_path}", err=True)
         sys.exit(1)

@@ -336,6 +336,12 @@ def test_pinhole_calibration_images_recover_the_intrinsics(tmp_path):
     assert rms < 0.1
     assert Kc[0, 0] == pytest.approx(K0["fx"], rel=2e-3) and Kc[1, 1] == pytest.approx(K0["fy"], rel=2e-3)
     assert abs(Kc[0, 2] - K0["cx"]) < 2.0 and abs(Kc[1, 2] - K0["cy"]) < 2.0
+    # the calibration's pre-calibration (mirrorlab calibrate --intrinsics DIR) does the same from the folder
+    from mirrorlab.calibrate.intrinsics import calibrate_pinhole_dataset
+
+    cam, K, rep = calibrate_pinhole_dataset(out)
+    assert cam == "lower" and rep["rms_px"] < 0.1 and len(rep["images_used"]) == 10
+    assert K.fx == pytest.approx(K0["fx"], rel=2e-3) and abs(K.cx - K0["cx"]) < 2.0
 
 
 def test_scalar_fallback_renders_the_same_dataset(tmp_path):

@@ -143,8 +143,13 @@ def observations_from_views(views: list[dict[str, Any]], state: RigState, board_
 
 def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, options: SolveOptions | None = None,
                       reg_weight: float = DEFAULT_REG, echo: Callable[[str], None] | None = None,
-                      workers: int = 2, max_frames: int | None = None, plot: bool = True) -> dict[str, Any]:
-    """Calibrate ``model`` on a rendered dataset and write ``out`` (CALIB.json); returns its content."""
+                      workers: int = 2, max_frames: int | None = None, plot: bool = True,
+                      intrinsics_dirs: tuple[str | Path, ...] = ()) -> dict[str, Any]:
+    """Calibrate ``model`` on a rendered dataset and write ``out`` (CALIB.json); returns its content.
+
+    ``intrinsics_dirs``: pinhole datasets (``mirrorlab render --pinhole CAMERA``); each camera found
+    there gets OpenCV-calibrated intrinsics instead of the rig file's (held fixed in the solve).
+    """
     t0 = time.perf_counter()
     spec = parse_model(model)
     d, man = load_dataset(train_dir)
@@ -159,6 +164,23 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
     views = detect_dataset(d, man, detection_cache(out, man), workers, echo)
     t_det = time.perf_counter() - t0
     st0, hyp, sc, rn = nominal_state(d, man)
+    pre = {}
+    if intrinsics_dirs:
+        from dataclasses import replace as _replace
+
+        from .intrinsics import calibrate_pinhole_dataset
+
+        Ks = list(st0.intrinsics)
+        for pd in intrinsics_dirs:
+            cam, K, rep = calibrate_pinhole_dataset(pd)
+            if cam not in st0.camera_names:
+                raise InputError(f"pinhole dataset of camera {cam!r}, which is not in the rig", field="camera",
+                                 source=str(Path(pd) / "manifest.json"))
+            Ks[st0.camera_names.index(cam)] = K
+            pre[cam] = rep
+            say(f"intrinsics of {cam} from {pd}: fx {K.fx:.2f} fy {K.fy:.2f} cx {K.cx:.2f} cy {K.cy:.2f} "
+                f"(OpenCV rms {rep['rms_px']:.3f} px, {len(rep['images_used'])} images)")
+        st0 = _replace(st0, intrinsics=tuple(Ks))
     obs = observations_from_views(views, st0, board)
     say(f"{obs.n} corners in {obs.n_frames} board poses; model {spec.name}")
     t1 = time.perf_counter()
@@ -172,7 +194,8 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
     doc = calibration_document(res, st0, obs, views, options or SolveOptions(), reg_weight,
                                {"dataset": str(d), "scene": man.get("scene_name"), "pattern": [cols, rows], "square_mm": sq,
                                 "scale": man["settings"]["scale"], "frames": len(man["frames"]),
-                                "rig_pose_prior_sigma": {"rad": prior_sigma[0], "mm": prior_sigma[1]}},
+                                "rig_pose_prior_sigma": {"rad": prior_sigma[0], "mm": prior_sigma[1]},
+                                "intrinsics": {c: (pre[c] if c in pre else "rig file") for c in st0.camera_names}},
                                {"detection_s": t_det, "solve_s": t_solve, "total_s": time.perf_counter() - t0})
     doc["redo"] = f"mirrorlab calibrate {d} --model {spec.name} --out {out}"
     out.parent.mkdir(parents=True, exist_ok=True)

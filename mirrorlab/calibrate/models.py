@@ -144,15 +144,7 @@ def _heightfield_param_derivatives(hf: HeightField, x: np.ndarray, y: np.ndarray
     r = np.maximum(np.hypot(x, y), 1e-9)
     phi = np.arctan2(y, x)
     n_r, n_phi = hf.shape
-    hr = (hf.r_max - hf.r_min) / (n_r - 1)
-    hp = 2.0 * np.pi / n_phi
-    u = (np.clip(r, hf.r_min, hf.r_max) - hf.r_min) / hr
-    i = np.clip(np.floor(u).astype(np.intp), 0, n_r - 2)
-    tr = u - i
-    v = np.mod(phi, 2.0 * np.pi) / hp
-    j = np.floor(v).astype(np.intp)
-    tp = v - j
-    j = np.mod(j, n_phi)
+    i, tr, j, tp, hr, hp = hf.cells(r, phi)
     Br0, Br1 = _basis(tr, 1)
     Bp0, Bp1 = _basis(tp, 1)
     dr = r - np.clip(r, hf.r_min, hf.r_max)

@@ -42,6 +42,10 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
     for d, seed in ((train, train_seed), (test, test_seed)):
         say(f"dataset {d} ({pairs} pairs, seed {seed})")
         render_dataset(scene, d, pairs=pairs, seed=seed, maps=False, echo=say)
+    # rows of models not run this time are kept from the previous table (one model can be redone alone)
+    old_p = out / f"{tag}.table.json"
+    old = {r["model"]: r for r in json.loads(old_p.read_text())["rows"]} if old_p.exists() else {}
+    order = list(DEFAULT_MODELS) + [m for m in models if m not in DEFAULT_MODELS]
     rows = []
     for model in models:
         t0 = time.perf_counter()
@@ -67,7 +71,9 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
                     shutil.copy(src, out / f"{tag}.{safe}{suffix}")
         row["seconds"] = time.perf_counter() - t0
         rows.append(row)
-        _write_table(out, tag, scene, pairs, rows, reg_weight)
+        old[model] = row
+        merged = sorted(old.values(), key=lambda r: order.index(r["model"]) if r["model"] in order else len(order))
+        _write_table(out, tag, scene, pairs, merged, reg_weight)
     return {"rows": rows}
 
 

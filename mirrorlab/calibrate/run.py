@@ -61,7 +61,7 @@ def model_state(state: RigState, spec: ModelSpec, refs: dict[int, Any] | None = 
     return replace(state, surfaces=tuple(surfs))
 
 
-def _spline_on_band(surf, r: SolveResult, m: int, margin: float = 0.1):
+def _spline_on_band(surf, r: SolveResult, m: int, margin: float = 0.25):
     """Put a (zero) spline deviation's grid on the radii mirror ``m``'s observations actually use
     (plus ``margin`` of that band each side), so its nodes sit where the data are; beyond the grid
     the deviation continues linearly (see HeightField)."""

@@ -30,7 +30,7 @@ class SolveOptions:
     max_iter: int = 100
     huber_px: float = 1.0            # Huber threshold on a corner's distance (at least 3 robust sigmas)
     outlier_sigmas: float = 5.0
-    outlier_min_px: float = 0.5
+    outlier_min_px: float = 2.0      # never reject below this: model misfit is not an outlier
     outlier_rounds: int = 3
     reg_weight: float = 0.0          # spline smoothness (see models.regularisation_rows)
     ftol: float = 1e-6               # relative cost decrease of one accepted step that ends the iterations
@@ -75,8 +75,10 @@ def _cost(ev, k: float) -> float:
 _POSE_CLIP = {"board": (0.05, 20.0), "mirror_pose": (0.02, 2.0), "camera_pose": (0.02, 2.0)}
 
 
-def _clip_pose_steps(step: np.ndarray, layout: Layout, factor: float = 1.0) -> np.ndarray:
+def _clip_pose_steps(step: np.ndarray, layout: Layout, factor: float = 1.0) -> tuple[np.ndarray, int]:
+    """The step with each pose block scaled into its limit, and how many blocks were scaled."""
     step = step.copy()
+    n_clipped = 0
     for b in layout.blocks:
         lim = _POSE_CLIP.get(b.kind)
         if lim is None:
@@ -87,12 +89,8 @@ def _clip_pose_steps(step: np.ndarray, layout: Layout, factor: float = 1.0) -> n
         f = min(1.0, factor * lim[0] / max(np.linalg.norm(full[:3]), 1e-300),
                 factor * lim[1] / max(np.linalg.norm(full[3:]), 1e-300))
         step[b.start:b.start + b.size] = seg * f
-        if f < 1.0:
-            _CLIPPED[0] += 1
-    return step
-
-
-_CLIPPED = [0]
+        n_clipped += f < 1.0
+    return step, n_clipped
 
 
 def _normal_matrix(J, W: np.ndarray, n_shared: int) -> np.ndarray:
@@ -169,8 +167,9 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
                 continue
             if opt.geodesic:
                 step = _geodesic(step, cf, state, Tb, obs, layout, ev, J, W, opt)
+            n_clip = 0
             if opt.pose_clip > 0:
-                step = _clip_pose_steps(step, layout, opt.pose_clip)
+                step, n_clip = _clip_pose_steps(step, layout, opt.pose_clip)
             s2, Tb2 = apply_step(state, Tb, layout, step)
             try:
                 ev2 = evaluate(s2, Tb2, obs, layout, ev.start_xy, opt.reg_weight, prior)
@@ -198,8 +197,8 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
         rms = float(np.sqrt(np.mean(per_point_errors(ev.residual)[ev.valid] ** 2)))
         history.append({"iteration": len(history) + 1, "cost": cost, "rms_px": rms, "lambda": lam})
         if log:
-            log(f"  iteration {len(history)}: rms {rms:.4f} px, cost {cost:.6g}, lambda {lam:.2g}, clipped {_CLIPPED[0]}, rho {rho:.3f}")
-        _CLIPPED[0] = 0
+            log(f"  iteration {len(history)}: rms {rms:.4f} px, cost {cost:.6g}, lambda {lam:.2g}, "
+                f"gain ratio {rho:.3f}" + (f", {n_clip} pose steps limited" if n_clip else ""))
         if rel < opt.ftol or np.linalg.norm(step) < opt.xtol:
             conv = True
             reason = "converged (relative cost decrease below ftol)"

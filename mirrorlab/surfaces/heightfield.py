@@ -159,20 +159,24 @@ class HeightField(Surface):
         return bspline_coefficients(self.values)
 
     # -- evaluation -------------------------------------------------------------------
-    def deviation_derivatives(self, r: np.ndarray, phi: np.ndarray, order: int = 1) -> Sag:
-        """The gridded part ``dz`` alone and its polar derivatives (same units as :class:`Sag`)."""
-        r, phi = np.broadcast_arrays(np.asarray(r, float), np.asarray(phi, float))
+    def cells(self, r: np.ndarray, phi: np.ndarray):
+        """Grid cell of each ``(r, phi)``: ``i, tr`` (radial index, fraction), ``j, tp`` (angular),
+        and the steps ``hr`` (mm), ``hp`` (rad); radii outside the grid go to its edge cells."""
         n_r, n_phi = self.shape
         hr = (self.r_max - self.r_min) / (n_r - 1)
         hp = 2.0 * np.pi / n_phi
         u = (np.clip(r, self.r_min, self.r_max) - self.r_min) / hr
         i = np.clip(np.floor(u).astype(np.intp), 0, n_r - 2)
-        tr = u - i
-        inside = (r >= self.r_min) & (r <= self.r_max)
         v = np.mod(phi, 2.0 * np.pi) / hp
         j = np.floor(v).astype(np.intp)
-        tp = v - j
-        j = np.mod(j, n_phi)
+        return i, u - i, np.mod(j, n_phi), v - j, hr, hp
+
+    def deviation_derivatives(self, r: np.ndarray, phi: np.ndarray, order: int = 1) -> Sag:
+        """The gridded part ``dz`` alone and its polar derivatives (same units as :class:`Sag`)."""
+        r, phi = np.broadcast_arrays(np.asarray(r, float), np.asarray(phi, float))
+        n_r, n_phi = self.shape
+        i, tr, j, tp, hr, hp = self.cells(r, phi)
+        inside = (r >= self.r_min) & (r <= self.r_max)
         Br = _basis(tr, order)
         Bp = _basis(tp, order)
         ri = i[..., None] + np.arange(4)                 # ghost-shifted: coeff row i-1+k is index i+k

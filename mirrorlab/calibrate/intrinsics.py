@@ -1,0 +1,59 @@
+"""Pre-calibrated intrinsics: OpenCV's calibrateCamera on a pinhole dataset (``mirrorlab render --pinhole``).
+
+Jud et al. calibrated each camera's intrinsics before mounting it in the mirror.  The rig file's
+intrinsics are the default; ``mirrorlab calibrate --intrinsics PINHOLE_DIR`` replaces one
+camera's with these (detected corners only, never the renderer's).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..errors import InputError
+from ..scene.camera import PinholeCamera
+from ..serialize import read_json
+
+__all__ = ["calibrate_pinhole_dataset"]
+
+
+def calibrate_pinhole_dataset(path: str | Path, fix_k3: bool = True) -> tuple[str, PinholeCamera, dict[str, Any]]:
+    """``(camera name, intrinsics, report)`` from a pinhole dataset folder."""
+    import cv2
+
+    from ..detect.chessboard import detect_board
+    from ..io.images import read_png
+
+    d = Path(path)
+    mp = d / "manifest.json"
+    if not mp.exists():
+        raise InputError("not a dataset folder (no manifest.json)", source=str(d))
+    man = read_json(mp)
+    if man.get("kind") != "pinhole":
+        raise InputError("not a pinhole dataset (render one with mirrorlab render --pinhole CAMERA)", field="kind",
+                         source=str(mp))
+    cols, rows = man["board"]["pattern"]
+    sq = float(man["board"]["square_mm"])
+    j, i = np.meshgrid(np.arange(cols), np.arange(rows))
+    obj = np.stack([j.ravel(), i.ravel(), 0 * j.ravel()], 1).astype(np.float32) * sq
+    K0 = man["intrinsics"]
+    objs, pts, used = [], [], []
+    for fr in man["frames"]:
+        for v in fr["views"]:
+            det = detect_board(read_png(d / v["image"]), (cols, rows), unwrap=False)
+            if det.found:
+                objs.append(obj)
+                pts.append(det.corners_px.astype(np.float32))
+                used.append(v["image"])
+    if len(objs) < 3:
+        raise InputError(f"boards found in {len(objs)} pinhole image(s); at least 3 are needed", field="frames",
+                         source=str(mp))
+    flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
+    rms, K, dist, _, _ = cv2.calibrateCamera(objs, pts, (K0["width"], K0["height"]), None, None, flags=flags)
+    dist = np.ravel(dist)[:5]
+    cam = PinholeCamera(int(K0["width"]), int(K0["height"]), float(K[0, 0]), float(K[1, 1]), float(K[0, 2]),
+                        float(K[1, 2]), tuple(float(x) for x in dist))
+    return man["camera"], cam, {"dataset": str(d), "rms_px": float(rms), "images_used": used, "fix_k3": fix_k3,
+                                "intrinsics": cam.to_dict()}
