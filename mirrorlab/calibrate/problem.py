@@ -35,6 +35,7 @@ from ..frames import invert_T, rotation_from_rotvec
 from ..geometry.projection import project_points_jacobian
 from ..scene.camera import PinholeCamera
 from ..surfaces.base import Surface, surface_from_dict
+from ..surfaces.heightfield import HeightField
 from .models import is_symmetric, regularisation_rows, surface_param_derivatives
 
 __all__ = ["RigState", "Observations", "Layout", "Evaluation", "evaluate", "apply_step", "skew", "INTRINSIC_NAMES",
@@ -327,12 +328,14 @@ def evaluate(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout
         X_m = X_ref @ T_m_ref[:3, :3].T + T_m_ref[:3, 3]
         want_sb = (("surface", m) in blocks)
         lo, hi = state.r_ranges[m]
-        kw = {"search_range": (lo, hi)}
+        # a cold start searches only where the model is backed by data: a spline deviation continues
+        # linearly past its grid, which can make a spurious shortest path there
+        slo, shi = (max(lo, surf.r_min), min(hi, surf.r_max)) if isinstance(surf, HeightField) else (lo, hi)
+        kw = {"search_range": (slo, shi) if shi > slo else (lo, hi)}
         if start_xy is not None:
             st = start_xy[sel]
             if np.all(np.isfinite(st)):
                 kw["start_xy"] = st
-        lo, hi = state.r_ranges[m]
         span = hi - lo   # the models extend smoothly past the stereo region: a point the start model puts
         r_ext = (max(0.0, lo - 0.15 * span), hi + 0.15 * span)  # just outside it must not flicker in and out
         J = project_points_jacobian(surf, K, T_m_c, X_m, r_ext,
