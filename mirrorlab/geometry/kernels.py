@@ -128,7 +128,7 @@ if _nb is not None:
 
     @_njit
     def _solve_one(kind, p, cx_, cy_, cz_, X, Y, Z, x, y, r_lo, r_hi, tol, max_iter):
-        lim = 0.25 * max(r_hi, 1.0)
+        lim = max(1.0, 0.05 * r_hi)
         for _ in range(max_iter):
             z, zx, zy, zxx, zxy, zyy = _cart(kind, p, x, y)
             v1x, v1y, v1z = x - cx_, y - cy_, z - cz_

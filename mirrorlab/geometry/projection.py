@@ -86,7 +86,13 @@ def reflection_points(surface: Surface, c_mirror: np.ndarray, x_mirror: np.ndarr
     z = surface.sag(R, P)
     pts = np.stack([R * np.cos(P), R * np.sin(P), z], axis=-1)
     L = np.linalg.norm(pts - c[:, None], axis=-1) + np.linalg.norm(pts - x[:, None], axis=-1)
-    k = np.argmin(L, axis=1)
+    # prefer the best interior local minimum: a minimum at the end of the range is usually the
+    # slope of a neighbouring basin (e.g. a model continued past the region it was fitted on)
+    interior = np.full(L.shape, np.inf)
+    if n_search >= 3:
+        loc = (L[:, 1:-1] < L[:, :-2]) & (L[:, 1:-1] <= L[:, 2:])
+        interior[:, 1:-1] = np.where(loc, L[:, 1:-1], np.inf)
+    k = np.where(np.isfinite(interior).any(axis=1), np.argmin(interior, axis=1), np.argmin(L, axis=1))
     r_start = rs[k]
     xy = np.stack([r_start * np.cos(phi), r_start * np.sin(phi)], axis=-1)
     ref = _newton(surface, c, x, xy, r_lo, r_hi, tol, max_iter)
@@ -99,7 +105,7 @@ def _newton(surface: Surface, c: np.ndarray, x: np.ndarray, xy: np.ndarray, r_lo
     """Damped Newton on the optical path from starts ``xy`` ``(N, 2)``; flat ``(N, ...)`` results."""
     # -- damped Newton on the path length (only on points not yet converged) ------
     done = np.zeros(len(xy), bool)
-    lim = 0.25 * max(r_hi, 1.0)
+    lim = max(1.0, 0.05 * r_hi)  # mm per step: small enough not to jump into another basin of a wavy model
     it = 0
     for it in range(1, max_iter + 1):
         a = np.nonzero(~done)[0]
