@@ -53,7 +53,8 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
         cal_p, sc_p = work / f"{tag}.{safe}.calib.json", work / f"{tag}.{safe}.score.json"
         say(f"calibrate {model}")
         cal = calibrate_dataset(train, model, cal_p, reg_weight=reg_weight, echo=say)
-        row: dict[str, Any] = {"model": model, "paper_px": JUD_TABLE1.get(model), "converged": cal["converged"],
+        paper = JUD_TABLE1.get(model) if scene.startswith("jud2014") else None   # Table 1 is Jud's rig only
+        row: dict[str, Any] = {"model": model, "paper_px": paper, "converged": cal["converged"],
                                "reason": cal["reason"], "train_px": cal.get("train_reprojection_rms_px"),
                                "train_all_px": cal.get("train_reprojection_rms_all_px"),
                                "rejected": len(cal.get("rejected", [])), "n_train": cal.get("n_points"),
@@ -86,7 +87,7 @@ def _write_table(out: Path, tag: str, scene: str, pairs: int, rows: list[dict[st
              "every model; see mirrorlab/calibrate/report.py).  Default deformation (`objet-sanded`) and assembly "
              "errors on, full resolution, corners detected (never the renderer's).  Test reprojection: board poses "
              "re-estimated with the calibrated rig held fixed (Jud et al.'s protocol).  Paper: Jud et al. Table 1, "
-             "real images.  Surface errors: calibrated minus true height over the radii the test corners use, after "
+             "real images of the compact rig (n/a for other rigs).  Surface errors: calibrated minus true height over the radii the test corners use, after "
              "removing one rigid transform of the whole rig (the gauge; see SCORE.json).  `train all` includes the "
              "corners rejected as outliers (`rejected`: train outliers); `test all` likewise on the test set.",
              "",
