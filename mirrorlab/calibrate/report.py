@@ -99,7 +99,9 @@ def _write_table(out: Path, tag: str, scene: str, pairs: int, rows: list[dict[st
         cells = []
         for n in names:
             e = ms.get(n)
-            cells += ([f"{e['height_rms_um']:.1f} / {e['height_max_um']:.1f}", f"{e['normal_rms_mrad']:.2f}"] if e else ["n/a", "n/a"])
+            cells += ([f"{e['height_rms_um']:.1f} / {e['height_max_um']:.1f}"
+                       + (f" (piston {e['piston_um']:+.0f}, shape {e['shape_rms_um']:.1f})" if "piston_um" in e else ""),
+                       f"{e['normal_rms_mrad']:.2f}"] if e else ["n/a", "n/a"])
         lines.append(f"| {r['model']} | {_fmt(r['paper_px'], 2)} | {_fmt(r.get('test_px'))} | {_fmt(r.get('test_all_px'))} | "
                      f"{_fmt(r.get('train_px'))} | "
                      f"{_fmt(r.get('train_all_px'))} | {r['rejected']} | {_fmt(r.get('triangulation_mm'))} | "

@@ -98,7 +98,9 @@ def surface_errors(state: RigState, T_true_ref, true_surfaces, G, r_bands: dict[
         n_true = true_surfaces[m].normal_xy(p[:, 0], p[:, 1])
         ang = np.arccos(np.clip(np.sum(n_cal * n_true, axis=1), -1, 1))
         E = h.reshape(R.shape) * 1e3
+        Es = E - E.mean()   # the shape error alone: without the mirror's piston (its distance from the camera)
         res[m] = {"r": R, "phi": P, "error_um": E, "rms_um": float(np.sqrt(np.mean(E ** 2))),
+                  "piston_um": float(E.mean()), "shape_rms_um": float(np.sqrt(np.mean(Es ** 2))),
                   "max_um": float(np.max(np.abs(E))), "normal_rms_mrad": float(np.sqrt(np.mean(ang ** 2)) * 1e3),
                   "r_band_mm": [float(r0), float(r1)]}
     return res
