@@ -24,6 +24,7 @@ from .problem import Observations, RigState
 from .run import DEFAULT_REG, calibrate_observations
 from .setup import state_from_rig
 from .solver import SolveOptions, per_point_errors
+from .synthetic import board_grid
 
 __all__ = ["load_dataset", "detect_dataset", "calibrate_dataset", "CALIB_SCHEMA", "nominal_state"]
 
@@ -157,8 +158,7 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
     say = echo or (lambda m: None)
     cols, rows = man["board"]["pattern"]
     sq = float(man["board"]["square_mm"])
-    j, i = np.meshgrid(np.arange(cols), np.arange(rows))
-    board = np.stack([j.ravel() * sq, i.ravel() * sq, np.zeros(j.size)], axis=-1)
+    board = board_grid(cols, rows, sq)
     if max_frames is not None:
         man = dict(man, frames=man["frames"][:max_frames])
     views = detect_dataset(d, man, detection_cache(out, man), workers, echo)

@@ -15,6 +15,7 @@ import numpy as np
 from ..errors import InputError
 from ..scene.camera import PinholeCamera
 from ..serialize import read_json
+from .synthetic import board_grid
 
 __all__ = ["calibrate_pinhole_dataset"]
 
@@ -36,8 +37,7 @@ def calibrate_pinhole_dataset(path: str | Path, fix_k3: bool = True) -> tuple[st
                          source=str(mp))
     cols, rows = man["board"]["pattern"]
     sq = float(man["board"]["square_mm"])
-    j, i = np.meshgrid(np.arange(cols), np.arange(rows))
-    obj = np.stack([j.ravel(), i.ravel(), 0 * j.ravel()], 1).astype(np.float32) * sq
+    obj = board_grid(cols, rows, sq).astype(np.float32)
     K0 = man["intrinsics"]
     objs, pts, used = [], [], []
     for fr in man["frames"]:

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..frames import invert_T
 from ..geometry.projection import backproject
+from ..geometry.rays import ray_midpoints
 from .problem import Observations, RigState
 
 __all__ = ["state_from_rig", "init_board_poses", "numberings"]
@@ -116,23 +117,15 @@ def _central_pnp(o: np.ndarray, d: np.ndarray, X_board: np.ndarray, perms: list[
 
 def _triangulate_common(ra, lab_a, rb, lab_b):
     """Midpoints of closest approach of rays of two cameras that see the same board corners."""
-    sa, oa, da, _ = ra
-    sb, ob, db = rb[:3]
+    oa, da = ra[1], ra[2]
+    ob, db = rb[1], rb[2]
     common, ia, ib = np.intersect1d(lab_a, lab_b, return_indices=True)
     if len(common) < 4:
         return None
-    o1, d1, o2, d2 = oa[ia], da[ia], ob[ib], db[ib]
-    w = o1 - o2
-    a, b, c = np.sum(d1 * d1, 1), np.sum(d1 * d2, 1), np.sum(d2 * d2, 1)
-    dd, e = np.sum(d1 * w, 1), np.sum(d2 * w, 1)
-    den = a * c - b * b
-    if np.any(den < 1e-12):
+    X, t1, t2 = ray_midpoints(oa[ia], da[ia], ob[ib], db[ib])
+    if not (np.all(t1 > 0) and np.all(t2 > 0)):   # also False for parallel rays (NaN)
         return None
-    t1 = (b * e - c * dd) / den
-    t2 = (a * e - b * dd) / den
-    if np.any(t1 <= 0) or np.any(t2 <= 0):
-        return None
-    return 0.5 * (o1 + t1[:, None] * d1 + o2 + t2[:, None] * d2), common
+    return X, common
 
 
 def _kabsch(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, float]:

@@ -34,6 +34,7 @@ from .models import parse_model
 from .problem import Layout, Observations, RigState
 from .setup import init_board_poses
 from .solver import SolveOptions, solve
+from .synthetic import board_grid
 
 __all__ = ["calibrate_single", "load_corners_npz", "detect_images"]
 
@@ -105,8 +106,7 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
         names = [p.name for p in files]
         if not files:
             raise InputError("no images (png, jpg, bmp, tif) in the folder", source=str(images_dir))
-        j, i = np.meshgrid(np.arange(cols), np.arange(rows))
-        board = np.stack([j.ravel() * square_mm, i.ravel() * square_mm, np.zeros(j.size)], axis=-1)
+        board = board_grid(cols, rows, square_mm)
         dets = detect_images(files, (cols, rows), workers)
         numbering = True
     import cv2

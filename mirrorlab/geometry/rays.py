@@ -12,7 +12,7 @@ import numpy as np
 
 from ..surfaces.base import Surface
 
-__all__ = ["reflect", "RayHit", "intersect_surface", "closest_distance_to_point"]
+__all__ = ["reflect", "RayHit", "intersect_surface", "closest_distance_to_point", "ray_midpoints"]
 
 
 def reflect(d: np.ndarray, n: np.ndarray) -> np.ndarray:
@@ -85,3 +85,17 @@ def closest_distance_to_point(origin: np.ndarray, direction: np.ndarray, q: np.n
     d = direction / np.linalg.norm(direction, axis=-1, keepdims=True)
     w = q - origin
     return np.linalg.norm(w - np.sum(w * d, axis=-1, keepdims=True) * d, axis=-1)
+
+
+def ray_midpoints(o1: np.ndarray, d1: np.ndarray, o2: np.ndarray, d2: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Midpoints ``(N, 3)`` of the closest approach of ray pairs ``o + t d`` (mm), and the ray
+    parameters ``t1``, ``t2`` ``(N,)`` (NaN for parallel rays); a triangulation."""
+    w = o1 - o2
+    a, b, c = np.sum(d1 * d1, 1), np.sum(d1 * d2, 1), np.sum(d2 * d2, 1)
+    dd, e = np.sum(d1 * w, 1), np.sum(d2 * w, 1)
+    den = a * c - b * b
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ok = den > 1e-12
+        t1 = np.where(ok, (b * e - c * dd) / den, np.nan)
+        t2 = np.where(ok, (a * e - b * dd) / den, np.nan)
+    return 0.5 * (o1 + t1[:, None] * d1 + o2 + t2[:, None] * d2), t1, t2

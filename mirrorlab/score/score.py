@@ -27,10 +27,12 @@ import numpy as np
 from ..calibrate.dataset import detect_dataset, load_dataset, observations_from_views
 from ..calibrate.problem import Layout, RigState, evaluate
 from ..calibrate.setup import init_board_poses
+from ..calibrate.synthetic import board_grid
 from ..calibrate.solver import SolveOptions, per_point_errors, solve
 from ..errors import InputError
 from ..frames import invert_T, rotation_from_rotvec
 from ..geometry.projection import backproject
+from ..geometry.rays import ray_midpoints
 from ..serialize import read_json, write_json_atomic
 
 __all__ = ["SCORE_SCHEMA", "score_calibration", "align_gauge", "surface_errors", "GAUGE_NOTE"]
@@ -138,8 +140,7 @@ def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | P
                          source=str(Path(test_dir) / "manifest.json"))
     cols, rows = man["board"]["pattern"]
     sq = float(man["board"]["square_mm"])
-    j, i = np.meshgrid(np.arange(cols), np.arange(rows))
-    board = np.stack([j.ravel() * sq, i.ravel() * sq, np.zeros(j.size)], axis=-1)
+    board = board_grid(cols, rows, sq)
     out = Path(out)
     from ..calibrate.dataset import detection_cache
 
@@ -243,20 +244,14 @@ def _triangulation(r, views, d: Path, state: RigState, G: np.ndarray, T_world_re
         common, ia, ib = np.intersect1d(la, lb, return_indices=True)
         if common.size == 0:
             continue
-        o1, d1, o2, d2 = oa[ia], da[ia], ob[ib], db[ib]
-        w = o1 - o2
-        a, b, c2 = np.sum(d1 * d1, 1), np.sum(d1 * d2, 1), np.sum(d2 * d2, 1)
-        dd, e = np.sum(d1 * w, 1), np.sum(d2 * w, 1)
-        den = a * c2 - b * b
-        t1 = (b * e - c2 * dd) / den
-        t2 = (a * e - b * dd) / den
-        X = 0.5 * (o1 + t1[:, None] * d1 + o2 + t2[:, None] * d2)
+        X, t1, t2 = ray_midpoints(oa[ia], da[ia], ob[ib], db[ib])
         # the true corner: the ground-truth corner nearest to the detected pixel in camera a
         gpx, gworld = gt[key]
         dist = np.linalg.norm(pa[ia][:, None, :] - gpx[None], axis=2)
         dist[np.isnan(dist)] = np.inf
         k = np.argmin(dist, axis=1)
-        ok = (dist[np.arange(len(k)), k] < 2.0) & ha[ia] & hb[ib] & (t1 > 0) & (t2 > 0)
+        with np.errstate(invalid="ignore"):
+            ok = (dist[np.arange(len(k)), k] < 2.0) & ha[ia] & hb[ib] & (t1 > 0) & (t2 > 0)
         errs.append((X[ok], gworld[k[ok]]))
     if not errs:
         return {"n": 0, "rms_mm": None, "reason": "no test corner was seen by two cameras"}
