@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from mirrorlab.calibrate.models import initial_surface, parse_model, surface_param_derivatives
-from mirrorlab.calibrate.problem import Layout, Observations, apply_step, evaluate
+from mirrorlab.calibrate.problem import Layout, apply_step, evaluate
 from mirrorlab.calibrate.run import calibrate_observations, model_state
 from mirrorlab.calibrate.setup import state_from_rig
 from mirrorlab.calibrate.synthetic import board_grid, boards_around, synthetic_observations

@@ -5,7 +5,6 @@ depth/region maps, determinism, resuming, refusing to overwrite.  Renders take a
 from __future__ import annotations
 
 import hashlib
-import json
 import shutil
 from pathlib import Path
 

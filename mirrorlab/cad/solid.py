@@ -141,7 +141,7 @@ def _profile_edges(design: MirrorDesign) -> list["cq.Edge"]:
 
 def build_solid(design: MirrorDesign) -> MirrorSolid:
     """Build the body of ``design`` (mm, mirror frame): revolve, then cut pocket and bolt holes."""
-    p, bd = design.profile, design.body
+    bd = design.body
     wire = cq.Wire.assembleEdges(_profile_edges(design))
     solid = cq.Solid.revolve(wire, [], 360.0, cq.Vector(0, 0, 0), cq.Vector(0, 0, 1))
     if bd.has_pocket:

@@ -6,7 +6,6 @@ import time
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 
 from ..io.exr import write_heightfield_exr
 from ..plots import deviation_stats, plot_deviation_map

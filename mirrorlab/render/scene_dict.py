@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 
-from ..frames import make_T
 from ..scene.camera import PinholeCamera
 from ..scene.world import BoardSpec
 

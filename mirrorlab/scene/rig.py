@@ -13,7 +13,7 @@ inside; degrees only in file fields whose names end in ``_deg``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
