@@ -18,7 +18,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..errors import InputError
-from ..serialize import read_json, write_json_atomic as write_json
+from ..serialize import write_json_atomic as write_json
 from .models import parse_model
 from .problem import Observations, RigState
 from .run import DEFAULT_REG, calibrate_observations
@@ -32,13 +32,10 @@ CALIB_SCHEMA = "mirrorlab.calibration/1"
 
 
 def load_dataset(path: str | Path) -> tuple[Path, dict[str, Any]]:
-    d = Path(path)
-    m = d / "manifest.json"
-    if not m.exists():
-        raise InputError("not a dataset folder (no manifest.json)", source=str(d))
-    man = read_json(m)
-    if not str(man.get("schema", "")).startswith("mirrorlab.dataset/"):
-        raise InputError(f"unknown schema {man.get('schema')!r}", field="schema", source=str(m))
+    from ..render.dataset import read_manifest
+
+    m, man = read_manifest(path)
+    d = m.parent
     if man.get("kind") == "pinhole":
         raise InputError("this is a pinhole (intrinsics) dataset, not a rig dataset", field="kind", source=str(m))
     if not man.get("frames"):

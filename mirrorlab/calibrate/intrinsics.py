@@ -14,7 +14,6 @@ import numpy as np
 
 from ..errors import InputError
 from ..scene.camera import PinholeCamera
-from ..serialize import read_json
 from .synthetic import board_grid
 
 __all__ = ["calibrate_pinhole_dataset"]
@@ -27,11 +26,10 @@ def calibrate_pinhole_dataset(path: str | Path, fix_k3: bool = True) -> tuple[st
     from ..detect.chessboard import detect_board
     from ..io.images import read_png
 
-    d = Path(path)
-    mp = d / "manifest.json"
-    if not mp.exists():
-        raise InputError("not a dataset folder (no manifest.json)", source=str(d))
-    man = read_json(mp)
+    from ..render.dataset import read_manifest
+
+    mp, man = read_manifest(path)
+    d = mp.parent
     if man.get("kind") != "pinhole":
         raise InputError("not a pinhole dataset (render one with mirrorlab render --pinhole CAMERA)", field="kind",
                          source=str(mp))

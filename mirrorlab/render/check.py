@@ -23,7 +23,6 @@ from typing import Any
 import numpy as np
 
 from ..detect.chessboard import _sb
-from ..errors import InputError
 from ..serialize import read_json, write_json_atomic
 
 __all__ = ["check_dataset", "MEAN_BOUND_PX", "MAX_BOUND_PX"]
@@ -77,13 +76,10 @@ def check_dataset(dataset: str | Path, min_square_px: float = 6.0, write: bool =
     from ..io.images import read_png
     from .truth import square_px
 
-    ds = Path(dataset)
-    mpath = ds / "manifest.json"
-    if not mpath.is_file():
-        raise InputError("no manifest.json (not a rendered dataset?)", source=str(ds))
-    man = read_json(mpath)
-    if man.get("schema") != "mirrorlab.dataset/1":
-        raise InputError(f"unsupported schema {man.get('schema')!r}", field="schema", source=str(mpath))
+    from .dataset import read_manifest
+
+    mpath, man = read_manifest(dataset)
+    ds = mpath.parent
     scale = float(man["settings"]["scale"])
     per_cam: dict[str, list[np.ndarray]] = {}
     sb_err: list[np.ndarray] = []

@@ -36,9 +36,22 @@ from ..serialize import read_json, write_json_atomic
 from ..scene.realise import RealRig, realise
 from ..scene.scene import Scene, load_scene
 
-__all__ = ["RigError", "check_rig", "render_dataset", "DATASET_SCHEMA"]
+__all__ = ["RigError", "check_rig", "render_dataset", "read_manifest", "DATASET_SCHEMA"]
 
 DATASET_SCHEMA = "mirrorlab.dataset/1"
+
+
+def read_manifest(folder: str | Path) -> tuple[Path, dict[str, Any]]:
+    """``(manifest path, manifest)`` of a dataset folder; errors name the folder or the field."""
+    d = Path(folder)
+    mp = d / "manifest.json"
+    if not mp.is_file():
+        raise InputError("not a dataset folder (no manifest.json)", source=str(d))
+    man = read_json(mp)
+    if man.get("schema") != DATASET_SCHEMA:
+        raise InputError(f"unsupported schema {man.get('schema')!r} (expected {DATASET_SCHEMA})", field="schema",
+                         source=str(mp))
+    return mp, man
 GT_SCHEMA = "mirrorlab.view-gt/1"
 
 
