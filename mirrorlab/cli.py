@@ -322,6 +322,22 @@ def report_calibration(out_dir, work_dir, scene, pairs, models, real, real_only)
     click.echo(f"wrote {out_dir}")
 
 
+@report.command("depth")
+@click.option("--out", "out_dir", default="results/depth", show_default=True, type=click.Path(file_okay=False))
+@click.option("--work", "work_dir", default="runs/depth", show_default=True, type=click.Path(file_okay=False),
+              help="Where the frames are rendered and measured (kept).")
+@click.option("--scale", default=1.0, show_default=True, type=float)
+def report_depth(out_dir: str, work_dir: str, scale: float) -> None:
+    """Dense depth of both rigs against the renderer's ground truth (results/depth/dense.md)."""
+    from .stereo.report import depth_report
+
+    s = depth_report(out_dir, work_dir, scale, echo=lambda m: click.echo(f"  {m}", err=True))
+    for r in s["rows"]:
+        click.echo(f"{r['rig']} {r['geometry']}: matched {r.get('matched_fraction', 0) * 100:.1f} %, median "
+                   f"{r.get('median_rel_error_pct')} %, p90 {r.get('p90_rel_error_pct')} %")
+    click.echo(f"wrote {out_dir}/dense.md, dense.json and figures")
+
+
 @main.command("calibrate-single")
 @click.argument("images_dir", type=click.Path(file_okay=False, exists=True))
 @click.option("--pattern", required=True, help="Inner corners COLSxROWS, e.g. 6x7.")
@@ -393,6 +409,135 @@ def score(calib, test_dir, out_path, max_frames) -> None:
     tri = doc["triangulation_rms_mm"]
     click.echo(f"{doc['model']}: test reprojection rms {doc['test_reprojection_rms_px']:.4f} px; triangulation rms "
                f"{'n/a' if tri is None else f'{tri:.3f} mm'}; {ms}; wrote {out_path}")
+
+
+# ----------------------------------------------------------------------------- stereo
+def _elevation(value: str | None) -> tuple[float, float] | None:
+    if value is None:
+        return None
+    try:
+        lo, hi = (float(x) for x in value.split(","))
+    except ValueError:
+        raise click.BadParameter(f"expected MIN,MAX in degrees such as -50,3, got {value!r}", param_hint="--elevation") from None
+    return lo, hi
+
+
+def _pano_options(f):
+    f = click.option("--width", default=2048, show_default=True, type=int, help="Panorama width (px).")(f)
+    f = click.option("--height", default=None, type=int, help="Panorama height (px); default: square pixels at the horizon.")(f)
+    f = click.option("--elevation", default=None, help="MIN,MAX elevation (deg); default: the rig's stereo band.")(f)
+    f = click.option("--geometry", default="nominal", show_default=True,
+                     help="With a scene as --rig: nominal (CAD) or truth (as rendered: deformed, as assembled).")(f)
+    f = click.option("--method", default="auto", show_default=True, type=click.Choice(["auto", "central", "model"]),
+                     help="central: exact single-viewpoint hyperboloid; model: reflection solve on the geometry's surface.")(f)
+    return f
+
+
+@main.command()
+@click.argument("image", type=click.Path(dir_okay=False, exists=True))
+@click.option("--rig", default=None, help="Scene name/file or CALIB.json (default: the dataset holding IMAGE).")
+@click.option("--camera", required=True, help="Rig camera that took IMAGE.")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False))
+@click.option("--radius-mm", default=3000.0, show_default=True, type=float, help="Virtual cylinder of the model expansion.")
+@_pano_options
+def panorama(image, rig, camera, out_path, radius_mm, width, height, elevation, geometry, method) -> None:
+    """Expand IMAGE of CAMERA into a cylindrical panorama (rows linear in tan(elevation))."""
+    from .stereo.run import default_spec, panorama_file, resolve_geometry
+
+    g = resolve_geometry(rig, geometry, near=image)
+    spec = default_spec(g, width, height, _elevation(elevation))
+    r = panorama_file(image, out_path, g, camera, spec, method, radius_mm)
+    click.echo(f"{r['method']} expansion ({r['geometry']} geometry) {r['size'][0]}x{r['size'][1]}, f_v {r['f_v_px']:.1f} px, "
+               f"{r['valid_fraction'] * 100:.1f} % of the pixels see the mirror; map {r['map_s']:.2f} s, remap "
+               f"{r['remap_s'] * 1000:.0f} ms; wrote {out_path}")
+
+
+@main.command()
+@click.argument("inputs", nargs=-1, required=True, type=click.Path(exists=True))
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@click.option("--rig", default=None, help="Scene name/file or CALIB.json (default: the dataset holding the frame).")
+@click.option("--disparities", default=None, type=int, help="SGBM disparity range (multiple of 16); default from --min-distance.")
+@click.option("--min-distance", default=800.0, show_default=True, type=float, help="Nearest distance to match (mm).")
+@click.option("--block", default=5, show_default=True, type=int, help="SGBM block size (odd).")
+@click.option("--mode", default="3way", show_default=True, type=click.Choice(["3way", "sgbm", "hh", "hh4"]))
+@click.option("--distance", "distance_method", default="auto", show_default=True, type=click.Choice(["auto", "formula", "rays"]),
+              help="formula: Y = B f / d; rays: triangulate the two pixels' rays (exact for non-central mirrors).")
+@_pano_options
+def depth(inputs, out_dir, rig, disparities, min_distance, block, mode, distance_method, width, height, elevation,
+          geometry, method) -> None:
+    """Vertical-disparity depth of one frame: INPUTS is a dataset frame folder, or the upper and lower images."""
+    import math
+
+    from .stereo.depth import MatcherSettings
+    from .stereo.run import default_spec, depth_frame, resolve_geometry
+
+    g = resolve_geometry(rig, geometry, near=inputs[0])
+    spec = default_spec(g, width, height, _elevation(elevation))
+    if disparities is None:
+        disparities = max(32, 16 * math.ceil(1.2 * spec.f_v * g.baseline_mm / min_distance / 16))
+    m = MatcherSettings(num_disparities=disparities, block_size=block, mode=mode)
+    doc = depth_frame(list(inputs), out_dir, g, spec, m, method, distance_method, echo=lambda x: click.echo(f"  {x}", err=True))
+    t = doc["timing_s"]
+    click.echo(f"{doc['expansion']} expansion ({doc['geometry']['source']}), baseline {doc['baseline_mm']:.1f} mm, "
+               f"{width}x{spec.height} px, {disparities} disparities: matched {doc['valid_fraction'] * 100:.1f} % of the "
+               f"panorama; {t['total'] * 1000:.0f} ms per frame (expansion {t['expansion'] * 1000:.0f}, SGM "
+               f"{t['matching'] * 1000:.0f}, distance {t['distance'] * 1000:.0f})")
+    q = doc.get("quality")
+    if q:
+        click.echo(f"against the ground truth: {q['matched_fraction'] * 100:.1f} % matched, median relative error "
+                   f"{q['median_rel_error_pct']:.2f} %, p90 {q['p90_rel_error_pct']:.2f} %")
+    click.echo(f"wrote {out_dir}/depth.png, depth.exr, depth.json")
+
+
+@main.command("distance-experiment")
+@click.option("--scene", default="ozawa2023-vertical", show_default=True)
+@click.option("--distances", default="1,2,3,4,5", show_default=True, help="Target distances (m), comma-separated.")
+@click.option("--repeats", default=20, show_default=True, type=int)
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@click.option("--geometry", "geometries", default="nominal,truth", show_default=True,
+              help="Comma-separated: nominal, truth, and/or CALIB.json files; each measures the same images.")
+@click.option("--width", default=2048, show_default=True, type=int)
+@click.option("--height", default=None, type=int)
+@click.option("--elevation", default=None, help="MIN,MAX elevation (deg).")
+@click.option("--scale", default=1.0, show_default=True, type=float, help="Resolution factor of the cameras.")
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--target-size", default="450x350", show_default=True, help="Target width x height (mm).")
+@click.option("--target-height", default=450.0, show_default=True, type=float, help="Target centre above the floor (mm).")
+@click.option("--target-feature-mm", default=6.0, show_default=True, type=float, help="Finest texture of the target (mm).")
+@click.option("--target-azimuth", default=60.0, show_default=True, type=float,
+              help="Azimuth of the target (deg; the Ozawa rig's holder posts stand at 0, 120 and 240 deg).")
+@click.option("--jitter", default="10,1,10,3", show_default=True,
+              help="Target-pose jitter half-ranges: distance mm, azimuth deg, height mm, yaw deg.")
+@click.option("--noise/--no-noise", default=None, help="Sensor noise (default: the scene's).")
+@click.option("--deform/--no-deform", default=None, help="Deformed mirrors (default: the scene's).")
+@click.option("--assembly/--no-assembly", default=None, help="Assembly errors (default: the scene's).")
+def distance_experiment_cmd(scene, distances, repeats, out_dir, geometries, width, height, elevation, scale, seed,
+                            target_size, target_height, target_feature_mm, target_azimuth, jitter, noise, deform,
+                            assembly) -> None:
+    """Ozawa et al.'s distance experiment: a textured target at each distance, measured REPEATS times."""
+    from .stereo.experiment import Jitter, distance_experiment
+    from .stereo.panorama import PanoramaSpec
+    from .stereo.run import PANORAMA_DEFAULTS
+
+    try:
+        ds = [float(x) for x in distances.split(",")]
+        tw, th = (float(x) for x in target_size.lower().split("x"))
+        jd, ja, jh, jy = (float(x) for x in jitter.split(","))
+    except ValueError:
+        raise click.BadParameter("numbers expected (see --help)") from None
+    from .scene.scene import load_scene
+
+    sc = load_scene(scene)
+    spec = PanoramaSpec(width, height, _elevation(elevation) or PANORAMA_DEFAULTS.get(sc.name, (-45.0, 10.0)))
+    doc = distance_experiment(sc, out_dir, ds, repeats, tuple(g.strip() for g in geometries.split(",")), spec,
+                              target_size_mm=(tw, th), target_height_mm=target_height, target_feature_mm=target_feature_mm,
+                              target_azimuth_deg=target_azimuth,
+                              jitter=Jitter(jd, ja, jh, jy), scale=scale, seed=seed, deform=deform, assembly=assembly,
+                              noise=noise, echo=lambda m: click.echo(f"  {m}", err=True))
+    for n, res in doc["results"].items():
+        errs = [r.get("relative_error_pct", float("nan")) for r in res.values()]
+        click.echo(f"{n}: relative error per distance " + ", ".join(f"{e:.2f} %" for e in errs) + f" (max {max(errs):.2f} %)")
+    click.echo(f"wrote {out_dir}/distance.json, table.md, distance.png")
 
 
 # ----------------------------------------------------------------------------- doctor

@@ -53,7 +53,8 @@ def versions() -> dict[str, str]:
 def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
              echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Design -> CAD export -> deformation -> deviation plot -> a small rendered dataset of the compact rig
-    (with the fidelity check) -> calibration on it -> score on an independent test set, into ``out_dir``;
+    (with the fidelity check) -> calibration on it -> score on an independent test set -> panoramas and
+    vertical-disparity depth of one test frame (calibrated and as-built geometry), into ``out_dir``;
     returns ``run.json``'s content."""
     from tqdm import tqdm
 
@@ -129,9 +130,25 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
                 "triangulation_rms_mm": doc["triangulation_rms_mm"],
                 "height_rms_um": {n: e["height_rms_um"] for n, e in doc["mirrors"].items()}}
 
+    def step_depth() -> dict[str, Any]:
+        from .stereo.geometry import from_calibration, from_scene
+        from .stereo.run import default_spec, depth_frame
+
+        fdir = run / "render-test" / "frames" / "0000"
+        out: dict[str, Any] = {}
+        for name, g in (("calibration", from_calibration(run / "calib.json", run / "render-test" / "scene.json")),
+                        ("truth", from_scene(run / "render-test" / "scene.json", "truth", DEMO_SCALE))):
+            doc = depth_frame([str(fdir)], run / "depth" / name, g, default_spec(g, 1024), echo=say)
+            q = doc.get("quality", {})
+            out[name] = {"dir": f"depth/{name}", "matched_fraction": q.get("matched_fraction"),
+                         "median_rel_error_pct": q.get("median_rel_error_pct"), "p90_rel_error_pct": q.get("p90_rel_error_pct"),
+                         "time_per_frame_s": doc["timing_s"]["total"]}
+        state["depth"] = out
+        return out
+
     steps: list[tuple[str, Callable[[], dict[str, Any]]]] = [
         ("design", step_design), ("cad-export", step_cad), ("deformation", step_deform), ("render", step_render),
-        ("calibrate", step_calibrate), ("score", step_score)]
+        ("calibrate", step_calibrate), ("score", step_score), ("depth", step_depth)]
     ok = True
     with tqdm(total=len(steps), desc="demo", unit="step", file=sys.stderr, disable=echo is None) as bar:
         for name, fn in steps:
@@ -172,6 +189,10 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
             "triangulation_rms_mm": (None if state["score"]["triangulation_rms_mm"] is None
                                      else round(state["score"]["triangulation_rms_mm"], 3)),
             "height_rms_um": {n: round(e["height_rms_um"], 2) for n, e in state["score"]["mirrors"].items()},
+            "depth_median_rel_error_pct": {n: (None if d["median_rel_error_pct"] is None else round(d["median_rel_error_pct"], 2))
+                                           for n, d in state["depth"].items()},
+            "depth_matched_fraction": {n: (None if d["matched_fraction"] is None else round(d["matched_fraction"], 3))
+                                       for n, d in state["depth"].items()},
         }
     else:
         manifest["headline"] = {"failed": manifest["steps"][-1]}

@@ -91,7 +91,7 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
     assert r.exit_code == 0, r.output
     m = json.loads((out / "run.json").read_text())
     assert m["status"] == "ok" and [s["step"] for s in m["steps"]] == ["design", "cad-export", "deformation", "render",
-                                                                       "calibrate", "score"]
+                                                                       "calibrate", "score", "depth"]
     # the demo now also renders one image pair of the compact rig and checks its corners
     rman = json.loads((out / m["headline"]["render_dataset"]).read_text())
     assert rman["schema"] == "mirrorlab.dataset/1" and m["headline"]["render_views"] == 8
@@ -103,6 +103,12 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
     assert score["schema"] == "mirrorlab.score/1" and score["n_test_points"] > 100
     assert set(score["mirrors"]) == {"top", "bottom"} and (out / "score.surface.png").exists()
     assert m["headline"]["render_corner_check_mean_px"] < 0.2
+    # ... and the depth of one test frame through the as-built geometry and through the calibration
+    # (median relative error against the renderer's depth: about 1 % as built; the 4-board
+    # hyperbola:1 calibration is worse, see the closing note of the depth issue)
+    assert h["depth_median_rel_error_pct"]["truth"] < 3.0 and h["depth_matched_fraction"]["truth"] > 0.5
+    assert h["depth_median_rel_error_pct"]["calibration"] is not None
+    assert (out / "depth" / "truth" / "depth.png").exists() and (out / "depth" / "calibration" / "quality.png").exists()
     assert (out / "design.toml").exists() and (out / "deformation.toml").exists()
     assert (out / m["headline"]["deviation_plot"]).stat().st_size > 10000
     assert m["headline"]["stl_watertight"] is True

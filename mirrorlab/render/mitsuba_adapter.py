@@ -215,6 +215,22 @@ class Renderer:
                 self.params[full] = type(self.params[full])(np.ascontiguousarray(arr).ravel())
         self.params.update()
 
+    def set_transform(self, key: str, to_world: np.ndarray) -> None:
+        """Move shape ``key`` (a scene-dict key, e.g. ``target__<name>``) to ``to_world`` (4x4, mm)."""
+        if key not in self._dict:
+            raise KeyError(f"no shape {key!r} in this scene")
+        T = np.asarray(to_world, float)
+        self._dict[key] = {**self._dict[key], "to_world": {"transform": T.tolist()}}
+        name = f"{key}.to_world"
+        if self.vectorised and self.params is not None and name in self.params.keys():
+            self.params[name] = self.mi.Transform4f(T.tolist())
+            self.params.update()
+            return
+        # scalar variants (no parameter updates): rebuild the scene
+        self.scene = self.mi.load_dict(self._convert(self._scalar_meshes(self._dict) if not self.vectorised else self._dict))
+        self._index_scene()
+        self.params = self.mi.traverse(self.scene) if self.vectorised else None
+
     # -- rendering -----------------------------------------------------------------
     def render(self, camera: str, spp: int | None = None, seed: int = 0,
                crop: tuple[int, int, int, int] | None = None) -> np.ndarray:

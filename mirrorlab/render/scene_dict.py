@@ -140,6 +140,15 @@ def _merged(pieces: list[tuple[str, np.ndarray, np.ndarray, Any]]) -> dict[str, 
             **_selflit({"type": "mesh_attribute", "name": "vertex_color"})}
 
 
+def target_to_world(target, T_world_rig: np.ndarray) -> np.ndarray:
+    """``to_world`` of the rectangle shape of a :class:`~mirrorlab.scene.world.FlatTarget` (faces the
+    rig: its normal is the target frame's +z; half sizes in the first two columns)."""
+    T = target.T_world_target(T_world_rig)
+    w, h = target.size_mm
+    R = T[:3, :3]
+    return rect_T(T[:3, 3], R[:, 0] * w / 2, R[:, 1] * h / 2)
+
+
 def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec | None,
                      T_world_board: np.ndarray | None, seed: int = 0,
                      bodies: dict[str, tuple[np.ndarray, np.ndarray]] | None = None) -> dict[str, Any]:
@@ -208,13 +217,8 @@ def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec
                "wrap_mode": "clamp"}
         d[f"room__{wall}"] = {"type": "rectangle", "to_world": _tf(rect_T(ctr, u, v)), **_selflit(tex)}
     for t in world.targets:
-        T = t.T_world_target(rr.T_world_rig)
-        w, h = t.size_mm
-        # faces the rig: its normal is the target frame's +z
-        R = T[:3, :3]
         tex = {"type": "bitmap", "filename": assets[f"target__{t.name}"], "raw": True, "filter_type": "bilinear"}
-        d[f"target__{t.name}"] = {"type": "rectangle", "to_world": _tf(rect_T(T[:3, 3], R[:, 0] * w / 2, R[:, 1] * h / 2)),
-                                 **_selflit(tex)}
+        d[f"target__{t.name}"] = {"type": "rectangle", "to_world": _tf(target_to_world(t, rr.T_world_rig)), **_selflit(tex)}
     if board_spec is not None and T_world_board is not None:
         shades = {"margin": board_spec.white, "back": 0.2}
         Tb = np.asarray(T_world_board, float)

@@ -190,10 +190,20 @@ class FlatTarget:
     size_mm: tuple[float, float] = (600.0, 450.0)
     texture_seed: int = 1
     feature_mm: float = 6.0
+    yaw_deg: float = 0.0          # turn about the vertical through its centre (0: faces the axis)
 
     def __post_init__(self) -> None:
         if self.distance_mm <= 0 or min(self.size_mm) <= 0:
             raise InputError("distance and size must be > 0", field="distance_mm")
+
+    def outline_target(self, n: int = 8) -> np.ndarray:
+        """Points ``(4 n, 3)`` along the edge of the target, target frame (mm)."""
+        w, h = self.size_mm
+        t = np.linspace(-0.5, 0.5, n, endpoint=False)
+        edges = [np.stack([t * w, np.full(n, -h / 2)], 1), np.stack([np.full(n, w / 2), t * h], 1),
+                 np.stack([-t * w, np.full(n, h / 2)], 1), np.stack([np.full(n, -w / 2), -t * h], 1)]
+        e = np.concatenate(edges)
+        return np.concatenate([e, np.zeros((len(e), 1))], 1)
 
     def T_world_target(self, T_world_rig: np.ndarray) -> np.ndarray:
         """Target frame: origin at its centre, ``z`` towards the rig axis, ``y`` down."""
@@ -205,6 +215,9 @@ class FlatTarget:
         axis[2] = self.height_mm
         z = axis - c
         z /= np.linalg.norm(z)
+        if self.yaw_deg:
+            cy, sy = math.cos(math.radians(self.yaw_deg)), math.sin(math.radians(self.yaw_deg))
+            z = np.array([cy * z[0] - sy * z[1], sy * z[0] + cy * z[1], z[2]])
         y = np.array([0.0, 0.0, -1.0])
         x = np.cross(y, z)
         return make_T(np.stack([x, y, z], axis=1), c)

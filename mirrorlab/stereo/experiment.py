@@ -1,0 +1,393 @@
+"""Ozawa et al.'s distance experiment (Sensors 2023, Sect. 3.2), rendered with ground truth.
+
+A flat textured target (their cardboard) stands at each distance from the rig axis; each
+distance is measured ``repeats`` times, each time with its own sensor-noise seed and a small
+random jitter of the target's pose (distance, azimuth, height, yaw: the actual distance of
+every repeat is recorded).  The frame is rendered once per distance (only the part of the image
+the mirror covers); each repeat re-renders the target's window with the jittered pose.  Every
+geometry (``nominal``: Ozawa's exact central expansion with the catalogue mirror; ``truth``:
+the model-based expansion of the as-built, deformed, mis-assembled rig, i.e. what a perfect
+calibration gives; or a CALIB.json) measures the same images.  The measured distance of a
+repeat is the median over the matched pixels of the target's central part (60 % of its width
+and height) of the panorama distance.
+
+``DIR/distance.json`` (per geometry and distance: actual, mean measured, mean absolute error,
+relative error, standard deviation, repeats), ``DIR/table.md`` beside Ozawa Table 2,
+``DIR/distance.png`` (errors with the analytic depth resolution), and per distance the
+panoramas and depth image of the first repeat under ``DIR/examples/``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+import zlib
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import InputError
+from ..frames import apply_T, invert_T
+from ..serialize import write_json_atomic
+from .depth import MatcherSettings, StereoPipeline, depth_colour
+from .panorama import PanoramaSpec
+
+__all__ = ["OZAWA_TABLE2", "Jitter", "distance_experiment", "depth_resolution", "target_region"]
+
+# Ozawa et al. 2023, Table 2, proposed method: actual (m) -> measured (m), mean abs. error (m), relative error (%)
+OZAWA_TABLE2 = {1.0: (1.00, 0.00, 0.0), 2.0: (2.02, 0.02, 1.0), 3.0: (3.06, 0.06, 2.0), 4.0: (4.10, 0.10, 2.5),
+                5.0: (4.87, 0.13, 2.6)}
+
+
+@dataclasses.dataclass(frozen=True)
+class Jitter:
+    """Uniform half-ranges of the target-pose jitter between repeats (mm, degrees)."""
+
+    distance_mm: float = 10.0
+    azimuth_deg: float = 1.0
+    height_mm: float = 10.0
+    yaw_deg: float = 3.0
+
+    def draw(self, rng: np.random.Generator) -> dict[str, float]:
+        u = rng.uniform(-1.0, 1.0, 4)
+        return {"distance_mm": u[0] * self.distance_mm, "azimuth_deg": u[1] * self.azimuth_deg,
+                "height_mm": u[2] * self.height_mm, "yaw_deg": u[3] * self.yaw_deg}
+
+
+def depth_resolution(distance_mm: np.ndarray, baseline_mm: float, f_v: float, step_px: float = 1.0) -> np.ndarray:
+    """Change of the distance (mm) for a disparity step of ``step_px``: ``Y^2 step / (B f_v)``."""
+    Y = np.asarray(distance_mm, float)
+    return Y * Y * step_px / (baseline_mm * f_v)
+
+
+def target_region(spec: PanoramaSpec, target, T_world_rig: np.ndarray, viewpoint_rig: np.ndarray,
+                  fraction: float = 0.6) -> np.ndarray:
+    """Mask ``(H, W)`` of the panorama pixels that see the central ``fraction`` (of width and height)
+    of ``target`` (a :class:`~mirrorlab.scene.world.FlatTarget`) from ``viewpoint_rig``."""
+    import cv2
+
+    T_rig_target = invert_T(T_world_rig) @ target.T_world_target(T_world_rig)
+    pts = target.outline_target(16) * np.array([fraction, fraction, 1.0])
+    uv = spec.pixel_of(apply_T(T_rig_target, pts) - viewpoint_rig)
+    mask = np.zeros((spec.height, spec.width), np.uint8)
+    if np.all(np.isfinite(uv)):
+        cv2.fillPoly(mask, [np.rint(uv).astype(np.int32)], 1)
+    return mask.astype(bool)
+
+
+def _bbox64(px: np.ndarray, W: int, H: int, margin: float) -> tuple[int, int, int, int] | None:
+    px = px[np.all(np.isfinite(px), -1)]
+    if not len(px):
+        return None
+    x0 = int(max(0, math.floor(px[:, 0].min() - margin)))
+    y0 = int(max(0, math.floor(px[:, 1].min() - margin)))
+    x1 = int(min(W, math.ceil(px[:, 0].max() + margin) + 1))
+    y1 = int(min(H, math.ceil(px[:, 1].max() + margin) + 1))
+    # sizes in steps of 64 px: each new film size costs a kernel compilation
+    w = min(W, -(-(x1 - x0) // 64) * 64)
+    h = min(H, -(-(y1 - y0) // 64) * 64)
+    return (min(x0, W - w), min(y0, H - h), w, h)
+
+
+def _target_window(rr, camera: str, target, margin_px: float) -> tuple[int, int, int, int] | None:
+    """Window (x0, y0, w, h) around the target's image in ``camera`` (ground-truth projection)."""
+    from ..geometry.projection import project_points
+
+    c = rr.cameras[camera]
+    m = rr.mirrors[c.mirror]
+    p = m.design.profile
+    X_w = apply_T(target.T_world_target(rr.T_world_rig), target.outline_target(12))
+    px, _ = project_points(m.surface, c.intrinsics, rr.T_mirror_cam(camera), apply_T(invert_T(m.T_world_mirror), X_w),
+                           (p.stereo_inner_radius, p.outer_radius))
+    return _bbox64(px, c.intrinsics.width, c.intrinsics.height, margin_px)
+
+
+def _summary(actual: np.ndarray, measured: np.ndarray) -> dict[str, Any]:
+    ok = np.isfinite(measured)
+    if not ok.any():
+        return {"n": 0, "failed": int((~ok).sum())}
+    a, m = actual[ok], measured[ok]
+    err = m - a
+    return {"n": int(ok.sum()), "failed": int((~ok).sum()), "actual_m": float(a.mean()) / 1000,
+            "measured_m": float(m.mean()) / 1000, "mean_abs_error_m": float(np.abs(err).mean()) / 1000,
+            "mean_error_m": float(err.mean()) / 1000,
+            "relative_error_pct": float(np.mean(np.abs(err) / a) * 100),
+            "relative_error_of_mean_pct": float(abs(m.mean() - a.mean()) / a.mean() * 100),
+            "std_m": float(m.std(ddof=1)) / 1000 if ok.sum() > 1 else 0.0}
+
+
+def distance_experiment(scene, out: str | Path, distances_m=(1.0, 2.0, 3.0, 4.0, 5.0), repeats: int = 20,
+                        geometries=("nominal", "truth"), spec: PanoramaSpec | None = None,
+                        matcher: MatcherSettings | None = None, target_size_mm=(450.0, 350.0),
+                        target_height_mm: float = 450.0, target_azimuth_deg: float = 60.0, target_feature_mm: float = 6.0,
+                        jitter: Jitter | None = None, scale: float = 1.0, spp: int | None = None,
+                        window_spp: int | None = 16, seed: int = 0, deform: bool | None = None,
+                        assembly: bool | None = None, noise: bool | None = None, variant: str | None = None,
+                        echo: Callable[[str], None] | None = None, progress: bool = True) -> dict[str, Any]:
+    """Run the experiment into ``out``; returns the ``distance.json`` document."""
+    from tqdm import tqdm
+
+    from ..io.images import write_png
+    from ..render.dataset import _prepare_assets, _read_ply
+    from ..render.mitsuba_adapter import Renderer
+    from ..render.scene_dict import build_scene_dict, render_intrinsics, target_to_world, valid_spp
+    from ..render.sensor import apply_sensor
+    from ..scene.realise import realise
+    from ..scene.scene import load_scene
+    from ..scene.world import FlatTarget
+    from .geometry import _from_real, load_geometry
+
+    say = echo or (lambda m: None)
+    t_start = time.perf_counter()
+    dists = [float(d) for d in distances_m]
+    if not dists or min(dists) <= 0:
+        raise InputError("distances must be > 0 m", field="--distances")
+    if repeats < 1:
+        raise InputError("must be >= 1", field="--repeats")
+    sc = load_scene(scene)
+    jit = jitter or Jitter()
+    tgt0 = FlatTarget("target", dists[0] * 1000, target_azimuth_deg, target_height_mm, tuple(target_size_mm),
+                      texture_seed=1, feature_mm=target_feature_mm)
+    world = dataclasses.replace(sc.world, boards=False, targets=(tgt0,))
+    sens = sc.sensor if noise is None else dataclasses.replace(sc.sensor, noise=bool(noise))
+    sc = dataclasses.replace(sc, world=world, sensor=sens)
+    rr = realise(sc, scale=scale, deform=deform, assembly=assembly)
+    for c in rr.cameras.values():
+        if render_intrinsics(c.intrinsics)[0] is not c.intrinsics:
+            raise InputError(f"camera {c.name!r} has lens distortion or non-square pixels; the experiment renders "
+                             "windows of the ideal image only", field="rig.cameras")
+    spec = spec or PanoramaSpec(2048, None, (-50.0, 3.0))
+    # geometries: nominal / truth of this very rig (scale, deformation and assembly as rendered), or CALIB.json files
+    geoms = {}
+    for g in geometries:
+        if g == "truth":
+            geoms[g] = _from_real(rr, "truth", sc.source or sc.name)
+        elif g == "nominal":
+            geoms[g] = _from_real(realise(sc, scale=scale, deform=False, assembly=False), "nominal", sc.source or sc.name)
+        else:
+            geoms[Path(g).stem] = load_geometry(g, sc)
+    any_g = next(iter(geoms.values()))
+    up, lo = any_g.upper_lower()
+    if matcher is None:
+        need = 1.3 * spec.f_v * any_g.baseline_mm / (min(dists) * 1000)
+        matcher = MatcherSettings(num_disparities=int(max(64, 16 * math.ceil(need / 16))))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(out / "scene.json", sc.to_dict())
+    say(f"rig {sc.name}: baseline {any_g.baseline_mm:.1f} mm, panorama {spec.width}x{spec.height}, f_v {spec.f_v:.1f} px, "
+        f"{matcher.num_disparities} disparities")
+    t0 = time.perf_counter()
+    pipes = {name: StereoPipeline(g, spec, matcher, progress=say) for name, g in geoms.items()}
+    say(f"expansions ready in {time.perf_counter() - t0:.1f} s")
+    # render only where some expansion samples the image
+    crops = {}
+    for cam in (up, lo):
+        K = rr.cameras[cam].intrinsics
+        pts = []
+        for p in pipes.values():
+            e = p.exp_upper if cam == up else p.exp_lower
+            pts.append(np.stack([e.map_x[e.valid], e.map_y[e.valid]], -1))
+        crops[cam] = _bbox64(np.concatenate(pts), K.width, K.height, 4.0)
+    spp = valid_spp(sc.render.spp if spp is None else int(spp), sc.render.sampler)
+    wspp = valid_spp(sc.render.feature_spp if window_spp is None else int(window_spp), sc.render.sampler)
+    assets = _prepare_assets(out, rr, say)
+    bodies = {n: _read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
+    renderer = Renderer(build_scene_dict(rr, assets, sc.render, None, None, seed, bodies=bodies), prefer=variant or sc.render.variant)
+    say(f"variant {renderer.choice.variant}; scene loaded in {renderer.load_seconds:.1f} s")
+    key = "target__target"
+    f_v, B = spec.f_v, {n: p.baseline_mm for n, p in pipes.items()}
+    per: dict[str, dict[str, Any]] = {n: {} for n in pipes}
+    timing = {"render_frame": [], "render_window": [], "sensor": [], "depth": {n: [] for n in pipes}}
+    (out / "examples").mkdir(exist_ok=True)
+    with tqdm(total=len(dists) * repeats, desc="distance experiment", unit="repeat", disable=not progress) as bar:
+        for di, D in enumerate(dists):
+            tgt = dataclasses.replace(tgt0, distance_mm=D * 1000)
+            renderer.set_transform(key, target_to_world(tgt, rr.T_world_rig))
+            base = {}
+            for cam in (up, lo):
+                t1 = time.perf_counter()
+                K = rr.cameras[cam].intrinsics
+                img = np.zeros((K.height, K.width, 3), np.float32)
+                x0, y0, w, h = crops[cam]
+                img[y0:y0 + h, x0:x0 + w] = renderer.render(cam, spp=spp, seed=seed * 1000 + di, crop=crops[cam])
+                base[cam] = img
+                timing["render_frame"].append(time.perf_counter() - t1)
+            rows = {n: [] for n in pipes}
+            for r in range(repeats):
+                rng = np.random.default_rng(np.random.SeedSequence([seed, di, r, 0xD157]))
+                j = jit.draw(rng)
+                tj = dataclasses.replace(tgt, distance_mm=tgt.distance_mm + j["distance_mm"],
+                                         azimuth_deg=tgt.azimuth_deg + j["azimuth_deg"],
+                                         height_mm=tgt.height_mm + j["height_mm"], yaw_deg=j["yaw_deg"])
+                renderer.set_transform(key, target_to_world(tj, rr.T_world_rig))
+                imgs = {}
+                for cam in (up, lo):
+                    t1 = time.perf_counter()
+                    lin = base[cam].copy()
+                    win = _target_window(rr, cam, tj, 24.0 * scale + 8.0)
+                    if win is not None:
+                        x0, y0, w, h = win
+                        vseed = zlib.crc32(f"{seed}:{di}:{r}:{cam}".encode()) & 0x7FFFFFFF
+                        lin[y0:y0 + h, x0:x0 + w] = renderer.render(cam, spp=wspp, seed=vseed, crop=win)
+                    timing["render_window"].append(time.perf_counter() - t1)
+                    t1 = time.perf_counter()
+                    x0, y0, w, h = crops[cam]
+                    digital = np.zeros(lin.shape, np.uint8 if sc.sensor.bits == 8 else np.uint16)
+                    nseed = zlib.crc32(f"noise:{seed}:{di}:{r}:{cam}".encode()) & 0x7FFFFFFF
+                    digital[y0:y0 + h, x0:x0 + w] = apply_sensor(lin[y0:y0 + h, x0:x0 + w], sc.sensor, nseed)
+                    imgs[cam] = digital
+                    timing["sensor"].append(time.perf_counter() - t1)
+                for n, p in pipes.items():
+                    res = p.run(imgs[up], imgs[lo])
+                    timing["depth"][n].append(res.timing_s["total"])
+                    mask = target_region(spec, tj, rr.T_world_rig, p.exp_upper.viewpoint_rig)
+                    vals = res.distance_mm[mask]
+                    good = vals[np.isfinite(vals)]
+                    frac = float(good.size / max(1, vals.size))
+                    row = {"repeat": r, "actual_mm": float(tj.distance_mm), "jitter": j, "region_px": int(vals.size),
+                           "matched_fraction": frac}
+                    if good.size >= max(10, 0.1 * vals.size):
+                        row["measured_mm"] = float(np.median(good))
+                        dd = res.disparity[mask]
+                        row["disparity_px"] = float(np.nanmedian(dd))
+                    else:
+                        row["measured_mm"] = None
+                        row["reason"] = f"only {good.size} of {vals.size} target pixels matched"
+                    rows[n].append(row)
+                    if r == 0:
+                        ex = out / "examples" / f"{D:g}m"
+                        ex.mkdir(exist_ok=True)
+                        if n == next(iter(pipes)):
+                            write_png(ex / "pano_upper.png", res.pano_upper)
+                            write_png(ex / "pano_lower.png", res.pano_lower)
+                        col = depth_colour(res.distance_mm)
+                        col[mask & ~np.isfinite(res.distance_mm)] = (255, 255, 255)
+                        write_png(ex / f"depth.{n}.png", col)
+                bar.update()
+            for n in pipes:
+                a = np.array([x["actual_mm"] for x in rows[n]])
+                m = np.array([np.nan if x["measured_mm"] is None else x["measured_mm"] for x in rows[n]])
+                s = _summary(a, m)
+                s["nominal_m"] = D
+                s["resolution_1px_mm"] = float(depth_resolution(D * 1000, B[n], f_v))
+                s["resolution_subpx_mm"] = float(depth_resolution(D * 1000, B[n], f_v, 1 / 16))
+                s["repeats"] = rows[n]
+                per[n][f"{D:g}"] = s
+            say("  " + "; ".join(f"{n}: {per[n][f'{D:g}'].get('measured_m', float('nan')):.3f} m "
+                                 f"({per[n][f'{D:g}'].get('relative_error_pct', float('nan')):.2f} %)" for n in pipes)
+                + f" at {D:g} m")
+    doc = {
+        "schema": "mirrorlab.distance-experiment/1", "scene": sc.name, "scene_file": "scene.json",
+        "settings": {"distances_m": dists, "repeats": repeats, "scale": scale, "spp": spp, "window_spp": wspp,
+                     "seed": seed, "deform": rr.mirrors[up].deformation is not None, "assembly": rr.assembly is not None,
+                     "noise": sc.sensor.noise, "jitter": dataclasses.asdict(jit),
+                     "target": {"size_mm": list(target_size_mm), "height_mm": target_height_mm,
+                                "azimuth_deg": target_azimuth_deg, "feature_mm": target_feature_mm},
+                     "panorama": spec.to_dict(), "matcher": matcher.to_dict(), "region_fraction": 0.6},
+        "geometries": {n: {"source": g.source, "expansion": pipes[n].method, "distance": pipes[n].distance,
+                           "baseline_mm": B[n], "f_v_px": f_v} for n, g in geoms.items()},
+        "results": per, "ozawa_table2": {f"{k:g}": list(v) for k, v in OZAWA_TABLE2.items()},
+        "timing_s": {"total": time.perf_counter() - t_start,
+                     "render_frame_mean": float(np.mean(timing["render_frame"])),
+                     "render_window_mean": float(np.mean(timing["render_window"])),
+                     "sensor_mean": float(np.mean(timing["sensor"])),
+                     "depth_per_frame_mean": {n: float(np.mean(v)) for n, v in timing["depth"].items()}},
+        "redo": _redo(out, scene, dists, repeats, geometries, scale, seed),
+    }
+    write_json_atomic(out / "distance.json", doc)
+    (out / "table.md").write_text(distance_table(doc))
+    distance_plot(doc, out / "distance.png")
+    return doc
+
+
+def _redo(out, scene, dists, repeats, geometries, scale, seed) -> str:
+    sc = scene if isinstance(scene, (str, Path)) else getattr(scene, "source", scene)
+    return (f"mirrorlab distance-experiment --scene {sc} --distances {','.join(f'{d:g}' for d in dists)} "
+            f"--repeats {repeats} --geometry {','.join(geometries)} --scale {scale:g} --seed {seed} --out {out}")
+
+
+def distance_table(doc: dict[str, Any]) -> str:
+    """Markdown table of a distance experiment beside Ozawa et al. Table 2."""
+    st = doc["settings"]
+    names = list(doc["results"])
+    lines = [f"# Distance experiment: {doc['scene']}", "",
+             f"{st['repeats']} repeats per distance (sensor noise {'on' if st['noise'] else 'off'}, target jitter "
+             f"+-{st['jitter']['distance_mm']:g} mm / +-{st['jitter']['azimuth_deg']:g} deg / +-{st['jitter']['yaw_deg']:g} deg yaw), "
+             f"scale {st['scale']:g}, deformation {'on' if st['deform'] else 'off'}, assembly errors "
+             f"{'on' if st['assembly'] else 'off'}; panorama {st['panorama']['width']}x{st['panorama']['height']} "
+             f"(elevation {st['panorama']['elevation_deg'][0]:g}..{st['panorama']['elevation_deg'][1]:g} deg), "
+             f"StereoSGBM {st['matcher']['mode']} block {st['matcher']['block_size']}, {st['matcher']['num_disparities']} disparities.",
+             "", "Geometries: " + "; ".join(f"`{n}` = {g['source']} geometry, {g['expansion']} expansion, distance by "
+                                            f"{g['distance']}, baseline {g['baseline_mm']:.1f} mm"
+                                            for n, g in doc["geometries"].items()), "",
+             "Relative error: mean over the repeats of |measured - actual| / actual (Ozawa's RE per measurement); "
+             "sd: standard deviation of the measured distances; 1 px: distance change for one pixel of disparity "
+             "(Y^2 / (B f_v)).", ""]
+    head = "| actual (m) | Ozawa measured (m) | Ozawa MAE (m) | Ozawa RE (%) |"
+    sep = "|---|---|---|---|"
+    for n in names:
+        head += f" {n} measured (m) | {n} MAE (m) | {n} RE (%) | {n} sd (m) |"
+        sep += "---|---|---|---|"
+    head += " 1 px (m) |"
+    sep += "---|"
+    lines += [head, sep]
+    keys = list(doc["results"][names[0]])
+    for k in keys:
+        oz = doc["ozawa_table2"].get(k)
+        row = f"| {float(k):.2f} | " + (" | ".join(f"{v:.2f}" if i < 2 else f"{v:.1f}" for i, v in enumerate(oz)) if oz else "- | - | -") + " |"
+        for n in names:
+            s = doc["results"][n][k]
+            if not s.get("n"):
+                row += " failed | - | - | - |"
+                continue
+            row += (f" {s['measured_m']:.3f} | {s['mean_abs_error_m']:.3f} | {s['relative_error_pct']:.2f} | {s['std_m']:.3f} |"
+                    + (f" ({s['failed']} failed)" if s["failed"] else ""))
+        row += f" {doc['results'][names[0]][k]['resolution_1px_mm'] / 1000:.3f} |"
+        lines.append(row)
+    lines += ["", "Max relative error: " + "; ".join(
+        f"{n} {max(s.get('relative_error_pct', float('nan')) for s in doc['results'][n].values()):.2f} %" for n in names)
+        + "; Ozawa et al. 2.6 %.", "", f"Redo: `{doc['redo']}`", ""]
+    return "\n".join(lines)
+
+
+def distance_plot(doc: dict[str, Any], path: Path) -> Path:
+    """Relative error against distance per geometry, Ozawa's, and the analytic depth resolution."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a1, a2) = plt.subplots(1, 2, figsize=(11, 4.2))
+    oz = doc["ozawa_table2"]
+    xs = np.array([float(k) for k in oz])
+    a1.plot(xs, [v[0] for v in oz.values()], "k^--", label="Ozawa et al. (real)")
+    a2.plot(xs, [v[2] for v in oz.values()], "k^--", label="Ozawa et al. (real)")
+    B, fv = None, None
+    for n, res in doc["results"].items():
+        ks = [k for k in res if res[k].get("n")]
+        x = np.array([res[k]["actual_m"] for k in ks])
+        a1.errorbar(x, [res[k]["measured_m"] for k in ks], yerr=[res[k]["std_m"] for k in ks], fmt="o-", capsize=3, label=n)
+        a2.plot(x, [res[k]["relative_error_pct"] for k in ks], "o-", label=n)
+        B, fv = doc["geometries"][n]["baseline_mm"], doc["geometries"][n]["f_v_px"]
+    xx = np.linspace(0.5, max(xs.max(), 1.0) * 1.05, 100)
+    a1.plot(xx, xx, color="0.7", lw=0.8)
+    if B:
+        for step, ls in ((1.0, ":"), (1 / 16, "-.")):
+            a2.plot(xx, depth_resolution(xx * 1000, B, fv, step) / (xx * 1000) * 100, color="0.4", ls=ls,
+                    label=f"{'1' if step == 1 else '1/16'} px disparity step")
+    a1.set_xlabel("actual distance (m)")
+    a1.set_ylabel("measured distance (m)")
+    a2.set_xlabel("actual distance (m)")
+    a2.set_ylabel("relative error (%)")
+    a2.set_yscale("log")
+    a1.legend(fontsize=8)
+    a2.legend(fontsize=8)
+    a1.grid(alpha=0.3)
+    a2.grid(alpha=0.3, which="both")
+    fig.suptitle(f"{doc['scene']}: distance experiment ({doc['settings']['repeats']} repeats per distance)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,96 @@
+"""``mirrorlab report depth``: dense depth quality of both rigs against the renderer's ground truth.
+
+One frame of each seed rig (full resolution, the scene's board and targets, depth/region maps on)
+is rendered into the work folder if missing; each geometry (nominal CAD, as-built truth, and a
+calibration if one is given or found) measures it; ``results/depth/dense.md`` and ``dense.json``
+list the matched fraction, median and 90th-percentile relative error, and the matched fractions
+on featureless and textured pixels; per rig and geometry the depth image and the quality figure.
+"""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+from typing import Any, Callable
+
+from ..serialize import write_json_atomic
+
+__all__ = ["depth_report", "RIGS"]
+
+RIGS = {"ozawa2023-vertical": {"seed": 7}, "jud2014-compact": {"seed": 7}}
+CALIBRATIONS = {"jud2014-compact": "runs/calib/jud2014-compact.spline-8_64.calib.json",
+                "ozawa2023-vertical": "runs/calib/ozawa2023-vertical.spline-8_32.calib.json"}
+
+
+def depth_report(out: str | Path = "results/depth", work: str | Path = "runs/depth", scale: float = 1.0,
+                 calibrations: dict[str, str] | None = None, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+    from ..render.dataset import render_dataset
+    from .geometry import from_calibration, from_scene
+    from .run import default_spec, depth_frame
+
+    say = echo or (lambda m: None)
+    out, work = Path(out), Path(work)
+    out.mkdir(parents=True, exist_ok=True)
+    cal = dict(CALIBRATIONS if calibrations is None else calibrations)
+    rows = []
+    for rig, opt in RIGS.items():
+        ds = work / f"{rig}-frame"
+        say(f"{rig}: frame in {ds}")
+        render_dataset(rig, ds, pairs=1, scale=scale, seed=opt["seed"], maps=True, progress=False, echo=say)
+        fdir = ds / "frames" / "0000"
+        geoms = [("nominal", lambda: from_scene(ds / "scene.json", "nominal", scale)),
+                 ("truth", lambda: from_scene(ds / "scene.json", "truth", scale))]
+        cp = cal.get(rig)
+        if cp and Path(cp).exists() and scale == 1.0:
+            geoms.append((f"calibration {Path(cp).name}", lambda cp=cp: from_calibration(cp, ds / "scene.json")))
+        elif cp:
+            say(f"  no calibration {cp} (run `mirrorlab report calibration` for it); skipped")
+        for name, make in geoms:
+            g = make()
+            spec = default_spec(g)
+            d = out / rig / name.split()[0]
+            say(f"  {name}: depth")
+            doc = depth_frame([str(fdir)], work / f"{rig}-depth" / name.split()[0], g, spec, echo=say)
+            d.mkdir(parents=True, exist_ok=True)
+            for f in ("depth.png", "quality.png", "depth.json"):
+                src = work / f"{rig}-depth" / name.split()[0] / f
+                if src.exists():
+                    shutil.copyfile(src, d / f)
+            q = doc.get("quality", {})
+            rows.append({"rig": rig, "geometry": name, "expansion": doc["expansion"], "distance": doc["distance_method"],
+                         "panorama": f"{spec.width}x{spec.height}", "elevation_deg": list(spec.elevation_deg),
+                         "baseline_mm": doc["baseline_mm"], "disparities": doc["matcher"]["num_disparities"],
+                         "time_per_frame_s": doc["timing_s"]["total"], **q})
+    doc = {"schema": "mirrorlab.depth-report/1", "rows": rows,
+           "redo": f"mirrorlab report depth --out {out} --work {work}" + (f" --scale {scale:g}" if scale != 1.0 else "")}
+    write_json_atomic(out / "dense.json", doc)
+    (out / "dense.md").write_text(_table(doc))
+    return doc
+
+
+def _f(v, fmt="{:.2f}"):
+    return "-" if v is None else fmt.format(v)
+
+
+def _table(doc: dict[str, Any]) -> str:
+    lines = ["# Dense depth against the renderer's ground truth", "",
+             "One rendered frame per rig (full resolution, the scene's checkerboard and targets in a textured room, "
+             "sensor noise on), StereoSGBM (3-way, block 5) on the two panoramas.  Truth: the distance from the "
+             "stereo axis of the world point each upper-panorama pixel images (renderer's depth map along the "
+             "as-built reflected ray).  Matched: pixels with a disparity among those with truth in the mirror's "
+             "stereo region.  Featureless: local grey-level sd < 2 over 7x7 px (posts, stand, flat parts); "
+             "the quality figures show where matching fails (featureless parts, the repetitive checkerboard).", "",
+             "| rig | geometry | expansion / distance | panorama | baseline (mm) | matched (%) | median rel. error (%) | "
+             "p90 rel. error (%) | within 5 % | matched on featureless / textured (%) | time per frame (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in doc["rows"]:
+        mf = r.get("matched_fraction")
+        lines.append(
+            f"| {r['rig']} | {r['geometry']} | {r['expansion']} / {r['distance']} | {r['panorama']} "
+            f"({r['elevation_deg'][0]:g}..{r['elevation_deg'][1]:g} deg) | {r['baseline_mm']:.1f} | "
+            f"{_f(mf * 100 if mf is not None else None, '{:.1f}')} | {_f(r.get('median_rel_error_pct'))} | "
+            f"{_f(r.get('p90_rel_error_pct'))} | {_f(r.get('within_5pct') * 100 if r.get('within_5pct') is not None else None, '{:.1f}')} % | "
+            f"{_f((r.get('matched_fraction_featureless') or 0) * 100, '{:.1f}')} / "
+            f"{_f((r.get('matched_fraction_textured') or 0) * 100, '{:.1f}')} | {r['time_per_frame_s']:.3f} |")
+    lines += ["", f"Redo: `{doc['redo']}` (the frames are rendered into the work folder if missing).", ""]
+    return "\n".join(lines)
