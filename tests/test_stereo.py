@@ -255,3 +255,30 @@ def test_cli_panorama_and_bad_rig(tmp_path):
                                   "--out", str(tmp_path / "q.png")])
     assert r.exit_code == 2 and "wrong rig" in r.output and "upper.png" in r.output and "--rig" in r.output
     assert not (tmp_path / "q.png").exists()
+
+
+def test_region_refinement_recovers_a_fractional_shift():
+    """Direct alignment of a planar region: a sub-pixel shift that SGM quantises to 1/16 px (and
+    biases towards integers) is recovered to 0.02 px; a gain difference does not disturb it."""
+    import cv2
+
+    from mirrorlab.stereo.depth import refine_region
+
+    rng = np.random.default_rng(5)
+    H, W, D = 150, 300, 32
+    base = cv2.GaussianBlur((rng.random((H + D + 8, W)) * 255).astype(np.float32), (0, 0), 1.5)
+    for shift in (7.3, 12.55):
+        rows = np.arange(H)[:, None] + D + 0.0
+        upper = cv2.remap(base, np.tile(np.arange(W, dtype=np.float32), (H, 1)), rows.astype(np.float32) + np.zeros((1, W), np.float32),
+                          cv2.INTER_CUBIC)
+        lower_rows = np.arange(H + D)[:, None] + shift          # lower_ext row D + v - shift shows base row D + v
+        lower = cv2.remap(base, np.tile(np.arange(W, dtype=np.float32), (H + D, 1)),
+                          lower_rows.astype(np.float32) + np.zeros((1, W), np.float32), cv2.INTER_CUBIC)
+        up8 = np.clip(upper, 0, 255).astype(np.uint8)
+        lo8 = np.clip(0.9 * lower + 8, 0, 255).astype(np.uint8)
+        d = match_vertical(up8, lo8, MatcherSettings(num_disparities=D, block_size=5))
+        mask = np.zeros((H, W), bool)
+        mask[40:110, 60:240] = True
+        r = refine_region(up8, lo8, D, mask, d, (150.0, 75.0))
+        assert r is not None and abs(r["d0_px"] - shift) < 0.02, (shift, r, np.nanmedian(d[mask]))
+        assert abs(r["gain"] - 1 / 0.9) < 0.05 and r["d0_se_px"] < 0.01

@@ -29,7 +29,7 @@ from ..errors import InputError
 from .panorama import Expansion, PanoramaSpec
 
 __all__ = ["MatcherSettings", "StereoPipeline", "DepthResult", "match_vertical", "distance_from_disparity",
-           "triangulate_disparity", "depth_colour", "to_grey8"]
+           "triangulate_disparity", "depth_colour", "to_grey8", "refine_region"]
 
 _MODES = {"sgbm": 0, "hh": 1, "3way": 2, "hh4": 3}
 
@@ -207,6 +207,7 @@ class DepthResult:
     distance_mm: np.ndarray         # (H, W) horizontal distance from the axis, NaN: no match
     method: str
     timing_s: dict[str, float] = field(default_factory=dict)
+    pano_lower_ext: np.ndarray | None = None   # with the extra rows on top (what was matched)
 
     @property
     def valid_fraction(self) -> float:
@@ -266,4 +267,81 @@ class StereoPipeline:
         t.append(time.perf_counter())
         D = self.exp_lower.extra_top
         return DepthResult(pu, pl[D:], d, dist.astype(np.float32), self.distance,
-                           {"expansion": t[1] - t[0], "matching": t[2] - t[1], "distance": t[3] - t[2], "total": t[3] - t[0]})
+                           {"expansion": t[1] - t[0], "matching": t[2] - t[1], "distance": t[3] - t[2], "total": t[3] - t[0]},
+                           pl)
+
+    def distance_at(self, u: float, v: float, disparity: float) -> float:
+        """Distance (mm) of upper pixel ``(u, v)`` (nearest pixel's ray) with a given sub-pixel disparity."""
+        if not np.isfinite(disparity):
+            return float("nan")
+        if self.distance == "formula":
+            return float(distance_from_disparity(np.array([disparity]), self.spec.f_v, self.baseline_mm)[0])
+        H, W = self.exp_upper.map_x.shape[0] - self.exp_upper.extra_top, self.spec.width
+        r, c = int(np.clip(round(v), 0, H - 1)), int(round(u)) % W
+        dm = np.full((H, W), np.nan)
+        dm[r, c] = disparity
+        return float(triangulate_disparity(self.exp_upper, self.exp_lower, dm, np.array([r]), np.array([c]))["distance"][0])
+
+
+def refine_region(pano_upper: np.ndarray, pano_lower_ext: np.ndarray, extra_top: int, mask: np.ndarray,
+                  disparity: np.ndarray, centre_uv: tuple[float, float], iters: int = 15) -> dict[str, Any] | None:
+    """Sub-pixel disparity of a planar region by direct photometric alignment.
+
+    Model over the pixels of ``mask`` (upper panorama): ``d(u, v) = d0 + g_u (u - u_c) + g_v (v - v_c)``
+    and ``I_upper(u, v) = alpha I_lower(u, v - d) + beta`` (gain and offset), solved by Gauss-Newton
+    with Huber weights from a robust plane fit of the SGM disparities, with the lower panorama
+    interpolated linearly along its columns.  Returns ``d0`` at ``centre_uv`` (px), its standard
+    error, the residual rms (grey levels) and the pixel count; None if too few pixels.
+    """
+    v, u = np.nonzero(mask)
+    dv = disparity[v, u]
+    ok = np.isfinite(dv)
+    if ok.sum() < 30:
+        return None
+    uc, vc = centre_uv
+    A = np.stack([np.ones(len(u)), u - uc, v - vc], 1).astype(float)
+    # robust plane through the SGM disparities
+    sel = ok.copy()
+    p = np.array([np.median(dv[ok]), 0.0, 0.0])
+    for _ in range(3):
+        p = np.linalg.lstsq(A[sel], dv[sel], rcond=None)[0]
+        res = np.abs(A @ p - np.where(ok, dv, np.inf))
+        sel = ok & (res < max(1.0, 3.0 * 1.4826 * np.median(res[ok])))
+        if sel.sum() < 30:
+            return None
+    import cv2
+
+    Iu = pano_upper[v, u].astype(float)
+    L = np.ascontiguousarray(pano_lower_ext, np.float32)
+    uu = u.astype(np.float32)[None, :]
+
+    def sample(y):   # bicubic: linear interpolation biases sub-pixel shifts by a few hundredths of a pixel
+        return cv2.remap(L, uu, y.astype(np.float32)[None, :], cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)[0].astype(float)
+
+    alpha, beta = 1.0, 0.0
+    sig = None
+    for _ in range(iters):
+        y = v + extra_top - (A @ p)
+        Ly = sample(y)
+        Gy = sample(y + 0.5) - sample(y - 0.5)
+        r = alpha * Ly + beta - Iu
+        s = 1.4826 * np.median(np.abs(r - np.median(r))) + 1e-6
+        k = 1.5 * s
+        wt = k / np.maximum(np.abs(r), k)
+        # d r / d p = -alpha Gy A ; d r / d alpha = Ly ; d r / d beta = 1
+        J = np.concatenate([-(alpha * Gy)[:, None] * A, Ly[:, None], np.ones((len(u), 1))], 1)
+        H = J.T @ (J * wt[:, None])
+        g = J.T @ (wt * r)
+        try:
+            step = -np.linalg.solve(H, g)
+        except np.linalg.LinAlgError:
+            return None
+        step[:3] = np.clip(step[:3], -2.0, 2.0)
+        p = p + step[:3]
+        alpha, beta = alpha + step[3], beta + step[4]
+        sig = float(np.sqrt(np.sum(wt * r * r) / max(1, len(r) - 5)))
+        if np.max(np.abs(step[:3])) < 1e-4:
+            break
+    cov = np.linalg.inv(H) * sig ** 2
+    return {"d0_px": float(p[0]), "d0_se_px": float(np.sqrt(cov[0, 0])), "gradient": [float(p[1]), float(p[2])],
+            "gain": float(alpha), "offset": float(beta), "residual_rms": sig, "pixels": int(len(u))}

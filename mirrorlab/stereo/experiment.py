@@ -31,10 +31,10 @@ import numpy as np
 from ..errors import InputError
 from ..frames import apply_T, invert_T
 from ..serialize import write_json_atomic
-from .depth import MatcherSettings, StereoPipeline, depth_colour
+from .depth import MatcherSettings, StereoPipeline, depth_colour, refine_region
 from .panorama import PanoramaSpec
 
-__all__ = ["OZAWA_TABLE2", "Jitter", "distance_experiment", "depth_resolution", "target_region"]
+__all__ = ["OZAWA_TABLE2", "Jitter", "distance_experiment", "depth_resolution", "target_region", "target_centre_px"]
 
 # Ozawa et al. 2023, Table 2, proposed method: actual (m) -> measured (m), mean abs. error (m), relative error (%)
 OZAWA_TABLE2 = {1.0: (1.00, 0.00, 0.0), 2.0: (2.02, 0.02, 1.0), 3.0: (3.06, 0.06, 2.0), 4.0: (4.10, 0.10, 2.5),
@@ -75,6 +75,13 @@ def target_region(spec: PanoramaSpec, target, T_world_rig: np.ndarray, viewpoint
     if np.all(np.isfinite(uv)):
         cv2.fillPoly(mask, [np.rint(uv).astype(np.int32)], 1)
     return mask.astype(bool)
+
+
+def target_centre_px(spec: PanoramaSpec, target, T_world_rig: np.ndarray, viewpoint_rig: np.ndarray) -> tuple[float, float]:
+    """Panorama pixel ``(u, v)`` of the target's centre seen from ``viewpoint_rig``."""
+    c = (invert_T(T_world_rig) @ target.T_world_target(T_world_rig))[:3, 3]
+    uv = spec.pixel_of(c - viewpoint_rig)
+    return float(uv[0]), float(uv[1])
 
 
 def _bbox64(px: np.ndarray, W: int, H: int, margin: float) -> tuple[int, int, int, int] | None:
@@ -252,8 +259,17 @@ def distance_experiment(scene, out: str | Path, distances_m=(1.0, 2.0, 3.0, 4.0,
                         row["measured_mm"] = float(np.median(good))
                         dd = res.disparity[mask]
                         row["disparity_px"] = float(np.nanmedian(dd))
+                        # sub-pixel: direct alignment of the target region, evaluated at the target centre
+                        uc, vc = target_centre_px(spec, tj, rr.T_world_rig, p.exp_upper.viewpoint_rig)
+                        ref = refine_region(res.pano_upper, res.pano_lower_ext, p.exp_lower.extra_top, mask,
+                                            res.disparity, (uc, vc))
+                        if ref is not None:
+                            row["refined_mm"] = p.distance_at(uc, vc, ref["d0_px"])
+                            row["refinement"] = ref
+                        else:
+                            row["refined_mm"] = None
                     else:
-                        row["measured_mm"] = None
+                        row["measured_mm"] = row["refined_mm"] = None
                         row["reason"] = f"only {good.size} of {vals.size} target pixels matched"
                     rows[n].append(row)
                     if r == 0:
@@ -270,13 +286,16 @@ def distance_experiment(scene, out: str | Path, distances_m=(1.0, 2.0, 3.0, 4.0,
                 a = np.array([x["actual_mm"] for x in rows[n]])
                 m = np.array([np.nan if x["measured_mm"] is None else x["measured_mm"] for x in rows[n]])
                 s = _summary(a, m)
+                s["refined"] = _summary(a, np.array([np.nan if x.get("refined_mm") is None else x["refined_mm"]
+                                                     for x in rows[n]]))
                 s["nominal_m"] = D
                 s["resolution_1px_mm"] = float(depth_resolution(D * 1000, B[n], f_v))
                 s["resolution_subpx_mm"] = float(depth_resolution(D * 1000, B[n], f_v, 1 / 16))
                 s["repeats"] = rows[n]
                 per[n][f"{D:g}"] = s
             say("  " + "; ".join(f"{n}: {per[n][f'{D:g}'].get('measured_m', float('nan')):.3f} m "
-                                 f"({per[n][f'{D:g}'].get('relative_error_pct', float('nan')):.2f} %)" for n in pipes)
+                                 f"({per[n][f'{D:g}'].get('relative_error_pct', float('nan')):.2f} %; refined "
+                                 f"{per[n][f'{D:g}']['refined'].get('relative_error_pct', float('nan')):.2f} %)" for n in pipes)
                 + f" at {D:g} m")
     doc = {
         "schema": "mirrorlab.distance-experiment/1", "scene": sc.name, "scene_file": "scene.json",
@@ -322,14 +341,17 @@ def distance_table(doc: dict[str, Any]) -> str:
              "", "Geometries: " + "; ".join(f"`{n}` = {g['source']} geometry, {g['expansion']} expansion, distance by "
                                             f"{g['distance']}, baseline {g['baseline_mm']:.1f} mm"
                                             for n, g in doc["geometries"].items()), "",
-             "Relative error: mean over the repeats of |measured - actual| / actual (Ozawa's RE per measurement); "
-             "sd: standard deviation of the measured distances; 1 px: distance change for one pixel of disparity "
-             "(Y^2 / (B f_v)).", ""]
+             "Measured: the median of the SGM distances over the target's central 60 % (Ozawa's method: "
+             "semi-global matching, then distance); refined: the disparity of that region by direct photometric "
+             "alignment (a plane of disparities with gain and offset, Gauss-Newton from the SGM values), at the "
+             "target's centre.  Relative error (RE): mean over the repeats of |measured - actual| / actual, each "
+             "repeat against its own jittered actual distance; sd: standard deviation of the measured distances; "
+             "1 px: distance change for one pixel of disparity (Y^2 / (B f_v)).", ""]
     head = "| actual (m) | Ozawa measured (m) | Ozawa MAE (m) | Ozawa RE (%) |"
     sep = "|---|---|---|---|"
     for n in names:
-        head += f" {n} measured (m) | {n} MAE (m) | {n} RE (%) | {n} sd (m) |"
-        sep += "---|---|---|---|"
+        head += f" {n} measured (m) | {n} MAE (m) | {n} RE (%) | {n} sd (m) | {n} refined RE (%) |"
+        sep += "---|---|---|---|---|"
     head += " 1 px (m) |"
     sep += "---|"
     lines += [head, sep]
@@ -340,15 +362,21 @@ def distance_table(doc: dict[str, Any]) -> str:
         for n in names:
             s = doc["results"][n][k]
             if not s.get("n"):
-                row += " failed | - | - | - |"
+                row += " failed | - | - | - | - |"
                 continue
+            rf = s.get("refined", {})
             row += (f" {s['measured_m']:.3f} | {s['mean_abs_error_m']:.3f} | {s['relative_error_pct']:.2f} | {s['std_m']:.3f} |"
+                    + (f" {rf['relative_error_pct']:.2f} |" if rf.get("n") else " - |")
                     + (f" ({s['failed']} failed)" if s["failed"] else ""))
         row += f" {doc['results'][names[0]][k]['resolution_1px_mm'] / 1000:.3f} |"
         lines.append(row)
-    lines += ["", "Max relative error: " + "; ".join(
-        f"{n} {max(s.get('relative_error_pct', float('nan')) for s in doc['results'][n].values()):.2f} %" for n in names)
-        + "; Ozawa et al. 2.6 %.", "", f"Redo: `{doc['redo']}`", ""]
+    def worst(n, key=None):
+        vals = [(s.get(key, {}) if key else s).get("relative_error_pct", float("nan")) for s in doc["results"][n].values()]
+        return max(vals) if vals else float("nan")
+
+    lines += ["", "Max relative error: " + "; ".join(f"{n} {worst(n):.2f} % (refined {worst(n, 'refined'):.2f} %)"
+                                                      for n in names)
+              + "; Ozawa et al. 2.6 %.", "", f"Redo: `{doc['redo']}`", ""]
     return "\n".join(lines)
 
 
@@ -369,7 +397,11 @@ def distance_plot(doc: dict[str, Any], path: Path) -> Path:
         ks = [k for k in res if res[k].get("n")]
         x = np.array([res[k]["actual_m"] for k in ks])
         a1.errorbar(x, [res[k]["measured_m"] for k in ks], yerr=[res[k]["std_m"] for k in ks], fmt="o-", capsize=3, label=n)
-        a2.plot(x, [res[k]["relative_error_pct"] for k in ks], "o-", label=n)
+        line, = a2.plot(x, [res[k]["relative_error_pct"] for k in ks], "o-", label=f"{n} (SGM median)")
+        kr = [k for k in ks if res[k].get("refined", {}).get("n")]
+        if kr:
+            a2.plot([res[k]["actual_m"] for k in kr], [res[k]["refined"]["relative_error_pct"] for k in kr], "s--",
+                    color=line.get_color(), label=f"{n} (refined)")
         B, fv = doc["geometries"][n]["baseline_mm"], doc["geometries"][n]["f_v_px"]
     xx = np.linspace(0.5, max(xs.max(), 1.0) * 1.05, 100)
     a1.plot(xx, xx, color="0.7", lw=0.8)

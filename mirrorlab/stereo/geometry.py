@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -168,7 +167,6 @@ def from_calibration(path: str | Path, scene=None) -> StereoGeometry:
 def elevation_band(geometry: StereoGeometry, camera: str, n_radii: int = 64, n_azimuths: int = 16) -> tuple[float, float]:
     """Elevations (deg, panorama frame of ``camera``) that its mirror's stereo part images: the
     reflected rays of pixels across the radii ``r_range`` (non-central: ray directions)."""
-    from ..geometry.projection import reflection_points  # noqa: F401  (same geometry as the expansion)
     from ..geometry.rays import intersect_surface, reflect
 
     s = geometry.sensor(camera)

@@ -237,7 +237,8 @@ def _quality_plot(res, Y, has_gt, flat, path: Path, q: dict[str, Any], p: Stereo
     est = res.distance_mm.astype(float)
     rel = np.where(has_gt & np.isfinite(est), np.abs(est - Y) / Y * 100, np.nan)
     H, W = est.shape
-    fig, ax = plt.subplots(5, 1, figsize=(12, 2.1 * 5 * max(0.35, H / W * 4)))
+    panel = max(0.8, 11.0 * H / W)        # true aspect, at least 0.8 in per panel
+    fig, ax = plt.subplots(5, 1, figsize=(12, 5 * (panel + 0.45)))
     ax[0].imshow(res.pano_upper, cmap="gray", aspect="auto")
     ax[0].set_title(f"upper panorama ({p.geometry.source} geometry, {p.method} expansion)", fontsize=9)
     ax[1].imshow(depth_colour(est, (300.0, 10000.0)), aspect="auto")
@@ -245,10 +246,12 @@ def _quality_plot(res, Y, has_gt, flat, path: Path, q: dict[str, Any], p: Stereo
                     "of the pixels with truth", fontsize=9)
     ax[2].imshow(depth_colour(np.where(has_gt, Y, np.nan), (300.0, 10000.0)), aspect="auto")
     ax[2].set_title("ground-truth distance (renderer's depth map)", fontsize=9)
-    im = ax[3].imshow(rel, cmap="magma", vmin=0, vmax=20, aspect="auto")
+    cmap = plt.get_cmap("magma").copy()
+    cmap.set_bad("0.55")
+    im = ax[3].imshow(rel, cmap=cmap, vmin=0, vmax=20, aspect="auto")
     fig.colorbar(im, ax=ax[3], fraction=0.02, pad=0.01, label="%")
     ax[3].set_title(f"relative error (median {q['median_rel_error_pct'] or float('nan'):.2f} %, "
-                    f"p90 {q['p90_rel_error_pct'] or float('nan'):.2f} %)", fontsize=9)
+                    f"p90 {q['p90_rel_error_pct'] or float('nan'):.2f} %; grey: no match or no truth)", fontsize=9)
     show = np.zeros((H, W, 3))
     show[has_gt & flat] = (0.9, 0.6, 0.1)
     show[has_gt & ~np.isfinite(est)] += (0.0, 0.0, 0.8)
