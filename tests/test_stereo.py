@@ -85,6 +85,12 @@ def test_central_expansion_equals_reflection_solve(nominal):
         assert both.mean() > 0.95 and (ec.valid != em.valid).mean() < 0.01
         assert np.max(np.abs(ec.map_x - em.map_x)[both]) < 1e-3
         assert np.max(np.abs(ec.map_y - em.map_y)[both]) < 1e-3
+        # one mapping for the whole cylinder: no seam at the wrap-around or between quadrants (the step
+        # from the last column to the first is the same as between any two neighbouring columns)
+        step = np.hypot(np.diff(ec.map_x, axis=1), np.diff(ec.map_y, axis=1))
+        wrap = np.hypot(ec.map_x[:, 0] - ec.map_x[:, -1], ec.map_y[:, 0] - ec.map_y[:, -1])
+        assert np.allclose(wrap, step.mean(axis=1), rtol=0.02)
+        assert (step.max(axis=1) / step.min(axis=1)).max() < 1.02
 
 
 def test_model_expansion_lands_where_the_mirror_images_the_point(truth):
@@ -282,3 +288,22 @@ def test_region_refinement_recovers_a_fractional_shift():
         r = refine_region(up8, lo8, D, mask, d, (150.0, 75.0))
         assert r is not None and abs(r["d0_px"] - shift) < 0.02, (shift, r, np.nanmedian(d[mask]))
         assert abs(r["gain"] - 1 / 0.9) < 0.05 and r["d0_se_px"] < 0.01
+
+
+def test_stereo_band_from_the_geometry(nominal):
+    """The nominal Ozawa sensor's top elevation is the rim's, seen from the inner focus:
+    atan((b - c - z_rim) / r_rim) with z_rim = b - (b/a) sqrt(r^2 + a^2) (mirror frame, z down in the rig)."""
+    from mirrorlab.stereo.geometry import elevation_band, stereo_band
+
+    a, b, r = 29.0, 40.0, 22.5
+    c = math.hypot(a, b)
+    z_rim = b - b / a * math.sqrt(r * r + a * a)
+    top = math.degrees(math.atan2((b - c) - z_rim, r))
+    for cam in nominal.sensors:
+        lo, hi = elevation_band(nominal, cam)
+        assert abs(hi - top) < 0.02 and lo < -80.0
+    lo, hi = stereo_band(nominal, margin_deg=0.3)
+    assert abs(hi - (top - 0.3)) < 0.02
+    # the compact rig: two opposing mirrors overlap in a narrow band around the horizon
+    c_lo, c_hi = stereo_band(from_scene("jud2014-compact", "nominal", scale=0.25))
+    assert -12.0 < c_lo < -5.0 and 5.0 < c_hi < 12.0

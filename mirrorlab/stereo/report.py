@@ -64,7 +64,7 @@ def depth_report(out: str | Path = "results/depth", work: str | Path = "runs/dep
     doc = {"schema": "mirrorlab.depth-report/1", "rows": rows,
            "redo": f"mirrorlab report depth --out {out} --work {work}" + (f" --scale {scale:g}" if scale != 1.0 else "")}
     write_json_atomic(out / "dense.json", doc)
-    (out / "dense.md").write_text(_table(doc))
+    (out / "dense.md").write_text(dense_table(doc))
     return doc
 
 
@@ -72,7 +72,7 @@ def _f(v, fmt="{:.2f}"):
     return "-" if v is None else fmt.format(v)
 
 
-def _table(doc: dict[str, Any]) -> str:
+def dense_table(doc: dict[str, Any]) -> str:
     lines = ["# Dense depth against the renderer's ground truth", "",
              "One rendered frame per rig (full resolution, the scene's checkerboard and targets in a textured room, "
              "sensor noise on), StereoSGBM (3-way, block 5) on the two panoramas.  Truth: the distance from the "
@@ -87,7 +87,7 @@ def _table(doc: dict[str, Any]) -> str:
         mf = r.get("matched_fraction")
         lines.append(
             f"| {r['rig']} | {r['geometry']} | {r['expansion']} / {r['distance']} | {r['panorama']} "
-            f"({r['elevation_deg'][0]:g}..{r['elevation_deg'][1]:g} deg) | {r['baseline_mm']:.1f} | "
+            f"({r['elevation_deg'][0]:.1f}..{r['elevation_deg'][1]:.1f} deg) | {r['baseline_mm']:.1f} | "
             f"{_f(mf * 100 if mf is not None else None, '{:.1f}')} | {_f(r.get('median_rel_error_pct'))} | "
             f"{_f(r.get('p90_rel_error_pct'))} | {_f(r.get('within_5pct') * 100 if r.get('within_5pct') is not None else None, '{:.1f}')} % | "
             f"{_f((r.get('matched_fraction_featureless') or 0) * 100, '{:.1f}')} / "

@@ -246,8 +246,7 @@ def _quality_plot(res, Y, has_gt, flat, path: Path, q: dict[str, Any], p: Stereo
                     "of the pixels with truth", fontsize=9)
     ax[2].imshow(depth_colour(np.where(has_gt, Y, np.nan), (300.0, 10000.0)), aspect="auto")
     ax[2].set_title("ground-truth distance (renderer's depth map)", fontsize=9)
-    cmap = plt.get_cmap("magma").copy()
-    cmap.set_bad("0.55")
+    cmap = plt.get_cmap("magma").with_extremes(bad="0.55")
     im = ax[3].imshow(rel, cmap=cmap, vmin=0, vmax=20, aspect="auto")
     fig.colorbar(im, ax=ax[3], fraction=0.02, pad=0.01, label="%")
     ax[3].set_title(f"relative error (median {q['median_rel_error_pct'] or float('nan'):.2f} %, "
