@@ -54,12 +54,14 @@ def main() -> None:
     imgs = frame_images(ROOT / "runs" / "depth" / f"{SCENE}-frame")
     geoms = {"nominal": from_scene(SCENE, "nominal"), "truth": from_scene(SCENE, "truth")}
     cases = []
-    for width in (1024, 2048, 4096):
-        spec = PanoramaSpec(width, None, (-50.0, 3.0))
-        D = max(32, 16 * int(np.ceil(1.2 * spec.f_v * 246.0 / 800.0 / 16)))
+    # disparity range: nearest distance 0.84 m at width 2048 (D = 96 > f_v B / 0.84 m = 95.5 px; Ozawa's
+    # experiment spans 1-5 m), scaled with the width; plus D = 128 (0.63 m) at 2048
+    # and 2048 x 203 (half the rows: f_v halved, so D = 48 reaches the same 0.84 m)
+    for width, height, D in ((1024, None, 48), (2048, None, 96), (2048, None, 128), (2048, 203, 48), (4096, None, 192)):
+        spec = PanoramaSpec(width, height, (-50.0, 3.0))
         for name, method, dist in (("central+formula", "central", "formula"), ("model+rays", "model", "rays"),
                                    ("model+formula", "model", "formula")):
-            if width != 2048 and name == "model+formula":
+            if (width != 2048 or D != 96) and name == "model+formula" and height is None:
                 continue
             t0 = time.perf_counter()
             p = StereoPipeline(geoms["nominal" if method == "central" else "truth"], spec,
@@ -71,23 +73,26 @@ def main() -> None:
             print(f"{name:16s} {width}x{spec.height} D={D}: {t['total'] * 1000:.1f} ms (expansion {t['expansion'] * 1000:.1f}, "
                   f"SGM {t['matching'] * 1000:.1f}, distance {t['distance'] * 1000:.1f}); maps {prep:.1f} s", flush=True)
     spec = PanoramaSpec(2048, None, (-50.0, 3.0))
-    p0 = StereoPipeline(geoms["nominal"], spec, MatcherSettings(num_disparities=112), "central", "formula")
+    p0 = StereoPipeline(geoms["nominal"], spec, MatcherSettings(num_disparities=96), "central", "formula")
     for mode in ("sgbm", "hh4"):
-        p = StereoPipeline(geoms["nominal"], spec, MatcherSettings(num_disparities=112, mode=mode), "central", "formula",
+        p = StereoPipeline(geoms["nominal"], spec, MatcherSettings(num_disparities=96, mode=mode), "central", "formula",
                            expansions=(p0.exp_upper, p0.exp_lower))
         t = time_case(p, imgs, 3)
-        cases.append({"case": f"central+formula ({mode})", "width": 2048, "height": spec.height, "disparities": 112,
+        cases.append({"case": f"central+formula ({mode})", "width": 2048, "height": spec.height, "disparities": 96,
                       "mode": mode, **t})
         print(f"mode {mode}: {t['total'] * 1000:.1f} ms", flush=True)
-    ref = next(c for c in cases if c["case"] == "central+formula" and c["width"] == 2048)
+    ref = next(c for c in cases if c["case"] == "central+formula" and c["width"] == 2048 and c["disparities"] == 96)
+    half = next(c for c in cases if c["case"] == "central+formula" and c["width"] == 2048 and c["disparities"] == 48)
     doc = {
         "benchmark": "depth per frame: expansion + SGM + distance (Ozawa rig, 5472x3648 images)",
         "command": ".venv/bin/python benchmarks/bench_depth.py",
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version()},
         "repeats": REPEATS, "cases": cases,
         "target": {"width": 2048, "max_s_per_frame": 0.1, "ozawa_s_per_frame": 0.033,
-                   "measured_s_per_frame": ref["total"], "met": ref["total"] <= 0.1},
-        "ratios_to_central_2048": {f"{c['case']} @ {c['width']}": c["total"] / ref["total"] for c in cases},
+                   "measured_s_per_frame": ref["total"], "met": ref["total"] <= 0.1,
+                   "half_height_s_per_frame": half["total"], "half_height_met": half["total"] <= 0.1},
+        "ratios_to_central_2048": {f"{c['case']} @ {c['width']}x{c['height']} D{c['disparities']}": c["total"] / ref["total"]
+                                   for c in cases},
     }
     out = ROOT / "results" / "bench" / "depth.json"
     out.write_text(json.dumps(doc, indent=2) + "\n")

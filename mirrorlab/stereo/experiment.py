@@ -318,7 +318,52 @@ def distance_experiment(scene, out: str | Path, distances_m=(1.0, 2.0, 3.0, 4.0,
     write_json_atomic(out / "distance.json", doc)
     (out / "table.md").write_text(distance_table(doc))
     distance_plot(doc, out / "distance.png")
+    uc, _ = target_centre_px(spec, tgt0, rr.T_world_rig, next(iter(pipes.values())).exp_upper.viewpoint_rig)
+    examples_figure(doc, out, int(round(uc)))
     return doc
+
+
+def examples_figure(doc: dict[str, Any], out: Path, centre_col: int, half: int = 160) -> Path | None:
+    """``examples.png``: per distance, the upper panorama around the target and each geometry's
+    depth image (first repeat; hue = distance, black = no match, white = target pixels unmatched)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from ..io.images import read_png
+
+    ex = Path(out) / "examples"
+    keys = [k for k in doc["results"][next(iter(doc["results"]))]]
+    names = list(doc["results"])
+    if not keys or not (ex / f"{keys[0]}m" / "pano_upper.png").exists():
+        return None
+    cols = 1 + len(names)
+    fig, ax = plt.subplots(len(keys), cols, figsize=(3.2 * cols, 1.6 * len(keys) + 0.6), squeeze=False)
+    for i, k in enumerate(keys):
+        pano = read_png(ex / f"{k}m" / "pano_upper.png")
+        W = pano.shape[1]
+        idx = np.arange(centre_col - half, centre_col + half) % W
+        ax[i, 0].imshow(pano[:, idx], cmap="gray", aspect="auto")
+        ax[i, 0].set_ylabel(f"{float(k):g} m", fontsize=9)
+        for j, n in enumerate(names):
+            f = ex / f"{k}m" / f"depth.{n}.png"
+            if f.exists():
+                ax[i, 1 + j].imshow(read_png(f)[:, idx], aspect="auto")
+            if i == 0:
+                ax[i, 1 + j].set_title(f"depth, {n}", fontsize=9)
+        if i == 0:
+            ax[i, 0].set_title("upper panorama", fontsize=9)
+    for a in ax.ravel():
+        a.set_xticks([])
+        a.set_yticks([])
+    fig.suptitle("distance experiment, first repeat per distance (hue: distance, log 0.3-10 m; black: no match; "
+                 "white: target pixels without a match)", fontsize=9)
+    fig.tight_layout()
+    path = Path(out) / "examples.png"
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
 
 
 def _redo(out, scene, dists, repeats, geometries, scale, seed) -> str:
@@ -346,7 +391,9 @@ def distance_table(doc: dict[str, Any]) -> str:
              "alignment (a plane of disparities with gain and offset, Gauss-Newton from the SGM values), at the "
              "target's centre.  Relative error (RE): mean over the repeats of |measured - actual| / actual, each "
              "repeat against its own jittered actual distance; sd: standard deviation of the measured distances; "
-             "1 px: distance change for one pixel of disparity (Y^2 / (B f_v)).", ""]
+             "1 px: distance change for one pixel of disparity (Y^2 / (B f_v)).  (n of 20): only n repeats had "
+             "enough matched target pixels (at least 10 % of the region); the others are failures with their reason "
+             "in distance.json.", ""]
     head = "| actual (m) | Ozawa measured (m) | Ozawa MAE (m) | Ozawa RE (%) |"
     sep = "|---|---|---|---|"
     for n in names:
@@ -365,9 +412,9 @@ def distance_table(doc: dict[str, Any]) -> str:
                 row += " failed | - | - | - | - |"
                 continue
             rf = s.get("refined", {})
-            row += (f" {s['measured_m']:.3f} | {s['mean_abs_error_m']:.3f} | {s['relative_error_pct']:.2f} | {s['std_m']:.3f} |"
-                    + (f" {rf['relative_error_pct']:.2f} |" if rf.get("n") else " - |")
-                    + (f" ({s['failed']} failed)" if s["failed"] else ""))
+            fails = f" ({s['n']} of {s['n'] + s['failed']})" if s["failed"] else ""
+            row += (f" {s['measured_m']:.3f}{fails} | {s['mean_abs_error_m']:.3f} | {s['relative_error_pct']:.2f} | {s['std_m']:.3f} |"
+                    + (f" {rf['relative_error_pct']:.2f} |" if rf.get("n") else " - |"))
         row += f" {doc['results'][names[0]][k]['resolution_1px_mm'] / 1000:.3f} |"
         lines.append(row)
     def worst(n, key=None):
