@@ -307,3 +307,21 @@ def test_stereo_band_from_the_geometry(nominal):
     # the compact rig: two opposing mirrors overlap in a narrow band around the horizon
     c_lo, c_hi = stereo_band(from_scene("jud2014-compact", "nominal", scale=0.25))
     assert -12.0 < c_lo < -5.0 and 5.0 < c_hi < 12.0
+
+
+def test_compiled_triangulation_equals_numpy(truth):
+    from mirrorlab.stereo import kernels
+
+    if not kernels.available():
+        pytest.skip("numba not installed")
+    spec = PanoramaSpec(256, None, (-50.0, 3.0))
+    up, lo = truth.upper_lower()
+    eu, el = expand(truth, up, spec, "model"), expand(truth, lo, spec, "model", extra_top=16)
+    rng = np.random.default_rng(2)
+    disp = rng.uniform(0.5, 15.0, (spec.height, spec.width))
+    disp[rng.random(disp.shape) < 0.1] = np.nan
+    ref = triangulate_disparity(eu, el, disp)["distance"]
+    fast = kernels.triangulated_distance(eu, el, disp)
+    assert np.array_equal(np.isfinite(ref), np.isfinite(fast)) and np.isfinite(fast).mean() > 0.6
+    ok = np.isfinite(ref)
+    assert np.max(np.abs(fast[ok] - ref[ok]) / ref[ok]) < 1e-9

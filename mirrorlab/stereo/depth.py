@@ -130,16 +130,18 @@ def triangulate_disparity(exp_upper: Expansion, exp_lower: Expansion, disparity:
     """Closest approach of the rays of upper pixel ``(u, v)`` and lower pixel ``(u, v - d)``.
 
     Returns ``point`` ``(..., 3)`` (rig frame, mm), ``distance`` (horizontal distance from the upper
-    panorama's axis, mm) and ``gap`` (ray distance at closest approach, mm); for all pixels
-    (float32 arithmetic), or for the pixels ``rows``, ``cols`` (index arrays into the upper
-    panorama) only (float64).  The lower ray at a fractional row is interpolated linearly.
+    panorama's axis, mm) and ``gap`` (ray distance at closest approach, mm); for all pixels, or for
+    the pixels ``rows``, ``cols`` (index arrays into the upper panorama) only.  Float64 throughout
+    (float32 loses 0.4 % at 15 m in ``a c - b^2`` of nearly parallel rays).  The lower ray at a
+    fractional row is interpolated linearly.  :func:`mirrorlab.stereo.kernels.triangulated_distance`
+    is the compiled equivalent for whole maps (distance only).
     """
     d = np.asarray(disparity)
     if rows is None:
         H, W = d.shape
-        ft = np.float32
-        o1 = exp_upper.ray_origin[exp_upper.extra_top:exp_upper.extra_top + H]
-        d1 = exp_upper.ray_direction[exp_upper.extra_top:exp_upper.extra_top + H]
+        ft = np.float64
+        o1 = exp_upper.ray_origin[exp_upper.extra_top:exp_upper.extra_top + H].astype(ft)
+        d1 = exp_upper.ray_direction[exp_upper.extra_top:exp_upper.extra_top + H].astype(ft)
         dd = d.astype(ft)
         cols = np.broadcast_to(np.arange(W), (H, W))
         vl = np.arange(H, dtype=ft)[:, None] - np.nan_to_num(dd) + exp_lower.extra_top
@@ -154,7 +156,7 @@ def triangulate_disparity(exp_upper: Expansion, exp_lower: Expansion, disparity:
     n = exp_lower.ray_origin.shape[0]
     v0 = np.clip(np.floor(vl).astype(np.intp), 0, n - 2)
     w = np.clip(vl - v0, 0.0, 1.0).astype(ft)[..., None]
-    Lo, Ld = exp_lower.ray_origin, exp_lower.ray_direction
+    Lo, Ld = exp_lower.ray_origin.astype(ft), exp_lower.ray_direction.astype(ft)
     o2 = Lo[v0, cols] * (1 - w) + Lo[v0 + 1, cols] * w
     d2 = Ld[v0, cols] * (1 - w) + Ld[v0 + 1, cols] * w
     ok &= exp_lower.valid[v0, cols] & exp_lower.valid[v0 + 1, cols]     # both rows see the mirror
@@ -263,7 +265,10 @@ class StereoPipeline:
         if self.distance == "formula":
             dist = distance_from_disparity(d, self.spec.f_v, self.baseline_mm)
         else:
-            dist = triangulate_disparity(self.exp_upper, self.exp_lower, d)["distance"]
+            from . import kernels
+
+            dist = (kernels.triangulated_distance(self.exp_upper, self.exp_lower, d) if kernels.available()
+                    else triangulate_disparity(self.exp_upper, self.exp_lower, d)["distance"])
         t.append(time.perf_counter())
         D = self.exp_lower.extra_top
         return DepthResult(pu, pl[D:], d, dist.astype(np.float32), self.distance,
