@@ -158,6 +158,14 @@ def distance_experiment(scene, out: str | Path, distances_m=(1.0, 2.0, 3.0, 4.0,
     tgt0 = FlatTarget("target", dists[0] * 1000, target_azimuth_deg, target_height_mm, tuple(target_size_mm),
                       texture_seed=1, feature_mm=target_feature_mm)
     world = dataclasses.replace(sc.world, boards=False, targets=(tgt0,))
+    T_wr = sc.rig.T_world_rig
+    for D in dists:
+        t = dataclasses.replace(tgt0, distance_mm=D * 1000 + jit.distance_mm)
+        edge = apply_T(t.T_world_target(T_wr), t.outline_target(4))
+        if not np.all(world.room.contains(edge, 10.0)):
+            raise InputError(f"a target at {D:g} m (azimuth {target_azimuth_deg:g} deg) does not fit in the room "
+                             f"({' x '.join(f'{v / 1000:g}' for v in world.room.size_mm)} m)", field="--distances",
+                             source=sc.source)
     sens = sc.sensor if noise is None else dataclasses.replace(sc.sensor, noise=bool(noise))
     sc = dataclasses.replace(sc, world=world, sensor=sens)
     rr = realise(sc, scale=scale, deform=deform, assembly=assembly)
@@ -293,12 +301,33 @@ def distance_experiment(scene, out: str | Path, distances_m=(1.0, 2.0, 3.0, 4.0,
                 s["resolution_subpx_mm"] = float(depth_resolution(D * 1000, B[n], f_v, 1 / 16))
                 s["repeats"] = rows[n]
                 per[n][f"{D:g}"] = s
+            # what is finished stays on disk if a later distance fails
+            write_json_atomic(out / "distance.json", _document(
+                sc, rr, up, dists, repeats, spp, wspp, seed, jit, target_size_mm, target_height_mm, target_azimuth_deg,
+                target_feature_mm, spec, matcher, geoms, pipes, B, f_v, per, timing, t_start,
+                _redo(out, scene, dists, repeats, geometries, scale, seed, spec, deform, assembly, noise), scale, "running"))
             say("  " + "; ".join(f"{n}: {per[n][f'{D:g}'].get('measured_m', float('nan')):.3f} m "
                                  f"({per[n][f'{D:g}'].get('relative_error_pct', float('nan')):.2f} %; refined "
                                  f"{per[n][f'{D:g}']['refined'].get('relative_error_pct', float('nan')):.2f} %)" for n in pipes)
                 + f" at {D:g} m")
-    doc = {
-        "schema": "mirrorlab.distance-experiment/1", "scene": sc.name, "scene_file": "scene.json",
+    doc = _document(sc, rr, up, dists, repeats, spp, wspp, seed, jit, target_size_mm, target_height_mm,
+                    target_azimuth_deg, target_feature_mm, spec, matcher, geoms, pipes, B, f_v, per, timing, t_start,
+                    _redo(out, scene, dists, repeats, geometries, scale, seed, spec, deform, assembly, noise), scale, "complete")
+    write_json_atomic(out / "distance.json", doc)
+    (out / "table.md").write_text(distance_table(doc))
+    distance_plot(doc, out / "distance.png")
+    uc, _ = target_centre_px(spec, tgt0, rr.T_world_rig, next(iter(pipes.values())).exp_upper.viewpoint_rig)
+    examples_figure(doc, out, int(round(uc)))
+    return doc
+
+
+def _document(sc, rr, up, dists, repeats, spp, wspp, seed, jit, target_size_mm, target_height_mm, target_azimuth_deg,
+              target_feature_mm, spec, matcher, geoms, pipes, B, f_v, per, timing, t_start, redo, scale, status):
+    def mean(v):
+        return float(np.mean(v)) if len(v) else None
+
+    return {
+        "schema": "mirrorlab.distance-experiment/1", "status": status, "scene": sc.name, "scene_file": "scene.json",
         "settings": {"distances_m": dists, "repeats": repeats, "scale": scale, "spp": spp, "window_spp": wspp,
                      "seed": seed, "deform": rr.mirrors[up].deformation is not None, "assembly": rr.assembly is not None,
                      "noise": sc.sensor.noise, "jitter": dataclasses.asdict(jit),
@@ -309,18 +338,12 @@ def distance_experiment(scene, out: str | Path, distances_m=(1.0, 2.0, 3.0, 4.0,
                            "baseline_mm": B[n], "f_v_px": f_v} for n, g in geoms.items()},
         "results": per, "ozawa_table2": {f"{k:g}": list(v) for k, v in OZAWA_TABLE2.items()},
         "timing_s": {"total": time.perf_counter() - t_start,
-                     "render_frame_mean": float(np.mean(timing["render_frame"])),
-                     "render_window_mean": float(np.mean(timing["render_window"])),
-                     "sensor_mean": float(np.mean(timing["sensor"])),
-                     "depth_per_frame_mean": {n: float(np.mean(v)) for n, v in timing["depth"].items()}},
-        "redo": _redo(out, scene, dists, repeats, geometries, scale, seed),
+                     "render_frame_mean": mean(timing["render_frame"]),
+                     "render_window_mean": mean(timing["render_window"]),
+                     "sensor_mean": mean(timing["sensor"]),
+                     "depth_per_frame_mean": {n: mean(v) for n, v in timing["depth"].items()}},
+        "redo": redo,
     }
-    write_json_atomic(out / "distance.json", doc)
-    (out / "table.md").write_text(distance_table(doc))
-    distance_plot(doc, out / "distance.png")
-    uc, _ = target_centre_px(spec, tgt0, rr.T_world_rig, next(iter(pipes.values())).exp_upper.viewpoint_rig)
-    examples_figure(doc, out, int(round(uc)))
-    return doc
 
 
 def examples_figure(doc: dict[str, Any], out: Path, centre_col: int, half: int = 160) -> Path | None:
@@ -366,10 +389,22 @@ def examples_figure(doc: dict[str, Any], out: Path, centre_col: int, half: int =
     return path
 
 
-def _redo(out, scene, dists, repeats, geometries, scale, seed) -> str:
-    sc = scene if isinstance(scene, (str, Path)) else getattr(scene, "source", scene)
-    return (f"mirrorlab distance-experiment --scene {sc} --distances {','.join(f'{d:g}' for d in dists)} "
-            f"--repeats {repeats} --geometry {','.join(geometries)} --scale {scale:g} --seed {seed} --out {out}")
+def _redo(out, scene, dists, repeats, geometries, scale, seed, spec=None, deform=None, assembly=None, noise=None) -> str:
+    from ..scene.scene import scenes_dir
+
+    src = scene if isinstance(scene, (str, Path)) else getattr(scene, "source", None) or scene.name
+    p = Path(str(src))
+    if p.suffix and p.resolve().parent == scenes_dir().resolve():
+        src = p.stem
+    cmd = (f"mirrorlab distance-experiment --scene {src} --distances {','.join(f'{d:g}' for d in dists)} "
+           f"--repeats {repeats} --geometry {','.join(geometries)} --scale {scale:g} --seed {seed} --out {out}")
+    if spec is not None:
+        cmd += (f" --width {spec.width} --height {spec.height} --elevation "
+                f"{spec.elevation_deg[0]:g},{spec.elevation_deg[1]:g}")
+    for flag, v in (("deform", deform), ("assembly", assembly), ("noise", noise)):
+        if v is not None:
+            cmd += f" --{'' if v else 'no-'}{flag}"
+    return cmd
 
 
 def distance_table(doc: dict[str, Any]) -> str:
