@@ -426,7 +426,7 @@ def distance_table(doc: dict[str, Any]) -> str:
              "alignment (a plane of disparities with gain and offset, Gauss-Newton from the SGM values), at the "
              "target's centre.  Relative error (RE): mean over the repeats of |measured - actual| / actual, each "
              "repeat against its own jittered actual distance; sd: standard deviation of the measured distances; "
-             "1 px: distance change for one pixel of disparity (Y^2 / (B f_v)).  (n of 20): only n repeats had "
+             "1 px: distance change for one pixel of disparity (Y^2 / (B f_v)).  (n of N): only n of the N repeats had "
              "enough matched target pixels (at least 10 % of the region); the others are failures with their reason "
              "in distance.json.", ""]
     head = "| actual (m) | Ozawa measured (m) | Ozawa MAE (m) | Ozawa RE (%) |"
@@ -473,7 +473,8 @@ def distance_plot(doc: dict[str, Any], path: Path) -> Path:
     oz = doc["ozawa_table2"]
     xs = np.array([float(k) for k in oz])
     a1.plot(xs, [v[0] for v in oz.values()], "k^--", label="Ozawa et al. (real)")
-    a2.plot(xs, [v[2] for v in oz.values()], "k^--", label="Ozawa et al. (real)")
+    a2.plot(xs, [max(v[2], 0.01) for v in oz.values()], "k^--", label="Ozawa et al. (real; 0.0 % drawn at 0.01)")
+    a2.axhline(1.0, color="r", lw=0.8, ls="--", label="target 1 %")
     B, fv = None, None
     for n, res in doc["results"].items():
         ks = [k for k in res if res[k].get("n")]
