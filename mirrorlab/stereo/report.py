@@ -81,7 +81,7 @@ def dense_table(doc: dict[str, Any]) -> str:
              "stereo region.  Featureless: local grey-level sd < 2 over 7x7 px (posts, stand, flat parts); "
              "the quality figures show where matching fails (featureless parts, the repetitive checkerboard).", "",
              "| rig | geometry | expansion / distance | panorama | baseline (mm) | matched (%) | median rel. error (%) | "
-             "p90 rel. error (%) | within 5 % | matched on featureless / textured (%) | time per frame (s) |",
+             "p90 rel. error (%) | within 5 % | matched on featureless / textured (%) | first frame (s) |",
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in doc["rows"]:
         mf = r.get("matched_fraction")
@@ -92,5 +92,7 @@ def dense_table(doc: dict[str, Any]) -> str:
             f"{_f(r.get('p90_rel_error_pct'))} | {_f(r.get('within_5pct') * 100 if r.get('within_5pct') is not None else None, '{:.1f}')} % | "
             f"{_f((r.get('matched_fraction_featureless') or 0) * 100, '{:.1f}')} / "
             f"{_f((r.get('matched_fraction_textured') or 0) * 100, '{:.1f}')} | {r['time_per_frame_s']:.3f} |")
-    lines += ["", f"Redo: `{doc['redo']}` (the frames are rendered into the work folder if missing).", ""]
+    lines += ["", "First frame: the time of this single run, including one-off costs (fixed-point maps, compiled "
+              "kernels); per-frame timings are in results/bench/depth.json.", "",
+              f"Redo: `{doc['redo']}` (the frames are rendered into the work folder if missing).", ""]
     return "\n".join(lines)
