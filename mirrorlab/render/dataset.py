@@ -255,18 +255,25 @@ def _feature_window(K, Kr, truths: dict[str, Any], outline_px: np.ndarray | None
     q = pts if Kr is K else Kr.project(K.rays(pts))
     sq = np.nanmax(square_px(px, spec.cols, spec.rows)) if np.isfinite(px[:, 0]).any() else np.nan
     grow = (sq if np.isfinite(sq) else 10.0) + 2.0
-    x0 = int(max(0, np.floor(q[:, 0].min() - grow)))
-    y0 = int(max(0, np.floor(q[:, 1].min() - grow)))
-    x1 = int(min(Kr.width, np.ceil(q[:, 0].max() + grow) + 1))
-    y1 = int(min(Kr.height, np.ceil(q[:, 1].max() + grow) + 1))
+    return film_window(q, Kr.width, Kr.height, grow)
+
+
+def film_window(px: np.ndarray, width: int, height: int, margin: float) -> tuple[int, int, int, int] | None:
+    """Window ``(x0, y0, w, h)`` of a ``width x height`` film around the finite pixels ``px`` ``(N, 2)``
+    plus ``margin`` px, clipped to the film; None if nothing is left."""
+    px = px[np.all(np.isfinite(px), -1)]
+    if not len(px):
+        return None
+    x0 = int(max(0, np.floor(px[:, 0].min() - margin)))
+    y0 = int(max(0, np.floor(px[:, 1].min() - margin)))
+    x1 = int(min(width, np.ceil(px[:, 0].max() + margin) + 1))
+    y1 = int(min(height, np.ceil(px[:, 1].max() + margin) + 1))
     if x1 <= x0 or y1 <= y0:
         return None
     # sizes in steps of 64 px: each new film size costs a kernel compilation (about 1 s)
-    w = min(Kr.width, -(-(x1 - x0) // 64) * 64)
-    h = min(Kr.height, -(-(y1 - y0) // 64) * 64)
-    x0 = min(x0, Kr.width - w)
-    y0 = min(y0, Kr.height - h)
-    return (x0, y0, w, h)
+    w = min(width, -(-(x1 - x0) // 64) * 64)
+    h = min(height, -(-(y1 - y0) // 64) * 64)
+    return (min(x0, width - w), min(y0, height - h), w, h)
 
 
 def _led_windows(K, Kr, leds: list[dict[str, Any]], half: int = 32) -> list[tuple[int, int, int, int]]:

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import InputError
-from .panorama import Expansion, PanoramaSpec
+from .panorama import Expansion, PanoramaSpec, axis_distance
 
 __all__ = ["MatcherSettings", "StereoPipeline", "DepthResult", "match_vertical", "distance_from_disparity",
            "triangulate_disparity", "depth_colour", "to_grey8", "refine_region"]
@@ -176,11 +176,7 @@ def triangulate_disparity(exp_upper: Expansion, exp_lower: Expansion, disparity:
     p2 = o2 + t2[..., None] * d2
     mid = 0.5 * (p1 + p2)
     gap = np.linalg.norm(p1 - p2, axis=-1)
-    T = exp_upper.T_rig_pano
-    rel = mid - T[:3, 3].astype(ft)
-    z = T[:3, 2].astype(ft)
-    horiz = rel - (rel @ z)[..., None] * z
-    dist = np.linalg.norm(horiz, axis=-1)
+    dist = axis_distance(mid, exp_upper.T_rig_pano)
     dist[~good] = np.nan
     return {"point": mid, "distance": dist, "gap": np.where(good, gap, np.nan)}
 

@@ -32,6 +32,7 @@ from ..errors import InputError
 from ..frames import apply_T, invert_T
 from ..serialize import write_json_atomic
 from .depth import MatcherSettings, StereoPipeline, depth_colour, refine_region
+from ..render.dataset import film_window
 from .panorama import PanoramaSpec
 
 __all__ = ["OZAWA_TABLE2", "Jitter", "distance_experiment", "depth_resolution", "target_region", "target_centre_px"]
@@ -84,20 +85,6 @@ def target_centre_px(spec: PanoramaSpec, target, T_world_rig: np.ndarray, viewpo
     return float(uv[0]), float(uv[1])
 
 
-def _bbox64(px: np.ndarray, W: int, H: int, margin: float) -> tuple[int, int, int, int] | None:
-    px = px[np.all(np.isfinite(px), -1)]
-    if not len(px):
-        return None
-    x0 = int(max(0, math.floor(px[:, 0].min() - margin)))
-    y0 = int(max(0, math.floor(px[:, 1].min() - margin)))
-    x1 = int(min(W, math.ceil(px[:, 0].max() + margin) + 1))
-    y1 = int(min(H, math.ceil(px[:, 1].max() + margin) + 1))
-    # sizes in steps of 64 px: each new film size costs a kernel compilation
-    w = min(W, -(-(x1 - x0) // 64) * 64)
-    h = min(H, -(-(y1 - y0) // 64) * 64)
-    return (min(x0, W - w), min(y0, H - h), w, h)
-
-
 def _target_window(rr, camera: str, target, margin_px: float) -> tuple[int, int, int, int] | None:
     """Window (x0, y0, w, h) around the target's image in ``camera`` (ground-truth projection)."""
     from ..geometry.projection import project_points
@@ -108,7 +95,7 @@ def _target_window(rr, camera: str, target, margin_px: float) -> tuple[int, int,
     X_w = apply_T(target.T_world_target(rr.T_world_rig), target.outline_target(12))
     px, _ = project_points(m.surface, c.intrinsics, rr.T_mirror_cam(camera), apply_T(invert_T(m.T_world_mirror), X_w),
                            (p.stereo_inner_radius, p.outer_radius))
-    return _bbox64(px, c.intrinsics.width, c.intrinsics.height, margin_px)
+    return film_window(px, c.intrinsics.width, c.intrinsics.height, margin_px)
 
 
 def _summary(actual: np.ndarray, measured: np.ndarray) -> dict[str, Any]:
@@ -204,7 +191,7 @@ def distance_experiment(scene, out: str | Path, distances_m=(1.0, 2.0, 3.0, 4.0,
         for p in pipes.values():
             e = p.exp_upper if cam == up else p.exp_lower
             pts.append(np.stack([e.map_x[e.valid], e.map_y[e.valid]], -1))
-        crops[cam] = _bbox64(np.concatenate(pts), K.width, K.height, 4.0)
+        crops[cam] = film_window(np.concatenate(pts), K.width, K.height, 4.0)
     spp = valid_spp(sc.render.spp if spp is None else int(spp), sc.render.sampler)
     wspp = valid_spp(sc.render.feature_spp if window_spp is None else int(window_spp), sc.render.sampler)
     assets = _prepare_assets(out, rr, say)
@@ -216,6 +203,31 @@ def distance_experiment(scene, out: str | Path, distances_m=(1.0, 2.0, 3.0, 4.0,
     per: dict[str, dict[str, Any]] = {n: {} for n in pipes}
     timing = {"render_frame": [], "render_window": [], "sensor": [], "depth": {n: [] for n in pipes}}
     (out / "examples").mkdir(exist_ok=True)
+    redo = _redo(out, scene, dists, repeats, geometries, scale, seed, spec, deform, assembly, noise)
+
+    def mean(v):
+        return float(np.mean(v)) if len(v) else None
+
+    def document(status: str) -> dict[str, Any]:
+        return {
+            "schema": "mirrorlab.distance-experiment/1", "status": status, "scene": sc.name, "scene_file": "scene.json",
+            "settings": {"distances_m": dists, "repeats": repeats, "scale": scale, "spp": spp, "window_spp": wspp,
+                         "seed": seed, "deform": rr.mirrors[up].deformation is not None, "assembly": rr.assembly is not None,
+                         "noise": sc.sensor.noise, "jitter": dataclasses.asdict(jit),
+                         "target": {"size_mm": list(target_size_mm), "height_mm": target_height_mm,
+                                    "azimuth_deg": target_azimuth_deg, "feature_mm": target_feature_mm},
+                         "panorama": spec.to_dict(), "matcher": matcher.to_dict(), "region_fraction": 0.6},
+            "geometries": {n: {"source": g.source, "expansion": pipes[n].method, "distance": pipes[n].distance,
+                               "baseline_mm": B[n], "f_v_px": f_v} for n, g in geoms.items()},
+            "results": per, "ozawa_table2": {f"{k:g}": list(v) for k, v in OZAWA_TABLE2.items()},
+            "timing_s": {"total": time.perf_counter() - t_start,
+                         "render_frame_mean": mean(timing["render_frame"]),
+                         "render_window_mean": mean(timing["render_window"]),
+                         "sensor_mean": mean(timing["sensor"]),
+                         "depth_per_frame_mean": {n: mean(v) for n, v in timing["depth"].items()}},
+            "redo": redo,
+        }
+
     with tqdm(total=len(dists) * repeats, desc="distance experiment", unit="repeat", disable=not progress) as bar:
         for di, D in enumerate(dists):
             tgt = dataclasses.replace(tgt0, distance_mm=D * 1000)
@@ -302,48 +314,18 @@ def distance_experiment(scene, out: str | Path, distances_m=(1.0, 2.0, 3.0, 4.0,
                 s["repeats"] = rows[n]
                 per[n][f"{D:g}"] = s
             # what is finished stays on disk if a later distance fails
-            write_json_atomic(out / "distance.json", _document(
-                sc, rr, up, dists, repeats, spp, wspp, seed, jit, target_size_mm, target_height_mm, target_azimuth_deg,
-                target_feature_mm, spec, matcher, geoms, pipes, B, f_v, per, timing, t_start,
-                _redo(out, scene, dists, repeats, geometries, scale, seed, spec, deform, assembly, noise), scale, "running"))
+            write_json_atomic(out / "distance.json", document("running"))
             say("  " + "; ".join(f"{n}: {per[n][f'{D:g}'].get('measured_m', float('nan')):.3f} m "
                                  f"({per[n][f'{D:g}'].get('relative_error_pct', float('nan')):.2f} %; refined "
                                  f"{per[n][f'{D:g}']['refined'].get('relative_error_pct', float('nan')):.2f} %)" for n in pipes)
                 + f" at {D:g} m")
-    doc = _document(sc, rr, up, dists, repeats, spp, wspp, seed, jit, target_size_mm, target_height_mm,
-                    target_azimuth_deg, target_feature_mm, spec, matcher, geoms, pipes, B, f_v, per, timing, t_start,
-                    _redo(out, scene, dists, repeats, geometries, scale, seed, spec, deform, assembly, noise), scale, "complete")
+    doc = document("complete")
     write_json_atomic(out / "distance.json", doc)
     (out / "table.md").write_text(distance_table(doc))
     distance_plot(doc, out / "distance.png")
     uc, _ = target_centre_px(spec, tgt0, rr.T_world_rig, next(iter(pipes.values())).exp_upper.viewpoint_rig)
     examples_figure(doc, out, int(round(uc)))
     return doc
-
-
-def _document(sc, rr, up, dists, repeats, spp, wspp, seed, jit, target_size_mm, target_height_mm, target_azimuth_deg,
-              target_feature_mm, spec, matcher, geoms, pipes, B, f_v, per, timing, t_start, redo, scale, status):
-    def mean(v):
-        return float(np.mean(v)) if len(v) else None
-
-    return {
-        "schema": "mirrorlab.distance-experiment/1", "status": status, "scene": sc.name, "scene_file": "scene.json",
-        "settings": {"distances_m": dists, "repeats": repeats, "scale": scale, "spp": spp, "window_spp": wspp,
-                     "seed": seed, "deform": rr.mirrors[up].deformation is not None, "assembly": rr.assembly is not None,
-                     "noise": sc.sensor.noise, "jitter": dataclasses.asdict(jit),
-                     "target": {"size_mm": list(target_size_mm), "height_mm": target_height_mm,
-                                "azimuth_deg": target_azimuth_deg, "feature_mm": target_feature_mm},
-                     "panorama": spec.to_dict(), "matcher": matcher.to_dict(), "region_fraction": 0.6},
-        "geometries": {n: {"source": g.source, "expansion": pipes[n].method, "distance": pipes[n].distance,
-                           "baseline_mm": B[n], "f_v_px": f_v} for n, g in geoms.items()},
-        "results": per, "ozawa_table2": {f"{k:g}": list(v) for k, v in OZAWA_TABLE2.items()},
-        "timing_s": {"total": time.perf_counter() - t_start,
-                     "render_frame_mean": mean(timing["render_frame"]),
-                     "render_window_mean": mean(timing["render_window"]),
-                     "sensor_mean": mean(timing["sensor"]),
-                     "depth_per_frame_mean": {n: mean(v) for n, v in timing["depth"].items()}},
-        "redo": redo,
-    }
 
 
 def examples_figure(doc: dict[str, Any], out: Path, centre_col: int, half: int = 160) -> Path | None:

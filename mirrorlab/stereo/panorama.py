@@ -41,7 +41,7 @@ from ..scene.camera import PinholeCamera
 from ..surfaces.base import Surface
 
 __all__ = ["PanoramaSpec", "Expansion", "central_expansion", "model_expansion", "ozawa_image_point",
-           "central_reflection_points"]
+           "central_reflection_points", "axis_distance"]
 
 
 @dataclass(frozen=True)
@@ -202,6 +202,14 @@ class Expansion:
         m = json.loads(str(z["meta"]))
         return cls(PanoramaSpec.from_dict(m["spec"]), m["camera"], m["method"], tuple(m["image_size"]), z["T_rig_pano"],
                    z["map_x"], z["map_y"], z["valid"], z["ray_origin"], z["ray_direction"], int(m["extra_top"]), m["info"])
+
+
+def axis_distance(p_rig: np.ndarray, T_rig_pano: np.ndarray) -> np.ndarray:
+    """Horizontal distance (mm) of points ``(..., 3)`` (rig frame) from the panorama's axis (its ``z``
+    through its origin): the distance ``Y`` of Ozawa's formula."""
+    rel = np.asarray(p_rig) - T_rig_pano[:3, 3]
+    z = T_rig_pano[:3, 2]
+    return np.linalg.norm(rel - (rel @ z)[..., None] * z, axis=-1)
 
 
 # ----------------------------------------------------------------------------- central (closed form)

@@ -17,7 +17,7 @@ from ..errors import InputError
 from ..serialize import read_json, write_json_atomic
 from .depth import MatcherSettings, StereoPipeline, depth_colour
 from .geometry import StereoGeometry, load_geometry
-from .panorama import PanoramaSpec
+from .panorama import PanoramaSpec, axis_distance
 
 __all__ = ["find_dataset", "resolve_geometry", "panorama_file", "depth_frame", "dense_quality", "PANORAMA_DEFAULTS"]
 
@@ -188,11 +188,8 @@ def _truth_distance(p: StereoPipeline, fdir: Path) -> tuple[np.ndarray, np.ndarr
         # bring the truth into the calibration's frame through the mirror the upper camera views
         sc = p.geometry.sensor(p.upper)
         X_rig = apply_T(sc.T_rig_mirror @ invert_T(s.T_rig_mirror), X_rig)
-    T = e.T_rig_pano
-    rel = X_rig - T[:3, 3]
-    z = T[:3, 2]
     Y = np.full((H, W), np.nan)
-    Y[ok] = np.linalg.norm(rel - (rel @ z)[:, None] * z, axis=1)
+    Y[ok] = axis_distance(X_rig, e.T_rig_pano)
     return Y, ok
 
 
