@@ -32,7 +32,7 @@ from ..surfaces.heightfield import HeightField, _basis, bspline_coefficients
 from ..surfaces.hyperbolas import InterpolatedHyperbolas
 from ..surfaces.polynomial import EvenPolynomial, PolyFourier
 
-__all__ = ["ModelSpec", "parse_model", "initial_surface", "is_symmetric", "surface_param_derivatives",
+__all__ = ["ModelSpec", "parse_model", "initial_surface", "is_symmetric", "roll_freedom", "surface_param_derivatives",
            "regularisation_rows", "MODEL_HELP"]
 
 MODEL_HELP = "hyperbola:N, poly:K, polyfourier:K,M or spline:NR,NPHI (e.g. hyperbola:4, poly:6, polyfourier:4,3, spline:8,24)"
@@ -76,6 +76,33 @@ def is_symmetric(surface: Surface) -> bool:
     if isinstance(surface, HeightField):
         return False
     return isinstance(surface, EvenPolynomial) or surface.kind == "design"
+
+
+def roll_freedom(surface: Surface) -> str:
+    """How a mirror's rotation about its own axis (its roll) shows in the images under this model.
+
+    * ``"gauge"``: not at all.  The model's shapes are closed under rotation about the axis, so a
+      turned mirror is the same surface as a phase-shifted shape: rotationally symmetric models,
+      ``polyfourier`` (each harmonic's cosine and sine turn into each other) and ``hyperbola:N``
+      with odd ``N`` (the trigonometric interpolant of ``N`` samples holds harmonics
+      ``0 .. (N-1)/2``, each with both phases).  The layout holds the roll.
+    * ``"weak"``: ``hyperbola:N`` with even ``N >= 2``.  Only the Nyquist term ``cos(N phi / 2)``,
+      whose phase the sample angles fix, tells a turned mirror from a phase-shifted shape, and a
+      turn by ``2 pi / N`` with the samples shifted by one is an exact symmetry.  While the shape
+      is still (nearly) symmetric -- the start of every richer model is the fitted ``hyperbola:1``
+      -- the roll is a gauge and the first steps can turn the mirror by any angle; the calibration
+      therefore fits such a model with the roll held first and frees it for a final solve from
+      close to the solution (:func:`mirrorlab.calibrate.run.solve_model`).
+    * ``"free"``: the roll is observed through the shape (the spline deviation on its polar grid,
+      whose nodes sit at fixed azimuths of the mirror frame).
+    """
+    if is_symmetric(surface):
+        return "gauge"
+    if isinstance(surface, InterpolatedHyperbolas):
+        return "weak" if surface.n % 2 == 0 else "gauge"
+    if isinstance(surface, PolyFourier):
+        return "gauge"
+    return "free"
 
 
 def _fit_linear(model: Surface, ref: Surface, r_range: tuple[float, float], n_r: int = 64, n_phi: int = 64) -> Surface:

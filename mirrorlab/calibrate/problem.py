@@ -17,9 +17,12 @@ accepted step (so every Jacobian is taken at a zero increment):
 * surfaces: ``params <- params + d``; intrinsics: ``fx, fy, cx, cy, k1..k3 <- + d``.
 
 Gauge freedoms that the images cannot observe are removed from the layout, not left to the
-damping: the pose of the reference frame itself (mirror 0 is the frame); for a rotationally
-symmetric mirror ``m >= 1`` its rotation about its own axis (``w_z``); for a rotationally
-symmetric mirror 0 the rotation of everything else about its axis (``w_z`` of camera 0).
+damping: the pose of the reference frame itself (mirror 0 is the frame); for a mirror ``m >= 1``
+whose model cannot tell a turned mirror from a phase-shifted shape (``roll_freedom`` ``"gauge"``:
+symmetric models, ``polyfourier``, ``hyperbola:N`` with odd ``N``) its rotation about its own axis
+(``w_z``); for such a mirror 0 the rotation of everything else about its axis (``w_z`` of camera 0).
+``hold_weak_rolls`` holds the same components for the ``"weak"`` models too (see
+:func:`.models.roll_freedom`).
 Units: mm, rad, px.
 """
 
@@ -36,7 +39,7 @@ from ..geometry.projection import project_points_jacobian
 from ..scene.camera import PinholeCamera
 from ..surfaces.base import Surface, surface_from_dict
 from ..surfaces.heightfield import HeightField
-from .models import is_symmetric, regularisation_rows, surface_param_derivatives
+from .models import is_symmetric, regularisation_rows, roll_freedom, surface_param_derivatives
 
 __all__ = ["RigState", "Observations", "Layout", "Evaluation", "evaluate", "apply_step", "skew", "INTRINSIC_NAMES",
            "PosePrior"]
@@ -209,11 +212,20 @@ class Layout:
     def build(cls, state: RigState, n_frames: int, surfaces: bool = True, rig: bool = True,
               intrinsics: dict[int, tuple[str, ...]] | None = None, boards: bool = True,
               fixed_surfaces: tuple[int, ...] = (), board_centre=(0.0, 0.0, 0.0),
-              camera_fixed: dict[int, tuple[int, ...]] | None = None) -> "Layout":
-        """``camera_fixed``: per camera, pose components (0-2 rotation, 3-5 translation) held fixed."""
+              camera_fixed: dict[int, tuple[int, ...]] | None = None, hold_weak_rolls: bool = False) -> "Layout":
+        """``camera_fixed``: per camera, pose components (0-2 rotation, 3-5 translation) held fixed.
+        ``hold_weak_rolls``: hold the rolls of ``"weak"`` models as well as the gauge ones."""
         blocks: list[Block] = []
         gauge = [f"pose of the reference frame (mirror {state.mirror_names[0]!r} defines it)"]
         k = 0
+        why = {"gauge": "a turned mirror and a phase-shifted shape are the same surface in this model",
+               "weak": "held while the shape forms: only the model's Nyquist term tells it from a phase shift"}
+
+        def roll_held(m: int) -> str | None:
+            f = roll_freedom(state.surfaces[m])
+            if is_symmetric(state.surfaces[m]):
+                return "symmetric model"
+            return why[f] if f == "gauge" or (f == "weak" and hold_weak_rolls) else None
 
         def add(kind, idx, mask):
             nonlocal k
@@ -228,16 +240,18 @@ class Layout:
         if rig:
             for m in range(1, len(state.surfaces)):
                 mask = [0, 1, 2, 3, 4, 5]
-                if is_symmetric(state.surfaces[m]):
+                held = roll_held(m)
+                if held:
                     mask.remove(2)
-                    gauge.append(f"rotation of mirror {state.mirror_names[m]!r} about its axis (symmetric model)")
+                    gauge.append(f"rotation of mirror {state.mirror_names[m]!r} about its axis ({held})")
                 add("mirror_pose", m, mask)
             for c in range(len(state.camera_names)):
                 mask = [0, 1, 2, 3, 4, 5]
-                if c == 0 and is_symmetric(state.surfaces[0]):
+                held = roll_held(0) if c == 0 else None
+                if held:
                     mask.remove(2)
                     gauge.append(f"rotation of the rig about the axis of mirror {state.mirror_names[0]!r} "
-                                 f"(symmetric model; camera {state.camera_names[0]!r} roll held)")
+                                 f"({held}; camera {state.camera_names[0]!r} roll held)")
                 for i in (camera_fixed or {}).get(c, ()):
                     if i in mask:
                         mask.remove(i)

@@ -7,7 +7,9 @@ Stages (each a Levenberg-Marquardt solve of :mod:`.solver`):
    mirror-to-mirror), free intrinsics and board poses, from the design;
 3. the requested model started from the fitted stage 2 (uniform hyperbolas, a polynomial fitted
    to the fitted hyperbola, Fourier terms at zero, or a zero spline deviation on top of it),
-   with outlier rejection.
+   with outlier rejection; a model whose mirror rolls are only weakly observed (``hyperbola:N``,
+   even ``N``: see :func:`.models.roll_freedom`) is fitted with the rolls held, then once more
+   with them free from there (:func:`solve_model`).
 
 :func:`calibrate_observations` is the pure core (arrays in, result out); the dataset and CLI
 front ends are in :mod:`.dataset` and :mod:`.single`.
@@ -22,12 +24,12 @@ from typing import Any, Callable
 import numpy as np
 
 from ..errors import InputError
-from .models import ModelSpec, initial_surface, parse_model
+from .models import ModelSpec, initial_surface, parse_model, roll_freedom
 from .problem import Layout, Observations, PosePrior, RigState
 from .setup import init_board_poses
 from .solver import SolveOptions, SolveResult, solve
 
-__all__ = ["CalibrationResult", "calibrate_observations", "model_state", "DEFAULT_REG"]
+__all__ = ["CalibrationResult", "calibrate_observations", "model_state", "solve_model", "DEFAULT_REG"]
 
 #: spline smoothness weight (1/mm), see models.regularisation_rows: a 1 um kink per grid step
 #: costs as much as 0.02 px of reprojection error
@@ -83,6 +85,36 @@ def _spline_on_band(surf, r: SolveResult, m: int, margin: float = 0.25):
 def _stage(name: str, r: SolveResult) -> dict[str, Any]:
     return {"stage": name, "converged": r.converged, "reason": r.reason, "iterations": r.iterations,
             "rms_px": r.rms_px, "n_obs": int(r.obs.n), "rejected": len(r.rejected), "seconds": r.seconds}
+
+
+def solve_model(state: RigState, T_ref_board: np.ndarray, obs: Observations, options: SolveOptions, name: str,
+                log: Callable[[str], None] | None = None, prior: PosePrior | None = None,
+                **layout_kw: Any) -> tuple[SolveResult, list[dict[str, Any]]]:
+    """One stage: solve ``state``'s models with every freedom the images observe.
+
+    A model whose roll is ``"weak"`` (:func:`.models.roll_freedom`) starts (nearly) symmetric, where
+    its roll is a gauge: left free, the first steps turn the mirror by an arbitrary angle (measured:
+    0.68 rad on a noise-free ``hyperbola:4`` problem), and the solve then crawls back along the
+    weakly observed roll -- or ends in the solution turned by ``2 pi / N``.  So such a stage is
+    solved with the rolls held (the shape's phase carries them), then with them free from close to
+    the solution, outliers as found by the first solve.  ``layout_kw`` go to :meth:`.Layout.build`.
+    Returns the final result and one stage record per solve.
+    """
+    weak = any(roll_freedom(s) == "weak" for s in state.surfaces)
+    lay = Layout.build(state, obs.n_frames, hold_weak_rolls=weak, **layout_kw)
+    r = solve(state, T_ref_board, obs, lay, options, log=log, prior=prior)
+    stages = [_stage(f"{name} (rolls held)" if weak else name, r)]
+    if not weak or not np.isfinite(r.rms_px):
+        return r, stages
+    if log:
+        log(f"{name}: the mirror rolls freed")
+    lay = Layout.build(r.state, r.obs.n_frames, **layout_kw)
+    r2 = solve(r.state, r.T_ref_board, r.obs, lay, replace(options, outlier_rounds=0), log=log, prior=prior)
+    stages.append(_stage(name, r2))
+    r2.rejected = r.rejected + r2.rejected
+    r2.history = r.history + [{**h, "iteration": len(r.history) + h["iteration"]} for h in r2.history]
+    r2.seconds += r.seconds
+    return r2, stages
 
 
 def calibrate_observations(state0: RigState, obs: Observations, pattern: tuple[int, int], model: str | ModelSpec,
@@ -155,10 +187,9 @@ def calibrate_observations(state0: RigState, obs: Observations, pattern: tuple[i
         else:
             st = model_state(r.state, spec, refs=fitted, hyperbolas=hyp)
         say(f"stage 3: {spec.name} from the fitted {base_spec.name}")
-        lay = Layout.build(st, obs.n_frames, intrinsics=intrinsics, board_centre=centre)
-        r = solve(st, r.T_ref_board, obs, lay, replace(opt, reg_weight=reg_weight if spec.kind == "spline" else 0.0),
-                  log=say, prior=prior)
-        out.stages.append(_stage(spec.name, r))
+        r, stages = solve_model(st, r.T_ref_board, obs, replace(opt, reg_weight=reg_weight if spec.kind == "spline" else 0.0),
+                                spec.name, log=say, prior=prior, intrinsics=intrinsics, board_centre=centre)
+        out.stages += stages
     out.result = r
     out.converged = bool(r.converged)
     out.reason = r.reason

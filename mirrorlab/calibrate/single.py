@@ -201,7 +201,7 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
 
 
 def _solve_single(st: RigState, obs: Observations, Tb: np.ndarray, spec, hyp, say):
-    from .run import CalibrationResult, _stage, model_state
+    from .run import CalibrationResult, _stage, model_state, solve_model
 
     out = CalibrationResult(spec.name, None)
     base = parse_model("hyperbola:1") if spec.kind == "spline" else spec
@@ -209,9 +209,9 @@ def _solve_single(st: RigState, obs: Observations, Tb: np.ndarray, spec, hyp, sa
     intr = {0: ("cx", "cy")}
     fixed = {0: (5,)}   # the camera's distance along the axis: the scale gauge
     opt = SolveOptions()
-    lay = Layout.build(state, obs.n_frames, intrinsics=intr, board_centre=obs.board_points.mean(0), camera_fixed=fixed)
-    r = solve(state, Tb, obs, lay, opt, log=say)
-    out.stages.append(_stage(base.name, r))
+    r, stages = solve_model(state, Tb, obs, opt, base.name, log=say, intrinsics=intr,
+                            board_centre=obs.board_points.mean(0), camera_fixed=fixed)
+    out.stages += stages
     if spec.kind == "spline":
         s2 = model_state(r.state, spec, bases={0: r.state.surfaces[0]})
         lay = Layout.build(s2, obs.n_frames, intrinsics=intr, board_centre=obs.board_points.mean(0), camera_fixed=fixed)

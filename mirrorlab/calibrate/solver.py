@@ -37,6 +37,11 @@ class SolveOptions:
     xtol: float = 1e-12
     geodesic: bool = False           # geodesic acceleration (one extra residual evaluation per step)
     pose_clip: float = 1.0           # scale of the per-step pose limits (_POSE_CLIP); 0 disables them
+    # RMS (px) of all residual terms below which the fit is at the rounding floor and stops: the
+    # reflection solve ends at ~1e-12 mm and noise-free fits bottom out at ~3e-13 px, where the relative
+    # cost decrease of a step is rounding noise (a stopping test on it is decided by the CPU's vector
+    # units and the BLAS kernel); any real detector is 1e7 times noisier than this
+    rms_floor_px: float = 1e-9
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -143,7 +148,13 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
     reason = "iteration limit"
     conv = False
     it = 0
+    n_terms = int(ev.valid.sum()) + len(ev.reg_residual)
     for it in range(1, opt.max_iter + 1):
+        if cost <= n_terms * opt.rms_floor_px ** 2:
+            conv = True
+            reason = f"converged (residuals at the rounding floor: RMS below {opt.rms_floor_px:g} px)"
+            it -= 1
+            break
         e = per_point_errors(ev.residual)
         w = np.where(ev.valid, np.where(e <= k, 1.0, k / np.maximum(e, 1e-300)), 0.0)
         W = np.repeat(w, 2)
