@@ -85,24 +85,36 @@ def test_dataset_contract(tiny, compact, ozawa):
                 assert 1 in codes and codes <= {0, 1, 2, 3, 4}
 
 
-def test_ground_truth_corners_match_the_rendered_image(tiny):
-    """cornerSubPix on the rendered 800x600 image agrees with the exact projection.
+#: bounds of cornerSubPix started at the ground truth on the tiny scene's 800x600 renders: its error
+#: grows as the squares shrink (window floor(square / 3): 5x5 px on the 8 px squares the distorted
+#: lens leaves in the upper view).  Measured over 12 sensor-noise realisations of these renders:
+#: mean <= 0.068 / max <= 0.31 px (undistorted), mean <= 0.105 / max <= 0.62 px (distorted); the
+#: bounds are 3x those.  A wrong pixel convention (0.5 px on every corner), a flipped frame or a
+#: distortion of the wrong sign (about 4 px at the image corners) still fails them.
+SUBPIX_BOUNDS = {"plain": (0.21, 1.0), "distorted": (0.32, 1.9)}
+#: findChessboardCornersSB on a 3x upscaled crop (no start from the truth) where it finds the board:
+#: measured mean <= 0.031 / max <= 0.073 px in both cases; 0.15 / 0.6 leaves 5x / 8x
+SB_BOUNDS = (0.15, 0.6)
 
-    Bounds: mean <= 0.15 px and max <= 0.6 px at this small size (the detector's own floor on
-    clean renders is about 0.06 px; sensor noise and 12 to 20 px squares add to it).  A wrong
-    pixel convention (0.5 px), a flipped frame or mesh without analytic normals fails this.
+
+def test_ground_truth_corners_match_the_rendered_image(tiny):
+    """cornerSubPix on the rendered 800x600 image agrees with the exact projection (bounds: see
+    SUBPIX_BOUNDS; the detector's own floor on clean renders is about 0.06 px, sensor noise and 8 to
+    20 px squares add to it).  A wrong pixel convention (0.5 px), a flipped frame or mesh without
+    analytic normals fails this.
     """
     from mirrorlab.render.check import check_dataset
 
     out, _ = tiny
     r = check_dataset(out)
     o = r["overall"]
+    mean_b, max_b = SUBPIX_BOUNDS["plain"]
     assert o["n"] >= 30
-    assert o["mean_px"] <= 0.15 and o["max_px"] <= 0.6, o
+    assert o["mean_px"] <= mean_b and o["max_px"] <= max_b, o
     # the independent detection (findChessboardCornersSB, no start from the ground truth) agrees to
     # the same bounds where it finds the board (at 800x600 it misses one of the two 5x4 boards)
     b = r["sb"]
-    assert b["views_found"] >= 1 and b["mean_px"] <= 0.15 and b["max_px"] <= 0.6, b
+    assert b["views_found"] >= 1 and b["mean_px"] <= SB_BOUNDS[0] and b["max_px"] <= SB_BOUNDS[1], b
     assert (out / "check.json").is_file()
 
 
@@ -223,7 +235,7 @@ def test_cli_check_and_bad_scene(tiny, tmp_path):
 
 def test_lens_distortion_is_rendered_where_the_model_says(tmp_path):
     """With radial-tangential distortion the render is resampled from a wider ideal pinhole; the
-    corners still land on the distorted ground truth (bounds as for the undistorted test)."""
+    corners still land on the distorted ground truth (bounds: SUBPIX_BOUNDS, SB_BOUNDS)."""
     from mirrorlab.render.check import check_dataset
     from mirrorlab.render.dataset import render_dataset
 
@@ -235,8 +247,11 @@ def test_lens_distortion_is_rendered_where_the_model_says(tmp_path):
     man = render_dataset(p, tmp_path / "ds", progress=False)
     gt = read_json(tmp_path / "ds" / man["frames"][0]["views"][0]["gt"])
     assert gt["intrinsics"]["dist"][0] == -0.08
-    o = check_dataset(tmp_path / "ds")["overall"]
-    assert o["n"] >= 30 and o["mean_px"] <= 0.15 and o["max_px"] <= 0.6, o
+    r = check_dataset(tmp_path / "ds")
+    o, b = r["overall"], r["sb"]
+    mean_b, max_b = SUBPIX_BOUNDS["distorted"]
+    assert o["n"] >= 30 and o["mean_px"] <= mean_b and o["max_px"] <= max_b, o
+    assert b["views_found"] >= 1 and b["mean_px"] <= SB_BOUNDS[0] and b["max_px"] <= SB_BOUNDS[1], b
 
 
 def test_board_behind_a_wall_is_refused(tmp_path):
@@ -295,8 +310,17 @@ def test_world_without_board_renders_depth_only_views(tmp_path):
 def test_pinhole_calibration_images_recover_the_intrinsics(tmp_path):
     """Pinhole images of a rig camera alone (for pre-calibrating intrinsics, as Jud et al. did):
     OpenCV finds every board where the ground truth says (mean <= 0.06, max <= 0.15 px), and
-    calibrateCamera on those detections recovers the camera: RMS < 0.1 px, fx and fy within 0.2 %,
-    cx and cy within 2 px (10 views of an 800x600 camera with distortion)."""
+    calibrateCamera on those detections recovers the camera (10 views of an 800x600 camera with
+    distortion, a 5 x 4 corner board): RMS < 0.1 px, and fx, fy, cx, cy within 5 of their own
+    standard deviations.  Those come from the calibration's Jacobian with the residual RMS as
+    corner noise (OpenCV's stdDeviationsIntrinsics; about 1.3-1.7 px for fx and 1.7-2.3 px for cx
+    with these views: 20 corners per view leave fx loosely tied).  The corner errors are not
+    independent noise (the detector's sub-0.03 px shifts are shared by a board's corners), so the
+    error is not a draw of that Gaussian: over 8 sensor-noise realisations of these renders it was
+    0.1-0.7 sd (findChessboardCornersSB) and 1.3-2.2 sd (mirrorlab's detector) for fx and fy, at
+    most 1.05 sd for cx and cy (the test's own noise image: 1.6 sd at most); 5 sd leaves 2.2x over
+    the worst realisation, 3x over the test's.  (A fixed 0.2 % on fx was 1.5 sd: it failed on CPUs
+    whose renders gave another noise image, before the sensor noise became stable.)"""
     import cv2
     from click.testing import CliRunner
 
@@ -330,17 +354,20 @@ def test_pinhole_calibration_images_recover_the_intrinsics(tmp_path):
     e = np.concatenate(errs)
     assert e.mean() <= 0.06 and e.max() <= 0.15, (e.mean(), e.max())
     K0 = man["intrinsics"]
-    rms, Kc, _dist, _, _ = cv2.calibrateCamera(obj, img_pts, (K0["width"], K0["height"]), None, None,
-                                               flags=cv2.CALIB_FIX_K3)
+    rms, Kc, _dist, _, _, sd, _, _ = cv2.calibrateCameraExtended(obj, img_pts, (K0["width"], K0["height"]), None, None,
+                                                                 flags=cv2.CALIB_FIX_K3)
     assert rms < 0.1
-    assert Kc[0, 0] == pytest.approx(K0["fx"], rel=2e-3) and Kc[1, 1] == pytest.approx(K0["fy"], rel=2e-3)
-    assert abs(Kc[0, 2] - K0["cx"]) < 2.0 and abs(Kc[1, 2] - K0["cy"]) < 2.0
+    got = {"fx": Kc[0, 0], "fy": Kc[1, 1], "cx": Kc[0, 2], "cy": Kc[1, 2]}
+    for k, s in zip(("fx", "fy", "cx", "cy"), np.ravel(sd)[:4]):
+        assert abs(got[k] - K0[k]) <= 5 * s, (k, got[k], K0[k], s)
     # the calibration's pre-calibration (mirrorlab calibrate --intrinsics DIR) does the same from the folder
     from mirrorlab.calibrate.intrinsics import calibrate_pinhole_dataset
 
     cam, K, rep = calibrate_pinhole_dataset(out)
     assert cam == "lower" and rep["rms_px"] < 0.1 and len(rep["images_used"]) == 10
-    assert K.fx == pytest.approx(K0["fx"], rel=2e-3) and abs(K.cx - K0["cx"]) < 2.0
+    for k in ("fx", "fy", "cx", "cy"):
+        assert 0 < rep["sd"][k] < 5.0, rep["sd"]    # px: these views determine each value to a few px
+        assert abs(getattr(K, k) - K0[k]) <= 5 * rep["sd"][k], (k, getattr(K, k), K0[k], rep["sd"][k])
 
 
 def test_scalar_fallback_renders_the_same_dataset(tmp_path):

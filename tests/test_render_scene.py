@@ -198,6 +198,28 @@ def test_sensor_noise_statistics_and_quantisation():
     assert clean.dtype == np.uint8 and np.all(clean == round(0.6 * 255))
 
 
+def test_sensor_noise_is_a_continuous_function_of_the_radiance():
+    """Renders differ in the last bits between CPUs (drjit compiles for the host's vector width:
+    62-70 % of the values of an 800 x 600 render differ, by at most 1e-5 relative, between AVX2 and
+    AVX-512).  With a fixed number of draws per pixel the noise image stays the same: a 1e-5
+    relative change moves a pixel only where it sits on a quantisation step (measured 0.04 % of
+    the pixels, bound 2 %), and by one grey level at most.  Low means use the
+    exact Poisson quantile: P(K = 0) = exp(-mu) (2e5 draws: sampling error 0.001, bound 0.005)."""
+    from mirrorlab.render.sensor import apply_sensor, poisson_quantile
+    from mirrorlab.scene.scene import SensorModel
+
+    g = np.random.default_rng(3)
+    m = SensorModel(noise=True, full_well_e=8000.0, read_noise_e=3.0, exposure=0.85, bits=8, response="srgb")
+    rad = g.uniform(0.0, 1.0, (300, 400, 3)).astype(np.float32)
+    rad2 = (rad * (1 + g.uniform(-1e-5, 1e-5, rad.shape))).astype(np.float32)
+    a, b = apply_sensor(rad, m, 7).astype(int), apply_sensor(rad2, m, 7).astype(int)
+    assert np.mean(a != b) < 0.02 and np.abs(a - b).max() <= 1
+    k = poisson_quantile(np.full(200000, 2.5), g.standard_normal(200000))
+    assert np.all(k == np.round(k)) and np.mean(k == 0) == pytest.approx(np.exp(-2.5), abs=0.005)
+    assert k.var() == pytest.approx(2.5, rel=0.02)                     # sampling error of the variance ~0.7 %
+    assert np.all(poisson_quantile(np.zeros(5), g.standard_normal(5)) == 0)   # no light, no shot noise
+
+
 def test_embedded_cameras_follow_their_host_mirror_when_the_baseline_changes(tmp_path):
     from mirrorlab.render.dataset import check_rig
 

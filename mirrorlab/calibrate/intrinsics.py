@@ -49,9 +49,15 @@ def calibrate_pinhole_dataset(path: str | Path, fix_k3: bool = True) -> tuple[st
         raise InputError(f"boards found in {len(objs)} pinhole image(s); at least 3 are needed", field="frames",
                          source=str(mp))
     flags = cv2.CALIB_FIX_K3 if fix_k3 else 0
-    rms, K, dist, _, _ = cv2.calibrateCamera(objs, pts, (K0["width"], K0["height"]), None, None, flags=flags)
+    rms, K, dist, _, _, sd, _, _ = cv2.calibrateCameraExtended(objs, pts, (K0["width"], K0["height"]), None, None,
+                                                               flags=flags)
     dist = np.ravel(dist)[:5]
+    sd = np.ravel(sd)
     cam = PinholeCamera(int(K0["width"]), int(K0["height"]), float(K[0, 0]), float(K[1, 1]), float(K[0, 2]),
                         float(K[1, 2]), tuple(float(x) for x in dist))
+    # standard deviations from the calibration's own Jacobian, the residual RMS taken as independent
+    # corner noise (OpenCV's stdDeviationsIntrinsics): how well these views determine each value
+    sd_names = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
     return man["camera"], cam, {"dataset": str(d), "rms_px": float(rms), "images_used": used, "fix_k3": fix_k3,
-                                "intrinsics": cam.to_dict()}
+                                "intrinsics": cam.to_dict(),
+                                "sd": {n: float(v) for n, v in zip(sd_names, sd) if not (fix_k3 and n == "k3")}}

@@ -17,6 +17,14 @@ Without a working libLLVM the choice falls back to ``scalar_rgb`` (several
 times slower) with one warning.  ``cuda_ad_rgb`` is used only when asked for
 and a probe shows a GPU.  ``MIRRORLAB_VARIANT`` forces a variant.
 
+drjit compiles LLVM kernels for the host CPU: 16 lanes with AVX-512, 8 with AVX2, and the
+instructions of that CPU, so renders differ in the last bits between machines (README
+"Determinism").  ``MIRRORLAB_LLVM_TARGET=CPU:FEATURES:WIDTH`` (e.g.
+``haswell:+avx2,+fma,+avx,+sse4.2:8``) makes it compile for another target the host can run, to
+reproduce another machine's renders or to test that a result does not depend on the CPU;
+``MIRRORLAB_RENDER_THREADS=N`` sets drjit's thread count (the renders do not depend on it).
+What was used is recorded in :attr:`VariantChoice.llvm`.
+
 This module imports neither drjit nor mitsuba itself; :func:`load_mitsuba`
 does, after the choice.
 """
@@ -36,7 +44,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-__all__ = ["VariantChoice", "llvm_candidates", "probe_llvm", "select_variant", "load_mitsuba", "cache_path"]
+__all__ = ["VariantChoice", "llvm_candidates", "probe_llvm", "select_variant", "load_mitsuba", "cache_path",
+           "configure_llvm"]
 
 LLVM_VARIANT = "llvm_ad_rgb"
 SCALAR_VARIANT = "scalar_rgb"
@@ -88,9 +97,13 @@ class VariantChoice:
     llvm_path: str | None
     reason: str
     probes: tuple[dict[str, Any], ...] = field(default=())
+    llvm: dict[str, Any] | None = None     # target CPU, vector width and threads the kernels run with
 
     def to_dict(self) -> dict[str, Any]:
-        return {"variant": self.variant, "llvm_path": self.llvm_path, "reason": self.reason, "probes": list(self.probes)}
+        d = {"variant": self.variant, "llvm_path": self.llvm_path, "reason": self.reason, "probes": list(self.probes)}
+        if self.llvm is not None:
+            d["llvm"] = self.llvm
+        return d
 
 
 def _version_of(path: str) -> int | None:
@@ -248,4 +261,71 @@ def load_mitsuba(prefer: str | None = None):
     import mitsuba as mi
 
     mi.set_variant(choice.variant)
+    if choice.variant.startswith("llvm"):
+        from dataclasses import replace
+
+        choice = replace(choice, llvm=configure_llvm())
     return mi, choice
+
+
+def _core_lib():
+    import ctypes
+
+    import drjit as dr
+
+    return ctypes.CDLL(os.path.join(os.path.dirname(dr.__file__), "libdrjit-core.so"))
+
+
+# drjit-core's C++ entry points (drjit's Python API has no setter for the LLVM target); looked up
+# by their mangled names, and missing ones only cost the MIRRORLAB_LLVM_TARGET override
+_SYM_SET_TARGET = "_Z19jit_llvm_set_targetPKcS0_j"
+_SYM_TARGET_CPU = "_Z19jit_llvm_target_cpuv"
+_SYM_VECTOR_WIDTH = "_Z21jit_llvm_vector_widthv"
+
+
+def configure_llvm() -> dict[str, Any]:
+    """Apply ``MIRRORLAB_LLVM_TARGET`` / ``MIRRORLAB_RENDER_THREADS`` to drjit's LLVM backend and
+    return what the kernels will run with: ``{"target_cpu", "vector_width", "threads", "forced"}``."""
+    import ctypes
+
+    import drjit as dr
+
+    from ..errors import InputError
+
+    x = dr.llvm.Float(0.0, 1.0) + 1.0   # initialises the LLVM backend (its target is read from the host)
+    dr.eval(x)
+    info: dict[str, Any] = {"forced": None}
+    try:
+        lib = _core_lib()
+    except OSError as e:  # pragma: no cover - a drjit build without the core library beside it
+        lib = None
+        info["error"] = str(e)
+    want = os.environ.get("MIRRORLAB_LLVM_TARGET", "").strip()
+    if want and want != "native":
+        parts = want.split(":")
+        if len(parts) != 3 or not parts[2].isdigit():
+            raise InputError(f"{want!r}: expected CPU:FEATURES:WIDTH, e.g. haswell:+avx2,+fma,+avx:8",
+                             field="MIRRORLAB_LLVM_TARGET", source="environment")
+        fn = getattr(lib, _SYM_SET_TARGET, None) if lib is not None else None
+        if fn is None:
+            warnings.warn(f"mirrorlab: MIRRORLAB_LLVM_TARGET ignored: this drjit has no {_SYM_SET_TARGET}",
+                          RuntimeWarning, stacklevel=2)
+        else:
+            fn.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_uint32]
+            fn.restype = None
+            fn(parts[0].encode(), parts[1].encode(), int(parts[2]))
+            info["forced"] = want
+    threads = os.environ.get("MIRRORLAB_RENDER_THREADS", "").strip()
+    if threads:
+        if not threads.isdigit() or int(threads) < 1:
+            raise InputError(f"{threads!r}: expected a positive integer", field="MIRRORLAB_RENDER_THREADS",
+                             source="environment")
+        dr.set_thread_count(int(threads))
+    info["threads"] = int(dr.thread_count())
+    for key, sym, typ in (("target_cpu", _SYM_TARGET_CPU, ctypes.c_char_p), ("vector_width", _SYM_VECTOR_WIDTH, ctypes.c_uint32)):
+        fn = getattr(lib, sym, None) if lib is not None else None
+        if fn is not None:
+            fn.restype = typ
+            v = fn()
+            info[key] = v.decode() if isinstance(v, bytes) else int(v)
+    return info

@@ -115,9 +115,12 @@ def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform
     """What determines the images: resolved rig content (designs, deformation, poses), world,
     sensor and render settings; not file names, so a redo from the dataset's own ``scene.json``
     matches."""
+    from .sensor import NOISE_MODEL
+
     d = scene.to_dict()
     return {"rig": rr.to_dict(), "rig_parts": d["rig"].get("parts", []), "world": d["world"], "sensor": d["sensor"],
-            "render": d["render"], "scale": scale, "spp": spp, "seed": seed, "deform": deform, "assembly": assembly}
+            "noise_model": NOISE_MODEL, "render": d["render"], "scale": scale, "spp": spp, "seed": seed,
+            "deform": deform, "assembly": assembly}
 
 
 def _config_hash(cfg: dict[str, Any]) -> str:
