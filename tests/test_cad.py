@@ -56,8 +56,10 @@ def test_reflective_surface_within_tolerance(exports, name):
     on = (r > p.aperture_radius + 1e-3) & (r < p.outer_radius - 1e-3) & (v[:, 2] > d.body.back_z + 1e-3)
     top = on & (np.abs(v[:, 2] - p.z(r)) < 0.01)
     assert top.sum() > 1000
-    # binary STL stores float32: spacing 3.8e-6 mm for 32..64 mm, so x, y rounding moves z by up to ~4e-6 mm
-    assert np.abs(v[top, 2] - p.z(r[top])).max() < 5e-6
+    # binary STL stores float32: spacing 3.8e-6 mm for 32..64 mm, so rounding x, y (r by up to 2.7e-6 mm,
+    # times slopes below 1) and z (1.9e-6 mm) moves a vertex off the profile by at most ~5e-6 mm
+    # (measured 1.2-2.0e-6); bound 2x that worst case
+    assert np.abs(v[top, 2] - p.z(r[top])).max() < 1e-5
 
 
 def test_summary_json_and_step_round_trip(exports):

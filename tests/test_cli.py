@@ -96,17 +96,19 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
     rman = json.loads((out / m["headline"]["render_dataset"]).read_text())
     assert rman["schema"] == "mirrorlab.dataset/1" and m["headline"]["render_views"] == 8
     # ... and ends with a calibration on those 4 pairs, scored on 3 independent pairs (half resolution,
-    # hyperbola:1 against a deformed surface: a few tenths of a pixel to a pixel, see the closing note)
+    # hyperbola:1 against a deformed surface: model misfit, not noise; measured 0.69 px train, 1.97 px
+    # test, the same to 1e-4 px with the AVX2 code paths (scripts/as-avx2.sh); bounds 3x those)
     h = m["headline"]
-    assert 0 < h["train_reprojection_rms_px"] < 1.5 and 0 < h["test_reprojection_rms_px"] < 3.0
+    assert 0 < h["train_reprojection_rms_px"] < 2.1 and 0 < h["test_reprojection_rms_px"] < 6.0
     score = json.loads((out / "score.json").read_text())
     assert score["schema"] == "mirrorlab.score/1" and score["n_test_points"] > 100
     assert set(score["mirrors"]) == {"top", "bottom"} and (out / "score.surface.png").exists()
-    assert m["headline"]["render_corner_check_mean_px"] < 0.2
+    assert m["headline"]["render_corner_check_mean_px"] < 0.22   # measured 0.073 px (cornerSubPix, half resolution)
     # ... and the depth of one test frame through the as-built geometry and through the calibration
-    # (median relative error against the renderer's depth: about 1 % as built; the 4-board
-    # hyperbola:1 calibration is worse, see the closing note of the depth issue)
-    assert h["depth_median_rel_error_pct"]["truth"] < 3.0 and h["depth_matched_fraction"]["truth"] > 0.5
+    # (median relative error against the renderer's depth as built: measured 1.77 %, SGBM's
+    # matching at half resolution; bound 3x; the 4-board hyperbola:1 calibration is worse, see the
+    # closing note of the depth issue)
+    assert h["depth_median_rel_error_pct"]["truth"] < 5.4 and h["depth_matched_fraction"]["truth"] > 0.5
     assert h["depth_median_rel_error_pct"]["calibration"] is not None
     assert (out / "depth" / "truth" / "depth.png").exists() and (out / "depth" / "calibration" / "quality.png").exists()
     assert (out / "design.toml").exists() and (out / "deformation.toml").exists()

@@ -142,13 +142,15 @@ def test_ground_truth_heightfield_carries_the_deformation(jud, tmp_path):
     g = np.random.default_rng(0)
     p = jud.profile
     r, phi = g.uniform(p.inner_radius, p.outer_radius, 5000), g.uniform(0, 2 * np.pi, 5000)
-    # between samples the height field follows the analytic deformation to < 1 um everywhere (measured
-    # 0.77 um on this 192 x 512 grid, at the flat vertex ring r0 where 16 um terraces survive sanding) and
-    # to < 0.1 um RMS (measured 0.04 um)
+    # between samples the height field follows the analytic deformation (the bicubic interpolation error
+    # of this 192 x 512 grid, largest at the flat vertex ring r0 where 16 um terraces survive sanding):
+    # measured 0.39 um max and 0.02 um RMS at these points; bounds 3x (1.2 um, 0.1 um)
     err = np.abs(hf.sag(r, phi) - (p.z(r) + d.deviation(r, phi)))
-    assert err.max() < 1e-3 and np.sqrt(np.mean(err**2)) < 1e-4
+    assert err.max() < 1.2e-3 and np.sqrt(np.mean(err**2)) < 1e-4
+    # the grid's own estimate of that error (0.42 um: the largest error at its cell centres on 16 angles)
+    # is of the same size: the error at these random points is 0.92 of it; bound 3x
     ie = d.interpolation_error(hf)
-    assert err.max() <= 1.5 * ie["max_mm"] and abs(ie["at_r_mm"] - p.r0) < 1.0
+    assert err.max() <= 3.0 * ie["max_mm"] and abs(ie["at_r_mm"] - p.r0) < 1.0
     assert d.resolution_warnings(hf) == []
     assert d.resolution_warnings(hf, limit_mm=1e-4)  # and the check does fire when asked for 0.1 um
     f = write_heightfield_exr(tmp_path / "gt.exr", hf, {"seed": "5"})

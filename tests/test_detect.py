@@ -48,13 +48,15 @@ def _nearest_errors(found: np.ndarray, ref: np.ndarray) -> np.ndarray:
 
 
 def test_synthetic_board_to_a_few_hundredths_of_a_pixel():
-    """Exact corners of an anti-aliased perspective board with noise (sigma 2 grey levels):
-    mean error <= 0.05 px, max <= 0.15 px."""
+    """Exact corners of an anti-aliased perspective board with noise (sigma 2 grey levels).  The
+    error is the detector's own (anti-aliasing, refinement), not the noise: over 16 noise seeds the
+    mean is 0.035-0.038 px and the max 0.106-0.118 px; bounds 3x those (a half-pixel convention
+    error, 0.5-0.7 px on every corner, still fails)."""
     img, gt = _synthetic()
     r = detect_board(img, (8, 6))
     assert r.found and r.reason is None and r.corners_px.shape == (48, 2)
     e = _nearest_errors(r.corners_px, gt)
-    assert e.mean() <= 0.05 and e.max() <= 0.15, (e.mean(), e.max(), r.method)
+    assert e.mean() <= 0.12 and e.max() <= 0.36, (e.mean(), e.max(), r.method)
 
 
 def test_no_board_is_a_value_with_a_reason():

@@ -309,7 +309,8 @@ def test_world_without_board_renders_depth_only_views(tmp_path):
 
 def test_pinhole_calibration_images_recover_the_intrinsics(tmp_path):
     """Pinhole images of a rig camera alone (for pre-calibrating intrinsics, as Jud et al. did):
-    OpenCV finds every board where the ground truth says (mean <= 0.06, max <= 0.15 px), and
+    OpenCV finds every board where the ground truth says (over 8 sensor-noise realisations of these
+    renders: mean 0.035-0.036 px, max 0.106-0.117 px; bounds 3x: 0.11 and 0.36 px), and
     calibrateCamera on those detections recovers the camera (10 views of an 800x600 camera with
     distortion, a 5 x 4 corner board): RMS < 0.1 px, and fx, fy, cx, cy within 5 of their own
     standard deviations.  Those come from the calibration's Jacobian with the residual RMS as
@@ -352,7 +353,7 @@ def test_pinhole_calibration_images_recover_the_intrinsics(tmp_path):
         obj.append(np.stack([j.ravel(), i.ravel(), 0 * j.ravel()], 1).astype(np.float32) * gt["square_mm"])
         img_pts.append(c.astype(np.float32))
     e = np.concatenate(errs)
-    assert e.mean() <= 0.06 and e.max() <= 0.15, (e.mean(), e.max())
+    assert e.mean() <= 0.11 and e.max() <= 0.36, (e.mean(), e.max())
     K0 = man["intrinsics"]
     rms, Kc, _dist, _, _, sd, _, _ = cv2.calibrateCameraExtended(obj, img_pts, (K0["width"], K0["height"]), None, None,
                                                                  flags=cv2.CALIB_FIX_K3)

@@ -265,7 +265,9 @@ def test_cli_panorama_and_bad_rig(tmp_path):
 
 def test_region_refinement_recovers_a_fractional_shift():
     """Direct alignment of a planar region: a sub-pixel shift that SGM quantises to 1/16 px (and
-    biases towards integers) is recovered to 0.02 px; a gain difference does not disturb it."""
+    biases towards integers) is recovered to 0.02 px (measured 0.0007 px); the gain difference is
+    estimated to 0.07 (measured 0.015-0.021: the gain is fitted with the offset 8 over a blurred
+    texture, bound 3x) and does not disturb the shift."""
     import cv2
 
     from mirrorlab.stereo.depth import refine_region
@@ -287,7 +289,7 @@ def test_region_refinement_recovers_a_fractional_shift():
         mask[40:110, 60:240] = True
         r = refine_region(up8, lo8, D, mask, d, (150.0, 75.0))
         assert r is not None and abs(r["d0_px"] - shift) < 0.02, (shift, r, np.nanmedian(d[mask]))
-        assert abs(r["gain"] - 1 / 0.9) < 0.05 and r["d0_se_px"] < 0.01
+        assert abs(r["gain"] - 1 / 0.9) < 0.07 and r["d0_se_px"] < 0.01
 
 
 def test_stereo_band_from_the_geometry(nominal):
