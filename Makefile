@@ -1,6 +1,6 @@
 # The two README commands.  Both run scripts/bootstrap.sh first, which sets up
 # a fresh machine (libllvm19 + .venv) and does nothing when already set up.
-.PHONY: demo test bootstrap
+.PHONY: demo test test-fast bootstrap
 
 DEMO_OUT ?= runs/demo
 
@@ -12,3 +12,7 @@ demo: bootstrap
 
 test: bootstrap
 	.venv/bin/python -m pytest -n 2 -q
+
+# the fast lane: every stage, without the tests marked slow (README "Tests")
+test-fast: bootstrap
+	.venv/bin/python -m pytest -n 2 -q -m "not slow"

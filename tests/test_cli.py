@@ -85,6 +85,7 @@ def test_deform_command_and_spec_errors(run, tmp_path):
 
 
 @pytest.mark.cad
+@pytest.mark.slow
 def test_demo_writes_a_redoable_run_directory(run, tmp_path):
     out = tmp_path / "demo"
     r = run("demo", "--out", str(out))

@@ -307,6 +307,7 @@ def test_world_without_board_renders_depth_only_views(tmp_path):
     assert np.isfinite(read_view_exr(tmp_path / "ds" / f["views"][0]["exr"])["depth"]).any()
 
 
+@pytest.mark.slow
 def test_pinhole_calibration_images_recover_the_intrinsics(tmp_path):
     """Pinhole images of a rig camera alone (for pre-calibrating intrinsics, as Jud et al. did):
     OpenCV finds every board where the ground truth says (over 8 sensor-noise realisations of these
@@ -371,6 +372,7 @@ def test_pinhole_calibration_images_recover_the_intrinsics(tmp_path):
         assert abs(getattr(K, k) - K0[k]) <= 5 * rep["sd"][k], (k, getattr(K, k), K0[k], rep["sd"][k])
 
 
+@pytest.mark.slow
 def test_scalar_fallback_renders_the_same_dataset(tmp_path):
     """The scalar_rgb fallback (no LLVM) renders the same scene: same ground truth, the same region
     mask in at least 99.9 % of pixels, and an image within a few grey levels (Monte Carlo and

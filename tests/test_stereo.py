@@ -217,6 +217,7 @@ def test_calibration_of_the_wrong_rig_rejected(tmp_path):
 
 
 @pytest.mark.render
+@pytest.mark.slow
 def test_small_rendered_distance_experiment(tmp_path):
     """Quarter resolution, 2 distances x 2 repeats: the as-built model measures within 3 %."""
     from mirrorlab.stereo.experiment import distance_experiment
