@@ -155,6 +155,11 @@ def test_recovers_a_known_perturbation_from_noise_free_corners(rigs, model):
     nominal, hyp, truth, Tb, obs, board = _problem(rigs, model, n_boards=10)
     res = calibrate_observations(nominal, obs, (7, 5), model, hyperbolas=hyp)
     assert res.converged, res.reason
+    # noise-free data end at the rounding floor, not on a stopping test that rounding noise decides
+    assert "rounding floor" in res.reason, res.reason
+    if model == "hyperbola:4":   # a weak-roll model: the rolls held, then freed (see solve_model)
+        assert [s["stage"] for s in res.stages] == ["boards", "hyperbola:1", "hyperbola:4 (rolls held)", "hyperbola:4"]
+        assert res.result.iterations == sum(s["iterations"] for s in res.stages[2:])
     r = res.result
     assert r.rms_px < 1e-7 and not r.rejected
     for s_fit, s_true in zip(r.state.surfaces, truth.surfaces):
@@ -175,6 +180,28 @@ def test_recovers_a_known_perturbation_from_noise_free_corners(rigs, model):
         T_true = Rz @ T_true
         assert np.abs(T_fit[:3, 3] - T_true[:3, 3]).max() < 1e-5   # mm
         assert np.abs(T_fit[:3, 2] - T_true[:3, 2]).max() < 1e-7   # the axis (the roll about it is the gauge)
+
+
+@pytest.mark.parametrize("model, freedom", [("hyperbola:1", "gauge"), ("poly:6", "gauge"), ("hyperbola:3", "gauge"),
+                                            ("polyfourier:4,3", "gauge"), ("hyperbola:4", "weak"), ("spline:6,16", "free")])
+def test_mirror_rolls_are_held_where_the_model_cannot_see_them(rigs, model, freedom):
+    """A mirror's rotation about its axis is a gauge where the model's shapes are closed under it
+    (symmetric, polyfourier, odd-N hyperbolas), weak for even N (only the Nyquist term sees it):
+    the layout holds gauge rolls always and weak ones when asked (mirror 1's w_z, and camera 0's
+    w_z for mirror 0, the reference), and says so in its gauge list."""
+    from mirrorlab.calibrate.models import roll_freedom
+
+    _rt, rn = rigs
+    nominal = state_from_rig(rn, surfaces={n: DesignSurface.of(m.design) for n, m in rn.mirrors.items()})
+    st = model_state(nominal, parse_model(model), hyperbolas=_hyp(rn, nominal.mirror_names))
+    assert all(roll_freedom(s) == freedom for s in st.surfaces)
+    for hold in (False, True):
+        lay = Layout.build(st, 2, hold_weak_rolls=hold)
+        masks = {(b.kind, b.index): b.mask for b in lay.blocks}
+        held = freedom == "gauge" or (hold and freedom == "weak")
+        assert (2 not in masks[("mirror_pose", 1)]) == held and (2 not in masks[("camera_pose", 0)]) == held
+        assert 2 in masks[("camera_pose", 1)]          # only camera 0 carries the rig's turn about mirror 0
+        assert sum("about its axis" in g or "about the axis" in g for g in lay.gauge) == (2 if held else 0)
 
 
 def test_bad_calibration_inputs_are_clear_errors(rigs):

@@ -307,6 +307,15 @@ def test_world_without_board_renders_depth_only_views(tmp_path):
     assert np.isfinite(read_view_exr(tmp_path / "ds" / f["views"][0]["exr"])["depth"]).any()
 
 
+#: how well 10 pinhole views of the 5 x 4 board determine the intrinsics (OpenCV's standard
+#: deviations, measured 1.26-1.69 px for fx, fy and 1.74-2.33 px for cx, cy): bounds 3x those, so
+#: that views which pin the camera down less cannot widen the 5-sd tolerance below unnoticed
+SD_BOUND_PX = {"fx": 5.1, "fy": 5.1, "cx": 7.0, "cy": 7.0}
+#: and a hard cap on the error itself: 3x the largest measured over 8 noise realisations and both
+#: detectors (3.7 px on fy, 1.8 px on cx)
+ABS_BOUND_PX = {"fx": 11.0, "fy": 11.0, "cx": 5.5, "cy": 5.5}
+
+
 @pytest.mark.slow
 def test_pinhole_calibration_images_recover_the_intrinsics(tmp_path):
     """Pinhole images of a rig camera alone (for pre-calibrating intrinsics, as Jud et al. did):
@@ -361,15 +370,16 @@ def test_pinhole_calibration_images_recover_the_intrinsics(tmp_path):
     assert rms < 0.1
     got = {"fx": Kc[0, 0], "fy": Kc[1, 1], "cx": Kc[0, 2], "cy": Kc[1, 2]}
     for k, s in zip(("fx", "fy", "cx", "cy"), np.ravel(sd)[:4]):
-        assert abs(got[k] - K0[k]) <= 5 * s, (k, got[k], K0[k], s)
+        assert 0 < s < SD_BOUND_PX[k], (k, s)
+        assert abs(got[k] - K0[k]) <= min(5 * s, ABS_BOUND_PX[k]), (k, got[k], K0[k], s)
     # the calibration's pre-calibration (mirrorlab calibrate --intrinsics DIR) does the same from the folder
     from mirrorlab.calibrate.intrinsics import calibrate_pinhole_dataset
 
     cam, K, rep = calibrate_pinhole_dataset(out)
     assert cam == "lower" and rep["rms_px"] < 0.1 and len(rep["images_used"]) == 10
     for k in ("fx", "fy", "cx", "cy"):
-        assert 0 < rep["sd"][k] < 5.0, rep["sd"]    # px: these views determine each value to a few px
-        assert abs(getattr(K, k) - K0[k]) <= 5 * rep["sd"][k], (k, getattr(K, k), K0[k], rep["sd"][k])
+        assert 0 < rep["sd"][k] < SD_BOUND_PX[k], rep["sd"]
+        assert abs(getattr(K, k) - K0[k]) <= min(5 * rep["sd"][k], ABS_BOUND_PX[k]), (k, getattr(K, k), K0[k], rep["sd"])
 
 
 @pytest.mark.slow

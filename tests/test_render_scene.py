@@ -218,6 +218,15 @@ def test_sensor_noise_is_a_continuous_function_of_the_radiance():
     assert np.all(k == np.round(k)) and np.mean(k == 0) == pytest.approx(np.exp(-2.5), abs=0.005)
     assert k.var() == pytest.approx(2.5, rel=0.02)                     # sampling error of the variance ~0.7 %
     assert np.all(poisson_quantile(np.zeros(5), g.standard_normal(5)) == 0)   # no light, no shot noise
+    # the exact branch's tail: Phi(z) rounds to 1 above z ~ 8.3; z is capped at 6 there (the 6-sigma
+    # quantile of Poisson(0.01) is 3, of Poisson(39) about 81)
+    far = poisson_quantile(np.array([0.01, 39.0, 0.01, 39.0]), np.array([9.0, 9.0, -9.0, -9.0]))
+    assert list(far[[0, 2, 3]]) == [3.0, 0.0, 8.0] and 75 <= far[1] <= 85, far
+    # the two branches meet: below and at 40 e- the quantiles differ by less than one electron
+    z = np.linspace(-3.0, 3.0, 61)
+    assert np.abs(poisson_quantile(np.full(61, 39.999), z) - poisson_quantile(np.full(61, 40.0), z)).max() < 1.0
+    with pytest.raises(ValueError, match="NaN or infinite"):
+        apply_sensor(np.full((2, 2, 3), np.nan), m, 1)
 
 
 def test_embedded_cameras_follow_their_host_mirror_when_the_baseline_changes(tmp_path):

@@ -93,8 +93,12 @@ def roll_freedom(surface: Surface) -> str:
       -- the roll is a gauge and the first steps can turn the mirror by any angle; the calibration
       therefore fits such a model with the roll held first and frees it for a final solve from
       close to the solution (:func:`mirrorlab.calibrate.run.solve_model`).
-    * ``"free"``: the roll is observed through the shape (the spline deviation on its polar grid,
-      whose nodes sit at fixed azimuths of the mirror frame).
+    * ``"free"``: everything else, which is the spline: its deviation grid sits at fixed azimuths
+      of the mirror frame, and a turn that is not a whole number of grid steps is not a phase
+      shift of the grid.  (It starts at zero on the fitted ``hyperbola:1``, where the roll is a
+      gauge too, and a turn by one grid step with the values shifted is an exact symmetry; its
+      regularisation pulls the deviation towards zero.  Treating it as ``"weak"`` is left to the
+      calibration issue: it would change the best model's results.)
     """
     if is_symmetric(surface):
         return "gauge"

@@ -110,9 +110,14 @@ def solve_model(state: RigState, T_ref_board: np.ndarray, obs: Observations, opt
         log(f"{name}: the mirror rolls freed")
     lay = Layout.build(r.state, r.obs.n_frames, **layout_kw)
     r2 = solve(r.state, r.T_ref_board, r.obs, lay, replace(options, outlier_rounds=0), log=log, prior=prior)
-    stages.append(_stage(name, r2))
+    stages.append(_stage(name, r2))      # each stage record counts its own solve
+    if not np.isfinite(r2.rms_px):       # the free solve failed: keep the held one, and say so
+        r.reason = f"{r.reason}; with the rolls freed: {r2.reason}"
+        return r, stages
+    # the result carries both solves: outliers, the cost history, iterations and time
     r2.rejected = r.rejected + r2.rejected
     r2.history = r.history + [{**h, "iteration": len(r.history) + h["iteration"]} for h in r2.history]
+    r2.iterations += r.iterations
     r2.seconds += r.seconds
     return r2, stages
 

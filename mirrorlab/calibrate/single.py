@@ -9,7 +9,10 @@ frame) and one camera whose intrinsics are unknown.  Degeneracies and how they a
 * focal length against mirror shape: a different focal length is matched by a different
   mirror profile, so ``f`` is chosen once by a search over central hyperbolic starts (the one
   whose board fits are best) and then held; the principal point is estimated;
-* rotation of the camera about the mirror axis: a gauge freedom of a symmetric mirror, held.
+* rotation of the camera about the mirror axis: held where the model cannot tell it from a turn
+  of the mirror's shape (symmetric models, ``polyfourier``, ``hyperbola:N`` with odd ``N``); for
+  ``hyperbola:N`` with even ``N`` held first and freed for a final solve (see
+  :func:`.models.roll_freedom` and :func:`.run.solve_model`).
 
 Start: for each candidate (focal length, hyperbola eccentricity) with the camera at the outer
 focus, board poses from the detections (:func:`.setup.init_board_poses`) and a few board-only
@@ -160,7 +163,7 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
         return doc
     _, f, ecc, st, r0 = best
     say(f"start: f {f:.0f} px, hyperbola eccentricity a/b {ecc}, board-only rms {best[0]:.2f} px")
-    # the solve: mirror model, camera tilt/decentre (not its distance, not its roll), principal point, boards
+    # the solve: mirror model, camera tilt/decentre (not its distance; its roll as the model allows), principal point, boards
     s0 = st.surfaces[0]
     hyp = {0: (s0.a[0], s0.b[0], 0.0)}
     obs_used = r0.obs

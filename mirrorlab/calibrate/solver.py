@@ -210,6 +210,10 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
         if log:
             log(f"  iteration {len(history)}: rms {rms:.4f} px, cost {cost:.6g}, lambda {lam:.2g}, "
                 f"gain ratio {rho:.3f}" + (f", {n_clip} pose steps limited" if n_clip else ""))
+        if cost <= n_terms * opt.rms_floor_px ** 2:
+            conv = True
+            reason = f"converged (residuals at the rounding floor: RMS below {opt.rms_floor_px:g} px)"
+            break
         if rel < opt.ftol or np.linalg.norm(step) < opt.xtol:
             conv = True
             reason = "converged (relative cost decrease below ftol)"

@@ -68,7 +68,7 @@ def render_pinhole_dataset(scene: str | Path | Scene, camera: str, out: str | Pa
     from .dataset import DATASET_SCHEMA, GT_SCHEMA, _prepare_assets, _remap_grid, _sha
     from .mitsuba_adapter import Renderer
     from .scene_dict import build_scene_dict, render_intrinsics, valid_spp
-    from .sensor import apply_sensor
+    from .sensor import NOISE_MODEL, apply_sensor
 
     say = echo or (lambda m: None)
     sc = load_scene(scene)
@@ -103,7 +103,8 @@ def render_pinhole_dataset(scene: str | Path | Scene, camera: str, out: str | Pa
         "settings": {"views": views, "scale": scale, "spp": spp, "feature_spp": fspp, "seed": seed, "deform": False,
                      "fill": list(fill), "tilt_deg": tilt_deg},
         "board": {"pattern": [spec.cols, spec.rows], "square_mm": spec.square_mm},
-        "sensor": dataclasses.asdict(alone.sensor), "variant": renderer.choice.to_dict(), "versions": versions(),
+        "sensor": {**dataclasses.asdict(alone.sensor), "noise_model": NOISE_MODEL}, "variant": renderer.choice.to_dict(),
+        "versions": versions(),
         "rig": {"cameras": {camera: {"intrinsics": K.to_dict(), "T_world_cam": T_wc.tolist()}}, "mirrors": {}},
         "frames": [],
     }

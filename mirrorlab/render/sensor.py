@@ -2,18 +2,23 @@
 response curve and quantisation.  Seeded: the same seed gives the same image.
 
 The noise is drawn with a fixed number of random numbers per pixel (two standard normals: shot,
-read), so the noise image is a continuous function of the radiance: a render that differs in the
-last bits (drjit compiles for the host CPU's vector width, see README "Determinism") gives the
-same noise realisation and changes a pixel by at most one grey level where its value sits on a
-quantisation step.  numpy's Poisson sampler would not: it is a rejection sampler whose number of
-draws depends on the mean, so one changed pixel shifts the random stream for the rest of the
-image (measured: 3 to 74 % of the pixels of an 800 x 600 image changed between an AVX2 and an
+read), so the same seed gives the same noise realisation whatever the radiance: a render that
+differs in the last bits (drjit compiles for the host CPU's vector width, see README
+"Determinism") changes a pixel's electrons by a tiny amount, or by one electron where the exact
+branch below sits on a step, and the digital value only where it sits on a quantisation step
+(measured, 8 bits: 99.997-99.999 % of the pixels of an 800 x 600 render unchanged, the rest by
+one grey level).  numpy's Poisson sampler would not do that: it is a rejection sampler whose
+number of draws depends on the mean, so one changed pixel shifts the random stream for the rest
+of the image (measured: 3 to 74 % of the pixels of such an image changed between an AVX2 and an
 AVX-512 render whose radiances differ by at most 1e-5 relative).
 
 Shot noise is Poisson in electrons: exactly, by inverting the cumulative distribution at
-``Phi(z)``, for means below :data:`EXACT_BELOW_E`; above, by the Cornish-Fisher quantile
-``mu + sqrt(mu) z + (z^2 - 1) / 6`` (mean, variance and skewness of the Poisson law; the next term
-is below 1/(36 sqrt(mu)) electrons).
+``Phi(z)``, for means below :data:`EXACT_BELOW_E` (``|z|`` capped at 6 there, where ``Phi(z)`` is
+still below 1 in double precision: one draw in 5e8 is moved to the 6-sigma quantile); above, by
+the Cornish-Fisher quantile ``mu + sqrt(mu) z + (z^2 - 1) / 6`` (mean, variance and skewness of the
+Poisson law; the next term, ``(z - z^3) / (72 sqrt(mu))``, is below 0.06 electrons for
+``|z| <= 3``).  At the boundary the two branches differ by less than one electron.
+Radiance must be finite: a NaN or infinite pixel is a render fault and raises.
 """
 
 from __future__ import annotations
@@ -41,12 +46,10 @@ def srgb_encode(x: np.ndarray) -> np.ndarray:
 def poisson_quantile(mu: np.ndarray, z: np.ndarray) -> np.ndarray:
     """Poisson(``mu``) deviates from standard normal deviates ``z`` (same shape), one per value.
 
-    Monotone in ``z`` and in ``mu``; exact (the ``Phi(z)`` quantile) for ``mu < EXACT_BELOW_E``,
-    Cornish-Fisher above (not integer there: the electrons are summed with read noise and
-    quantised afterwards).
+    Monotone in ``z``, and in ``mu`` within each branch: exact (the ``Phi(z)`` quantile, ``|z|``
+    capped at 6) for ``mu < EXACT_BELOW_E``, Cornish-Fisher above (not integer there: the electrons
+    are summed with read noise and quantised afterwards).
     """
-    from scipy.special import ndtr
-
     mu = np.asarray(mu, float)
     z = np.asarray(z, float)
     out = np.where(mu > 0.0, mu + np.sqrt(mu) * z + (z * z - 1.0) / 6.0, 0.0)   # no light, no shot noise
@@ -61,7 +64,7 @@ def _poisson_quantile_exact(m: np.ndarray, z: np.ndarray) -> np.ndarray:
     (1-D arrays): the cumulative distribution summed term by term."""
     from scipy.special import ndtr
 
-    u = ndtr(z)
+    u = ndtr(np.clip(z, -6.0, 6.0))   # Phi(z) rounds to 1 above z ~ 8.3, which no partial sum reaches
     p = np.exp(-m)        # P(K = 0)
     c = p.copy()          # P(K <= k)
     k = np.zeros_like(m)
@@ -78,7 +81,11 @@ def _poisson_quantile_exact(m: np.ndarray, z: np.ndarray) -> np.ndarray:
 
 def apply_sensor(radiance: np.ndarray, model: SensorModel, seed: int) -> np.ndarray:
     """Digital image (``uint8`` or ``uint16``, same shape) from linear radiance ``(H, W, C)``."""
-    e = np.clip(radiance.astype(np.float64), 0.0, None) * (model.exposure * model.full_well_e)
+    rad = np.asarray(radiance, dtype=np.float64)
+    bad = ~np.isfinite(rad)
+    if bad.any():
+        raise ValueError(f"sensor: {int(bad.sum())} radiance value(s) are NaN or infinite (a render fault)")
+    e = np.clip(rad, 0.0, None) * (model.exposure * model.full_well_e)
     if model.noise:
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5E46]))
         z = rng.standard_normal((2,) + e.shape)
