@@ -222,9 +222,9 @@ class Layout:
                "weak": "held while the shape forms: only the model's Nyquist term tells it from a phase shift"}
 
         def roll_held(m: int) -> str | None:
-            f = roll_freedom(state.surfaces[m])
             if is_symmetric(state.surfaces[m]):
                 return "symmetric model"
+            f = roll_freedom(state.surfaces[m])
             return why[f] if f == "gauge" or (f == "weak" and hold_weak_rolls) else None
 
         def add(kind, idx, mask):

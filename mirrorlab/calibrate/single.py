@@ -204,7 +204,7 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
 
 
 def _solve_single(st: RigState, obs: Observations, Tb: np.ndarray, spec, hyp, say):
-    from .run import CalibrationResult, _stage, model_state, solve_model
+    from .run import CalibrationResult, model_state, solve_model
 
     out = CalibrationResult(spec.name, None)
     base = parse_model("hyperbola:1") if spec.kind == "spline" else spec
@@ -217,8 +217,8 @@ def _solve_single(st: RigState, obs: Observations, Tb: np.ndarray, spec, hyp, sa
     out.stages += stages
     if spec.kind == "spline":
         s2 = model_state(r.state, spec, bases={0: r.state.surfaces[0]})
-        lay = Layout.build(s2, obs.n_frames, intrinsics=intr, board_centre=obs.board_points.mean(0), camera_fixed=fixed)
-        r = solve(s2, r.T_ref_board, obs, lay, replace(opt, reg_weight=20.0), log=say)
-        out.stages.append(_stage(spec.name, r))
+        r, stages = solve_model(s2, r.T_ref_board, obs, replace(opt, reg_weight=20.0), spec.name, log=say,
+                                intrinsics=intr, board_centre=obs.board_points.mean(0), camera_fixed=fixed)
+        out.stages += stages
     out.result, out.converged, out.reason = r, r.converged, r.reason
     return out

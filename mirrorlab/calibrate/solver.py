@@ -148,13 +148,11 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
     reason = "iteration limit"
     conv = False
     it = 0
-    n_terms = int(ev.valid.sum()) + len(ev.reg_residual)
+    floor_cost = (int(ev.valid.sum()) + len(ev.reg_residual)) * opt.rms_floor_px ** 2
+    floor_reason = f"converged (residuals at the rounding floor: RMS below {opt.rms_floor_px:g} px)"
+    if cost <= floor_cost:   # already there (a start at the solution): no step to take
+        return state, Tb, ev, True, floor_reason, 0
     for it in range(1, opt.max_iter + 1):
-        if cost <= n_terms * opt.rms_floor_px ** 2:
-            conv = True
-            reason = f"converged (residuals at the rounding floor: RMS below {opt.rms_floor_px:g} px)"
-            it -= 1
-            break
         e = per_point_errors(ev.residual)
         w = np.where(ev.valid, np.where(e <= k, 1.0, k / np.maximum(e, 1e-300)), 0.0)
         W = np.repeat(w, 2)
@@ -210,9 +208,9 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
         if log:
             log(f"  iteration {len(history)}: rms {rms:.4f} px, cost {cost:.6g}, lambda {lam:.2g}, "
                 f"gain ratio {rho:.3f}" + (f", {n_clip} pose steps limited" if n_clip else ""))
-        if cost <= n_terms * opt.rms_floor_px ** 2:
+        if cost <= floor_cost:
             conv = True
-            reason = f"converged (residuals at the rounding floor: RMS below {opt.rms_floor_px:g} px)"
+            reason = floor_reason
             break
         if rel < opt.ftol or np.linalg.norm(step) < opt.xtol:
             conv = True
