@@ -168,9 +168,33 @@ def demo(out_dir: str, design: str, seed: int) -> None:
 
 
 # ----------------------------------------------------------------------------- render
-@main.command()
-@click.option("--scene", "scene", default=None, help="Scene file or name in scenes/ (jud2014-compact, ozawa2023-vertical).")
-@click.option("--out", "out_dir", default=None, type=click.Path(file_okay=False), help="Dataset folder.")
+class _RenderGroup(_Group):
+    """``render dataset|check|pinhole``; ``render --scene ...`` (every redo command written before the
+    subcommands) is ``render dataset --scene ...``, ``render --check DIR`` is ``render check DIR`` and
+    ``render --pinhole CAMERA ...`` is ``render pinhole CAMERA ...``."""
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        if args and args[0] not in self.commands and args[0] not in ("--help", "-h"):
+            args = list(args)
+            if "--check" in args:
+                i = args.index("--check")
+                args = ["check", *args[i + 1:i + 2], *args[:i], *args[i + 2:]]
+            elif "--pinhole" in args:
+                i = args.index("--pinhole")
+                args = ["pinhole", *args[i + 1:i + 2], *args[:i], *args[i + 2:]]
+            else:
+                args = ["dataset", *args]
+        return super().parse_args(ctx, args)
+
+
+@main.group(cls=_RenderGroup)
+def render() -> None:
+    """Render datasets: rig datasets (dataset), their fidelity check (check), pinhole intrinsics sets (pinhole)."""
+
+
+@render.command("dataset")
+@click.option("--scene", "scene", required=True, help="Scene file or name in scenes/ (jud2014-compact, ozawa2023-vertical).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Dataset folder.")
 @click.option("--pairs", default=None, type=int, help="Frames (board poses) to render; default: the scene's.")
 @click.option("--scale", default=1.0, show_default=True, type=float, help="Resolution factor (intrinsics follow).")
 @click.option("--spp", default=None, type=int, help="Samples per pixel (stratified: rounded to a power of 4).")
@@ -179,53 +203,50 @@ def demo(out_dir: str, design: str, seed: int) -> None:
 @click.option("--deform/--no-deform", default=None, help="Mirrors with the seeded deformation (default: the scene's).")
 @click.option("--assembly/--no-assembly", default=None, help="Seeded assembly errors (default: the scene's).")
 @click.option("--variant", default=None, type=click.Choice(["auto", "llvm", "scalar", "cuda"]))
-@click.option("--check", "check_dir", default=None, type=click.Path(file_okay=False, exists=True),
-              help="Instead of rendering: compare detected corners with the ground truth of dataset DIR.")
-@click.option("--pinhole", "pinhole_camera", default=None,
-              help="Render pinhole calibration images of this rig camera alone (no mirror), for intrinsics.")
-@click.option("--views", default=12, show_default=True, type=int, help="With --pinhole: number of images.")
 @click.option("--maps/--no-maps", default=None, help="Depth/region maps in the EXR (default: the scene's).")
-def render(scene, out_dir, pairs, scale, spp, seed, deform_seed, deform, assembly, variant, check_dir,
-           pinhole_camera, views, maps) -> None:
-    """Render a dataset (images, EXR depth/region maps, ground-truth corners), or --check one."""
-    if check_dir is not None:
-        from .render.check import check_dataset
-
-        r = check_dataset(check_dir)
-        o = r["overall"]
-        if not o.get("n"):
-            click.echo("no corners could be measured", err=True)
-            sys.exit(1)
-        for cam, st in r["per_camera"].items():
-            click.echo(f"{cam}: n={st['n']} mean={st['mean_px']:.4f} px median={st['median_px']:.4f} "
-                       f"p95={st['p95_px']:.4f} max={st['max_px']:.4f}")
-        b = r["sb"]
-        if b.get("n"):
-            click.echo(f"findChessboardCornersSB (independent): {b['views_found']} views found, {b['views_not_found']} not; "
-                       f"n={b['n']} mean={b['mean_px']:.4f} px max={b['max_px']:.4f} px")
-        else:
-            click.echo(f"findChessboardCornersSB (independent): no board found in {b['views_not_found']} views")
-        click.echo(f"overall (cornerSubPix): n={o['n']} mean={o['mean_px']:.4f} px max={o['max_px']:.4f} px "
-                   f"(bounds {r['bounds']['mean_px']} / {r['bounds']['max_px']}): {'PASS' if r['passed'] else 'FAIL'}")
-        click.echo(f"wrote {Path(check_dir) / 'check.json'}")
-        sys.exit(0 if r["passed"] else 1)
-    if scene is None or out_dir is None:
-        raise click.UsageError("give --scene and --out (or --check DIR)")
-    if pinhole_camera is not None:
-        from .render.pinhole import render_pinhole_dataset
-
-        m = render_pinhole_dataset(scene, pinhole_camera, out_dir, views=views, scale=scale, spp=spp,
-                                   seed=seed or 0, echo=lambda msg: click.echo(msg, err=True))
-        click.echo(f"{len(m['frames'])} pinhole views of camera {pinhole_camera}; manifest: {Path(out_dir) / 'manifest.json'}")
-        return
+def render_dataset_cmd(scene, out_dir, pairs, scale, spp, seed, deform_seed, deform, assembly, variant, maps) -> None:
+    """Render a rig dataset: images, EXR depth/region maps, ground-truth corners and surfaces."""
     from .render.dataset import render_dataset
 
     m = render_dataset(scene, out_dir, pairs=pairs, scale=scale, spp=spp, seed=seed, deform_seed=deform_seed,
                        deform=deform, assembly=assembly, variant=variant, maps=maps,
                        echo=lambda msg: click.echo(msg, err=True))
-    t = m["timing_s"]
-    click.echo(f"{len(m['frames'])} frames, {t['rendered_views']} views rendered, {t['skipped_views']} already done; "
+    t = m.timing_s
+    click.echo(f"{len(m.frames)} frames, {t['rendered_views']} views rendered, {t['skipped_views']} already done; "
                f"{t['total']:.1f} s; manifest: {Path(out_dir) / 'manifest.json'}")
+
+
+@render.command("check")
+@click.argument("check_dir", type=click.Path(file_okay=False, exists=True))
+def render_check_cmd(check_dir) -> None:
+    """Compare the corners in the images of dataset CHECK_DIR with its ground truth (writes check.json)."""
+    from .render.check import check_dataset
+
+    r = check_dataset(check_dir)
+    if not r.overall.n:
+        click.echo("no corners could be measured", err=True)
+        sys.exit(1)
+    for line in r.summary_lines():
+        click.echo(line)
+    click.echo(f"wrote {Path(check_dir) / 'check.json'}")
+    sys.exit(0 if r.passed else 1)
+
+
+@render.command("pinhole")
+@click.argument("camera")
+@click.option("--scene", "scene", required=True, help="Scene file or name whose camera CAMERA to render alone.")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Dataset folder.")
+@click.option("--views", default=12, show_default=True, type=int, help="Number of images.")
+@click.option("--scale", default=1.0, show_default=True, type=float, help="Resolution factor (intrinsics follow).")
+@click.option("--spp", default=None, type=int, help="Samples per pixel (stratified: rounded to a power of 4).")
+@click.option("--seed", default=0, show_default=True, type=int, help="Board-pose and render seed.")
+def render_pinhole_cmd(camera, scene, out_dir, views, scale, spp, seed) -> None:
+    """Render pinhole calibration images of rig camera CAMERA alone (no mirror), for its intrinsics."""
+    from .render.pinhole import render_pinhole_dataset
+
+    m = render_pinhole_dataset(scene, camera, out_dir, views=views, scale=scale, spp=spp, seed=seed,
+                               echo=lambda msg: click.echo(msg, err=True))
+    click.echo(f"{len(m.frames)} pinhole views of camera {camera}; manifest: {Path(out_dir) / 'manifest.json'}")
 
 
 @main.group(cls=_Group)
@@ -273,7 +294,7 @@ def report() -> None:
 @click.option("--out", "out_dir", default="results/foundation", show_default=True, type=click.Path(file_okay=False))
 def report_foundation(out_dir: str) -> None:
     """CAD export accuracy, default deformations, polynomial capacity (results/foundation)."""
-    from .report import foundation_report
+    from .reports.foundation import foundation_report
 
     foundation_report(out_dir, echo=lambda m: click.echo(f"  {m}", err=True))
     click.echo(f"wrote {out_dir}/cad_export.md, deformation.md, poly_capacity.md, foundation.json and deviation maps")
@@ -287,7 +308,7 @@ def report_foundation(out_dir: str) -> None:
 @click.option("--scale", default=1.0, show_default=True, type=float)
 def report_render(out_dir: str, work_dir: str, pairs: int, scale: float) -> None:
     """Render fidelity of both seed rigs at full resolution (results/render)."""
-    from .report import render_report
+    from .reports.render import render_report
 
     s = render_report(out_dir, work_dir, pairs=pairs, scale=scale, echo=lambda m: click.echo(f"  {m}", err=True))
     for name, r in s["scenes"].items():
@@ -307,7 +328,7 @@ def report_render(out_dir: str, work_dir: str, pairs: int, scale: float) -> None
 @click.option("--real-only", is_flag=True, help="Only the real image sets.")
 def report_calibration(out_dir, work_dir, scene, pairs, models, real, real_only) -> None:
     """Jud Table 1 reproduced on renders with surface errors, plus real images (results/calibration)."""
-    from .calibrate.report import DEFAULT_MODELS, calibration_report, real_report
+    from .reports.calibration import DEFAULT_MODELS, calibration_report, real_report
 
     say = lambda m: click.echo(f"  {m}", err=True)  # noqa: E731
     if not real_only:
@@ -329,7 +350,7 @@ def report_calibration(out_dir, work_dir, scene, pairs, models, real, real_only)
 @click.option("--scale", default=1.0, show_default=True, type=float)
 def report_depth(out_dir: str, work_dir: str, scale: float) -> None:
     """Dense depth of both rigs against the renderer's ground truth (results/depth/dense.md)."""
-    from .stereo.report import depth_report
+    from .reports.depth import depth_report
 
     s = depth_report(out_dir, work_dir, scale, echo=lambda m: click.echo(f"  {m}", err=True))
     for r in s["rows"]:
@@ -382,16 +403,15 @@ def calibrate(train_dir, model, out_path, reg_weight, max_frames, workers, intri
     from .calibrate.dataset import calibrate_dataset
     from .calibrate.run import DEFAULT_REG
 
-    doc = calibrate_dataset(train_dir, model, out_path, reg_weight=DEFAULT_REG if reg_weight is None else reg_weight,
-                            echo=lambda m: click.echo(m, err=True), workers=workers, max_frames=max_frames,
-                            intrinsics_dirs=intrinsics_dirs)
-    if "train_reprojection_rms_px" not in doc:
-        click.echo(f"calibration failed: {doc['reason']}; wrote {out_path}", err=True)
+    r = calibrate_dataset(train_dir, model, out_path, reg_weight=DEFAULT_REG if reg_weight is None else reg_weight,
+                          echo=lambda m: click.echo(m, err=True), workers=workers, max_frames=max_frames,
+                          intrinsics_dirs=intrinsics_dirs)
+    if not r.ok:
+        click.echo(f"calibration failed: {r.reason}; wrote {out_path}", err=True)
         sys.exit(1)
-    t = doc["timing_s"]
-    click.echo(f"{doc['model']}: train reprojection rms {doc['train_reprojection_rms_px']:.4f} px over {doc['n_points']} "
-               f"corners, {len(doc['rejected'])} rejected; {'converged' if doc['converged'] else 'NOT converged'} "
-               f"({doc['reason']}); solve {t['solve_s']:.1f} s, detection {t['detection_s']:.1f} s; wrote {out_path}")
+    click.echo(f"{r.model}: train reprojection rms {r.train_reprojection_rms_px:.4f} px over {r.n_points} "
+               f"corners, {r.n_rejected} rejected; {'converged' if r.converged else 'NOT converged'} "
+               f"({r.reason}); solve {r.solve_s:.1f} s, detection {r.detection_s:.1f} s; wrote {out_path}")
 
 
 @main.command()
@@ -403,11 +423,11 @@ def score(calib, test_dir, out_path, max_frames) -> None:
     """Score a calibration on an independent test dataset against the ground truth."""
     from .score import score_calibration
 
-    doc = score_calibration(calib, test_dir, out_path, echo=lambda m: click.echo(m, err=True), max_frames=max_frames)
-    ms = "; ".join(f"{n}: height rms {e['height_rms_um']:.2f} um, max {e['height_max_um']:.2f} um, normals "
-                   f"{e['normal_rms_mrad']:.3f} mrad" for n, e in doc["mirrors"].items())
-    tri = doc["triangulation_rms_mm"]
-    click.echo(f"{doc['model']}: test reprojection rms {doc['test_reprojection_rms_px']:.4f} px; triangulation rms "
+    s = score_calibration(calib, test_dir, out_path, echo=lambda m: click.echo(m, err=True), max_frames=max_frames)
+    ms = "; ".join(f"{n}: height rms {e.height_rms_um:.2f} um, max {e.height_max_um:.2f} um, normals "
+                   f"{e.normal_rms_mrad:.3f} mrad" for n, e in s.mirrors.items())
+    tri = s.triangulation_rms_mm
+    click.echo(f"{s.model}: test reprojection rms {s.test_reprojection_rms_px:.4f} px; triangulation rms "
                f"{'n/a' if tri is None else f'{tri:.3f} mm'}; {ms}; wrote {out_path}")
 
 
@@ -466,26 +486,24 @@ def panorama(image, rig, camera, out_path, radius_mm, width, height, elevation, 
 def depth(inputs, out_dir, rig, disparities, min_distance, block, mode, distance_method, width, height, elevation,
           geometry, method) -> None:
     """Vertical-disparity depth of one frame: INPUTS is a dataset frame folder, or the upper and lower images."""
-    import math
-
     from .stereo.depth import MatcherSettings
-    from .stereo.run import default_spec, depth_frame, resolve_geometry
+    from .stereo.run import default_disparities, default_spec, depth_frame, resolve_geometry
 
     g = resolve_geometry(rig, geometry, near=inputs[0])
     spec = default_spec(g, width, height, _elevation(elevation))
     if disparities is None:
-        disparities = max(32, 16 * math.ceil(1.2 * spec.f_v * g.baseline_mm / min_distance / 16))
+        disparities = default_disparities(spec, g, min_distance)
     m = MatcherSettings(num_disparities=disparities, block_size=block, mode=mode)
-    doc = depth_frame(list(inputs), out_dir, g, spec, m, method, distance_method, echo=lambda x: click.echo(f"  {x}", err=True))
-    t = doc["timing_s"]
-    click.echo(f"{doc['expansion']} expansion ({doc['geometry']['source']}), baseline {doc['baseline_mm']:.1f} mm, "
-               f"{width}x{spec.height} px, {disparities} disparities: matched {doc['valid_fraction'] * 100:.1f} % of the "
+    d = depth_frame(list(inputs), out_dir, g, spec, m, method, distance_method, echo=lambda x: click.echo(f"  {x}", err=True))
+    t = d.timing_s
+    click.echo(f"{d.expansion} expansion ({d.geometry}), baseline {d.baseline_mm:.1f} mm, "
+               f"{width}x{spec.height} px, {disparities} disparities: matched {d.valid_fraction * 100:.1f} % of the "
                f"panorama; {t['total'] * 1000:.0f} ms per frame (expansion {t['expansion'] * 1000:.0f}, SGM "
                f"{t['matching'] * 1000:.0f}, distance {t['distance'] * 1000:.0f})")
-    q = doc.get("quality")
+    q = d.quality
     if q:
-        click.echo(f"against the ground truth: {q['matched_fraction'] * 100:.1f} % matched, median relative error "
-                   f"{q['median_rel_error_pct']:.2f} %, p90 {q['p90_rel_error_pct']:.2f} %")
+        click.echo(f"against the ground truth: {q.matched_fraction * 100:.1f} % matched, median relative error "
+                   f"{q.median_rel_error_pct:.2f} %, p90 {q.p90_rel_error_pct:.2f} %")
     click.echo(f"wrote {out_dir}/depth.png, depth.exr, depth.json")
 
 
@@ -515,28 +533,22 @@ def distance_experiment_cmd(scene, distances, repeats, out_dir, geometries, widt
                             target_size, target_height, target_feature_mm, target_azimuth, jitter, noise, deform,
                             assembly) -> None:
     """Ozawa et al.'s distance experiment: a textured target at each distance, measured REPEATS times."""
-    from .stereo.experiment import Jitter, distance_experiment
-    from .stereo.panorama import PanoramaSpec
-    from .stereo.run import PANORAMA_DEFAULTS
+    from .stereo.experiment import ExperimentSettings, Jitter, distance_experiment
 
     try:
-        ds = [float(x) for x in distances.split(",")]
+        ds = tuple(float(x) for x in distances.split(","))
         tw, th = (float(x) for x in target_size.lower().split("x"))
         jd, ja, jh, jy = (float(x) for x in jitter.split(","))
     except ValueError:
         raise click.BadParameter("numbers expected (see --help)") from None
-    from .scene.scene import load_scene
-
-    sc = load_scene(scene)
-    spec = PanoramaSpec(width, height, _elevation(elevation) or PANORAMA_DEFAULTS.get(sc.name, (-45.0, 10.0)))
-    doc = distance_experiment(sc, out_dir, ds, repeats, tuple(g.strip() for g in geometries.split(",")), spec,
-                              target_size_mm=(tw, th), target_height_mm=target_height, target_feature_mm=target_feature_mm,
-                              target_azimuth_deg=target_azimuth,
-                              jitter=Jitter(jd, ja, jh, jy), scale=scale, seed=seed, deform=deform, assembly=assembly,
-                              noise=noise, echo=lambda m: click.echo(f"  {m}", err=True))
-    for n, res in doc["results"].items():
-        errs = [r.get("relative_error_pct", float("nan")) for r in res.values()]
-        click.echo(f"{n}: relative error per distance " + ", ".join(f"{e:.2f} %" for e in errs) + f" (max {max(errs):.2f} %)")
+    st = ExperimentSettings(distances_m=ds, repeats=repeats, geometries=tuple(g.strip() for g in geometries.split(",")),
+                            width=width, height=height, elevation_deg=_elevation(elevation), target_size_mm=(tw, th), target_height_mm=target_height, target_feature_mm=target_feature_mm,
+                            target_azimuth_deg=target_azimuth, jitter=Jitter(jd, ja, jh, jy), scale=scale, seed=seed,
+                            deform=deform, assembly=assembly, noise=noise)
+    r = distance_experiment(scene, out_dir, st, echo=lambda m: click.echo(f"  {m}", err=True))
+    for n, errs in r.relative_error_pct.items():
+        e = [float("nan") if v is None else v for v in errs.values()]
+        click.echo(f"{n}: relative error per distance " + ", ".join(f"{x:.2f} %" for x in e) + f" (max {max(e):.2f} %)")
     click.echo(f"wrote {out_dir}/distance.json, table.md, distance.png")
 
 

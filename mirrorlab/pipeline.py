@@ -15,15 +15,14 @@ stays.
 
 from __future__ import annotations
 
-import platform
 import sys
 import time
 import traceback
-from importlib import metadata
 from pathlib import Path
 from typing import Any, Callable
 
 from .errors import Failure
+from .provenance import versions
 from .serialize import write_json_atomic
 
 __all__ = ["run_demo", "versions"]
@@ -37,17 +36,6 @@ DEMO_PAIRS = 4          # training pairs (a calibration needs >= 3 board poses)
 DEMO_TEST_PAIRS = 3     # an independent test set for the score
 DEMO_MODEL = "hyperbola:1"
 DEMO_SCALE = 0.5
-
-
-def versions() -> dict[str, str]:
-    """Versions of Python and the packages a run depends on."""
-    out = {"python": platform.python_version()}
-    for pkg in ("mirrorlab", "numpy", "scipy", "trimesh", "cadquery", "mitsuba", "drjit", "OpenEXR", "matplotlib"):
-        try:
-            out[pkg] = metadata.version(pkg)
-        except metadata.PackageNotFoundError:
-            out[pkg] = "not installed"
-    return out
 
 
 def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
@@ -105,44 +93,45 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
                            progress=False, echo=say)
         chk = check_dataset(run / "render")
         state["render"] = {"manifest": m, "check": chk}
-        return {"dir": "render", "scene": DEMO_SCENE, "frames": len(m["frames"]), "scale": DEMO_SCALE,
-                "views": sum(len(f["views"]) for f in m["frames"]), "variant": m["variant"]["variant"],
-                "corner_check": chk["overall"]}
+        return {"dir": "render", "scene": DEMO_SCENE, "frames": len(m.frames), "scale": DEMO_SCALE,
+                "views": sum(len(f.views) for f in m.frames), "variant": m.variant["variant"],
+                "corner_check": chk.overall.to_dict()}
 
     def step_calibrate() -> dict[str, Any]:
         from .calibrate.dataset import calibrate_dataset
         from .render.dataset import render_dataset
 
-        sc_seed = state["render"]["manifest"]["settings"]["seed"]
+        sc_seed = state["render"]["manifest"].settings.seed
         render_dataset(DEMO_SCENE, run / "render-test", pairs=DEMO_TEST_PAIRS, scale=DEMO_SCALE, deform_seed=seed,
                        seed=sc_seed + 1000, progress=False, echo=say)
-        doc = calibrate_dataset(run / "render", DEMO_MODEL, run / "calib.json", echo=say, plot=True)
-        state["calib"] = doc
-        return {"file": "calib.json", "model": DEMO_MODEL, "converged": doc["converged"], "reason": doc["reason"],
-                "train_reprojection_rms_px": doc.get("train_reprojection_rms_px"), "test_dataset": "render-test"}
+        c = calibrate_dataset(run / "render", DEMO_MODEL, run / "calib.json", echo=say, plot=True)
+        state["calib"] = c
+        return {"file": "calib.json", "model": DEMO_MODEL, "converged": c.converged, "reason": c.reason,
+                "train_reprojection_rms_px": c.train_reprojection_rms_px, "test_dataset": "render-test"}
 
     def step_score() -> dict[str, Any]:
         from .score import score_calibration
 
-        doc = score_calibration(run / "calib.json", run / "render-test", run / "score.json", echo=say)
-        state["score"] = doc
-        return {"file": "score.json", "test_reprojection_rms_px": doc["test_reprojection_rms_px"],
-                "triangulation_rms_mm": doc["triangulation_rms_mm"],
-                "height_rms_um": {n: e["height_rms_um"] for n, e in doc["mirrors"].items()}}
+        s = score_calibration(run / "calib.json", run / "render-test", run / "score.json", echo=say)
+        state["score"] = s
+        return {"file": "score.json", "test_reprojection_rms_px": s.test_reprojection_rms_px,
+                "triangulation_rms_mm": s.triangulation_rms_mm,
+                "height_rms_um": {n: e.height_rms_um for n, e in s.mirrors.items()}}
 
     def step_depth() -> dict[str, Any]:
-        from .stereo.geometry import from_calibration, from_scene
+        from .dataset import open as open_dataset
+        from .stereo.geometry import from_calibration, from_dataset
         from .stereo.run import default_spec, depth_frame
 
         fdir = run / "render-test" / "frames" / "0000"
         out: dict[str, Any] = {}
         for name, g in (("calibration", from_calibration(run / "calib.json", run / "render-test" / "scene.json")),
-                        ("truth", from_scene(run / "render-test" / "scene.json", "truth", DEMO_SCALE))):
-            doc = depth_frame([str(fdir)], run / "depth" / name, g, default_spec(g, 1024), echo=say)
-            q = doc.get("quality", {})
-            out[name] = {"dir": f"depth/{name}", "matched_fraction": q.get("matched_fraction"),
-                         "median_rel_error_pct": q.get("median_rel_error_pct"), "p90_rel_error_pct": q.get("p90_rel_error_pct"),
-                         "time_per_frame_s": doc["timing_s"]["total"]}
+                        ("truth", from_dataset(open_dataset(run / "render-test"), "truth"))):
+            d = depth_frame([str(fdir)], run / "depth" / name, g, default_spec(g, 1024), echo=say)
+            q = d.quality
+            out[name] = {"dir": f"depth/{name}", "matched_fraction": q.matched_fraction if q else None,
+                         "median_rel_error_pct": q.median_rel_error_pct if q else None,
+                         "p90_rel_error_pct": q.p90_rel_error_pct if q else None, "time_per_frame_s": d.timing_s["total"]}
         state["depth"] = out
         return out
 
@@ -180,15 +169,15 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
             "deviation_from_rotational_average_max_um": round(st["asym_max_abs_mm"] * 1000, 2),
             "deviation_plot": f"deform/{state['deform']['files']['deviation_plot']}",
             "render_dataset": "render/manifest.json",
-            "render_views": sum(len(f["views"]) for f in state["render"]["manifest"]["frames"]),
-            "render_corner_check_mean_px": round(state["render"]["check"]["overall"].get("mean_px", float("nan")), 4),
-            "render_corner_check_max_px": round(state["render"]["check"]["overall"].get("max_px", float("nan")), 4),
+            "render_views": sum(len(f.views) for f in state["render"]["manifest"].frames),
+            "render_corner_check_mean_px": round(state["render"]["check"].overall.mean_px or float("nan"), 4),
+            "render_corner_check_max_px": round(state["render"]["check"].overall.max_px or float("nan"), 4),
             "calibration_model": DEMO_MODEL,
-            "train_reprojection_rms_px": round(state["calib"]["train_reprojection_rms_px"], 4),
-            "test_reprojection_rms_px": round(state["score"]["test_reprojection_rms_px"], 4),
-            "triangulation_rms_mm": (None if state["score"]["triangulation_rms_mm"] is None
-                                     else round(state["score"]["triangulation_rms_mm"], 3)),
-            "height_rms_um": {n: round(e["height_rms_um"], 2) for n, e in state["score"]["mirrors"].items()},
+            "train_reprojection_rms_px": round(state["calib"].train_reprojection_rms_px, 4),
+            "test_reprojection_rms_px": round(state["score"].test_reprojection_rms_px, 4),
+            "triangulation_rms_mm": (None if state["score"].triangulation_rms_mm is None
+                                     else round(state["score"].triangulation_rms_mm, 3)),
+            "height_rms_um": {n: round(e.height_rms_um, 2) for n, e in state["score"].mirrors.items()},
             "depth_median_rel_error_pct": {n: (None if d["median_rel_error_pct"] is None else round(d["median_rel_error_pct"], 2))
                                            for n, d in state["depth"].items()},
             "depth_matched_fraction": {n: (None if d["matched_fraction"] is None else round(d["matched_fraction"], 3))

@@ -227,7 +227,11 @@ def test_calibrate_cli_names_the_folder_without_a_manifest(tmp_path):
 
     r = CliRunner().invoke(main, ["calibrate", str(tmp_path), "--model", "hyperbola:1", "--out", str(tmp_path / "c.json")])
     assert r.exit_code == 2 and "no manifest.json" in r.output and str(tmp_path) in r.output
-    (tmp_path / "manifest.json").write_text('{"schema": "mirrorlab.dataset/1", "frames": []}')
+    (tmp_path / "manifest.json").write_text('{"schema": "mirrorlab.dataset/2", "frames": []}')
+    r = CliRunner().invoke(main, ["calibrate", str(tmp_path), "--model", "hyperbola:1", "--out", str(tmp_path / "c.json")])
+    assert r.exit_code == 2 and "settings: missing field" in r.output   # the reader names the field
+    (tmp_path / "manifest.json").write_text('{"schema": "mirrorlab.dataset/2", "frames": [], '
+                                            '"settings": {"scale": 1, "spp": 1, "seed": 0}}')
     r = CliRunner().invoke(main, ["calibrate", str(tmp_path), "--model", "hyperbola:1", "--out", str(tmp_path / "c.json")])
     assert r.exit_code == 2 and "no frames" in r.output
 

@@ -25,7 +25,7 @@ def tiny(tmp_path_factory):
     from mirrorlab.render.dataset import render_dataset
 
     out = tmp_path_factory.mktemp("tiny")
-    man = render_dataset(TINY, out, progress=False)
+    man = render_dataset(TINY, out, progress=False).to_dict()
     return out, man
 
 
@@ -35,7 +35,7 @@ def compact(tmp_path_factory):
     from mirrorlab.render.dataset import render_dataset
 
     out = tmp_path_factory.mktemp("compact")
-    man = render_dataset("jud2014-compact", out, pairs=1, scale=0.25, spp=4, progress=False)
+    man = render_dataset("jud2014-compact", out, pairs=1, scale=0.25, spp=4, progress=False).to_dict()
     return out, man
 
 
@@ -45,7 +45,7 @@ def ozawa(tmp_path_factory):
     from mirrorlab.render.dataset import render_dataset
 
     out = tmp_path_factory.mktemp("ozawa")
-    man = render_dataset("ozawa2023-vertical", out, pairs=1, scale=0.1, progress=False)
+    man = render_dataset("ozawa2023-vertical", out, pairs=1, scale=0.1, progress=False).to_dict()
     return out, man
 
 
@@ -57,7 +57,7 @@ def test_dataset_contract(tiny, compact, ozawa):
     from mirrorlab.io.images import read_view_exr
 
     for out, man in (tiny, compact, ozawa):
-        assert man["schema"] == "mirrorlab.dataset/1" and man["status"] == "complete"
+        assert man["schema"] == "mirrorlab.dataset/2" and man["status"] == "complete"
         for key in ("rig", "scene", "settings", "variant", "versions", "redo", "ground_truth_surfaces"):
             assert key in man
         assert man["rig"]["mirrors"] and all(m["deformation"]["seed"] is not None for m in man["rig"]["mirrors"].values())
@@ -106,7 +106,7 @@ def test_ground_truth_corners_match_the_rendered_image(tiny):
     from mirrorlab.render.check import check_dataset
 
     out, _ = tiny
-    r = check_dataset(out)
+    r = check_dataset(out).to_dict()
     o = r["overall"]
     mean_b, max_b = SUBPIX_BOUNDS["plain"]
     assert o["n"] >= 30
@@ -152,13 +152,13 @@ def test_rerun_skips_checked_views_and_redoes_damaged_ones(tiny, tmp_path):
     src, man = tiny
     out = tmp_path / "copy"
     shutil.copytree(src, out)
-    again = render_dataset(out / "scene.json", out, pairs=1, progress=False)
+    again = render_dataset(out / "scene.json", out, pairs=1, progress=False).to_dict()
     assert again["timing_s"]["rendered_views"] == 0 and again["timing_s"]["skipped_views"] == 2
     # damage one image: only that view is rendered again, bit-identical (same seeds)
     v = man["frames"][0]["views"][1]
     good = _sha(out / v["image"])
     (out / v["image"]).write_bytes(b"broken")
-    third = render_dataset(out / "scene.json", out, pairs=1, progress=False)
+    third = render_dataset(out / "scene.json", out, pairs=1, progress=False).to_dict()
     assert third["timing_s"]["rendered_views"] == 1
     assert _sha(out / v["image"]) == good
     assert not list(out.rglob("*.tmp*"))
@@ -179,7 +179,8 @@ def test_other_settings_never_overwrite(tiny, tmp_path):
 def test_interrupted_run_keeps_finished_views(tmp_path, monkeypatch):
     """A crash in the second view leaves the first one complete in the manifest, nothing half-written."""
     import mirrorlab.render.truth as truth
-    from mirrorlab.render.dataset import _view_ok, render_dataset
+    from mirrorlab.dataset import View
+    from mirrorlab.render.dataset import render_dataset
 
     calls = {"n": 0}
     real = truth.view_maps
@@ -197,10 +198,10 @@ def test_interrupted_run_keeps_finished_views(tmp_path, monkeypatch):
     man = read_json(out / "manifest.json")
     assert man["status"] == "running"
     views = man["frames"][0]["views"]
-    assert len(views) == 1 and _view_ok(out, views[0])
+    assert len(views) == 1 and View.from_dict(views[0]).complete(out)
     assert not list(out.rglob("*.tmp*"))
     monkeypatch.setattr(truth, "view_maps", real)
-    done = render_dataset(TINY, out, scale=0.5, spp=4, progress=False)
+    done = render_dataset(TINY, out, scale=0.5, spp=4, progress=False).to_dict()
     assert done["timing_s"]["rendered_views"] == 1 and done["timing_s"]["skipped_views"] == 1
 
 
@@ -244,10 +245,10 @@ def test_lens_distortion_is_rendered_where_the_model_says(tmp_path):
     assert text.count("dist = ") == 2
     p = tmp_path / "dist.toml"
     p.write_text(text)
-    man = render_dataset(p, tmp_path / "ds", progress=False)
+    man = render_dataset(p, tmp_path / "ds", progress=False).to_dict()
     gt = read_json(tmp_path / "ds" / man["frames"][0]["views"][0]["gt"])
     assert gt["intrinsics"]["dist"][0] == -0.08
-    r = check_dataset(tmp_path / "ds")
+    r = check_dataset(tmp_path / "ds").to_dict()
     o, b = r["overall"], r["sb"]
     mean_b, max_b = SUBPIX_BOUNDS["distorted"]
     assert o["n"] >= 30 and o["mean_px"] <= mean_b and o["max_px"] <= max_b, o
@@ -299,7 +300,7 @@ def test_world_without_board_renders_depth_only_views(tmp_path):
     text = TINY.read_text().replace("[world.room]", "[world]\nboards = false\n\n[world.room]")
     p = tmp_path / "noboard.toml"
     p.write_text(text)
-    man = render_dataset(p, tmp_path / "ds", scale=0.25, progress=False)
+    man = render_dataset(p, tmp_path / "ds", scale=0.25, progress=False).to_dict()
     f = man["frames"][0]
     assert f["T_world_board"] is None and len(f["views"]) == 2
     gt = read_json(tmp_path / "ds" / f["views"][0]["gt"])

@@ -9,6 +9,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..design.mirror import MirrorDesign
 from ..serialize import write_json_atomic
 
@@ -72,9 +73,8 @@ def export_design(
     say(f"{name}: writing STEP")
     t1 = time.perf_counter()
     step = out / f"{name}.step"
-    tmp_step = out / f".{name}.tmp.step"
-    ms.export_step(str(tmp_step))
-    os.replace(tmp_step, step)
+    with atomic_path(step) as tmp_step:
+        ms.export_step(str(tmp_step))
     t_step = time.perf_counter() - t1
 
     say(f"{name}: tessellating (tolerance {tolerance} mm)")
@@ -88,9 +88,8 @@ def export_design(
     mesh.update_faces(keep)
     mesh.remove_unreferenced_vertices()
     stl = out / f"{name}.stl"
-    tmp_stl = out / f".{name}.tmp.stl"
-    tmp_stl.write_bytes(mesh.export(file_type="stl"))
-    os.replace(tmp_stl, stl)
+    with atomic_path(stl) as tmp_stl:
+        tmp_stl.write_bytes(mesh.export(file_type="stl"))
     t_stl = time.perf_counter() - t2
 
     analytic = design.revolved_volume_mm3()

@@ -9,38 +9,37 @@ options) and what came out.
 
 from __future__ import annotations
 
+import copy
 import json
 import time
+from dataclasses import dataclass, field
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from ..dataset import Dataset
 from ..errors import InputError
+from ..provenance import redo_command
 from ..serialize import write_json_atomic as write_json
 from .models import parse_model
 from .problem import Observations, RigState
 from .run import DEFAULT_REG, calibrate_observations
-from .setup import state_from_rig
+from .setup import start_state
 from .solver import SolveOptions, per_point_errors
 from .synthetic import board_grid
 
-__all__ = ["load_dataset", "detect_dataset", "calibrate_dataset", "CALIB_SCHEMA", "nominal_state"]
+__all__ = ["load_dataset", "detect_dataset", "calibrate_dataset", "CalibrationSummary", "CALIB_SCHEMA", "nominal_state"]
 
 CALIB_SCHEMA = "mirrorlab.calibration/1"
 
 
-def load_dataset(path: str | Path) -> tuple[Path, dict[str, Any]]:
-    from ..render.dataset import read_manifest
+def load_dataset(path: str | Path, max_frames: int | None = None) -> Dataset:
+    """The rig dataset in ``path`` (its first ``max_frames`` frames); refuses a pinhole dataset or one without frames."""
+    from ..dataset import open as open_dataset
 
-    m, man = read_manifest(path)
-    d = m.parent
-    if man.get("kind") == "pinhole":
-        raise InputError("this is a pinhole (intrinsics) dataset, not a rig dataset", field="kind", source=str(m))
-    if not man.get("frames"):
-        raise InputError("the dataset has no frames", field="frames", source=str(m))
-    return d, man
+    return open_dataset(path, kind="rig").head(max_frames).require_frames()
 
 
 def _detect_one(args):
@@ -55,10 +54,12 @@ def _detect_one(args):
     return detect_board(img, pattern).to_dict()
 
 
-def detect_dataset(d: Path, man: dict[str, Any], cache: Path | None, workers: int = 2,
+def detect_dataset(ds: Dataset, cache: Path | None, workers: int = 2,
                    echo: Callable[[str], None] | None = None) -> list[dict[str, Any]]:
-    """Per view: frame, camera, image, detection (found, method, reason, corners_px)."""
-    pattern = tuple(man["board"]["pattern"])
+    """Per view: frame, camera, image, detection (found, method, reason, corners_px) -- the records of
+    the detection cache (keyed by image checksum)."""
+    d = ds.folder
+    pattern = tuple(ds.manifest.board.pattern)
     old = {}
     if cache is not None and cache.exists():
         try:
@@ -66,16 +67,15 @@ def detect_dataset(d: Path, man: dict[str, Any], cache: Path | None, workers: in
         except (ValueError, KeyError):
             old = {}
     views, todo = [], []
-    for fr in man["frames"]:
-        for v in fr.get("views", []):
-            key = (v["image"], v.get("sha256", {}).get("image"))
-            rec = {"frame": int(fr["index"]), "camera": v["camera"], "image": v["image"], "sha256": key[1]}
-            if key in old and old[key].get("pattern") == list(pattern):
-                rec["detection"] = old[key]["detection"]
-            else:
-                todo.append((len(views), str(d / v["image"])))
-            rec["pattern"] = list(pattern)
-            views.append(rec)
+    for fr, v in ds.views():
+        key = (v.image, v.sha256.get("image"))
+        rec = {"frame": fr.index, "camera": v.camera, "image": v.image, "sha256": key[1]}
+        if key in old and old[key].get("pattern") == list(pattern):
+            rec["detection"] = old[key]["detection"]
+        else:
+            todo.append((len(views), str(d / v.image)))
+        rec["pattern"] = list(pattern)
+        views.append(rec)
     t0 = time.perf_counter()
     if todo:
         from tqdm import tqdm
@@ -98,24 +98,16 @@ def detect_dataset(d: Path, man: dict[str, Any], cache: Path | None, workers: in
     return views
 
 
-def detection_cache(out: Path, man: dict[str, Any]) -> Path:
+def detection_cache(out: Path, ds: Dataset) -> Path:
     """Where detections of a dataset are cached: beside the output, one file per dataset (its config hash)."""
-    return Path(out).parent / f".detections-{str(man.get('config_hash', 'unknown'))[:16]}.json"
+    return Path(out).parent / f".detections-{str(ds.manifest.config_hash or 'unknown')[:16]}.json"
 
 
-def nominal_state(d: Path, man: dict[str, Any]):
-    """The CAD start (design surfaces, nominal rig) and the realised nominal rig of a dataset."""
-    from ..scene.realise import realise
-    from ..scene.scene import load_scene
-    from ..surfaces.design import DesignSurface
-
-    sc = load_scene(d / man.get("scene_file", "scene.json"))
-    scale = float(man["settings"]["scale"])
-    rn = realise(sc, scale=scale, deform=False, assembly=False)
-    st = state_from_rig(rn, surfaces={n: DesignSurface.of(m.design) for n, m in rn.mirrors.items()}, nominal=True)
-    hyp = {i: (rn.mirrors[n].design.profile.a, rn.mirrors[n].design.profile.b, rn.mirrors[n].design.profile.r0)
-           for i, n in enumerate(st.mirror_names)}
-    return st, hyp, sc, rn
+def nominal_state(ds: Dataset) -> tuple[RigState, dict[int, tuple[float, float, float]]]:
+    """The CAD start of a dataset's rig (design surfaces, poses without assembly errors, as the manifest
+    stores them) in the calibration's frame, and each mirror's design hyperbola ``(a, b, r0)``."""
+    st = start_state(ds.nominal_rig())
+    return st, {i: h for i, h in enumerate(st.hyperbolas)}
 
 
 def observations_from_views(views: list[dict[str, Any]], state: RigState, board_points: np.ndarray) -> Observations:
@@ -139,49 +131,89 @@ def observations_from_views(views: list[dict[str, Any]], state: RigState, board_
                         tuple(f"frame{f:04d}" for f in frames))
 
 
+@dataclass(frozen=True)
+class CalibrationSummary:
+    """A rig calibration (CALIB.json is :meth:`to_dict`: these fields and the rest of ``document``: the
+    observations, start state and options that redo the solve, per-image results, history).
+
+    A failed calibration is a value too: ``state`` and the rms values are None and ``reason`` says why."""
+
+    model: str
+    converged: bool
+    reason: str
+    train_reprojection_rms_px: float | None
+    train_reprojection_rms_all_px: float | None
+    n_points: int | None
+    n_rejected: int
+    solve_s: float | None
+    detection_s: float | None
+    state: RigState | None = field(repr=False, default=None)
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.state is not None
+
+    def to_dict(self) -> dict[str, Any]:
+        return copy.deepcopy(dict(self.document))
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], source: str | None = None) -> "CalibrationSummary":
+        """Any CALIB.json written so far."""
+        if d.get("schema") != CALIB_SCHEMA:
+            raise InputError(f"unsupported schema {d.get('schema')!r} (expected {CALIB_SCHEMA})", field="schema", source=source)
+        t = d.get("timing_s", {})
+        return cls(str(d["model"]), bool(d.get("converged", False)), str(d.get("reason", "")),
+                   d.get("train_reprojection_rms_px"), d.get("train_reprojection_rms_all_px"), d.get("n_points"),
+                   len(d.get("rejected", [])), t.get("solve_s"), t.get("detection_s"),
+                   RigState.from_dict(d["state"]) if "state" in d else None, dict(d))
+
+    @classmethod
+    def load(cls, path: str | Path) -> "CalibrationSummary":
+        from ..serialize import read_json
+
+        return cls.from_dict(read_json(path), source=str(path))
+
+
 def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, options: SolveOptions | None = None,
                       reg_weight: float = DEFAULT_REG, echo: Callable[[str], None] | None = None,
                       workers: int = 2, max_frames: int | None = None, plot: bool = True,
-                      intrinsics_dirs: tuple[str | Path, ...] = ()) -> dict[str, Any]:
+                      intrinsics_dirs: tuple[str | Path, ...] = ()) -> CalibrationSummary:
     """Calibrate ``model`` on a rendered dataset and write ``out`` (CALIB.json); returns its content.
 
-    ``intrinsics_dirs``: pinhole datasets (``mirrorlab render --pinhole CAMERA``); each camera found
+    ``intrinsics_dirs``: pinhole datasets (``mirrorlab render pinhole CAMERA``); each camera found
     there gets OpenCV-calibrated intrinsics instead of the rig file's (held fixed in the solve).
     """
     t0 = time.perf_counter()
     spec = parse_model(model)
-    d, man = load_dataset(train_dir)
+    ds = load_dataset(train_dir, max_frames)
     out = Path(out)
     say = echo or (lambda m: None)
-    cols, rows = man["board"]["pattern"]
-    sq = float(man["board"]["square_mm"])
+    cols, rows = ds.manifest.board.pattern
+    sq = ds.manifest.board.square_mm
     board = board_grid(cols, rows, sq)
-    if max_frames is not None:
-        man = dict(man, frames=man["frames"][:max_frames])
-    views = detect_dataset(d, man, detection_cache(out, man), workers, echo)
+    views = detect_dataset(ds, detection_cache(out, ds), workers, echo)
     t_det = time.perf_counter() - t0
-    st0, hyp, sc, rn = nominal_state(d, man)
+    st0, hyp = nominal_state(ds)
     pre = {}
     if intrinsics_dirs:
-        from dataclasses import replace as _replace
-
         from .intrinsics import calibrate_pinhole_dataset
 
-        Ks = list(st0.intrinsics)
+        Ks = {}
         for pd in intrinsics_dirs:
             cam, K, rep = calibrate_pinhole_dataset(pd)
             if cam not in st0.camera_names:
                 raise InputError(f"pinhole dataset of camera {cam!r}, which is not in the rig", field="camera",
                                  source=str(Path(pd) / "manifest.json"))
-            Ks[st0.camera_names.index(cam)] = K
+            Ks[cam] = K
             pre[cam] = rep
             say(f"intrinsics of {cam} from {pd}: fx {K.fx:.2f} fy {K.fy:.2f} cx {K.cx:.2f} cy {K.cy:.2f} "
                 f"(OpenCV rms {rep['rms_px']:.3f} px, {len(rep['images_used'])} images)")
-        st0 = _replace(st0, intrinsics=tuple(Ks))
+        st0 = st0.with_intrinsics(Ks)
     obs = observations_from_views(views, st0, board)
     say(f"{obs.n} corners in {obs.n_frames} board poses; model {spec.name}")
     t1 = time.perf_counter()
-    tol = sc.assembly.tolerance
+    tol = ds.scene().assembly.tolerance
     prior_sigma = (float(np.sqrt(2.0) * max(tol.mirror_tilt, tol.mirror_clocking, tol.camera_rotation)),
                    float(np.sqrt(2.0) * max(tol.mirror_decentre, tol.mirror_axial, tol.camera_offset)))
     say(f"rig pose prior: the CAD rig, sigma {prior_sigma[0] * 1e3:.1f} mrad / {prior_sigma[1]:.2f} mm (assembly tolerance)")
@@ -189,19 +221,21 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
                                  log=say, prior_sigma=prior_sigma)
     t_solve = time.perf_counter() - t1
     doc = calibration_document(res, st0, obs, views, options or SolveOptions(), reg_weight,
-                               {"dataset": str(d), "scene": man.get("scene_name"), "pattern": [cols, rows], "square_mm": sq,
-                                "scale": man["settings"]["scale"], "frames": len(man["frames"]),
+                               {"dataset": str(ds.folder), "scene": ds.scene_name, "pattern": [cols, rows], "square_mm": sq,
+                                "scale": ds.scale, "frames": len(ds.frames),
                                 "rig_pose_prior_sigma": {"rad": prior_sigma[0], "mm": prior_sigma[1]},
                                 "intrinsics": {c: (pre[c] if c in pre else "rig file") for c in st0.camera_names}},
                                {"detection_s": t_det, "solve_s": t_solve, "total_s": time.perf_counter() - t0})
-    doc["redo"] = f"mirrorlab calibrate {d} --model {spec.name} --out {out}"
+    doc["redo"] = redo_command("calibrate", (ds.folder,), {
+        "model": spec.name, "out": out, "reg": reg_weight, "max-frames": max_frames, "workers": workers,
+        "intrinsics": [str(p) for p in intrinsics_dirs] or None})
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json(out, doc)
     if plot and res.result is not None:
         from .plots import residual_maps
 
         residual_maps(res.result, out.with_name(out.stem + ".residuals.png"))
-    return doc
+    return CalibrationSummary.from_dict(doc)
 
 
 def calibration_document(res, st0: RigState, obs0: Observations, views, options: SolveOptions, reg_weight: float,

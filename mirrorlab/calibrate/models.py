@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..surfaces.base import Surface
-from ..surfaces.heightfield import HeightField, _basis, bspline_coefficients
+from ..surfaces.heightfield import HeightField, bspline_basis, bspline_coefficients
 from ..surfaces.hyperbolas import InterpolatedHyperbolas
 from ..surfaces.polynomial import EvenPolynomial, PolyFourier
 
@@ -176,8 +176,8 @@ def _heightfield_param_derivatives(hf: HeightField, x: np.ndarray, y: np.ndarray
     phi = np.arctan2(y, x)
     n_r, n_phi = hf.shape
     i, tr, j, tp, hr, hp = hf.cells(r, phi)
-    Br0, Br1 = _basis(tr, 1)
-    Bp0, Bp1 = _basis(tp, 1)
+    Br0, Br1 = bspline_basis(tr, 1)
+    Bp0, Bp1 = bspline_basis(tp, 1)
     dr = r - np.clip(r, hf.r_min, hf.r_max)
     ri = i[:, None] + np.arange(4)
     pj = np.mod(j[:, None] + np.arange(-1, 3), n_phi)

@@ -36,8 +36,8 @@ import scipy.sparse as sp
 
 from ..frames import invert_T, rotation_from_rotvec
 from ..geometry.projection import project_points_jacobian
-from ..scene.camera import PinholeCamera
-from ..surfaces.base import Surface, surface_from_dict
+from ..geometry.rig import RigModel
+from ..geometry.camera import PinholeCamera
 from ..surfaces.heightfield import HeightField
 from .models import is_symmetric, regularisation_rows, roll_freedom, surface_param_derivatives
 
@@ -63,39 +63,8 @@ def _pose_delta(d: np.ndarray) -> np.ndarray:
     return T
 
 
-@dataclass(frozen=True, eq=False)
-class RigState:
-    """Mirrors (surfaces in their own frames), cameras (intrinsics, poses), all in the reference frame."""
-
-    mirror_names: tuple[str, ...]
-    surfaces: tuple[Surface, ...]
-    r_ranges: tuple[tuple[float, float], ...]        # radii (mm) of each mirror's stereo region
-    T_ref_mirror: tuple[np.ndarray, ...]             # [0] is the identity
-    camera_names: tuple[str, ...]
-    camera_mirror: tuple[int, ...]                   # index of the mirror each camera looks at
-    intrinsics: tuple[PinholeCamera, ...]
-    T_ref_cam: tuple[np.ndarray, ...]
-
-    def T_mirror_cam(self, c: int) -> np.ndarray:
-        return invert_T(self.T_ref_mirror[self.camera_mirror[c]]) @ self.T_ref_cam[c]
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "reference_frame": f"frame of mirror {self.mirror_names[0]!r}",
-            "mirrors": [{"name": n, "surface": s.to_dict(), "r_range_mm": list(r), "T_ref_mirror": T.tolist()}
-                        for n, s, r, T in zip(self.mirror_names, self.surfaces, self.r_ranges, self.T_ref_mirror)],
-            "cameras": [{"name": n, "mirror": self.mirror_names[m], "intrinsics": K.to_dict(), "T_ref_cam": T.tolist()}
-                        for n, m, K, T in zip(self.camera_names, self.camera_mirror, self.intrinsics, self.T_ref_cam)],
-        }
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> "RigState":
-        ms, cs = d["mirrors"], d["cameras"]
-        names = tuple(m["name"] for m in ms)
-        return cls(names, tuple(surface_from_dict(m["surface"]) for m in ms), tuple(tuple(m["r_range_mm"]) for m in ms),
-                   tuple(np.array(m["T_ref_mirror"], float) for m in ms), tuple(c["name"] for c in cs),
-                   tuple(names.index(c["mirror"]) for c in cs), tuple(PinholeCamera.from_dict(c["intrinsics"]) for c in cs),
-                   tuple(np.array(c["T_ref_cam"], float) for c in cs))
+# the calibration's state is the pipeline's one rig type, in the frame of its first mirror
+RigState = RigModel
 
 
 @dataclass(frozen=True, eq=False)

@@ -17,35 +17,28 @@ from dataclasses import replace
 
 import numpy as np
 
-from ..frames import invert_T
+from ..geometry.align import kabsch
 from ..geometry.projection import backproject
 from ..geometry.rays import ray_midpoints
 from .problem import Observations, RigState
 
-__all__ = ["state_from_rig", "init_board_poses", "numberings"]
+__all__ = ["state_from_rig", "start_state", "init_board_poses", "numberings"]
 
 
 def state_from_rig(rr, surfaces: dict | None = None, nominal: bool = True, intrinsics: dict | None = None) -> RigState:
-    """RigState of a :class:`~mirrorlab.scene.realise.RealRig` (mirror order as in the rig file).
+    """Calibration state (reference frame: the first mirror) of a
+    :class:`~mirrorlab.scene.realise.RealRig`, through its :meth:`~mirrorlab.scene.realise.RealRig.model`.
 
     ``nominal``: the poses without assembly errors (the CAD start); else as built.
     ``surfaces``: per mirror name the surface to use (default: each mirror's ground truth).
     """
-    names = tuple(rr.mirrors)
-    Tw = {n: (m.T_world_mirror_nominal if nominal else m.T_world_mirror) for n, m in rr.mirrors.items()}
-    T_ref_world = invert_T(Tw[names[0]])
-    cams = tuple(rr.cameras)
-    return RigState(
-        mirror_names=names,
-        surfaces=tuple((surfaces or {}).get(n, rr.mirrors[n].surface) for n in names),
-        r_ranges=tuple(rr.mirrors[n].r_stereo for n in names),
-        T_ref_mirror=tuple(T_ref_world @ Tw[n] for n in names),
-        camera_names=cams,
-        camera_mirror=tuple(names.index(rr.cameras[c].mirror) for c in cams),
-        intrinsics=tuple((intrinsics or {}).get(c, rr.cameras[c].intrinsics) for c in cams),
-        T_ref_cam=tuple(T_ref_world @ (rr.cameras[c].T_world_cam_nominal if nominal else rr.cameras[c].T_world_cam)
-                        for c in cams),
-    )
+    return start_state(rr.model(nominal=nominal, surfaces=surfaces), intrinsics)
+
+
+def start_state(rig: RigState, intrinsics: dict | None = None) -> RigState:
+    """``rig`` in the calibration's frame (its first mirror), not placed in the world (a calibration
+    does not observe where the rig is), with ``intrinsics`` (camera name -> intrinsics) replaced."""
+    return replace(rig.in_mirror_frame(0).with_intrinsics(intrinsics or {}), T_world_ref=None, source="calibration")
 
 
 def numberings(cols: int, rows: int) -> list[np.ndarray]:
@@ -128,18 +121,6 @@ def _triangulate_common(ra, lab_a, rb, lab_b):
     return X, common
 
 
-def _kabsch(A: np.ndarray, B: np.ndarray) -> tuple[np.ndarray, float]:
-    """Rigid ``T`` with ``B ~ T A`` (rows are points) and the RMS distance (mm)."""
-    ca, cb = A.mean(0), B.mean(0)
-    U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = cb - R @ ca
-    return T, float(np.sqrt(np.mean(np.sum((A @ R.T + T[:3, 3] - B) ** 2, 1))))
-
-
 def init_board_poses(state: RigState, obs: Observations, pattern: tuple[int, int],
                      fix_numbering: bool = True) -> tuple[np.ndarray, Observations, dict[int, str]]:
     """Board poses ``(F, 4, 4)`` from the detections, the observations renumbered to board corners,
@@ -190,7 +171,7 @@ def init_board_poses(state: RigState, obs: Observations, pattern: tuple[int, int
                 if tri is None:
                     continue
                 Xr, ids = tri
-                Tk, rms = _kabsch(X_board[ids], Xr)
+                Tk, rms = kabsch(X_board[ids], Xr)
                 if best_c is None or rms < best_c[0]:
                     best_c = (rms, lab, Tk)
             if best_c is not None:

@@ -30,7 +30,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..errors import InputError
-from ..scene.camera import PinholeCamera
+from ..geometry.camera import PinholeCamera
 from ..serialize import write_json_atomic
 from ..surfaces.hyperbolas import InterpolatedHyperbolas
 from .models import parse_model

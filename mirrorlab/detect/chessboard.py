@@ -49,6 +49,12 @@ def _u8(img: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a)
 
 
+def find_corners_sb(img: np.ndarray, cols: int, rows: int, accuracy: bool = True) -> np.ndarray | None:
+    """OpenCV's ``findChessboardCornersSB`` (exhaustive; ``accuracy``: its accuracy flag) on a uint8
+    image: ``(rows * cols, 2)`` corners, rows of ``cols`` corners, or None (see :func:`_sb`)."""
+    return _sb(img, cols, rows, accuracy)
+
+
 def _sb(img: np.ndarray, cols: int, rows: int, accuracy: bool) -> np.ndarray | None:
     """SB corners as ``(rows * cols, 2)`` (either orientation of the pattern), or None."""
     import cv2

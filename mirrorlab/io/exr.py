@@ -16,6 +16,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..errors import InputError
 from ..surfaces.base import surface_from_dict
 from ..surfaces.heightfield import HeightField
@@ -42,10 +43,8 @@ def write_heightfield_exr(path: str | os.PathLike, hf: HeightField, meta: Mappin
     }
     for k, v in (meta or {}).items():
         header[f"mirrorlab_{k}"] = v if isinstance(v, (str, float)) else json.dumps(v)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with OpenEXR.File(header, {"dz": np.ascontiguousarray(hf.values, dtype=np.float32)}) as f:
+    with atomic_path(path) as tmp, OpenEXR.File(header, {"dz": np.ascontiguousarray(hf.values, dtype=np.float32)}) as f:
         f.write(str(tmp))
-    os.replace(tmp, path)
     return path
 
 

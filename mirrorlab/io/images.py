@@ -8,6 +8,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..errors import InputError
 
 __all__ = ["write_png", "read_png", "write_view_exr", "read_view_exr"]
@@ -18,11 +19,10 @@ def write_png(path: str | os.PathLike, img: np.ndarray) -> Path:
     import cv2
 
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.png")
     data = img[..., ::-1] if img.ndim == 3 else img
-    if not cv2.imwrite(str(tmp), np.ascontiguousarray(data)):
-        raise OSError(f"cannot write {path}")
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), np.ascontiguousarray(data)):
+            raise OSError(f"cannot write {path}")
     return path
 
 
@@ -52,10 +52,8 @@ def write_view_exr(path: str | os.PathLike, rgb: np.ndarray, maps: Mapping[str, 
                               "mirrorlab_schema": "mirrorlab.view-exr/1"}
     for k, v in (meta or {}).items():
         header[f"mirrorlab_{k}"] = str(v)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.exr")
-    with OpenEXR.File(header, ch) as f:
+    with atomic_path(path) as tmp, OpenEXR.File(header, ch) as f:
         f.write(str(tmp))
-    os.replace(tmp, path)
     return path
 
 

@@ -7,7 +7,9 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["write_ply"]
+from ..atomic import atomic_path
+
+__all__ = ["write_ply", "read_ply"]
 
 
 def write_ply(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray,
@@ -32,10 +34,16 @@ def write_ply(path: str | os.PathLike, vertices: np.ndarray, faces: np.ndarray,
     header = ["ply", "format binary_little_endian 1.0", f"element vertex {len(v)}"]
     header += [f"property float {p}" for p in props]
     header += [f"element face {len(f)}", "property list uchar int vertex_indices", "end_header"]
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    with open(tmp, "wb") as fh:
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         fh.write(("\n".join(header) + "\n").encode("ascii"))
         fh.write(vdata.tobytes())
         fh.write(fdata.tobytes())
-    os.replace(tmp, path)
     return path
+
+
+def read_ply(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray]:
+    """Vertices ``(V, 3)`` and triangles ``(F, 3)`` of a mesh file (any format trimesh reads), unprocessed."""
+    import trimesh
+
+    m = trimesh.load(Path(path), process=False)
+    return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)

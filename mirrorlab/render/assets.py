@@ -9,16 +9,17 @@ facets (flat facets move corners seen in the mirror by 0.3 to 8 px; a
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..io.ply import write_ply
 from ..surfaces.mesh import surface_mesh
 from ..scene.world import BoardSpec
 
-__all__ = ["mirror_mesh_file", "body_mesh_file", "noise_texture", "write_texture", "board_meshes", "box_mesh"]
+__all__ = ["prepare_assets", "mirror_mesh_file", "body_mesh_file", "noise_texture", "write_texture", "board_meshes", "box_mesh"]
 
 
 def mirror_mesh_file(path: Path, surface, r_min: float, r_max: float, grid: tuple[int, int]) -> Path:
@@ -67,9 +68,9 @@ def write_texture(path: Path, img: np.ndarray) -> Path:
     import cv2
 
     path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.png")
-    cv2.imwrite(str(tmp), np.clip(np.rint(img * 255.0), 0, 255).astype(np.uint8))
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), np.clip(np.rint(img * 255.0), 0, 255).astype(np.uint8)):
+            raise OSError(f"cannot write {path}")
     return path
 
 
@@ -121,3 +122,46 @@ def board_meshes(spec: BoardSpec) -> dict[str, tuple[np.ndarray, np.ndarray, np.
     v, f, n = box_mesh(np.array([x0 - e, y0 - e, 0.6]), np.array([x1 + e, y1 + e, max(spec.thickness_mm, 1.0)]))
     out["back"] = (v, f, n, None)
     return out
+
+
+def prepare_assets(out: Path, rr, say: Callable[[str], None]) -> dict[str, str]:
+    """Render assets of the as-built rig ``rr`` under ``out/assets`` (made once, kept): per mirror its
+    reflective mesh (from the ground-truth surface, analytic normals) and its CAD body; the room's
+    wall textures and the targets' textures.  Returns asset key -> path."""
+    sc = rr.scene
+    a = out / "assets"
+    a.mkdir(parents=True, exist_ok=True)
+    paths: dict[str, str] = {}
+    grid = sc.render.mesh_grid
+    for name, m in rr.mirrors.items():
+        prof = m.design.profile
+        p = a / f"mirror__{name}.ply"
+        if not p.exists():
+            say(f"mesh of mirror {name!r}: {grid[0]}x{grid[1]} grid, analytic normals")
+            mirror_mesh_file(p, m.surface, prof.inner_radius, prof.outer_radius, grid)
+        paths[f"mirror__{name}"] = str(p)
+        b = a / f"mirror_body.{m.design.name}.ply"
+        if not b.exists():
+            say(f"CAD body of {m.design.name}")
+            body_mesh_file(b, m.design, sc.render.body_tolerance_mm)
+        paths[f"mirror_body.{name}"] = str(b)
+    room = sc.world.room
+    size = np.array(room.size_mm)
+    for k, (wall, dims) in enumerate((("floor", (0, 1)), ("ceiling", (0, 1)), ("wall_xmin", (1, 2)),
+                                      ("wall_xmax", (1, 2)), ("wall_ymin", (0, 2)), ("wall_ymax", (0, 2)))):
+        p = a / f"room__{wall}.png"
+        if not p.exists():
+            w_mm, h_mm = size[dims[0]], size[dims[1]]
+            sc_px = room.texels / max(w_mm, h_mm)
+            shape = (max(8, int(h_mm * sc_px)), max(8, int(w_mm * sc_px)))
+            write_texture(p, noise_texture(shape, room.feature_mm * sc_px, room.texture_seed * 100 + k, *room.shade))
+        paths[f"room__{wall}"] = str(p)
+    for t in sc.world.targets:
+        p = a / f"target__{t.name}.png"
+        if not p.exists():
+            w, h = t.size_mm
+            n = 1024
+            s = n / max(w, h)
+            write_texture(p, noise_texture((int(h * s), int(w * s)), t.feature_mm * s, 10_000 + t.texture_seed, 0.05, 0.95))
+        paths[f"target__{t.name}"] = str(p)
+    return paths

@@ -44,6 +44,8 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
+from ..atomic import atomic_path
+
 __all__ = ["VariantChoice", "llvm_candidates", "probe_llvm", "select_variant", "load_mitsuba", "cache_path",
            "configure_llvm"]
 
@@ -162,10 +164,8 @@ def _load_cache(cp: Path) -> dict[str, Any]:
 
 def _store_cache(cp: Path, data: dict[str, Any]) -> None:
     try:
-        cp.parent.mkdir(parents=True, exist_ok=True)
-        tmp = cp.with_name(f".{cp.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(data, indent=1))
-        os.replace(tmp, cp)
+        with atomic_path(cp) as tmp:
+            tmp.write_text(json.dumps(data, indent=1))
     except OSError:
         pass  # a cache is an optimisation; a read-only home must not break rendering
 

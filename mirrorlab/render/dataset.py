@@ -1,19 +1,12 @@
-"""Rendered datasets: ``mirrorlab render --scene SCENE --out DIR`` (schema ``mirrorlab.dataset/1``).
+"""Rendering a rig dataset: ``mirrorlab render dataset --scene SCENE --out DIR``.
 
-``DIR`` holds everything needed to redo the run:
-
-* ``manifest.json``: settings, the as-built rig (poses with assembly errors), designs,
-  deformation spec and seed, variant, versions, the redo command, and ``frames`` (each
-  with ``T_world_board`` and ``views``: ``camera``, ``image``, ``exr``, ``gt``),
-* ``scene.json`` + ``designs/*.toml`` + ``deformation.toml``: the inputs, self-contained,
-* ``assets/``: render meshes (analytic normals), CAD bodies, textures, and the ground-truth
-  height field of each mirror (``surface.<mirror>.exr``),
-* ``frames/NNNN/<camera>.png|.exr|.gt.json``.
-
-Every file is written to a temporary name and renamed; the manifest is rewritten after each
-view, so an interrupted run leaves only complete views behind, and re-running the same
-command checks (SHA-256) and skips them.  A ``DIR`` made with other settings is refused,
-never overwritten.
+The folder's format (schema ``mirrorlab.dataset/2``: manifest, scene, assets with the float64
+ground-truth surfaces, frames) belongs to :mod:`mirrorlab.dataset`, which also writes it
+(:class:`~mirrorlab.dataset.DatasetWriter`).  Here: the resolved settings
+(:class:`RenderRequest`), the renderer with the as-built rig loaded (:class:`RenderSession`:
+board placement, corner truth, one view), and :func:`render_dataset`, which joins them.
+Re-running the same command keeps every finished view (checked by SHA-256); a folder made with
+other settings is refused, never overwritten.
 """
 
 from __future__ import annotations
@@ -30,41 +23,22 @@ from typing import Any, Callable
 
 import numpy as np
 
+from dataclasses import dataclass, replace
+
+from ..dataset.format import DATASET_SCHEMA, Board, Frame, Manifest, Settings, ViewTruth
 from ..errors import InputError
 from ..frames import apply_T, invert_T
-from ..serialize import read_json, write_json_atomic
+from ..provenance import redo_command
 from ..scene.realise import RealRig, realise
 from ..scene.scene import Scene, load_scene
 
-__all__ = ["RigError", "check_rig", "render_dataset", "read_manifest", "DATASET_SCHEMA"]
-
-DATASET_SCHEMA = "mirrorlab.dataset/1"
+__all__ = ["RigError", "check_rig", "render_dataset", "RenderRequest", "RenderSession", "film_window"]
 
 
-def read_manifest(folder: str | Path) -> tuple[Path, dict[str, Any]]:
-    """``(manifest path, manifest)`` of a dataset folder; errors name the folder or the field."""
-    d = Path(folder)
-    mp = d / "manifest.json"
-    if not mp.is_file():
-        raise InputError("not a dataset folder (no manifest.json)", source=str(d))
-    man = read_json(mp)
-    if man.get("schema") != DATASET_SCHEMA:
-        raise InputError(f"unsupported schema {man.get('schema')!r} (expected {DATASET_SCHEMA})", field="schema",
-                         source=str(mp))
-    return mp, man
-GT_SCHEMA = "mirrorlab.view-gt/1"
 
 
 class RigError(InputError):
     """A rig or world that cannot work (camera inside the glass, board behind a wall, ...)."""
-
-
-def _sha(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def check_rig(rr: RealRig) -> None:
@@ -125,80 +99,6 @@ def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform
 
 def _config_hash(cfg: dict[str, Any]) -> str:
     return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def _write_inputs(out: Path, scene: Scene, rr: RealRig) -> None:
-    """``scene.json`` with designs and deformation spec copied beside it (self-contained redo)."""
-    d = scene.to_dict()
-    (out / "designs").mkdir(exist_ok=True)
-    for m in d["rig"]["mirrors"]:
-        rm = rr.mirrors[m["name"]]
-        p = out / "designs" / f"{rm.design.name}.toml"
-        if not p.exists():
-            rm.design.save(p)
-        m["design"] = f"designs/{rm.design.name}.toml"
-    spec = next((m.deformation.spec for m in rr.mirrors.values() if m.deformation is not None), None)
-    if spec is not None:
-        spec.save(out / "deformation.toml")
-        d["deformation"]["spec"] = "deformation.toml"
-        d["deformation"]["seed"] = spec.seed
-    write_json_atomic(out / "scene.json", d)
-
-
-def _prepare_assets(out: Path, rr: RealRig, say: Callable[[str], None]) -> dict[str, str]:
-    from ..io.exr import write_heightfield_exr
-    from .assets import body_mesh_file, mirror_mesh_file, noise_texture, write_texture
-
-    sc = rr.scene
-    a = out / "assets"
-    a.mkdir(parents=True, exist_ok=True)
-    paths: dict[str, str] = {}
-    grid = sc.render.mesh_grid
-    for name, m in rr.mirrors.items():
-        prof = m.design.profile
-        p = a / f"mirror__{name}.ply"
-        if not p.exists():
-            say(f"mesh of mirror {name!r}: {grid[0]}x{grid[1]} grid, analytic normals")
-            mirror_mesh_file(p, m.surface, prof.inner_radius, prof.outer_radius, grid)
-        paths[f"mirror__{name}"] = str(p)
-        b = a / f"mirror_body.{m.design.name}.ply"
-        if not b.exists():
-            say(f"CAD body of {m.design.name}")
-            body_mesh_file(b, m.design, sc.render.body_tolerance_mm)
-        paths[f"mirror_body.{name}"] = str(b)
-        if m.deformation is not None:
-            s = a / f"surface.{name}.exr"
-            if not s.exists():
-                write_heightfield_exr(s, m.surface, meta={"design": m.design.name, "mirror": name,
-                                                          "deformation_seed": str(m.deformation.spec.seed)})
-            paths[f"surface.{name}"] = str(s)
-    room = sc.world.room
-    size = np.array(room.size_mm)
-    for k, (wall, dims) in enumerate((("floor", (0, 1)), ("ceiling", (0, 1)), ("wall_xmin", (1, 2)),
-                                      ("wall_xmax", (1, 2)), ("wall_ymin", (0, 2)), ("wall_ymax", (0, 2)))):
-        p = a / f"room__{wall}.png"
-        if not p.exists():
-            w_mm, h_mm = size[dims[0]], size[dims[1]]
-            sc_px = room.texels / max(w_mm, h_mm)
-            shape = (max(8, int(h_mm * sc_px)), max(8, int(w_mm * sc_px)))
-            write_texture(p, noise_texture(shape, room.feature_mm * sc_px, room.texture_seed * 100 + k, *room.shade))
-        paths[f"room__{wall}"] = str(p)
-    for t in sc.world.targets:
-        p = a / f"target__{t.name}.png"
-        if not p.exists():
-            w, h = t.size_mm
-            n = 1024
-            s = n / max(w, h)
-            write_texture(p, noise_texture((int(h * s), int(w * s)), t.feature_mm * s, 10_000 + t.texture_seed, 0.05, 0.95))
-        paths[f"target__{t.name}"] = str(p)
-    return paths
-
-
-def _read_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    import trimesh
-
-    m = trimesh.load(path, process=False)
-    return np.asarray(m.vertices, float), np.asarray(m.faces, np.int64)
 
 
 def _draw_board(rr: RealRig, renderer, frame: int, seed: int) -> tuple[np.ndarray, dict[str, Any], int, dict[str, int]]:
@@ -339,11 +239,132 @@ def _remap_grid(K, Kr) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(q[..., 0]), np.ascontiguousarray(q[..., 1])
 
 
+@dataclass(frozen=True)
+class RenderRequest:
+    """What ``render dataset`` was asked for, with every default resolved from the scene."""
+
+    scene: Scene
+    out: Path
+    pairs: int
+    scale: float
+    spp: int
+    feature_spp: int
+    seed: int
+    deform_seed: int | None
+    deform: bool
+    assembly: bool
+    variant: str | None = None
+
+    @classmethod
+    def resolve(cls, scene: str | Path | Scene, out: str | Path, pairs: int | None = None, scale: float = 1.0,
+                spp: int | None = None, seed: int | None = None, deform_seed: int | None = None,
+                deform: bool | None = None, assembly: bool | None = None, variant: str | None = None,
+                maps: bool | None = None) -> "RenderRequest":
+        from .scene_dict import valid_spp
+
+        sc = load_scene(scene)
+        if maps is not None and bool(maps) != sc.render.maps:
+            sc = replace(sc, render=replace(sc.render, maps=bool(maps)))
+        if scale <= 0:
+            raise InputError("must be > 0", field="--scale")
+        pairs = sc.pairs if pairs is None else int(pairs)
+        if pairs < 1:
+            raise InputError("must be >= 1", field="--pairs")
+        return cls(sc, Path(out), pairs, float(scale), valid_spp(sc.render.spp if spp is None else int(spp), sc.render.sampler),
+                   valid_spp(sc.render.feature_spp, sc.render.sampler), sc.seed if seed is None else int(seed), deform_seed,
+                   sc.deformation.enabled if deform is None else bool(deform),
+                   sc.assembly.enabled if assembly is None else bool(assembly), variant)
+
+    @property
+    def settings(self) -> Settings:
+        return Settings(scale=self.scale, spp=self.spp, seed=self.seed, deform_seed=self.deform_seed, deform=self.deform,
+                        assembly=self.assembly, pairs=self.pairs)
+
+    def redo(self) -> str:
+        """The command that redoes this dataset from its own ``scene.json``: every value resolved."""
+        return redo_command("render dataset", (), {
+            "scene": self.out / "scene.json", "out": self.out, "pairs": self.pairs, "scale": self.scale, "spp": self.spp,
+            "seed": self.seed, "deform-seed": self.deform_seed, "deform": self.deform, "assembly": self.assembly})
+
+
+class RenderSession:
+    """The renderer with one as-built rig loaded: board placement, corner truth and views of it."""
+
+    def __init__(self, rr: RealRig, assets: dict[str, str], seed: int, variant: str | None = None, boards: bool = True):
+        from ..io.ply import read_ply
+        from .mitsuba_adapter import Renderer
+        from .scene_dict import build_scene_dict
+
+        sc = rr.scene
+        self.rr = rr
+        self.spec = sc.world.board
+        T0 = np.eye(4)
+        T0[:3, 3] = sc.world.room.hi - 1.0  # parked in a corner until the first frame
+        bodies = {n: read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
+        sdict = build_scene_dict(rr, assets, sc.render, self.spec if boards else None, T0, seed, bodies=bodies)
+        self.renderer = Renderer(sdict, prefer=variant or sc.render.variant)
+
+    def place_board(self, frame: int, seed: int, previous: Frame | None) -> tuple[np.ndarray | None, dict, int | None]:
+        """``(T_world_board, corner truth per camera, tries)`` of ``frame``: the earlier run's pose when
+        there is one (a resumed frame must show the same board), else a new seeded draw."""
+        from .truth import corner_truth
+
+        cams = list(self.rr.cameras)
+        if not self.rr.scene.world.boards:
+            return None, {c: None for c in cams}, 0
+        if previous is not None and previous.T_world_board is not None:
+            T = previous.T_world_board
+            self.renderer.set_board(T)
+            return T, {c: corner_truth(self.rr, self.renderer, c, self.spec, T) for c in cams}, previous.tries
+        T, truths, tries, _why = _draw_board(self.rr, self.renderer, frame, seed)
+        self.renderer.set_board(T)
+        return T, truths, tries
+
+    def view(self, camera: str, frame: int, seed: int, spp: int, feature_spp: int, truth: dict | None, T_board,
+             maps: bool) -> tuple[np.ndarray, np.ndarray, dict, ViewTruth, dict, dict]:
+        """``(image, linear, maps, truth, render info, seconds)`` of one view."""
+        from .sensor import apply_sensor
+        from .truth import led_truth, view_maps
+
+        rr = self.rr
+        t0 = time.perf_counter()
+        vseed = _view_seed(seed, frame, camera)
+        leds = led_truth(rr, self.renderer, camera)
+        lin, rinfo = _render_view(rr, self.renderer, camera, spp, feature_spp, vseed, truth, leds)
+        t_render = time.perf_counter() - t0
+        img = apply_sensor(lin, rr.scene.sensor, vseed + 1)
+        mp = view_maps(rr, self.renderer, camera) if maps else {}
+        t_maps = time.perf_counter() - t0 - t_render
+        cam = rr.cameras[camera]
+        vt = ViewTruth(camera=camera, mirror=cam.mirror, intrinsics=cam.intrinsics, T_world_cam=cam.T_world_cam,
+                       T_world_mirror=rr.mirrors[cam.mirror].T_world_mirror, scale=rr.scale, render_seed=vseed,
+                       leds=tuple(leds))
+        if truth is not None:
+            vis = truth["visible"]
+            vt = replace(vt, board_pattern=(self.spec.cols, self.spec.rows), square_mm=self.spec.square_mm,
+                         T_world_board=np.asarray(T_board, float),
+                         corners_px=np.where(vis[:, None], truth["px"], np.nan),
+                         corners_reason=tuple(r or None for r in truth["reason"]), corners_world=truth["X_world"],
+                         reflection_points_world=np.where(vis[:, None], truth["P_world"], np.nan))
+        return img, lin, mp, vt, rinfo, {"render": t_render, "maps": t_maps}
+
+
+def _manifest(req: RenderRequest, rr: RealRig, config_hash: str, variant: dict[str, Any]) -> Manifest:
+    from ..provenance import versions
+    from .truth import REGION_CODES
+
+    sc, spec = req.scene, req.scene.world.board
+    return Manifest(schema=DATASET_SCHEMA, settings=req.settings, config_hash=config_hash, status="running",
+                    scene_name=sc.name, scene_source=sc.source, scene=sc.to_dict(), scene_file="scene.json",
+                    rig=rr.to_dict(), board=Board((spec.cols, spec.rows), spec.square_mm), region_codes=REGION_CODES,
+                    variant=variant, versions=versions(), redo=req.redo())
+
+
 def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None = None, scale: float = 1.0,
                    spp: int | None = None, seed: int | None = None, deform_seed: int | None = None,
                    deform: bool | None = None, assembly: bool | None = None, variant: str | None = None,
                    progress: bool = True, echo: Callable[[str], None] | None = None,
-                   maps: bool | None = None) -> dict[str, Any]:
+                   maps: bool | None = None) -> Manifest:
     """Render ``pairs`` frames (one board pose each, every camera) into ``out``; returns the manifest.
 
     ``maps`` overrides the scene's ``render.maps`` (depth/region maps in the EXR; off for calibration
@@ -351,168 +372,54 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
     """
     from tqdm import tqdm
 
-    from ..io.images import write_png, write_view_exr
-    from ..pipeline import versions
-    from .mitsuba_adapter import Renderer
-    from .scene_dict import build_scene_dict
-    from .sensor import apply_sensor
-    from .truth import REGION_CODES, corner_truth, led_truth, view_maps
+    from ..dataset.writer import DatasetWriter
+    from .assets import prepare_assets
 
     say = echo or (lambda m: None)
-    sc = load_scene(scene)
-    if maps is not None and bool(maps) != sc.render.maps:
-        import dataclasses
-
-        sc = dataclasses.replace(sc, render=dataclasses.replace(sc.render, maps=bool(maps)))
-    if scale <= 0:
-        raise InputError("must be > 0", field="--scale")
-    pairs = sc.pairs if pairs is None else int(pairs)
-    if pairs < 1:
-        raise InputError("must be >= 1", field="--pairs")
-    from .scene_dict import valid_spp
-
-    spp = valid_spp(sc.render.spp if spp is None else int(spp), sc.render.sampler)
-    fspp = valid_spp(sc.render.feature_spp, sc.render.sampler)
-    seed = sc.seed if seed is None else int(seed)
-    use_def = sc.deformation.enabled if deform is None else deform
-    use_asm = sc.assembly.enabled if assembly is None else assembly
-    out = Path(out)
+    req = RenderRequest.resolve(scene, out, pairs, scale, spp, seed, deform_seed, deform, assembly, variant, maps)
+    sc = req.scene
     t_start = time.perf_counter()
-    rr = realise(sc, scale=scale, deform=use_def, assembly=use_asm, deform_seed=deform_seed)
+    rr = realise(sc, scale=req.scale, deform=req.deform, assembly=req.assembly, deform_seed=req.deform_seed)
     check_rig(rr)
-    cfg = _config(sc, rr, scale, spp, seed, deform_seed, use_def, use_asm)
-    chash = _config_hash(cfg)
-    mpath = out / "manifest.json"
-    old: dict[str, Any] | None = None
-    if mpath.exists():
-        try:
-            old = read_json(mpath)
-        except Exception as e:  # noqa: BLE001
-            raise InputError(f"existing manifest is unreadable ({e}); use another --out", source=str(mpath)) from e
-        if old.get("config_hash") != chash:
-            raise InputError("this folder holds a dataset made with other settings; it is left untouched "
-                             "(choose another --out)", field="config_hash", source=str(mpath))
-    out.mkdir(parents=True, exist_ok=True)
-    _write_inputs(out, sc, rr)
-    assets = _prepare_assets(out, rr, say)
-    spec = sc.world.board
-    T0 = np.eye(4)
-    T0[:3, 3] = sc.world.room.hi - 1.0  # parked in a corner until the first frame
-    bodies = {n: _read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
-    sdict = build_scene_dict(rr, assets, sc.render, spec if sc.world.boards else None, T0, seed, bodies=bodies)
-    renderer = Renderer(sdict, prefer=variant or sc.render.variant)
-    say(f"variant {renderer.choice.variant} ({renderer.choice.reason}); scene loaded in {renderer.load_seconds:.1f} s")
-    redo = (f"mirrorlab render --scene {out / 'scene.json'} --out {out} --pairs {pairs} --scale {scale:g} "
-            f"--spp {spp} --seed {seed}" + (f" --deform-seed {deform_seed}" if deform_seed is not None else "")
-            + ("" if use_def else " --no-deform") + ("" if use_asm else " --no-assembly"))
-    manifest: dict[str, Any] = {
-        "schema": DATASET_SCHEMA, "config_hash": chash, "status": "running",
-        "scene_name": sc.name, "scene_source": sc.source, "scene": sc.to_dict(), "scene_file": "scene.json",
-        "settings": {"scale": scale, "spp": spp, "seed": seed, "deform_seed": deform_seed, "deform": use_def,
-                     "assembly": use_asm, "pairs": pairs},
-        "rig": rr.to_dict(), "board": {"pattern": [spec.cols, spec.rows], "square_mm": spec.square_mm},
-        "ground_truth_surfaces": {n: Path(p).relative_to(out).as_posix() for k, p in assets.items()
-                                  if k.startswith("surface.") for n in [k.split(".", 1)[1]]},
-        "region_codes": REGION_CODES, "variant": renderer.choice.to_dict(), "versions": versions(),
-        "redo": redo, "frames": [], "timing_s": {},
-    }
-    old_frames = {f["index"]: f for f in (old or {}).get("frames", [])}
+    chash = _config_hash(_config(sc, rr, req.scale, req.spp, req.seed, req.deform_seed, req.deform, req.assembly))
+    writer = DatasetWriter(req.out, _manifest(req, rr, chash, {}))
+    writer.write_inputs(sc, rr)
+    writer.write_truth(rr)
+    session = RenderSession(rr, prepare_assets(req.out, rr, say), req.seed, req.variant, boards=bool(sc.world.boards))
+    r = session.renderer
+    say(f"variant {r.choice.variant} ({r.choice.reason}); scene loaded in {r.load_seconds:.1f} s")
+    writer.manifest = replace(writer.manifest, variant=r.choice.to_dict())
     cams = list(rr.cameras)
     done_views = skipped = 0
     view_times: list[float] = []
-    with tqdm(total=pairs * len(cams), desc=f"render {sc.name}", unit="view", file=sys.stderr, disable=not progress) as bar:
-        for k in range(pairs):
-            fdir = out / "frames" / f"{k:04d}"
-            prev = old_frames.get(k)
-            views_prev = {v["camera"]: v for v in (prev or {}).get("views", [])}
-            if prev is not None and all(_view_ok(out, views_prev.get(c)) for c in cams):
-                manifest["frames"].append(prev)
+    with tqdm(total=req.pairs * len(cams), desc=f"render {sc.name}", unit="view", file=sys.stderr, disable=not progress) as bar:
+        for k in range(req.pairs):
+            prev = writer.previous_frame(k)
+            if writer.frame_complete(prev, cams):
+                writer.keep_frame(prev)
                 skipped += len(cams)
                 bar.update(len(cams))
-                write_json_atomic(mpath, manifest)
                 continue
             try:
-                if not sc.world.boards:
-                    T, truths, tries = None, {c: None for c in cams}, 0
-                elif prev is not None:
-                    T = np.array(prev["T_world_board"])
-                    tries = prev.get("tries")
-                    renderer.set_board(T)
-                    truths = {c: corner_truth(rr, renderer, c, spec, T) for c in cams}
-                else:
-                    T, truths, tries, _why = _draw_board(rr, renderer, k, seed)
+                T, truths, tries = session.place_board(k, req.seed, prev)
             except RigError as e:
-                manifest["status"] = "failed"
-                manifest["failure"] = {"frame": k, "reason": e.message}
-                write_json_atomic(mpath, manifest)
+                writer.fail(k, e.message)
                 raise
-            if T is not None:
-                renderer.set_board(T)
-            fdir.mkdir(parents=True, exist_ok=True)
-            frame = {"index": k, "T_world_board": None if T is None else T.tolist(), "tries": tries, "views": []}
-            manifest["frames"].append(frame)  # filled view by view: an interrupted frame keeps its finished views
+            writer.begin_frame(k, T, tries)  # filled view by view: an interrupted frame keeps its finished views
             for cam in cams:
-                vp = views_prev.get(cam)
-                if _view_ok(out, vp):
-                    frame["views"].append(vp)
+                vp = prev.view(cam) if prev is not None else None
+                if vp is not None and vp.complete(writer.folder):
+                    writer.keep_view(vp)
                     skipped += 1
                     bar.update()
                     continue
                 t0 = time.perf_counter()
-                vseed = _view_seed(seed, k, cam)
-                leds = led_truth(rr, renderer, cam)
-                lin, rinfo = _render_view(rr, renderer, cam, spp, fspp, vseed, truths[cam], leds)
-                t_render = time.perf_counter() - t0
-                img = apply_sensor(lin, sc.sensor, vseed + 1)
-                maps = view_maps(rr, renderer, cam) if sc.render.maps else {}
-                t_maps = time.perf_counter() - t0 - t_render
-                rel = f"frames/{k:04d}/{cam}"
-                tr = truths[cam]
-                gt = {"schema": GT_SCHEMA, "camera": cam, "mirror": rr.cameras[cam].mirror,
-                      "intrinsics": rr.cameras[cam].intrinsics.to_dict(),
-                      "T_world_cam": rr.cameras[cam].T_world_cam.tolist(),
-                      "T_world_mirror": rr.mirrors[rr.cameras[cam].mirror].T_world_mirror.tolist(),
-                      "region": "stereo", "scale": scale, "render_seed": vseed, "leds": leds,
-                      "board_pattern": None, "square_mm": None, "T_world_board": None, "corners_px": [],
-                      "corners_reason": [], "corners_world": [], "reflection_points_world": []}
-                if tr is not None:
-                    vis = tr["visible"]
-                    gt.update({"board_pattern": [spec.cols, spec.rows], "square_mm": spec.square_mm,
-                               "T_world_board": T.tolist(),
-                               "corners_px": [[float(p[0]), float(p[1])] if v else None for p, v in zip(tr["px"], vis)],
-                               "corners_reason": [r or None for r in tr["reason"]],
-                               "corners_world": tr["X_world"].tolist(),
-                               "reflection_points_world": [p.tolist() if v else None for p, v in zip(tr["P_world"], vis)]})
-                write_png(out / f"{rel}.png", img)
-                write_view_exr(out / f"{rel}.exr", lin, maps, meta={"camera": cam, "frame": str(k)})
-                write_json_atomic(out / f"{rel}.gt.json", gt)
-                dt = time.perf_counter() - t0
-                view_times.append(t_render)
-                frame["views"].append({
-                    "camera": cam, "image": f"{rel}.png", "exr": f"{rel}.exr", "gt": f"{rel}.gt.json",
-                    "n_visible": int(tr["visible"].sum()) if tr is not None else 0, "render": rinfo,
-                    "seconds": {"render": t_render, "maps": t_maps, "total": dt},
-                    "sha256": {x: _sha(out / f"{rel}{ext}") for x, ext in (("image", ".png"), ("exr", ".exr"), ("gt", ".gt.json"))}})
+                img, lin, mp, vt, rinfo, secs = session.view(cam, k, req.seed, req.spp, req.feature_spp, truths[cam], T,
+                                                             sc.render.maps)
+                view_times.append(secs["render"])
+                writer.write_view(cam, img, lin, mp, vt, rinfo, {**secs, "total": time.perf_counter() - t0})
                 done_views += 1
                 bar.update()
-                write_json_atomic(mpath, manifest)
-            write_json_atomic(mpath, manifest)
-    # frames of an earlier, longer run stay listed (their files are untouched): never drop data
-    manifest["frames"] += [f for i, f in sorted(old_frames.items()) if i >= pairs]
-    manifest["status"] = "complete"
-    manifest["timing_s"] = {"total": time.perf_counter() - t_start, "rendered_views": done_views,
-                            "skipped_views": skipped, "render_per_view_mean": float(np.mean(view_times)) if view_times else None,
-                            "scene_load": renderer.load_seconds}
-    write_json_atomic(mpath, manifest)
-    return manifest
-
-
-def _view_ok(out: Path, v: dict[str, Any] | None) -> bool:
-    """A finished view: all three files exist and match the hashes the manifest recorded."""
-    if not v or "sha256" not in v:
-        return False
-    for key in ("image", "exr", "gt"):
-        p = out / v[key]
-        if not p.is_file() or _sha(p) != v["sha256"].get(key):
-            return False
-    return True
+    return writer.complete(req.pairs, {
+        "total": time.perf_counter() - t_start, "rendered_views": done_views, "skipped_views": skipped,
+        "render_per_view_mean": float(np.mean(view_times)) if view_times else None, "scene_load": r.load_seconds})

@@ -14,13 +14,12 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
 from ..errors import InputError
 from ..frames import apply_T, invert_T, make_T, rotation_from_rotvec
-from ..serialize import write_json_atomic
 from ..scene.realise import RealRig, realise
 from ..scene.scene import Scene, load_scene
 
@@ -56,16 +55,18 @@ def _draw_pose(K, spec, T_world_cam: np.ndarray, rng: np.random.Generator, fill:
 def render_pinhole_dataset(scene: str | Path | Scene, camera: str, out: str | Path, views: int = 12,
                            scale: float = 1.0, spp: int | None = None, board_spp: int = 16, seed: int = 0,
                            fill: tuple[float, float] = (0.3, 0.6), tilt_deg: float = 40.0, max_tries: int = 200,
-                           progress: bool = True, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+                           progress: bool = True, echo: Callable[[str], None] | None = None):
     """Render ``views`` images of the scene's board seen directly by rig camera ``camera``.
 
     The frame is rendered at ``spp`` (default: the scene's), the board's window at ``board_spp``
     (its squares are tens of pixels here, so 16 spp suffices; the mirror datasets use 64)."""
     from tqdm import tqdm
 
-    from ..io.images import write_png, write_view_exr
-    from ..pipeline import versions
-    from .dataset import DATASET_SCHEMA, GT_SCHEMA, _prepare_assets, _remap_grid, _sha
+    from ..dataset.format import DATASET_SCHEMA, Board, Manifest, Settings, ViewTruth
+    from ..dataset.writer import DatasetWriter
+    from ..provenance import redo_command, versions
+    from .assets import prepare_assets
+    from .dataset import _remap_grid
     from .mitsuba_adapter import Renderer
     from .scene_dict import build_scene_dict, render_intrinsics, valid_spp
     from .sensor import NOISE_MODEL, apply_sensor
@@ -92,22 +93,21 @@ def render_pinhole_dataset(scene: str | Path | Scene, camera: str, out: str | Pa
     if (out / "manifest.json").exists():
         raise InputError("folder already holds a dataset; choose another --out", source=str(out / "manifest.json"))
     out.mkdir(parents=True, exist_ok=True)
-    assets = _prepare_assets(out, rr, say)
+    assets = prepare_assets(out, rr, say)
     T0 = np.eye(4)
     T0[:3, 3] = room.hi - 1.0
     renderer = Renderer(build_scene_dict(rr, assets, alone.render, spec, T0, seed, bodies={}), prefer=alone.render.variant)
     Kr, _ = render_intrinsics(K)
-    manifest: dict[str, Any] = {
-        "schema": DATASET_SCHEMA, "kind": "pinhole", "status": "running", "scene_name": sc.name,
-        "scene_source": sc.source, "camera": camera, "intrinsics": K.to_dict(), "T_world_cam": T_wc.tolist(),
-        "settings": {"views": views, "scale": scale, "spp": spp, "feature_spp": fspp, "seed": seed, "deform": False,
-                     "fill": list(fill), "tilt_deg": tilt_deg},
-        "board": {"pattern": [spec.cols, spec.rows], "square_mm": spec.square_mm},
-        "sensor": {**dataclasses.asdict(alone.sensor), "noise_model": NOISE_MODEL}, "variant": renderer.choice.to_dict(),
-        "versions": versions(),
-        "rig": {"cameras": {camera: {"intrinsics": K.to_dict(), "T_world_cam": T_wc.tolist()}}, "mirrors": {}},
-        "frames": [],
-    }
+    writer = DatasetWriter(out, Manifest(
+        schema=DATASET_SCHEMA, kind="pinhole", status="running", scene_name=sc.name, scene_source=sc.source,
+        camera=camera, intrinsics=K, T_world_cam=T_wc,
+        settings=Settings(scale=scale, spp=spp, seed=seed, deform=False, views=views, feature_spp=fspp, fill=tuple(fill),
+                          tilt_deg=tilt_deg),
+        board=Board((spec.cols, spec.rows), spec.square_mm),
+        sensor={**dataclasses.asdict(alone.sensor), "noise_model": NOISE_MODEL}, variant=renderer.choice.to_dict(),
+        versions=versions(), rig={"cameras": {camera: {"intrinsics": K.to_dict(), "T_world_cam": T_wc.tolist()}}, "mirrors": {}},
+        redo=redo_command("render pinhole", (camera,), {"scene": sc.source or sc.name, "out": out, "views": views,
+                                                          "scale": scale, "spp": spp, "seed": seed})))
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x9140]))
     X_board = spec.corners_board()
     T_cw = invert_T(T_wc)
@@ -143,23 +143,12 @@ def render_pinhole_dataset(scene: str | Path | Scene, camera: str, out: str | Pa
                 mx, my = _remap_grid(K, Kr)
                 img = cv2.remap(img, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
             t_render = time.perf_counter() - t0
-            rel = f"frames/{k:04d}/{camera}"
-            (out / rel).parent.mkdir(parents=True, exist_ok=True)
-            write_png(out / f"{rel}.png", apply_sensor(img, alone.sensor, vseed + 2))
-            write_view_exr(out / f"{rel}.exr", img, None, meta={"camera": camera, "frame": str(k)})
-            gt = {"schema": GT_SCHEMA, "kind": "pinhole", "camera": camera, "mirror": None,
-                  "board_pattern": [spec.cols, spec.rows], "square_mm": spec.square_mm, "T_world_board": T.tolist(),
-                  "corners_px": px.tolist(), "corners_reason": [None] * len(px),
-                  "corners_world": apply_T(T, X_board).tolist(), "intrinsics": K.to_dict(),
-                  "T_world_cam": T_wc.tolist(), "scale": scale, "render_seed": vseed, "leds": []}
-            write_json_atomic(out / f"{rel}.gt.json", gt)
-            manifest["frames"].append({"index": k, "T_world_board": T.tolist(), "views": [{
-                "camera": camera, "image": f"{rel}.png", "exr": f"{rel}.exr", "gt": f"{rel}.gt.json",
-                "n_visible": len(px), "seconds": {"render": t_render},
-                "sha256": {x: _sha(out / f"{rel}{ext}") for x, ext in (("image", ".png"), ("exr", ".exr"), ("gt", ".gt.json"))}}]})
-            write_json_atomic(out / "manifest.json", manifest)
+            writer.begin_frame(k, T, None)
+            vt = ViewTruth(camera=camera, mirror=None, intrinsics=K, T_world_cam=T_wc, T_world_mirror=None, scale=scale,
+                           render_seed=vseed, board_pattern=(spec.cols, spec.rows), square_mm=spec.square_mm,
+                           T_world_board=T, corners_px=px, corners_reason=(None,) * len(px),
+                           corners_world=apply_T(T, X_board), reflection_points_world=np.full((len(px), 3), np.nan),
+                           kind="pinhole")
+            writer.write_view(camera, apply_sensor(img, alone.sensor, vseed + 2), img, {}, vt, None, {"render": t_render})
             bar.update()
-    manifest["status"] = "complete"
-    manifest["timing_s"] = {"total": time.perf_counter() - t_start}
-    write_json_atomic(out / "manifest.json", manifest)
-    return manifest
+    return writer.complete(views, {"total": time.perf_counter() - t_start})

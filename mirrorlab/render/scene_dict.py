@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from ..scene.camera import PinholeCamera
+from ..geometry.camera import PinholeCamera
 from ..scene.world import BoardSpec
 
 __all__ = ["valid_spp", "MITSUBA_FROM_OPENCV", "render_intrinsics", "build_scene_dict", "sensor_dict", "rect_T"]

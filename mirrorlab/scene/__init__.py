@@ -1,6 +1,6 @@
 """Scene descriptions (pure data, no renderer): cameras, rigs, worlds, scene files."""
 
-from .camera import PinholeCamera
+from ..geometry.camera import PinholeCamera
 from .rig import CameraMount, MirrorMount, Part, Rig
 from .scene import Scene, load_scene, scene_names, scenes_dir
 from .world import BoardPlacement, BoardSpec, FlatTarget, Led, Room, World

@@ -10,7 +10,7 @@ intrinsics (scaled) and ``T_world_cam``.  Pure numpy, no renderer.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -18,10 +18,10 @@ from ..deform.assembly import AssemblyErrors
 from ..design.mirror import MirrorDesign
 from ..design.presets import load_design
 from ..errors import InputError
-from ..frames import invert_T
+from ..geometry.rig import RigModel, T_mirror_cam
 from ..surfaces.base import Surface
 from ..surfaces.design import DesignSurface
-from .camera import PinholeCamera
+from ..geometry.camera import PinholeCamera
 from .scene import Scene
 
 __all__ = ["RealMirror", "RealCamera", "RealRig", "realise"]
@@ -71,7 +71,26 @@ class RealRig:
 
     def T_mirror_cam(self, camera: str) -> np.ndarray:
         c = self.cameras[camera]
-        return invert_T(self.mirrors[c.mirror].T_world_mirror) @ c.T_world_cam
+        return T_mirror_cam(self.mirrors[c.mirror].T_world_mirror, c.T_world_cam)
+
+    def model(self, nominal: bool = False, surfaces: Mapping[str, Surface] | None = None) -> RigModel:
+        """The rig as geometry (:class:`~mirrorlab.geometry.rig.RigModel`), poses in the world frame.
+
+        ``nominal``: the design surfaces and the poses without assembly errors; else the ground-truth
+        surfaces and the poses as built.  ``surfaces``: per mirror name, a surface to use instead."""
+        names = tuple(self.mirrors)
+        cams = tuple(self.cameras)
+        surf = {n: (DesignSurface.of(m.design) if nominal else m.surface) for n, m in self.mirrors.items()}
+        surf.update(surfaces or {})
+        return RigModel(
+            mirror_names=names, surfaces=tuple(surf[n] for n in names),
+            r_ranges=tuple(self.mirrors[n].r_stereo for n in names),
+            T_ref_mirror=tuple(m.T_world_mirror_nominal if nominal else m.T_world_mirror for m in self.mirrors.values()),
+            camera_names=cams, camera_mirror=tuple(names.index(self.cameras[c].mirror) for c in cams),
+            intrinsics=tuple(self.cameras[c].intrinsics for c in cams),
+            T_ref_cam=tuple(c.T_world_cam_nominal if nominal else c.T_world_cam for c in self.cameras.values()),
+            T_world_ref=np.eye(4), hyperbolas=tuple((m.design.profile.a, m.design.profile.b, m.design.profile.r0) for m in self.mirrors.values()),
+            source="nominal" if nominal else "truth", name=self.scene.name, frame="world")
 
     def to_dict(self) -> dict[str, Any]:
         return {

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..frames import make_T, rotation_from_rotvec
-from .camera import PinholeCamera
+from ..geometry.camera import PinholeCamera
 
 __all__ = ["MirrorMount", "CameraMount", "Part", "Rig", "frame_from_axis"]
 

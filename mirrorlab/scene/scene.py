@@ -21,7 +21,7 @@ from ..serialize import dataclass_from_dict, fields_to_dict
 from .rig import Rig
 from .world import World
 
-__all__ = ["SensorModel", "RenderSettings", "DeformationSettings", "AssemblySettings", "Scene",
+__all__ = ["SensorModel", "RenderSettings", "DeformationSettings", "AssemblySettings", "StereoSettings", "Scene",
            "scenes_dir", "scene_names", "load_scene"]
 
 SCHEMA = "mirrorlab.scene/1"
@@ -104,6 +104,25 @@ class AssemblySettings:
 
 
 @dataclass(frozen=True)
+class StereoSettings:
+    """Per-rig defaults of the stereo stage and its reports.
+
+    ``panorama_elevation_deg``: the elevation band (deg) a panorama covers by default, cut to the
+    geometry's stereo overlap; ``report_seed``: board-pose seed of the frame ``mirrorlab report depth``
+    renders; ``calibration_model``: the model whose calibration (``mirrorlab report calibration``) that
+    report measures besides the nominal and true geometries."""
+
+    panorama_elevation_deg: tuple[float, float] = (-50.0, 50.0)
+    report_seed: int = 7
+    calibration_model: str = "spline:8,64"
+
+    def __post_init__(self) -> None:
+        lo, hi = self.panorama_elevation_deg
+        if not -90.0 < lo < hi < 90.0:
+            raise InputError(f"need -90 < min < max < 90, got {lo}, {hi}", field="stereo.panorama_elevation_deg")
+
+
+@dataclass(frozen=True)
 class Scene:
     name: str
     rig: Rig
@@ -112,6 +131,7 @@ class Scene:
     render: RenderSettings = field(default_factory=RenderSettings)
     deformation: DeformationSettings = field(default_factory=DeformationSettings)
     assembly: AssemblySettings = field(default_factory=AssemblySettings)
+    stereo: StereoSettings = field(default_factory=StereoSettings)
     pairs: int = 4
     seed: int = 0
     description: str = ""

@@ -18,9 +18,11 @@ Protocol (Jud et al.: calibrate on one set of images, evaluate on another):
 
 from __future__ import annotations
 
+import copy
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -31,11 +33,12 @@ from ..calibrate.synthetic import board_grid
 from ..calibrate.solver import SolveOptions, per_point_errors, solve
 from ..errors import InputError
 from ..frames import invert_T, rotation_from_rotvec
+from ..geometry.align import kabsch
 from ..geometry.projection import backproject
 from ..geometry.rays import ray_midpoints
 from ..serialize import read_json, write_json_atomic
 
-__all__ = ["SCORE_SCHEMA", "score_calibration", "align_gauge", "surface_errors", "GAUGE_NOTE"]
+__all__ = ["SCORE_SCHEMA", "ScoreSummary", "MirrorScore", "score_calibration", "align_gauge", "surface_errors", "GAUGE_NOTE"]
 
 SCORE_SCHEMA = "mirrorlab.score/1"
 GAUGE_NOTE = ("one rigid transform (6 DOF) of the whole calibrated rig, fitted to the true mirror surfaces: the board "
@@ -108,43 +111,74 @@ def surface_errors(state: RigState, T_true_ref, true_surfaces, G, r_bands: dict[
     return res
 
 
-def _true_rig(d: Path, man: dict[str, Any]):
-    from ..scene.realise import realise
-    from ..scene.scene import load_scene
+@dataclass(frozen=True)
+class MirrorScore:
+    """One mirror's calibrated surface against the true one, over the radii the test corners use."""
 
-    s = man["settings"]
-    sc = load_scene(d / man.get("scene_file", "scene.json"))
-    return realise(sc, scale=float(s["scale"]), deform=bool(s["deform"]), assembly=bool(s["assembly"]),
-                   deform_seed=s.get("deform_seed"))
+    height_rms_um: float
+    height_max_um: float
+    normal_rms_mrad: float
+    piston_um: float
+    shape_rms_um: float
+    r_band_mm: tuple[float, float]
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "MirrorScore":
+        return cls(float(d["height_rms_um"]), float(d["height_max_um"]), float(d["normal_rms_mrad"]), float(d["piston_um"]),
+                   float(d["shape_rms_um"]), tuple(d["r_band_mm"]))
+
+
+@dataclass(frozen=True)
+class ScoreSummary:
+    """A score (SCORE.json is :meth:`to_dict`: the fields below and the rest of ``document``)."""
+
+    model: str
+    test_reprojection_rms_px: float
+    test_reprojection_rms_all_px: float | None
+    triangulation_rms_mm: float | None
+    mirrors: Mapping[str, MirrorScore]
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return copy.deepcopy(dict(self.document))
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "ScoreSummary":
+        return cls(str(d["model"]), float(d["test_reprojection_rms_px"]), d.get("test_reprojection_rms_all_px"),
+                   d.get("triangulation_rms_mm"), {n: MirrorScore.from_dict(e) for n, e in d["mirrors"].items()}, dict(d))
+
+    @classmethod
+    def load(cls, path: str | Path) -> "ScoreSummary":
+        return cls.from_dict(read_json(path))
 
 
 def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | Path,
                       echo: Callable[[str], None] | None = None, workers: int = 2, plot: bool = True,
-                      max_frames: int | None = None) -> dict[str, Any]:
+                      max_frames: int | None = None) -> ScoreSummary:
     t0 = time.perf_counter()
     say = echo or (lambda m: None)
     calib_path = Path(calib_path)
-    cal = read_json(calib_path)
-    if "state" not in cal:
-        raise InputError(f"the calibration has no result to score ({cal.get('reason', 'failed')})", field="state",
+    from ..calibrate.dataset import CalibrationSummary
+
+    summary = CalibrationSummary.load(calib_path)
+    if not summary.ok:
+        raise InputError(f"the calibration has no result to score ({summary.reason or 'failed'})", field="state",
                          source=str(calib_path))
-    state = RigState.from_dict(cal["state"])
-    d, man = load_dataset(test_dir)
-    if max_frames is not None:
-        man = dict(man, frames=man["frames"][:max_frames])
-    if man.get("scene_name") != cal["data"].get("scene"):
-        raise InputError(f"the test dataset is of scene {man.get('scene_name')!r}, the calibration of "
-                         f"{cal['data'].get('scene')!r}", field="scene_name", source=str(Path(test_dir) / "manifest.json"))
-    if sorted(state.camera_names) != sorted(man["rig"]["cameras"]):
+    state, cal = summary.state, summary.document
+    ds = load_dataset(test_dir, max_frames)
+    d = ds.folder
+    if ds.scene_name != cal["data"].get("scene"):
+        raise InputError(f"the test dataset is of scene {ds.scene_name!r}, the calibration of "
+                         f"{cal['data'].get('scene')!r}", field="scene_name", source=str(ds.manifest_path))
+    if sorted(state.camera_names) != sorted(ds.camera_names()):
         raise InputError("the test dataset's cameras differ from the calibration's", field="rig.cameras",
-                         source=str(Path(test_dir) / "manifest.json"))
-    cols, rows = man["board"]["pattern"]
-    sq = float(man["board"]["square_mm"])
-    board = board_grid(cols, rows, sq)
+                         source=str(ds.manifest_path))
+    cols, rows = ds.manifest.board.pattern
+    board = board_grid(cols, rows, ds.manifest.board.square_mm)
     out = Path(out)
     from ..calibrate.dataset import detection_cache
 
-    views = detect_dataset(d, man, detection_cache(out, man), workers, echo)
+    views = detect_dataset(ds, detection_cache(out, ds), workers, echo)
     obs = observations_from_views(views, state, board)
     Tb, obs, failed = init_board_poses(state, obs, (cols, rows))
     lay = Layout.build(state, obs.n_frames, surfaces=False, rig=False, board_centre=board.mean(0))
@@ -155,11 +189,11 @@ def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | P
     say(f"test: {r.obs.n} corners in {r.obs.n_frames} board poses, reprojection rms {r.rms_px:.4f} px "
         f"({rms_all:.4f} px over all {e_all.size} detected corners)")
     # -- truth ---------------------------------------------------------------------------------
-    rt = _true_rig(d, man)
+    rt = ds.as_built_rig()     # the truth exactly as rendered, read from the dataset
     names = state.mirror_names
-    T_world_true = {m: rt.mirrors[n].T_world_mirror for m, n in enumerate(names)}
+    T_world_true = {m: rt.T_world_mirror(n) for m, n in enumerate(names)}
     T_true_ref = {m: invert_T(T_world_true[m]) @ T_world_true[0] for m in range(len(names))}  # true ref -> true mirror m
-    true_surf = {m: rt.mirrors[n].surface for m, n in enumerate(names)}
+    true_surf = {m: rt.surfaces[rt.mirror_index(n)] for m, n in enumerate(names)}
     # region the cameras use: radii of the test reflection points on each mirror
     bands = {}
     ev = evaluate(r.state, r.T_ref_board, r.obs, None)
@@ -179,7 +213,7 @@ def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | P
     G = align_gauge(state, T_true_ref, true_surf, samples)
     surf = surface_errors(state, T_true_ref, true_surf, G, bands)
     # -- triangulation of corners seen by two cameras --------------------------------------------
-    tri = _triangulation(r, views, d, state, G, T_world_true[0])
+    tri = _triangulation(r, views, ds, state, G, T_world_true[0])
     doc: dict[str, Any] = {
         "schema": SCORE_SCHEMA, "calibration": str(calib_path), "model": cal["model"], "test_dataset": str(d),
         "test_reprojection_rms_px": r.rms_px, "n_test_points": int(r.obs.n), "n_test_boards": int(r.obs.n_frames),
@@ -209,19 +243,16 @@ def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | P
         residual_maps(r, out.with_name(out.stem + ".residuals.png"), f"test residuals, {cal['model']}")
         surface_error_maps({names[m]: e for m, e in surf.items()}, out.with_name(out.stem + ".surface.png"),
                            f"{cal['model']}: calibrated - true surface")
-    return doc
+    return ScoreSummary.from_dict(doc)
 
 
-def _triangulation(r, views, d: Path, state: RigState, G: np.ndarray, T_world_reftrue: np.ndarray) -> dict[str, Any]:
+def _triangulation(r, views, ds, state: RigState, G: np.ndarray, T_world_reftrue: np.ndarray) -> dict[str, Any]:
     """Triangulate test corners seen by two cameras; compare with the true corners (ground truth)."""
     obs = r.obs
     gt = {}
-    for v in views:
-        p = d / v["image"].replace(".png", ".gt.json")
-        if p.exists():
-            g = read_json(p)
-            px = np.array([c if c is not None else [np.nan, np.nan] for c in g["corners_px"]], float)
-            gt[(f"frame{v['frame']:04d}", v["camera"])] = (px, np.array(g["corners_world"], float))
+    for f, v in ds.views():
+        g = ds.truth(v)
+        gt[(f"frame{f.index:04d}", v.camera)] = (g.corners_px, g.corners_world)
     T_world_refcal = T_world_reftrue @ G
     errs = []
     for f, lab in enumerate(obs.frame_labels):
@@ -255,12 +286,10 @@ def _triangulation(r, views, d: Path, state: RigState, G: np.ndarray, T_world_re
         errs.append((X[ok], gworld[k[ok]]))
     if not errs:
         return {"n": 0, "rms_mm": None, "reason": "no test corner was seen by two cameras"}
-    from ..calibrate.setup import _kabsch
-
     Xc = np.concatenate([a for a, _ in errs])
     Xt = np.concatenate([b for _, b in errs])
     direct = np.linalg.norm(Xc - Xt, axis=1)
-    Ta, _ = _kabsch(Xc, Xt)
+    Ta, _ = kabsch(Xc, Xt)
     e = np.linalg.norm(Xc @ Ta[:3, :3].T + Ta[:3, 3] - Xt, axis=1)
     return {"n": int(e.size), "rms_mm": float(np.sqrt(np.mean(e ** 2))), "median_mm": float(np.median(e)),
             "max_mm": float(e.max()),

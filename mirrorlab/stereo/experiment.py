@@ -19,12 +19,14 @@ panoramas and depth image of the first repeat under ``DIR/examples/``.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import time
 import zlib
 from pathlib import Path
-from typing import Any, Callable
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -35,7 +37,7 @@ from .depth import MatcherSettings, StereoPipeline, depth_colour, refine_region
 from ..render.dataset import film_window
 from .panorama import PanoramaSpec
 
-__all__ = ["OZAWA_TABLE2", "Jitter", "distance_experiment", "depth_resolution", "target_region", "target_centre_px"]
+__all__ = ["OZAWA_TABLE2", "Jitter", "ExperimentSettings", "DistanceSummary", "distance_experiment", "depth_resolution", "target_region", "target_centre_px"]
 
 # Ozawa et al. 2023, Table 2, proposed method: actual (m) -> measured (m), mean abs. error (m), relative error (%)
 OZAWA_TABLE2 = {1.0: (1.00, 0.00, 0.0), 2.0: (2.02, 0.02, 1.0), 3.0: (3.06, 0.06, 2.0), 4.0: (4.10, 0.10, 2.5),
@@ -112,70 +114,142 @@ def _summary(actual: np.ndarray, measured: np.ndarray) -> dict[str, Any]:
             "std_m": float(m.std(ddof=1)) / 1000 if ok.sum() > 1 else 0.0}
 
 
-def distance_experiment(scene, out: str | Path, distances_m=(1.0, 2.0, 3.0, 4.0, 5.0), repeats: int = 20,
-                        geometries=("nominal", "truth"), spec: PanoramaSpec | None = None,
-                        matcher: MatcherSettings | None = None, target_size_mm=(450.0, 350.0),
-                        target_height_mm: float = 450.0, target_azimuth_deg: float = 60.0, target_feature_mm: float = 6.0,
-                        jitter: Jitter | None = None, scale: float = 1.0, spp: int | None = None,
-                        window_spp: int | None = 16, seed: int = 0, deform: bool | None = None,
-                        assembly: bool | None = None, noise: bool | None = None, variant: str | None = None,
-                        echo: Callable[[str], None] | None = None, progress: bool = True) -> dict[str, Any]:
-    """Run the experiment into ``out``; returns the ``distance.json`` document."""
-    from tqdm import tqdm
+@dataclasses.dataclass(frozen=True)
+class ExperimentSettings:
+    """Everything that determines a distance experiment besides the scene (what its redo command passes).
 
-    from ..io.images import write_png
-    from ..render.dataset import _prepare_assets, _read_ply
-    from ..render.mitsuba_adapter import Renderer
-    from ..render.scene_dict import build_scene_dict, render_intrinsics, target_to_world, valid_spp
-    from ..render.sensor import apply_sensor
+    ``geometries``: ``nominal``, ``truth`` and/or CALIB.json paths, each measuring the same images;
+    the panorama: ``width`` x ``height`` px (default: square pixels at the horizon) over
+    ``elevation_deg`` (default: the scene's stereo band), or ``spec`` given whole; ``matcher``: default from
+    the nearest distance; target size, height, azimuth, finest texture (mm, deg); ``scale`` of the
+    cameras; ``spp`` of the frame (default the scene's) and ``window_spp`` of the target's window;
+    ``deform`` / ``assembly`` / ``noise``: None takes the scene's."""
+
+    distances_m: tuple[float, ...] = (1.0, 2.0, 3.0, 4.0, 5.0)
+    repeats: int = 20
+    geometries: tuple[str, ...] = ("nominal", "truth")
+    width: int = 2048
+    height: int | None = None
+    elevation_deg: tuple[float, float] | None = None
+    spec: PanoramaSpec | None = None
+    matcher: MatcherSettings | None = None
+    target_size_mm: tuple[float, float] = (450.0, 350.0)
+    target_height_mm: float = 450.0
+    target_azimuth_deg: float = 60.0
+    target_feature_mm: float = 6.0
+    jitter: Jitter = dataclasses.field(default_factory=Jitter)
+    scale: float = 1.0
+    spp: int | None = None
+    window_spp: int | None = 16
+    seed: int = 0
+    deform: bool | None = None
+    assembly: bool | None = None
+    noise: bool | None = None
+    variant: str | None = None
+
+    def __post_init__(self) -> None:
+        d = tuple(float(x) for x in self.distances_m)
+        if not d or min(d) <= 0:
+            raise InputError("distances must be > 0 m", field="--distances")
+        if self.repeats < 1:
+            raise InputError("must be >= 1", field="--repeats")
+        object.__setattr__(self, "distances_m", d)
+        object.__setattr__(self, "geometries", tuple(self.geometries))
+
+
+@dataclass(frozen=True)
+class DistanceSummary:
+    """A distance experiment (distance.json is :meth:`to_dict`).  ``relative_error_pct[geometry][distance]``:
+    the relative error of the mean measured distance (%), None where no repeat was measured."""
+
+    scene: str
+    distances_m: tuple[float, ...]
+    relative_error_pct: Mapping[str, Mapping[str, float | None]]
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return copy.deepcopy(dict(self.document))
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "DistanceSummary":
+        return cls(d["scene"], tuple(d["settings"]["distances_m"]),
+                   {g: {k: r.get("relative_error_pct") for k, r in res.items()} for g, res in d["results"].items()}, dict(d))
+
+
+def distance_experiment(scene, out: str | Path, settings: ExperimentSettings | None = None,
+                        echo: Callable[[str], None] | None = None, progress: bool = True, **overrides) -> DistanceSummary:
+    """Run the experiment into ``out``; returns the ``distance.json`` document.  ``overrides``: fields of
+    :class:`ExperimentSettings` (``distance_experiment(scene, out, repeats=2, scale=0.25)``)."""
+    st = dataclasses.replace(settings or ExperimentSettings(), **overrides)
+    sc, rr, tgt0 = _experiment_scene(scene, st)
+    geoms = _experiment_geometries(sc, rr, st)
+    return _run_experiment(scene, sc, rr, tgt0, geoms, st, Path(out), echo or (lambda m: None), progress)
+
+
+def _experiment_scene(scene, st: ExperimentSettings):
+    """The scene with the target instead of the boards, the sensor noise as asked; its as-built rig."""
+    from ..render.scene_dict import render_intrinsics
     from ..scene.realise import realise
     from ..scene.scene import load_scene
     from ..scene.world import FlatTarget
-    from .geometry import _from_real, load_geometry
 
-    say = echo or (lambda m: None)
-    t_start = time.perf_counter()
-    dists = [float(d) for d in distances_m]
-    if not dists or min(dists) <= 0:
-        raise InputError("distances must be > 0 m", field="--distances")
-    if repeats < 1:
-        raise InputError("must be >= 1", field="--repeats")
     sc = load_scene(scene)
-    jit = jitter or Jitter()
-    tgt0 = FlatTarget("target", dists[0] * 1000, target_azimuth_deg, target_height_mm, tuple(target_size_mm),
-                      texture_seed=1, feature_mm=target_feature_mm)
+    dists, jit = st.distances_m, st.jitter
+    tgt0 = FlatTarget("target", dists[0] * 1000, st.target_azimuth_deg, st.target_height_mm, tuple(st.target_size_mm),
+                      texture_seed=1, feature_mm=st.target_feature_mm)
     world = dataclasses.replace(sc.world, boards=False, targets=(tgt0,))
     T_wr = sc.rig.T_world_rig
     for D in dists:
         t = dataclasses.replace(tgt0, distance_mm=D * 1000 + jit.distance_mm)
         edge = apply_T(t.T_world_target(T_wr), t.outline_target(4))
         if not np.all(world.room.contains(edge, 10.0)):
-            raise InputError(f"a target at {D:g} m (azimuth {target_azimuth_deg:g} deg) does not fit in the room "
+            raise InputError(f"a target at {D:g} m (azimuth {st.target_azimuth_deg:g} deg) does not fit in the room "
                              f"({' x '.join(f'{v / 1000:g}' for v in world.room.size_mm)} m)", field="--distances",
                              source=sc.source)
-    sens = sc.sensor if noise is None else dataclasses.replace(sc.sensor, noise=bool(noise))
+    sens = sc.sensor if st.noise is None else dataclasses.replace(sc.sensor, noise=bool(st.noise))
     sc = dataclasses.replace(sc, world=world, sensor=sens)
-    rr = realise(sc, scale=scale, deform=deform, assembly=assembly)
+    rr = realise(sc, scale=st.scale, deform=st.deform, assembly=st.assembly)
     for c in rr.cameras.values():
         if render_intrinsics(c.intrinsics)[0] is not c.intrinsics:
             raise InputError(f"camera {c.name!r} has lens distortion or non-square pixels; the experiment renders "
                              "windows of the ideal image only", field="rig.cameras")
-    spec = spec or PanoramaSpec(2048, None, (-50.0, 3.0))
-    # geometries: nominal / truth of this very rig (scale, deformation and assembly as rendered), or CALIB.json files
+    return sc, rr, tgt0
+
+
+def _experiment_geometries(sc, rr, st: ExperimentSettings) -> dict[str, Any]:
+    """Nominal / truth of this very rig (scale, deformation and assembly as rendered), or CALIB.json files."""
+    from .geometry import from_real, load_geometry
+
     geoms = {}
-    for g in geometries:
-        if g == "truth":
-            geoms[g] = _from_real(rr, "truth", sc.source or sc.name)
-        elif g == "nominal":
-            geoms[g] = _from_real(realise(sc, scale=scale, deform=False, assembly=False), "nominal", sc.source or sc.name)
+    for g in st.geometries:
+        if g in ("nominal", "truth"):
+            geoms[g] = from_real(rr, g, sc.source or sc.name)
         else:
             geoms[Path(g).stem] = load_geometry(g, sc)
+    return geoms
+
+
+def _run_experiment(scene, sc, rr, tgt0, geoms, st: ExperimentSettings, out: Path, say, progress: bool) -> DistanceSummary:
+    from tqdm import tqdm
+
+    from ..io.images import write_png
+    from ..io.ply import read_ply
+    from ..render.assets import prepare_assets
+    from ..render.mitsuba_adapter import Renderer
+    from ..render.scene_dict import build_scene_dict, target_to_world, valid_spp
+    from ..render.sensor import apply_sensor
+
+    t_start = time.perf_counter()
+    dists, repeats, jit, scale, seed = st.distances_m, st.repeats, st.jitter, st.scale, st.seed
+    target_size_mm, target_height_mm = st.target_size_mm, st.target_height_mm
+    target_azimuth_deg, target_feature_mm = st.target_azimuth_deg, st.target_feature_mm
+    spec = st.spec or PanoramaSpec(st.width, st.height, st.elevation_deg or sc.stereo.panorama_elevation_deg)
     any_g = next(iter(geoms.values()))
     up, lo = any_g.upper_lower()
+    matcher = st.matcher
     if matcher is None:
         need = 1.3 * spec.f_v * any_g.baseline_mm / (min(dists) * 1000)
         matcher = MatcherSettings(num_disparities=int(max(64, 16 * math.ceil(need / 16))))
-    out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "scene.json", sc.to_dict())
     say(f"rig {sc.name}: baseline {any_g.baseline_mm:.1f} mm, panorama {spec.width}x{spec.height}, f_v {spec.f_v:.1f} px, "
@@ -192,18 +266,19 @@ def distance_experiment(scene, out: str | Path, distances_m=(1.0, 2.0, 3.0, 4.0,
             e = p.exp_upper if cam == up else p.exp_lower
             pts.append(np.stack([e.map_x[e.valid], e.map_y[e.valid]], -1))
         crops[cam] = film_window(np.concatenate(pts), K.width, K.height, 4.0)
-    spp = valid_spp(sc.render.spp if spp is None else int(spp), sc.render.sampler)
-    wspp = valid_spp(sc.render.feature_spp if window_spp is None else int(window_spp), sc.render.sampler)
-    assets = _prepare_assets(out, rr, say)
-    bodies = {n: _read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
-    renderer = Renderer(build_scene_dict(rr, assets, sc.render, None, None, seed, bodies=bodies), prefer=variant or sc.render.variant)
+    spp = valid_spp(sc.render.spp if st.spp is None else int(st.spp), sc.render.sampler)
+    wspp = valid_spp(sc.render.feature_spp if st.window_spp is None else int(st.window_spp), sc.render.sampler)
+    assets = prepare_assets(out, rr, say)
+    bodies = {n: read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
+    renderer = Renderer(build_scene_dict(rr, assets, sc.render, None, None, seed, bodies=bodies),
+                        prefer=st.variant or sc.render.variant)
     say(f"variant {renderer.choice.variant}; scene loaded in {renderer.load_seconds:.1f} s")
     key = "target__target"
     f_v, B = spec.f_v, {n: p.baseline_mm for n, p in pipes.items()}
     per: dict[str, dict[str, Any]] = {n: {} for n in pipes}
     timing = {"render_frame": [], "render_window": [], "sensor": [], "depth": {n: [] for n in pipes}}
     (out / "examples").mkdir(exist_ok=True)
-    redo = _redo(out, scene, dists, repeats, geometries, scale, seed, spec, deform, assembly, noise)
+    redo = _redo(out, scene, st, spec)
 
     def mean(v):
         return float(np.mean(v)) if len(v) else None
@@ -211,7 +286,7 @@ def distance_experiment(scene, out: str | Path, distances_m=(1.0, 2.0, 3.0, 4.0,
     def document(status: str) -> dict[str, Any]:
         return {
             "schema": "mirrorlab.distance-experiment/1", "status": status, "scene": sc.name, "scene_file": "scene.json",
-            "settings": {"distances_m": dists, "repeats": repeats, "scale": scale, "spp": spp, "window_spp": wspp,
+            "settings": {"distances_m": list(dists), "repeats": repeats, "scale": scale, "spp": spp, "window_spp": wspp,
                          "seed": seed, "deform": rr.mirrors[up].deformation is not None, "assembly": rr.assembly is not None,
                          "noise": sc.sensor.noise, "jitter": dataclasses.asdict(jit),
                          "target": {"size_mm": list(target_size_mm), "height_mm": target_height_mm,
@@ -325,7 +400,7 @@ def distance_experiment(scene, out: str | Path, distances_m=(1.0, 2.0, 3.0, 4.0,
     distance_plot(doc, out / "distance.png")
     uc, _ = target_centre_px(spec, tgt0, rr.T_world_rig, next(iter(pipes.values())).exp_upper.viewpoint_rig)
     examples_figure(doc, out, int(round(uc)))
-    return doc
+    return DistanceSummary.from_dict(doc)
 
 
 def examples_figure(doc: dict[str, Any], out: Path, centre_col: int, half: int = 160) -> Path | None:
@@ -371,22 +446,24 @@ def examples_figure(doc: dict[str, Any], out: Path, centre_col: int, half: int =
     return path
 
 
-def _redo(out, scene, dists, repeats, geometries, scale, seed, spec=None, deform=None, assembly=None, noise=None) -> str:
+def _redo(out, scene, st: ExperimentSettings, spec: PanoramaSpec) -> str:
+    """The command that redoes the experiment: every setting resolved (the panorama included)."""
+    from ..provenance import redo_command
     from ..scene.scene import scenes_dir
 
     src = scene if isinstance(scene, (str, Path)) else getattr(scene, "source", None) or scene.name
     p = Path(str(src))
     if p.suffix and p.resolve().parent == scenes_dir().resolve():
         src = p.stem
-    cmd = (f"mirrorlab distance-experiment --scene {src} --distances {','.join(f'{d:g}' for d in dists)} "
-           f"--repeats {repeats} --geometry {','.join(geometries)} --scale {scale:g} --seed {seed} --out {out}")
-    if spec is not None:
-        cmd += (f" --width {spec.width} --height {spec.height} --elevation "
-                f"{spec.elevation_deg[0]:g},{spec.elevation_deg[1]:g}")
-    for flag, v in (("deform", deform), ("assembly", assembly), ("noise", noise)):
-        if v is not None:
-            cmd += f" --{'' if v else 'no-'}{flag}"
-    return cmd
+    j = st.jitter
+    return redo_command("distance-experiment", (), {
+        "scene": src, "distances": ",".join(f"{d:g}" for d in st.distances_m), "repeats": st.repeats,
+        "geometry": ",".join(st.geometries), "scale": st.scale, "seed": st.seed, "out": out,
+        "width": spec.width, "height": spec.height, "elevation": f"{spec.elevation_deg[0]:g},{spec.elevation_deg[1]:g}",
+        "target-size": f"{st.target_size_mm[0]:g}x{st.target_size_mm[1]:g}", "target-height": st.target_height_mm,
+        "target-feature-mm": st.target_feature_mm, "target-azimuth": st.target_azimuth_deg,
+        "jitter": f"{j.distance_mm:g},{j.azimuth_deg:g},{j.height_mm:g},{j.yaw_deg:g}",
+        "deform": st.deform, "assembly": st.assembly, "noise": st.noise})
 
 
 def distance_table(doc: dict[str, Any]) -> str:

@@ -11,37 +11,79 @@ frame: mirror 0) the axis is the line through the two calibrated viewpoints.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Mapping
 
 import numpy as np
 
 from ..errors import InputError
 from ..frames import apply_T, invert_T, make_T
-from ..scene.camera import PinholeCamera
+from ..geometry.camera import PinholeCamera
+from ..geometry.rig import RigModel
 from ..surfaces.base import Surface
 
-__all__ = ["SensorGeometry", "StereoGeometry", "load_geometry", "from_scene", "from_calibration", "expand", "stereo_band",
-           "elevation_band"]
+__all__ = ["SensorGeometry", "StereoGeometry", "GeometrySource", "load_geometry", "from_rigs", "from_dataset", "from_real",
+           "from_scene", "from_calibration", "expand", "stereo_band", "elevation_band"]
 
 
 @dataclass(frozen=True, eq=False)
 class SensorGeometry:
-    camera: str
-    mirror: str
-    intrinsics: PinholeCamera
-    surface: Surface
-    r_range: tuple[float, float]          # radii (mm) of the stereo (hyperbolic) part
-    T_rig_mirror: np.ndarray
-    T_rig_cam: np.ndarray
-    a: float                              # design hyperbola (mm)
-    b: float
-    r0: float
+    """One camera of a :class:`StereoGeometry`: a view into its :class:`~mirrorlab.geometry.rig.RigModel`
+    (nothing stored twice) and the camera's panorama frame ``T_rig_pano``."""
+
+    rig_model: RigModel
+    index: int
     T_rig_pano: np.ndarray
 
     @property
+    def camera(self) -> str:
+        return self.rig_model.camera_names[self.index]
+
+    @property
+    def _m(self) -> int:
+        return self.rig_model.camera_mirror[self.index]
+
+    @property
+    def mirror(self) -> str:
+        return self.rig_model.mirror_names[self._m]
+
+    @property
+    def intrinsics(self) -> PinholeCamera:
+        return self.rig_model.intrinsics[self.index]
+
+    @property
+    def surface(self) -> Surface:
+        return self.rig_model.surfaces[self._m]
+
+    @property
+    def r_range(self) -> tuple[float, float]:
+        """Radii (mm) of the stereo (hyperbolic) part."""
+        return tuple(self.rig_model.r_ranges[self._m])
+
+    @property
+    def T_rig_mirror(self) -> np.ndarray:
+        return self.rig_model.T_ref_mirror[self._m]
+
+    @property
+    def T_rig_cam(self) -> np.ndarray:
+        return self.rig_model.T_ref_cam[self.index]
+
+    @property
     def T_mirror_cam(self) -> np.ndarray:
-        return invert_T(self.T_rig_mirror) @ self.T_rig_cam
+        return self.rig_model.T_mirror_cam(self.index)
+
+    @property
+    def a(self) -> float:          # design hyperbola (mm)
+        return self.rig_model.hyperbolas[self._m][0]
+
+    @property
+    def b(self) -> float:
+        return self.rig_model.hyperbolas[self._m][1]
+
+    @property
+    def r0(self) -> float:
+        return self.rig_model.hyperbolas[self._m][2]
 
     @property
     def central(self) -> bool:
@@ -50,13 +92,31 @@ class SensorGeometry:
 
 @dataclass(frozen=True, eq=False)
 class StereoGeometry:
-    """Two (or more) sensors in one rig frame; ``source``: ``nominal``, ``truth`` or ``calibration``."""
+    """A rig model in its *rig frame* and the panorama frame of each camera; ``source``: ``nominal``,
+    ``truth`` or ``calibration`` (the model's); ``origin``: where it was read from."""
 
-    rig: str
-    source: str
-    sensors: dict[str, SensorGeometry]
-    T_world_rig: np.ndarray
+    model: RigModel
+    T_rig_pano: Mapping[str, np.ndarray]
     origin: str = ""
+    panorama_band_deg: tuple[float, float] = (-50.0, 50.0)   # the scene's default panorama band (stereo settings)
+
+    def __post_init__(self) -> None:
+        if self.model.hyperbolas is None:
+            raise ValueError("a stereo geometry needs each mirror's design hyperbola (the panorama viewpoints)")
+        object.__setattr__(self, "sensors", {c: SensorGeometry(self.model, i, np.asarray(self.T_rig_pano[c], float))
+                                             for i, c in enumerate(self.model.camera_names)})
+
+    @property
+    def rig(self) -> str:
+        return self.model.name
+
+    @property
+    def source(self) -> str:
+        return self.model.source
+
+    @property
+    def T_world_rig(self) -> np.ndarray:
+        return self.model.T_world_ref
 
     def sensor(self, camera: str) -> SensorGeometry:
         if camera not in self.sensors:
@@ -83,27 +143,37 @@ def _viewpoint(T_rig_mirror: np.ndarray, a: float, b: float) -> np.ndarray:
     return apply_T(T_rig_mirror, np.array([0.0, 0.0, b - math.hypot(a, b)]))
 
 
-def _from_real(rr, source: str, origin: str) -> StereoGeometry:
-    from ..surfaces.design import DesignSurface
+def from_rigs(model: RigModel, nominal: RigModel, T_world_rig: np.ndarray, origin: str = "",
+              band: tuple[float, float] = (-50.0, 50.0)) -> StereoGeometry:
+    """Geometry of ``model`` (nominal or truth, world frame) in the scene's rig frame (``T_world_rig``); the
+    panorama viewpoints are the nominal inner foci of ``nominal`` (so nominal and truth share their grids)."""
+    if model.frame != "world" or nominal.frame != "world":
+        raise ValueError("from_rigs takes rig models in the world frame")
+    T_rig_world = invert_T(T_world_rig)
+    m_rig = model.reframed(T_rig_world, "rig", T_world_rig)
+    n_rig = nominal.reframed(T_rig_world, "rig", T_world_rig)
+    pano = {}
+    for c in m_rig.camera_names:
+        m = n_rig.mirror_of(c)
+        a, b, _ = n_rig.hyperbolas[m]
+        pano[c] = make_T(np.eye(3), _viewpoint(n_rig.T_ref_mirror[m], a, b))
+    return StereoGeometry(m_rig, pano, origin, tuple(band))
 
-    Tr = invert_T(rr.T_world_rig)
-    sensors = {}
-    for name, c in rr.cameras.items():
-        m = rr.mirrors[c.mirror]
-        p = m.design.profile
-        T_nom = Tr @ m.T_world_mirror_nominal
-        vp = _viewpoint(T_nom, p.a, p.b)
-        if source == "nominal":
-            surf, T_m, T_c = DesignSurface.of(m.design), T_nom, Tr @ c.T_world_cam_nominal
-        else:
-            surf, T_m, T_c = m.surface, Tr @ m.T_world_mirror, Tr @ c.T_world_cam
-        sensors[name] = SensorGeometry(name, c.mirror, c.intrinsics, surf, (p.stereo_inner_radius, p.outer_radius),
-                                       T_m, T_c, p.a, p.b, p.r0, make_T(np.eye(3), vp))
-    return StereoGeometry(rr.scene.name, source, sensors, rr.T_world_rig, origin)
+
+def from_dataset(ds, source: str = "nominal") -> StereoGeometry:
+    """``nominal`` (design surfaces, poses without assembly errors) or ``truth`` (exactly as rendered:
+    :meth:`mirrorlab.dataset.Dataset.as_built_rig`) geometry of a rendered dataset."""
+    if source not in ("nominal", "truth"):
+        raise InputError(f"unknown geometry {source!r} (nominal, truth or a CALIB.json)", field="--geometry")
+    nominal = ds.nominal_rig()
+    return from_rigs(nominal if source == "nominal" else ds.as_built_rig(), nominal, ds.T_world_rig, str(ds.folder),
+                     ds.scene().stereo.panorama_elevation_deg)
 
 
 def from_scene(scene, source: str = "nominal", scale: float = 1.0) -> StereoGeometry:
-    """Nominal (``deform`` and assembly off, design surfaces) or ``truth`` (as realised) geometry."""
+    """Nominal or ``truth`` geometry of a scene *file* (no dataset): the truth is the scene's own
+    as-built rig (its deformation and assembly settings).  For images of a rendered dataset use
+    :func:`from_dataset`, which reads the truth the dataset was rendered with."""
     from ..scene.realise import realise
     from ..scene.scene import load_scene
 
@@ -111,15 +181,20 @@ def from_scene(scene, source: str = "nominal", scale: float = 1.0) -> StereoGeom
     if source not in ("nominal", "truth"):
         raise InputError(f"unknown geometry {source!r} (nominal, truth or a CALIB.json)", field="--geometry")
     rr = realise(sc, scale=scale) if source == "truth" else realise(sc, scale=scale, deform=False, assembly=False)
-    return _from_real(rr, source, sc.source or sc.name)
+    return from_real(rr, source, sc.source or sc.name)
+
+
+def from_real(rr, source: str, origin: str = "") -> StereoGeometry:
+    """Geometry of a realised rig (:class:`~mirrorlab.scene.realise.RealRig`): ``nominal`` or ``truth``."""
+    nominal = rr.model(nominal=True)
+    return from_rigs(nominal if source == "nominal" else rr.model(nominal=False), nominal, rr.T_world_rig, origin,
+                     rr.scene.stereo.panorama_elevation_deg)
 
 
 def from_calibration(path: str | Path, scene=None) -> StereoGeometry:
-    """Geometry of a ``mirrorlab calibrate`` result (CALIB.json); ``scene`` (default: the calibrated
-    dataset's ``scene.json``) gives the designs' hyperbolas for the viewpoints."""
-    from ..calibrate.problem import RigState
-    from ..scene.realise import realise
-    from ..scene.scene import load_scene
+    """Geometry of a ``mirrorlab calibrate`` result (CALIB.json).  The designs' hyperbolas (viewpoints) and
+    the nominal rig (which way is up and x) come from ``scene`` when given, else from the calibrated
+    dataset."""
     from ..serialize import read_json
 
     path = Path(path)
@@ -127,41 +202,46 @@ def from_calibration(path: str | Path, scene=None) -> StereoGeometry:
     if "state" not in doc:
         raise InputError("no calibrated state (the calibration failed or this is not a CALIB.json)", field="state",
                          source=str(path))
-    st = RigState.from_dict(doc["state"])
-    if scene is None:
-        ds = Path(doc.get("data", {}).get("dataset", ""))
-        scene = ds / "scene.json"
-        if not scene.exists():
-            raise InputError(f"the calibrated dataset's scene {scene} is not there; pass the rig's scene", field="data.dataset",
+    st = RigModel.from_dict(doc["state"])
+    if scene is not None:
+        from ..scene.realise import realise
+        from ..scene.scene import load_scene
+
+        sc = load_scene(scene)
+        rn = realise(sc, deform=False, assembly=False)
+        nominal, T_world_rig, name, band = rn.model(nominal=True), rn.T_world_rig, sc.name, sc.stereo.panorama_elevation_deg
+    else:
+        from ..dataset import open as open_dataset
+
+        ds_path = Path(doc.get("data", {}).get("dataset", ""))
+        if not (ds_path / "manifest.json").exists():
+            raise InputError(f"the calibrated dataset {ds_path} is not there; pass the rig's scene", field="data.dataset",
                              source=str(path))
-    sc = load_scene(scene)
-    rn = realise(sc, deform=False, assembly=False)
-    if set(st.camera_names) != set(rn.cameras) or set(st.mirror_names) != set(rn.mirrors):
+        ds = open_dataset(ds_path)
+        nominal, T_world_rig, name = ds.nominal_rig(), ds.T_world_rig, ds.scene_name or ""
+        band = ds.scene().stereo.panorama_elevation_deg
+    if set(st.camera_names) != set(nominal.camera_names) or set(st.mirror_names) != set(nominal.mirror_names):
         raise InputError(f"calibration of cameras {sorted(st.camera_names)} / mirrors {sorted(st.mirror_names)} does not "
-                         f"match rig {sc.name!r} ({sorted(rn.cameras)} / {sorted(rn.mirrors)})", field="state",
+                         f"match rig {name!r} ({sorted(nominal.camera_names)} / {sorted(nominal.mirror_names)})", field="state",
                          source=str(path))
-    designs = {n: rn.mirrors[n].design.profile for n in st.mirror_names}
-    vps = {n: _viewpoint(T, designs[n].a, designs[n].b) for n, T in zip(st.mirror_names, st.T_ref_mirror)}
+    hyp = {n: nominal.hyperbolas[nominal.mirror_index(n)] for n in st.mirror_names}
+    vps = {n: _viewpoint(T, hyp[n][0], hyp[n][1]) for n, T in zip(st.mirror_names, st.T_ref_mirror)}
     # stereo axis: through the two viewpoints, pointing to the one that is higher in the nominal rig
-    Tr = invert_T(rn.T_world_rig)
-    nominal_z = {n: _viewpoint(Tr @ rn.mirrors[n].T_world_mirror_nominal, designs[n].a, designs[n].b)[2] for n in st.mirror_names}
+    Tr = invert_T(T_world_rig)
+    nominal_z = {n: _viewpoint(Tr @ nominal.T_world_mirror(n), hyp[n][0], hyp[n][1])[2] for n in st.mirror_names}
     hi, lo = sorted(st.mirror_names, key=lambda n: -nominal_z[n])[:2]
     z = vps[hi] - vps[lo]
     z /= np.linalg.norm(z)
     # x: the reference frame's direction that is the rig's x in the nominal rig, made orthogonal to z
-    T_rig_ref = Tr @ rn.mirrors[st.mirror_names[0]].T_world_mirror_nominal
+    T_rig_ref = Tr @ nominal.T_world_mirror(st.mirror_names[0])
     x_ref = T_rig_ref[:3, :3].T @ np.array([1.0, 0.0, 0.0])
     x = x_ref - z * (x_ref @ z)
     x /= np.linalg.norm(x)
     R = np.stack([x, np.cross(z, x), z], axis=1)
-    sensors = {}
-    for ci, name in enumerate(st.camera_names):
-        mi = st.camera_mirror[ci]
-        mn = st.mirror_names[mi]
-        p = designs[mn]
-        sensors[name] = SensorGeometry(name, mn, st.intrinsics[ci], st.surfaces[mi], tuple(st.r_ranges[mi]),
-                                       st.T_ref_mirror[mi], st.T_ref_cam[ci], p.a, p.b, p.r0, make_T(R, vps[mn]))
-    return StereoGeometry(sc.name, "calibration", sensors, rn.T_world_rig @ T_rig_ref, str(path))
+    model = replace(st, hyperbolas=tuple(hyp[n] for n in st.mirror_names), source="calibration", name=name,
+                    T_world_ref=T_world_rig @ T_rig_ref, frame=f"mirror:{st.mirror_names[0]}")
+    pano = {c: make_T(R, vps[st.mirror_names[st.camera_mirror[i]]]) for i, c in enumerate(st.camera_names)}
+    return StereoGeometry(model, pano, str(path), tuple(band))
 
 
 def elevation_band(geometry: StereoGeometry, camera: str, n_radii: int = 64, n_azimuths: int = 16) -> tuple[float, float]:
@@ -223,13 +303,75 @@ def expand(geometry: StereoGeometry, camera: str, spec, method: str = "auto", ra
                            radius_mm=radius_mm, camera=camera, extra_top=extra_top, progress=progress)
 
 
+@dataclass(frozen=True)
+class GeometrySource:
+    """Where a stereo geometry comes from, resolved once from the command line's ``--rig`` and ``--geometry``.
+
+    ``kind``: ``calibration`` (``path`` is a CALIB.json), ``dataset`` (``path`` is a rendered dataset
+    folder: nominal from its manifest, truth exactly as rendered) or ``scene`` (``path`` is a scene
+    name or file: nominal, or the scene's own as-built truth at ``scale``)."""
+
+    kind: str
+    path: str
+    geometry: str = "nominal"
+    scale: float = 1.0
+
+    @classmethod
+    def resolve(cls, rig: str | None, geometry: str = "nominal", near: str | Path | None = None) -> "GeometrySource":
+        """``rig``: a CALIB.json, a dataset folder or a scene; without it, the dataset holding ``near``.
+        ``geometry``: ``nominal``, ``truth`` or a CALIB.json (which then is the rig)."""
+        if geometry not in ("nominal", "truth"):
+            if Path(geometry).suffix == ".json" and Path(geometry).is_file():
+                return cls("calibration", str(geometry), "calibration")
+            raise InputError(f"{geometry!r} is neither nominal, truth nor an existing CALIB.json", field="--geometry")
+        if rig is not None:
+            p = Path(rig)
+            if p.suffix == ".json" and p.is_file():
+                from ..serialize import read_json
+
+                if "state" in read_json(p):
+                    return cls("calibration", str(p), "calibration")
+                if p.name == "manifest.json":
+                    return cls("dataset", str(p.parent), geometry)
+                return cls("scene", str(p), geometry)
+            if p.is_dir() and (p / "manifest.json").is_file():
+                return cls("dataset", str(p), geometry)
+            return cls("scene", str(rig), geometry)
+        found = find_dataset_folder(near) if near is not None else None
+        if found is None:
+            raise InputError("not inside a rendered dataset: give the rig (--rig SCENE, DATASET or CALIB.json)", field="--rig",
+                             source=str(near) if near else None)
+        return cls("dataset", str(found), geometry)
+
+    def load(self) -> StereoGeometry:
+        if self.kind == "calibration":
+            return from_calibration(self.path)
+        if self.kind == "dataset":
+            from ..dataset import open as open_dataset
+
+            return from_dataset(open_dataset(self.path, kind="rig"), self.geometry)
+        return from_scene(self.path, self.geometry, self.scale)
+
+
+def find_dataset_folder(path: str | Path, levels: int = 4) -> Path | None:
+    """The dataset folder (with ``manifest.json``) holding ``path`` (itself or up to ``levels`` parents), or None."""
+    p = Path(path).resolve()
+    for q in [p] + list(p.parents)[:levels]:
+        if (q / "manifest.json").is_file():
+            return q
+    return None
+
+
 def load_geometry(spec: str, scene=None, scale: float = 1.0) -> StereoGeometry:
-    """``spec``: ``nominal`` or ``truth`` (of ``scene``), or the path of a CALIB.json."""
-    if spec in ("nominal", "truth"):
-        if scene is None:
-            raise InputError("a scene is needed for the nominal or ground-truth geometry", field="--rig")
+    """``spec``: ``nominal`` or ``truth`` of ``scene`` (a :class:`~mirrorlab.scene.scene.Scene`, a scene
+    name or file, or a dataset folder), or the path of a CALIB.json (``scene``: where its designs come from)."""
+    if spec not in ("nominal", "truth"):
+        p = Path(spec)
+        if p.suffix == ".json" and p.exists():
+            return from_calibration(p, scene)
+        raise InputError(f"{spec!r} is neither nominal, truth nor an existing CALIB.json", field="--geometry")
+    if scene is None:
+        raise InputError("a scene is needed for the nominal or ground-truth geometry", field="--rig")
+    if hasattr(scene, "rig"):        # a Scene value
         return from_scene(scene, spec, scale)
-    p = Path(spec)
-    if p.suffix == ".json" and p.exists():
-        return from_calibration(p, scene)
-    raise InputError(f"{spec!r} is neither nominal, truth nor an existing CALIB.json", field="--geometry")
+    return replace(GeometrySource.resolve(str(scene), spec), scale=scale).load()

@@ -37,7 +37,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..frames import apply_R, apply_T, invert_T
-from ..scene.camera import PinholeCamera
+from ..geometry.camera import PinholeCamera
 from ..surfaces.base import Surface
 
 __all__ = ["PanoramaSpec", "Expansion", "central_expansion", "model_expansion", "ozawa_image_point",

@@ -7,48 +7,34 @@ or file) or a calibration (CALIB.json).
 
 from __future__ import annotations
 
+import copy
+import math
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from ..errors import InputError
-from ..serialize import read_json, write_json_atomic
+from ..serialize import write_json_atomic
 from .depth import MatcherSettings, StereoPipeline, depth_colour
-from .geometry import StereoGeometry, load_geometry
+from .geometry import GeometrySource, StereoGeometry, find_dataset_folder
 from .panorama import PanoramaSpec, axis_distance
 
-__all__ = ["find_dataset", "resolve_geometry", "panorama_file", "depth_frame", "dense_quality", "PANORAMA_DEFAULTS"]
-
-# per rig: the elevation range (deg) a panorama covers by default, cut to the geometry's stereo
-# overlap (Ozawa: below -50 deg the own camera and the other sensor fill the view, and tan(e) grows fast)
-PANORAMA_DEFAULTS = {"ozawa2023-vertical": (-50.0, 3.0), "jud2014-compact": (-9.0, 8.5)}
-
-
-def find_dataset(path: str | Path) -> tuple[Path, dict[str, Any]] | None:
-    """The dataset folder (with ``manifest.json``) holding ``path``, and its manifest; or None."""
-    p = Path(path).resolve()
-    for q in [p] + list(p.parents)[:4]:
-        if (q / "manifest.json").exists():
-            return q, read_json(q / "manifest.json")
-    return None
+__all__ = ["DepthSummary", "DepthQuality", "resolve_geometry", "default_disparities", "default_spec", "panorama_file", "depth_frame", "dense_quality"]
 
 
 def resolve_geometry(rig: str | None, geometry: str, near: str | Path | None = None) -> StereoGeometry:
-    """Geometry from ``rig`` (scene name/file, or CALIB.json) and ``geometry`` (nominal / truth);
-    without ``rig``, the scene (and scale) of the dataset holding ``near``."""
-    if rig is not None and Path(rig).suffix == ".json" and Path(rig).exists() and "state" in read_json(rig):
-        return load_geometry(rig)
-    scale = 1.0
-    if rig is None:
-        ds = find_dataset(near) if near is not None else None
-        if ds is None:
-            raise InputError("not inside a rendered dataset: give the rig (--rig SCENE or CALIB.json)", field="--rig",
-                             source=str(near) if near else None)
-        rig = str(ds[0] / ds[1].get("scene_file", "scene.json"))
-        scale = float(ds[1]["settings"]["scale"])
-    return load_geometry(geometry, rig, scale)
+    """Geometry from ``rig`` (scene name/file, dataset folder or CALIB.json) and ``geometry`` (nominal /
+    truth); without ``rig``, the dataset holding ``near`` (its truth exactly as rendered)."""
+    return GeometrySource.resolve(rig, geometry, near).load()
+
+
+def default_disparities(spec: PanoramaSpec, geom: StereoGeometry, min_distance_mm: float) -> int:
+    """SGBM disparity range (a multiple of 16, at least 32) that reaches ``min_distance_mm`` from the axis,
+    with 20 % margin: vertical disparity ``d = f_v B / Y`` px at horizontal distance ``Y``."""
+    return max(32, 16 * math.ceil(1.2 * spec.f_v * geom.baseline_mm / min_distance_mm / 16))
 
 
 def default_spec(geom: StereoGeometry, width: int = 2048, height: int | None = None,
@@ -58,7 +44,7 @@ def default_spec(geom: StereoGeometry, width: int = 2048, height: int | None = N
     from .geometry import stereo_band
 
     if elevation is None:
-        lo, hi = PANORAMA_DEFAULTS.get(geom.rig, (-50.0, 50.0))
+        lo, hi = geom.panorama_band_deg
         blo, bhi = stereo_band(geom)
         elevation = (max(lo, blo), min(hi, bhi))
         if elevation[1] - elevation[0] < 1.0:
@@ -106,10 +92,51 @@ def _frame_inputs(inputs: list[str], geom: StereoGeometry) -> tuple[dict[str, Pa
     return {up: Path(inputs[0]), lo: Path(inputs[1])}, None
 
 
+@dataclass(frozen=True)
+class DepthQuality:
+    """Dense depth against the renderer's ground truth (pixels of the upper panorama with truth)."""
+
+    pixels_with_truth: int
+    matched_fraction: float
+    median_rel_error_pct: float | None
+    p90_rel_error_pct: float | None
+    within_5pct: float | None
+    within_10pct: float | None
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "DepthQuality":
+        return cls(int(d["pixels_with_truth"]), float(d["matched_fraction"]), d.get("median_rel_error_pct"),
+                   d.get("p90_rel_error_pct"), d.get("within_5pct"), d.get("within_10pct"))
+
+
+@dataclass(frozen=True)
+class DepthSummary:
+    """The depth of one frame (depth.json is :meth:`to_dict`)."""
+
+    upper: str
+    lower: str
+    geometry: str
+    expansion: str
+    baseline_mm: float
+    valid_fraction: float
+    timing_s: Mapping[str, float]
+    quality: DepthQuality | None
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return copy.deepcopy(dict(self.document))
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "DepthSummary":
+        q = d.get("quality")
+        return cls(d["upper"], d["lower"], d["geometry"]["source"], d["expansion"], float(d["baseline_mm"]),
+                   float(d["valid_fraction"]), dict(d["timing_s"]), None if q is None else DepthQuality.from_dict(q), dict(d))
+
+
 def depth_frame(inputs: list[str], out: str | Path, geom: StereoGeometry, spec: PanoramaSpec,
                 matcher: MatcherSettings | None = None, method: str = "auto", distance: str = "auto",
                 range_mm: tuple[float, float] = (300.0, 10000.0), echo: Callable[[str], None] | None = None,
-                pipeline: StereoPipeline | None = None) -> dict[str, Any]:
+                pipeline: StereoPipeline | None = None) -> DepthSummary:
     """Depth of one frame into ``out``: panoramas, disparity, colour depth image (``depth.png``),
     float EXR (``depth.exr``: ``distance`` mm, ``disparity`` px), ``depth.json``; against the
     ground truth when the frame folder has the renderer's maps (``quality`` in ``depth.json``)."""
@@ -150,7 +177,7 @@ def depth_frame(inputs: list[str], out: str | Path, geom: StereoGeometry, spec: 
         if q is not None:
             doc["quality"] = q
     write_json_atomic(out / "depth.json", doc)
-    return doc
+    return DepthSummary.from_dict(doc)
 
 
 def _truth_distance(p: StereoPipeline, fdir: Path) -> tuple[np.ndarray, np.ndarray] | None:
@@ -160,16 +187,16 @@ def _truth_distance(p: StereoPipeline, fdir: Path) -> tuple[np.ndarray, np.ndarr
     from ..geometry.projection import backproject
     from ..io.images import read_view_exr
     from ..render.truth import REGION_CODES
-    from .geometry import from_scene
+    from ..dataset import open as open_dataset
+    from .geometry import from_dataset
 
-    ds = find_dataset(fdir)
-    if ds is None:
+    folder = find_dataset_folder(fdir)
+    if folder is None:
         return None
-    d, man = ds
     maps = read_view_exr(fdir / f"{p.upper}.exr")
     if "depth" not in maps:
         return None
-    gt = from_scene(d / man.get("scene_file", "scene.json"), "truth", float(man["settings"]["scale"]))
+    gt = from_dataset(open_dataset(folder, kind="rig"), "truth")   # the truth exactly as rendered
     s = gt.sensor(p.upper)
     e = p.exp_upper
     H, W = e.map_x.shape

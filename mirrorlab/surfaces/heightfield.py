@@ -30,7 +30,7 @@ from scipy.linalg import solve_banded
 from ..serialize import decode_array, encode_array
 from .base import Sag, Surface, register_surface, surface_from_dict
 
-__all__ = ["HeightField", "bspline_coefficients"]
+__all__ = ["HeightField", "bspline_coefficients", "bspline_basis"]
 
 
 def _radial_coeffs_1d(f: np.ndarray) -> np.ndarray:
@@ -83,7 +83,7 @@ def bspline_coefficients(values: np.ndarray) -> np.ndarray:
     return _radial_coeffs_1d(_periodic_coeffs(np.asarray(values, float), axis=1))
 
 
-def _basis(t: np.ndarray, order: int) -> tuple[np.ndarray, ...]:
+def bspline_basis(t: np.ndarray, order: int) -> tuple[np.ndarray, ...]:
     """Uniform cubic B-spline basis on ``t in [0, 1]`` and derivatives, each ``(..., 4)``."""
     t2, t3 = t * t, t * t * t
     u = 1.0 - t
@@ -177,8 +177,8 @@ class HeightField(Surface):
         n_r, n_phi = self.shape
         i, tr, j, tp, hr, hp = self.cells(r, phi)
         inside = (r >= self.r_min) & (r <= self.r_max)
-        Br = _basis(tr, order)
-        Bp = _basis(tp, order)
+        Br = bspline_basis(tr, order)
+        Bp = bspline_basis(tp, order)
         ri = i[..., None] + np.arange(4)                 # ghost-shifted: coeff row i-1+k is index i+k
         pj = np.mod(j[..., None] + np.arange(-1, 3), n_phi)
         C = self._coeffs[ri[..., :, None], pj[..., None, :]]  # (..., 4, 4)

@@ -41,17 +41,17 @@ class SurfaceMesh:
     def write(self, path) -> None:
         """Write PLY (with the analytic normals) or STL, by the file's suffix."""
         from pathlib import Path
-        import os
+
+        from ..atomic import atomic_path
 
         path = Path(path)
-        tmp = path.with_name(f".{path.name}.tmp")
         m = self.to_trimesh()
         if path.suffix.lower() == ".ply":
             data = m.export(file_type="ply", vertex_normal=True, encoding="binary")
         else:
             data = m.export(file_type=path.suffix.lower().lstrip("."))
-        tmp.write_bytes(data if isinstance(data, bytes) else data.encode())
-        os.replace(tmp, path)
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(data if isinstance(data, bytes) else data.encode())
 
 
 def surface_mesh(surface: Surface, r_min: float, r_max: float, n_r: int = 256, n_phi: int = 1024) -> SurfaceMesh:

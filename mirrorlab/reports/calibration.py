@@ -14,13 +14,23 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
-__all__ = ["calibration_report", "real_report", "JUD_TABLE1", "DEFAULT_MODELS"]
+__all__ = ["calibration_report", "real_report", "calibration_path", "model_slug", "JUD_TABLE1", "DEFAULT_MODELS"]
 
 #: Jud et al. Table 1, test reprojection RMS on real images (px)
 JUD_TABLE1 = {"hyperbola:1": 2.72, "hyperbola:2": 2.66, "hyperbola:4": 2.2, "hyperbola:8": 2.36,
               "poly:2": 3.93, "poly:4": 3.37, "poly:6": 3.25, "poly:8": 3.23, "poly:10": 3.21}
 DEFAULT_MODELS = ("hyperbola:1", "hyperbola:2", "hyperbola:4", "hyperbola:8", "poly:2", "poly:4", "poly:6", "poly:8",
                   "poly:10", "polyfourier:4,3", "spline:8,64")
+
+
+def model_slug(model: str) -> str:
+    """``spline:8,64`` -> ``spline-8_64`` (file names of the per-model results)."""
+    return model.replace(":", "-").replace(",", "_")
+
+
+def calibration_path(work: str | Path, scene: str, model: str) -> Path:
+    """Where ``calibration_report`` keeps the CALIB.json of ``model`` on ``scene``'s training set."""
+    return Path(work) / f"{scene.replace('/', '_')}.{model_slug(model)}.calib.json"
 
 
 def _fmt(v, nd=3):
@@ -32,7 +42,7 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
                        test_seed: int = 202, reg_weight: float = 2.0, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     from ..render.dataset import render_dataset
     from ..score import score_calibration
-    from .dataset import calibrate_dataset
+    from ..calibrate.dataset import calibrate_dataset
 
     say = echo or (lambda m: None)
     out, work = Path(out_dir), Path(work_dir)
@@ -49,23 +59,23 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
     rows = []
     for model in models:
         t0 = time.perf_counter()
-        safe = model.replace(":", "-").replace(",", "_")
-        cal_p, sc_p = work / f"{tag}.{safe}.calib.json", work / f"{tag}.{safe}.score.json"
+        safe = model_slug(model)
+        cal_p, sc_p = calibration_path(work, scene, model), work / f"{tag}.{safe}.score.json"
         say(f"calibrate {model}")
         cal = calibrate_dataset(train, model, cal_p, reg_weight=reg_weight, echo=say)
         paper = JUD_TABLE1.get(model) if scene.startswith("jud2014") else None   # Table 1 is Jud's rig only
-        row: dict[str, Any] = {"model": model, "paper_px": paper, "converged": cal["converged"],
-                               "reason": cal["reason"], "train_px": cal.get("train_reprojection_rms_px"),
-                               "train_all_px": cal.get("train_reprojection_rms_all_px"),
-                               "rejected": len(cal.get("rejected", [])), "n_train": cal.get("n_points"),
-                               "solve_s": cal["timing_s"]["solve_s"]}
-        if "state" in cal:
+        row: dict[str, Any] = {"model": model, "paper_px": paper, "converged": cal.converged,
+                               "reason": cal.reason, "train_px": cal.train_reprojection_rms_px,
+                               "train_all_px": cal.train_reprojection_rms_all_px,
+                               "rejected": cal.n_rejected, "n_train": cal.n_points, "solve_s": cal.solve_s}
+        if cal.ok:
             say(f"score {model}")
-            sc = score_calibration(cal_p, test, sc_p, echo=say)
-            row.update({"test_px": sc["test_reprojection_rms_px"], "n_test": sc["n_test_points"],
-                        "test_all_px": sc["test_reprojection_rms_all_px"], "n_test_all": sc["n_test_points_all"],
-                        "test_rejected": sc["test_rejected"], "triangulation_mm": sc["triangulation_rms_mm"],
-                        "mirrors": sc["mirrors"]})
+            s = score_calibration(cal_p, test, sc_p, echo=say)
+            sd = s.to_dict()
+            row.update({"test_px": s.test_reprojection_rms_px, "n_test": sd["n_test_points"],
+                        "test_all_px": s.test_reprojection_rms_all_px, "n_test_all": sd["n_test_points_all"],
+                        "test_rejected": sd["test_rejected"], "triangulation_mm": s.triangulation_rms_mm,
+                        "mirrors": sd["mirrors"]})
             for suffix in (".residuals.png", ".surface.png"):
                 src = sc_p.with_name(sc_p.stem + suffix)
                 if src.exists():
@@ -115,7 +125,7 @@ def real_report(out_dir: str | Path = "results/calibration", real_dir: str | Pat
                 models=("hyperbola:1", "poly:4", "poly:6", "polyfourier:4,2"), echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Single-mirror calibrations of the real image sets, side by side with the toolbox references."""
     from ..errors import InputError
-    from .single import calibrate_single
+    from ..calibrate.single import calibrate_single
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -126,13 +136,13 @@ def real_report(out_dir: str | Path = "results/calibration", real_dir: str | Pat
     oc = real / "ocamcalib_VMRImage"
     ref = json.loads((oc / "REFERENCE_ocamcalib_urban.json").read_text())["cases"]
     for model in models:
-        safe = model.replace(":", "-").replace(",", "_")
+        safe = model_slug(model)
         d = calibrate_single(oc, (6, 7), 30.0, model, out / f"real.ocamcalib.{safe}.json",
                              corners=oc / "corners_ocam_subpixel.npz", echo=echo)
         rows.append({"set": "ocamcalib_VMRImage", "corners": "corners_ocam_subpixel.npz", "model": model, **_single_row(d)})
     cv = real / "opencv_gsoc_omnidir_images"
     for model in models[:2]:
-        safe = model.replace(":", "-").replace(",", "_")
+        safe = model_slug(model)
         d = calibrate_single(cv, (6, 9), 80.0, model, out / f"real.opencv.{safe}.json", echo=echo)
         rows.append({"set": "opencv_gsoc_omnidir_images", "corners": "detected", "model": model, **_single_row(d)})
     lines = ["# Real single-mirror catadioptric cameras", "",

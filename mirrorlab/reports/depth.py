@@ -17,30 +17,34 @@ from ..serialize import write_json_atomic
 
 __all__ = ["depth_report", "RIGS"]
 
-RIGS = {"ozawa2023-vertical": {"seed": 7}, "jud2014-compact": {"seed": 7}}
-CALIBRATIONS = {"jud2014-compact": "runs/calib/jud2014-compact.spline-8_64.calib.json",
-                "ozawa2023-vertical": "runs/calib/ozawa2023-vertical.spline-8_32.calib.json"}
+RIGS = ("ozawa2023-vertical", "jud2014-compact")
 
 
 def depth_report(out: str | Path = "results/depth", work: str | Path = "runs/depth", scale: float = 1.0,
-                 calibrations: dict[str, str] | None = None, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+                 calibrations: dict[str, str] | None = None, calib_work: str | Path = "runs/calib",
+                 echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """``calibrations``: per rig a CALIB.json; default: the calibration of the scene's
+    ``stereo.calibration_model`` that ``mirrorlab report calibration`` keeps in ``calib_work``."""
+    from ..dataset import open as open_dataset
     from ..render.dataset import render_dataset
-    from .geometry import from_calibration, from_scene
-    from .run import default_spec, depth_frame
+    from ..scene.scene import load_scene
+    from ..stereo.geometry import from_calibration, from_dataset
+    from ..stereo.run import default_spec, depth_frame
+    from .calibration import calibration_path
 
     say = echo or (lambda m: None)
     out, work = Path(out), Path(work)
     out.mkdir(parents=True, exist_ok=True)
-    cal = dict(CALIBRATIONS if calibrations is None else calibrations)
     rows = []
-    for rig, opt in RIGS.items():
+    for rig in RIGS:
+        st = load_scene(rig).stereo
         ds = work / f"{rig}-frame"
         say(f"{rig}: frame in {ds}")
-        render_dataset(rig, ds, pairs=1, scale=scale, seed=opt["seed"], maps=True, progress=False, echo=say)
+        render_dataset(rig, ds, pairs=1, scale=scale, seed=st.report_seed, maps=True, progress=False, echo=say)
+        dset = open_dataset(ds)
         fdir = ds / "frames" / "0000"
-        geoms = [("nominal", lambda: from_scene(ds / "scene.json", "nominal", scale)),
-                 ("truth", lambda: from_scene(ds / "scene.json", "truth", scale))]
-        cp = cal.get(rig)
+        geoms = [("nominal", lambda: from_dataset(dset, "nominal")), ("truth", lambda: from_dataset(dset, "truth"))]
+        cp = (calibrations or {}).get(rig) or calibration_path(calib_work, rig, st.calibration_model)
         if cp and Path(cp).exists() and scale == 1.0:
             geoms.append((f"calibration {Path(cp).name}", lambda cp=cp: from_calibration(cp, ds / "scene.json")))
         elif cp:
@@ -50,7 +54,7 @@ def depth_report(out: str | Path = "results/depth", work: str | Path = "runs/dep
             spec = default_spec(g)
             d = out / rig / name.split()[0]
             say(f"  {name}: depth")
-            doc = depth_frame([str(fdir)], work / f"{rig}-depth" / name.split()[0], g, spec, echo=say)
+            doc = depth_frame([str(fdir)], work / f"{rig}-depth" / name.split()[0], g, spec, echo=say).to_dict()
             d.mkdir(parents=True, exist_ok=True)
             for f in ("depth.png", "quality.png", "depth.json"):
                 src = work / f"{rig}-depth" / name.split()[0] / f

@@ -1,0 +1,139 @@
+"""Writing a rendered dataset: :class:`DatasetWriter`, the one writer of ``manifest.json`` and ``*.gt.json``.
+
+Every file is written to a temporary name and renamed; the manifest is rewritten after each view, so
+an interrupted run leaves only complete views behind, and the same run again checks (SHA-256) and
+keeps them.  A folder made with other settings (another ``config_hash``) is refused, never
+overwritten; frames of an earlier, longer run stay listed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from ..errors import InputError
+from ..serialize import read_json, write_json_atomic
+from .format import (TRUTH_SCHEMA, Frame, Manifest, View, ViewTruth, sha256, write_manifest,
+                     write_view_truth)
+
+__all__ = ["DatasetWriter"]
+
+
+class DatasetWriter:
+    """Owns one dataset folder while it is written.
+
+    ``manifest``: the run's manifest without frames (status ``running``); an existing folder must
+    hold the same ``config_hash``.  Its finished frames are available through :meth:`previous_frame`.
+    """
+
+    def __init__(self, folder: str | Path, manifest: Manifest):
+        self.folder = Path(folder)
+        mp = self.folder / "manifest.json"
+        self._old: dict[int, Frame] = {}
+        if mp.exists():
+            try:
+                old = Manifest.from_dict(read_json(mp), source=str(mp))
+            except InputError as e:
+                raise InputError(f"existing manifest is unreadable ({e.message}); use another --out", source=str(mp)) from e
+            if old.config_hash != manifest.config_hash:
+                raise InputError("this folder holds a dataset made with other settings; it is left untouched "
+                                 "(choose another --out)", field="config_hash", source=str(mp))
+            self._old = {f.index: f for f in old.frames}
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.manifest = manifest
+        self._frames: list[Frame] = []
+
+    # -- inputs and truth --------------------------------------------------------------------------
+    def write_inputs(self, scene, rr) -> None:
+        """``scene.json`` with the designs and the deformation spec copied beside it (a self-contained redo)."""
+        d = scene.to_dict()
+        (self.folder / "designs").mkdir(exist_ok=True)
+        for m in d["rig"]["mirrors"]:
+            rm = rr.mirrors[m["name"]]
+            p = self.folder / "designs" / f"{rm.design.name}.toml"
+            if not p.exists():
+                rm.design.save(p)
+            m["design"] = f"designs/{rm.design.name}.toml"
+        spec = next((m.deformation.spec for m in rr.mirrors.values() if m.deformation is not None), None)
+        if spec is not None:
+            spec.save(self.folder / "deformation.toml")
+            d["deformation"]["spec"] = "deformation.toml"
+            d["deformation"]["seed"] = spec.seed
+        write_json_atomic(self.folder / "scene.json", d)
+
+    def write_truth(self, rr) -> None:
+        """The ground-truth surface of every mirror, float64 (``assets/truth.<m>.json``, exactly the surface
+        the render meshes are made from), and deformed ones also as a float32 EXR height field for viewers."""
+        from ..io.exr import write_heightfield_exr
+
+        a = self.folder / "assets"
+        truth: dict[str, dict[str, str]] = {}
+        exr: dict[str, str] = {}
+        for name, m in rr.mirrors.items():
+            p = a / f"truth.{name}.json"
+            write_json_atomic(p, {"schema": TRUTH_SCHEMA, "mirror": name, "design": m.design.name,
+                                  "deformation_seed": None if m.deformation is None else m.deformation.spec.seed,
+                                  "units": "mm, mirror frame", "surface": m.surface.to_dict()})
+            truth[name] = {"file": p.relative_to(self.folder).as_posix(), "sha256": sha256(p)}
+            if m.deformation is not None:
+                s = a / f"surface.{name}.exr"
+                if not s.exists():
+                    write_heightfield_exr(s, m.surface, meta={"design": m.design.name, "mirror": name,
+                                                              "deformation_seed": str(m.deformation.spec.seed)})
+                exr[name] = s.relative_to(self.folder).as_posix()
+        self.manifest = replace(self.manifest, truth_surfaces=truth, ground_truth_surfaces=exr)
+
+    # -- frames and views --------------------------------------------------------------------------
+    def previous_frame(self, index: int) -> Frame | None:
+        return self._old.get(index)
+
+    def frame_complete(self, frame: Frame | None, cameras) -> bool:
+        return frame is not None and all((v := frame.view(c)) is not None and v.complete(self.folder) for c in cameras)
+
+    def keep_frame(self, frame: Frame) -> None:
+        """An earlier run's frame whose views are all complete."""
+        self._frames.append(frame)
+        self.flush()
+
+    def begin_frame(self, index: int, T_world_board: np.ndarray | None, tries: int | None) -> None:
+        self._frames.append(Frame(index, None if T_world_board is None else np.asarray(T_world_board, float), (), tries))
+        (self.folder / "frames" / f"{index:04d}").mkdir(parents=True, exist_ok=True)
+
+    def keep_view(self, view: View) -> None:
+        self._frames[-1] = replace(self._frames[-1], views=self._frames[-1].views + (view,))
+        self.flush()
+
+    def write_view(self, camera: str, image: np.ndarray, linear: np.ndarray, maps: Mapping[str, np.ndarray],
+                   truth: ViewTruth, render_info: Mapping[str, Any] | None, seconds: Mapping[str, float]) -> View:
+        """PNG (sensor output), EXR (linear radiance and maps), GT JSON of the current frame's view."""
+        from ..io.images import write_png, write_view_exr
+
+        k = self._frames[-1].index
+        rel = f"frames/{k:04d}/{camera}"
+        write_png(self.folder / f"{rel}.png", image)
+        write_view_exr(self.folder / f"{rel}.exr", linear, maps or None, meta={"camera": camera, "frame": str(k)})
+        write_view_truth(self.folder / f"{rel}.gt.json", truth)
+        v = View(camera, f"{rel}.png", f"{rel}.exr", f"{rel}.gt.json", int(truth.visible.sum()),
+                 {x: sha256(self.folder / f"{rel}{ext}") for x, ext in (("image", ".png"), ("exr", ".exr"), ("gt", ".gt.json"))},
+                 dict(render_info) if render_info is not None else None, dict(seconds))
+        self.keep_view(v)
+        return v
+
+    # -- the manifest ---------------------------------------------------------------------------------
+    def flush(self) -> None:
+        self.manifest = self.manifest.with_frames(self._frames)
+        write_manifest(self.folder, self.manifest)
+
+    def fail(self, frame: int, reason: str) -> None:
+        self.manifest = replace(self.manifest, status="failed", failure={"frame": frame, "reason": reason})
+        self.flush()
+
+    def complete(self, n_frames: int, timing_s: Mapping[str, Any]) -> Manifest:
+        """Status ``complete``; frames of an earlier, longer run stay listed (their files are untouched)."""
+        self._frames += [f for i, f in sorted(self._old.items()) if i >= n_frames]
+        self.manifest = replace(self.manifest, status="complete", timing_s=dict(timing_s))
+        self.flush()
+        return self.manifest

@@ -1,0 +1,56 @@
+"""Provenance: the versions a run used and the one rule that turns resolved arguments into a redo command.
+
+Low in the package (it imports nothing of mirrorlab), so every stage that writes a result can
+record where it came from without importing the orchestration above it.
+"""
+
+from __future__ import annotations
+
+import platform
+import shlex
+from importlib import metadata
+from typing import Any, Iterable, Mapping
+
+__all__ = ["versions", "redo_command"]
+
+PACKAGES = ("mirrorlab", "numpy", "scipy", "trimesh", "cadquery", "mitsuba", "drjit", "OpenEXR", "matplotlib")
+
+
+def versions() -> dict[str, str]:
+    """Versions of Python and the packages a run depends on."""
+    out = {"python": platform.python_version()}
+    for pkg in PACKAGES:
+        try:
+            out[pkg] = metadata.version(pkg)
+        except metadata.PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return f"{v:.17g}" if v != round(v, 6) else f"{v:g}"
+    return str(v)
+
+
+def redo_command(command: str, positional: Iterable[Any] = (), options: Mapping[str, Any] | None = None) -> str:
+    """``mirrorlab COMMAND POS... --opt value ...`` from *resolved* values (defaults filled in), so the
+    command redoes the run even when the defaults change.
+
+    ``options``: ``--name`` -> value; ``True``/``False`` become ``--name`` / ``--no-name``, ``None``
+    is left out, a list or tuple repeats the option (``--intrinsics A --intrinsics B``).  Values
+    are shell-quoted.
+    """
+    parts = ["mirrorlab", *command.split()] + [shlex.quote(_fmt(p)) for p in positional]
+    for name, v in (options or {}).items():
+        flag = name if name.startswith("--") else f"--{name}"
+        if v is None:
+            continue
+        if isinstance(v, bool):
+            parts.append(flag if v else f"--no-{flag[2:]}")
+        elif isinstance(v, (list, tuple)):
+            for x in v:
+                parts += [flag, shlex.quote(_fmt(x))]
+        else:
+            parts += [flag, shlex.quote(_fmt(v))]
+    return " ".join(parts)
