@@ -1,5 +1,6 @@
 """Designs: presets, serialisation, profile continuity, and field-naming validation errors."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -30,6 +31,36 @@ def test_round_trip_dict_and_toml(presets, tmp_path):
         assert MirrorDesign.from_dict(d.to_dict()) == d
         p = d.save(tmp_path / f"{d.name}.toml")
         assert MirrorDesign.load(p) == d
+
+
+def test_replace_derives_a_derived_viewpoint_again_and_keeps_a_given_one(presets, tmp_path):
+    """Design sweep: the Vstone preset (viewpoint derived: the outer focus) with b = 40 -> 42 mm
+    puts the camera at the new focus b + c = 42 + sqrt(29^2 + 42^2) = 93.039 mm, not at the old
+    89.406 mm; a viewpoint given in the design file (Jud: 98 mm) or to replace() is kept.  Exact
+    formulas: tolerance 1e-9 mm (float rounding)."""
+    v = presets["vstone-vs-c450mr"]
+    assert not v.viewpoint_z_given and v.viewpoint_z == pytest.approx(40 + math.hypot(29, 40), abs=1e-9)
+    v42 = v.replace(profile=dataclasses.replace(v.profile, b=42.0))
+    assert v42.viewpoint_z == pytest.approx(42 + math.hypot(29, 42), abs=1e-9)
+    assert round(v42.viewpoint_z, 3) == 93.039 and not v42.viewpoint_z_given
+    # a derived viewpoint stays derived through the dict, the file and back
+    assert "viewpoint_z" not in v42.to_dict()
+    assert MirrorDesign.from_dict(v42.to_dict()) == v42
+    assert MirrorDesign.load(v42.save(tmp_path / "v42.toml")) == v42
+    # given in the design file: kept
+    j = presets["jud2014-top"]
+    assert j.viewpoint_z_given and j.replace(profile=dataclasses.replace(j.profile, b=42.0)).viewpoint_z == 98.0
+    # given to replace: kept through later profile changes and a round trip, until asked to derive
+    g = v.replace(viewpoint_z=95.0)
+    assert g.viewpoint_z_given and g != v.replace()
+    g42 = g.replace(profile=dataclasses.replace(g.profile, b=42.0))
+    assert g42.viewpoint_z == 95.0 and g42.to_dict()["viewpoint_z"] == 95.0
+    assert MirrorDesign.load(g42.save(tmp_path / "g42.toml")) == g42
+    assert g42.replace(viewpoint_z=None).viewpoint_z == pytest.approx(v42.viewpoint_z, abs=1e-9)
+    # a derived viewpoint cannot follow a profile without a single focus
+    with pytest.raises(DesignError) as ei:
+        v.replace(profile=dataclasses.replace(v.profile, r0=2.0))
+    assert ei.value.field == "viewpoint_z"
 
 
 def test_central_profile_is_the_two_sheet_hyperboloid(presets):

@@ -169,6 +169,13 @@ class MirrorDesign:
     outer focus ``b + c`` for a central profile (``r0 = 0``) and must be given
     otherwise.  The fold-back check and the default rig geometry use it.
 
+    ``viewpoint_z_given`` records which: ``True`` when the value was given (in
+    the design file, or to the constructor or :meth:`replace`), ``False`` when it
+    was derived from the profile.  A derived viewpoint follows the profile: it is
+    derived again by :meth:`replace` (a design sweep over ``b`` keeps the camera
+    at the focus) and left out of :meth:`to_dict` (so a saved design reads back
+    as derived); a given one is kept and written.
+
     ``provenance`` maps dotted field names (``profile.a``) to where the value
     comes from (a paper and its table, or ``assumption: ...``).
     """
@@ -179,8 +186,10 @@ class MirrorDesign:
     viewpoint_z: float | None = None
     description: str = ""
     provenance: dict[str, str] = field(default_factory=dict)
+    viewpoint_z_given: bool = field(init=False, default=True)
 
     def __post_init__(self) -> None:
+        object.__setattr__(self, "viewpoint_z_given", self.viewpoint_z is not None)
         if self.viewpoint_z is None:
             if self.profile.r0 != 0.0:
                 raise DesignError("required when profile.r0 != 0 (no single focus to default to)", field="viewpoint_z")
@@ -189,13 +198,13 @@ class MirrorDesign:
 
     # -- serialisation -------------------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
-        d: dict[str, Any] = {
-            "name": self.name,
-            "description": self.description,
-            "viewpoint_z": self.viewpoint_z,
-            "profile": dataclass_to_dict(self.profile),
-            "body": dataclass_to_dict(self.body),
-        }
+        """Plain data, as in a design file: ``viewpoint_z`` only when it was given (a derived one is
+        derived again on reading, from the profile it belongs to)."""
+        d: dict[str, Any] = {"name": self.name, "description": self.description}
+        if self.viewpoint_z_given:
+            d["viewpoint_z"] = self.viewpoint_z
+        d["profile"] = dataclass_to_dict(self.profile)
+        d["body"] = dataclass_to_dict(self.body)
         if self.provenance:
             d["provenance"] = dict(self.provenance)
         return d
@@ -228,7 +237,14 @@ class MirrorDesign:
         return path
 
     def replace(self, **changes: Any) -> "MirrorDesign":
-        """Copy with top-level fields changed (``profile=``, ``body=``, ...), re-validated."""
+        """Copy with top-level fields changed (``profile=``, ``body=``, ...), re-validated.
+
+        A derived ``viewpoint_z`` is derived again from the new profile; a given one is kept.
+        ``viewpoint_z=value`` gives one, ``viewpoint_z=None`` asks for the derived one.  (Use this,
+        not :func:`dataclasses.replace`, which passes the current value on as given.)
+        """
+        if "viewpoint_z" not in changes and not self.viewpoint_z_given:
+            changes["viewpoint_z"] = None
         return dataclasses.replace(self, **changes)
 
     # -- derived quantities ------------------------------------------------------------
