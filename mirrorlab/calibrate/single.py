@@ -18,6 +18,20 @@ Start: for each candidate (focal length, hyperbola eccentricity) with the camera
 focus, board poses from the detections (:func:`.setup.init_board_poses`) and a few board-only
 iterations; the best candidate starts the full solve (mirror model, camera tilt and decentre,
 principal point, boards).
+
+Corner accounting (``corner_accounting`` and the per-image counts of the output): every detected
+corner ends in exactly one of three places,
+
+* ``kept``: used by the final fit (``n_points``; ``rms_px`` is their RMS);
+* ``rejected`` by the solve, each with its reason (outlier, no reflection point on the mirror under
+  the fitted model), listed in ``rejected``;
+* ``dropped_at_start``: its image's board pose could not be initialised under the chosen start, or
+  the corner had no reflection point on the start mirror, listed in ``dropped_at_start``.
+
+``n_points_all`` counts every detected corner of an image with a board pose that the fitted model
+maps onto the image (the kept ones and the rejected and start-dropped ones that still have a
+reflection point on the mirror), so ``n_points_all >= n_points``; ``rms_all_px`` is their RMS.
+Images without a detected board contribute no corners; ``per_image`` gives each one's reason.
 """
 
 from __future__ import annotations
@@ -30,6 +44,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..errors import InputError
+from ..io.images import IMAGE_EXTENSIONS, is_image_file, read_image
 from ..scene.camera import PinholeCamera
 from ..serialize import write_json_atomic
 from ..surfaces.hyperbolas import InterpolatedHyperbolas
@@ -41,7 +56,11 @@ from .synthetic import board_grid
 
 __all__ = ["calibrate_single", "load_corners_npz", "detect_images"]
 
-_IMAGE_EXT = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+#: the solver's reason for a corner without a reflection point is worded for a stereo rig; a single
+#: mirror has no stereo part
+_SOLVER_NO_REFLECTION = "no reflection point on the stereo part under the fitted model"
+NO_REFLECTION = "no reflection point on the mirror under the fitted model"
+OUTLIER = "reprojection error above the outlier threshold"
 
 
 def load_corners_npz(path: str | Path) -> tuple[list[str], np.ndarray, np.ndarray]:
@@ -105,27 +124,28 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
                  "reason": None if np.all(np.isfinite(c)) else "NaN corners in the corners file"} for c in cxy]
         numbering = False
     else:
-        files = sorted(p for p in images_dir.iterdir() if p.suffix.lower() in _IMAGE_EXT)
+        files = sorted(p for p in images_dir.iterdir() if is_image_file(p))
         names = [p.name for p in files]
         if not files:
-            raise InputError("no images (png, jpg, bmp, tif) in the folder", source=str(images_dir))
+            raise InputError(f"no images ({', '.join(e[1:] for e in IMAGE_EXTENSIONS)}; any case) in the folder",
+                             source=str(images_dir))
         board = board_grid(cols, rows, square_mm)
         dets = detect_images(files, (cols, rows), workers)
         numbering = True
-    import cv2
-
     first = images_dir / names[0]
-    img = cv2.imread(str(first), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise InputError("cannot read the first image", source=str(first))
-    H, W = img.shape
+    try:
+        H, W = read_image(first).shape[:2]
+    except InputError as e:
+        raise InputError("cannot read the first image (for the image size)", source=str(first)) from e
     F, K_, P = [], [], []
     labels = []
     for n, dt in zip(names, dets):
-        per_image.append({"image": n, "found": dt["found"], "method": dt.get("method"), "reason": dt.get("reason")})
+        per_image.append({"image": n, "found": dt["found"], "method": dt.get("method"), "reason": dt.get("reason"),
+                          "n_detected": 0})
         if not dt["found"]:
             continue
         px = np.asarray(dt["corners_px"], float).reshape(-1, 2)
+        per_image[-1]["n_detected"] = len(px)
         F.append(np.full(len(px), len(labels)))
         K_.append(np.arange(len(px)))
         P.append(px)
@@ -148,6 +168,7 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
                 Tb, o2, failed = init_board_poses(st, obs, (cols, rows), fix_numbering=numbering)
                 if len(failed) > len(labels) // 2:
                     continue
+                # the corners that reach the start solve are o2: the frames that failed are dropped
                 lay = Layout.build(st, o2.n_frames, surfaces=False, rig=False, board_centre=board.mean(0))
                 r = solve(st, Tb, o2, lay, SolveOptions(max_iter=6, outlier_rounds=0))
             except (ValueError, np.linalg.LinAlgError):
@@ -155,13 +176,17 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
             if r.obs.n < 0.8 * obs.n or not np.isfinite(r.rms_px):
                 continue
             if best is None or r.rms_px < best[0]:
-                best = (r.rms_px, f, ecc, st, r)
+                best = (r.rms_px, f, ecc, st, r, o2, failed)
     if best is None:
         doc = {"schema": "mirrorlab.calibration-single/1", "converged": False,
-               "reason": "no central start fits the detected boards", "per_image": per_image}
+               "reason": "no central start fits the detected boards", "per_image": per_image,
+               "corner_accounting": {"detected": int(obs.n), "kept": 0, "rejected": {},
+                                     "dropped_at_start": {"no central start fits the detected boards": int(obs.n)}}}
         write_json_atomic(out, doc)
         return doc
-    _, f, ecc, st, r0 = best
+    _, f, ecc, st, r0, obs_start, failed = best
+    start_name = f"central hyperbola, f {f:.0f} px, a/b {ecc}"
+    dropped = _start_drops(obs, failed, r0, start_name)
     say(f"start: f {f:.0f} px, hyperbola eccentricity a/b {ecc}, board-only rms {best[0]:.2f} px")
     # the solve: mirror model, camera tilt/decentre (not its distance; its roll as the model allows), principal point, boards
     s0 = st.surfaces[0]
@@ -170,6 +195,7 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
     # the board numbering chosen at the start is kept; boards start from the start's fit
     res = _solve_single(st, obs_used, r0.T_ref_board, spec, hyp, say)
     r = res.result
+    rejected = [{**x, "reason": _relabel(x["reason"])} for x in r.rejected] if r is not None else []
     doc: dict[str, Any] = {
         "schema": "mirrorlab.calibration-single/1", "model": spec.name, "converged": res.converged, "reason": res.reason,
         "images_dir": str(images_dir), "pattern": [cols, rows], "square_mm": square_mm,
@@ -180,19 +206,23 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
     }
     if r is not None:
         e = np.linalg.norm(r.residuals_px, axis=1)
-        from .problem import evaluate
-
-        ev_all = evaluate(r.state, r.T_ref_board, obs_used, None)
-        e_all = np.linalg.norm(ev_all.residual.reshape(-1, 2), axis=1)[ev_all.valid]
+        e_all, n_unmapped = _errors_all(r, obs_start)
         doc.update({"rms_px": r.rms_px, "n_points": int(r.obs.n),
-                    "rms_all_px": float(np.sqrt(np.mean(e_all ** 2))), "n_points_all": int(ev_all.valid.sum()),
+                    "rms_all_px": float(np.sqrt(np.mean(e_all ** 2))) if e_all.size else float("nan"),
+                    "n_points_all": int(e_all.size),
                     "images_used": sorted(set(r.obs.frame_labels[i] for i in set(r.obs.frame.tolist()))),
-                    "rejected": r.rejected, "state": r.state.to_dict(), "gauge": list(r.layout.gauge)})
+                    "rejected": rejected, "dropped_at_start": dropped,
+                    "state": r.state.to_dict(), "gauge": list(r.layout.gauge)})
         for pi in per_image:
             if pi["image"] in r.obs.frame_labels:
                 sel = r.obs.frame == r.obs.frame_labels.index(pi["image"])
                 pi["n_used"] = int(sel.sum())
                 pi["rms_px"] = float(np.sqrt(np.mean(e[sel] ** 2))) if sel.any() else None
+        doc["corner_accounting"] = _account(per_image, int(obs.n), int(r.obs.n), rejected, dropped, int(e_all.size),
+                                            n_unmapped)
+        acc = doc["corner_accounting"]
+        say(f"corners: {acc['detected']} detected = {acc['kept']} kept + {sum(acc['rejected'].values())} rejected "
+            f"+ {sum(acc['dropped_at_start'].values())} dropped at the start")
     doc["redo"] = (f"mirrorlab calibrate-single {images_dir} --pattern {cols}x{rows} --square-mm {square_mm:g}"
                    + (f" --corners {corners}" if corners else "") + f" --model {spec.name} --out {out}")
     write_json_atomic(out, doc)
@@ -217,8 +247,85 @@ def _solve_single(st: RigState, obs: Observations, Tb: np.ndarray, spec, hyp, sa
     out.stages += stages
     if spec.kind == "spline":
         s2 = model_state(r.state, spec, bases={0: r.state.surfaces[0]})
+        # all the corners again (as in calibrate_observations): this stage's rejections are the result's
         r, stages = solve_model(s2, r.T_ref_board, obs, replace(opt, reg_weight=20.0), spec.name, log=say,
                                 intrinsics=intr, board_centre=obs.board_points.mean(0), camera_fixed=fixed)
         out.stages += stages
     out.result, out.converged, out.reason = r, r.converged, r.reason
     return out
+
+
+def _relabel(reason: str) -> str:
+    """The solver's reason in single-mirror words."""
+    return NO_REFLECTION if reason == _SOLVER_NO_REFLECTION else reason
+
+
+def _reason_class(reason: str) -> str:
+    """Reasons without their numbers, for counting."""
+    return OUTLIER if reason.startswith("reprojection error") else reason
+
+
+def _start_drops(obs: Observations, failed: dict[int, str], r0, start_name: str
+                 ) -> list[dict[str, Any]]:
+    """The corners the chosen start did not pass on to the solve, each with its reason: the frames
+    whose board pose could not be initialised, the corners without a reflection point on the start
+    mirror (rejected by the board-only start solve).  A failed frame's ``corner`` is its detection index
+    (its numbering was never fixed); the others' are board corner indices, as in ``rejected``."""
+    out = []
+    for fi, why in sorted(failed.items()):
+        sel = np.nonzero(obs.frame == fi)[0]
+        out += [{"frame": obs.frame_labels[fi], "corner": int(obs.corner[i]), "px": obs.px[i].tolist(),
+                 "reason": f"board pose not initialised under the start model ({start_name}): {why}"} for i in sel]
+    for x in r0.rejected:
+        why = (f"no reflection point on the mirror under the start model ({start_name})"
+               if x["reason"] == _SOLVER_NO_REFLECTION else f"{x['reason']} (start model: {start_name})")
+        out.append({"frame": x["frame"], "corner": x["corner"], "px": x["px"], "reason": why})
+    return out
+
+
+def _errors_all(r, obs_start: Observations) -> tuple[np.ndarray, int]:
+    """Distances (px) under the fitted model of every corner with a board pose that the model maps onto the
+    image (the kept corners' from the solve itself, the others' evaluated here), and how many it does not map."""
+    from .problem import evaluate
+
+    kept = set(zip(r.obs.frame.tolist(), r.obs.corner.tolist()))
+    own = len(r.errors_px) == r.obs.n      # a solve that failed reports no errors: evaluate its corners too
+    other = np.array([not own or (fr, c) not in kept for fr, c in zip(obs_start.frame.tolist(), obs_start.corner.tolist())],
+                     bool)
+    e = [r.errors_px] if own else []
+    n_unmapped = 0
+    if other.any():
+        ev = evaluate(r.state, r.T_ref_board, obs_start.subset(other), None)
+        e.append(np.linalg.norm(ev.residual.reshape(-1, 2), axis=1)[ev.valid])
+        n_unmapped = int((~ev.valid).sum())
+    return (np.concatenate(e) if e else np.zeros(0)), n_unmapped
+
+
+def _account(per_image: list[dict[str, Any]], n_detected: int, n_kept: int, rejected: list[dict[str, Any]],
+             dropped: list[dict[str, Any]], n_all: int, n_unmapped: int) -> dict[str, Any]:
+    """Summary and per-image counts: detected = kept + rejected + dropped at the start."""
+    def count(items: list[dict[str, Any]]) -> dict[str, int]:
+        c: dict[str, int] = {}
+        for x in items:
+            k = _reason_class(x["reason"])
+            c[k] = c.get(k, 0) + 1
+        return c
+
+    for pi in per_image:
+        rej = [x for x in rejected if x["frame"] == pi["image"]]
+        drp = [x for x in dropped if x["frame"] == pi["image"]]
+        pi.setdefault("n_used", 0)
+        pi["n_rejected"], pi["n_dropped_at_start"] = len(rej), len(drp)
+        if rej or drp:
+            pi["not_used"] = count(rej + drp)
+    acc = {"detected": n_detected, "kept": n_kept, "rejected": count(rejected), "dropped_at_start": count(dropped),
+           "images_without_board": sum(1 for pi in per_image if not pi["found"]),
+           "n_points_all": n_all, "not_mapped_by_the_fitted_model": n_unmapped,
+           "definition": "detected = kept + rejected + dropped_at_start (corners of the images with a detected board); "
+                         "n_points_all = the detected corners of the images with a board pose that the fitted model "
+                         "maps onto the image (kept, and rejected or dropped ones that still have a reflection point), "
+                         "so n_points_all >= n_points (kept)"}
+    total = n_kept + len(rejected) + len(dropped)
+    if total != n_detected:   # a bookkeeping error of this module, never a property of the data
+        raise RuntimeError(f"corner accounting: {n_detected} detected but {total} accounted for")
+    return acc

@@ -1,4 +1,5 @@
-"""View images: PNG (sensor output) and multi-channel EXR (linear RGB, depth, region mask)."""
+"""View images: PNG (sensor output) and multi-channel EXR (linear RGB, depth, region mask); any
+image file OpenCV reads (:func:`read_image`, :data:`IMAGE_EXTENSIONS`)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,22 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["write_png", "read_png", "write_view_exr", "read_view_exr"]
+__all__ = ["IMAGE_EXTENSIONS", "is_image_file", "read_image", "write_png", "read_png", "write_view_exr", "read_view_exr"]
+
+#: File extensions (lower case, with the dot) of the formats ``cv2.imread`` reads: Windows bitmaps,
+#: JPEG, JPEG 2000, PNG, WebP, AVIF, the portable image formats (PBM, PGM, PPM, PXM, PNM), PFM,
+#: Sun rasters, TIFF, OpenEXR (read with the OpenEXR package where OpenCV's EXR codec is off, as it
+#: is by default) and Radiance HDR.  Compare with ``Path.suffix.lower()`` (see :func:`is_image_file`).
+IMAGE_EXTENSIONS: tuple[str, ...] = (
+    ".bmp", ".dib", ".jpeg", ".jpg", ".jpe", ".jp2", ".png", ".webp", ".avif",
+    ".pbm", ".pgm", ".ppm", ".pxm", ".pnm", ".pfm", ".sr", ".ras", ".tiff", ".tif", ".exr", ".hdr", ".pic",
+)
+
+
+def is_image_file(path: str | os.PathLike) -> bool:
+    """Whether ``path`` is a file with an image extension of :data:`IMAGE_EXTENSIONS` (any case)."""
+    p = Path(path)
+    return p.suffix.lower() in IMAGE_EXTENSIONS and p.is_file()
 
 
 def write_png(path: str | os.PathLike, img: np.ndarray) -> Path:
@@ -26,17 +42,30 @@ def write_png(path: str | os.PathLike, img: np.ndarray) -> Path:
     return path
 
 
-def read_png(path: str | os.PathLike, grey: bool = False) -> np.ndarray:
+def read_image(path: str | os.PathLike, grey: bool = False) -> np.ndarray:
+    """An image file of any format ``cv2.imread`` reads, at its own bit depth: grey ``(H, W)``, RGB
+    ``(H, W, 3)`` or RGBA ``(H, W, 4)`` (channels in that order, not OpenCV's BGR); ``grey``: RGB(A)
+    converted to grey.  An EXR file OpenCV cannot read (its EXR codec is off by default) is read
+    with OpenEXR (its ``R, G, B`` channels, float32).  Raises :class:`InputError` naming the file."""
     import cv2
 
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None and Path(path).suffix.lower() == ".exr" and Path(path).is_file():
+        img = read_view_exr(path).get("rgb")
+        if img is not None:
+            img = img[..., ::-1]  # as OpenCV's BGR, turned back below
     if img is None:
         raise InputError("cannot read image", source=str(path))
     if img.ndim == 3:
-        img = img[..., ::-1]
+        img = img[..., [2, 1, 0, 3]] if img.shape[2] == 4 else img[..., ::-1]
         if grey:
-            img = cv2.cvtColor(np.ascontiguousarray(img), cv2.COLOR_RGB2GRAY)
+            img = cv2.cvtColor(np.ascontiguousarray(img[..., :3]), cv2.COLOR_RGB2GRAY)
     return img
+
+
+def read_png(path: str | os.PathLike, grey: bool = False) -> np.ndarray:
+    """:func:`read_image` (the name older callers use; it reads any format, not only PNG)."""
+    return read_image(path, grey)
 
 
 def write_view_exr(path: str | os.PathLike, rgb: np.ndarray, maps: Mapping[str, np.ndarray] | None = None,
