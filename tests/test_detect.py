@@ -1,5 +1,5 @@
 """Checkerboard detection: synthetic boards with exact corners, real catadioptric images against the
-OCamCalib toolbox's sub-pixel corners, and failures as values with reasons."""
+OCamCalib toolbox's sub-pixel corners, failures as values with reasons, and the board's numberings."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from mirrorlab.detect import detect_board
+from mirrorlab.detect import ORDERINGS, board_orderings, detect_board, order_like
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"  # ../shared beside the checkout
 
@@ -115,3 +115,74 @@ def test_polar_unwrapping_fallback_finds_real_boards_alone():
         else:
             assert "unwrapping" in b.reason
     assert found >= 8 and max(med) < 0.2
+
+
+def _grid_px(cols, rows, seed=0):
+    """Ground-truth pixels of a ``cols x rows`` grid under a random perspective view (no image)."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    j, i = np.meshgrid(np.arange(cols), np.arange(rows))
+    src = np.array([[0, 0], [cols - 1, 0], [cols - 1, rows - 1], [0, rows - 1]], np.float32)
+    dst = (np.array([[100, 80], [500, 60], [540, 400], [90, 380]]) + rng.uniform(-30, 30, (4, 2))).astype(np.float32)
+    Hm = cv2.getPerspectiveTransform(src, dst)
+    g = np.stack([j.ravel(), i.ravel()], -1).astype(float).reshape(-1, 1, 2)
+    return cv2.perspectiveTransform(g, Hm).reshape(-1, 2)
+
+
+@pytest.mark.parametrize("pattern", [(8, 6), (5, 5)])
+def test_order_like_recovers_every_numbering_with_invisible_corners(pattern):
+    """A synthetic grid renumbered by each numbering, with noise (sigma 0.05 px) and a quarter of the
+    ground-truth corners invisible (NaN): order_like names the numbering and undoes it.  Bound: 0.3 px
+    (6 sigma of the noise; a wrong numbering is off by at least one square, tens of pixels)."""
+    cols, rows = pattern
+    truth = _grid_px(cols, rows)
+    rng = np.random.default_rng(1)
+    ref = truth.copy()
+    ref[rng.choice(len(ref), len(ref) // 4, replace=False)] = np.nan
+    maps = board_orderings(pattern)
+    assert list(maps)[:4] == list(ORDERINGS) and len(maps) == (8 if cols == rows else 4)
+    for name, perm in maps.items():
+        det = truth[perm] + rng.normal(0, 0.05, truth.shape)   # detected corner k is board corner perm[k]
+        out, used = order_like(det, ref, pattern)
+        assert used == name
+        assert np.abs(out - truth).max() < 0.3
+
+
+def test_board_orderings_are_those_the_calibration_start_tries():
+    from mirrorlab.calibrate.setup import numberings
+
+    for pattern in [(6, 7), (8, 6), (5, 5)]:
+        ours = list(board_orderings(pattern).values())
+        theirs = numberings(*pattern)
+        assert len(ours) == len(theirs) and all(np.array_equal(a, b) for a, b in zip(ours, theirs))
+
+
+def test_order_like_refuses_what_it_cannot_compare():
+    truth = _grid_px(8, 6)
+    with pytest.raises(ValueError, match="48 corners"):
+        order_like(truth[:40], truth, (8, 6))
+    with pytest.raises(ValueError, match="no corner is finite"):
+        order_like(truth, np.full_like(truth, np.nan), (8, 6))
+
+
+@pytest.mark.parametrize("flip", ["left-right", "up-down"])
+def test_a_mirrored_board_image_is_numbered_with_a_flip(flip):
+    """The synthetic board image mirrored, as a convex mirror shows it: the detector's numbering
+    matches the (mirrored) ground truth only after flipping the rows or the columns alone, not
+    after a turn (measured with OpenCV 5.1: left-right -> cols_flipped, up-down -> rows_flipped);
+    the unmirrored image is numbered as the truth or turned (identity here).  Error bounds as in the synthetic test above."""
+    img, gt = _synthetic()
+    H, W = img.shape
+    if flip == "left-right":
+        img, gt = img[:, ::-1], np.column_stack([W - 1 - gt[:, 0], gt[:, 1]])
+    else:
+        img, gt = img[::-1], np.column_stack([gt[:, 0], H - 1 - gt[:, 1]])
+    r = detect_board(np.ascontiguousarray(img), (8, 6))
+    assert r.found, r.reason
+    out, used = order_like(r.corners_px, gt, (8, 6))
+    assert used in ("rows_flipped", "cols_flipped")
+    e = np.linalg.norm(out - gt, axis=1)
+    assert e.mean() <= 0.12 and e.max() <= 0.36, (e.mean(), e.max())
+    plain, gt0 = _synthetic()
+    assert order_like(detect_board(plain, (8, 6)).corners_px, gt0, (8, 6))[1] in ("identity", "reversed")

@@ -1,5 +1,5 @@
 """Detection stage: checkerboard corners in catadioptric images."""
 
-from .chessboard import BoardDetection, detect_board
+from .chessboard import ORDERINGS, BoardDetection, board_orderings, detect_board, order_like
 
-__all__ = ["BoardDetection", "detect_board"]
+__all__ = ["BoardDetection", "detect_board", "ORDERINGS", "board_orderings", "order_like"]

@@ -6,7 +6,25 @@ Boards seen in a convex mirror are small and curved.  The detector locates the b
 ``findChessboardCornersSB`` in accuracy mode, keeping the refined corners only when they match
 the located ones one to one, else refining with ``cornerSubPix``.  Corners are in OpenCV's pixel
 convention (centre of the top-left pixel is (0, 0)), ``rows`` lines of ``cols`` corners, in the
-order OpenCV numbers them (it may start from either end of the board).
+order OpenCV numbers them.
+
+That order is one of several numberings of the board (:data:`ORDERINGS`), with corner ``k`` of
+the detection at row ``i``, column ``j`` of the grid (``k = i * cols + j``) mapped to the board
+corner at
+
+* ``identity``: ``(i, j)``;
+* ``reversed``: ``(rows - 1 - i, cols - 1 - j)``, the numbering started from the other end (the
+  board turned by 180 degrees in its plane);
+* ``rows_flipped``: ``(rows - 1 - i, j)``, the order of the rows reversed, each row's own order kept;
+* ``cols_flipped``: ``(i, cols - 1 - j)``, each row's order reversed.
+
+A plain camera sees the board's front, so OpenCV's choice is ``identity`` or ``reversed``; in a
+mirror the image is reflected (left-handed), so a detection can also come out ``rows_flipped`` or
+``cols_flipped`` against a numbering made in the board's own frame.  A square board
+(``rows == cols``) can also be numbered along its columns: ``transposed`` (``(j, i)``) and its
+three flips.  :func:`order_like` picks the numbering that matches a reference ordering (ground
+truth, a previous view); :func:`board_orderings` gives the index maps, in the order of
+:func:`mirrorlab.calibrate.setup.numberings`.
 """
 
 from __future__ import annotations
@@ -17,7 +35,59 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["BoardDetection", "detect_board"]
+__all__ = ["BoardDetection", "detect_board", "ORDERINGS", "board_orderings", "order_like"]
+
+#: names of the numberings of a ``cols x rows`` grid (module doc); square grids add the ``transposed`` four
+ORDERINGS = ("identity", "cols_flipped", "rows_flipped", "reversed")
+_SQUARE_ORDERINGS = ("transposed", "transposed_rows_flipped", "transposed_cols_flipped", "transposed_reversed")
+
+
+def board_orderings(pattern: tuple[int, int]) -> dict[str, np.ndarray]:
+    """Index maps ``detected corner k -> board corner`` of every numbering of a ``pattern = (cols, rows)``
+    grid, by name (:data:`ORDERINGS`, plus the transposed ones for a square grid), in the order of
+    :func:`mirrorlab.calibrate.setup.numberings`.  Each map is its own inverse except the transposed
+    ones of a square grid; ``out[perm] = detected`` renumbers a detection."""
+    cols, rows = (int(v) for v in pattern)
+    i, j = np.divmod(np.arange(cols * rows), cols)
+    out = {"identity": i * cols + j, "cols_flipped": i * cols + (cols - 1 - j),
+           "rows_flipped": (rows - 1 - i) * cols + j, "reversed": (rows - 1 - i) * cols + (cols - 1 - j)}
+    if cols == rows:
+        for name, (ii, jj) in zip(_SQUARE_ORDERINGS, ((i, j), (rows - 1 - i, j), (i, cols - 1 - j),
+                                                        (rows - 1 - i, cols - 1 - j))):
+            out[name] = jj * cols + ii
+    return out
+
+
+def order_like(detected_px: np.ndarray, reference_px: np.ndarray, pattern: tuple[int, int]
+               ) -> tuple[np.ndarray, str]:
+    """Renumber ``detected_px`` ``(rows * cols, 2)`` to the numbering of ``reference_px`` (same shape;
+    NaN rows for corners the reference does not know, e.g. invisible ground-truth corners).
+
+    Tries every numbering of :func:`board_orderings` and keeps the one with the smallest mean
+    distance between the renumbered corners and the reference over the corners both have.
+    Returns the renumbered corners (``out[m]`` is the detected corner that matches reference
+    corner ``m``) and the name of the numbering, which says how the detection was numbered
+    against the reference (``"identity"``: already alike).  A tie (a reference too sparse to tell
+    the numberings apart, e.g. only the centre corner of an odd grid) goes to the earlier name.
+    Raises ``ValueError`` on a shape mismatch or when no corner is finite in both.
+    """
+    cols, rows = (int(v) for v in pattern)
+    det = np.asarray(detected_px, float).reshape(-1, 2)
+    ref = np.asarray(reference_px, float).reshape(-1, 2)
+    if len(det) != cols * rows or len(ref) != cols * rows:
+        raise ValueError(f"a {cols}x{rows} pattern has {cols * rows} corners; got {len(det)} detected and "
+                         f"{len(ref)} reference corners")
+    best = None
+    for name, perm in board_orderings((cols, rows)).items():
+        out = np.empty_like(det)
+        out[perm] = det
+        d = np.linalg.norm(out - ref, axis=1)
+        d = d[np.isfinite(d)]
+        if d.size == 0:
+            raise ValueError("no corner is finite in both the detection and the reference")
+        if best is None or d.mean() < best[0]:
+            best = (float(d.mean()), out, name)
+    return best[1], best[2]
 
 
 @dataclass(frozen=True, eq=False)
