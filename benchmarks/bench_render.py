@@ -33,14 +33,15 @@ import sys, time, json
 import numpy as np
 from mirrorlab.scene import load_scene
 from mirrorlab.scene.realise import realise
-from mirrorlab.render.dataset import _prepare_assets, _read_ply
+from mirrorlab.render.assets import prepare_assets
+from mirrorlab.io.ply import read_ply
 from mirrorlab.render.scene_dict import build_scene_dict
 from mirrorlab.render.mitsuba_adapter import Renderer
 from pathlib import Path
 prefer, out, scale, spp = sys.argv[1], Path(sys.argv[2]), float(sys.argv[3]), int(sys.argv[4])
 sc = load_scene(sys.argv[5]); rr = realise(sc, scale=scale)
-assets = _prepare_assets(out, rr, lambda m: None)
-bodies = {n: _read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
+assets = prepare_assets(out, rr, lambda m: None)
+bodies = {n: read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
 T = np.eye(4); T[:3, 3] = sc.world.room.hi - 1.0
 r = Renderer(build_scene_dict(rr, assets, sc.render, sc.world.board, T, bodies=bodies), prefer=prefer)
 cam = next(iter(rr.cameras)); K = rr.cameras[cam].intrinsics
@@ -63,7 +64,9 @@ def samples_per_second(prefer: str, scene: str, scale: float, spp: int, tmp: Pat
 
 
 def full_view(tmp: Path, quick: bool) -> dict:
-    from mirrorlab.render.dataset import _draw_board, _prepare_assets, _read_ply, _render_view
+    from mirrorlab.io.ply import read_ply
+    from mirrorlab.render.assets import prepare_assets
+    from mirrorlab.render.dataset import _draw_board, _render_view  # the render internals being timed
     from mirrorlab.render.mitsuba_adapter import Renderer
     from mirrorlab.render.scene_dict import build_scene_dict, valid_spp
     from mirrorlab.render.truth import view_maps
@@ -72,8 +75,8 @@ def full_view(tmp: Path, quick: bool) -> dict:
 
     sc = load_scene("jud2014-compact")
     rr = realise(sc)
-    assets = _prepare_assets(tmp, rr, lambda m: None)
-    bodies = {n: _read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
+    assets = prepare_assets(tmp, rr, lambda m: None)
+    bodies = {n: read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
     T0 = np.eye(4)
     T0[:3, 3] = sc.world.room.hi - 1.0
     t = time.perf_counter()
@@ -113,7 +116,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="default configuration only")
     ap.add_argument("--out", default=str(ROOT / "results" / "bench" / "render.json"))
     a = ap.parse_args()
-    from mirrorlab.pipeline import versions
+    from mirrorlab.provenance import versions
     from mirrorlab.serialize import write_json_atomic
 
     with tempfile.TemporaryDirectory() as td:

@@ -396,7 +396,7 @@ def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_pat
 @click.option("--max-frames", default=None, type=int, help="Use only the first N frames.")
 @click.option("--workers", default=2, show_default=True, type=int, help="Processes for corner detection.")
 @click.option("--intrinsics", "intrinsics_dirs", multiple=True, type=click.Path(file_okay=False, exists=True),
-              help="Pinhole dataset of one camera (mirrorlab render --pinhole): pre-calibrate its intrinsics "
+              help="Pinhole dataset of one camera (mirrorlab render pinhole CAMERA): pre-calibrate its intrinsics "
                    "with OpenCV instead of taking the rig file's. Repeat per camera.")
 def calibrate(train_dir, model, out_path, reg_weight, max_frames, workers, intrinsics_dirs) -> None:
     """Calibrate a rendered rig dataset (mirror shapes, rig poses, board poses) from detected corners."""

@@ -1,4 +1,4 @@
-"""Pre-calibrated intrinsics: OpenCV's calibrateCamera on a pinhole dataset (``mirrorlab render --pinhole``).
+"""Pre-calibrated intrinsics: OpenCV's calibrateCamera on a pinhole dataset (``mirrorlab render pinhole CAMERA``).
 
 Jud et al. calibrated each camera's intrinsics before mounting it in the mirror.  The rig file's
 intrinsics are the default; ``mirrorlab calibrate --intrinsics PINHOLE_DIR`` replaces one

@@ -4,7 +4,7 @@ Jud et al. calibrated the cameras' intrinsics with OpenCV beforehand, from ordin
 images; this renders such images with the camera's exact intrinsics, distortion and sensor model
 (mirrors, bodies and parts removed), with ground-truth corners by plain projection.  The dataset
 has the contract of :mod:`mirrorlab.render.dataset` (``manifest.json`` with ``"kind": "pinhole"``,
-per view PNG, linear EXR and GT JSON), so the same loaders and ``mirrorlab render --check`` work.
+per view PNG, linear EXR and GT JSON), so the same reader (:mod:`mirrorlab.dataset`) and ``mirrorlab render check`` work.
 """
 
 from __future__ import annotations
