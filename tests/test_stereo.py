@@ -224,6 +224,8 @@ def test_small_rendered_distance_experiment(tmp_path):
 
     doc = distance_experiment(OZ, tmp_path, distances_m=(1.0, 2.0), repeats=2, scale=0.25,
                               spec=PanoramaSpec(1024, None, (-50.0, 3.0)), progress=False)
+    assert doc.relative_error_pct["truth"]["1"] == doc.to_dict()["results"]["truth"]["1"]["relative_error_pct"]
+    doc = doc.to_dict()
     res = doc["results"]
     assert set(res) == {"nominal", "truth"}
     for k in ("1", "2"):

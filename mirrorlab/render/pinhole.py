@@ -52,6 +52,23 @@ def _draw_pose(K, spec, T_world_cam: np.ndarray, rng: np.random.Generator, fill:
     return T_world_cam @ T_cam_board
 
 
+def _pose_in_view(K, spec, T_world_cam: np.ndarray, rng: np.random.Generator, fill, tilt_deg: float, max_tries: int,
+                  source: str | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A drawn board pose facing the camera with every corner (5 px margin) and its outline in view:
+    ``(T_world_board, corner pixels (N, 2), outline pixels)``; refused after ``max_tries`` draws."""
+    T_cw = invert_T(T_world_cam)
+    X_board = spec.corners_board()
+    for _ in range(max_tries):
+        T = _draw_pose(K, spec, T_world_cam, rng, fill, tilt_deg)
+        px = K.project(apply_T(T_cw @ T, X_board))
+        n_cam = (T_cw @ T)[:3, :3] @ np.array([0.0, 0.0, -1.0])
+        facing = np.dot(n_cam, -apply_T(T_cw @ T, spec.centre_board())) > 0
+        outline = K.project(apply_T(T_cw @ T, spec.outline_board()))
+        if facing and np.all(K.in_image(px, 5.0)) and np.all(K.in_image(outline, 1.0)):
+            return T, px, outline
+    raise InputError(f"no board pose fully in view after {max_tries} tries", field="world.board", source=source)
+
+
 def render_pinhole_dataset(scene: str | Path | Scene, camera: str, out: str | Path, views: int = 12,
                            scale: float = 1.0, spp: int | None = None, board_spp: int = 16, seed: int = 0,
                            fill: tuple[float, float] = (0.3, 0.6), tilt_deg: float = 40.0, max_tries: int = 200,
@@ -110,22 +127,10 @@ def render_pinhole_dataset(scene: str | Path | Scene, camera: str, out: str | Pa
                                                           "scale": scale, "spp": spp, "seed": seed})))
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x9140]))
     X_board = spec.corners_board()
-    T_cw = invert_T(T_wc)
     t_start = time.perf_counter()
     with tqdm(total=views, desc=f"pinhole {camera}", unit="view", file=sys.stderr, disable=not progress) as bar:
         for k in range(views):
-            for _ in range(max_tries):
-                T = _draw_pose(K, spec, T_wc, rng, fill, tilt_deg)
-                p_cam = apply_T(T_cw @ T, X_board)
-                px = K.project(p_cam)
-                n_cam = (T_cw @ T)[:3, :3] @ np.array([0.0, 0.0, -1.0])
-                facing = np.dot(n_cam, -apply_T(T_cw @ T, spec.centre_board())) > 0
-                outline = K.project(apply_T(T_cw @ T, spec.outline_board()))
-                if facing and np.all(K.in_image(px, 5.0)) and np.all(K.in_image(outline, 1.0)):
-                    break
-            else:
-                raise InputError(f"no board pose fully in view after {max_tries} tries", field="world.board",
-                                 source=sc.source)
+            T, px, outline = _pose_in_view(K, spec, T_wc, rng, fill, tilt_deg, max_tries, sc.source)
             renderer.set_board(T)
             vseed = (seed * 1_000_003 + k) & 0x7FFFFFFF
             t0 = time.perf_counter()

@@ -232,17 +232,13 @@ def _experiment_geometries(sc, rr, st: ExperimentSettings) -> dict[str, Any]:
 def _run_experiment(scene, sc, rr, tgt0, geoms, st: ExperimentSettings, out: Path, say, progress: bool) -> DistanceSummary:
     from tqdm import tqdm
 
-    from ..io.images import write_png
     from ..io.ply import read_ply
     from ..render.assets import prepare_assets
     from ..render.mitsuba_adapter import Renderer
     from ..render.scene_dict import build_scene_dict, target_to_world, valid_spp
-    from ..render.sensor import apply_sensor
 
     t_start = time.perf_counter()
     dists, repeats, jit, scale, seed = st.distances_m, st.repeats, st.jitter, st.scale, st.seed
-    target_size_mm, target_height_mm = st.target_size_mm, st.target_height_mm
-    target_azimuth_deg, target_feature_mm = st.target_azimuth_deg, st.target_feature_mm
     spec = st.spec or PanoramaSpec(st.width, st.height, st.elevation_deg or sc.stereo.panorama_elevation_deg)
     any_g = next(iter(geoms.values()))
     up, lo = any_g.upper_lower()
@@ -280,28 +276,9 @@ def _run_experiment(scene, sc, rr, tgt0, geoms, st: ExperimentSettings, out: Pat
     (out / "examples").mkdir(exist_ok=True)
     redo = _redo(out, scene, st, spec)
 
-    def mean(v):
-        return float(np.mean(v)) if len(v) else None
-
     def document(status: str) -> dict[str, Any]:
-        return {
-            "schema": "mirrorlab.distance-experiment/1", "status": status, "scene": sc.name, "scene_file": "scene.json",
-            "settings": {"distances_m": list(dists), "repeats": repeats, "scale": scale, "spp": spp, "window_spp": wspp,
-                         "seed": seed, "deform": rr.mirrors[up].deformation is not None, "assembly": rr.assembly is not None,
-                         "noise": sc.sensor.noise, "jitter": dataclasses.asdict(jit),
-                         "target": {"size_mm": list(target_size_mm), "height_mm": target_height_mm,
-                                    "azimuth_deg": target_azimuth_deg, "feature_mm": target_feature_mm},
-                         "panorama": spec.to_dict(), "matcher": matcher.to_dict(), "region_fraction": 0.6},
-            "geometries": {n: {"source": g.source, "expansion": pipes[n].method, "distance": pipes[n].distance,
-                               "baseline_mm": B[n], "f_v_px": f_v} for n, g in geoms.items()},
-            "results": per, "ozawa_table2": {f"{k:g}": list(v) for k, v in OZAWA_TABLE2.items()},
-            "timing_s": {"total": time.perf_counter() - t_start,
-                         "render_frame_mean": mean(timing["render_frame"]),
-                         "render_window_mean": mean(timing["render_window"]),
-                         "sensor_mean": mean(timing["sensor"]),
-                         "depth_per_frame_mean": {n: mean(v) for n, v in timing["depth"].items()}},
-            "redo": redo,
-        }
+        return _document(status, sc, rr, st, spec, matcher, spp, wspp, up, geoms, pipes, B, f_v, per, timing,
+                         time.perf_counter() - t_start, redo)
 
     with tqdm(total=len(dists) * repeats, desc="distance experiment", unit="repeat", disable=not progress) as bar:
         for di, D in enumerate(dists):
@@ -324,70 +301,20 @@ def _run_experiment(scene, sc, rr, tgt0, geoms, st: ExperimentSettings, out: Pat
                                          azimuth_deg=tgt.azimuth_deg + j["azimuth_deg"],
                                          height_mm=tgt.height_mm + j["height_mm"], yaw_deg=j["yaw_deg"])
                 renderer.set_transform(key, target_to_world(tj, rr.T_world_rig))
-                imgs = {}
-                for cam in (up, lo):
-                    t1 = time.perf_counter()
-                    lin = base[cam].copy()
-                    win = _target_window(rr, cam, tj, 24.0 * scale + 8.0)
-                    if win is not None:
-                        x0, y0, w, h = win
-                        vseed = zlib.crc32(f"{seed}:{di}:{r}:{cam}".encode()) & 0x7FFFFFFF
-                        lin[y0:y0 + h, x0:x0 + w] = renderer.render(cam, spp=wspp, seed=vseed, crop=win)
-                    timing["render_window"].append(time.perf_counter() - t1)
-                    t1 = time.perf_counter()
-                    x0, y0, w, h = crops[cam]
-                    digital = np.zeros(lin.shape, np.uint8 if sc.sensor.bits == 8 else np.uint16)
-                    nseed = zlib.crc32(f"noise:{seed}:{di}:{r}:{cam}".encode()) & 0x7FFFFFFF
-                    digital[y0:y0 + h, x0:x0 + w] = apply_sensor(lin[y0:y0 + h, x0:x0 + w], sc.sensor, nseed)
-                    imgs[cam] = digital
-                    timing["sensor"].append(time.perf_counter() - t1)
+                imgs = {cam: _repeat_image(renderer, rr, sc.sensor, cam, base[cam], crops[cam], tj, (seed, di, r), wspp,
+                                           24.0 * scale + 8.0, timing) for cam in (up, lo)}
                 for n, p in pipes.items():
                     res = p.run(imgs[up], imgs[lo])
                     timing["depth"][n].append(res.timing_s["total"])
                     mask = target_region(spec, tj, rr.T_world_rig, p.exp_upper.viewpoint_rig)
-                    vals = res.distance_mm[mask]
-                    good = vals[np.isfinite(vals)]
-                    frac = float(good.size / max(1, vals.size))
-                    row = {"repeat": r, "actual_mm": float(tj.distance_mm), "jitter": j, "region_px": int(vals.size),
-                           "matched_fraction": frac}
-                    if good.size >= max(10, 0.1 * vals.size):
-                        row["measured_mm"] = float(np.median(good))
-                        dd = res.disparity[mask]
-                        row["disparity_px"] = float(np.nanmedian(dd))
-                        # sub-pixel: direct alignment of the target region, evaluated at the target centre
-                        uc, vc = target_centre_px(spec, tj, rr.T_world_rig, p.exp_upper.viewpoint_rig)
-                        ref = refine_region(res.pano_upper, res.pano_lower_ext, p.exp_lower.extra_top, mask,
-                                            res.disparity, (uc, vc))
-                        if ref is not None:
-                            row["refined_mm"] = p.distance_at(uc, vc, ref["d0_px"])
-                            row["refinement"] = ref
-                        else:
-                            row["refined_mm"] = None
-                    else:
-                        row["measured_mm"] = row["refined_mm"] = None
-                        row["reason"] = f"only {good.size} of {vals.size} target pixels matched"
+                    row = _measure(p, res, mask, spec, tj, rr.T_world_rig)
+                    row = {"repeat": r, "actual_mm": float(tj.distance_mm), "jitter": j, **row}
                     rows[n].append(row)
                     if r == 0:
-                        ex = out / "examples" / f"{D:g}m"
-                        ex.mkdir(exist_ok=True)
-                        if n == next(iter(pipes)):
-                            write_png(ex / "pano_upper.png", res.pano_upper)
-                            write_png(ex / "pano_lower.png", res.pano_lower)
-                        col = depth_colour(res.distance_mm)
-                        col[mask & ~np.isfinite(res.distance_mm)] = (255, 255, 255)
-                        write_png(ex / f"depth.{n}.png", col)
+                        _write_example(out / "examples" / f"{D:g}m", n, n == next(iter(pipes)), res, mask)
                 bar.update()
             for n in pipes:
-                a = np.array([x["actual_mm"] for x in rows[n]])
-                m = np.array([np.nan if x["measured_mm"] is None else x["measured_mm"] for x in rows[n]])
-                s = _summary(a, m)
-                s["refined"] = _summary(a, np.array([np.nan if x.get("refined_mm") is None else x["refined_mm"]
-                                                     for x in rows[n]]))
-                s["nominal_m"] = D
-                s["resolution_1px_mm"] = float(depth_resolution(D * 1000, B[n], f_v))
-                s["resolution_subpx_mm"] = float(depth_resolution(D * 1000, B[n], f_v, 1 / 16))
-                s["repeats"] = rows[n]
-                per[n][f"{D:g}"] = s
+                per[n][f"{D:g}"] = _distance_summary(rows[n], D, B[n], f_v)
             # what is finished stays on disk if a later distance fails
             write_json_atomic(out / "distance.json", document("running"))
             say("  " + "; ".join(f"{n}: {per[n][f'{D:g}'].get('measured_m', float('nan')):.3f} m "
@@ -401,6 +328,106 @@ def _run_experiment(scene, sc, rr, tgt0, geoms, st: ExperimentSettings, out: Pat
     uc, _ = target_centre_px(spec, tgt0, rr.T_world_rig, next(iter(pipes.values())).exp_upper.viewpoint_rig)
     examples_figure(doc, out, int(round(uc)))
     return DistanceSummary.from_dict(doc)
+
+
+def _mean(v) -> float | None:
+    return float(np.mean(v)) if len(v) else None
+
+
+def _document(status: str, sc, rr, st: ExperimentSettings, spec: PanoramaSpec, matcher, spp: int, wspp: int, up: str,
+              geoms, pipes, B, f_v: float, per, timing, total_s: float, redo: str) -> dict[str, Any]:
+    """The ``distance.json`` document (so far: ``status`` running, then complete)."""
+    dists, repeats, jit, scale, seed = st.distances_m, st.repeats, st.jitter, st.scale, st.seed
+    mean = _mean
+    return {
+        "schema": "mirrorlab.distance-experiment/1", "status": status, "scene": sc.name, "scene_file": "scene.json",
+        "settings": {"distances_m": list(dists), "repeats": repeats, "scale": scale, "spp": spp, "window_spp": wspp,
+                     "seed": seed, "deform": rr.mirrors[up].deformation is not None, "assembly": rr.assembly is not None,
+                     "noise": sc.sensor.noise, "jitter": dataclasses.asdict(jit),
+                     "target": {"size_mm": list(st.target_size_mm), "height_mm": st.target_height_mm,
+                                "azimuth_deg": st.target_azimuth_deg, "feature_mm": st.target_feature_mm},
+                     "panorama": spec.to_dict(), "matcher": matcher.to_dict(), "region_fraction": 0.6},
+        "geometries": {n: {"source": g.source, "expansion": pipes[n].method, "distance": pipes[n].distance,
+                           "baseline_mm": B[n], "f_v_px": f_v} for n, g in geoms.items()},
+        "results": per, "ozawa_table2": {f"{k:g}": list(v) for k, v in OZAWA_TABLE2.items()},
+        "timing_s": {"total": total_s,
+                     "render_frame_mean": mean(timing["render_frame"]),
+                     "render_window_mean": mean(timing["render_window"]),
+                     "sensor_mean": mean(timing["sensor"]),
+                     "depth_per_frame_mean": {n: mean(v) for n, v in timing["depth"].items()}},
+        "redo": redo,
+    }
+
+
+def _repeat_image(renderer, rr, sensor, cam: str, base: np.ndarray, crop, tj, seeds: tuple[int, int, int], wspp: int,
+                  margin_px: float, timing: dict) -> np.ndarray:
+    """One repeat's digital image of ``cam``: the distance's frame ``base`` with the jittered target's
+    window re-rendered, through the sensor model (only inside ``crop``, where the expansions sample)."""
+    from ..render.sensor import apply_sensor
+
+    seed, di, r = seeds
+    t1 = time.perf_counter()
+    lin = base.copy()
+    win = _target_window(rr, cam, tj, margin_px)
+    if win is not None:
+        x0, y0, w, h = win
+        vseed = zlib.crc32(f"{seed}:{di}:{r}:{cam}".encode()) & 0x7FFFFFFF
+        lin[y0:y0 + h, x0:x0 + w] = renderer.render(cam, spp=wspp, seed=vseed, crop=win)
+    timing["render_window"].append(time.perf_counter() - t1)
+    t1 = time.perf_counter()
+    x0, y0, w, h = crop
+    digital = np.zeros(lin.shape, np.uint8 if sensor.bits == 8 else np.uint16)
+    nseed = zlib.crc32(f"noise:{seed}:{di}:{r}:{cam}".encode()) & 0x7FFFFFFF
+    digital[y0:y0 + h, x0:x0 + w] = apply_sensor(lin[y0:y0 + h, x0:x0 + w], sensor, nseed)
+    timing["sensor"].append(time.perf_counter() - t1)
+    return digital
+
+
+def _measure(p: StereoPipeline, res, mask: np.ndarray, spec: PanoramaSpec, tj, T_world_rig: np.ndarray) -> dict[str, Any]:
+    """One geometry's measurement of one repeat: the median distance over the matched target pixels,
+    and the sub-pixel refinement at the target's centre (or the reason there is none)."""
+    vals = res.distance_mm[mask]
+    good = vals[np.isfinite(vals)]
+    row: dict[str, Any] = {"region_px": int(vals.size), "matched_fraction": float(good.size / max(1, vals.size))}
+    if good.size < max(10, 0.1 * vals.size):
+        return {**row, "measured_mm": None, "refined_mm": None,
+                "reason": f"only {good.size} of {vals.size} target pixels matched"}
+    row["measured_mm"] = float(np.median(good))
+    row["disparity_px"] = float(np.nanmedian(res.disparity[mask]))
+    # sub-pixel: direct alignment of the target region, evaluated at the target centre
+    uc, vc = target_centre_px(spec, tj, T_world_rig, p.exp_upper.viewpoint_rig)
+    ref = refine_region(res.pano_upper, res.pano_lower_ext, p.exp_lower.extra_top, mask, res.disparity, (uc, vc))
+    if ref is not None:
+        row["refined_mm"] = p.distance_at(uc, vc, ref["d0_px"])
+        row["refinement"] = ref
+    else:
+        row["refined_mm"] = None
+    return row
+
+
+def _distance_summary(rows: list[dict[str, Any]], D: float, baseline_mm: float, f_v: float) -> dict[str, Any]:
+    a = np.array([x["actual_mm"] for x in rows])
+    m = np.array([np.nan if x["measured_mm"] is None else x["measured_mm"] for x in rows])
+    s = _summary(a, m)
+    s["refined"] = _summary(a, np.array([np.nan if x.get("refined_mm") is None else x["refined_mm"] for x in rows]))
+    s["nominal_m"] = D
+    s["resolution_1px_mm"] = float(depth_resolution(D * 1000, baseline_mm, f_v))
+    s["resolution_subpx_mm"] = float(depth_resolution(D * 1000, baseline_mm, f_v, 1 / 16))
+    s["repeats"] = rows
+    return s
+
+
+def _write_example(ex: Path, name: str, with_panoramas: bool, res, mask: np.ndarray) -> None:
+    """First repeat of a distance: the panoramas (once) and each geometry's depth image."""
+    from ..io.images import write_png
+
+    ex.mkdir(parents=True, exist_ok=True)
+    if with_panoramas:
+        write_png(ex / "pano_upper.png", res.pano_upper)
+        write_png(ex / "pano_lower.png", res.pano_lower)
+    col = depth_colour(res.distance_mm)
+    col[mask & ~np.isfinite(res.distance_mm)] = (255, 255, 255)
+    write_png(ex / f"depth.{name}.png", col)
 
 
 def examples_figure(doc: dict[str, Any], out: Path, centre_col: int, half: int = 160) -> Path | None:
