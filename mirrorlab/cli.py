@@ -159,7 +159,7 @@ def deform(design: str, seed: int, out_dir: str, spec_file: str | None, layer_he
 @click.option("--design", default="jud2014-bottom", show_default=True, help="Preset name or design file.")
 @click.option("--seed", default=1, show_default=True, type=int, help="Deformation seed.")
 def demo(out_dir: str, design: str, seed: int) -> None:
-    """End to end at small size: design -> CAD export -> deformation -> deviation plot."""
+    """End to end at small size: design, CAD export, deformation, render, calibrate, score, depth (runs/demo)."""
     from .pipeline import run_demo
 
     summary = run_demo(out_dir, design, seed, echo=lambda m: click.echo(m, err=True))
