@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from .errors import Failure
-from .provenance import versions
+from .provenance import redo_command, versions
 from .serialize import write_json_atomic
 
 __all__ = ["run_demo", "versions"]
@@ -57,7 +57,7 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
     manifest: dict[str, Any] = {
         "schema": "mirrorlab.run/1",
         "command": " ".join(["mirrorlab"] + sys.argv[1:]) if sys.argv and sys.argv[0].endswith("mirrorlab") else None,
-        "redo": f"mirrorlab demo --out {run} --design {run / 'design.toml'} --seed {seed}",
+        "redo": redo_command("demo", (), {"out": run, "design": run / "design.toml", "seed": seed}),
         "versions": versions(),
         "steps": [],
         "status": "running",

@@ -46,20 +46,18 @@ import numpy as np
 from ..errors import InputError
 from ..geometry.camera import PinholeCamera
 from ..io.images import IMAGE_EXTENSIONS, is_image_file, read_image
+from ..provenance import redo_command
 from ..serialize import write_json_atomic
 from ..surfaces.hyperbolas import InterpolatedHyperbolas
 from .models import parse_model
 from .problem import Layout, Observations, RigState
 from .setup import init_board_poses
-from .solver import SolveOptions, solve
+from .solver import NO_REFLECTION_REASON, SolveOptions, solve
 from .synthetic import board_grid
 
 __all__ = ["calibrate_single", "load_corners_npz", "detect_images"]
 
-#: the solver's reason for a corner without a reflection point is worded for a stereo rig; a single
-#: mirror has no stereo part
-_SOLVER_NO_REFLECTION = "no reflection point on the stereo part under the fitted model"
-NO_REFLECTION = "no reflection point on the mirror under the fitted model"
+NO_REFLECTION = NO_REFLECTION_REASON
 OUTLIER = "reprojection error above the outlier threshold"
 
 
@@ -195,7 +193,7 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
     # the board numbering chosen at the start is kept; boards start from the start's fit
     res = _solve_single(st, obs_used, r0.T_ref_board, spec, hyp, say)
     r = res.result
-    rejected = [{**x, "reason": _relabel(x["reason"])} for x in r.rejected] if r is not None else []
+    rejected = [dict(x) for x in r.rejected] if r is not None else []
     doc: dict[str, Any] = {
         "schema": "mirrorlab.calibration-single/1", "model": spec.name, "converged": res.converged, "reason": res.reason,
         "images_dir": str(images_dir), "pattern": [cols, rows], "square_mm": square_mm,
@@ -223,8 +221,9 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
         acc = doc["corner_accounting"]
         say(f"corners: {acc['detected']} detected = {acc['kept']} kept + {sum(acc['rejected'].values())} rejected "
             f"+ {sum(acc['dropped_at_start'].values())} dropped at the start")
-    doc["redo"] = (f"mirrorlab calibrate-single {images_dir} --pattern {cols}x{rows} --square-mm {square_mm:g}"
-                   + (f" --corners {corners}" if corners else "") + f" --model {spec.name} --out {out}")
+    doc["redo"] = redo_command("calibrate-single", (images_dir,), {
+        "pattern": f"{cols}x{rows}", "square-mm": square_mm, "corners": corners, "model": spec.name, "out": out,
+        "distance-mm": distance_mm})
     write_json_atomic(out, doc)
     if r is not None:
         from .plots import residual_maps
@@ -255,11 +254,6 @@ def _solve_single(st: RigState, obs: Observations, Tb: np.ndarray, spec, hyp, sa
     return out
 
 
-def _relabel(reason: str) -> str:
-    """The solver's reason in single-mirror words."""
-    return NO_REFLECTION if reason == _SOLVER_NO_REFLECTION else reason
-
-
 def _reason_class(reason: str) -> str:
     """Reasons without their numbers, for counting."""
     return OUTLIER if reason.startswith("reprojection error") else reason
@@ -278,7 +272,7 @@ def _start_drops(obs: Observations, failed: dict[int, str], r0, start_name: str
                  "reason": f"board pose not initialised under the start model ({start_name}): {why}"} for i in sel]
     for x in r0.rejected:
         why = (f"no reflection point on the mirror under the start model ({start_name})"
-               if x["reason"] == _SOLVER_NO_REFLECTION else f"{x['reason']} (start model: {start_name})")
+               if x["reason"] == NO_REFLECTION_REASON else f"{x['reason']} (start model: {start_name})")
         out.append({"frame": x["frame"], "corner": x["corner"], "px": x["px"], "reason": why})
     return out
 

@@ -24,6 +24,10 @@ from .problem import Layout, Observations, PosePrior, RigState, apply_step, eval
 
 __all__ = ["SolveOptions", "SolveResult", "solve", "per_point_errors"]
 
+#: an observation whose corner has no reflection point on the mirror's modelled radii (the stereo part
+#: of a rig mirror, the whole mirror of a single-mirror camera) under the fitted model
+NO_REFLECTION_REASON = "no reflection point on the mirror under the fitted model"
+
 
 @dataclass(frozen=True)
 class SolveOptions:
@@ -253,7 +257,7 @@ def solve(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: L
         for i in np.nonzero(drop)[0]:
             rejected.append({"frame": obs.frame_labels[obs.frame[i]], "camera": int(obs.camera[i]),
                              "corner": int(obs.corner[i]), "px": obs.px[i].tolist(), "round": rnd + 1,
-                             "reason": ("no reflection point on the stereo part under the fitted model" if bad_refl[i]
+                             "reason": (NO_REFLECTION_REASON if bad_refl[i]
                                         else f"reprojection error {e[i]:.3f} px > {thr:.3f} px "
                                              f"({opt.outlier_sigmas:g} sigma, sigma {sigma:.3f} px)")})
         if log:
@@ -267,7 +271,7 @@ def solve(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: L
         for i in np.nonzero(~keep)[0]:
             rejected.append({"frame": obs.frame_labels[obs.frame[i]], "camera": int(obs.camera[i]), "corner": int(obs.corner[i]),
                              "px": obs.px[i].tolist(), "round": "final",
-                             "reason": "no reflection point on the stereo part under the fitted model"})
+                             "reason": NO_REFLECTION_REASON})
         obs = obs.subset(keep)
     rms = float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan")
     if not np.isfinite(rms):

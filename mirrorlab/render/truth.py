@@ -31,7 +31,7 @@ def corner_truth(rr, renderer, camera: str, spec, T_world_board: np.ndarray, ima
     X_world = apply_T(T_world_board, X_board)
     T_mirror_world = invert_T(mir.T_world_mirror)
     X_mirror = apply_T(T_mirror_world, X_world)
-    T_mc = T_mirror_world @ cam.T_world_cam
+    T_mc = rr.T_mirror_cam(camera)
     px, refl = project_points(mir.surface, K, T_mc, X_mirror, mir.r_stereo)
     n = len(X_world)
     reason = np.array([""] * n, dtype=object)
@@ -73,7 +73,7 @@ def led_truth(rr, renderer, camera: str, image_margin_px: float = 2.0) -> list[d
         return []
     X_world = np.array([led.position_mm for led in leds], float)
     T_mirror_world = invert_T(mir.T_world_mirror)
-    T_mc = T_mirror_world @ cam.T_world_cam
+    T_mc = rr.T_mirror_cam(camera)
     out = [{"name": led.name, "colour": list(led.colour), "radius_mm": led.radius_mm,
             "position_world": list(map(float, led.position_mm))} for led in leds]
     for region, rng in (("stereo", mir.r_stereo), ("rim", mir.r_rim)):
@@ -110,7 +110,7 @@ def board_outline_px(rr, camera: str, spec, T_world_board: np.ndarray, per_edge:
     pts = np.concatenate([o[i] + t * (o[(i + 1) % 4] - o[i]) for i in range(4)])
     T_mirror_world = invert_T(mir.T_world_mirror)
     X_m = apply_T(T_mirror_world @ T_world_board, pts)
-    px, _ = project_points(mir.surface, cam.intrinsics, T_mirror_world @ cam.T_world_cam, X_m, mir.r_stereo)
+    px, _ = project_points(mir.surface, cam.intrinsics, rr.T_mirror_cam(camera), X_m, mir.r_stereo)
     return px
 
 

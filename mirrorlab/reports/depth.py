@@ -13,6 +13,7 @@ import shutil
 from pathlib import Path
 from typing import Any, Callable
 
+from ..provenance import redo_command
 from ..serialize import write_json_atomic
 
 __all__ = ["depth_report", "RIGS"]
@@ -66,7 +67,7 @@ def depth_report(out: str | Path = "results/depth", work: str | Path = "runs/dep
                          "baseline_mm": doc["baseline_mm"], "disparities": doc["matcher"]["num_disparities"],
                          "time_per_frame_s": doc["timing_s"]["total"], **q})
     doc = {"schema": "mirrorlab.depth-report/1", "rows": rows,
-           "redo": f"mirrorlab report depth --out {out} --work {work}" + (f" --scale {scale:g}" if scale != 1.0 else "")}
+           "redo": redo_command("report depth", (), {"out": out, "work": work, "scale": scale})}
     write_json_atomic(out / "dense.json", doc)
     (out / "dense.md").write_text(dense_table(doc))
     return doc

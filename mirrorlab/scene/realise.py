@@ -142,7 +142,7 @@ def realise(scene: Scene, scale: float = 1.0, deform: bool | None = None, assemb
         if cm.embedded_in is not None:
             T_nom = mirrors[cm.embedded_in].T_world_mirror_nominal @ cm.T_host_cam()
         else:
-            T_nom = m.T_world_mirror_nominal @ cm.T_mirror_cam(m.design.viewpoint_z)
+            T_nom = m.T_world_mirror_nominal @ cm.mount_in_mirror(m.design.viewpoint_z)
         T_act = T_nom @ (asm.T_nominal_actual(f"camera:{cm.name}") if asm else np.eye(4))
         K = cm.intrinsics().scaled(scale) if scale != 1.0 else cm.intrinsics()
         cameras[cm.name] = RealCamera(cm.name, cm.mirror, K, T_act, T_nom, cm.lens_radius_mm, cm.lens_front_mm,

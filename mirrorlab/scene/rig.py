@@ -133,8 +133,10 @@ class CameraMount:
         """Nominal ``(4, 4)`` pose of an embedded camera in its host mirror's frame (mm)."""
         return make_T(np.eye(3), [self.decentre_mm[0], self.decentre_mm[1], -self.embed_depth_mm]) @ self._turn()
 
-    def T_mirror_cam(self, viewpoint_z: float) -> np.ndarray:
-        """Nominal ``(4, 4)`` pose of this camera in the frame of the mirror it views (mm)."""
+    def mount_in_mirror(self, viewpoint_z: float) -> np.ndarray:
+        """Where the mount description puts this camera: its nominal ``(4, 4)`` pose in the frame of the
+        mirror it views (mm), pinhole at ``viewpoint_z`` unless ``distance_mm`` is given.  (The pose of a
+        built rig's camera in its mirror is :meth:`mirrorlab.geometry.rig.RigModel.T_mirror_cam`.)"""
         dz = viewpoint_z if self.distance_mm is None else self.distance_mm
         base = make_T(np.diag([1.0, -1.0, -1.0]), [self.decentre_mm[0], self.decentre_mm[1], dz])
         return base @ self._turn()
