@@ -17,6 +17,7 @@ from dataclasses import replace
 
 import numpy as np
 
+from ..detect.chessboard import board_orderings
 from ..geometry.align import kabsch
 from ..geometry.projection import backproject
 from ..geometry.rays import ray_midpoints
@@ -42,17 +43,10 @@ def start_state(rig: RigState, intrinsics: dict | None = None) -> RigState:
 
 
 def numberings(cols: int, rows: int) -> list[np.ndarray]:
-    """Index maps ``detected k -> board corner`` for the ways a ``cols x rows`` grid can be numbered."""
-    i, j = np.divmod(np.arange(cols * rows), cols)
-    out = []
-    for fi in (False, True):
-        for fj in (False, True):
-            ii = rows - 1 - i if fi else i
-            jj = cols - 1 - j if fj else j
-            out.append(ii * cols + jj)
-    if cols == rows:
-        out += [jj * cols + ii for ii, jj in ((i, j), (rows - 1 - i, j), (i, cols - 1 - j), (rows - 1 - i, cols - 1 - j))]
-    return out
+    """Index maps ``detected k -> board corner`` for the ways a ``cols x rows`` grid can be numbered
+    (:func:`mirrorlab.detect.board_orderings`: as is, reversed, rows or columns flipped; transposed too
+    for a square grid)."""
+    return list(board_orderings((cols, rows)).values())
 
 
 def _rays_ref(state: RigState, c: int, px: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -141,17 +135,22 @@ def init_board_poses(state: RigState, obs: Observations, pattern: tuple[int, int
             o, d, hit = _rays_ref(state, c, obs.px[s])
             rays[c] = (s, o, d, hit)
         best = None
+        why = []
         for c in cams:
             s, o, d, hit = rays[c]
             if hit.sum() < 6 or not hit.all():
+                why.append(f"camera {state.camera_names[c]}: {int((~hit).sum())} of {len(hit)} corners do not "
+                           "back-project onto the mirror under the start model")
                 continue
             # detections carry full boards in detection order: corner[s] = 0..n-1
             r = _central_pnp(o, d, X_board, [p[obs.corner[s]] for p in perms])
             if r is not None:
                 best = (c, r)
                 break
+            why.append(f"camera {state.camera_names[c]}: no numbering of the board gives a pose (central PnP "
+                       "of the back-projected rays)")
         if best is None:
-            failed[f] = "no camera's corners back-project onto the mirror under the start model"
+            failed[f] = "; ".join(why) or "no camera saw the board"
             continue
         c0, (err, k, Tf) = best
         T[f] = Tf
