@@ -87,3 +87,28 @@ def test_a_geometry_needs_the_design_hyperbolas(rr):
 
     with pytest.raises(ValueError, match="hyperbola"):
         StereoGeometry(replace(rr.model(), hyperbolas=None), {c: np.eye(4) for c in rr.cameras})
+
+
+def test_a_calib_json_written_before_loads(rr, tmp_path):
+    """CALIB.json files from before the typed results and the one rig type: the summary and the stereo
+    geometry read them (the keys users read are unchanged)."""
+    import json
+
+    from mirrorlab.calibrate.dataset import CALIB_SCHEMA, CalibrationSummary
+    from mirrorlab.calibrate.setup import state_from_rig
+    from mirrorlab.stereo.geometry import from_calibration
+
+    state = state_from_rig(rr).to_dict()
+    for m in state["mirrors"]:
+        m.pop("hyperbola_mm")
+    for k in ("source", "name", "frame"):
+        state.pop(k, None)
+    doc = {"schema": CALIB_SCHEMA, "model": "hyperbola:1", "converged": True, "reason": "ftol",
+           "train_reprojection_rms_px": 0.5, "n_points": 10, "rejected": [], "timing_s": {"solve_s": 1.0, "detection_s": 2.0},
+           "data": {"dataset": str(tmp_path / "gone"), "scene": "jud2014-compact"}, "state": state}
+    p = tmp_path / "old.calib.json"
+    p.write_text(json.dumps(doc))
+    s = CalibrationSummary.load(p)
+    assert s.ok and s.converged and s.solve_s == 1.0 and s.to_dict() == doc and s.state.hyperbolas is None
+    g = from_calibration(p, "jud2014-compact")
+    assert g.source == "calibration" and g.model.hyperbolas is not None and set(g.sensors) == {"top", "bottom"}
