@@ -97,6 +97,7 @@ def cad_export(design: str, out_dir: str, tolerance: float, angular_tolerance: f
                deform_seed: int | None, deform_spec: str | None, mesh_res: str) -> None:
     """Write OUT/<name>.step, binary OUT/<name>.stl and OUT/<name>.json for DESIGN (preset name or file)."""
     from .cad import DEFAULT_DENSITY_G_CM3, export_design
+    from .cad.export import export_summary_lines
     from .design import load_design
 
     d = load_design(design)
@@ -104,12 +105,8 @@ def cad_export(design: str, out_dir: str, tolerance: float, angular_tolerance: f
     deformation = _deformation(d, deform_seed, deform_spec) if deform_seed is not None else None
     s = export_design(d, out_dir, tolerance, angular_tolerance, density or DEFAULT_DENSITY_G_CM3,
                       progress=lambda m: click.echo(f"  {m}", err=True))
-    rs = s["reflective_surface"]
-    click.echo(f"{d.name}: {s['tessellation']['triangles']} triangles, watertight={s['watertight']}, "
-               f"volume {s['volume_mm3']['stl']:.1f} mm^3 ({s['volume_mm3']['stl_error_percent']:+.4f} % vs analytic), "
-               f"mass {s['mass_g']:.1f} g")
-    click.echo(f"  reflective surface: B-rep error {rs['brep_max_error_um']:.2g} um, STL vertices {rs['stl_vertex_max_sag_error_um']:.2g} um, "
-               f"facets {rs['stl_facet_max_sag_error_um']:.3f} um (tolerance {tolerance * 1000:g} um)")
+    for line in export_summary_lines(s, tolerance):
+        click.echo(line)
     if deformation is not None:
         from .deform.products import write_deformation_products
 
@@ -120,11 +117,11 @@ def cad_export(design: str, out_dir: str, tolerance: float, angular_tolerance: f
 
 
 def _echo_deformation(ds: dict[str, Any]) -> None:
-    st = ds["stats"]
-    click.echo(f"  deformation seed {ds['spec']['seed']}: deviation from rotational average max |.| "
-               f"{st['asym_max_abs_mm'] * 1000:.1f} um, from design {st['total_min_mm'] * 1000:.1f} .. "
-               f"{st['total_max_mm'] * 1000:.1f} um; files: {', '.join(ds['files'].values())}")
-    for w in ds["warnings"]:
+    from .deform.products import deformation_summary
+
+    line, warnings = deformation_summary(ds)
+    click.echo(line)
+    for w in warnings:
         click.echo(f"  warning: {w}", err=True)
 
 
@@ -270,18 +267,12 @@ def scene_list() -> None:
 def scene_describe(scene_ref: str, distance: float, deform: bool) -> None:
     """Mirror size in each image, stereo elevation bands, and the stereo overlap at a distance."""
     from .scene import load_scene
-    from .scene.describe import describe_rig
+    from .scene.describe import describe_lines, describe_rig
     from .scene.realise import realise
 
     d = describe_rig(realise(load_scene(scene_ref), deform=deform), distance_mm=distance)
-    for name, c in d["cameras"].items():
-        el = c["stereo_elevation_deg"]
-        click.echo(f"camera {name} (views mirror {c['mirror']}, {c['image'][0]}x{c['image'][1]}): mirror rim radius "
-                   f"{c['rim_radius_px']:.0f} px{'' if c['rim_inside_image'] else ' (rim leaves the image)'}; "
-                   f"stereo part sees elevations {el[0]:+.1f} to {el[1]:+.1f} deg" if el else "no stereo part visible")
-    h = d["overlap"]["heights_mm"]
-    click.echo(f"at {distance:.0f} mm from the axis every camera sees heights " +
-               (f"{h[0]:.0f} to {h[1]:.0f} mm (world z)" if h else "nowhere: no stereo overlap") + " (occlusion ignored)")
+    for line in describe_lines(d, distance):
+        click.echo(line)
 
 
 # ----------------------------------------------------------------------------- report
@@ -371,7 +362,7 @@ def report_depth(out_dir: str, work_dir: str, scale: float) -> None:
               help="Pinhole-to-vertex distance held fixed (the scale gauge).")
 def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_path, distance_mm) -> None:
     """Calibrate a real single-mirror catadioptric camera from checkerboard images."""
-    from .calibrate.single import calibrate_single
+    from .calibrate.single import calibrate_single, single_summary
 
     try:
         cols, rows = (int(v) for v in pattern.lower().split("x"))
@@ -379,12 +370,10 @@ def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_pat
         raise click.BadParameter(f"expected COLSxROWS such as 6x7, got {pattern!r}", param_hint="--pattern") from None
     doc = calibrate_single(images_dir, (cols, rows), square_mm, model, out_path, corners=corners,
                            distance_mm=distance_mm, echo=lambda m: None)
-    if "rms_px" not in doc:
-        click.echo(f"calibration failed: {doc['reason']}; wrote {out_path}", err=True)
+    ok, line = single_summary(doc)
+    click.echo(f"{line}; wrote {out_path}", err=not ok)
+    if not ok:
         sys.exit(1)
-    click.echo(f"{doc['model']}: rms {doc['rms_all_px']:.4f} px over all {doc['n_points_all']} corners "
-               f"({doc['rms_px']:.4f} px over {doc['n_points']} kept), {len(doc['images_used'])} images; "
-               f"{'converged' if doc['converged'] else 'NOT converged'}; wrote {out_path}")
 
 
 # ----------------------------------------------------------------------------- calibrate / score
@@ -392,7 +381,7 @@ def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_pat
 @click.argument("train_dir", type=click.Path(file_okay=False, exists=True))
 @click.option("--model", required=True, help="hyperbola:N, poly:K, polyfourier:K,M or spline:NR,NPHI.")
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="CALIB.json to write.")
-@click.option("--reg", "reg_weight", default=None, type=float, help="Spline smoothness weight (1/mm).")
+@click.option("--reg", "reg_weight", default=None, type=float, help="Spline smoothness weight (1/mm); default 2 (results/calibration/spline_smoothness.md).")
 @click.option("--max-frames", default=None, type=int, help="Use only the first N frames.")
 @click.option("--workers", default=2, show_default=True, type=int, help="Processes for corner detection.")
 @click.option("--intrinsics", "intrinsics_dirs", multiple=True, type=click.Path(file_okay=False, exists=True),
@@ -462,14 +451,12 @@ def _pano_options(f):
 @_pano_options
 def panorama(image, rig, camera, out_path, radius_mm, width, height, elevation, geometry, method) -> None:
     """Expand IMAGE of CAMERA into a cylindrical panorama (rows linear in tan(elevation))."""
-    from .stereo.run import default_spec, panorama_file, resolve_geometry
+    from .stereo.run import default_spec, panorama_file, panorama_summary, resolve_geometry
 
     g = resolve_geometry(rig, geometry, near=image)
     spec = default_spec(g, width, height, _elevation(elevation))
     r = panorama_file(image, out_path, g, camera, spec, method, radius_mm)
-    click.echo(f"{r['method']} expansion ({r['geometry']} geometry) {r['size'][0]}x{r['size'][1]}, f_v {r['f_v_px']:.1f} px, "
-               f"{r['valid_fraction'] * 100:.1f} % of the pixels see the mirror; map {r['map_s']:.2f} s, remap "
-               f"{r['remap_s'] * 1000:.0f} ms; wrote {out_path}")
+    click.echo(f"{panorama_summary(r)}; wrote {out_path}")
 
 
 @main.command()

@@ -123,3 +123,14 @@ def export_design(
     }
     write_json_atomic(out / f"{name}.json", summary)
     return summary
+
+
+def export_summary_lines(s: dict[str, Any], tolerance: float) -> list[str]:
+    """What ``mirrorlab cad export`` prints of an export summary ``s`` (``tolerance`` in mm)."""
+    rs = s["reflective_surface"]
+    return [f"{s['design']['name']}: {s['tessellation']['triangles']} triangles, watertight={s['watertight']}, "
+            f"volume {s['volume_mm3']['stl']:.1f} mm^3 ({s['volume_mm3']['stl_error_percent']:+.4f} % vs analytic), "
+            f"mass {s['mass_g']:.1f} g",
+            f"  reflective surface: B-rep error {rs['brep_max_error_um']:.2g} um, STL vertices "
+            f"{rs['stl_vertex_max_sag_error_um']:.2g} um, facets {rs['stl_facet_max_sag_error_um']:.3f} um "
+            f"(tolerance {tolerance * 1000:g} um)"]

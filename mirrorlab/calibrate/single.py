@@ -55,7 +55,7 @@ from .setup import init_board_poses
 from .solver import NO_REFLECTION_REASON, SolveOptions, solve
 from .synthetic import board_grid
 
-__all__ = ["calibrate_single", "load_corners_npz", "detect_images"]
+__all__ = ["calibrate_single", "single_summary", "load_corners_npz", "detect_images"]
 
 NO_REFLECTION = NO_REFLECTION_REASON
 OUTLIER = "reprojection error above the outlier threshold"
@@ -233,7 +233,7 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
 
 
 def _solve_single(st: RigState, obs: Observations, Tb: np.ndarray, spec, hyp, say):
-    from .run import CalibrationResult, model_state, solve_model
+    from .run import DEFAULT_REG, CalibrationResult, model_state, solve_model
 
     out = CalibrationResult(spec.name, None)
     base = parse_model("hyperbola:1") if spec.kind == "spline" else spec
@@ -247,7 +247,7 @@ def _solve_single(st: RigState, obs: Observations, Tb: np.ndarray, spec, hyp, sa
     if spec.kind == "spline":
         s2 = model_state(r.state, spec, bases={0: r.state.surfaces[0]})
         # all the corners again (as in calibrate_observations): this stage's rejections are the result's
-        r, stages = solve_model(s2, r.T_ref_board, obs, replace(opt, reg_weight=20.0), spec.name, log=say,
+        r, stages = solve_model(s2, r.T_ref_board, obs, replace(opt, reg_weight=DEFAULT_REG), spec.name, log=say,
                                 intrinsics=intr, board_centre=obs.board_points.mean(0), camera_fixed=fixed)
         out.stages += stages
     out.result, out.converged, out.reason = r, r.converged, r.reason
@@ -323,3 +323,15 @@ def _account(per_image: list[dict[str, Any]], n_detected: int, n_kept: int, reje
     if total != n_detected:   # a bookkeeping error of this module, never a property of the data
         raise RuntimeError(f"corner accounting: {n_detected} detected but {total} accounted for")
     return acc
+
+
+def single_summary(doc: dict[str, Any]) -> tuple[bool, str]:
+    """``(calibrated?, the line the command line prints)`` of a single-mirror calibration's document."""
+    if "rms_px" not in doc:
+        return False, f"calibration failed: {doc['reason']}"
+    acc = doc.get("corner_accounting")
+    extra = (f"; of {acc['detected']} detected, {sum(acc['rejected'].values())} rejected and "
+             f"{sum(acc['dropped_at_start'].values())} dropped at the start" if acc else "")
+    return True, (f"{doc['model']}: rms {doc['rms_all_px']:.4f} px over all {doc['n_points_all']} corners "
+                  f"({doc['rms_px']:.4f} px over {doc['n_points']} kept{extra}), {len(doc['images_used'])} images; "
+                  f"{'converged' if doc['converged'] else 'NOT converged'}")

@@ -69,3 +69,11 @@ def write_deformation_products(
     }
     write_json_atomic(out / f"{stem}.json", summary)
     return summary
+
+
+def deformation_summary(ds: dict[str, Any]) -> tuple[str, list[str]]:
+    """What the command line prints of :func:`write_deformation_products`' summary: one line, the warnings."""
+    st = ds["stats"]
+    return (f"  deformation seed {ds['spec']['seed']}: deviation from rotational average max |.| "
+            f"{st['asym_max_abs_mm'] * 1000:.1f} um, from design {st['total_min_mm'] * 1000:.1f} .. "
+            f"{st['total_max_mm'] * 1000:.1f} um; files: {', '.join(ds['files'].values())}", list(ds["warnings"]))

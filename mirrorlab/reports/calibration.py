@@ -14,6 +14,8 @@ import time
 from pathlib import Path
 from typing import Any, Callable
 
+from ..calibrate.run import DEFAULT_REG
+
 __all__ = ["calibration_report", "real_report", "calibration_path", "model_slug", "JUD_TABLE1", "DEFAULT_MODELS"]
 
 #: Jud et al. Table 1, test reprojection RMS on real images (px)
@@ -39,7 +41,7 @@ def _fmt(v, nd=3):
 
 def calibration_report(out_dir: str | Path = "results/calibration", work_dir: str | Path = "runs/calib",
                        scene: str = "jud2014-compact", pairs: int = 50, models=DEFAULT_MODELS, train_seed: int = 101,
-                       test_seed: int = 202, reg_weight: float = 2.0, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+                       test_seed: int = 202, reg_weight: float = DEFAULT_REG, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     from ..render.dataset import render_dataset
     from ..score import score_calibration
     from ..calibrate.dataset import calibrate_dataset

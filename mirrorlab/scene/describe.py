@@ -69,3 +69,17 @@ def describe_rig(rr: RealRig, distance_mm: float = 1000.0, n_heights: int = 801)
     band = [float(z[seen_all].min()), float(z[seen_all].max())] if seen_all.any() else None
     return {"cameras": cams, "overlap": {"distance_mm": distance_mm, "heights_mm": band,
                                          "note": "world z (within the room) seen through the stereo part of every camera at 8 azimuths; occlusion ignored"}}
+
+
+def describe_lines(d: dict[str, Any], distance_mm: float) -> list[str]:
+    """What ``mirrorlab scene describe`` prints of :func:`describe_rig`'s result."""
+    out = []
+    for name, c in d["cameras"].items():
+        el = c["stereo_elevation_deg"]
+        out.append(f"camera {name} (views mirror {c['mirror']}, {c['image'][0]}x{c['image'][1]}): mirror rim radius "
+                   f"{c['rim_radius_px']:.0f} px{'' if c['rim_inside_image'] else ' (rim leaves the image)'}; "
+                   f"stereo part sees elevations {el[0]:+.1f} to {el[1]:+.1f} deg" if el else "no stereo part visible")
+    h = d["overlap"]["heights_mm"]
+    out.append(f"at {distance_mm:.0f} mm from the axis every camera sees heights "
+               + (f"{h[0]:.0f} to {h[1]:.0f} mm (world z)" if h else "nowhere: no stereo overlap") + " (occlusion ignored)")
+    return out

@@ -22,7 +22,7 @@ from .depth import MatcherSettings, StereoPipeline, depth_colour
 from .geometry import GeometrySource, StereoGeometry, find_dataset_folder
 from .panorama import PanoramaSpec, axis_distance
 
-__all__ = ["DepthSummary", "DepthQuality", "resolve_geometry", "default_disparities", "default_spec", "panorama_file", "depth_frame", "dense_quality"]
+__all__ = ["DepthSummary", "DepthQuality", "panorama_summary", "resolve_geometry", "default_disparities", "default_spec", "panorama_file", "depth_frame", "dense_quality"]
 
 
 def resolve_geometry(rig: str | None, geometry: str, near: str | Path | None = None) -> StereoGeometry:
@@ -73,6 +73,13 @@ def panorama_file(image: str | Path, out: str | Path, geom: StereoGeometry, came
     return {"out": str(out), "method": e.method, "geometry": geom.source, "size": [spec.width, spec.height],
             "f_v_px": spec.f_v, "valid_fraction": e.info["valid_fraction"], "map_s": t1 - t0,
             "remap_s": time.perf_counter() - t1}
+
+
+def panorama_summary(r: dict[str, Any]) -> str:
+    """The line ``mirrorlab panorama`` prints of :func:`panorama_file`'s summary."""
+    return (f"{r['method']} expansion ({r['geometry']} geometry) {r['size'][0]}x{r['size'][1]}, f_v {r['f_v_px']:.1f} px, "
+            f"{r['valid_fraction'] * 100:.1f} % of the pixels see the mirror; map {r['map_s']:.2f} s, remap "
+            f"{r['remap_s'] * 1000:.0f} ms")
 
 
 def _frame_inputs(inputs: list[str], geom: StereoGeometry) -> tuple[dict[str, Path], Path | None]:
