@@ -172,7 +172,7 @@ class _RenderGroup(_Group):
 
     def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
         if args and args[0] not in self.commands and args[0] not in ("--help", "-h"):
-            args = list(args)
+            args = [y for x in args for y in (x.split("=", 1) if x.startswith(("--check=", "--pinhole=")) else [x])]
             if "--check" in args:
                 i = args.index("--check")
                 args = ["check", *args[i + 1:i + 2], *args[:i], *args[i + 2:]]

@@ -28,8 +28,12 @@ def versions() -> dict[str, str]:
 
 
 def _fmt(v: Any) -> str:
+    """Shortest exact text: ``0.5``, ``2``, ``12.345678``, ``1234567`` (never rounded)."""
     if isinstance(v, float):
-        return f"{v:.17g}" if v != round(v, 6) else f"{v:g}"
+        s = f"{v:g}"
+        if float(s) == v and "e" not in s:
+            return s
+        return str(int(v)) if v.is_integer() and abs(v) < 1e16 else repr(v)
     return str(v)
 
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["dataclass_from_dict", "dataclass_to_dict", "fields_to_dict", "encode_array", "decode_array", "write_json_atomic", "read_json"]
+__all__ = ["dataclass_from_dict", "dataclass_to_dict", "fields_to_dict", "encode_array", "decode_array", "write_json_atomic", "json_text", "read_json"]
 
 
 def _type_name(tp: Any) -> str:
@@ -176,10 +176,13 @@ def write_json_atomic(path: str | os.PathLike, data: Any) -> Path:
 
     path = Path(path)
     with atomic_path(path) as tmp:
-        with open(tmp, "w") as f:
-            json.dump(data, f, indent=2, sort_keys=False)
-            f.write("\n")
+        tmp.write_text(json_text(data))
     return path
+
+
+def json_text(data: Any) -> str:
+    """The text :func:`write_json_atomic` writes (indented, one trailing newline)."""
+    return json.dumps(data, indent=2, sort_keys=False) + "\n"
 
 
 def read_json(path: str | os.PathLike) -> Any:

@@ -179,7 +179,8 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
                       reg_weight: float = DEFAULT_REG, echo: Callable[[str], None] | None = None,
                       workers: int = 2, max_frames: int | None = None, plot: bool = True,
                       intrinsics_dirs: tuple[str | Path, ...] = ()) -> CalibrationSummary:
-    """Calibrate ``model`` on a rendered dataset and write ``out`` (CALIB.json); returns its content.
+    """Calibrate ``model`` on a rendered dataset and write ``out`` (CALIB.json, the summary's ``to_dict``);
+    returns the :class:`CalibrationSummary` (a failed calibration too: ``ok`` False and its ``reason``).
 
     ``intrinsics_dirs``: pinhole datasets (``mirrorlab render pinhole CAMERA``); each camera found
     there gets OpenCV-calibrated intrinsics instead of the rig file's (held fixed in the solve).

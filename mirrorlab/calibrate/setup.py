@@ -33,7 +33,8 @@ def state_from_rig(rr, surfaces: dict | None = None, nominal: bool = True, intri
     ``nominal``: the poses without assembly errors (the CAD start); else as built.
     ``surfaces``: per mirror name the surface to use (default: each mirror's ground truth).
     """
-    return start_state(rr.model(nominal=nominal, surfaces=surfaces), intrinsics)
+    truth = {n: m.surface for n, m in rr.mirrors.items()}
+    return start_state(rr.model(nominal=nominal, surfaces={**truth, **(surfaces or {})}), intrinsics)
 
 
 def start_state(rig: RigState, intrinsics: dict | None = None) -> RigState:

@@ -162,6 +162,12 @@ class Dataset:
         rr = realise(self.scene(), scale=s.scale, deform=s.deform, assembly=s.assembly, deform_seed=s.deform_seed)
         redo = f"redo it with its redo command ({self.manifest.redo}), which keeps its images and adds the truth"
         rig = self.manifest.rig
+        for n, c in rr.cameras.items():
+            stored = rig["cameras"][n]
+            if (not np.array_equal(c.T_world_cam, np.array(stored["T_world_cam"], float))
+                    or c.intrinsics != PinholeCamera.from_dict(stored["intrinsics"])):
+                raise InputError(f"schema /1 dataset: the re-derived pose or intrinsics of camera {n!r} differ from the "
+                                 f"ones rendered; {redo}", field=f"rig.cameras.{n}", source=str(self.manifest_path))
         for n, m in rr.mirrors.items():
             if not np.array_equal(m.T_world_mirror, np.array(rig["mirrors"][n]["T_world_mirror"], float)):
                 raise InputError(f"schema /1 dataset: the re-derived pose of mirror {n!r} differs from the one rendered; {redo}",

@@ -8,6 +8,7 @@ overwritten; frames of an earlier, longer run stay listed.
 
 from __future__ import annotations
 
+import hashlib
 from dataclasses import replace
 from pathlib import Path
 from typing import Any, Mapping
@@ -15,7 +16,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from ..errors import InputError
-from ..serialize import read_json, write_json_atomic
+from ..serialize import json_text, read_json, write_json_atomic
 from .format import (TRUTH_SCHEMA, Frame, Manifest, View, ViewTruth, sha256, write_manifest,
                      write_view_truth)
 
@@ -33,6 +34,7 @@ class DatasetWriter:
         self.folder = Path(folder)
         mp = self.folder / "manifest.json"
         self._old: dict[int, Frame] = {}
+        self._old_manifest: Manifest | None = None
         if mp.exists():
             try:
                 old = Manifest.from_dict(read_json(mp), source=str(mp))
@@ -42,6 +44,7 @@ class DatasetWriter:
                 raise InputError("this folder holds a dataset made with other settings; it is left untouched "
                                  "(choose another --out)", field="config_hash", source=str(mp))
             self._old = {f.index: f for f in old.frames}
+            self._old_manifest = old
         self.folder.mkdir(parents=True, exist_ok=True)
         self.manifest = manifest
         self._frames: list[Frame] = []
@@ -74,9 +77,11 @@ class DatasetWriter:
         exr: dict[str, str] = {}
         for name, m in rr.mirrors.items():
             p = a / f"truth.{name}.json"
-            write_json_atomic(p, {"schema": TRUTH_SCHEMA, "mirror": name, "design": m.design.name,
-                                  "deformation_seed": None if m.deformation is None else m.deformation.spec.seed,
-                                  "units": "mm, mirror frame", "surface": m.surface.to_dict()})
+            doc = {"schema": TRUTH_SCHEMA, "mirror": name, "design": m.design.name,
+                   "deformation_seed": None if m.deformation is None else m.deformation.spec.seed,
+                   "units": "mm, mirror frame", "surface": m.surface.to_dict()}
+            self._check_resumed_truth(name, m, hashlib.sha256(json_text(doc).encode()).hexdigest())
+            write_json_atomic(p, doc)
             truth[name] = {"file": p.relative_to(self.folder).as_posix(), "sha256": sha256(p)}
             if m.deformation is not None:
                 s = a / f"surface.{name}.exr"
@@ -85,6 +90,34 @@ class DatasetWriter:
                                                               "deformation_seed": str(m.deformation.spec.seed)})
                 exr[name] = s.relative_to(self.folder).as_posix()
         self.manifest = replace(self.manifest, truth_surfaces=truth, ground_truth_surfaces=exr)
+
+    def _check_resumed_truth(self, name: str, m, digest: str) -> None:
+        """A folder being resumed keeps its images: the truth about to be stored must be the one they were
+        rendered with (schema /2: its recorded checksum; /1: its float32 height field, to rounding)."""
+        old = self._old_manifest
+        if old is None:
+            return
+        where = str(self.folder / "manifest.json")
+        rec = old.truth_surfaces.get(name)
+        if rec is not None:
+            if rec.get("sha256") != digest:
+                raise InputError(f"the truth surface of mirror {name!r} this code derives differs from the one this "
+                                 "folder was rendered with; it is left untouched (render into another --out)",
+                                 field=f"truth_surfaces.{name}", source=where)
+            return
+        exr = old.ground_truth_surfaces.get(name)
+        if (exr is not None) != (m.deformation is not None):
+            raise InputError(f"mirror {name!r}: this folder was rendered {'with' if exr else 'without'} a deformation; "
+                             "it is left untouched (render into another --out)", field=f"ground_truth_surfaces.{name}",
+                             source=where)
+        if exr is not None:
+            from ..io.exr import read_heightfield_exr
+
+            stored = read_heightfield_exr(self.folder / exr)
+            if stored.values.shape != m.surface.values.shape or np.max(np.abs(stored.values - m.surface.values)) > 1e-6:
+                raise InputError(f"the surface of mirror {name!r} this code derives differs from the height field this "
+                                 "folder was rendered with; it is left untouched (render into another --out)",
+                                 field=f"ground_truth_surfaces.{name}", source=where)
 
     # -- frames and views --------------------------------------------------------------------------
     def previous_frame(self, index: int) -> Frame | None:

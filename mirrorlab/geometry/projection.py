@@ -158,7 +158,7 @@ def project_points(surface: Surface, camera, T_mirror_cam: np.ndarray, x_mirror:
                    r_range: tuple[float, float], **kw) -> tuple[np.ndarray, Reflection]:
     """Pixels ``(..., 2)`` of mirror-frame points ``(..., 3)`` seen through ``surface``.
 
-    ``camera``: a :class:`~mirrorlab.scene.camera.PinholeCamera`;
+    ``camera``: a :class:`~mirrorlab.geometry.camera.PinholeCamera`;
     ``T_mirror_cam`` ``(4, 4)`` places it.  Pixels of points with no converged
     reflection point in ``r_range`` are NaN.
     """

@@ -45,7 +45,7 @@ def depth_report(out: str | Path = "results/depth", work: str | Path = "runs/dep
         dset = open_dataset(ds)
         fdir = ds / "frames" / "0000"
         geoms = [("nominal", lambda: from_dataset(dset, "nominal")), ("truth", lambda: from_dataset(dset, "truth"))]
-        cp = (calibrations or {}).get(rig) or calibration_path(calib_work, rig, st.calibration_model)
+        cp = calibrations.get(rig) if calibrations is not None else calibration_path(calib_work, rig, st.calibration_model)
         if cp and Path(cp).exists() and scale == 1.0:
             geoms.append((f"calibration {Path(cp).name}", lambda cp=cp: from_calibration(cp, ds / "scene.json")))
         elif cp:

@@ -149,7 +149,7 @@ class Scene:
         try:
             if d.get("schema", SCHEMA) != SCHEMA:
                 raise InputError(f"unsupported schema {d.get('schema')!r} (this version reads {SCHEMA})", field="schema")
-            sc = dataclass_from_dict(cls, {k: v for k, v in d.items() if k != "source"}, err=InputError)
+            sc = dataclass_from_dict(cls, _with_stereo({k: v for k, v in d.items() if k != "source"}), err=InputError)
         except InputError as e:
             raise e.with_source(source) if source else e
         except (TypeError, ValueError) as e:
@@ -174,6 +174,19 @@ class Scene:
         ref = self.rig.mirror(mirror_name).design
         p = self.base_dir() / ref
         return str(p) if ref.endswith(".toml") and p.is_file() else ref
+
+
+def _with_stereo(d: dict[str, Any]) -> dict[str, Any]:
+    """A scene written before the ``[stereo]`` section existed (the ``scene.json`` of an older dataset)
+    takes that section from the preset scene of the same name in ``scenes/``, where the per-rig stereo
+    defaults were then kept; other scenes take the defaults of :class:`StereoSettings`."""
+    if "stereo" in d:
+        return d
+    preset = scenes_dir() / f"{d.get('name')}.toml"
+    if not preset.is_file():
+        return d
+    st = tomllib.loads(preset.read_text()).get("stereo")
+    return {**d, "stereo": st} if st is not None else d
 
 
 def _with_source(sc: Scene, source: str | None) -> Scene:

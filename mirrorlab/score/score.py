@@ -251,8 +251,9 @@ def _triangulation(r, views, ds, state: RigState, G: np.ndarray, T_world_reftrue
     obs = r.obs
     gt = {}
     for f, v in ds.views():
-        g = ds.truth(v)
-        gt[(f"frame{f.index:04d}", v.camera)] = (g.corners_px, g.corners_world)
+        if (ds.folder / v.gt).is_file():      # a view whose truth file is gone is left out, as before
+            g = ds.truth(v)
+            gt[(f"frame{f.index:04d}", v.camera)] = (g.corners_px, g.corners_world)
     T_world_refcal = T_world_reftrue @ G
     errs = []
     for f, lab in enumerate(obs.frame_labels):

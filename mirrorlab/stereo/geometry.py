@@ -315,6 +315,7 @@ class GeometrySource:
     path: str
     geometry: str = "nominal"
     scale: float = 1.0
+    scene: str | None = None      # for a calibration: the rig (scene or dataset) its designs come from, if given
 
     @classmethod
     def resolve(cls, rig: str | None, geometry: str = "nominal", near: str | Path | None = None) -> "GeometrySource":
@@ -322,7 +323,7 @@ class GeometrySource:
         ``geometry``: ``nominal``, ``truth`` or a CALIB.json (which then is the rig)."""
         if geometry not in ("nominal", "truth"):
             if Path(geometry).suffix == ".json" and Path(geometry).is_file():
-                return cls("calibration", str(geometry), "calibration")
+                return cls("calibration", str(geometry), "calibration", scene=rig)
             raise InputError(f"{geometry!r} is neither nominal, truth nor an existing CALIB.json", field="--geometry")
         if rig is not None:
             p = Path(rig)
@@ -345,7 +346,10 @@ class GeometrySource:
 
     def load(self) -> StereoGeometry:
         if self.kind == "calibration":
-            return from_calibration(self.path)
+            scene = self.scene
+            if scene is not None and Path(scene).is_dir() and (Path(scene) / "manifest.json").is_file():
+                scene = str(Path(scene) / "scene.json")        # a dataset given as the rig: its scene
+            return from_calibration(self.path, scene)
         if self.kind == "dataset":
             from ..dataset import open as open_dataset
 
