@@ -215,3 +215,38 @@ def test_render_subcommands_and_the_old_form(plain, tmp_path):
     old_form = [x for x in shlex.split(redo)[1:] if x != "dataset"]
     r = CliRunner().invoke(main, old_form)
     assert r.exit_code == 0 and "2 already done" in r.output, r.output
+
+
+def test_a_resumed_folder_keeps_the_truth_it_was_rendered_with(seeded, tmp_path):
+    """Re-running into a folder whose stored truth differs from what this code derives (here: its truth
+    file altered and re-recorded, as after a change of the deformation model) is refused, files untouched."""
+    import hashlib
+
+    from mirrorlab.render.dataset import render_dataset
+
+    d = tmp_path / "ds"
+    shutil.copytree(seeded, d)
+    raw = read_json(d / "manifest.json")
+    f = d / raw["truth_surfaces"]["upper"]["file"]
+    f.write_text(f.read_text().replace('"units": "mm, mirror frame"', '"units": "mm"'))
+    raw["truth_surfaces"]["upper"]["sha256"] = hashlib.sha256(f.read_bytes()).hexdigest()
+    (d / "manifest.json").write_text(json.dumps(raw, indent=2) + "\n")
+    before = {p: p.read_bytes() for p in d.rglob("*") if p.is_file()}
+    with pytest.raises(InputError, match="truth surface of mirror 'upper'.*left untouched"):
+        render_dataset(d / "scene.json", d, pairs=1, scale=0.5, spp=1, deform_seed=5, progress=False)
+    assert {p: p.read_bytes() for p in d.rglob("*") if p.is_file()} == before
+
+
+def test_redo_values_are_exact_and_old_option_forms_parse(seeded):
+    from click.testing import CliRunner
+
+    from mirrorlab.cli import main
+    from mirrorlab.provenance import redo_command
+
+    r = redo_command("x", ("a b",), {"scale": 0.1, "square-mm": 12.345678, "n": 1234567.0, "deform": False,
+                                     "seed": None, "intrinsics": ["p", "q"]})
+    assert r == "mirrorlab x 'a b' --scale 0.1 --square-mm 12.345678 --n 1234567 --no-deform --intrinsics p --intrinsics q"
+    a = CliRunner().invoke(main, ["render", f"--check={seeded}"])
+    b = CliRunner().invoke(main, ["render", "check", str(seeded)])
+    # the same check ran (its verdict on this 1-spp half-size render is its own business: exit 0 or 1)
+    assert a.exit_code == b.exit_code in (0, 1) and a.output == b.output and "overall (cornerSubPix)" in a.output

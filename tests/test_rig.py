@@ -112,3 +112,28 @@ def test_a_calib_json_written_before_loads(rr, tmp_path):
     assert s.ok and s.converged and s.solve_s == 1.0 and s.to_dict() == doc and s.state.hyperbolas is None
     g = from_calibration(p, "jud2014-compact")
     assert g.source == "calibration" and g.model.hyperbolas is not None and set(g.sensors) == {"top", "bottom"}
+
+
+def test_the_rig_argument_is_resolved_once(tmp_path):
+    """``--rig`` / ``--geometry`` become one typed source: a scene, a dataset folder or a CALIB.json (which
+    keeps the rig it was given for its designs)."""
+    import json
+
+    from mirrorlab.errors import InputError
+    from mirrorlab.stereo.geometry import GeometrySource
+
+    assert GeometrySource.resolve("jud2014-compact", "truth") == GeometrySource("scene", "jud2014-compact", "truth")
+    ds = tmp_path / "ds"
+    ds.mkdir()
+    (ds / "manifest.json").write_text("{}")
+    assert GeometrySource.resolve(str(ds), "nominal").kind == "dataset"
+    assert GeometrySource.resolve(None, "nominal", near=ds / "frames" / "0000").path == str(ds.resolve())
+    cal = tmp_path / "c.json"
+    cal.write_text(json.dumps({"state": {}}))
+    src = GeometrySource.resolve("jud2014-compact", str(cal))
+    assert src.kind == "calibration" and src.scene == "jud2014-compact"
+    assert GeometrySource.resolve(str(cal), "nominal").kind == "calibration"
+    with pytest.raises(InputError, match="neither nominal, truth"):
+        GeometrySource.resolve(None, "perfect")
+    with pytest.raises(InputError, match="not inside a rendered dataset"):
+        GeometrySource.resolve(None, "nominal", near=tmp_path / "elsewhere")
