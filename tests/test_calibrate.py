@@ -244,21 +244,3 @@ def test_real_single_mirror_camera_beats_the_toolbox_reference(tmp_path):
     assert doc["n_points_all"] == 420 and len(doc["images_used"]) == 10
     assert doc["rms_all_px"] <= 0.35
     assert (tmp_path / "c.residuals.png").stat().st_size > 10000
-
-
-@pytest.mark.parametrize("name", ["hyperbola:4", "poly:6"])
-def test_compiled_projection_kernel_matches_numpy(rigs, name):
-    from mirrorlab.geometry import kernels
-
-    if not kernels.available():
-        pytest.skip("numba not installed")
-    rt, _ = rigs
-    s, cam, mir = _model_surface(name, rt)
-    T = invert_T(mir.T_world_mirror) @ cam.T_world_cam
-    X = _points(mir, 300)
-    a, refl = project_points(s, cam.intrinsics, T, X, mir.r_stereo)
-    for start in (None, refl.point[:, :2] + 0.01):
-        b, rb, ok = kernels.project_points_compiled(s, cam.intrinsics, T, X, mir.r_stereo, start_xy=start)
-        assert np.array_equal(ok, refl.converged) and ok.sum() > 250
-        assert np.abs(a[ok] - b[ok]).max() < 1e-8   # px: same Newton, same tolerance
-        assert np.abs(rb[ok] - refl.point[ok]).max() < 1e-9

@@ -1,12 +1,46 @@
-"""Compiled forward projection (numba) for the rotationally parametrised calibration models.
+"""Compiled (numba) reflection-point solve: :func:`mirrorlab.geometry.projection.reflection_points`
+point by point, for the paths that solve for very many points (the model-based panorama
+expansion: 0.8 M pixels per camera at 2048 px width).
 
-The same algorithm as :func:`mirrorlab.geometry.projection.project_points` -- a radius search along
-the point's azimuth (or a warm start), then damped Newton on the optical path length, then the
-pinhole with OpenCV distortion -- written point by point so numba compiles it to a parallel loop.
-Models: :class:`~mirrorlab.surfaces.hyperbolas.InterpolatedHyperbolas` (``hyperbola:N``) and
-:class:`~mirrorlab.surfaces.polynomial.EvenPolynomial` (``poly:K``).  Other models use the numpy
-path.  ``available()`` is False when numba is missing; nothing else depends on it.
-Units: mm, rad, px; all arrays ``(N, 3)`` / ``(N, 2)``.
+Same algorithm, and its rules are taken from :mod:`~mirrorlab.geometry.projection`, not restated:
+
+* start: the radii of :func:`~.projection.search_radii` along the world point's azimuth about the
+  mirror axis, picked by the rule of :func:`~.projection.start_index` (the best interior local
+  minimum of the optical path, else its global minimum); or a warm start ``start_xy``, whose
+  failures are solved again from that search;
+* damped Newton on the optical path, step limit :func:`~.projection.newton_step_limit`, stop
+  when a step is shorter than :func:`~.projection.newton_stop_length` or not finite, at most
+  ``max_iter`` steps;
+* acceptance: stopped, radius within ``r_range`` +- ``RANGE_SLACK_MM``, both points in front of
+  the surface, path gradient below ``GRADIENT_TOL``.
+
+The result is the numpy result up to rounding (operation order, numba's libm against numpy's
+vectorised ``sin``/``cos``/``arctan2``): reflection points agree to ~1e-12 mm and the converged
+masks agree except for a point within rounding of an acceptance bound (``tests/test_kernels.py``).
+
+Surfaces: :class:`~mirrorlab.surfaces.hyperbolas.InterpolatedHyperbolas`,
+:class:`~mirrorlab.surfaces.polynomial.EvenPolynomial`, :class:`~mirrorlab.surfaces.polynomial.PolyFourier`,
+:class:`~mirrorlab.surfaces.design.DesignSurface`, and a
+:class:`~mirrorlab.surfaces.heightfield.HeightField` on one of them (or on none): every calibration
+model and every ground-truth surface.  :func:`encode_surface` packs one into a float64 array
+(layout in its docstring); :func:`supports` is False for anything else (also for subclasses) and
+when numba is missing, and callers then use the numpy code.
+
+Adding a compiled projection Jacobian (what the calibration needs) beside this: the per-point
+routines are its parts.  ``_solve_point`` gives one point's reflection point ``(x, y)`` and whether
+it is accepted; ``_sag_xy(p, x, y)`` the sag and its first and second Cartesian derivatives;
+``_path_terms(p, x, y, c, X)`` the path's gradient and Hessian ``H`` with the unit vectors ``u1``,
+``u2`` and distances ``d1``, ``d2`` -- every quantity of :func:`~.projection.project_points_jacobian`
+but the camera's and the parameters'.  A ``_jacobian_points`` kernel (a ``prange`` loop like
+``_solve_points``) would, per point, call ``_solve_point``, then ``_path_terms`` at the solution,
+and form ``A_i = (I - u_i u_i^T) / d_i``, ``dy/dX = H^-1 P_y A2``, ``dy/dc = H^-1 P_y A1`` as that
+docstring does; add a per-point pinhole-with-distortion Jacobian, and for ``d px / d theta`` a
+per-kind ``_sag_param_derivatives(p, x, y, dz, dzx, dzy)`` over the layout of :func:`encode_surface`
+(the sag is linear in the parameters of the polynomial, poly-Fourier and height-field kinds; the
+hyperbolas' ``a_k``, ``b_k`` enter through the series weights by the chain rule of ``_analytic``).
+Test it against the numpy Jacobian as ``tests/test_kernels.py`` tests this solve.
+
+Units: mm, rad; arrays ``(N, 3)`` / ``(N, 2)``.
 """
 
 from __future__ import annotations
@@ -15,7 +49,10 @@ import math
 
 import numpy as np
 
-__all__ = ["available", "project_points_compiled", "supports"]
+from .projection import (GRADIENT_TOL, RANGE_SLACK_MM, Reflection, newton_step_limit, newton_stop_length,
+                         search_radii)
+
+__all__ = ["available", "supports", "encode_surface", "reflection_points", "start_index"]
 
 try:  # optional: the numpy path is always there
     import numba as _nb
@@ -26,45 +63,106 @@ try:  # optional: the numpy path is always there
 except ImportError:  # pragma: no cover - exercised only without numba
     _nb = None
 
+# kind codes of encode_surface
+_HYPERBOLAS, _POLY, _POLYFOURIER, _DESIGN, _HEIGHTFIELD = 0, 1, 2, 3, 4
+_R_AXIS = 1e-9   # as mirrorlab.surfaces.base: the polar form is evaluated at this radius on the axis
+
 
 def available() -> bool:
+    """True when numba is installed."""
     return _nb is not None
 
 
+def _analytic_types():
+    from ..surfaces.design import DesignSurface
+    from ..surfaces.hyperbolas import InterpolatedHyperbolas
+    from ..surfaces.polynomial import EvenPolynomial, PolyFourier
+
+    return {InterpolatedHyperbolas: _HYPERBOLAS, EvenPolynomial: _POLY, PolyFourier: _POLYFOURIER,
+            DesignSurface: _DESIGN}
+
+
 def supports(surface) -> bool:
-    from ..surfaces.hyperbolas import InterpolatedHyperbolas
-    from ..surfaces.polynomial import EvenPolynomial
+    """True when numba is installed and :func:`encode_surface` knows ``surface``'s exact type."""
+    from ..surfaces.heightfield import HeightField
 
-    return available() and isinstance(surface, (InterpolatedHyperbolas, EvenPolynomial))
+    if not available():
+        return False
+    kinds = _analytic_types()
+    if type(surface) is HeightField:
+        return surface.base is None or type(surface.base) in kinds
+    return type(surface) in kinds
 
 
-def _model_arrays(surface):
-    """(kind, params float array): kind 0 = hyperbolas as Fourier series of a and b, 1 = even polynomial."""
-    from ..surfaces.hyperbolas import InterpolatedHyperbolas
+def _series_coefficients(samples) -> list[float]:
+    """``[M, a_0..a_M, b_0..b_M]``: the trigonometric interpolant of
+    :func:`~mirrorlab.surfaces.hyperbolas.periodic_series`, ``f = a_0 + sum a_m cos m phi + b_m sin m phi``."""
+    f = np.asarray(samples, float)
+    n = len(f)
+    M = n // 2
+    co, si = np.zeros(M + 1), np.zeros(M + 1)
+    co[0] = f.mean()
+    if n > 1:
+        c = np.fft.rfft(f) / n
+        for m in range(1, M + 1):
+            nyq = n % 2 == 0 and m == n // 2
+            co[m] = (1.0 if nyq else 2.0) * c[m].real
+            si[m] = 0.0 if nyq else -2.0 * c[m].imag
+    return [float(M)] + list(co) + list(si)
 
-    if isinstance(surface, InterpolatedHyperbolas):
-        out = [surface.r0]
-        for f in (np.asarray(surface.a), np.asarray(surface.b)):
-            n = len(f)
-            c = np.fft.rfft(f) / n
-            M = n // 2
-            co = np.zeros(M + 1)
-            si = np.zeros(M + 1)
-            co[0] = f.mean()
-            for m in range(1, M + 1):
-                nyq = n % 2 == 0 and m == n // 2
-                co[m] = (1.0 if nyq else 2.0) * c[m].real
-                si[m] = 0.0 if nyq else -2.0 * c[m].imag
-            out += [M] + list(co) + list(si)
-        return 0, np.array(out, float)
-    e = np.array([1] + [2 * j for j in range(1, surface.k + 1)], float)
-    return 1, np.concatenate([[surface.r_scale, len(e)], e, np.asarray(surface.coeffs, float)])
+
+def _encode_analytic(s) -> list[float]:
+    from ..surfaces.polynomial import even_exponents
+
+    kind = _analytic_types()[type(s)]
+    if kind == _HYPERBOLAS:
+        return [kind, s.r0] + _series_coefficients(s.a) + _series_coefficients(s.b)
+    if kind in (_POLY, _POLYFOURIER):
+        e = even_exponents(s.k)
+        out = [kind, s.r_scale, len(e)] + list(e) + list(s.coeffs)
+        if kind == _POLYFOURIER:
+            out += [s.n_harmonics, s.fourier_radial_degree] + list(s.fourier)
+        return out
+    pr = s.profile
+    if pr.has_rim:
+        zj, sj, _ = (float(v) for v in pr.hyperbola_derivs(np.array(pr.rim_junction_radius)))
+        rim = [1.0, pr.rim_junction_radius, zj, sj, pr.rim_c2]
+    else:
+        rim = [0.0, 0.0, 0.0, 0.0, 0.0]
+    return [kind, pr.a, pr.b, pr.r0] + rim
+
+
+def encode_surface(surface) -> np.ndarray:
+    """One float64 array for the compiled code (raises ``TypeError`` where :func:`supports` is False).
+
+    Layout, from offset ``o`` (``p[o]`` the kind code):
+
+    * hyperbolas ``[0, r0, Ma, a_0..a_Ma, a'_0..a'_Ma, Mb, ...]``: the cosine and sine coefficients of
+      ``a(phi)`` and ``b(phi)`` (:func:`_series_coefficients`);
+    * even polynomial ``[1, r_scale, n, e_1..e_n, c_1..c_n]``; poly-Fourier the same with kind 2 and
+      ``[M, J, fourier (M * J * 2)]`` appended;
+    * design ``[3, a, b, r0, has_rim, r_junction, z_junction, slope_junction, c2]``;
+    * height field ``[4, r_min, r_max, n_r, n_phi, has_base, C ((n_r + 2) * n_phi, row-major, the
+      B-spline coefficients with their ghost rows)]``, followed by its base's block.
+    """
+    from ..surfaces.heightfield import HeightField
+
+    if not supports(surface):
+        raise TypeError(f"no compiled reflection solve for surface {surface!r}")
+    if type(surface) is HeightField:
+        n_r, n_phi = surface.shape
+        head = [_HEIGHTFIELD, surface.r_min, surface.r_max, n_r, n_phi, 0.0 if surface.base is None else 1.0]
+        tail = [] if surface.base is None else _encode_analytic(surface.base)
+        return np.concatenate([np.array(head, float), np.ascontiguousarray(surface._coeffs, float).ravel(),
+                               np.array(tail, float)])
+    return np.array(_encode_analytic(surface), float)
 
 
 if _nb is not None:
 
     @_njit
     def _series(p, off, phi):
+        """Trigonometric series at ``off`` and its two phi-derivatives; also the offset after it."""
         M = int(p[off])
         f, f1, f2 = p[off + 1], 0.0, 0.0
         for m in range(1, M + 1):
@@ -76,11 +174,21 @@ if _nb is not None:
         return f, f1, f2, off + 2 + 2 * M + 1
 
     @_njit
-    def _polar(kind, p, r, phi):
-        """z, z_r, z_phi, z_rr, z_rphi, z_phiphi at (r, phi)."""
+    def _powers(rho, e):
+        """``rho^e`` and its first two derivatives (zero below exponents 1 and 2) for an integer
+        ``e >= 0`` (every model's exponents are): products, not ``pow``, which dominated otherwise."""
+        p0 = rho ** e
+        p1 = e * rho ** (e - 1) if e >= 1 else 0.0
+        p2 = e * (e - 1) * rho ** (e - 2) if e >= 2 else 0.0
+        return p0, p1, p2
+
+    @_njit
+    def _analytic(p, o, r, phi):
+        """z, z_r, z_phi, z_rr, z_rphi, z_phiphi of the analytic block at ``o``."""
+        kind = int(p[o])
         if kind == 0:
-            r0 = p[0]
-            a, a1, a2, nxt = _series(p, 1, phi)
+            r0 = p[o + 1]
+            a, a1, a2, nxt = _series(p, o + 2, phi)
             b, b1, b2, _ = _series(p, nxt, phi)
             u = r - r0
             q = math.sqrt(u * u + a * a)
@@ -88,201 +196,307 @@ if _nb is not None:
             q_r, q_a = u / q, a / q
             g_r = -q_r / a
             g_a = -q_a / a + q / (a * a)
-            q3 = q * q * q
+            q3 = q ** 3
             q_rr, q_ra, q_aa = a * a / q3, -u * a / q3, u * u / q3
             g_rr = -q_rr / a
             g_ra = -q_ra / a + q_r / (a * a)
-            g_aa = -q_aa / a + 2 * q_a / (a * a) - 2 * q / (a * a * a)
-            z = b * g
-            return (z, b * g_r, b1 * g + b * g_a * a1, b * g_rr, b1 * g_r + b * g_ra * a1,
+            g_aa = -q_aa / a + 2 * q_a / (a * a) - 2 * q / a ** 3
+            return (b * g, b * g_r, b1 * g + b * g_a * a1, b * g_rr, b1 * g_r + b * g_ra * a1,
                     b2 * g + 2 * b1 * g_a * a1 + b * (g_aa * a1 * a1 + g_a * a2))
-        s = p[0]
-        n = int(p[1])
+        if kind == 3:
+            a, b, r0 = p[o + 1], p[o + 2], p[o + 3]
+            if p[o + 4] != 0.0 and r < p[o + 5]:
+                u = r - p[o + 5]
+                c2 = p[o + 8]
+                return p[o + 6] + p[o + 7] * u + c2 * u * u, p[o + 7] + 2.0 * c2 * u, 0.0, 2.0 * c2, 0.0, 0.0
+            u = r - r0
+            q = math.sqrt(u * u + a * a)
+            k = b / a
+            return b - k * q, -k * u / q, 0.0, -k * a * a / q ** 3, 0.0, 0.0
+        # even polynomial, and poly-Fourier
+        s = p[o + 1]
+        n = int(p[o + 2])
         rho = r / s
         z = zr = zrr = 0.0
         for j in range(n):
-            e = p[2 + j]
-            c = p[2 + n + j]
-            z += c * rho ** e
-            zr += c * e * rho ** (e - 1.0)
-            if e >= 2.0:
-                zrr += c * e * (e - 1.0) * rho ** (e - 2.0)
-        return z, zr / s, 0.0, zrr / (s * s), 0.0, 0.0
+            c = p[o + 3 + n + j]
+            p0, p1, p2 = _powers(rho, int(p[o + 3 + j]))
+            z += p0 * c
+            zr += p1 * c
+            zrr += p2 * c
+        zr /= s
+        zrr /= s * s
+        zp = zrp = zpp = 0.0
+        if kind == 2:
+            f = o + 3 + 2 * n
+            M, J = int(p[f]), int(p[f + 1])
+            for m in range(1, M + 1):
+                cm, sm = math.cos(m * phi), math.sin(m * phi)
+                A = B = A1 = B1 = A2 = B2 = 0.0
+                for l in range(1, J + 1):
+                    p0, p1, p2 = _powers(rho, l)
+                    k = f + 2 + ((m - 1) * J + (l - 1)) * 2
+                    A += p0 * p[k]
+                    B += p0 * p[k + 1]
+                    A1 += p1 * p[k]
+                    B1 += p1 * p[k + 1]
+                    A2 += p2 * p[k]
+                    B2 += p2 * p[k + 1]
+                A1 /= s
+                B1 /= s
+                A2 /= s * s
+                B2 /= s * s
+                z += A * cm + B * sm
+                zr += A1 * cm + B1 * sm
+                zp += m * (-A * sm + B * cm)
+                zrr += A2 * cm + B2 * sm
+                zrp += m * (-A1 * sm + B1 * cm)
+                zpp -= m * m * (A * cm + B * sm)
+        return z, zr, zp, zrr, zrp, zpp
 
     @_njit
-    def _cart(kind, p, x, y):
-        r = math.hypot(x, y)
-        if r < 1e-9:
-            r = 1e-9
+    def _basis(t):
+        """Uniform cubic B-spline basis at ``t`` and its two derivatives (as the height field's)."""
+        t2, t3 = t * t, t * t * t
+        u = 1.0 - t
+        b0 = ((u * u * u) / 6.0, (3 * t3 - 6 * t2 + 4) / 6.0, (-3 * t3 + 3 * t2 + 3 * t + 1) / 6.0, t3 / 6.0)
+        b1 = ((-u * u) / 2.0, (3 * t2 - 4 * t) / 2.0, (-3 * t2 + 2 * t + 1) / 2.0, t2 / 2.0)
+        b2 = (u, 3 * t - 2, -3 * t + 1, t)
+        return b0, b1, b2
+
+    @_njit
+    def _polar(p, r, phi):
+        """z, z_r, z_phi, z_rr, z_rphi, z_phiphi of the encoded surface at ``(r, phi)``."""
+        if int(p[0]) != 4:
+            return _analytic(p, 0, r, phi)
+        if r != r or phi != phi:   # NaN: no cell to look up (numpy's result is NaN too)
+            return math.nan, math.nan, math.nan, math.nan, math.nan, math.nan
+        r_min, r_max = p[1], p[2]
+        n_r, n_phi = int(p[3]), int(p[4])
+        hr = (r_max - r_min) / (n_r - 1)
+        hp = 2.0 * math.pi / n_phi
+        rc = min(max(r, r_min), r_max)
+        u = (rc - r_min) / hr
+        i = min(max(int(math.floor(u)), 0), n_r - 2)
+        tr = u - i
+        v = (phi % (2.0 * math.pi)) / hp
+        jf = math.floor(v)
+        tp = v - jf
+        j = int(jf) % n_phi
+        br0, br1, br2 = _basis(tr)
+        bp0, bp1, bp2 = _basis(tp)
+        cols = ((j - 1) % n_phi, j, (j + 1) % n_phi, (j + 2) % n_phi)
+        c00 = c10 = c01 = c11 = c20 = c02 = c12 = 0.0
+        for k in range(4):
+            row = 6 + (i + k) * n_phi
+            for l in range(4):
+                c = p[row + cols[l]]
+                c00 += br0[k] * c * bp0[l]
+                c10 += br1[k] * c * bp0[l]
+                c01 += br0[k] * c * bp1[l]
+                c11 += br1[k] * c * bp1[l]
+                c20 += br2[k] * c * bp0[l]
+                c02 += br0[k] * c * bp2[l]
+                c12 += br1[k] * c * bp2[l]
+        dr = r - rc
+        zr0 = c10 / hr
+        zrp0 = c11 / (hr * hp)
+        z = c00 + dr * zr0
+        zp = c01 / hp + dr * zrp0
+        zrr = c20 / (hr * hr) if (r >= r_min and r <= r_max) else 0.0
+        zpp = c02 / (hp * hp) + dr * c12 / (hr * hp * hp)
+        if p[5] != 0.0:
+            b = _analytic(p, 6 + (n_r + 2) * n_phi, r, phi)
+            return z + b[0], zr0 + b[1], zp + b[2], zrr + b[3], zrp0 + b[4], zpp + b[5]
+        return z, zr0, zp, zrr, zrp0, zpp
+
+    @_njit
+    def _sag_xy(p, x, y):
+        """z, z_x, z_y, z_xx, z_xy, z_yy at mirror-frame ``(x, y)``, as ``Surface.derivatives_xy``."""
+        r = max(math.hypot(x, y), _R_AXIS)
         phi = math.atan2(y, x)
-        z, zr, zp, zrr, zrp, zpp = _polar(kind, p, r, phi)
+        z, zr, zp, zrr, zrp, zpp = _polar(p, r, phi)
         c, s = math.cos(phi), math.sin(phi)
+        zpr = zp / r if r > _R_AXIS else 0.0
         ir = 1.0 / r
-        zx = c * zr - s * zp * ir
-        zy = s * zr + c * zp * ir
         zxx = c * c * zrr - 2 * s * c * ir * zrp + s * s * ir * ir * zpp + s * s * ir * zr + 2 * s * c * ir * ir * zp
         zyy = s * s * zrr + 2 * s * c * ir * zrp + c * c * ir * ir * zpp + c * c * ir * zr - 2 * s * c * ir * ir * zp
         zxy = (s * c * zrr + (c * c - s * s) * ir * zrp - s * c * ir * ir * zpp - s * c * ir * zr
                - (c * c - s * s) * ir * ir * zp)
-        return z, zx, zy, zxx, zxy, zyy
+        return z, c * zr - s * zpr, s * zr + c * zpr, zxx, zxy, zyy
 
     @_njit
-    def _solve_one(kind, p, cx_, cy_, cz_, X, Y, Z, x, y, r_lo, r_hi, tol, max_iter):
-        lim = max(1.0, 0.05 * r_hi)
-        for _ in range(max_iter):
-            z, zx, zy, zxx, zxy, zyy = _cart(kind, p, x, y)
-            v1x, v1y, v1z = x - cx_, y - cy_, z - cz_
-            v2x, v2y, v2z = x - X, y - Y, z - Z
-            d1 = math.sqrt(v1x * v1x + v1y * v1y + v1z * v1z)
-            d2 = math.sqrt(v2x * v2x + v2y * v2y + v2z * v2z)
-            u1x, u1y, u1z = v1x / d1, v1y / d1, v1z / d1
-            u2x, u2y, u2z = v2x / d2, v2y / d2, v2z / d2
-            sx, sy, sz = u1x + u2x, u1y + u2y, u1z + u2z
-            gx = sx + sz * zx
-            gy = sy + sz * zy
-            # a^T [(I - u1 u1^T)/d1 + (I - u2 u2^T)/d2] b with P_x = (1, 0, zx), P_y = (0, 1, zy)
-            px1 = u1x + u1z * zx
-            py1 = u1y + u1z * zy
-            px2 = u2x + u2z * zx
-            py2 = u2y + u2z * zy
-            axx = 1 + zx * zx
-            axy = zx * zy
-            ayy = 1 + zy * zy
-            hxx = (axx - px1 * px1) / d1 + (axx - px2 * px2) / d2 + sz * zxx
-            hxy = (axy - px1 * py1) / d1 + (axy - px2 * py2) / d2 + sz * zxy
-            hyy = (ayy - py1 * py1) / d1 + (ayy - py2 * py2) / d2 + sz * zyy
+    def _path_terms(p, x, y, cx, cy, cz, X, Y, Z):
+        """Gradient ``(gx, gy)`` and Hessian ``(hxx, hxy, hyy)`` in ``(x, y)`` of the optical path
+        ``|P - c| + |P - X|``, with what a Jacobian needs: ``u1``, ``u2`` (unit, from c and X to P),
+        ``d1``, ``d2`` and the surface terms ``z, zx, zy, zxx, zxy, zyy``."""
+        z, zx, zy, zxx, zxy, zyy = _sag_xy(p, x, y)
+        v1x, v1y, v1z = x - cx, y - cy, z - cz
+        v2x, v2y, v2z = x - X, y - Y, z - Z
+        d1 = math.sqrt(v1x * v1x + v1y * v1y + v1z * v1z)
+        d2 = math.sqrt(v2x * v2x + v2y * v2y + v2z * v2z)
+        u1 = (v1x / d1, v1y / d1, v1z / d1)
+        u2 = (v2x / d2, v2y / d2, v2z / d2)
+        sx, sy, sz = u1[0] + u2[0], u1[1] + u2[1], u1[2] + u2[2]
+        gx = sx + sz * zx
+        gy = sy + sz * zy
+        # a^T [(I - u1 u1^T)/d1 + (I - u2 u2^T)/d2] b with P_x = (1, 0, zx), P_y = (0, 1, zy)
+        px1, py1 = u1[0] + u1[2] * zx, u1[1] + u1[2] * zy
+        px2, py2 = u2[0] + u2[2] * zx, u2[1] + u2[2] * zy
+        axx, axy, ayy = 1.0 + zx * zx, zx * zy, 1.0 + zy * zy
+        hxx = (axx - px1 * px1) / d1 + (axx - px2 * px2) / d2 + sz * zxx
+        hxy = (axy - px1 * py1) / d1 + (axy - px2 * py2) / d2 + sz * zxy
+        hyy = (ayy - py1 * py1) / d1 + (ayy - py2 * py2) / d2 + sz * zyy
+        return gx, gy, hxx, hxy, hyy, u1, u2, d1, d2, (z, zx, zy, zxx, zxy, zyy)
+
+    @_njit
+    def _start_index_row(L):
+        """The rule of :func:`mirrorlab.geometry.projection.start_index` on one profile ``L``."""
+        n = L.shape[0]
+        best, kb = np.inf, -1
+        for k in range(1, n - 1):
+            if L[k] < L[k - 1] and L[k] <= L[k + 1] and L[k] < best:
+                best, kb = L[k], k
+        if kb >= 0:
+            return kb
+        ka = 0   # np.argmin: the first NaN, else the first smallest value
+        for k in range(n):
+            if L[k] != L[k]:
+                return k
+            if L[k] < L[ka]:
+                ka = k
+        return ka
+
+    @_njit
+    def _start_indices(L):
+        out = np.empty(L.shape[0], np.int64)
+        for i in range(L.shape[0]):
+            out[i] = _start_index_row(L[i])
+        return out
+
+    @_njit
+    def _search_start(p, rs, L, cx, cy, cz, X, Y, Z):
+        """Start ``(x, y)`` from the radii ``rs`` along the azimuth of ``X`` (``L``: scratch)."""
+        phi = math.atan2(Y, X)
+        c, s = math.cos(phi), math.sin(phi)
+        for k in range(rs.shape[0]):
+            r = rs[k]
+            z = _polar(p, r, phi)[0]
+            px_, py_ = r * c, r * s
+            L[k] = (math.sqrt((px_ - cx) ** 2 + (py_ - cy) ** 2 + (z - cz) ** 2)
+                    + math.sqrt((px_ - X) ** 2 + (py_ - Y) ** 2 + (z - Z) ** 2))
+        r0 = rs[_start_index_row(L)]
+        return r0 * c, r0 * s
+
+    @_njit
+    def _newton(p, x, y, cx, cy, cz, X, Y, Z, lim, stop, max_iter):
+        """Damped Newton from ``(x, y)``: ``x, y, stopped, steps`` (numpy ``_newton``, one point)."""
+        for it in range(1, max_iter + 1):
+            gx, gy, hxx, hxy, hyy = _path_terms(p, x, y, cx, cy, cz, X, Y, Z)[:5]
             det = hxx * hyy - hxy * hxy
             if det > 0 and hxx > 0:
-                stx = -(hyy * gx - hxy * gy) / det
-                sty = -(-hxy * gx + hxx * gy) / det
+                sx = -(hyy * gx - hxy * gy) / det
+                sy = -(-hxy * gx + hxx * gy) / det
             else:
-                stx, sty = -gx, -gy
-            n = math.hypot(stx, sty)
-            if n > lim:
-                stx *= lim / n
-                sty *= lim / n
-            x += stx
-            y += sty
-            if n < tol * max(1.0, r_hi):
-                return x, y, True
-            if not math.isfinite(n):
-                return x, y, False
-        return x, y, False
+                sx, sy = -gx, -gy
+            n = math.hypot(sx, sy)
+            scale = lim / max(n, 1e-300) if n > lim else 1.0
+            x += sx * scale
+            y += sy * scale
+            if n < stop or not math.isfinite(n):
+                return x, y, True, it
+        return x, y, False, max_iter
 
     @_njit
-    def _central_start(kind, p, zf, Xi, Yi, Zi, r_lo, r_hi):
-        """Where the line from the viewpoint (0, 0, zf) to the point meets the surface (Newton on t)."""
-        rX = math.hypot(Xi, Yi)
-        phi = math.atan2(Yi, Xi)
-        t = 0.5 * (r_lo + r_hi) / max(rX, 1e-9)
-        for _ in range(8):
-            r = t * rX
-            z, zr = _polar(kind, p, r, phi)[:2]
-            f = zf + t * (Zi - zf) - z
-            df = (Zi - zf) - zr * rX
-            if df == 0.0:
-                break
-            dt = f / df
-            t -= dt
-            if abs(dt) * rX < 1e-6:
-                break
-        r = min(max(t * rX, r_lo), r_hi)
-        return r * math.cos(phi), r * math.sin(phi)
+    def _accept(p, x, y, cx, cy, cz, X, Y, Z, stopped, r_lo, r_hi, slack, grad_tol, out):
+        """Reflection point, normal, gradient into ``out[0:7]``; True where accepted (numpy ``_newton``'s end)."""
+        z, zx, zy = _sag_xy(p, x, y)[:3]
+        nn = math.sqrt(zx * zx + zy * zy + 1.0)
+        nx, ny, nz = -zx / nn, -zy / nn, 1.0 / nn
+        d1 = math.sqrt((x - cx) ** 2 + (y - cy) ** 2 + (z - cz) ** 2)
+        d2 = math.sqrt((x - X) ** 2 + (y - Y) ** 2 + (z - Z) ** 2)
+        sx = (x - cx) / d1 + (x - X) / d2
+        sy = (y - cy) / d1 + (y - Y) / d2
+        sz = (z - cz) / d1 + (z - Z) / d2
+        grad = math.hypot(sx + sz * zx, sy + sz * zy)
+        r = math.hypot(x, y)
+        front = ((cx - x) * nx + (cy - y) * ny + (cz - z) * nz > 0) and ((X - x) * nx + (Y - y) * ny + (Z - z) * nz > 0)
+        out[0], out[1], out[2], out[3], out[4], out[5], out[6] = x, y, z, nx, ny, nz, grad
+        return (stopped and r >= r_lo - slack and r <= r_hi + slack and front and math.isfinite(r)
+                and grad < grad_tol)
+
+    @_njit
+    def _solve_point(p, cx, cy, cz, X, Y, Z, use_start, x0, y0, rs, r_lo, r_hi, lim, stop, max_iter, slack,
+                     grad_tol, out):
+        """One point: warm Newton from ``(x0, y0)`` (when ``use_start``), else or where that is not
+        accepted the search and Newton.  Returns ``x, y, accepted, warm steps, cold steps`` (0: not
+        run); ``out[0:7]``: reflection point, normal, gradient."""
+        kw = 0
+        if use_start:
+            x, y, ok, kw = _newton(p, x0, y0, cx, cy, cz, X, Y, Z, lim, stop, max_iter)
+            if _accept(p, x, y, cx, cy, cz, X, Y, Z, ok, r_lo, r_hi, slack, grad_tol, out):
+                return x, y, True, kw, 0
+        x, y = _search_start(p, rs, np.empty(rs.shape[0]), cx, cy, cz, X, Y, Z)
+        x, y, ok, kc = _newton(p, x, y, cx, cy, cz, X, Y, Z, lim, stop, max_iter)
+        return x, y, _accept(p, x, y, cx, cy, cz, X, Y, Z, ok, r_lo, r_hi, slack, grad_tol, out), kw, kc
 
     @_pnjit
-    def _project(kind, p, C, R, X, start, use_start, r_lo, r_hi, n_search, tol, max_iter, K, dist, out, conv, refl, zf):
-        N = X.shape[0]
-        for i in _prange(N):
-            Xi, Yi, Zi = X[i, 0], X[i, 1], X[i, 2]
-            if use_start:
-                x, y = start[i, 0], start[i, 1]
-            elif n_search == 0:
-                x, y = _central_start(kind, p, zf, Xi, Yi, Zi, r_lo, r_hi)
-            else:
-                phi = math.atan2(Yi, Xi)
-                c, s = math.cos(phi), math.sin(phi)
-                best, rb = 1e300, r_lo
-                for k in range(n_search):
-                    r = r_lo + (r_hi - r_lo) * k / (n_search - 1)
-                    z = _polar(kind, p, r, phi)[0]
-                    px_, py_ = r * c, r * s
-                    L = (math.sqrt((px_ - C[0]) ** 2 + (py_ - C[1]) ** 2 + (z - C[2]) ** 2)
-                         + math.sqrt((px_ - Xi) ** 2 + (py_ - Yi) ** 2 + (z - Zi) ** 2))
-                    if L < best:
-                        best, rb = L, r
-                x, y = rb * c, rb * s
-            x, y, ok = _solve_one(kind, p, C[0], C[1], C[2], Xi, Yi, Zi, x, y, r_lo, r_hi, tol, max_iter)
-            z, zx, zy = _cart(kind, p, x, y)[:3]
-            r = math.hypot(x, y)
-            # both points in front of the surface
-            nz = 1.0 / math.sqrt(1 + zx * zx + zy * zy)
-            nx, ny = -zx * nz, -zy * nz
-            f1 = (C[0] - x) * nx + (C[1] - y) * ny + (C[2] - z) * nz
-            f2 = (Xi - x) * nx + (Yi - y) * ny + (Zi - z) * nz
-            ok = ok and r >= r_lo - 1e-9 and r <= r_hi + 1e-9 and f1 > 0 and f2 > 0
-            refl[i, 0], refl[i, 1], refl[i, 2] = x, y, z
-            conv[i] = ok
-            # camera: p_cam = R^T (P - C)
-            dx, dy, dz = x - C[0], y - C[1], z - C[2]
-            qx = R[0, 0] * dx + R[1, 0] * dy + R[2, 0] * dz
-            qy = R[0, 1] * dx + R[1, 1] * dy + R[2, 1] * dz
-            qz = R[0, 2] * dx + R[1, 2] * dy + R[2, 2] * dz
-            xn, yn = qx / qz, qy / qz
-            r2 = xn * xn + yn * yn
-            rad = 1 + dist[0] * r2 + dist[1] * r2 * r2 + dist[4] * r2 * r2 * r2
-            xd = xn * rad + 2 * dist[2] * xn * yn + dist[3] * (r2 + 2 * xn * xn)
-            yd = yn * rad + dist[2] * (r2 + 2 * yn * yn) + 2 * dist[3] * xn * yn
-            if ok:
-                out[i, 0] = K[0] * xd + K[2]
-                out[i, 1] = K[1] * yd + K[3]
-            else:
-                out[i, 0] = np.nan
-                out[i, 1] = np.nan
+    def _solve_points(p, C, Xs, start, use_start, rs, r_lo, r_hi, lim, stop, max_iter, slack, grad_tol,
+                      res, conv, it_warm, it_cold):
+        """``_solve_point`` on every point (``prange``: points are independent, so the result does
+        not depend on the thread count)."""
+        for i in _prange(Xs.shape[0]):
+            x0, y0 = (start[i, 0], start[i, 1]) if use_start else (0.0, 0.0)
+            sol = _solve_point(p, C[i, 0], C[i, 1], C[i, 2], Xs[i, 0], Xs[i, 1], Xs[i, 2], use_start, x0, y0, rs,
+                               r_lo, r_hi, lim, stop, max_iter, slack, grad_tol, res[i])
+            conv[i] = sol[2]
+            it_warm[i] = sol[3]
+            it_cold[i] = sol[4]
 
 
-def project_points_compiled(surface, camera, T_mirror_cam: np.ndarray, x_mirror: np.ndarray, r_range,
-                            start_xy: np.ndarray | None = None, n_search: int = 0, tol: float = 1e-12,
-                            max_iter: int = 30):
-    """Pixels ``(N, 2)`` (NaN where not converged), reflection points ``(N, 3)`` and the converged mask.
+def start_index(L: np.ndarray) -> np.ndarray:
+    """The compiled start rule on profiles ``L`` ``(N, n)``: indices ``(N,)`` (for tests against
+    :func:`mirrorlab.geometry.projection.start_index`)."""
+    return _start_indices(np.ascontiguousarray(L, float))
 
-    Same contract as :func:`~mirrorlab.geometry.projection.project_points` (numpy), for the models
-    :func:`supports` accepts.  Start: ``start_xy`` (warm), else ``n_search > 0`` radii along the
-    azimuth (as the numpy path), else (default) the central approximation: the surface point on
-    the line from the effective viewpoint to the world point; the viewpoint is the axis point
-    closest (least squares) to the reflected rays of 64 sample points of the band.
+
+def _numpy_iterations(steps: np.ndarray, max_iter: int) -> int:
+    """The ``iterations`` numpy's vectorised loop reports for per-point step counts (0: not solved)."""
+    return int(min(int(steps.max(initial=0)) + 1, max_iter)) if steps.size else 1
+
+
+def reflection_points(surface, c_mirror: np.ndarray, x_mirror: np.ndarray, r_range: tuple[float, float],
+                      n_search: int = 96, tol: float = 1e-12, max_iter: int = 30, start_xy: np.ndarray | None = None,
+                      search_range: tuple[float, float] | None = None) -> Reflection:
+    """:func:`mirrorlab.geometry.projection.reflection_points`, compiled; the same arguments and result.
+
+    Raises ``TypeError`` for a surface :func:`supports` rejects (the numpy function dispatches here
+    only where it accepts).
     """
-    if not supports(surface):
-        raise TypeError(f"no compiled kernel for surface kind {surface.kind!r}")
-    kind, p = _model_arrays(surface)
-    X = np.ascontiguousarray(np.asarray(x_mirror, float).reshape(-1, 3))
+    p = encode_surface(surface)
+    c, x = np.broadcast_arrays(np.asarray(c_mirror, float), np.asarray(x_mirror, float))
+    shape = c.shape[:-1]
+    C = np.ascontiguousarray(c.reshape(-1, 3))
+    X = np.ascontiguousarray(x.reshape(-1, 3))
     N = len(X)
-    out = np.empty((N, 2))
+    r_lo, r_hi = float(r_range[0]), float(r_range[1])
+    use_start = start_xy is not None
+    st = (np.ascontiguousarray(np.broadcast_to(np.asarray(start_xy, float), shape + (2,)).reshape(-1, 2)) if use_start
+          else np.zeros((1, 2)))
+    rs = np.ascontiguousarray(search_radii(r_range, search_range, n_search))
+    res = np.empty((N, 7))
     conv = np.empty(N, np.bool_)
-    refl = np.empty((N, 3))
-    st = np.zeros((N, 2)) if start_xy is None else np.ascontiguousarray(np.asarray(start_xy, float).reshape(N, 2))
-    K = np.array([camera.fx, camera.fy, camera.cx, camera.cy], float)
-    zf = _viewpoint_z(surface, T_mirror_cam[:3, 3], r_range)
-    _project(kind, p, np.ascontiguousarray(T_mirror_cam[:3, 3]), np.ascontiguousarray(T_mirror_cam[:3, :3]), X, st,
-             start_xy is not None, float(r_range[0]), float(r_range[1]), int(n_search), float(tol), int(max_iter),
-             K, np.array(camera.dist, float), out, conv, refl, float(zf))
-    return out, refl, conv
-
-
-def _viewpoint_z(surface, c: np.ndarray, r_range) -> float:
-    """Axis height (mm) closest to the rays the camera at ``c`` sees reflected by the band."""
-    r = np.linspace(r_range[0], r_range[1], 8)
-    phi = 2 * np.pi * np.arange(8) / 8
-    R, P = np.meshgrid(r, phi, indexing="ij")
-    pts = surface.point(R, P).reshape(-1, 3)
-    n = surface.normal(R, P).reshape(-1, 3)
-    d = pts - c
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    refl = d - 2 * np.sum(d * n, axis=1, keepdims=True) * n   # reflected direction (outgoing)
-    # closest point (0, 0, z) to the backward extensions pts - s refl: minimise distance over z
-    A, b = 0.0, 0.0
-    ez = np.array([0.0, 0.0, 1.0])
-    for o, u in zip(pts, refl):
-        Pm = np.eye(3) - np.outer(u, u)
-        A += ez @ Pm @ ez
-        b += ez @ Pm @ o
-    return float(b / A)
+    it_w = np.empty(N, np.int64)
+    it_c = np.empty(N, np.int64)
+    _solve_points(p, C, X, st, use_start, rs, r_lo, r_hi, float(newton_step_limit(r_hi)),
+                  float(newton_stop_length(tol, r_hi)), int(max_iter), float(RANGE_SLACK_MM), float(GRADIENT_TOL),
+                  res, conv, it_w, it_c)
+    if use_start:
+        bad = it_c > 0
+        its = _numpy_iterations(it_w, max_iter)
+        if bad.any():
+            its = max(its, _numpy_iterations(it_c[bad], max_iter))
+    else:
+        its = _numpy_iterations(it_c, max_iter)
+    return Reflection(res[:, 0:3].reshape(shape + (3,)), res[:, 3:6].reshape(shape + (3,)), conv.reshape(shape),
+                      res[:, 6].reshape(shape), its)

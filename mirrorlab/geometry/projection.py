@@ -3,10 +3,14 @@
 Forward: a point ``x_mirror`` is seen by a pinhole at ``c_mirror`` via the
 point ``p`` of the surface ``z = s(x, y)`` where the optical path
 ``|p - c| + |p - x|`` is stationary (Fermat); for a convex mirror it is a
-minimum, so a damped 2-D Newton on ``(x, y)`` converges from a central start.
-The start is a 1-D search along the azimuth of ``x`` over a radius range the
-caller chooses (that range also picks *which* image of the point is meant
-when a mirror region folds: stereo part or inner rim).
+minimum, so a damped 2-D Newton on ``(x, y)`` converges from a start near it.
+The start is a 1-D search along the azimuth of ``x`` (about the mirror axis)
+over a radius range the caller chooses (that range also picks *which* image of
+the point is meant when a mirror region folds: stereo part or inner rim), or a
+warm start from an earlier solve.  The rules of the solve are written once here
+(:func:`search_radii`, :func:`start_index`, :func:`newton_step_limit`,
+:func:`newton_stop_length`, :data:`GRADIENT_TOL`, :data:`RANGE_SLACK_MM`); the
+compiled solve of :mod:`mirrorlab.geometry.kernels` (``compiled=True``) uses them.
 
 Backward: pixel -> camera ray -> surface hit -> reflected ray.
 
@@ -25,7 +29,44 @@ from ..surfaces.base import Surface
 from .rays import intersect_surface, reflect
 
 __all__ = ["Reflection", "reflection_points", "project_points", "ProjectionJacobian", "project_points_jacobian",
-           "BackProjection", "backproject"]
+           "BackProjection", "backproject", "search_radii", "start_index", "newton_step_limit", "newton_stop_length",
+           "GRADIENT_TOL", "RANGE_SLACK_MM"]
+
+# acceptance of a reflection point: |grad of the path length| below this (dimensionless) ...
+GRADIENT_TOL = 1e-6
+# ... and its radius within the accepted range widened by this (mm: rounding at the range's ends)
+RANGE_SLACK_MM = 1e-9
+
+
+def search_radii(r_range: tuple[float, float], search_range: tuple[float, float] | None, n_search: int) -> np.ndarray:
+    """The ``n_search`` radii (mm) of the start search: evenly spaced over ``search_range``, or over
+    ``r_range`` without one."""
+    return np.linspace(*(search_range or (float(r_range[0]), float(r_range[1]))), n_search)
+
+
+def start_index(L: np.ndarray) -> np.ndarray:
+    """Which radius of the search starts Newton, for path lengths ``L`` ``(N, n_search)``: ``(N,)`` indices.
+
+    The best *interior* local minimum (``L[k] < L[k-1]`` and ``L[k] <= L[k+1]``; the first of equal
+    ones), else the global minimum (``np.argmin``: the first NaN if any, else the first smallest).  A
+    minimum at the end of the range is usually the slope of a neighbouring basin (e.g. a model
+    continued past the region it was fitted on).
+    """
+    interior = np.full(L.shape, np.inf)
+    if L.shape[1] >= 3:
+        loc = (L[:, 1:-1] < L[:, :-2]) & (L[:, 1:-1] <= L[:, 2:])
+        interior[:, 1:-1] = np.where(loc, L[:, 1:-1], np.inf)
+    return np.where(np.isfinite(interior).any(axis=1), np.argmin(interior, axis=1), np.argmin(L, axis=1))
+
+
+def newton_step_limit(r_hi: float) -> float:
+    """Longest Newton step (mm): small enough not to jump into another basin of a wavy model."""
+    return max(1.0, 0.05 * r_hi)
+
+
+def newton_stop_length(tol: float, r_hi: float) -> float:
+    """Newton stops after a step shorter than this (mm), or a step that is not finite."""
+    return tol * max(1.0, r_hi)
 
 
 class Reflection(NamedTuple):
@@ -33,7 +74,7 @@ class Reflection(NamedTuple):
 
     point: np.ndarray       # p_mirror of the reflection point (mm)
     normal: np.ndarray      # unit normal there
-    converged: np.ndarray   # bool: Newton step below tol, inside the radius range, both points in front
+    converged: np.ndarray   # bool: Newton stopped, inside the radius range, both points in front, gradient ~0
     gradient: np.ndarray    # |grad of the path length| at the solution (dimensionless)
     iterations: int
 
@@ -47,17 +88,31 @@ def _path_terms(surface: Surface, xy: np.ndarray, c: np.ndarray, x: np.ndarray, 
 def reflection_points(surface: Surface, c_mirror: np.ndarray, x_mirror: np.ndarray,
                       r_range: tuple[float, float], n_search: int = 96, tol: float = 1e-12,
                       max_iter: int = 30, start_xy: np.ndarray | None = None,
-                      search_range: tuple[float, float] | None = None) -> Reflection:
+                      search_range: tuple[float, float] | None = None, compiled: bool = False) -> Reflection:
     """Reflection points for pinholes ``c_mirror`` and world points ``x_mirror`` ``(..., 3)`` (mm).
 
     ``r_range``: radii (mm) of the surface region that may carry the image;
-    the Newton start is the best of ``n_search`` radii along the azimuth of
-    ``x_mirror`` (relative to the pinhole's axis position).  ``start_xy``
+    the Newton start is the radius of :func:`search_radii` (``n_search`` of them
+    along the azimuth of ``x_mirror`` about the mirror axis) that
+    :func:`start_index` picks.  ``start_xy``
     ``(..., 2)`` (mm) replaces that search by a given start (a warm start from
     a previous solve, as a solver iterating on nearby parameters has); points
     whose warm start does not converge are solved again from the search.  ``search_range``
     (mm) limits the start search to a narrower band than the one accepted (default: ``r_range``).
+    Newton stops after a step shorter than :func:`newton_stop_length` (at most ``max_iter`` steps);
+    a point is accepted (``converged``) where it stopped, its radius is in ``r_range``
+    (+- :data:`RANGE_SLACK_MM`), both points are in front of the surface and the path's gradient is
+    below :data:`GRADIENT_TOL`.
+
+    ``compiled=True``: the numba solve of :mod:`mirrorlab.geometry.kernels` where it supports the
+    surface and numba is installed (the same result up to rounding, ~1e-12 mm), else this code.
     """
+    if compiled:
+        from . import kernels
+
+        if kernels.supports(surface):
+            return kernels.reflection_points(surface, c_mirror, x_mirror, r_range, n_search, tol, max_iter,
+                                             start_xy, search_range)
     c = np.asarray(c_mirror, float)
     x = np.asarray(x_mirror, float)
     c, x = np.broadcast_arrays(c, x)
@@ -78,22 +133,15 @@ def reflection_points(surface: Surface, c_mirror: np.ndarray, x_mirror: np.ndarr
             o[bad] = v
         return Reflection(out[0].reshape(shape + (3,)), out[1].reshape(shape + (3,)), out[2].reshape(shape),
                           out[3].reshape(shape), max(warm.iterations, cold.iterations))
-    # -- start: 1-D search along the azimuth of x seen from the axis ---------------
-    phi = np.arctan2(x[:, 1] - 0.0, x[:, 0] - 0.0)
-    rs = np.linspace(*(search_range or (r_lo, r_hi)), n_search)
-    R = np.broadcast_to(rs, (len(phi), n_search))
+    # -- start: 1-D search along the azimuth of x about the mirror axis -------------
+    phi = np.arctan2(x[:, 1], x[:, 0])
+    rs = search_radii(r_range, search_range, n_search)
+    R = np.broadcast_to(rs, (len(phi), len(rs)))
     P = np.broadcast_to(phi[:, None], R.shape)
     z = surface.sag(R, P)
     pts = np.stack([R * np.cos(P), R * np.sin(P), z], axis=-1)
     L = np.linalg.norm(pts - c[:, None], axis=-1) + np.linalg.norm(pts - x[:, None], axis=-1)
-    # prefer the best interior local minimum: a minimum at the end of the range is usually the
-    # slope of a neighbouring basin (e.g. a model continued past the region it was fitted on)
-    interior = np.full(L.shape, np.inf)
-    if n_search >= 3:
-        loc = (L[:, 1:-1] < L[:, :-2]) & (L[:, 1:-1] <= L[:, 2:])
-        interior[:, 1:-1] = np.where(loc, L[:, 1:-1], np.inf)
-    k = np.where(np.isfinite(interior).any(axis=1), np.argmin(interior, axis=1), np.argmin(L, axis=1))
-    r_start = rs[k]
+    r_start = rs[start_index(L)]
     xy = np.stack([r_start * np.cos(phi), r_start * np.sin(phi)], axis=-1)
     ref = _newton(surface, c, x, xy, r_lo, r_hi, tol, max_iter)
     return Reflection(ref.point.reshape(shape + (3,)), ref.normal.reshape(shape + (3,)), ref.converged.reshape(shape),
@@ -105,7 +153,8 @@ def _newton(surface: Surface, c: np.ndarray, x: np.ndarray, xy: np.ndarray, r_lo
     """Damped Newton on the optical path from starts ``xy`` ``(N, 2)``; flat ``(N, ...)`` results."""
     # -- damped Newton on the path length (only on points not yet converged) ------
     done = np.zeros(len(xy), bool)
-    lim = max(1.0, 0.05 * r_hi)  # mm per step: small enough not to jump into another basin of a wavy model
+    lim = newton_step_limit(r_hi)
+    stop = newton_stop_length(tol, r_hi)
     it = 0
     for it in range(1, max_iter + 1):
         a = np.nonzero(~done)[0]
@@ -139,7 +188,7 @@ def _newton(surface: Surface, c: np.ndarray, x: np.ndarray, xy: np.ndarray, r_lo
         n = np.hypot(sx, sy)
         scale = np.where(n > lim, lim / np.maximum(n, 1e-300), 1.0)
         xy[a] = xya + np.stack([sx * scale, sy * scale], axis=-1)
-        fin = (n < tol * max(1.0, r_hi)) | ~np.isfinite(n)
+        fin = (n < stop) | ~np.isfinite(n)
         done[a[fin]] = True
     p, zx, zy, _ = _path_terms(surface, xy, c, x, order=1)
     nrm = np.stack([-zx, -zy, np.ones_like(zx)], axis=-1)
@@ -150,7 +199,8 @@ def _newton(surface: Surface, c: np.ndarray, x: np.ndarray, xy: np.ndarray, r_lo
     grad = np.hypot(s[:, 0] + s[:, 2] * zx, s[:, 1] + s[:, 2] * zy)
     r = np.hypot(xy[:, 0], xy[:, 1])
     front = (np.sum((c - p) * nrm, -1) > 0) & (np.sum((x - p) * nrm, -1) > 0)
-    conv = done & (r >= r_lo - 1e-9) & (r <= r_hi + 1e-9) & front & np.isfinite(r) & (grad < 1e-6)
+    conv = (done & (r >= r_lo - RANGE_SLACK_MM) & (r <= r_hi + RANGE_SLACK_MM) & front & np.isfinite(r)
+            & (grad < GRADIENT_TOL))
     return Reflection(p, nrm, conv, grad, it)
 
 

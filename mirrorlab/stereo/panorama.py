@@ -1,4 +1,4 @@
-"""Panoramic expansion of catadioptric images onto a virtual cylinder (pure numpy + ``cv2.remap``).
+"""Panoramic expansion of catadioptric images onto a virtual cylinder.
 
 Panorama frame
     Origin at the sensor's viewpoint, ``z`` along the rig axis (up), ``x`` the rig's ``x``.
@@ -20,11 +20,13 @@ Two expansions (both give, per panorama pixel, the image pixel to sample and the
   four-quadrant stitching: every pixel of the cylinder maps directly.
 * :func:`model_expansion`: any surface model and any camera pose (non-central, deformed,
   calibrated): each panorama pixel's point on a cylinder of radius ``radius_mm`` is projected
-  through the mirror by the reflection solve (:func:`mirrorlab.geometry.projection.project_points`).
+  through the mirror by the reflection solve (:func:`mirrorlab.geometry.projection.reflection_points`,
+  compiled by :mod:`mirrorlab.geometry.kernels` where numba is installed).
   Exact for points at that radius; the rays stored with the map are exact for every distance,
   so distances triangulated from them do not depend on the cylinder radius.
 
-Units: mm and radians inside; the spec's elevations are in degrees (``_deg``).
+Units: mm and radians inside; the spec's elevations are in degrees (``_deg``).  Pure numpy and
+``cv2.remap`` apart from that reflection solve.
 """
 
 from __future__ import annotations
@@ -275,14 +277,18 @@ def central_expansion(spec: PanoramaSpec, a: float, b: float, intrinsics: Pinhol
 def model_expansion(spec: PanoramaSpec, surface: Surface, intrinsics: PinholeCamera, T_mirror_cam: np.ndarray,
                     T_rig_mirror: np.ndarray, T_rig_pano: np.ndarray, r_range: tuple[float, float],
                     radius_mm: float = 3000.0, camera: str = "camera", extra_top: int = 0, step: int = 8,
-                    progress=None) -> Expansion:
+                    progress=None, compiled: bool = True) -> Expansion:
     """Expansion of any mirror surface and camera pose by the reflection solve.
 
     Each pixel's point ``radius_mm * (cos phi, sin phi, tan e)`` of the panorama frame is
     projected into the camera through ``surface`` (mirror frame, ``T_rig_mirror``);
-    the solve runs from a radius search on every ``step``-th row and column and from the
-    interpolated reflection points (a warm start) everywhere else.  The stored ray of a pixel
-    is the reflected ray through its reflection point (exact at every distance).
+    the solve runs from a radius search on every ``step``-th row and column, from the
+    interpolated reflection points (a warm start) everywhere else, and from the search again on
+    the pixels within ``step`` of the coarse solve's region that the interpolation does not
+    reach.  The stored ray of a pixel is the reflected ray through its reflection point (exact
+    at every distance).  ``compiled``: solve with the numba kernel where it supports ``surface``
+    (every surface model of this package: about 10 times faster at 2048 px, see
+    ``results/bench/projection.json``; the same maps up to rounding), else with numpy.
     """
     import cv2
 
@@ -296,7 +302,7 @@ def model_expansion(spec: PanoramaSpec, surface: Surface, intrinsics: PinholeCam
     iy = np.unique(np.r_[np.arange(0, H, step), H - 1])
     ix = np.unique(np.r_[np.arange(0, W, step), W - 1])
     Xc = X_m[np.ix_(iy, ix)]
-    refl_c = reflection_points(surface, np.broadcast_to(c_m, Xc.shape), Xc, r_range)
+    refl_c = reflection_points(surface, np.broadcast_to(c_m, Xc.shape), Xc, r_range, compiled=compiled)
     xy_c = np.where(refl_c.converged[..., None], refl_c.point[..., :2], np.nan).astype(np.float32)
     if progress:
         progress(f"coarse solve {len(iy)}x{len(ix)}: {int(refl_c.converged.sum())} converged")
@@ -310,7 +316,7 @@ def model_expansion(spec: PanoramaSpec, surface: Surface, intrinsics: PinholeCam
     P = np.full((H, W, 3), np.nan)
     conv = np.zeros((H, W), bool)
     cc = np.broadcast_to(c_m, (int(have.sum()), 3))
-    rw = reflection_points(surface, cc, X_m[have], r_range, start_xy=start[have])
+    rw = reflection_points(surface, cc, X_m[have], r_range, start_xy=start[have], compiled=compiled)
     P[have] = rw.point
     conv[have] = rw.converged
     # pixels next to the edge of the coarse solve's region: a full search
@@ -318,7 +324,8 @@ def model_expansion(spec: PanoramaSpec, surface: Surface, intrinsics: PinholeCam
     if edge.any():
         near = cv2.dilate(have.astype(np.uint8), np.ones((2 * step + 1, 2 * step + 1), np.uint8)).astype(bool) & edge
         if near.any():
-            re = reflection_points(surface, np.broadcast_to(c_m, (int(near.sum()), 3)), X_m[near], r_range)
+            re = reflection_points(surface, np.broadcast_to(c_m, (int(near.sum()), 3)), X_m[near], r_range,
+                                   compiled=compiled)
             P[near] = re.point
             conv[near] = re.converged
     ok = conv.copy()
