@@ -6,9 +6,12 @@ mirror; points lie around the rig at 0.3 to 2 m in the stereo band.  Cases, each
 points: the cold solve (radius search along the azimuth, then Newton) and the warm-started solve
 a calibration uses (Newton from the previous iteration's reflection points), each through the
 ground-truth height field and through the calibration models; plus the projection Jacobian
-(implicit differentiation) the solver evaluates with every residual; and, for ``hyperbola:N`` and
-``poly:K``, the compiled (numba) kernel of :mod:`mirrorlab.geometry.kernels`, cold (central start)
-and warm.
+(implicit differentiation) the solver evaluates with every residual; and the compiled (numba)
+solve of :mod:`mirrorlab.geometry.kernels` (``compiled=True``), cold (the same radius search) and
+warm, with its largest distance from the numpy reflection points and whether both accept the same
+points.  Last, the path that needs the speed: the model-based panorama expansion
+(:func:`mirrorlab.stereo.panorama.model_expansion`, 2048 px wide, -50..3 deg) of the Ozawa rig's
+as-built lower mirror, numpy against compiled.
 """
 
 from __future__ import annotations
@@ -25,9 +28,12 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from mirrorlab.calibrate.models import initial_surface, parse_model, surface_param_derivatives  # noqa: E402
 from mirrorlab.frames import apply_T, invert_T  # noqa: E402
+from mirrorlab.geometry import kernels  # noqa: E402
 from mirrorlab.geometry.projection import project_points, project_points_jacobian  # noqa: E402
 from mirrorlab.scene.realise import realise  # noqa: E402
 from mirrorlab.scene.scene import load_scene  # noqa: E402
+from mirrorlab.stereo.geometry import from_scene  # noqa: E402
+from mirrorlab.stereo.panorama import PanoramaSpec, model_expansion  # noqa: E402
 from mirrorlab.surfaces.design import DesignSurface  # noqa: E402
 
 
@@ -38,6 +44,31 @@ def _time(f, repeats):
         f()
         ts.append(time.perf_counter() - t)
     return float(np.median(ts))
+
+
+def _expansion(width: int = 2048) -> dict:
+    """Model-based panorama expansion of the Ozawa rig's as-built lower mirror, numpy and compiled."""
+    g = from_scene("ozawa2023-vertical", "truth")
+    s = g.sensor(g.upper_lower()[1])
+    spec = PanoramaSpec(width, None, (-50.0, 3.0))
+    run = lambda compiled: model_expansion(spec, s.surface, s.intrinsics, s.T_mirror_cam, s.T_rig_mirror,  # noqa: E731
+                                           s.T_rig_pano, s.r_range, compiled=compiled)
+    res, t = {}, {}
+    for compiled in (False, True):
+        t0 = time.perf_counter()
+        res[compiled] = run(compiled)
+        t[compiled] = time.perf_counter() - t0
+    a, b = res[False], res[True]
+    both = a.valid & b.valid
+    out = {"rig": "ozawa2023-vertical (truth)", "camera": s.camera, "surface": type(s.surface).__name__,
+           "size": [spec.width, spec.height], "numpy_s": t[False], "compiled_s": t[True],
+           "compiled_speedup": t[False] / t[True], "same_valid": bool(np.array_equal(a.valid, b.valid)),
+           "max_map_difference_px": float(max(np.abs(a.map_x[both] - b.map_x[both]).max(),
+                                              np.abs(a.map_y[both] - b.map_y[both]).max()))}
+    print(f"model_expansion {spec.width}x{spec.height} ({out['surface']}): numpy {t[False]:.1f} s, compiled "
+          f"{t[True]:.1f} s (x{out['compiled_speedup']:.1f}); same valid pixels {out['same_valid']}, "
+          f"max map difference {out['max_map_difference_px']:.1e} px")
+    return out
 
 
 def main(n: int = 50_000, repeats: int = 3) -> dict:
@@ -69,27 +100,35 @@ def main(n: int = 50_000, repeats: int = 3) -> dict:
         jac = _time(lambda: project_points_jacobian(s, cam.intrinsics, T, X, mir.r_stereo, start_xy=warm_start,
                                                     param_derivatives=pd), 1)
         extra = {}
-        from mirrorlab.geometry import kernels
-
         if kernels.supports(s):
-            kernels.project_points_compiled(s, cam.intrinsics, T, X[:10], mir.r_stereo)   # compile (cached)
-            ccold = _time(lambda: kernels.project_points_compiled(s, cam.intrinsics, T, X, mir.r_stereo), repeats)
-            cwarm = _time(lambda: kernels.project_points_compiled(s, cam.intrinsics, T, X, mir.r_stereo,
-                                                                  start_xy=warm_start), repeats)
-            extra = {"numba_cold_Mpts_per_s": n / ccold / 1e6, "numba_warm_Mpts_per_s": n / cwarm / 1e6,
-                     "numba_cold_over_numpy_cold": cold / ccold, "numba_warm_over_numpy_warm": warm / cwarm}
+            project_points(s, cam.intrinsics, T, X[:10], mir.r_stereo, compiled=True)   # compile (cached)
+            ccold = _time(lambda: project_points(s, cam.intrinsics, T, X, mir.r_stereo, compiled=True), repeats)
+            cwarm = _time(lambda: project_points(s, cam.intrinsics, T, X, mir.r_stereo, start_xy=warm_start,
+                                                 compiled=True), repeats)
+            cpx, crefl = project_points(s, cam.intrinsics, T, X, mir.r_stereo, compiled=True)
+            both = refl.converged & crefl.converged
+            extra = {"compiled_cold_Mpts_per_s": n / ccold / 1e6, "compiled_warm_Mpts_per_s": n / cwarm / 1e6,
+                     "compiled_cold_over_numpy_cold": cold / ccold, "compiled_warm_over_numpy_warm": warm / cwarm,
+                     "compiled_same_converged": bool(np.array_equal(refl.converged, crefl.converged)),
+                     "compiled_max_point_difference_mm": float(np.abs(crefl.point[both] - refl.point[both]).max()),
+                     "compiled_max_pixel_difference_px": float(np.abs(cpx[both] - px[both]).max())}
         out["cases"][name] = {**extra, "converged": ok, "cold_Mpts_per_s": n / cold / 1e6, "warm_Mpts_per_s": n / warm / 1e6,
                               "warm_over_cold": cold / warm, "jacobian_warm_Mpts_per_s": n / jac / 1e6,
                               "n_params": s.n_params}
         print(f"{name:28s} cold {n / cold / 1e6:6.3f} M/s  warm {n / warm / 1e6:6.3f} M/s  "
               f"jacobian {n / jac / 1e6:6.3f} M/s  ({ok} of {n} converged)")
         if extra:
-            print(f"{'':28s} numba: cold {extra['numba_cold_Mpts_per_s']:6.3f} M/s (central start)  "
-                  f"warm {extra['numba_warm_Mpts_per_s']:6.3f} M/s")
+            print(f"{'':28s} compiled: cold {extra['compiled_cold_Mpts_per_s']:6.3f} M/s  "
+                  f"warm {extra['compiled_warm_Mpts_per_s']:6.3f} M/s  (x{extra['compiled_cold_over_numpy_cold']:.1f}, "
+                  f"x{extra['compiled_warm_over_numpy_warm']:.1f}; max difference "
+                  f"{extra['compiled_max_point_difference_mm']:.1e} mm)")
+    out["model_expansion"] = _expansion()
     out["target_Mpts_per_s"] = 5.0
     out["note"] = ("timed side by side in one run; absolute rates depend on machine load (compare ratios); "
                    "numba threads: " + str(__import__("os").environ.get("NUMBA_NUM_THREADS", "default")))
-    out["machine"] = {"python": platform.python_version(), "numpy": np.__version__, "cpus": __import__("os").cpu_count()}
+    out["machine"] = {"python": platform.python_version(), "numpy": np.__version__, "cpus": __import__("os").cpu_count(),
+                      "numba": kernels._nb.__version__ if kernels.available() else None,
+                      "numba_threads": kernels._nb.get_num_threads() if kernels.available() else None}
     dest = Path(__file__).resolve().parents[1] / "results" / "bench" / "projection.json"
     dest.parent.mkdir(parents=True, exist_ok=True)
     dest.write_text(json.dumps(out, indent=1) + "\n")
