@@ -49,8 +49,8 @@ import math
 
 import numpy as np
 
-from .projection import (GRADIENT_TOL, RANGE_SLACK_MM, Reflection, newton_step_limit, newton_stop_length,
-                         search_radii)
+from .reflection_rules import (GRADIENT_TOL, RANGE_SLACK_MM, Reflection, newton_step_limit, newton_stop_length,
+                               search_radii)
 
 __all__ = ["available", "supports", "encode_surface", "reflection_points", "start_index"]
 

@@ -8,9 +8,10 @@ The start is a 1-D search along the azimuth of ``x`` (about the mirror axis)
 over a radius range the caller chooses (that range also picks *which* image of
 the point is meant when a mirror region folds: stereo part or inner rim), or a
 warm start from an earlier solve.  The rules of the solve are written once here
-(:func:`search_radii`, :func:`start_index`, :func:`newton_step_limit`,
-:func:`newton_stop_length`, :data:`GRADIENT_TOL`, :data:`RANGE_SLACK_MM`); the
-compiled solve of :mod:`mirrorlab.geometry.kernels` (``compiled=True``) uses them.
+in :mod:`mirrorlab.geometry.reflection_rules` (:func:`search_radii`, :func:`start_index`,
+:func:`newton_step_limit`, :func:`newton_stop_length`, :data:`GRADIENT_TOL`,
+:data:`RANGE_SLACK_MM`), which this numpy solve and the compiled one of
+:mod:`mirrorlab.geometry.kernels` (``compiled=True``) both use.
 
 Backward: pixel -> camera ray -> surface hit -> reflected ray.
 
@@ -27,57 +28,12 @@ import numpy as np
 from ..frames import apply_R, apply_T, invert_T
 from ..surfaces.base import Surface
 from .rays import intersect_surface, reflect
+from .reflection_rules import (GRADIENT_TOL, RANGE_SLACK_MM, Reflection, newton_step_limit, newton_stop_length,
+                               search_radii, start_index)
 
 __all__ = ["Reflection", "reflection_points", "project_points", "ProjectionJacobian", "project_points_jacobian",
            "BackProjection", "backproject", "search_radii", "start_index", "newton_step_limit", "newton_stop_length",
            "GRADIENT_TOL", "RANGE_SLACK_MM"]
-
-# acceptance of a reflection point: |grad of the path length| below this (dimensionless) ...
-GRADIENT_TOL = 1e-6
-# ... and its radius within the accepted range widened by this (mm: rounding at the range's ends)
-RANGE_SLACK_MM = 1e-9
-
-
-def search_radii(r_range: tuple[float, float], search_range: tuple[float, float] | None, n_search: int) -> np.ndarray:
-    """The ``n_search`` radii (mm) of the start search: evenly spaced over ``search_range``, or over
-    ``r_range`` without one."""
-    return np.linspace(*(search_range or (float(r_range[0]), float(r_range[1]))), n_search)
-
-
-def start_index(L: np.ndarray) -> np.ndarray:
-    """Which radius of the search starts Newton, for path lengths ``L`` ``(N, n_search)``: ``(N,)`` indices.
-
-    The best *interior* local minimum (``L[k] < L[k-1]`` and ``L[k] <= L[k+1]``; the first of equal
-    ones), else the global minimum (``np.argmin``: the first NaN if any, else the first smallest).  A
-    minimum at the end of the range is usually the slope of a neighbouring basin (e.g. a model
-    continued past the region it was fitted on).
-    """
-    interior = np.full(L.shape, np.inf)
-    if L.shape[1] >= 3:
-        loc = (L[:, 1:-1] < L[:, :-2]) & (L[:, 1:-1] <= L[:, 2:])
-        interior[:, 1:-1] = np.where(loc, L[:, 1:-1], np.inf)
-    return np.where(np.isfinite(interior).any(axis=1), np.argmin(interior, axis=1), np.argmin(L, axis=1))
-
-
-def newton_step_limit(r_hi: float) -> float:
-    """Longest Newton step (mm): small enough not to jump into another basin of a wavy model."""
-    return max(1.0, 0.05 * r_hi)
-
-
-def newton_stop_length(tol: float, r_hi: float) -> float:
-    """Newton stops after a step shorter than this (mm), or a step that is not finite."""
-    return tol * max(1.0, r_hi)
-
-
-class Reflection(NamedTuple):
-    """Solution of the reflection-point problem; all ``(...,)`` or ``(..., 3)``."""
-
-    point: np.ndarray       # p_mirror of the reflection point (mm)
-    normal: np.ndarray      # unit normal there
-    converged: np.ndarray   # bool: Newton stopped, inside the radius range, both points in front, gradient ~0
-    gradient: np.ndarray    # |grad of the path length| at the solution (dimensionless)
-    iterations: int
-
 
 def _path_terms(surface: Surface, xy: np.ndarray, c: np.ndarray, x: np.ndarray, order: int):
     z, zx, zy, *second = surface.derivatives_xy(xy[..., 0], xy[..., 1], order=order)
