@@ -95,7 +95,7 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
                                                                        "calibrate", "score", "depth"]
     # the demo now also renders one image pair of the compact rig and checks its corners
     rman = json.loads((out / m["headline"]["render_dataset"]).read_text())
-    assert rman["schema"] == "mirrorlab.dataset/1" and m["headline"]["render_views"] == 8
+    assert rman["schema"] == "mirrorlab.dataset/2" and m["headline"]["render_views"] == 8
     # ... and ends with a calibration on those 4 pairs, scored on 3 independent pairs (half resolution,
     # hyperbola:1 against a deformed surface: model misfit, not noise; measured 0.69 px train, 1.97 px
     # test, the same to 1e-4 px with the AVX2 code paths (scripts/as-avx2.sh); bounds 3x those)
