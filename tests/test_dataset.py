@@ -46,6 +46,12 @@ def seeded(tmp_path_factory):
     return _render(tmp_path_factory.mktemp("seeded") / "ds", "--deform-seed", "5")
 
 
+@pytest.fixture(scope="module")
+def one_switch(tmp_path_factory):
+    """Each switch alone: ``--no-deform`` (assembly errors on) and ``--no-assembly`` (deformation on)."""
+    return [_render(tmp_path_factory.mktemp(n) / "ds", f"--{n}") for n in ("no-deform", "no-assembly")]
+
+
 def _renderer_input(folder: Path):
     """The as-built rig the renderer was given for this folder: its own request, resolved the way
     ``render_dataset`` resolves it (the reference of these tests, not a route any consumer takes)."""
@@ -79,7 +85,7 @@ def test_manifest_and_view_truth_round_trip(seeded):
         assert v.complete(seeded)
 
 
-def test_truth_every_consumer_sees_is_what_was_rendered(plain, seeded):
+def test_truth_every_consumer_sees_is_what_was_rendered(plain, seeded, one_switch):
     """Surfaces bit-identical to the renderer's (the stored float64 surface, and the render mesh made
     from it), poses equal to 1e-12 mm (exact where no frame change is involved)."""
     from mirrorlab.dataset import open as open_dataset
@@ -87,7 +93,10 @@ def test_truth_every_consumer_sees_is_what_was_rendered(plain, seeded):
     from mirrorlab.stereo.geometry import from_dataset
     from mirrorlab.surfaces.mesh import surface_mesh
 
-    for folder in (plain, seeded):
+    nodef, noasm = one_switch
+    assert open_dataset(nodef).as_built_rig().surfaces[0].kind == "design"
+    assert open_dataset(noasm).as_built_rig().surfaces[0].kind == "heightfield"
+    for folder in (plain, seeded, nodef, noasm):
         rr = _renderer_input(folder)
         ds = open_dataset(folder)
         truth = ds.as_built_rig()                      # what the score reads

@@ -199,15 +199,18 @@ class ViewTruth:
                   "T_world_cam": self.T_world_cam.tolist()})
         if self.T_world_mirror is not None or self.kind == "rig":
             d["T_world_mirror"] = None if self.T_world_mirror is None else self.T_world_mirror.tolist()
-        d.update({"region": self.region, "scale": self.scale, "render_seed": self.render_seed, "leds": [dict(x) for x in self.leds],
+        if self.kind == "rig":
+            d["region"] = self.region
+        d.update({"scale": self.scale, "render_seed": self.render_seed, "leds": [dict(x) for x in self.leds],
                   "board_pattern": None if self.board_pattern is None else list(self.board_pattern),
                   "square_mm": self.square_mm,
                   "T_world_board": None if self.T_world_board is None else self.T_world_board.tolist(),
                   "corners_px": [[float(p[0]), float(p[1])] if v else None for p, v in zip(self.corners_px, vis)],
                   "corners_reason": list(self.corners_reason),
-                  "corners_world": self.corners_world.tolist(),
-                  "reflection_points_world": [p.tolist() if v and np.all(np.isfinite(p)) else None
-                                              for p, v in zip(self.reflection_points_world, vis)]})
+                  "corners_world": self.corners_world.tolist()})
+        if self.kind == "rig":        # a pinhole view has no mirror to reflect in
+            d["reflection_points_world"] = [p.tolist() if v and np.all(np.isfinite(p)) else None
+                                            for p, v in zip(self.reflection_points_world, vis)]
         return d
 
     @classmethod
