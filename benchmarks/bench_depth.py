@@ -26,7 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from mirrorlab.stereo.depth import MatcherSettings, StereoPipeline  # noqa: E402
-from mirrorlab.stereo.geometry import from_scene  # noqa: E402
+from mirrorlab.stereo.geometry import from_dataset  # noqa: E402
 from mirrorlab.stereo.panorama import PanoramaSpec  # noqa: E402
 
 REPEATS = 7
@@ -52,7 +52,10 @@ def time_case(p: StereoPipeline, imgs, repeats: int = REPEATS) -> dict[str, floa
 
 def main() -> None:
     imgs = frame_images(ROOT / "runs" / "depth" / f"{SCENE}-frame")
-    geoms = {"nominal": from_scene(SCENE, "nominal"), "truth": from_scene(SCENE, "truth")}
+    from mirrorlab.dataset import open as open_dataset
+
+    ds = open_dataset(ROOT / "runs" / "depth" / f"{SCENE}-frame")      # the truth the frame was rendered with
+    geoms = {"nominal": from_dataset(ds, "nominal"), "truth": from_dataset(ds, "truth")}
     cases = []
     # disparity range: nearest distance 0.84 m at width 2048 (D = 96 > f_v B / 0.84 m = 95.5 px; Ozawa's
     # experiment spans 1-5 m), scaled with the width; plus D = 128 (0.63 m) at 2048
