@@ -329,3 +329,21 @@ def test_projection_jacobians_match_finite_differences():
         Tm[:3, :3] = T[:3, :3] @ rotation_from_rotvec(-w)
         fd = (px_of(Tp, X) - px_of(Tm, X)) / 2e-7
         assert np.nanmax(np.abs(fd[ok] - J.d_rotation[ok][:, :, k])) < 1e-5 * np.nanmax(np.abs(J.d_rotation[ok]))
+
+
+def test_the_start_search_in_blocks_gives_the_same_points(monkeypatch):
+    """The numpy start search runs in blocks of points (its memory: a height field's sag holds
+    n_search x 16 spline terms per point); block boundaries must not change a single bit."""
+    from mirrorlab.geometry import projection as pr
+    from mirrorlab.scene.realise import realise
+
+    rr = realise(load_scene("jud2014-compact"), scale=0.25)
+    m = rr.mirrors["top"]
+    rng = np.random.default_rng(3)
+    x = np.c_[rng.uniform(-2000, 2000, 500), rng.uniform(-2000, 2000, 500), rng.uniform(-300, 300, 500)]
+    c = np.array([0.0, 0.0, 98.0])
+    whole = pr.reflection_points(m.surface, c, x, m.r_stereo)
+    monkeypatch.setattr(pr, "SEARCH_BLOCK", 37)
+    blocks = pr.reflection_points(m.surface, c, x, m.r_stereo)
+    assert whole.converged.sum() > 100
+    assert np.array_equal(whole.point, blocks.point, equal_nan=True) and np.array_equal(whole.converged, blocks.converged)

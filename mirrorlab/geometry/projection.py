@@ -35,6 +35,10 @@ __all__ = ["Reflection", "reflection_points", "project_points", "ProjectionJacob
            "BackProjection", "backproject", "search_radii", "start_index", "newton_step_limit", "newton_stop_length",
            "GRADIENT_TOL", "RANGE_SLACK_MM"]
 
+# points per block of the start search (a bound on its memory: ~3 GB for a height field)
+SEARCH_BLOCK = 65536
+
+
 def _path_terms(surface: Surface, xy: np.ndarray, c: np.ndarray, x: np.ndarray, order: int):
     z, zx, zy, *second = surface.derivatives_xy(xy[..., 0], xy[..., 1], order=order)
     p = np.stack([xy[..., 0], xy[..., 1], z], axis=-1)
@@ -92,12 +96,17 @@ def reflection_points(surface: Surface, c_mirror: np.ndarray, x_mirror: np.ndarr
     # -- start: 1-D search along the azimuth of x about the mirror axis -------------
     phi = np.arctan2(x[:, 1], x[:, 0])
     rs = search_radii(r_range, search_range, n_search)
-    R = np.broadcast_to(rs, (len(phi), len(rs)))
-    P = np.broadcast_to(phi[:, None], R.shape)
-    z = surface.sag(R, P)
-    pts = np.stack([R * np.cos(P), R * np.sin(P), z], axis=-1)
-    L = np.linalg.norm(pts - c[:, None], axis=-1) + np.linalg.norm(pts - x[:, None], axis=-1)
-    r_start = rs[start_index(L)]
+    r_start = np.empty(len(phi))
+    # in blocks: the search evaluates n_search surface points per point (a height field's sag holds
+    # (N, n_search, 4, 4) spline terms, ~50 KB per point), so millions of points at once run out of memory
+    for k in range(0, len(phi), SEARCH_BLOCK):
+        sl = slice(k, k + SEARCH_BLOCK)
+        R = np.broadcast_to(rs, (len(phi[sl]), len(rs)))
+        P = np.broadcast_to(phi[sl, None], R.shape)
+        z = surface.sag(R, P)
+        pts = np.stack([R * np.cos(P), R * np.sin(P), z], axis=-1)
+        L = np.linalg.norm(pts - c[sl, None], axis=-1) + np.linalg.norm(pts - x[sl, None], axis=-1)
+        r_start[sl] = rs[start_index(L)]
     xy = np.stack([r_start * np.cos(phi), r_start * np.sin(phi)], axis=-1)
     ref = _newton(surface, c, x, xy, r_lo, r_hi, tol, max_iter)
     return Reflection(ref.point.reshape(shape + (3,)), ref.normal.reshape(shape + (3,)), ref.converged.reshape(shape),
