@@ -243,7 +243,9 @@ def test_real_single_mirror_camera_beats_the_toolbox_reference(tmp_path):
     from mirrorlab.calibrate.single import calibrate_single
 
     d = REAL / "ocamcalib_VMRImage"
-    doc = calibrate_single(d, (6, 7), 30.0, "poly:4", tmp_path / "c.json", corners=d / "corners_ocam_subpixel.npz")
+    r = calibrate_single(d, (6, 7), 30.0, "poly:4", tmp_path / "c.json", corners=d / "corners_ocam_subpixel.npz")
+    assert r.ok and r.n_points_all >= r.n_points and r.to_dict()["rms_all_px"] == r.rms_all_px
+    doc = r.to_dict()
     assert doc["converged"], doc["reason"]
     assert doc["n_points_all"] == 420 and len(doc["images_used"]) == 10
     assert doc["rms_all_px"] <= 0.35

@@ -74,7 +74,7 @@ def test_clean_synthetic_set_keeps_every_corner(tmp_path):
     misfit of a model with more freedom than the truth)."""
     px, bxy = _synthetic_corners()
     corners, _ = _write_set(tmp_path, px, bxy)
-    doc = calibrate_single(tmp_path, PATTERN, 30.0, "hyperbola:1", tmp_path / "c.json", corners=corners)
+    doc = calibrate_single(tmp_path, PATTERN, 30.0, "hyperbola:1", tmp_path / "c.json", corners=corners).to_dict()
     assert doc["converged"], doc["reason"]
     acc = _check_accounting(doc)
     assert acc["detected"] == acc["kept"] == doc["n_points_all"] == 420
@@ -95,7 +95,7 @@ def test_every_detected_corner_is_accounted_for_with_its_reason(tmp_path):
     px[3] = px[3].mean(axis=0)
     px[4] += [150.0, 0.0]
     corners, names = _write_set(tmp_path, px, bxy)
-    doc = calibrate_single(tmp_path, PATTERN, 30.0, "poly:4", tmp_path / "c.json", corners=corners)
+    doc = calibrate_single(tmp_path, PATTERN, 30.0, "poly:4", tmp_path / "c.json", corners=corners).to_dict()
     assert doc["converged"], doc["reason"]
     acc = _check_accounting(doc)
     assert acc["detected"] == 9 * 42 and acc["images_without_board"] == 1
@@ -174,7 +174,7 @@ def test_calibrate_single_takes_a_folder_of_pgm_images(tmp_path):
         low.rename(tmp_path / name)
     (tmp_path / "notes.txt").write_text("not an image")
     out = tmp_path / "out" / "c.json"
-    doc = calibrate_single(tmp_path, (8, 6), 24.0, "hyperbola:1", out, workers=1)
+    doc = calibrate_single(tmp_path, (8, 6), 24.0, "hyperbola:1", out, workers=1).to_dict()
     assert [p["image"] for p in doc["per_image"]] == ["b0.pgm", "b1.PGM", "b2.pgm", "b3.ppm"]
     assert all(p["found"] and p["n_detected"] == 48 for p in doc["per_image"]), doc["per_image"]
     assert doc["corner_accounting"]["detected"] == 4 * 48

@@ -36,10 +36,11 @@ Images without a detected board contribute no corners; ``per_image`` gives each 
 
 from __future__ import annotations
 
+import copy
 import time
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -55,7 +56,7 @@ from .setup import init_board_poses
 from .solver import NO_REFLECTION_REASON, SolveOptions, solve
 from .synthetic import board_grid
 
-__all__ = ["calibrate_single", "single_summary", "load_corners_npz", "detect_images"]
+__all__ = ["calibrate_single", "SingleCalibration", "single_summary", "load_corners_npz", "detect_images"]
 
 NO_REFLECTION = NO_REFLECTION_REASON
 OUTLIER = "reprojection error above the outlier threshold"
@@ -106,7 +107,10 @@ def _start_state(W: int, H: int, f: float, ecc: float, D: float, cx: float, cy: 
 
 def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm: float, model: str, out: str | Path,
                      corners: str | Path | None = None, distance_mm: float = 100.0, workers: int = 2,
-                     echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+                     echo: Callable[[str], None] | None = None) -> "SingleCalibration":
+    """Calibrate one real mirror camera from the board images in ``images_dir`` (or the corners file
+    ``corners``); writes ``out`` (its :meth:`SingleCalibration.to_dict`) and returns the result -- a
+    failed one too, with its reason."""
     t0 = time.perf_counter()
     say = echo or (lambda m: None)
     spec = parse_model(model)
@@ -181,7 +185,7 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
                "corner_accounting": {"detected": int(obs.n), "kept": 0, "rejected": {},
                                      "dropped_at_start": {"no central start fits the detected boards": int(obs.n)}}}
         write_json_atomic(out, doc)
-        return doc
+        return SingleCalibration.from_dict(doc)
     _, f, ecc, st, r0, obs_start, failed = best
     start_name = f"central hyperbola, f {f:.0f} px, a/b {ecc}"
     dropped = _start_drops(obs, failed, r0, start_name)
@@ -229,7 +233,7 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
         from .plots import residual_maps
 
         residual_maps(r, Path(out).with_name(Path(out).stem + ".residuals.png"), f"{spec.name} on {images_dir.name}")
-    return doc
+    return SingleCalibration.from_dict(doc)
 
 
 def _solve_single(st: RigState, obs: Observations, Tb: np.ndarray, spec, hyp, say):
@@ -325,13 +329,47 @@ def _account(per_image: list[dict[str, Any]], n_detected: int, n_kept: int, reje
     return acc
 
 
-def single_summary(doc: dict[str, Any]) -> tuple[bool, str]:
-    """``(calibrated?, the line the command line prints)`` of a single-mirror calibration's document."""
-    if "rms_px" not in doc:
-        return False, f"calibration failed: {doc['reason']}"
-    acc = doc.get("corner_accounting")
+@dataclass(frozen=True)
+class SingleCalibration:
+    """A single-mirror calibration (its JSON is :meth:`to_dict`: these fields and the rest of
+    ``document``, per-image results, rejected and dropped corners with their reasons, the redo).
+
+    ``rms_px``: over the kept corners; ``rms_all_px``: over every corner with a board pose that the
+    model maps (``n_points_all >= n_points``); ``corner_accounting``: detected = kept + rejected +
+    dropped at the start, counted by reason.  A failed calibration has ``rms_px`` None and a ``reason``."""
+
+    converged: bool
+    reason: str
+    model: str | None
+    rms_px: float | None
+    rms_all_px: float | None
+    n_points: int | None
+    n_points_all: int | None
+    images_used: tuple[str, ...]
+    corner_accounting: Mapping[str, Any]
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.rms_px is not None
+
+    def to_dict(self) -> dict[str, Any]:
+        return copy.deepcopy(dict(self.document))
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "SingleCalibration":
+        return cls(bool(d.get("converged", False)), str(d.get("reason", "")), d.get("model"), d.get("rms_px"),
+                   d.get("rms_all_px"), d.get("n_points"), d.get("n_points_all"), tuple(d.get("images_used", ())),
+                   dict(d.get("corner_accounting", {})), dict(d))
+
+
+def single_summary(r: "SingleCalibration") -> tuple[bool, str]:
+    """``(calibrated?, the line the command line prints)`` of a single-mirror calibration."""
+    if not r.ok:
+        return False, f"calibration failed: {r.reason}"
+    acc = r.corner_accounting
     extra = (f"; of {acc['detected']} detected, {sum(acc['rejected'].values())} rejected and "
              f"{sum(acc['dropped_at_start'].values())} dropped at the start" if acc else "")
-    return True, (f"{doc['model']}: rms {doc['rms_all_px']:.4f} px over all {doc['n_points_all']} corners "
-                  f"({doc['rms_px']:.4f} px over {doc['n_points']} kept{extra}), {len(doc['images_used'])} images; "
-                  f"{'converged' if doc['converged'] else 'NOT converged'}")
+    return True, (f"{r.model}: rms {r.rms_all_px:.4f} px over all {r.n_points_all} corners "
+                  f"({r.rms_px:.4f} px over {r.n_points} kept{extra}), {len(r.images_used)} images; "
+                  f"{'converged' if r.converged else 'NOT converged'}")

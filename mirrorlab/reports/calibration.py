@@ -164,7 +164,6 @@ def real_report(out_dir: str | Path = "results/calibration", real_dir: str | Pat
     return {"rows": rows}
 
 
-def _single_row(d: dict[str, Any]) -> dict[str, Any]:
-    return {"rms_all_px": d.get("rms_all_px"), "rms_px": d.get("rms_px"), "n_all": d.get("n_points_all"),
-            "n": d.get("n_points"), "images": len(d.get("images_used", [])), "converged": d.get("converged"),
-            "reason": d.get("reason")}
+def _single_row(r) -> dict[str, Any]:
+    return {"rms_all_px": r.rms_all_px, "rms_px": r.rms_px, "n_all": r.n_points_all, "n": r.n_points,
+            "images": len(r.images_used), "converged": r.converged, "reason": r.reason}
