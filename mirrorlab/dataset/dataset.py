@@ -14,14 +14,10 @@ from ..geometry.camera import PinholeCamera
 from ..geometry.rig import RigModel
 from ..serialize import read_json
 from ..surfaces.base import Surface, surface_from_dict
-from .format import DATASET_SCHEMA, TRUTH_SCHEMA, Frame, Manifest, View, ViewTruth, read_manifest, read_view_truth, sha256
+from .format import (DATASET_SCHEMA, TRUTH_SCHEMA, Frame, Manifest, View, ViewTruth, matches_height_field, read_manifest,
+                     read_view_truth, sha256)
 
 __all__ = ["Dataset", "open"]
-
-# a schema /1 truth re-derived from its scene must match the stored float32 height field to its rounding
-# (|dz| <= 0.5 mm, float32 spacing 6e-8 mm there): 1e-6 mm is 16 ulps, far below any real disagreement
-_V1_TOLERANCE_MM = 1e-6
-
 
 def open(folder: str | Path, kind: str | None = None) -> "Dataset":  # noqa: A001 - mirrorlab.dataset.open(DIR)
     """The dataset in ``folder``; ``kind`` (``"rig"`` or ``"pinhole"``) refuses the other kind with a reason."""
@@ -155,7 +151,6 @@ class Dataset:
         """Schema ``/1`` stored no float64 truth: re-derive it from the folder's own scene and settings
         (the route that rendered it) and check it against what the folder does store (the as-built poses
         and the float32 height fields); refuse on any disagreement."""
-        from ..io.exr import read_heightfield_exr
         from ..scene.realise import realise
 
         s = self.manifest.settings
@@ -177,9 +172,7 @@ class Dataset:
                 if exr is None:
                     raise InputError(f"schema /1 dataset without the height field of mirror {n!r}; {redo}",
                                      field=f"ground_truth_surfaces.{n}", source=str(self.manifest_path))
-                stored = read_heightfield_exr(self.folder / exr)
-                if (stored.values.shape != m.surface.values.shape
-                        or np.max(np.abs(stored.values - m.surface.values)) > _V1_TOLERANCE_MM):
+                if not matches_height_field(m.surface, self.folder / exr):
                     raise InputError(f"schema /1 dataset: the re-derived surface of mirror {n!r} differs from the stored "
                                      f"height field; {redo}", field=f"ground_truth_surfaces.{n}", source=str(self.manifest_path))
             elif exr is not None:

@@ -38,6 +38,21 @@ GT_SCHEMA = "mirrorlab.view-gt/1"
 TRUTH_SCHEMA = "mirrorlab.truth-surface/1"
 
 
+# a truth re-derived from a folder's scene and settings must match its stored float32 height field to the
+# field's rounding (|dz| <= 0.5 mm, float32 spacing 6e-8 mm there): 1e-6 mm is 16 ulps, far below any real
+# disagreement
+HEIGHT_FIELD_TOLERANCE_MM = 1e-6
+
+
+def matches_height_field(surface, path: Path) -> bool:
+    """Whether the height field ``surface`` is the one stored (float32 EXR) at ``path``, to its rounding."""
+    from ..io.exr import read_heightfield_exr
+
+    stored = read_heightfield_exr(path)
+    return (stored.values.shape == surface.values.shape
+            and float(np.max(np.abs(stored.values - surface.values))) <= HEIGHT_FIELD_TOLERANCE_MM)
+
+
 def sha256(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:

@@ -15,9 +15,10 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..atomic import atomic_path
 from ..errors import InputError
 from ..serialize import json_text, read_json, write_json_atomic
-from .format import (TRUTH_SCHEMA, Frame, Manifest, View, ViewTruth, sha256, write_manifest,
+from .format import (TRUTH_SCHEMA, Frame, Manifest, View, ViewTruth, matches_height_field, sha256, write_manifest,
                      write_view_truth)
 
 __all__ = ["DatasetWriter"]
@@ -80,9 +81,12 @@ class DatasetWriter:
             doc = {"schema": TRUTH_SCHEMA, "mirror": name, "design": m.design.name,
                    "deformation_seed": None if m.deformation is None else m.deformation.spec.seed,
                    "units": "mm, mirror frame", "surface": m.surface.to_dict()}
-            self._check_resumed_truth(name, m, hashlib.sha256(json_text(doc).encode()).hexdigest())
-            write_json_atomic(p, doc)
-            truth[name] = {"file": p.relative_to(self.folder).as_posix(), "sha256": sha256(p)}
+            text = json_text(doc)
+            digest = hashlib.sha256(text.encode()).hexdigest()
+            self._check_resumed_truth(name, m, digest)
+            with atomic_path(p) as tmp:
+                tmp.write_text(text)
+            truth[name] = {"file": p.relative_to(self.folder).as_posix(), "sha256": digest}
             if m.deformation is not None:
                 s = a / f"surface.{name}.exr"
                 if not s.exists():
@@ -110,12 +114,8 @@ class DatasetWriter:
             raise InputError(f"mirror {name!r}: this folder was rendered {'with' if exr else 'without'} a deformation; "
                              "it is left untouched (render into another --out)", field=f"ground_truth_surfaces.{name}",
                              source=where)
-        if exr is not None:
-            from ..io.exr import read_heightfield_exr
-
-            stored = read_heightfield_exr(self.folder / exr)
-            if stored.values.shape != m.surface.values.shape or np.max(np.abs(stored.values - m.surface.values)) > 1e-6:
-                raise InputError(f"the surface of mirror {name!r} this code derives differs from the height field this "
+        if exr is not None and not matches_height_field(m.surface, self.folder / exr):
+            raise InputError(f"the surface of mirror {name!r} this code derives differs from the height field this "
                                  "folder was rendered with; it is left untouched (render into another --out)",
                                  field=f"ground_truth_surfaces.{name}", source=where)
 
