@@ -36,6 +36,15 @@ def T_mirror_cam(T_ref_mirror: np.ndarray, T_ref_cam: np.ndarray) -> np.ndarray:
     return invert_T(T_ref_mirror) @ T_ref_cam
 
 
+def _index(names: tuple[str, ...], key: int | str, what: str) -> int:
+    """Position of ``key`` (an index passes through) among ``names``; a ``KeyError`` naming the others."""
+    if isinstance(key, (int, np.integer)):
+        return int(key)
+    if key not in names:
+        raise KeyError(f"{what} {key!r} is not in the rig ({what}s: {', '.join(names)})")
+    return names.index(key)
+
+
 @dataclass(frozen=True, eq=False)
 class RigModel:
     """Mirrors (surfaces in their own frames) and cameras, all posed in the reference frame.
@@ -63,18 +72,10 @@ class RigModel:
 
     # -- lookup ------------------------------------------------------------------------------
     def mirror_index(self, mirror: int | str) -> int:
-        if isinstance(mirror, (int, np.integer)):
-            return int(mirror)
-        if mirror not in self.mirror_names:
-            raise KeyError(f"mirror {mirror!r} is not in the rig (mirrors: {', '.join(self.mirror_names)})")
-        return self.mirror_names.index(mirror)
+        return _index(self.mirror_names, mirror, "mirror")
 
     def camera_index(self, camera: int | str) -> int:
-        if isinstance(camera, (int, np.integer)):
-            return int(camera)
-        if camera not in self.camera_names:
-            raise KeyError(f"camera {camera!r} is not in the rig (cameras: {', '.join(self.camera_names)})")
-        return self.camera_names.index(camera)
+        return _index(self.camera_names, camera, "camera")
 
     def mirror_of(self, camera: int | str) -> int:
         """Index of the mirror ``camera`` views."""
