@@ -9,6 +9,7 @@ reported as ``SOURCE: section.field: message``.
 from __future__ import annotations
 
 import base64
+import copy
 import dataclasses
 import json
 import math
@@ -22,7 +23,8 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["dataclass_from_dict", "dataclass_to_dict", "fields_to_dict", "encode_array", "decode_array", "write_json_atomic", "json_text", "read_json"]
+__all__ = ["dataclass_from_dict", "dataclass_to_dict", "fields_to_dict", "encode_array", "decode_array", "write_json_atomic", "json_text", "read_json",
+           "DocumentResult"]
 
 
 def _type_name(tp: Any) -> str:
@@ -192,3 +194,14 @@ def read_json(path: str | os.PathLike) -> Any:
         return json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise InputError(f"invalid JSON at line {e.lineno}: {e.msg}", source=str(path)) from e
+
+
+class DocumentResult:
+    """Base of the frozen stage results that keep the whole JSON document they were written as or read
+    from (a ``document`` field of the subclass; typed fields for what callers read): :meth:`to_dict` is
+    a copy of that document, so what a stage writes and what it returns cannot disagree."""
+
+    document: Mapping[str, Any]
+
+    def to_dict(self) -> dict[str, Any]:
+        return copy.deepcopy(dict(self.document))

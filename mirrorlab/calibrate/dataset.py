@@ -9,7 +9,6 @@ options) and what came out.
 
 from __future__ import annotations
 
-import copy
 import json
 import time
 from dataclasses import dataclass, field
@@ -22,7 +21,7 @@ import numpy as np
 from ..dataset import Dataset
 from ..errors import InputError
 from ..provenance import redo_command
-from ..serialize import write_json_atomic as write_json
+from ..serialize import DocumentResult, write_json_atomic as write_json
 from .models import parse_model
 from .problem import Observations, RigState
 from .run import DEFAULT_REG, calibrate_observations
@@ -132,7 +131,7 @@ def observations_from_views(views: list[dict[str, Any]], state: RigState, board_
 
 
 @dataclass(frozen=True)
-class CalibrationSummary:
+class CalibrationSummary(DocumentResult):
     """A rig calibration (CALIB.json is :meth:`to_dict`: these fields and the rest of ``document``: the
     observations, start state and options that redo the solve, per-image results, history).
 
@@ -153,9 +152,6 @@ class CalibrationSummary:
     @property
     def ok(self) -> bool:
         return self.state is not None
-
-    def to_dict(self) -> dict[str, Any]:
-        return copy.deepcopy(dict(self.document))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str | None = None) -> "CalibrationSummary":

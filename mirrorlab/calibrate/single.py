@@ -36,7 +36,6 @@ Images without a detected board contribute no corners; ``per_image`` gives each 
 
 from __future__ import annotations
 
-import copy
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -48,7 +47,7 @@ from ..errors import InputError
 from ..geometry.camera import PinholeCamera
 from ..io.images import IMAGE_EXTENSIONS, is_image_file, read_image
 from ..provenance import redo_command
-from ..serialize import write_json_atomic
+from ..serialize import DocumentResult, write_json_atomic
 from ..surfaces.hyperbolas import InterpolatedHyperbolas
 from .models import parse_model
 from .problem import Layout, Observations, RigState
@@ -330,7 +329,7 @@ def _account(per_image: list[dict[str, Any]], n_detected: int, n_kept: int, reje
 
 
 @dataclass(frozen=True)
-class SingleCalibration:
+class SingleCalibration(DocumentResult):
     """A single-mirror calibration (its JSON is :meth:`to_dict`: these fields and the rest of
     ``document``, per-image results, rejected and dropped corners with their reasons, the redo).
 
@@ -352,9 +351,6 @@ class SingleCalibration:
     @property
     def ok(self) -> bool:
         return self.rms_px is not None
-
-    def to_dict(self) -> dict[str, Any]:
-        return copy.deepcopy(dict(self.document))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "SingleCalibration":

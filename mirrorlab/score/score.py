@@ -18,7 +18,6 @@ Protocol (Jud et al.: calibrate on one set of images, evaluate on another):
 
 from __future__ import annotations
 
-import copy
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,7 +35,7 @@ from ..frames import invert_T, rotation_from_rotvec
 from ..geometry.align import kabsch
 from ..geometry.projection import backproject
 from ..geometry.rays import ray_midpoints
-from ..serialize import read_json, write_json_atomic
+from ..serialize import DocumentResult, read_json, write_json_atomic
 
 __all__ = ["SCORE_SCHEMA", "ScoreSummary", "MirrorScore", "score_calibration", "align_gauge", "surface_errors", "GAUGE_NOTE"]
 
@@ -129,7 +128,7 @@ class MirrorScore:
 
 
 @dataclass(frozen=True)
-class ScoreSummary:
+class ScoreSummary(DocumentResult):
     """A score (SCORE.json is :meth:`to_dict`: the fields below and the rest of ``document``)."""
 
     model: str
@@ -138,9 +137,6 @@ class ScoreSummary:
     triangulation_rms_mm: float | None
     mirrors: Mapping[str, MirrorScore]
     document: Mapping[str, Any] = field(repr=False, default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        return copy.deepcopy(dict(self.document))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "ScoreSummary":

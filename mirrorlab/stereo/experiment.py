@@ -19,7 +19,6 @@ panoramas and depth image of the first repeat under ``DIR/examples/``.
 
 from __future__ import annotations
 
-import copy
 import dataclasses
 import math
 import time
@@ -32,7 +31,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..frames import apply_T, invert_T
-from ..serialize import write_json_atomic
+from ..serialize import DocumentResult, write_json_atomic
 from .depth import MatcherSettings, StereoPipeline, depth_colour, refine_region
 from ..render.dataset import film_window
 from .panorama import PanoramaSpec
@@ -158,7 +157,7 @@ class ExperimentSettings:
 
 
 @dataclass(frozen=True)
-class DistanceSummary:
+class DistanceSummary(DocumentResult):
     """A distance experiment (distance.json is :meth:`to_dict`).  ``relative_error_pct[geometry][distance]``:
     the relative error of the mean measured distance (%), None where no repeat was measured."""
 
@@ -166,9 +165,6 @@ class DistanceSummary:
     distances_m: tuple[float, ...]
     relative_error_pct: Mapping[str, Mapping[str, float | None]]
     document: Mapping[str, Any] = field(repr=False, default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        return copy.deepcopy(dict(self.document))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "DistanceSummary":

@@ -7,7 +7,6 @@ or file) or a calibration (CALIB.json).
 
 from __future__ import annotations
 
-import copy
 import math
 import time
 from dataclasses import dataclass, field
@@ -17,7 +16,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from ..errors import InputError
-from ..serialize import write_json_atomic
+from ..serialize import DocumentResult, write_json_atomic
 from .depth import MatcherSettings, StereoPipeline, depth_colour
 from .geometry import GeometrySource, StereoGeometry, find_dataset_folder
 from .panorama import PanoramaSpec, axis_distance
@@ -117,7 +116,7 @@ class DepthQuality:
 
 
 @dataclass(frozen=True)
-class DepthSummary:
+class DepthSummary(DocumentResult):
     """The depth of one frame (depth.json is :meth:`to_dict`)."""
 
     upper: str
@@ -129,9 +128,6 @@ class DepthSummary:
     timing_s: Mapping[str, float]
     quality: DepthQuality | None
     document: Mapping[str, Any] = field(repr=False, default_factory=dict)
-
-    def to_dict(self) -> dict[str, Any]:
-        return copy.deepcopy(dict(self.document))
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "DepthSummary":
