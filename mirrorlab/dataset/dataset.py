@@ -76,9 +76,6 @@ class Dataset:
             for v in f.views:
                 yield f, v
 
-    def path(self, rel: str) -> Path:
-        return self.folder / rel
-
     def truth(self, view: View) -> ViewTruth:
         return read_view_truth(self.folder / view.gt)
 

@@ -110,9 +110,6 @@ class RigModel:
         m = self.mirror_index(mirror)
         return self.reframed(invert_T(self.T_ref_mirror[m]), f"mirror:{self.mirror_names[m]}")
 
-    def with_surfaces(self, surfaces: Mapping[str, Surface]) -> "RigModel":
-        return replace(self, surfaces=tuple(surfaces.get(n, s) for n, s in zip(self.mirror_names, self.surfaces)))
-
     def with_intrinsics(self, intrinsics: Mapping[str, PinholeCamera]) -> "RigModel":
         return replace(self, intrinsics=tuple(intrinsics.get(n, K) for n, K in zip(self.camera_names, self.intrinsics)))
 

@@ -105,7 +105,7 @@ def render_report(out_dir: str | Path = "results/render", work_dir: str | Path =
         views = [v for _f, v in dset.views()]
         rt = [v.seconds["render"] for v in views]
         mt = [v.seconds["maps"] for v in views]
-        K = dset.as_built_rig().intrinsics[0]
+        K = dset.nominal_rig().intrinsics[0]     # the cameras' intrinsics (the truth surfaces are not needed here)
         cd = chk.to_dict()
         summary["scenes"][name] = {"check": {k: cd[k] for k in ("overall", "per_camera", "passed", "spp")},
                                    "resolution": [K.width, K.height], "variant": m.variant["variant"],

@@ -334,7 +334,6 @@ def _document(status: str, sc, rr, st: ExperimentSettings, spec: PanoramaSpec, m
               geoms, pipes, B, f_v: float, per, timing, total_s: float, redo: str) -> dict[str, Any]:
     """The ``distance.json`` document (so far: ``status`` running, then complete)."""
     dists, repeats, jit, scale, seed = st.distances_m, st.repeats, st.jitter, st.scale, st.seed
-    mean = _mean
     return {
         "schema": "mirrorlab.distance-experiment/1", "status": status, "scene": sc.name, "scene_file": "scene.json",
         "settings": {"distances_m": list(dists), "repeats": repeats, "scale": scale, "spp": spp, "window_spp": wspp,
@@ -347,10 +346,10 @@ def _document(status: str, sc, rr, st: ExperimentSettings, spec: PanoramaSpec, m
                            "baseline_mm": B[n], "f_v_px": f_v} for n, g in geoms.items()},
         "results": per, "ozawa_table2": {f"{k:g}": list(v) for k, v in OZAWA_TABLE2.items()},
         "timing_s": {"total": total_s,
-                     "render_frame_mean": mean(timing["render_frame"]),
-                     "render_window_mean": mean(timing["render_window"]),
-                     "sensor_mean": mean(timing["sensor"]),
-                     "depth_per_frame_mean": {n: mean(v) for n, v in timing["depth"].items()}},
+                     "render_frame_mean": _mean(timing["render_frame"]),
+                     "render_window_mean": _mean(timing["render_window"]),
+                     "sensor_mean": _mean(timing["sensor"]),
+                     "depth_per_frame_mean": {n: _mean(v) for n, v in timing["depth"].items()}},
         "redo": redo,
     }
 
