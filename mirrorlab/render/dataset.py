@@ -91,10 +91,29 @@ def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform
     matches."""
     from .sensor import NOISE_MODEL
 
-    d = scene.to_dict()
+    d = _without_new_defaults(scene.to_dict())
     return {"rig": rr.to_dict(), "rig_parts": d["rig"].get("parts", []), "world": d["world"], "sensor": d["sensor"],
             "noise_model": NOISE_MODEL, "render": d["render"], "scale": scale, "spp": spp, "seed": seed,
             "deform": deform, "assembly": assembly}
+
+
+#: scene fields added after datasets were made, with the value that means "as before": while a field
+#: holds it, it is left out of the configuration, so those datasets keep their config hash and resume
+NEW_FIELD_DEFAULTS: dict[str, dict[str, Any]] = {"rig.cameras": {"f_number": None, "focus_distance_mm": None}}
+
+
+def _without_new_defaults(d: dict[str, Any]) -> dict[str, Any]:
+    """``d`` (a scene's ``to_dict``) without the fields of :data:`NEW_FIELD_DEFAULTS` at their defaults."""
+    out = json.loads(json.dumps(d))
+    for path, fields in NEW_FIELD_DEFAULTS.items():
+        node: Any = out
+        for key in path.split("."):
+            node = node.get(key) if isinstance(node, dict) else None
+        for item in (node if isinstance(node, list) else [node] if isinstance(node, dict) else []):
+            for k, v in fields.items():
+                if k in item and item[k] == v:
+                    del item[k]
+    return out
 
 
 def _config_hash(cfg: dict[str, Any]) -> str:
@@ -203,10 +222,10 @@ def _render_view(rr: RealRig, renderer, camera: str, spp: int, feature_spp: int,
     distortion applied by resampling the ideal render.  Returns ``(image, info)``."""
     import cv2
 
-    from .scene_dict import render_intrinsics
+    from .scene_dict import camera_render_intrinsics
 
     K = rr.cameras[camera].intrinsics
-    Kr, off = render_intrinsics(K)
+    Kr = camera_render_intrinsics(rr.cameras[camera])
     t0 = time.perf_counter()
     img = renderer.render(camera, spp=spp, seed=seed)
     info: dict[str, Any] = {"spp": spp, "seconds_base": time.perf_counter() - t0}

@@ -22,7 +22,7 @@ import numpy as np
 from ..geometry.camera import PinholeCamera
 from ..scene.world import BoardSpec
 
-__all__ = ["valid_spp", "MITSUBA_FROM_OPENCV", "render_intrinsics", "build_scene_dict", "sensor_dict", "rect_T"]
+__all__ = ["valid_spp", "MITSUBA_FROM_OPENCV", "render_intrinsics", "camera_render_intrinsics", "build_scene_dict", "sensor_dict", "rect_T"]
 
 #: Mitsuba's camera frame (image u along -x, v along -y, looking along +z) from OpenCV's
 MITSUBA_FROM_OPENCV = np.diag([-1.0, -1.0, 1.0, 1.0])
@@ -38,14 +38,17 @@ def _selflit(value: float | list[float] | dict) -> dict[str, Any]:
             "emitter": {"type": "area", "radiance": rad}}
 
 
-def render_intrinsics(K: PinholeCamera, margin_px: float = 2.0) -> tuple[PinholeCamera, tuple[int, int]]:
+def render_intrinsics(K: PinholeCamera, margin_px: float = 2.0, centred: bool = False) -> tuple[PinholeCamera, tuple[int, int]]:
     """The ideal pinhole the renderer uses for camera ``K``, and the offset ``(ox, oy)`` of ``K``'s
     pixel grid inside it.  For an undistorted camera with square pixels it is ``K`` itself;
     otherwise (distortion, or ``fx != fy``: Mitsuba's camera has square pixels) it has square pixels
     of focal length ``max(fx, fy)`` and covers every pixel of ``K`` after undistortion plus a
-    margin, and the image is resampled from it."""
+    margin, and the image is resampled from it.  ``centred``: the render camera must have its
+    principal point at the film's centre (Mitsuba's ``thinlens`` has no principal point offset), so
+    a camera whose principal point is off centre is rendered through a centred one and resampled."""
     square = abs(K.fx - K.fy) <= 1e-12 * K.fx
-    if not K.has_distortion and square:
+    on_centre = abs(K.cx - (K.width - 1) / 2.0) <= 1e-9 and abs(K.cy - (K.height - 1) / 2.0) <= 1e-9
+    if not K.has_distortion and square and (on_centre or not centred):
         return K, (0, 0)
     f = max(K.fx, K.fy)
     H, W = K.height, K.width
@@ -54,11 +57,21 @@ def render_intrinsics(K: PinholeCamera, margin_px: float = 2.0) -> tuple[Pinhole
     d = K.rays(edge)
     u = f * d[:, 0] / d[:, 2]
     v = f * d[:, 1] / d[:, 2]
+    if centred:
+        hx = int(math.ceil(max(-u.min(), u.max()) + margin_px))
+        hy = int(math.ceil(max(-v.min(), v.max()) + margin_px))
+        return PinholeCamera(2 * hx + 1, 2 * hy + 1, f, f, float(hx), float(hy)), (hx, hy)
     ox = int(math.ceil(-u.min() + margin_px))
     oy = int(math.ceil(-v.min() + margin_px))
     w = int(math.ceil(u.max() + margin_px)) + ox + 1
     h = int(math.ceil(v.max() + margin_px)) + oy + 1
     return PinholeCamera(w, h, f, f, float(ox), float(oy)), (ox, oy)
+
+
+def camera_render_intrinsics(cam) -> PinholeCamera:
+    """The render camera of a realised camera (:class:`~mirrorlab.scene.realise.RealCamera`): centred
+    when it has a thin lens."""
+    return render_intrinsics(cam.intrinsics, centred=cam.lens is not None)[0]
 
 
 def valid_spp(spp: int, sampler: str) -> int:
@@ -69,18 +82,30 @@ def valid_spp(spp: int, sampler: str) -> int:
     return 4**k
 
 
-def sensor_dict(K_render: PinholeCamera, T_world_cam: np.ndarray, spp: int, sampler: str, seed: int = 0) -> dict[str, Any]:
-    """A Mitsuba ``perspective`` sensor reproducing ``K_render`` exactly (OpenCV pixel convention)."""
+def sensor_dict(K_render: PinholeCamera, T_world_cam: np.ndarray, spp: int, sampler: str, seed: int = 0,
+                lens=None) -> dict[str, Any]:
+    """A Mitsuba sensor reproducing ``K_render`` exactly (OpenCV pixel convention): ``perspective``
+    (a pinhole), or with ``lens`` (:class:`~mirrorlab.geometry.lens.ThinLens`) ``thinlens`` with the
+    lens's aperture radius and focus distance, its pupil centre at the pinhole (so the chief rays,
+    and the ground truth, are the pinhole's).  ``thinlens`` has no principal point offset:
+    ``K_render`` must then be centred (:func:`render_intrinsics` with ``centred=True``)."""
     W, H = K_render.width, K_render.height
     spp = valid_spp(spp, sampler)
     fov = math.degrees(2.0 * math.atan(W / (2.0 * K_render.fx)))
+    # Mitsuba: pixel centres at (i + 0.5) / W; its offset has the opposite sign of OpenCV's
+    off_x = -(K_render.cx - (W / 2.0 - 0.5)) / W
+    off_y = -(K_render.cy - (H / 2.0 - 0.5)) / H
+    if lens is None:
+        kind = {"type": "perspective", "principal_point_offset_x": off_x, "principal_point_offset_y": off_y}
+    else:
+        if abs(off_x) > 1e-12 or abs(off_y) > 1e-12:
+            raise ValueError("a thin-lens render camera must have its principal point at the film centre")
+        kind = {"type": "thinlens", "aperture_radius": float(lens.aperture_radius_mm),
+                "focus_distance": float(lens.focus_distance_mm)}
     return {
-        "type": "perspective",
+        **kind,
         "fov_axis": "x",
         "fov": fov,
-        # Mitsuba: pixel centres at (i + 0.5) / W; its offset has the opposite sign of OpenCV's
-        "principal_point_offset_x": -(K_render.cx - (W / 2.0 - 0.5)) / W,
-        "principal_point_offset_y": -(K_render.cy - (H / 2.0 - 0.5)) / H,
         "near_clip": 0.05,
         "far_clip": 1.0e6,
         "to_world": _tf(np.asarray(T_world_cam) @ MITSUBA_FROM_OPENCV),
@@ -168,8 +193,8 @@ def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec
                          "integrator": {"type": "mirrorlab_selflit", "max_depth": int(settings.max_depth)}}
     pieces: list[tuple[str, np.ndarray, np.ndarray, Any]] = []
     for name, c in rr.cameras.items():
-        Kr, _ = render_intrinsics(c.intrinsics)
-        d[f"sensor__{name}"] = sensor_dict(Kr, c.T_world_cam, settings.spp, settings.sampler, seed)
+        d[f"sensor__{name}"] = sensor_dict(camera_render_intrinsics(c), c.T_world_cam, settings.spp, settings.sampler, seed,
+                                           lens=c.lens)
         # body: lens barrel (closed cylinder) + housing, behind the pinhole (camera frame, +z forward)
         T = c.T_world_cam
         z0, z1 = -c.lens_front_mm, -c.lens_front_mm - c.lens_length_mm

@@ -9,7 +9,7 @@ intrinsics (scaled) and ``T_world_cam``.  Pure numpy, no renderer.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Mapping
 
 import numpy as np
@@ -18,13 +18,14 @@ from ..deform.assembly import AssemblyErrors
 from ..design.mirror import MirrorDesign
 from ..design.presets import load_design
 from ..errors import InputError
+from ..geometry.lens import ThinLens
 from ..geometry.rig import RigModel, T_mirror_cam
 from ..surfaces.base import Surface
 from ..surfaces.design import DesignSurface
 from ..geometry.camera import PinholeCamera
 from .scene import Scene
 
-__all__ = ["RealMirror", "RealCamera", "RealRig", "realise"]
+__all__ = ["RealMirror", "RealCamera", "RealRig", "realise", "default_focus_mm", "focus_choice", "band_distances_mm"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -58,6 +59,7 @@ class RealCamera:
     lens_front_mm: float
     lens_length_mm: float
     body_size_mm: tuple[float, float, float]
+    lens: ThinLens | None = None     # None: a pinhole
 
 
 @dataclass(frozen=True, eq=False)
@@ -102,7 +104,8 @@ class RealRig:
                             "deformation": m.deformation.spec.to_dict() if m.deformation is not None else None}
                         for n, m in self.mirrors.items()},
             "cameras": {n: {"mirror": c.mirror, "intrinsics": c.intrinsics.to_dict(), "T_world_cam": c.T_world_cam.tolist(),
-                            "T_world_cam_nominal": c.T_world_cam_nominal.tolist()}
+                            "T_world_cam_nominal": c.T_world_cam_nominal.tolist(),
+                            **({"lens": c.lens.to_dict()} if c.lens is not None else {})}
                         for n, c in self.cameras.items()},
         }
 
@@ -145,6 +148,49 @@ def realise(scene: Scene, scale: float = 1.0, deform: bool | None = None, assemb
             T_nom = m.T_world_mirror_nominal @ cm.mount_in_mirror(m.design.viewpoint_z)
         T_act = T_nom @ (asm.T_nominal_actual(f"camera:{cm.name}") if asm else np.eye(4))
         K = cm.intrinsics().scaled(scale) if scale != 1.0 else cm.intrinsics()
+        lens = None
+        if cm.f_number is not None:
+            focus = cm.focus_distance_mm if cm.focus_distance_mm is not None else default_focus_mm(scene, cm.name)
+            lens = ThinLens(cm.focal_mm, float(cm.f_number), float(focus))
         cameras[cm.name] = RealCamera(cm.name, cm.mirror, K, T_act, T_nom, cm.lens_radius_mm, cm.lens_front_mm,
-                                      cm.lens_length_mm, cm.body_size_mm)
+                                      cm.lens_length_mm, cm.body_size_mm, lens)
     return RealRig(scene, mirrors, cameras, T_world_rig, asm, scale)
+
+
+def band_distances_mm(scene: Scene) -> tuple[float, ...]:
+    """World distances (mm from the mirror) over which a lens focus is judged: the board placement's
+    distance range (four steps, geometric)."""
+    lo, hi = scene.world.placement.distance_mm
+    return tuple(float(v) for v in np.geomspace(lo, hi, 4))
+
+
+def focus_choice(scene: Scene, camera: str, f_number: float | None = None):
+    """:class:`~mirrorlab.geometry.lens.FocusChoice` of ``camera`` (nominal design and pose, full
+    resolution): the focus distance with the smallest worst blur over the stereo band
+    (``scene.stereo.panorama_elevation_deg``) at :func:`band_distances_mm`, at the camera's
+    ``f_number`` (or the one given)."""
+    import math
+
+    from ..frames import invert_T
+    from ..geometry.lens import band_points, default_focus
+
+    cm = scene.rig.camera(camera)
+    n = f_number if f_number is not None else cm.f_number
+    if n is None:
+        raise InputError(f"camera {camera!r} has no f_number (a pinhole has no focus)", field="f_number", source=scene.source)
+    rr = realise(replace(scene, rig=replace(scene.rig, cameras=tuple(replace(c, f_number=None, focus_distance_mm=None)
+                                                                     for c in scene.rig.cameras))),
+                 deform=False, assembly=False)
+    cam = rr.cameras[camera]
+    m = rr.mirrors[cam.mirror]
+    T = rr.T_mirror_cam(camera)
+    up = invert_T(m.T_world_mirror)[:3, :3] @ rr.T_world_rig[:3, 2]
+    el = tuple(math.radians(v) for v in scene.stereo.panorama_elevation_deg)
+    X = band_points(m.surface, T, m.r_stereo, band_distances_mm(scene), elevation_rad=el, up_mirror=up)
+    return default_focus(m.surface, cam.intrinsics, T, X, m.r_stereo, ThinLens(cm.focal_mm, float(n), 2.0 * cm.focal_mm + 1.0))
+
+
+def default_focus_mm(scene: Scene, camera: str) -> float:
+    """The default focus distance (mm) of ``camera``'s thin lens: :func:`focus_choice`'s, rounded to
+    0.1 mm (a lens is focused by hand to about that)."""
+    return round(float(focus_choice(scene, camera).focus_distance_mm), 1)

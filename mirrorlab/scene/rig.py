@@ -83,6 +83,10 @@ class CameraMount:
     so it follows its host when the baseline changes.
     Intrinsics: ``focal_mm`` and ``pixel_um`` (square pixels) unless ``fx`` is
     given; principal point centred unless ``cx``/``cy`` are given.
+    Lens: a pinhole unless ``f_number`` is given; then a thin lens of ``focal_mm`` at that f-number
+    focused at ``focus_distance_mm`` (pupil to the plane in focus, mm), or, without it, at the
+    distance that minimises the worst defocus blur over the rig's stereo band
+    (:func:`mirrorlab.scene.realise.default_focus_mm`).
     Body (occluder, camera frame, mm): a lens barrel of ``lens_radius_mm``
     from ``lens_front_mm`` behind the pinhole over ``lens_length_mm``, then a
     housing box ``body_size_mm`` (x, y, z) behind the barrel.
@@ -110,12 +114,25 @@ class CameraMount:
     lens_length_mm: float = 10.0
     body_size_mm: tuple[float, float, float] = (30.0, 30.0, 20.0)
     model: str = ""
+    f_number: float | None = None
+    focus_distance_mm: float | None = None
 
     def __post_init__(self) -> None:
         if self.fx is None and not (self.focal_mm > 0 and self.pixel_um > 0):
             raise InputError("give focal_mm and pixel_um (both > 0), or fx", field="focal_mm")
         if self.lens_front_mm <= 0:
             raise InputError("must be > 0 (the lens would cut the pinhole)", field="lens_front_mm")
+        if self.focus_distance_mm is not None and self.f_number is None:
+            raise InputError("a focus distance needs an aperture: give f_number too (or neither, for a pinhole)",
+                             field="focus_distance_mm")
+        if self.f_number is not None:
+            if not self.focal_mm > 0:
+                raise InputError("a thin lens needs focal_mm (the aperture is focal_mm / f_number)", field="f_number")
+            from ..geometry.lens import ThinLens
+
+            # the same checks as the lens itself (f-number >= 0.5, focus beyond the focal length)
+            ThinLens(self.focal_mm, self.f_number, self.focus_distance_mm if self.focus_distance_mm is not None
+                     else 2.0 * self.focal_mm + 1.0)
 
     def intrinsics(self) -> PinholeCamera:
         if self.fx is not None:

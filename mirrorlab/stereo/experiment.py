@@ -184,7 +184,7 @@ def distance_experiment(scene, out: str | Path, settings: ExperimentSettings | N
 
 def _experiment_scene(scene, st: ExperimentSettings):
     """The scene with the target instead of the boards, the sensor noise as asked; its as-built rig."""
-    from ..render.scene_dict import render_intrinsics
+    from ..render.scene_dict import camera_render_intrinsics
     from ..scene.realise import realise
     from ..scene.scene import load_scene
     from ..scene.world import FlatTarget
@@ -206,8 +206,9 @@ def _experiment_scene(scene, st: ExperimentSettings):
     sc = dataclasses.replace(sc, world=world, sensor=sens)
     rr = realise(sc, scale=st.scale, deform=st.deform, assembly=st.assembly)
     for c in rr.cameras.values():
-        if render_intrinsics(c.intrinsics)[0] is not c.intrinsics:
-            raise InputError(f"camera {c.name!r} has lens distortion or non-square pixels; the experiment renders "
+        if camera_render_intrinsics(c) is not c.intrinsics:
+            raise InputError(f"camera {c.name!r} has lens distortion, non-square pixels or (with a thin lens) an "
+                             "off-centre principal point; the experiment renders "
                              "windows of the ideal image only", field="rig.cameras")
     return sc, rr, tgt0
 
