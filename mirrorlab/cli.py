@@ -276,6 +276,30 @@ def scene_describe(scene_ref: str, distance: float, deform: bool) -> None:
 
 
 # ----------------------------------------------------------------------------- report
+@scene.command("lens")
+@click.argument("scene_ref")
+@click.option("--f-number", "f_numbers", default=None, help="Comma-separated f-numbers to compare (default: each camera's).")
+def scene_lens(scene_ref: str, f_numbers: str | None) -> None:
+    """Each camera's lens: default focus (the minimax of the blur over the stereo band) and the blur it leaves."""
+    from .scene.realise import band_distances_mm, focus_choice
+    from .scene.scene import load_scene
+
+    sc = load_scene(scene_ref)
+    d = band_distances_mm(sc)
+    click.echo(f"{sc.name}: stereo band {sc.stereo.panorama_elevation_deg[0]:g} .. {sc.stereo.panorama_elevation_deg[1]:g} deg, "
+               f"distances {d[0]:.0f} .. {d[-1]:.0f} mm (full resolution)")
+    for cm in sc.rig.cameras:
+        ns = [float(v) for v in f_numbers.split(",")] if f_numbers else ([cm.f_number] if cm.f_number else [])
+        if not ns:
+            click.echo(f"  {cm.name}: pinhole (no f_number)")
+        for n in ns:
+            fc = focus_choice(sc, cm.name, n)
+            given = f", scene focus {cm.focus_distance_mm:g} mm" if cm.focus_distance_mm is not None else ""
+            click.echo(f"  {cm.name}: f/{n:g}: default focus {fc.focus_distance_mm:.1f} mm{given}; blur over the band "
+                       f"median {fc.median_blur_px:.2f} px, worst {fc.worst_blur_px:.2f} px; virtual images at "
+                       f"{fc.in_focus_range_mm[0]:.1f} .. {fc.in_focus_range_mm[1]:.1f} mm")
+
+
 @main.group(cls=_Group)
 def report() -> None:
     """Regenerate the reference tables and plots committed under results/."""
@@ -306,6 +330,24 @@ def report_render(out_dir: str, work_dir: str, pairs: int, scale: float) -> None
         o = r["check"]["overall"]
         click.echo(f"{name}: mean {o['mean_px']:.3f} px, max {o['max_px']:.3f} px ({'pass' if r['check']['passed'] else 'FAIL'})")
     click.echo(f"wrote {out_dir}/fidelity.md, fidelity.json and overlays")
+
+
+@report.command("lens")
+@click.option("--scene", default="jud2014-compact", show_default=True)
+@click.option("--out", "out_dir", default="results/realism", show_default=True, type=click.Path(file_okay=False))
+@click.option("--work", "work_dir", default="runs/realism-lens", show_default=True, type=click.Path(file_okay=False),
+              help="Where the datasets are rendered (kept; re-running skips finished views).")
+@click.option("--pairs", default=4, show_default=True, type=int)
+@click.option("--scale", default=1.0, show_default=True, type=float)
+def report_lens(scene: str, out_dir: str, work_dir: str, pairs: int, scale: float) -> None:
+    """Corner shift under defocus against f-number and focus, beside the predicted blur (results/realism/lens.*)."""
+    from .reports.lens import lens_report
+
+    doc = lens_report(scene, out_dir, work_dir, pairs=pairs, scale=scale, echo=lambda m: click.echo(f"  {m}", err=True))
+    for r in doc["rows"]:
+        click.echo(f"{r['tag']}: corner error rms {r['rms_px']:.3f} px, p95 {r['p95_px']:.3f} px; "
+                   f"predicted blur median {r['blur_median_px']:.2f} px")
+    click.echo(f"wrote {out_dir}/lens.md, lens.json, lens.png")
 
 
 @report.command("calibration")
