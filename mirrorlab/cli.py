@@ -201,12 +201,13 @@ def render() -> None:
 @click.option("--assembly/--no-assembly", default=None, help="Seeded assembly errors (default: the scene's).")
 @click.option("--variant", default=None, type=click.Choice(["auto", "llvm", "scalar", "cuda"]))
 @click.option("--maps/--no-maps", default=None, help="Depth/region maps in the EXR (default: the scene's).")
-def render_dataset_cmd(scene, out_dir, pairs, scale, spp, seed, deform_seed, deform, assembly, variant, maps) -> None:
+@click.option("--placement", default=None, help="A named board placement of the scene's [world.placements] (e.g. jud2014).")
+def render_dataset_cmd(scene, out_dir, pairs, scale, spp, seed, deform_seed, deform, assembly, variant, maps, placement) -> None:
     """Render a rig dataset: images, EXR depth/region maps, ground-truth corners and surfaces."""
     from .render.dataset import render_dataset
 
     m = render_dataset(scene, out_dir, pairs=pairs, scale=scale, spp=spp, seed=seed, deform_seed=deform_seed,
-                       deform=deform, assembly=assembly, variant=variant, maps=maps,
+                       deform=deform, assembly=assembly, variant=variant, maps=maps, placement=placement,
                        echo=lambda msg: click.echo(msg, err=True))
     t = m.timing_s
     click.echo(f"{len(m.frames)} frames, {t['rendered_views']} views rendered, {t['skipped_views']} already done; "

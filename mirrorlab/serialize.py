@@ -78,6 +78,9 @@ def _coerce(value: Any, tp: Any, field: str, err: type[InputError]) -> Any:
     if origin in (dict, Mapping) or tp is dict:
         if not isinstance(value, Mapping):
             raise err(f"expected a table, got {value!r}", field=field)
+        args = typing.get_args(tp)
+        if len(args) == 2 and dataclasses.is_dataclass(args[1]):
+            return {str(k): dataclass_from_dict(args[1], v, prefix=f"{field}.{k}", err=err) for k, v in value.items()}
         return dict(value)
     if dataclasses.is_dataclass(tp):
         return dataclass_from_dict(tp, value, prefix=field, err=err)

@@ -347,3 +347,28 @@ def test_the_start_search_in_blocks_gives_the_same_points(monkeypatch):
     blocks = pr.reflection_points(m.surface, c, x, m.r_stereo)
     assert whole.converged.sum() > 100
     assert np.array_equal(whole.point, blocks.point, equal_nan=True) and np.array_equal(whole.converged, blocks.converged)
+
+
+def test_named_placements(tmp_path):
+    """``[world] placement = "NAME"`` selects a named placement; ``with_placement`` another; the choice
+    survives the round trip through scene.json; unknown names are refused naming file and field."""
+    import re
+
+    from mirrorlab.errors import InputError
+    from mirrorlab.scene.scene import Scene, load_scene
+
+    text = (Path(__file__).resolve().parents[1] / "scenes" / "jud2014-compact.toml").read_text()
+    text = text.replace("[[world.leds]]", "[world.placements.far]\ndistance_mm = [1000.0, 1500.0]\n\n[[world.leds]]", 1)
+    p = tmp_path / "two.toml"
+    p.write_text(text)
+    sc = load_scene(p)
+    assert sc.world.placement_name == "jud2014" and sc.world.placement.distance_mm == (450.0, 900.0)
+    far = sc.with_placement("far")
+    assert far.world.placement_name == "far" and far.world.placement.distance_mm == (1000.0, 1500.0)
+    back = Scene.from_dict(far.to_dict())
+    assert back.world.placement == far.world.placement and back.world.placement_name == "far"
+    with pytest.raises(InputError, match=re.escape(str(p)) + ".*world.placements.*far, jud2014"):
+        sc.with_placement("near")
+    p.write_text(text.replace('placement = "jud2014"', 'placement = "near"'))
+    with pytest.raises(InputError, match=re.escape(str(p)) + ": world.placement"):
+        load_scene(p)

@@ -99,7 +99,8 @@ def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform
 
 #: scene fields added after datasets were made, with the value that means "as before": while a field
 #: holds it, it is left out of the configuration, so those datasets keep their config hash and resume
-NEW_FIELD_DEFAULTS: dict[str, dict[str, Any]] = {"rig.cameras": {"f_number": None, "focus_distance_mm": None}}
+NEW_FIELD_DEFAULTS: dict[str, dict[str, Any]] = {"rig.cameras": {"f_number": None, "focus_distance_mm": None},
+                                                 "world": {"placements": {}, "placement_name": ""}}
 
 
 def _without_new_defaults(d: dict[str, Any]) -> dict[str, Any]:
@@ -278,10 +279,10 @@ class RenderRequest:
     def resolve(cls, scene: str | Path | Scene, out: str | Path, pairs: int | None = None, scale: float = 1.0,
                 spp: int | None = None, seed: int | None = None, deform_seed: int | None = None,
                 deform: bool | None = None, assembly: bool | None = None, variant: str | None = None,
-                maps: bool | None = None) -> "RenderRequest":
+                maps: bool | None = None, placement: str | None = None) -> "RenderRequest":
         from .scene_dict import valid_spp
 
-        sc = load_scene(scene)
+        sc = load_scene(scene).with_placement(placement)
         if maps is not None and bool(maps) != sc.render.maps:
             sc = replace(sc, render=replace(sc.render, maps=bool(maps)))
         if scale <= 0:
@@ -383,11 +384,13 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
                    spp: int | None = None, seed: int | None = None, deform_seed: int | None = None,
                    deform: bool | None = None, assembly: bool | None = None, variant: str | None = None,
                    progress: bool = True, echo: Callable[[str], None] | None = None,
-                   maps: bool | None = None) -> Manifest:
+                   maps: bool | None = None, placement: str | None = None) -> Manifest:
     """Render ``pairs`` frames (one board pose each, every camera) into ``out``; returns the manifest.
 
     ``maps`` overrides the scene's ``render.maps`` (depth/region maps in the EXR; off for calibration
     datasets, which need only images and corners); the override is kept in the folder's scene.json.
+    ``placement``: a named board placement of the scene's ``[world.placements]`` instead of its
+    default (kept in scene.json too, so the redo command needs no option for it).
     """
     from tqdm import tqdm
 
@@ -395,7 +398,7 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
     from .assets import prepare_assets
 
     say = echo or (lambda m: None)
-    req = RenderRequest.resolve(scene, out, pairs, scale, spp, seed, deform_seed, deform, assembly, variant, maps)
+    req = RenderRequest.resolve(scene, out, pairs, scale, spp, seed, deform_seed, deform, assembly, variant, maps, placement)
     sc = req.scene
     t_start = time.perf_counter()
     rr = realise(sc, scale=req.scale, deform=req.deform, assembly=req.assembly, deform_seed=req.deform_seed)

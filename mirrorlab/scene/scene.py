@@ -8,6 +8,7 @@ field.  The format is documented in ``scenes/README.md``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import tomllib
@@ -149,12 +150,22 @@ class Scene:
         try:
             if d.get("schema", SCHEMA) != SCHEMA:
                 raise InputError(f"unsupported schema {d.get('schema')!r} (this version reads {SCHEMA})", field="schema")
-            sc = dataclass_from_dict(cls, _with_stereo({k: v for k, v in d.items() if k != "source"}), err=InputError)
+            sc = dataclass_from_dict(cls, _with_named_placement(_with_stereo({k: v for k, v in d.items() if k != "source"})),
+                                     err=InputError)
         except InputError as e:
             raise e.with_source(source) if source else e
         except (TypeError, ValueError) as e:
             raise InputError(str(e), source=source) from e
         return _with_source(sc, source)
+
+    def with_placement(self, name: str | None) -> "Scene":
+        """The scene with the named board placement of ``[world.placements]`` (None: as it is)."""
+        if name is None:
+            return self
+        try:
+            return _with_source(dataclasses.replace(self, world=self.world.with_placement(name)), self.source)
+        except InputError as e:
+            raise e.with_source(self.source) if self.source else e
 
     def base_dir(self) -> Path:
         return Path(self.source).parent if self.source else Path.cwd()
@@ -174,6 +185,19 @@ class Scene:
         ref = self.rig.mirror(mirror_name).design
         p = self.base_dir() / ref
         return str(p) if ref.endswith(".toml") and p.is_file() else ref
+
+
+def _with_named_placement(d: dict[str, Any]) -> dict[str, Any]:
+    """``[world] placement = "NAME"`` (a string): the placement table ``[world.placements.NAME]``."""
+    w = d.get("world")
+    if not isinstance(w, Mapping) or not isinstance(w.get("placement"), str):
+        return d
+    name = w["placement"]
+    named = w.get("placements") or {}
+    if name not in named:
+        raise InputError(f"names placement {name!r}, which [world.placements] does not have "
+                         f"(it has: {', '.join(sorted(named)) or 'none'})", field="world.placement")
+    return {**d, "world": {**w, "placement": named[name], "placement_name": name}}
 
 
 def _with_stereo(d: dict[str, Any]) -> dict[str, Any]:

@@ -15,6 +15,7 @@ looks towards ``-z``.  Corner ``k = i * cols + j`` sits at
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 
@@ -225,7 +226,12 @@ class FlatTarget:
 
 @dataclass(frozen=True)
 class World:
-    """Room, calibration board (``boards = false``: none, e.g. for depth-only datasets), LEDs, targets."""
+    """Room, calibration board (``boards = false``: none, e.g. for depth-only datasets), LEDs, targets.
+
+    ``placements``: named board placements (protocols) a render may select instead of ``placement``
+    (``render dataset --placement NAME``); ``placement_name`` says which one ``placement`` is (empty:
+    the file's own ``[world.placement]``).  In a scene file ``[world] placement = "NAME"`` selects a
+    named one as the default."""
 
     room: Room = field(default_factory=Room)
     board: BoardSpec = field(default_factory=BoardSpec)
@@ -233,3 +239,12 @@ class World:
     leds: tuple[Led, ...] = ()
     targets: tuple[FlatTarget, ...] = ()
     boards: bool = True
+    placements: dict[str, BoardPlacement] = field(default_factory=dict)
+    placement_name: str = ""
+
+    def with_placement(self, name: str) -> "World":
+        """This world with its board placement replaced by the named one of :attr:`placements`."""
+        if name not in self.placements:
+            known = ", ".join(sorted(self.placements)) or "none"
+            raise InputError(f"no placement {name!r} (this scene's named placements: {known})", field="world.placements")
+        return dataclasses.replace(self, placement=self.placements[name], placement_name=name)
