@@ -100,7 +100,8 @@ def render_pinhole_dataset(scene: str | Path | Scene, camera: str, out: str | Pa
     room = alone.world.room
     T_wc = _camera_pose(room)
     cam0 = rr_full.cameras[camera]
-    cam = dataclasses.replace(cam0, T_world_cam=T_wc, T_world_cam_nominal=T_wc)
+    # as a pinhole: a camera calibrated alone is focused on the board, not on its mirror's virtual image
+    cam = dataclasses.replace(cam0, T_world_cam=T_wc, T_world_cam_nominal=T_wc, lens=None)
     rr = RealRig(alone, {}, {camera: cam}, rr_full.T_world_rig, None, scale)
     K = cam.intrinsics
     spec = alone.world.board
