@@ -52,7 +52,9 @@ class DatasetWriter:
 
     # -- inputs and truth --------------------------------------------------------------------------
     def write_inputs(self, scene, rr) -> None:
-        """``scene.json`` with the designs and the deformation spec copied beside it (a self-contained redo)."""
+        """``scene.json`` with the designs and the deformation specs copied beside it (a self-contained redo):
+        the scene's ``[deformation] spec`` as ``deformation.toml``, a mirror's own manufacturing class as
+        ``deformations/<class>.toml``."""
         d = scene.to_dict()
         (self.folder / "designs").mkdir(exist_ok=True)
         for m in d["rig"]["mirrors"]:
@@ -61,11 +63,19 @@ class DatasetWriter:
             if not p.exists():
                 rm.design.save(p)
             m["design"] = f"designs/{rm.design.name}.toml"
-        spec = next((m.deformation.spec for m in rr.mirrors.values() if m.deformation is not None), None)
+            if rm.deformation is not None and rm.manufacturing is not None:
+                (self.folder / "deformations").mkdir(exist_ok=True)
+                rel = f"deformations/{rm.manufacturing}.toml"
+                rm.deformation.spec.save(self.folder / rel)
+                m["manufacturing"] = rel
+        spec = next((m.deformation.spec for m in rr.mirrors.values() if m.deformation is not None and m.manufacturing is None),
+                    None)
         if spec is not None:
             spec.save(self.folder / "deformation.toml")
             d["deformation"]["spec"] = "deformation.toml"
-            d["deformation"]["seed"] = spec.seed
+        seeds = {m.deformation.spec.seed for m in rr.mirrors.values() if m.deformation is not None}
+        if seeds:
+            d["deformation"]["seed"] = seeds.pop()  # one seed for every mirror (realise)
         write_json_atomic(self.folder / "scene.json", d)
 
     def write_truth(self, rr) -> None:

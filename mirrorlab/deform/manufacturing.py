@@ -1,8 +1,13 @@
-"""Seeded manufacturing deformations: print layer steps, sanding, chrome coat.
+"""Seeded manufacturing deformations: print layer steps, sanding, coat, form error.
 
 The ground-truth surface of a made mirror is ``design + dz`` with (all mm)::
 
-    dz = steps_after_sanding + (-removal) + coat
+    dz = steps_after_sanding + (-removal) + coat + form
+
+A *manufacturing class* is a spec file in ``cad/deformations/`` (``objet-sanded``,
+``fdm-lightly-sanded``, ``commercial-moulded``, ...; :func:`manufacturing_classes`):
+printed mirrors use the first three components, commercial (moulded or
+machined) ones only the coat and the form error.
 
 * **Print layer steps.**  Layers of height ``h`` are stacked along the print
   direction ``u`` (mirror frame).  A layer is printed where its mid-plane cuts
@@ -24,16 +29,26 @@ The ground-truth surface of a made mirror is ``design + dz`` with (all mm)::
   (random Fourier harmonics in phi with smooth radial profiles, plus
   localised pressure spots).  The asymmetric part is scaled so that its largest
   deviation from the rotational average over the reflective surface is exactly
-  ``amplitude`` (default 0.25 mm, the range of Jud et al. Fig. 10), measured
-  on a fixed reference grid so the field does not depend on output resolution.
+  ``amplitude`` (default 0.25 mm, the range of Jud et al. Fig. 10), or
+  ``amplitude_relative`` times the mirror's outer radius, measured on a fixed
+  reference grid so the field does not depend on output resolution.
 * **Chrome coat.**  A uniform layer of ``thickness`` along the normal (sag
   change ``thickness / n_z``) and a roughness kept for rendering.
+* **Form error** (moulded or machined mirrors).  A smooth low-order field
+  ``sum_{m <= M, j < J} c_mj (r/R)^m P_j(2 (r/R)^2 - 1) (cos, sin)(m phi)``
+  (``P_j`` Legendre polynomials, ``R`` the outer radius, Zernike-like: smooth
+  through the axis; random ``c_mj`` with weights ``1 / ((1 + m)(1 + j))``, no
+  piston term), its area-weighted mean over the reflective surface removed and
+  scaled so that its area-weighted RMS over the reflective surface is exactly
+  ``rms_mm`` (or ``rms_relative`` times ``R``), on a fixed reference grid.
 
 Every random draw comes from ``numpy.random.SeedSequence([seed, crc32(design
 name)])``, one child stream per component: the same seed and design give the
 same surface bit for bit, two mirrors made with one seed are still two
 different prints, and changing one component's settings leaves the others'
-draws unchanged.
+draws unchanged.  The form error has its own (fifth) child stream, so adding
+it changed no earlier component's draws.  (Two mirrors of one design made with
+one seed get the same surface: for a moulded mirror, two parts from one mould.)
 """
 
 from __future__ import annotations
@@ -56,8 +71,8 @@ from ..surfaces.design import DesignSurface
 from ..surfaces.heightfield import HeightField
 
 __all__ = [
-    "PrintSpec", "SandingSpec", "CoatSpec", "GridSpec", "DeformationSpec", "Deformation",
-    "smoothed_sawtooth", "load_deformation_spec",
+    "PrintSpec", "SandingSpec", "CoatSpec", "FormSpec", "GridSpec", "DeformationSpec", "Deformation",
+    "smoothed_sawtooth", "load_deformation_spec", "manufacturing_classes", "manufacturing_class_path",
 ]
 
 
@@ -82,7 +97,9 @@ class SandingSpec:
 
     ``smoothing``: Gaussian width that rounds the layer steps (0: none).
     ``smoothing_variation``: relative spatial variation of it (0..1).
-    ``amplitude``: max deviation of the removal from its rotational average.
+    ``amplitude``: max deviation of the removal from its rotational average (mm), or
+    ``amplitude_relative``: the same as a fraction of the mirror's outer radius (give exactly one; a
+    file that gives ``amplitude_relative`` leaves ``amplitude`` out, in Python pass ``amplitude=None``).
     ``radial_variation``: peak-to-valley of the rotationally symmetric removal.
     ``min_removal``: least material removed anywhere.
     ``max_harmonic``, ``corner_harmonic``, ``spectral_slope``: asymmetric
@@ -95,7 +112,7 @@ class SandingSpec:
 
     smoothing: float = 0.3
     smoothing_variation: float = 0.5
-    amplitude: float = 0.25
+    amplitude: float | None = 0.25
     radial_variation: float = 0.05
     min_removal: float = 0.01
     max_harmonic: int = 8
@@ -104,6 +121,30 @@ class SandingSpec:
     radial_modes: int = 4
     spots: int = 6
     spot_size: float = 3.0
+    amplitude_relative: float | None = None
+
+    def amplitude_mm(self, outer_radius_mm: float) -> float:
+        """The asymmetric removal amplitude (mm) on a mirror of ``outer_radius_mm``."""
+        return float(self.amplitude) if self.amplitude is not None else float(self.amplitude_relative) * outer_radius_mm
+
+
+@dataclass(frozen=True)
+class FormSpec:
+    """Smooth low-order form error of a moulded or machined mirror (no print, no sanding).
+
+    ``rms_mm``: area-weighted RMS of the form error over the reflective surface (mm, piston
+    removed), or ``rms_relative``: the same as a fraction of the outer radius (give exactly one).
+    ``max_harmonic``: azimuthal orders ``m = 0..M``; ``radial_modes``: radial polynomials per order.
+    """
+
+    rms_mm: float | None = None
+    rms_relative: float | None = None
+    max_harmonic: int = 3
+    radial_modes: int = 3
+
+    def rms(self, outer_radius_mm: float) -> float:
+        """The RMS target (mm) on a mirror of ``outer_radius_mm``."""
+        return float(self.rms_mm) if self.rms_mm is not None else float(self.rms_relative) * outer_radius_mm
 
 
 @dataclass(frozen=True)
@@ -125,13 +166,17 @@ class GridSpec:
 
 @dataclass(frozen=True)
 class DeformationSpec:
-    """Everything that defines a deformation, with its seed.  ``printing``/``sanding`` may be ``None`` (off)."""
+    """Everything that defines a deformation, with its seed.  ``printing``/``sanding``/``form`` may be
+    ``None`` (off; ``form`` is off unless given).  ``provenance``: where the values come from (kept
+    with the spec, in its TOML and dict; it does not change the surface)."""
 
     seed: int
     printing: PrintSpec | None = field(default_factory=PrintSpec)
     sanding: SandingSpec | None = field(default_factory=SandingSpec)
     coat: CoatSpec = field(default_factory=CoatSpec)
     grid: GridSpec = field(default_factory=GridSpec)
+    form: FormSpec | None = None
+    provenance: dict[str, str] = field(default_factory=dict, compare=False)
 
     def __post_init__(self) -> None:
         E = DeformationError
@@ -149,17 +194,33 @@ class DeformationSpec:
                 raise E(f"must be in [0, 1), got {p.phase}", field="printing.phase")
         s = self.sanding
         if s is not None:
-            for name in ("smoothing", "amplitude", "radial_variation", "min_removal", "spot_size"):
-                if getattr(s, name) < 0:
+            if (s.amplitude is None) == (s.amplitude_relative is None):
+                raise E("give exactly one of sanding.amplitude (mm) and sanding.amplitude_relative (fraction of the "
+                        "outer radius)", field="sanding.amplitude_relative" if s.amplitude is not None else "sanding.amplitude")
+            for name in ("smoothing", "amplitude", "amplitude_relative", "radial_variation", "min_removal", "spot_size"):
+                if getattr(s, name) is not None and getattr(s, name) < 0:
                     raise E(f"must be >= 0, got {getattr(s, name)}", field=f"sanding.{name}")
             if not 0.0 <= s.smoothing_variation < 1.0:
                 raise E(f"must be in [0, 1), got {s.smoothing_variation}", field="sanding.smoothing_variation")
-            if s.amplitude > 0 and s.max_harmonic < 1 and s.spots < 1:
+            if s.amplitude_mm(1.0) > 0 and s.max_harmonic < 1 and s.spots < 1:
                 raise E("an asymmetric amplitude needs max_harmonic >= 1 or spots >= 1", field="sanding.amplitude")
             if s.corner_harmonic <= 0:
                 raise E(f"must be positive, got {s.corner_harmonic}", field="sanding.corner_harmonic")
             if s.max_harmonic < 0 or s.radial_modes < 1 or s.spots < 0:
                 raise E("max_harmonic >= 0, radial_modes >= 1 and spots >= 0 required", field="sanding")
+        f = self.form
+        if f is not None:
+            if (f.rms_mm is None) == (f.rms_relative is None):
+                raise E("give exactly one of form.rms_mm (mm) and form.rms_relative (fraction of the outer radius)",
+                        field="form.rms_mm")
+            for name in ("rms_mm", "rms_relative"):
+                v = getattr(f, name)
+                if v is not None and not 0.0 <= v < (1.0 if name == "rms_mm" else 0.05):
+                    raise E(f"{v} is not a form error (expected 0 <= {name} < {1.0 if name == 'rms_mm' else 0.05})",
+                            field=f"form.{name}")
+            if f.max_harmonic < 0 or f.radial_modes < 1 or (f.max_harmonic == 0 and f.radial_modes < 2):
+                raise E("need max_harmonic >= 0 and radial_modes >= 1, and at least one term besides piston",
+                        field="form.max_harmonic")
         if self.coat.thickness < 0 or self.coat.roughness < 0:
             raise E("thickness and roughness must be >= 0", field="coat")
         if self.grid.n_r < 4 or self.grid.n_phi < 8:
@@ -177,12 +238,18 @@ class DeformationSpec:
             if name == "seed":
                 continue
             data[name] = {"enabled": False} if sec is None else {k: v for k, v in sec.items() if v is not None}
+        if self.form is None:
+            data["form"] = {"enabled": False}
         path = Path(path)
         path.write_text(tomli_w.dumps(data))
         return path
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], source: str | None = None) -> "DeformationSpec":
+        d = dict(d)
+        s = d.get("sanding")
+        if isinstance(s, Mapping) and s.get("amplitude_relative") is not None and "amplitude" not in s:
+            d["sanding"] = {**s, "amplitude": None}  # the relative amplitude replaces the absolute default
         try:
             return dataclass_from_dict(cls, d, err=DeformationError)
         except DeformationError as e:
@@ -190,13 +257,18 @@ class DeformationSpec:
 
 
 def _spec_to_dict(spec: DeformationSpec) -> dict[str, Any]:
-    """Like :func:`dataclass_to_dict` but keeps ``printing``/``sanding`` = None (meaning off)."""
+    """Like :func:`dataclass_to_dict` but keeps ``printing``/``sanding`` = None (meaning off); ``form`` and
+    ``provenance`` appear only when given (a spec without them has the dict it had before they existed)."""
     out: dict[str, Any] = {"seed": spec.seed}
     for name in ("printing", "sanding", "coat", "grid"):
         v = getattr(spec, name)
         out[name] = None if v is None else dataclass_to_dict(v)
         if name == "printing" and v is not None and v.phase is None:
             out[name]["phase"] = None
+    if spec.form is not None:
+        out["form"] = dataclass_to_dict(spec.form)
+    if spec.provenance:
+        out["provenance"] = dict(spec.provenance)
     return out
 
 
@@ -249,7 +321,9 @@ class Deformation:
     def _streams(self) -> list[np.random.Generator]:
         # the design's name is mixed in: two mirrors made with the same seed are still two different prints
         root = np.random.SeedSequence([self.spec.seed, zlib.crc32(self.design.name.encode())])
-        return [np.random.default_rng(s) for s in root.spawn(4)]
+        # spawn(5): children 0..3 are the ones spawn(4) gave before the form error existed (a child's key is
+        # its index), so the earlier components' draws are unchanged
+        return [np.random.default_rng(s) for s in root.spawn(5)]
 
     @functools.cached_property
     def layer_phase(self) -> float:
@@ -332,7 +406,7 @@ class Deformation:
         R, P = np.meshgrid(r, phi, indexing="ij")
         asym = self._raw_asym(R, P)
         peak = float(np.abs(asym).max())
-        sa = s.amplitude / peak if peak > 0 else 0.0
+        sa = s.amplitude_mm(self.r_out) / peak if peak > 0 else 0.0
         ax = self._raw_axis(r)
         ptp = float(ax.max() - ax.min())
         sx = s.radial_variation / ptp if ptp > 0 else 0.0
@@ -340,7 +414,58 @@ class Deformation:
         offset = s.min_removal - float(total.min())
         return sa, sx, offset
 
+    @functools.cached_property
+    def _form_draws(self) -> np.ndarray:
+        """Coefficients ``(M + 1, J, 2)`` of the form error (weights applied, piston zero), stream 4."""
+        f = self.spec.form or FormSpec(rms_mm=0.0)
+        M, J = f.max_harmonic, f.radial_modes
+        c = self._streams[4].standard_normal((M + 1, J, 2))
+        c = c / ((1.0 + np.arange(M + 1))[:, None, None] * (1.0 + np.arange(J))[None, :, None])
+        c[0, 0, :] = 0.0   # piston: an axial offset, not a form error (assembly.mirror_axial holds that)
+        c[0, :, 1] = 0.0   # m = 0 has no sine term
+        return c
+
+    def _raw_form(self, r: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        from numpy.polynomial import legendre
+
+        c = self._form_draws
+        r, phi = np.broadcast_arrays(np.asarray(r, float), np.asarray(phi, float))
+        t = r / self.r_out
+        x = 2.0 * t * t - 1.0
+        out = np.zeros(r.shape)
+        for m in range(c.shape[0]):
+            tm = t**m
+            out = out + tm * (legendre.legval(x, c[m, :, 0]) * np.cos(m * phi) + legendre.legval(x, c[m, :, 1]) * np.sin(m * phi))
+        return out
+
+    @functools.cached_property
+    def _form_norm(self) -> tuple[float, float]:
+        """(scale, offset) of the form error: area-weighted mean zero and RMS ``form.rms`` over the reflective
+        surface, on a fixed reference grid (trapezoid in r with weight r, uniform in phi)."""
+        f = self.spec.form
+        if f is None:
+            return 0.0, 0.0
+        r = np.linspace(self.r_in, self.r_out, 257)
+        phi = 2 * np.pi * np.arange(720) / 720
+        R, P = np.meshgrid(r, phi, indexing="ij")
+        raw = self._raw_form(R, P)
+        w = np.full(r.shape, r[1] - r[0]) * r
+        w[[0, -1]] *= 0.5
+        w = w / w.sum()
+        mean = float(w @ raw.mean(axis=1))
+        rms = float(np.sqrt(w @ ((raw - mean) ** 2).mean(axis=1)))
+        scale = f.rms(self.r_out) / rms if rms > 0 else 0.0
+        return scale, -scale * mean
+
     # -- components (all mm, shape of broadcast(r, phi)) --------------------------------------
+    def form(self, r: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """Sag change (mm) of the smooth form error of a moulded or machined mirror (zero if off)."""
+        r, phi = np.broadcast_arrays(np.asarray(r, float), np.asarray(phi, float))
+        if self.spec.form is None:
+            return np.zeros(r.shape)
+        scale, offset = self._form_norm
+        return scale * self._raw_form(r, phi) + offset
+
     def removal(self, r: np.ndarray, phi: np.ndarray) -> np.ndarray:
         """Material removed by sanding (mm, >= ``min_removal``), along -z."""
         r, phi = np.broadcast_arrays(np.asarray(r, float), np.asarray(phi, float))
@@ -390,7 +515,8 @@ class Deformation:
 
     def deviation(self, r: np.ndarray, phi: np.ndarray) -> np.ndarray:
         """Total sag change ``dz`` (mm) of the made mirror against the design at ``(r, phi)``."""
-        return self.steps(r, phi) - self.removal(r, phi) + self.coat(r, phi)
+        dz = self.steps(r, phi) - self.removal(r, phi) + self.coat(r, phi)
+        return dz + self.form(r, phi) if self.spec.form is not None else dz
 
     # -- products -----------------------------------------------------------------------
     def ground_truth(self, n_r: int | None = None, n_phi: int | None = None) -> HeightField:
@@ -443,10 +569,31 @@ class Deformation:
         return cls(design, DeformationSpec.from_dict(d["spec"], source=source))
 
 
-def load_deformation_spec(path: str | None, seed: int, **overrides: Any) -> DeformationSpec:
-    """Deformation spec from a TOML file (sections ``printing``, ``sanding``, ``coat``, ``grid``).
+def manufacturing_classes() -> list[str]:
+    """Names of the manufacturing classes: the spec files in ``cad/deformations/`` (by stem)."""
+    from ..design.presets import cad_dir
 
-    A section with ``enabled = false`` switches that process off.  ``seed``
+    return sorted(p.stem for p in (cad_dir() / "deformations").glob("*.toml"))
+
+
+def manufacturing_class_path(ref: str, base_dir: str | os.PathLike | None = None) -> Path | None:
+    """The spec file of a manufacturing class: a ``.toml`` path (relative to ``base_dir`` first) or a
+    class name in ``cad/deformations/``; None if there is none."""
+    from ..design.presets import cad_dir
+
+    p = Path(ref)
+    cands = ([Path(base_dir) / p] if base_dir is not None else []) + [cad_dir() / "deformations" / f"{ref}.toml", p]
+    for cand in cands:
+        if cand.suffix == ".toml" and cand.is_file():
+            return cand
+    return None
+
+
+def load_deformation_spec(path: str | None, seed: int, **overrides: Any) -> DeformationSpec:
+    """Deformation spec from a TOML file (sections ``printing``, ``sanding``, ``coat``, ``grid``, ``form``,
+    ``provenance``; top-level ``name`` and ``description`` are for readers and ignored).
+
+    A section with ``enabled = false`` switches that process off (``form`` is off unless given).  ``seed``
     (and any ``section.field`` overrides, e.g. ``{"sanding.amplitude": 0.1}``)
     take precedence over the file.  Errors name the file and field.
     """
@@ -462,10 +609,12 @@ def load_deformation_spec(path: str | None, seed: int, **overrides: Any) -> Defo
             raise DeformationError(f"invalid TOML: {e}", source=src) from e
         except OSError as e:
             raise DeformationError(f"cannot read deformation spec: {e.strerror}", source=src) from e
-    data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items()}
-    for sec in ("printing", "sanding"):
+    data = {k: (dict(v) if isinstance(v, dict) else v) for k, v in data.items() if k not in ("name", "description")}
+    for sec in ("printing", "sanding", "form"):
         if isinstance(data.get(sec), dict) and data[sec].pop("enabled", True) is False:
             data[sec] = None
+    if "form" in data and data["form"] is None:
+        del data["form"]
     for key, val in overrides.items():
         if val is None:
             continue
@@ -473,5 +622,7 @@ def load_deformation_spec(path: str | None, seed: int, **overrides: Any) -> Defo
         if data.get(sec) is None and sec in data:
             continue  # that process is off: the override has nothing to act on
         data.setdefault(sec, {})[name] = val
+        if key == "sanding.amplitude":
+            data[sec].pop("amplitude_relative", None)  # an absolute amplitude given replaces a relative one
     data["seed"] = seed
     return DeformationSpec.from_dict(data, source=src)

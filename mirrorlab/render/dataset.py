@@ -92,9 +92,23 @@ def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform
     from .sensor import NOISE_MODEL
 
     d = scene.to_dict()
-    return {"rig": rr.to_dict(), "rig_parts": d["rig"].get("parts", []), "world": d["world"], "sensor": d["sensor"],
-            "noise_model": NOISE_MODEL, "render": d["render"], "scale": scale, "spp": spp, "seed": seed,
-            "deform": deform, "assembly": assembly}
+    return {"rig": _config_rig(rr.to_dict()), "rig_parts": d["rig"].get("parts", []), "world": d["world"],
+            "sensor": d["sensor"], "noise_model": NOISE_MODEL, "render": d["render"], "scale": scale, "spp": spp,
+            "seed": seed, "deform": deform, "assembly": assembly}
+
+
+def _config_rig(rig: dict[str, Any]) -> dict[str, Any]:
+    """The as-built rig's dict without what does not change the images and was not there when the first
+    datasets were made, so their hashes still hold: a mirror's manufacturing class name (its spec's
+    values are there) and a spec's provenance.  (A spec's ``form`` and a sanding ``amplitude_relative``
+    are absent from the dict unless given, so they need no dropping.)"""
+    mirrors = {}
+    for n, m in rig["mirrors"].items():
+        m = {k: v for k, v in m.items() if k != "manufacturing"}
+        if m.get("deformation") is not None:
+            m["deformation"] = {k: v for k, v in m["deformation"].items() if k != "provenance"}
+        mirrors[n] = m
+    return {**rig, "mirrors": mirrors}
 
 
 def _config_hash(cfg: dict[str, Any]) -> str:

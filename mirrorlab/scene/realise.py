@@ -10,6 +10,7 @@ intrinsics (scaled) and ``T_world_cam``.  Pure numpy, no renderer.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
@@ -35,6 +36,7 @@ class RealMirror:
     T_world_mirror: np.ndarray       # as built
     T_world_mirror_nominal: np.ndarray
     deformation: Any = None          # mirrorlab.deform.Deformation or None
+    manufacturing: str | None = None  # name of its own manufacturing class (None: the scene's [deformation] spec)
 
     @property
     def r_stereo(self) -> tuple[float, float]:
@@ -99,7 +101,8 @@ class RealRig:
             "assembly": self.assembly.to_dict() if self.assembly else None,
             "mirrors": {n: {"design": m.design.to_dict(), "T_world_mirror": m.T_world_mirror.tolist(),
                             "T_world_mirror_nominal": m.T_world_mirror_nominal.tolist(),
-                            "deformation": m.deformation.spec.to_dict() if m.deformation is not None else None}
+                            "deformation": m.deformation.spec.to_dict() if m.deformation is not None else None,
+                            **({"manufacturing": m.manufacturing} if m.manufacturing is not None else {})}
                         for n, m in self.mirrors.items()},
             "cameras": {n: {"mirror": c.mirror, "intrinsics": c.intrinsics.to_dict(), "T_world_cam": c.T_world_cam.tolist(),
                             "T_world_cam_nominal": c.T_world_cam_nominal.tolist()}
@@ -121,21 +124,28 @@ def realise(scene: Scene, scale: float = 1.0, deform: bool | None = None, assemb
     asm = (AssemblyErrors.sample(scene.assembly.tolerance, scene.assembly.seed,
                                  mirrors=[m.name for m in rig.mirrors], cameras=[c.name for c in rig.cameras])
            if use_asm else None)
-    spec = None
-    if use_def:
-        seed = scene.deformation.seed if deform_seed is None else deform_seed
-        spec = load_deformation_spec(str(scene.deformation_spec_path()), seed)
+    seed = scene.deformation.seed if deform_seed is None else deform_seed
+    specs: dict[str, Any] = {}  # one spec per class file, shared by the mirrors made with it
+
+    def spec_of(mirror: str):
+        path = str(scene.deformation_spec_path(mirror))
+        if path not in specs:
+            specs[path] = load_deformation_spec(path, seed)
+        return specs[path]
+
     mirrors: dict[str, RealMirror] = {}
     for i, mm in enumerate(rig.mirrors):
         try:
             design = load_design(scene.design_ref(mm.name))
         except InputError as e:
             raise InputError(f"mirror {mm.name!r}: {e}", field=f"rig.mirrors[{i}].design", source=src) from e
-        deformation = Deformation(design, spec) if spec is not None else None
+        # each mirror is made by its own manufacturing class (the scene's [deformation] spec unless it names one)
+        deformation = Deformation(design, spec_of(mm.name)) if use_def else None
         surf = deformation.ground_truth() if deformation is not None else DesignSurface.of(design)
         T_nom = T_world_rig @ mm.T_rig_mirror
         T_act = T_nom @ (asm.T_nominal_actual(f"mirror:{mm.name}") if asm else np.eye(4))
-        mirrors[mm.name] = RealMirror(mm.name, design, surf, T_act, T_nom, deformation)
+        mirrors[mm.name] = RealMirror(mm.name, design, surf, T_act, T_nom, deformation,
+                                      Path(mm.manufacturing).stem if use_def and mm.manufacturing is not None else None)
     cameras: dict[str, RealCamera] = {}
     for cm in rig.cameras:
         m = mirrors[cm.mirror]

@@ -50,6 +50,8 @@ class MirrorMount:
 
     ``axis``: direction of the mirror's ``+z`` (towards the camera viewing it)
     in rig coordinates; ``vertex_mm``: position of the mirror frame origin.
+    ``manufacturing``: how it was made, a manufacturing class (a spec in ``cad/deformations/`` by
+    name, or a path relative to the scene file); None: the scene's ``[deformation] spec``.
     """
 
     name: str
@@ -58,6 +60,7 @@ class MirrorMount:
     axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
     clocking_deg: float = 0.0
     material: str = "Cr"
+    manufacturing: str | None = None
 
     def __post_init__(self) -> None:
         a = _vec3(self.axis, "axis")

@@ -87,9 +87,10 @@ class RenderSettings:
 
 @dataclass(frozen=True)
 class DeformationSettings:
-    """Manufacturing deformation applied to every mirror (``spec``: a file in ``cad/deformations``
-    by stem, or a path relative to the scene file); each mirror gets its own print because the
-    design name enters the seed."""
+    """Manufacturing deformation of the mirrors: ``spec`` is the manufacturing class of every mirror
+    that does not name its own (``[[rig.mirrors]] manufacturing``): a file in ``cad/deformations``
+    by stem, or a path relative to the scene file.  ``seed`` seeds every mirror's deformation; two
+    mirrors of different designs get different surfaces because the design name enters the seed."""
 
     enabled: bool = True
     spec: str = "objet-sanded"
@@ -98,6 +99,10 @@ class DeformationSettings:
 
 @dataclass(frozen=True)
 class AssemblySettings:
+    """Seeded assembly errors: ``tolerance`` (``[assembly.tolerance]``, 1-sigma, mm and rad; see
+    :class:`~mirrorlab.deform.assembly.AssemblyTolerance`) defaults to a careful hand assembly of
+    printed parts; a scene of bought parts on a frame gives its own values."""
+
     enabled: bool = True
     seed: int = 1
     tolerance: AssemblyTolerance = field(default_factory=AssemblyTolerance)
@@ -159,15 +164,27 @@ class Scene:
     def base_dir(self) -> Path:
         return Path(self.source).parent if self.source else Path.cwd()
 
-    def deformation_spec_path(self) -> Path:
+    def deformation_spec_path(self, mirror: str | None = None) -> Path:
+        """The spec file of the manufacturing class of ``mirror`` (its ``manufacturing``, else the scene's
+        ``[deformation] spec``); None: the scene's.  An unknown class names the field and lists the classes."""
+        from ..deform.manufacturing import manufacturing_class_path, manufacturing_classes
         from ..design.presets import cad_dir
 
-        p = Path(self.deformation.spec)
-        for cand in (self.base_dir() / p, cad_dir() / "deformations" / f"{self.deformation.spec}.toml", p):
-            if cand.suffix == ".toml" and cand.is_file():
-                return cand
-        raise InputError(f"no deformation spec file or preset {self.deformation.spec!r} "
-                         f"(presets in {cad_dir() / 'deformations'})", field="deformation.spec", source=self.source)
+        ref, fld = self.deformation.spec, "deformation.spec"
+        if mirror is not None:
+            i, mm = next((i, m) for i, m in enumerate(self.rig.mirrors) if m.name == mirror)
+            if mm.manufacturing is not None:
+                ref, fld = mm.manufacturing, f"rig.mirrors[{i}].manufacturing"
+        path = manufacturing_class_path(ref, self.base_dir())
+        if path is None:
+            raise InputError(f"no manufacturing class or spec file {ref!r} (classes in {cad_dir() / 'deformations'}: "
+                             f"{', '.join(manufacturing_classes())})", field=fld, source=self.source)
+        return path
+
+    def manufacturing(self, mirror: str) -> str:
+        """The manufacturing class (or spec path) ``mirror`` is made with, as the scene names it."""
+        m = self.rig.mirror(mirror)
+        return m.manufacturing if m.manufacturing is not None else self.deformation.spec
 
     def design_ref(self, mirror_name: str) -> str:
         """Design reference of a mirror, resolved relative to the scene file when it is a path."""
