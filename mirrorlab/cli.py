@@ -79,8 +79,16 @@ def cad_list(provenance: bool) -> None:
 
 
 def _deformation(design, seed: int, spec_file: str | None, overrides: dict[str, Any] | None = None):
-    from .deform import Deformation, load_deformation_spec
+    """``spec_file``: a spec TOML or a manufacturing class name (``cad/deformations/``); None: the default."""
+    from .deform import Deformation, load_deformation_spec, manufacturing_class_path, manufacturing_classes
+    from .errors import DeformationError
 
+    if spec_file is not None:
+        path = manufacturing_class_path(spec_file)
+        if path is None:
+            raise DeformationError(f"no spec file or manufacturing class of that name (classes: "
+                                   f"{', '.join(manufacturing_classes())})", source=spec_file)
+        spec_file = str(path)
     return Deformation(design, load_deformation_spec(spec_file, seed, **(overrides or {})))
 
 
@@ -91,7 +99,7 @@ def _deformation(design, seed: int, spec_file: str | None, overrides: dict[str, 
 @click.option("--angular-tolerance", default=0.1, show_default=True, type=float, help="Tessellation angular deflection (rad).")
 @click.option("--density", default=None, type=float, help="Material density for the mass (g/cm^3); default 1.18 (VeroWhitePlus).")
 @click.option("--deform", "deform_seed", default=None, type=int, help="Also write the as-made surface of this deformation seed.")
-@click.option("--deform-spec", default=None, type=click.Path(dir_okay=False), help="Deformation spec TOML (default: Objet print + hand sanding).")
+@click.option("--deform-spec", default=None, type=click.Path(dir_okay=False), help="Deformation spec TOML or manufacturing class name (default: objet-sanded).")
 @click.option("--mesh", "mesh_res", default="256x1024", show_default=True, help="Surface mesh grid NRxNPHI for --deform.")
 def cad_export(design: str, out_dir: str, tolerance: float, angular_tolerance: float, density: float | None,
                deform_seed: int | None, deform_spec: str | None, mesh_res: str) -> None:
@@ -130,7 +138,8 @@ def _echo_deformation(ds: dict[str, Any]) -> None:
 @click.argument("design")
 @click.option("--seed", required=True, type=int, help="Deformation seed (same seed, same surface).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
-@click.option("--spec", "spec_file", default=None, type=click.Path(dir_okay=False), help="Deformation spec TOML.")
+@click.option("--spec", "spec_file", default=None, type=click.Path(dir_okay=False),
+              help="Deformation spec TOML or manufacturing class name (cad/deformations/).")
 @click.option("--layer-height", default=None, type=float, help="Print layer height (mm).")
 @click.option("--amplitude", default=None, type=float, help="Sanding asymmetry amplitude (mm).")
 @click.option("--smoothing", default=None, type=float, help="Sanding smoothing width (mm).")

@@ -55,7 +55,10 @@ def write_deformation_products(
     if write_stl:
         files["mesh_stl"] = f"{stem}.surface.stl"
         mesh.write(out / files["mesh_stl"])
-    plot_deviation_map(hf, d.design, out / files["deviation_plot"],
+    # printed mirrors on Jud et al.'s fixed +-0.25 mm scale (comparable plots); unsanded ones (a commercial form
+    # error of a few um) on their own scale, which would otherwise be blank
+    vmax = 0.25 if d.spec.sanding is not None else max(1e-6, 1.05 * float(stats["asym_max_abs_mm"]))
+    plot_deviation_map(hf, d.design, out / files["deviation_plot"], vmax_mm=vmax,
                        title=f"{d.design.name}, deformation seed {d.spec.seed}: deviation (Jud et al. Fig. 10 style)")
     summary = {
         **d.to_dict(),
