@@ -258,13 +258,16 @@ def test_dataset_config_hash_of_the_jud_rig_is_unchanged():
     assert _config_hash(_config(sc, rr, 1.0, 1, 0, None, True, True)) == "e883bbfefeb7e44e"
 
 
-def test_dataset_inputs_with_per_mirror_classes_redo_the_same_rig(tmp_path):
-    """A dataset's scene.json is self-contained: a mirror's own class is copied beside it and a redo from it
-    realises the same surfaces and the same config hash."""
+@pytest.mark.parametrize("which", ["one mirror names its class", "ozawa: both do"])
+def test_dataset_inputs_with_per_mirror_classes_redo_the_same_rig(tmp_path, which):
+    """A dataset's scene.json is self-contained: a mirror's own class is copied beside it (and the scene's
+    default spec as deformation.toml even when no mirror uses it), and a redo from it realises the same
+    surfaces and the same config hash."""
     from mirrorlab.dataset.writer import DatasetWriter
     from mirrorlab.render.dataset import RenderRequest, _config, _config_hash, _manifest
 
-    sc = load_scene(_scene(tmp_path, _with_class(_tiny(), 0, "commercial-moulded")))
+    sc = (load_scene(_scene(tmp_path, _with_class(_tiny(), 0, "commercial-moulded"))) if which.startswith("one")
+          else load_scene("ozawa2023-vertical"))
     out = tmp_path / "ds"
     req = RenderRequest.resolve(sc, out, pairs=1, scale=0.1)
     rr = realise(sc, scale=0.1)

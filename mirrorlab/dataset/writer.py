@@ -68,14 +68,16 @@ class DatasetWriter:
                 rel = f"deformations/{rm.manufacturing}.toml"
                 rm.deformation.spec.save(self.folder / rel)
                 m["manufacturing"] = rel
-        spec = next((m.deformation.spec for m in rr.mirrors.values() if m.deformation is not None and m.manufacturing is None),
-                    None)
-        if spec is not None:
+        deformed = [m for m in rr.mirrors.values() if m.deformation is not None]
+        if deformed:
+            spec = next((m.deformation.spec for m in deformed if m.manufacturing is None), None)
+            if spec is None:  # every mirror names its class: the scene's default spec is still copied (self-contained)
+                from ..deform.manufacturing import load_deformation_spec
+
+                spec = load_deformation_spec(str(scene.deformation_spec_path()), deformed[0].deformation.spec.seed)
             spec.save(self.folder / "deformation.toml")
             d["deformation"]["spec"] = "deformation.toml"
-        seeds = {m.deformation.spec.seed for m in rr.mirrors.values() if m.deformation is not None}
-        if seeds:
-            d["deformation"]["seed"] = seeds.pop()  # one seed for every mirror (realise)
+            d["deformation"]["seed"] = spec.seed  # one seed for every mirror (realise)
         write_json_atomic(self.folder / "scene.json", d)
 
     def write_truth(self, rr) -> None:

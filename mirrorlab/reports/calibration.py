@@ -96,7 +96,7 @@ def _write_table(out: Path, tag: str, scene: str, pairs: int, rows: list[dict[st
     lines = [f"# Calibration on renders: {scene}, {pairs} training and {pairs} test image pairs",
              "",
              "Regenerate: `mirrorlab report calibration` (renders the two sets if missing, then calibrates and scores "
-             "every model; see mirrorlab/reports/calibration.py).  Default deformation (`objet-sanded`) and assembly "
+             "every model; see mirrorlab/reports/calibration.py).  The scene's deformation (its mirrors' manufacturing classes) and assembly "
              "errors on, full resolution, corners detected (never the renderer's).  Test reprojection: board poses "
              "re-estimated with the calibrated rig held fixed (Jud et al.'s protocol).  Paper: Jud et al. Table 1, "
              "real images of the compact rig (n/a for other rigs).  Surface errors: calibrated minus true height over the radii the test corners use, after "

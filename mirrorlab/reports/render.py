@@ -126,7 +126,7 @@ def render_report(out_dir: str | Path = "results/render", work_dir: str | Path =
         "# Render fidelity: rendered corners against the exact ground truth",
         "",
         f"Regenerate: `mirrorlab report render --out {out}` (renders into `{work}`; {pairs} image pairs per rig, "
-        f"scale {scale:g}, default deformation `objet-sanded` and assembly errors on, sensor noise on).",
+        f"scale {scale:g}, each scene's deformation (its mirrors' manufacturing classes) and assembly errors on, sensor noise on).",
         "",
         "Ground truth: exact non-central projection of each board corner through the ground-truth (deformed) "
         "mirror surface.  Measured two ways on the 8-bit sRGB image: *subpix* = `cv2.cornerSubPix` started at the "
