@@ -1,4 +1,4 @@
-"""Deform stage: seeded manufacturing deformations (print, sanding, coat) and assembly errors."""
+"""Deform stage: seeded manufacturing deformations (print, sanding, coat, form error; classes in cad/deformations/) and assembly errors."""
 
 from .assembly import AssemblyErrors, AssemblyTolerance, PoseError
 from .manufacturing import (CoatSpec, Deformation, DeformationSpec, FormSpec, GridSpec, PrintSpec, SandingSpec,

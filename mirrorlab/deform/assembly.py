@@ -27,7 +27,8 @@ __all__ = ["AssemblyTolerance", "PoseError", "AssemblyErrors"]
 
 @dataclass(frozen=True)
 class AssemblyTolerance:
-    """1-sigma assembly tolerances (mm, rad).  Defaults: a careful hand assembly of printed parts."""
+    """1-sigma assembly tolerances (mm, rad).  Defaults: a careful hand assembly of printed parts; a scene sets its
+    own in ``[assembly.tolerance]`` (the Ozawa rig: bought sensors on a frame)."""
 
     mirror_tilt: float = 0.003
     mirror_clocking: float = 0.005

@@ -1,0 +1,80 @@
+"""Write results/realism/ozawa-table2.md and .json: the Ozawa rig's distance experiment with its present defaults
+(commercial-moulded mirrors, bought-sensor assembly tolerances) beside Ozawa et al. Table 2, with the
+geometry-only error breakdown of scripts/ozawa_nominal_sensitivity.py.
+
+    PYTHONPATH=. .venv/bin/python scripts/ozawa_table2_summary.py results/realism
+(reads results/realism/ozawa-table2/distance.json and results/realism/ozawa-nominal-sensitivity.json)
+"""
+
+import json
+import sys
+from pathlib import Path
+
+TARGET_PCT = (0.5, 5.0)   # the range issue 13 asks the defaults to land in (Ozawa et al. Table 2: 2.6 %)
+
+
+def main(folder: str) -> None:
+    root = Path(folder)
+    doc = json.loads((root / "ozawa-table2" / "distance.json").read_text())
+    sens = json.loads((root / "ozawa-nominal-sensitivity.json").read_text())
+    res, paper = doc["results"], doc["ozawa_table2"]
+    keys = [f"{d:g}" for d in doc["settings"]["distances_m"]]
+    rows, summary = [], {}
+    for g in ("nominal", "truth"):
+        summary[g] = {"max_relative_error_pct": max(res[g][k]["relative_error_pct"] for k in keys),
+                      "relative_error_pct": {k: res[g][k]["relative_error_pct"] for k in keys},
+                      "measured_m": {k: res[g][k]["measured_m"] for k in keys},
+                      "n": {k: res[g][k]["n"] for k in keys}}
+    worst = summary["nominal"]["max_relative_error_pct"]
+    inside = TARGET_PCT[0] <= worst <= TARGET_PCT[1]
+    lines = ["# Ozawa et al. Table 2 with the rig's manufacturing and assembly defaults", "",
+             f"Run: `{doc['redo']}` (folder `ozawa-table2/`; {doc['settings']['repeats']} repeats per distance, full "
+             "resolution, sensor noise on).  Rig defaults (`scenes/ozawa2023-vertical.toml`): both mirrors "
+             "`commercial-moulded` (2 um RMS low-order form error, seed 1; `cad/deformations/commercial-moulded.toml`), "
+             "assembly tolerances of bought sensors on a frame (1 sigma: mirror tilt 1 mrad, decentre 0.05 mm, axial "
+             "0.05 mm, camera offset 0.1 mm, camera rotation 1 mrad; seed 1).  Values and their sources or assumptions "
+             "are in those files' `[provenance]`; none was tuned to this table.", "",
+             "`nominal`: Ozawa's own method (central closed-form expansion of the nominal geometry, distance by the "
+             "formula); `truth`: the as-built rig's model expansion (what a perfect calibration would give).", "",
+             "| actual (m) | Ozawa measured (m) | Ozawa RE (%) | nominal measured (m) | nominal RE (%) | truth measured (m) | truth RE (%) |",
+             "|---|---|---|---|---|---|---|"]
+    for k in keys:
+        pm, _mae, pr = paper[k]   # Ozawa et al. Table 2: measured (m), mean absolute error (m), relative error (%)
+        n, t = res["nominal"][k], res["truth"][k]
+        lines.append(f"| {float(k):.2f} | {pm:.2f} | {pr:.1f} | {n['measured_m']:.3f} ({n['n']} of {doc['settings']['repeats']}) | "
+                     f"{n['relative_error_pct']:.2f} | {t['measured_m']:.3f} | {t['relative_error_pct']:.2f} |")
+    lines += ["", f"Max relative error at 1-5 m: nominal **{worst:.2f} %**, truth {summary['truth']['max_relative_error_pct']:.2f} %; "
+              f"Ozawa et al. 2.6 %.  The nominal figure is {'inside' if inside else 'outside'} the "
+              f"{TARGET_PCT[0]}-{TARGET_PCT[1]} % the issue expected.", "",
+              "## Why (geometry only: `scripts/ozawa_nominal_sensitivity.py`, `ozawa-nominal-sensitivity.json`)", "",
+              "The target centre projected through the as-built rig and back through the nominal one, distance from the "
+              "two elevations; each error source alone (signed relative error, %):", "",
+              "| source | " + " | ".join(f"{d:g} m" for d in sens["distances_m"]) + " |",
+              "|---|" + "---|" * len(sens["distances_m"])]
+    for name, v in sens["relative_error_percent"].items():
+        lines.append(f"| {name} | " + " | ".join(f"{e:+.2f}" for e in v) + " |")
+    lines += ["",
+              "The rendered nominal errors follow the geometric prediction of the same seeds (the SGM median of the "
+              "target region against its centre).  The 2 um form error moves the distance by at most 0.5 %; the "
+              "assembly errors decide it: the central expansion assumes the pinhole exactly at the outer focus and "
+              "the lens axis on the mirror axis, and a 1 mrad camera rotation alone (5 px of image shift at f = 5000 px) "
+              "gives up to 18 % at 5 m, a 0.1 mm pinhole offset 13 %, a 1 mrad mirror tilt 10 %.  The errors grow "
+              "with distance like a constant disparity offset (several px).  Over other assembly seeds the worst "
+              "error at 1-5 m ranges from about 3 % to 22 %: seed 1 is one of the unlucky draws.  Ozawa et al. do "
+              "not describe their alignment; a real set-up is adjusted until the mirror's image is centred (and its "
+              "centre found in the image for the expansion), which removes most of the camera rotation and offset "
+              "that mirrorlab's nominal expansion, which uses the nominal intrinsics and poses, cannot see.  "
+              "mirrorlab models neither that adjustment nor a per-sensor error of the frame (both parts of one "
+              "sensor moving together).", ""]
+    (root / "ozawa-table2.md").write_text("\n".join(lines))
+    out = {"what": "Ozawa et al. Table 2 with the ozawa2023-vertical defaults (commercial-moulded, bought-sensor assembly)",
+           "redo": doc["redo"], "settings": doc["settings"], "ozawa_table2": paper, "summary": summary,
+           "max_relative_error_pct": {"nominal": worst, "truth": summary["truth"]["max_relative_error_pct"], "ozawa": 2.6},
+           "expected_range_pct": list(TARGET_PCT), "nominal_inside_expected_range": inside,
+           "sensitivity": sens}
+    (root / "ozawa-table2.json").write_text(json.dumps(out, indent=1))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
