@@ -252,7 +252,14 @@ def test_dataset_config_hash_of_the_jud_rig_is_unchanged():
     The class file now carries a [provenance] table; _config drops it (it does not change the images)."""
     from mirrorlab.render.dataset import _config, _config_hash
 
+    import dataclasses
+
     sc = load_scene("jud2014-compact")
+    # that dataset predates the thin lens and the named placements, which change the render on purpose:
+    # the scene as it was then (pinholes, the same placement as the file's own)
+    cams = tuple(dataclasses.replace(c, f_number=None, focus_distance_mm=None) for c in sc.rig.cameras)
+    sc = dataclasses.replace(sc, rig=dataclasses.replace(sc.rig, cameras=cams),
+                             world=dataclasses.replace(sc.world, placements={}, placement_name=""))
     rr = realise(sc)
     assert "provenance" in rr.to_dict()["mirrors"]["top"]["deformation"]
     assert _config_hash(_config(sc, rr, 1.0, 1, 0, None, True, True)) == "e883bbfefeb7e44e"
