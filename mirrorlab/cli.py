@@ -360,6 +360,27 @@ def report_lens(scene: str, out_dir: str, work_dir: str, pairs: int, scale: floa
     click.echo(f"wrote {out_dir}/lens.md, lens.json, lens.png")
 
 
+@report.command("realism")
+@click.option("--scene", default="jud2014-compact", show_default=True)
+@click.option("--out", "out_dir", default="results/realism", show_default=True, type=click.Path(file_okay=False))
+@click.option("--work", "work_dir", default="runs/realism-effects", show_default=True, type=click.Path(file_okay=False),
+              help="Where the datasets and calibrations go (kept; re-running skips finished views).")
+@click.option("--pairs", default=6, show_default=True, type=int, help="Training and test frames per variant.")
+@click.option("--scale", default=1.0, show_default=True, type=float)
+@click.option("--variants", default=",".join(("ideal", "lens", "rough", "lit", "mosaic", "all")), show_default=True)
+@click.option("--model", default=None, help="Calibration model (default: the scene's [stereo] calibration_model).")
+def report_realism(scene, out_dir, work_dir, pairs, scale, variants, model) -> None:
+    """The effect of lens, rough chrome, lit world and colour mosaic on corners and calibration (results/realism/effects.*)."""
+    from .reports.realism import realism_report
+
+    doc = realism_report(scene, out_dir, work_dir, pairs=pairs, scale=scale,
+                         variants=tuple(v.strip() for v in variants.split(",") if v.strip()), model=model,
+                         echo=lambda m: click.echo(f"  {m}", err=True))
+    for r in doc["rows"]:
+        click.echo(f"{r['variant']}: corners rms {r['subpix'].get('rms_px')} px; test {r.get('test_px')} px")
+    click.echo(f"wrote {out_dir}/effects.md, effects.json")
+
+
 @report.command("calibration")
 @click.option("--out", "out_dir", default="results/calibration", show_default=True, type=click.Path(file_okay=False))
 @click.option("--work", "work_dir", default="runs/calib", show_default=True, type=click.Path(file_okay=False),
