@@ -29,6 +29,7 @@ from ..dataset.format import DATASET_SCHEMA, Board, Frame, Manifest, Settings, V
 from ..errors import InputError
 from ..frames import apply_T, invert_T
 from ..provenance import redo_command
+from ..serialize import dataclass_to_dict
 from ..scene.realise import RealRig, realise
 from ..scene.scene import Scene, load_scene
 
@@ -89,12 +90,32 @@ def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform
     """What determines the images: resolved rig content (designs, deformation, poses), world,
     sensor and render settings; not file names, so a redo from the dataset's own ``scene.json``
     matches."""
+    from ..scene.scene import LIT_RENDER_FIELDS
+    from .scene_dict import mirror_bsdf
     from .sensor import NOISE_MODEL
 
     d = scene.to_dict()
-    return {"rig": rr.to_dict(), "rig_parts": d["rig"].get("parts", []), "world": d["world"], "sensor": d["sensor"],
-            "noise_model": NOISE_MODEL, "render": d["render"], "scale": scale, "spp": spp, "seed": seed,
-            "deform": deform, "assembly": assembly}
+    world, render = dict(d["world"]), dict(d["render"])
+    cfg: dict[str, Any] = {}
+    if scene.render.lit:
+        world["lights"] = [dataclass_to_dict(x) for x in scene.world.lamps()]   # the defaults resolved
+    else:
+        # a self-lit render does not use these: at their defaults the configuration (and the hash
+        # of every existing self-lit dataset) stays what it was before they existed
+        world.pop("lights", None)
+        for k in LIT_RENDER_FIELDS:
+            render.pop(k, None)
+    bayer = {c.name: c.bayer for c in scene.rig.cameras if c.bayer is not None}
+    if bayer:
+        cfg["bayer"] = bayer
+    rough = {n: b for n, m in rr.mirrors.items() if (b := mirror_bsdf(rr, n))["type"] != "conductor"}
+    if rough:
+        # rough chrome changed the images of deformed mirrors: a folder rendered before (smooth
+        # mirrors, same scene and spec) must not be resumed with these
+        cfg["mirror_bsdf"] = rough
+    return {"rig": rr.to_dict(), "rig_parts": d["rig"].get("parts", []), "world": world, "sensor": d["sensor"],
+            "noise_model": NOISE_MODEL, "render": render, "scale": scale, "spp": spp, "seed": seed,
+            "deform": deform, "assembly": assembly, **cfg}
 
 
 def _config_hash(cfg: dict[str, Any]) -> str:
@@ -270,8 +291,10 @@ class RenderRequest:
         pairs = sc.pairs if pairs is None else int(pairs)
         if pairs < 1:
             raise InputError("must be >= 1", field="--pairs")
-        return cls(sc, Path(out), pairs, float(scale), valid_spp(sc.render.spp if spp is None else int(spp), sc.render.sampler),
-                   valid_spp(sc.render.feature_spp, sc.render.sampler), sc.seed if seed is None else int(seed), deform_seed,
+        # spp (and --spp) of the scene's lighting: spp / feature_spp self-lit, lit_spp / lit_feature_spp lit
+        return cls(sc, Path(out), pairs, float(scale),
+                   valid_spp(sc.render.frame_spp if spp is None else int(spp), sc.render.sampler),
+                   valid_spp(sc.render.window_spp, sc.render.sampler), sc.seed if seed is None else int(seed), deform_seed,
                    sc.deformation.enabled if deform is None else bool(deform),
                    sc.assembly.enabled if assembly is None else bool(assembly), variant)
 
@@ -332,7 +355,7 @@ class RenderSession:
         leds = led_truth(rr, self.renderer, camera)
         lin, rinfo = _render_view(rr, self.renderer, camera, spp, feature_spp, vseed, truth, leds)
         t_render = time.perf_counter() - t0
-        img = apply_sensor(lin, rr.scene.sensor, vseed + 1)
+        img = apply_sensor(lin, rr.scene.sensor, vseed + 1, rr.scene.rig.camera(camera).bayer)
         mp = view_maps(rr, self.renderer, camera) if maps else {}
         t_maps = time.perf_counter() - t0 - t_render
         cam = rr.cameras[camera]

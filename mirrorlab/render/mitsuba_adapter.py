@@ -17,16 +17,19 @@ from .backend import load_mitsuba
 
 __all__ = ["Renderer", "SELFLIT_INTEGRATOR"]
 
-#: name of the integrator registered here: camera -> specular bounces -> emission, nothing else
+#: name of the integrator registered here: camera -> mirror (delta or glossy) bounces -> emission, nothing else
 SELFLIT_INTEGRATOR = "mirrorlab_selflit"
 _registered: set[str] = set()
 
 
 def _register_selflit(mi, dr) -> None:
-    """Register an integrator for self-lit scenes: follow the camera ray through delta (mirror)
-    reflections, up to ``max_depth`` hits, and add the emission of every surface hit.  No light
-    sampling, no MIS: in a scene where every non-mirror surface is an emitter with a black BSDF
-    this equals Mitsuba's ``path`` integrator (same image) at about a third of its cost."""
+    """Register an integrator for self-lit scenes: follow the camera ray through the mirrors'
+    reflections, delta (smooth conductor) or glossy (rough conductor: one BSDF sample per bounce,
+    weighted by the sample's BSDF weight), up to ``max_depth`` hits, and add the emission of every
+    surface hit.  A path ends on a surface whose sampled lobe is neither (the black diffuse
+    BSDF of the self-lit surfaces) or whose weight is zero.  No light sampling, no MIS: in a scene
+    where every non-mirror surface is an emitter with a black BSDF this equals Mitsuba's ``path``
+    integrator (same expectation; identical image for smooth mirrors) at about a third of its cost."""
     if mi.variant() in _registered:
         return
 
@@ -49,7 +52,8 @@ def _register_selflit(mi, dr) -> None:
                 L += dr.select(active, beta * si.emitter(scene, active).eval(si, active), 0.0)
                 bsdf = si.bsdf(ray)
                 bs, w = bsdf.sample(ctx, si, sampler.next_1d(active), sampler.next_2d(active), active)
-                active &= mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta) & dr.any(w != 0)
+                specular = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta) | mi.has_flag(bs.sampled_type, mi.BSDFFlags.Glossy)
+                active &= specular & dr.any(w != 0)
                 beta *= w
                 ray = si.spawn_ray(si.to_world(bs.wo))
             return L, mi.Bool(True), []
@@ -67,7 +71,8 @@ def _register_selflit(mi, dr) -> None:
                 if em is not None:
                     L += beta * em.eval(si)
                 bs, w = si.bsdf(ray).sample(ctx, si, sampler.next_1d(), sampler.next_2d())
-                if not mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta) or not dr.any(w != 0):
+                specular = mi.has_flag(bs.sampled_type, mi.BSDFFlags.Delta) or mi.has_flag(bs.sampled_type, mi.BSDFFlags.Glossy)
+                if not specular or not dr.any(w != 0):
                     break
                 beta *= w
                 ray = si.spawn_ray(si.to_world(bs.wo))
@@ -172,11 +177,16 @@ class Renderer:
                 n = None if v.get("normals") is None else np.asarray(v["normals"])[used]
                 uv = None if v.get("uv") is None else np.asarray(v["uv"])[used]
                 path = write_ply(tmp / f"{k}.{i}.ply", verts[used], remap[f], normals=n, uv=uv)
-                e = dict(v["emitter"])
+                shape = {"type": "ply", "filename": str(path), "face_normals": n is None, "bsdf": v["bsdf"]}
+                if "emitter" in v:
+                    shape["emitter"] = dict(v["emitter"])
                 if v.get("colors") is not None:
-                    e = {"type": "area", "radiance": {"type": "rgb", "value": [float(x) for x in np.asarray(v["colors"])[f[0, 0]]]}}
-                out[f"{k}__{i}" if len(pieces) > 1 else k] = {"type": "ply", "filename": str(path),
-                                                               "face_normals": n is None, "bsdf": v["bsdf"], "emitter": e}
+                    rgb = {"type": "rgb", "value": [float(x) for x in np.asarray(v["colors"])[f[0, 0]]]}
+                    if "emitter" in v:        # self-lit: the colour is the radiance
+                        shape["emitter"] = {"type": "area", "radiance": rgb}
+                    else:                     # lit: the colour is the albedo
+                        shape["bsdf"] = {"type": "diffuse", "reflectance": rgb}
+                out[f"{k}__{i}" if len(pieces) > 1 else k] = shape
         return out
 
     def _index_scene(self) -> None:

@@ -104,7 +104,7 @@ def render_pinhole_dataset(scene: str | Path | Scene, camera: str, out: str | Pa
     rr = RealRig(alone, {}, {camera: cam}, rr_full.T_world_rig, None, scale)
     K = cam.intrinsics
     spec = alone.world.board
-    spp = valid_spp(alone.render.spp if spp is None else int(spp), alone.render.sampler)
+    spp = valid_spp(alone.render.frame_spp if spp is None else int(spp), alone.render.sampler)
     fspp = valid_spp(board_spp, alone.render.sampler)
     out = Path(out)
     if (out / "manifest.json").exists():
@@ -154,6 +154,6 @@ def render_pinhole_dataset(scene: str | Path | Scene, camera: str, out: str | Pa
                            T_world_board=T, corners_px=px, corners_reason=(None,) * len(px),
                            corners_world=apply_T(T, X_board), reflection_points_world=np.full((len(px), 3), np.nan),
                            kind="pinhole")
-            writer.write_view(camera, apply_sensor(img, alone.sensor, vseed + 2), img, {}, vt, None, {"render": t_render})
+            writer.write_view(camera, apply_sensor(img, alone.sensor, vseed + 2, sc.rig.camera(camera).bayer), img, {}, vt, None, {"render": t_render})
             bar.update()
     return writer.complete(views, {"total": time.perf_counter() - t_start})

@@ -8,8 +8,12 @@ Shape keys say what each shape is: ``mirror__<name>``, ``mirror_body__<name>``,
 ``room__<wall>``, ``board__<piece>``, ``led__<name>``, ``target__<name>``; sensors
 are ``sensor__<camera>``.
 
-Lighting: every non-mirror surface is self-lit (area emitter, black BSDF);
-mirrors are smooth conductors.  Units: mm.
+Lighting (``[render] lighting``): ``self-lit``, every non-mirror surface is an area emitter with a
+black BSDF (integrator ``mirrorlab_selflit``); ``lit``, the same surfaces are diffuse with the
+self-lit radiances as albedos, LEDs stay emitters, the world's lamps (``light__<name>``, one-sided
+rectangles) light them, and Mitsuba's ``path`` integrator renders it.  Mirrors are conductors,
+rough (GGX ``roughconductor``) with the alpha of their deformation's chrome coat
+(:func:`mirror_bsdf`).  Units: mm.
 """
 
 from __future__ import annotations
@@ -22,7 +26,8 @@ import numpy as np
 from ..geometry.camera import PinholeCamera
 from ..scene.world import BoardSpec
 
-__all__ = ["valid_spp", "MITSUBA_FROM_OPENCV", "render_intrinsics", "build_scene_dict", "sensor_dict", "rect_T"]
+__all__ = ["valid_spp", "MITSUBA_FROM_OPENCV", "render_intrinsics", "build_scene_dict", "sensor_dict", "rect_T",
+           "mirror_bsdf", "integrator_dict"]
 
 #: Mitsuba's camera frame (image u along -x, v along -y, looking along +z) from OpenCV's
 MITSUBA_FROM_OPENCV = np.diag([-1.0, -1.0, 1.0, 1.0])
@@ -36,6 +41,31 @@ def _selflit(value: float | list[float] | dict) -> dict[str, Any]:
     rad = value if isinstance(value, dict) else {"type": "rgb", "value": [float(value)] * 3 if np.isscalar(value) else list(value)}
     return {"bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
             "emitter": {"type": "area", "radiance": rad}}
+
+
+def _lit(value: float | list[float] | dict) -> dict[str, Any]:
+    """The lit world's surface of a self-lit value: diffuse, that value its albedo, no emission."""
+    alb = value if isinstance(value, dict) else {"type": "rgb", "value": [float(value)] * 3 if np.isscalar(value) else list(value)}
+    return {"bsdf": {"type": "diffuse", "reflectance": alb}}
+
+
+def mirror_bsdf(rr, name: str) -> dict[str, Any]:
+    """BSDF of mirror ``name`` of a realised rig: a GGX ``roughconductor`` whose alpha is the chrome
+    coat's roughness of its deformation (:class:`~mirrorlab.deform.manufacturing.CoatSpec`); a smooth
+    ``conductor`` for a mirror without deformation or with roughness 0.  Material: the mount's."""
+    material = rr.scene.rig.mirror(name).material
+    d = rr.mirrors[name].deformation
+    alpha = float(d.spec.coat.roughness) if d is not None else 0.0
+    if alpha <= 0.0:
+        return {"type": "conductor", "material": material}
+    return {"type": "roughconductor", "material": material, "distribution": "ggx", "alpha": alpha}
+
+
+def integrator_dict(settings) -> dict[str, Any]:
+    """The integrator of a :class:`~mirrorlab.scene.scene.RenderSettings`' lighting."""
+    if settings.lit:
+        return {"type": "path", "max_depth": int(settings.lit_max_depth), "hide_emitters": False}
+    return {"type": "mirrorlab_selflit", "max_depth": int(settings.max_depth)}
 
 
 def render_intrinsics(K: PinholeCamera, margin_px: float = 2.0) -> tuple[PinholeCamera, tuple[int, int]]:
@@ -121,10 +151,11 @@ def _sphere_mesh(centre, radius) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(m.vertices, float) + np.asarray(centre, float), np.asarray(m.faces, np.int64)
 
 
-def _merged(pieces: list[tuple[str, np.ndarray, np.ndarray, Any]]) -> dict[str, Any]:
+def _merged(pieces: list[tuple[str, np.ndarray, np.ndarray, Any]], surface=_selflit) -> dict[str, Any]:
     """One self-lit mesh from ``(name, vertices, faces, shade)`` pieces; the shade becomes a
     per-vertex colour (Mitsuba ``mesh_attribute``), so the renderer has one emitter, not dozens
-    (each emitter instance costs a virtual-call branch per sample)."""
+    (each emitter instance costs a virtual-call branch per sample).  ``surface``: :func:`_lit` makes
+    the colours albedos of one diffuse mesh instead."""
     verts, faces, cols, index = [], [], [], []
     n_v = n_f = 0
     for name, v, f, shade in pieces:
@@ -137,7 +168,7 @@ def _merged(pieces: list[tuple[str, np.ndarray, np.ndarray, Any]]) -> dict[str, 
         n_f += len(f)
     return {"type": "mirrorlab_mesh", "vertices": np.concatenate(verts), "faces": np.concatenate(faces),
             "normals": None, "uv": None, "colors": np.concatenate(cols), "pieces": index,
-            **_selflit({"type": "mesh_attribute", "name": "vertex_color"})}
+            **surface({"type": "mesh_attribute", "name": "vertex_color"})}
 
 
 def target_to_world(target, T_world_rig: np.ndarray) -> np.ndarray:
@@ -164,9 +195,11 @@ def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec
 
     sc = rr.scene
     world = sc.world
-    d: dict[str, Any] = {"type": "scene",
-                         "integrator": {"type": "mirrorlab_selflit", "max_depth": int(settings.max_depth)}}
+    lit = bool(settings.lit)
+    surface = _lit if lit else _selflit
+    d: dict[str, Any] = {"type": "scene", "integrator": integrator_dict(settings)}
     pieces: list[tuple[str, np.ndarray, np.ndarray, Any]] = []
+    led_pieces: list[tuple[str, np.ndarray, np.ndarray, Any]] = []
     for name, c in rr.cameras.items():
         Kr, _ = render_intrinsics(c.intrinsics)
         d[f"sensor__{name}"] = sensor_dict(Kr, c.T_world_cam, settings.spp, settings.sampler, seed)
@@ -181,7 +214,7 @@ def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec
     for name, m in rr.mirrors.items():
         d[f"mirror__{name}"] = {"type": "ply", "filename": assets[f"mirror__{name}"], "face_normals": False,
                                "to_world": _tf(m.T_world_mirror),
-                               "bsdf": {"type": "conductor", "material": rr.scene.rig.mirror(name).material}}
+                               "bsdf": mirror_bsdf(rr, name)}
         body = bodies.get(name) if bodies else None
         if body is not None:
             v, f = body
@@ -197,10 +230,18 @@ def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec
             h = np.array(part.size_mm) / 2
             pieces.append((f"part__{part.name}", *_box_mesh(c - h, c + h, T), part.shade))
     for led in world.leds:
-        pieces.append((f"led__{led.name}", *_sphere_mesh(led.position_mm, led.radius_mm),
-                       [led.intensity * v for v in led.colour]))
+        # self-lit: one mesh with the other solids; lit: LEDs stay emitters, in a mesh of their own
+        (led_pieces if lit else pieces).append((f"led__{led.name}", *_sphere_mesh(led.position_mm, led.radius_mm),
+                                                [led.intensity * v for v in led.colour]))
     if pieces:
-        d["static__solids"] = _merged(pieces)
+        d["static__solids"] = _merged(pieces, surface)
+    if led_pieces:
+        d["static__leds"] = _merged(led_pieces)
+    if lit:
+        for lamp in world.lamps():
+            d[f"light__{lamp.name}"] = {"type": "rectangle", "to_world": _tf(lamp.to_world()),
+                                        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
+                                        "emitter": {"type": "area", "radiance": {"type": "rgb", "value": list(lamp.radiance)}}}
     # room: six inward-facing textured walls
     lo, hi = world.room.lo, world.room.hi
     c = (lo + hi) / 2
@@ -215,10 +256,10 @@ def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec
     for wall, (ctr, u, v) in walls.items():
         tex = {"type": "bitmap", "filename": assets[f"room__{wall}"], "raw": True, "filter_type": "bilinear",
                "wrap_mode": "clamp"}
-        d[f"room__{wall}"] = {"type": "rectangle", "to_world": _tf(rect_T(ctr, u, v)), **_selflit(tex)}
+        d[f"room__{wall}"] = {"type": "rectangle", "to_world": _tf(rect_T(ctr, u, v)), **surface(tex)}
     for t in world.targets:
         tex = {"type": "bitmap", "filename": assets[f"target__{t.name}"], "raw": True, "filter_type": "bilinear"}
-        d[f"target__{t.name}"] = {"type": "rectangle", "to_world": _tf(target_to_world(t, rr.T_world_rig)), **_selflit(tex)}
+        d[f"target__{t.name}"] = {"type": "rectangle", "to_world": _tf(target_to_world(t, rr.T_world_rig)), **surface(tex)}
     if board_spec is not None and T_world_board is not None:
         shades = {"margin": board_spec.white, "back": 0.2}
         Tb = np.asarray(T_world_board, float)
@@ -226,7 +267,7 @@ def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec
         v, f, n, uv = parts["checker"]
         d["board__checker"] = {"type": "mirrorlab_mesh", "vertices": v @ Tb[:3, :3].T + Tb[:3, 3], "faces": f,
                                "normals": n @ Tb[:3, :3].T, "uv": uv, "board_vertices": v, "board_normals": n,
-                               **_selflit({"type": "checkerboard",
+                               **surface({"type": "checkerboard",
                                            "color0": {"type": "rgb", "value": [board_spec.black] * 3},
                                            "color1": {"type": "rgb", "value": [board_spec.white] * 3}})}
         # margin and back in one self-lit mesh with per-vertex shades; flat, so no normals needed
@@ -234,7 +275,7 @@ def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec
         vb, fb, nb, _ = parts["back"]
         vv = np.concatenate([vm, vb])
         nn = np.concatenate([nm, nb])
-        m = _merged([("margin", vm, fm, shades["margin"]), ("back", vb, fb, shades["back"])])
+        m = _merged([("margin", vm, fm, shades["margin"]), ("back", vb, fb, shades["back"])], surface)
         m.update(vertices=vv @ Tb[:3, :3].T + Tb[:3, 3], normals=nn @ Tb[:3, :3].T, board_vertices=vv, board_normals=nn)
         d["board__surround"] = m
     return d

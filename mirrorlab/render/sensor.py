@@ -19,6 +19,13 @@ the Cornish-Fisher quantile ``mu + sqrt(mu) z + (z^2 - 1) / 6`` (mean, variance 
 Poisson law; the next term, ``(z - z^3) / (72 sqrt(mu))``, is below 0.06 electrons for
 ``|z| <= 3``).  At the boundary the two branches differ by less than one electron.
 Radiance must be finite: a NaN or infinite pixel is a render fault and raises.
+
+A colour camera (``bayer`` of its ``[[rig.cameras]]`` entry) records one colour per pixel through
+its colour filter array: the linear RGB render is mosaicked (each pixel keeps the channel its
+filter passes), exposed, noised and quantised as one channel, then demosaicked back to RGB by
+OpenCV's bilinear Bayer interpolation, as the camera's driver would; downstream code gets an RGB
+image of the same shape as before.  The same seed gives the same noise (two normals per pixel of
+the mosaic).
 """
 
 from __future__ import annotations
@@ -27,7 +34,7 @@ import numpy as np
 
 from ..scene.scene import SensorModel
 
-__all__ = ["apply_sensor", "srgb_encode", "poisson_quantile", "EXACT_BELOW_E", "NOISE_MODEL"]
+__all__ = ["apply_sensor", "srgb_encode", "poisson_quantile", "mosaic", "demosaic", "EXACT_BELOW_E", "NOISE_MODEL"]
 
 #: names the way the noise is drawn; part of a dataset's configuration, so that a dataset rendered
 #: with another noise model is never resumed with this one
@@ -79,12 +86,49 @@ def _poisson_quantile_exact(m: np.ndarray, z: np.ndarray) -> np.ndarray:
     return k
 
 
-def apply_sensor(radiance: np.ndarray, model: SensorModel, seed: int) -> np.ndarray:
-    """Digital image (``uint8`` or ``uint16``, same shape) from linear radiance ``(H, W, C)``."""
+#: OpenCV's conversion code of each colour filter array (OpenCV names a pattern by the 2 x 2 block
+#: starting at pixel (1, 1), so a sensor whose top-left block is R G / G B is its ``BayerBG``)
+_CV_BAYER = {"RGGB": "COLOR_BayerBG2RGB", "BGGR": "COLOR_BayerRG2RGB", "GRBG": "COLOR_BayerGB2RGB",
+             "GBRG": "COLOR_BayerGR2RGB"}
+
+
+def _channel_map(pattern: str, height: int, width: int) -> np.ndarray:
+    """Which RGB channel (0, 1, 2) each pixel's filter passes, ``(height, width)``."""
+    from ..scene.rig import BAYER_PATTERNS
+
+    if pattern not in BAYER_PATTERNS:
+        raise ValueError(f"unknown Bayer pattern {pattern!r} (one of {', '.join(BAYER_PATTERNS)})")
+    cell = np.array([["RGB".index(pattern[0]), "RGB".index(pattern[1])],
+                     ["RGB".index(pattern[2]), "RGB".index(pattern[3])]])
+    return np.tile(cell, (-(-height // 2), -(-width // 2)))[:height, :width]
+
+
+def mosaic(rgb: np.ndarray, pattern: str) -> np.ndarray:
+    """The single-channel image ``(H, W)`` a colour filter array ``pattern`` records of ``rgb`` ``(H, W, 3)``."""
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"a Bayer mosaic needs an (H, W, 3) image, got shape {rgb.shape}")
+    ch = _channel_map(pattern, rgb.shape[0], rgb.shape[1])
+    return np.take_along_axis(rgb, ch[..., None], axis=2)[..., 0]
+
+
+def demosaic(raw: np.ndarray, pattern: str) -> np.ndarray:
+    """RGB ``(H, W, 3)`` from a ``uint8``/``uint16`` mosaic ``(H, W)`` by OpenCV's bilinear interpolation."""
+    import cv2
+
+    _channel_map(pattern, 2, 2)  # checks the name
+    return cv2.cvtColor(np.ascontiguousarray(raw), getattr(cv2, _CV_BAYER[pattern]))
+
+
+def apply_sensor(radiance: np.ndarray, model: SensorModel, seed: int, bayer: str | None = None) -> np.ndarray:
+    """Digital image (``uint8`` or ``uint16``, same shape) from linear radiance ``(H, W, C)``;
+    ``bayer`` (a colour camera's filter array, ``C = 3``): recorded as a mosaic and demosaicked."""
     rad = np.asarray(radiance, dtype=np.float64)
     bad = ~np.isfinite(rad)
     if bad.any():
         raise ValueError(f"sensor: {int(bad.sum())} radiance value(s) are NaN or infinite (a render fault)")
+    if bayer is not None:
+        rad = mosaic(rad, bayer)
     e = np.clip(rad, 0.0, None) * (model.exposure * model.full_well_e)
     if model.noise:
         rng = np.random.default_rng(np.random.SeedSequence([int(seed), 0x5E46]))
@@ -94,4 +138,5 @@ def apply_sensor(radiance: np.ndarray, model: SensorModel, seed: int) -> np.ndar
     if model.response == "srgb":
         v = srgb_encode(v)
     top = (1 << model.bits) - 1
-    return np.rint(v * top).astype(np.uint8 if model.bits == 8 else np.uint16)
+    out = np.rint(v * top).astype(np.uint8 if model.bits == 8 else np.uint16)
+    return demosaic(out, bayer) if bayer is not None else out

@@ -21,7 +21,10 @@ from ..errors import InputError
 from ..frames import make_T, rotation_from_rotvec
 from ..geometry.camera import PinholeCamera
 
-__all__ = ["MirrorMount", "CameraMount", "Part", "Rig", "frame_from_axis"]
+#: colour filter arrays a camera may have (the top-left 2 x 2 pixels, row by row)
+BAYER_PATTERNS = ("RGGB", "BGGR", "GRBG", "GBRG")
+
+__all__ = ["BAYER_PATTERNS", "MirrorMount", "CameraMount", "Part", "Rig", "frame_from_axis"]
 
 
 def frame_from_axis(axis: np.ndarray, clocking: float = 0.0) -> np.ndarray:
@@ -86,6 +89,8 @@ class CameraMount:
     Body (occluder, camera frame, mm): a lens barrel of ``lens_radius_mm``
     from ``lens_front_mm`` behind the pinhole over ``lens_length_mm``, then a
     housing box ``body_size_mm`` (x, y, z) behind the barrel.
+    ``bayer``: the colour filter array of a colour sensor (``RGGB``, ``BGGR``, ``GRBG``, ``GBRG``:
+    the colours of the top-left 2 x 2 pixels, row by row); absent: every pixel sees R, G and B.
     """
 
     name: str
@@ -110,8 +115,12 @@ class CameraMount:
     lens_length_mm: float = 10.0
     body_size_mm: tuple[float, float, float] = (30.0, 30.0, 20.0)
     model: str = ""
+    bayer: str | None = None
 
     def __post_init__(self) -> None:
+        if self.bayer is not None and self.bayer not in BAYER_PATTERNS:
+            raise InputError(f"unknown Bayer pattern {self.bayer!r} (one of {', '.join(BAYER_PATTERNS)}, or leave it out "
+                             "for a monochrome sensor)", field="bayer")
         if self.fx is None and not (self.focal_mm > 0 and self.pixel_um > 0):
             raise InputError("give focal_mm and pixel_um (both > 0), or fx", field="focal_mm")
         if self.lens_front_mm <= 0:

@@ -21,10 +21,16 @@ from ..serialize import dataclass_from_dict, fields_to_dict
 from .rig import Rig
 from .world import World
 
-__all__ = ["SensorModel", "RenderSettings", "DeformationSettings", "AssemblySettings", "StereoSettings", "Scene",
+__all__ = ["LIGHTINGS", "LIT_RENDER_FIELDS", "SensorModel", "RenderSettings", "DeformationSettings", "AssemblySettings", "StereoSettings", "Scene",
            "scenes_dir", "scene_names", "load_scene"]
 
 SCHEMA = "mirrorlab.scene/1"
+
+#: values of ``[render] lighting``
+LIGHTINGS = ("self-lit", "lit")
+
+#: the ``[render]`` fields that only the lit world uses (left out of a self-lit dataset's configuration)
+LIT_RENDER_FIELDS = ("lighting", "lit_spp", "lit_feature_spp", "lit_max_depth")
 
 
 @dataclass(frozen=True)
@@ -63,6 +69,11 @@ class RenderSettings:
     clean anti-aliasing without paying for it over the whole frame.  ``max_depth = 3`` follows
     camera -> mirror -> (other mirror) -> self-lit surface; the ``stratified`` sampler rounds
     sample counts to a power of 4.
+
+    ``lighting``: ``self-lit`` (every non-mirror surface an emitter with a black BSDF, the default)
+    or ``lit`` (diffuse surfaces whose albedos are the self-lit values, lit by the world's area
+    lights, rendered with Mitsuba's ``path`` integrator at ``lit_max_depth`` and ``lit_spp`` /
+    ``lit_feature_spp`` instead of ``max_depth``, ``spp`` and ``feature_spp``).
     """
 
     spp: int = 1
@@ -73,8 +84,20 @@ class RenderSettings:
     variant: str = "auto"
     maps: bool = True
     body_tolerance_mm: float = 0.05
+    lighting: str = "self-lit"
+    lit_spp: int = 16
+    lit_feature_spp: int = 256
+    lit_max_depth: int = 6
 
     def __post_init__(self) -> None:
+        if self.lighting not in LIGHTINGS:
+            raise InputError(f"must be one of {', '.join(LIGHTINGS)}, got {self.lighting!r}", field="render.lighting")
+        if self.lit_spp < 1:
+            raise InputError("must be >= 1", field="render.lit_spp")
+        if self.lit_feature_spp < 1:
+            raise InputError("must be >= 1", field="render.lit_feature_spp")
+        if self.lit_max_depth < 3:
+            raise InputError("must be >= 3 (camera -> mirror -> lit surface -> light)", field="render.lit_max_depth")
         if self.spp < 1:
             raise InputError("must be >= 1", field="render.spp")
         if self.feature_spp < 1:
@@ -83,6 +106,21 @@ class RenderSettings:
             raise InputError(f"unknown sampler {self.sampler!r}", field="render.sampler")
         if min(self.mesh_grid) < 8:
             raise InputError("mesh grid too coarse (need >= 8 per axis)", field="render.mesh_grid")
+
+    @property
+    def lit(self) -> bool:
+        """Whether the world is lit by area lights (``lighting = "lit"``) instead of self-lit."""
+        return self.lighting == "lit"
+
+    @property
+    def frame_spp(self) -> int:
+        """Samples per pixel of the whole frame under this lighting (``spp`` or ``lit_spp``)."""
+        return self.lit_spp if self.lit else self.spp
+
+    @property
+    def window_spp(self) -> int:
+        """Samples per pixel in the board and LED windows (``feature_spp`` or ``lit_feature_spp``)."""
+        return self.lit_feature_spp if self.lit else self.feature_spp
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,13 @@ import numpy as np
 from ..errors import InputError
 from ..frames import make_T, rotation_from_rotvec
 
-__all__ = ["Room", "BoardSpec", "BoardPlacement", "Led", "FlatTarget", "World", "board_pose_facing"]
+__all__ = ["Room", "BoardSpec", "BoardPlacement", "Led", "FlatTarget", "AreaLight", "World", "board_pose_facing",
+           "default_lights", "DEFAULT_LAMP_RADIANCE"]
+
+#: radiance of a lamp without its own (the self-lit unit: a radiance of 1 fills ``sensor.exposure``
+#: of the full well); chosen so that the default ceiling panels light the tiny test scene's board
+#: with its white squares at about the brightness they have self-lit (see scenes/README.md)
+DEFAULT_LAMP_RADIANCE = 18.0
 
 
 @dataclass(frozen=True)
@@ -224,8 +230,56 @@ class FlatTarget:
 
 
 @dataclass(frozen=True)
+class AreaLight:
+    """A rectangular lamp of the lit world (``[render] lighting = "lit"``): centre ``position_mm``
+    (world), ``size_mm`` (along world x and y before it is turned), emitting ``radiance`` (RGB, the
+    unit of the self-lit radiances) from its face along ``normal`` (default down); its back is black.
+    Not rendered in the self-lit world."""
+
+    name: str
+    position_mm: tuple[float, float, float]
+    size_mm: tuple[float, float] = (600.0, 600.0)
+    radiance: tuple[float, float, float] = (DEFAULT_LAMP_RADIANCE,) * 3
+    normal: tuple[float, float, float] = (0.0, 0.0, -1.0)
+
+    def __post_init__(self) -> None:
+        if min(self.size_mm) <= 0:
+            raise InputError("must be > 0", field="size_mm")
+        if min(self.radiance) < 0:
+            raise InputError("must be >= 0", field="radiance")
+        if float(np.linalg.norm(self.normal)) < 1e-9:
+            raise InputError("must not be zero", field="normal")
+
+    def to_world(self) -> np.ndarray:
+        """``to_world`` of Mitsuba's ``rectangle`` ([-1, 1]^2, emitting along its +z) for this lamp."""
+        n = np.asarray(self.normal, float)
+        n = n / np.linalg.norm(n)
+        ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        u = ref - np.dot(ref, n) * n
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        T = np.eye(4)
+        T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = u * self.size_mm[0] / 2, v * self.size_mm[1] / 2, n, self.position_mm
+        return T
+
+
+def default_lights(room: Room) -> tuple[AreaLight, ...]:
+    """The lamps of a lit world without ``[[world.lights]]``: four ceiling panels, each a fifth of
+    the room's width and depth, on a 2 x 2 grid at the quarter points, 20 mm below the ceiling."""
+    lo, hi = room.lo, room.hi
+    sx, sy = (hi[0] - lo[0]) / 5.0, (hi[1] - lo[1]) / 5.0
+    out = []
+    for i, fx in enumerate((0.25, 0.75)):
+        for j, fy in enumerate((0.25, 0.75)):
+            p = (float(lo[0] + fx * (hi[0] - lo[0])), float(lo[1] + fy * (hi[1] - lo[1])), float(hi[2] - 20.0))
+            out.append(AreaLight(f"ceiling_{i}{j}", p, (sx, sy)))
+    return tuple(out)
+
+
+@dataclass(frozen=True)
 class World:
-    """Room, calibration board (``boards = false``: none, e.g. for depth-only datasets), LEDs, targets."""
+    """Room, calibration board (``boards = false``: none, e.g. for depth-only datasets), LEDs, targets,
+    and the lamps of the lit world (``lights``; none given: :func:`default_lights`)."""
 
     room: Room = field(default_factory=Room)
     board: BoardSpec = field(default_factory=BoardSpec)
@@ -233,3 +287,8 @@ class World:
     leds: tuple[Led, ...] = ()
     targets: tuple[FlatTarget, ...] = ()
     boards: bool = True
+    lights: tuple[AreaLight, ...] = ()
+
+    def lamps(self) -> tuple[AreaLight, ...]:
+        """The lamps a lit render uses: ``lights``, or :func:`default_lights` when there are none."""
+        return self.lights or default_lights(self.room)
