@@ -235,8 +235,12 @@ def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec
                                                 [led.intensity * v for v in led.colour]))
     if pieces:
         d["static__solids"] = _merged(pieces, surface)
-    if led_pieces:
-        d["static__leds"] = _merged(led_pieces)
+    for name, v, f, rgb in led_pieces:
+        # one shape per LED with a constant radiance, so that the path integrator's emitter sampling
+        # (next-event estimation) needs no per-vertex radiance (mesh_attribute), which this project
+        # has not checked under emitter sampling
+        d[f"static__{name}"] = {"type": "mirrorlab_mesh", "vertices": v, "faces": f, "normals": None, "uv": None,
+                                **_selflit([float(x) for x in rgb])}
     if lit:
         for lamp in world.lamps():
             d[f"light__{lamp.name}"] = {"type": "rectangle", "to_world": _tf(lamp.to_world()),
