@@ -293,8 +293,8 @@ class RenderRequest:
             raise InputError("must be >= 1", field="--pairs")
         # spp (and --spp) of the scene's lighting: spp / feature_spp self-lit, lit_spp / lit_feature_spp lit
         return cls(sc, Path(out), pairs, float(scale),
-                   valid_spp(sc.render.frame_spp if spp is None else int(spp), sc.render.sampler),
-                   valid_spp(sc.render.window_spp, sc.render.sampler), sc.seed if seed is None else int(seed), deform_seed,
+                   valid_spp(sc.render.frame_spp if spp is None else int(spp), sc.render.active_sampler),
+                   valid_spp(sc.render.window_spp, sc.render.active_sampler), sc.seed if seed is None else int(seed), deform_seed,
                    sc.deformation.enabled if deform is None else bool(deform),
                    sc.assembly.enabled if assembly is None else bool(assembly), variant)
 

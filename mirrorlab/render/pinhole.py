@@ -104,7 +104,7 @@ def render_pinhole_dataset(scene: str | Path | Scene, camera: str, out: str | Pa
     rr = RealRig(alone, {}, {camera: cam}, rr_full.T_world_rig, None, scale)
     K = cam.intrinsics
     spec = alone.world.board
-    spp = valid_spp(alone.render.frame_spp if spp is None else int(spp), alone.render.sampler)
+    spp = valid_spp(alone.render.frame_spp if spp is None else int(spp), alone.render.active_sampler)
     fspp = valid_spp(board_spp, alone.render.sampler)
     out = Path(out)
     if (out / "manifest.json").exists():

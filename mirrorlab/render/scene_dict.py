@@ -202,7 +202,7 @@ def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec
     led_pieces: list[tuple[str, np.ndarray, np.ndarray, Any]] = []
     for name, c in rr.cameras.items():
         Kr, _ = render_intrinsics(c.intrinsics)
-        d[f"sensor__{name}"] = sensor_dict(Kr, c.T_world_cam, settings.spp, settings.sampler, seed)
+        d[f"sensor__{name}"] = sensor_dict(Kr, c.T_world_cam, settings.frame_spp, settings.active_sampler, seed)
         # body: lens barrel (closed cylinder) + housing, behind the pinhole (camera frame, +z forward)
         T = c.T_world_cam
         z0, z1 = -c.lens_front_mm, -c.lens_front_mm - c.lens_length_mm

@@ -30,7 +30,7 @@ SCHEMA = "mirrorlab.scene/1"
 LIGHTINGS = ("self-lit", "lit")
 
 #: the ``[render]`` fields that only the lit world uses (left out of a self-lit dataset's configuration)
-LIT_RENDER_FIELDS = ("lighting", "lit_spp", "lit_feature_spp", "lit_max_depth")
+LIT_RENDER_FIELDS = ("lighting", "lit_spp", "lit_feature_spp", "lit_max_depth", "lit_sampler")
 
 
 @dataclass(frozen=True)
@@ -73,7 +73,10 @@ class RenderSettings:
     ``lighting``: ``self-lit`` (every non-mirror surface an emitter with a black BSDF, the default)
     or ``lit`` (diffuse surfaces whose albedos are the self-lit values, lit by the world's area
     lights, rendered with Mitsuba's ``path`` integrator at ``lit_max_depth`` and ``lit_spp`` /
-    ``lit_feature_spp`` instead of ``max_depth``, ``spp`` and ``feature_spp``).
+    ``lit_feature_spp`` instead of ``max_depth``, ``spp`` and ``feature_spp``, and ``lit_sampler``
+    instead of ``sampler``: ``independent`` by default, because Mitsuba's ``stratified`` sampler
+    biased this scene's path-traced mean at 4 spp (measured: +11 % on the tiny rig lit, 0.341 against
+    0.307 at 1, 16, 64 and 1024 spp; ``independent`` gave 0.306-0.307 at every count).
     """
 
     spp: int = 1
@@ -88,6 +91,7 @@ class RenderSettings:
     lit_spp: int = 16
     lit_feature_spp: int = 256
     lit_max_depth: int = 6
+    lit_sampler: str = "independent"
 
     def __post_init__(self) -> None:
         if self.lighting not in LIGHTINGS:
@@ -102,8 +106,9 @@ class RenderSettings:
             raise InputError("must be >= 1", field="render.spp")
         if self.feature_spp < 1:
             raise InputError("must be >= 1", field="render.feature_spp")
-        if self.sampler not in ("stratified", "independent", "multijitter", "ldsampler", "orthogonal"):
-            raise InputError(f"unknown sampler {self.sampler!r}", field="render.sampler")
+        for name in ("sampler", "lit_sampler"):
+            if getattr(self, name) not in ("stratified", "independent", "multijitter", "ldsampler", "orthogonal"):
+                raise InputError(f"unknown sampler {getattr(self, name)!r}", field=f"render.{name}")
         if min(self.mesh_grid) < 8:
             raise InputError("mesh grid too coarse (need >= 8 per axis)", field="render.mesh_grid")
 
@@ -116,6 +121,11 @@ class RenderSettings:
     def frame_spp(self) -> int:
         """Samples per pixel of the whole frame under this lighting (``spp`` or ``lit_spp``)."""
         return self.lit_spp if self.lit else self.spp
+
+    @property
+    def active_sampler(self) -> str:
+        """The sampler under this lighting (``sampler`` or ``lit_sampler``)."""
+        return self.lit_sampler if self.lit else self.sampler
 
     @property
     def window_spp(self) -> int:

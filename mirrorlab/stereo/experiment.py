@@ -258,7 +258,7 @@ def _run_experiment(scene, sc, rr, tgt0, geoms, st: ExperimentSettings, out: Pat
             e = p.exp_upper if cam == up else p.exp_lower
             pts.append(np.stack([e.map_x[e.valid], e.map_y[e.valid]], -1))
         crops[cam] = film_window(np.concatenate(pts), K.width, K.height, 4.0)
-    spp = valid_spp(sc.render.frame_spp if st.spp is None else int(st.spp), sc.render.sampler)
+    spp = valid_spp(sc.render.frame_spp if st.spp is None else int(st.spp), sc.render.active_sampler)
     wspp = valid_spp(sc.render.feature_spp if st.window_spp is None else int(st.window_spp), sc.render.sampler)
     assets = prepare_assets(out, rr, say)
     bodies = {n: read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
