@@ -7,7 +7,10 @@ Measured side by side in one run (these machines are noisy):
 2. seconds per 2592x1944 view of the Jud compact rig ready for corner detection (base pass at
    the scene's spp plus the board and LED windows at feature_spp), and for 4 and 16 spp frames; each the
    median of three renders after one warm-up (kernel compilation excluded and reported apart);
-3. seconds for the per-pixel depth/region maps of one full view.
+3. seconds for the per-pixel depth/region maps of one full view;
+4. the lit world (``lighting = "lit"``) on the tiny test rig at 800x600: the board-window spp whose
+   corners stay within 0.02 px of the noise-free ones, and the seconds per view at it, beside the
+   self-lit view of the same rig.
 
 Run: ``.venv/bin/python benchmarks/bench_render.py [--quick]``.
 """
@@ -111,6 +114,88 @@ def full_view(tmp: Path, quick: bool) -> dict:
     return out
 
 
+def lit_view(tmp: Path, quick: bool) -> dict:
+    """The lit world (``[render] lighting = "lit"``) on the tiny test rig at its full 800x600 (the
+    compact rig's 5 Mpx lit views are too slow to sweep here): the board-window spp whose corners
+    (cornerSubPix from the truth, as ``render check``) stay within 0.02 px RMS of the noise-free
+    ones (window at 4096 spp), sensor noise off in both so that only the Monte Carlo noise counts;
+    then the seconds per view at that spp (median of three after a warm-up)."""
+    import dataclasses
+
+    from mirrorlab.render.assets import prepare_assets
+    from mirrorlab.render.check import refine_corners
+    from mirrorlab.render.dataset import RenderSession, _render_view
+    from mirrorlab.render.sensor import apply_sensor
+    from mirrorlab.render.truth import led_truth, square_px
+    from mirrorlab.scene import load_scene
+    from mirrorlab.scene.realise import realise
+
+    sc = load_scene(ROOT / "tests" / "data" / "tiny-vertical.toml")
+    sc = dataclasses.replace(sc, render=dataclasses.replace(sc.render, lighting="lit"))
+    rr = realise(sc)
+    s = RenderSession(rr, prepare_assets(tmp, rr, lambda m: None), sc.seed)
+    T, truths, _ = s.place_board(0, sc.seed, None)
+    st = sc.render
+    clean = dataclasses.replace(sc.sensor, noise=False)
+    spec = sc.world.board
+
+    def corners(cam, fspp, seed):
+        lin, info = _render_view(rr, s.renderer, cam, st.lit_spp, fspp, seed, truths[cam], None)
+        grey = apply_sensor(lin, clean, 0).mean(-1).astype(np.float32)
+        gt = truths[cam]["px"]
+        det, used = refine_corners(grey, gt, square_px(gt, spec.cols, spec.rows), 6.0)
+        return det, used, gt
+
+    cams = list(rr.cameras)
+    ref = {c: corners(c, 4096, 1) for c in cams}
+    sweep = []
+    chosen = None
+    for fspp in ([16, 64, 256, 1024] if not quick else [64, 256]):
+        disp, err = [], []
+        for seed in (11, 12, 13):
+            for c in cams:
+                det, used, gt = corners(c, fspp, seed)
+                d0, u0, _ = ref[c]
+                u = used & u0
+                disp.append(np.sqrt(np.mean(np.sum((det[u] - d0[u]) ** 2, 1))))
+                err.append(np.sqrt(np.mean(np.sum((det[u] - gt[u]) ** 2, 1))))
+        ref_err = float(np.sqrt(np.mean([np.mean(np.sum((ref[c][0][ref[c][1]] - ref[c][2][ref[c][1]]) ** 2, 1)) for c in cams])))
+        row = {"feature_spp": fspp, "rms_vs_noise_free_px_max": float(max(disp)), "rms_vs_truth_px_mean": float(np.mean(err)),
+               "rms_vs_truth_noise_free_px": ref_err}
+        sweep.append(row)
+        print(json.dumps(row), flush=True)
+        if chosen is None and row["rms_vs_noise_free_px_max"] <= 0.02:
+            chosen = fspp
+    out = {"scene": "tests/data/tiny-vertical.toml, lighting = lit (default lamps), 800x600", "lit_spp": st.lit_spp,
+           "lit_max_depth": st.lit_max_depth, "sampler": st.active_sampler, "criterion":
+           "smallest board-window spp whose cornerSubPix corners are within 0.02 px RMS of the 4096-spp ones "
+           "(worst of 3 seeds x 2 cameras; sensor noise off)", "sweep": sweep, "chosen_feature_spp": chosen}
+    fs = chosen or sweep[-1]["feature_spp"]
+    cam = cams[0]
+    leds = led_truth(rr, s.renderer, cam)
+    _render_view(rr, s.renderer, cam, st.lit_spp, fs, 2, truths[cam], leds)  # warm-up
+    times, info = [], {}
+    for rep in range(3):
+        t = time.perf_counter()
+        _, info = _render_view(rr, s.renderer, cam, st.lit_spp, fs, 3 + rep, truths[cam], leds)
+        times.append(time.perf_counter() - t)
+    out["view"] = {"camera": cam, "spp": st.lit_spp, "feature_spp": fs, "seconds": float(np.median(times)),
+                   "seconds_all": times, **info}
+    # the self-lit view of the same rig, same machine, same run
+    self_lit = RenderSession(realise(load_scene(ROOT / "tests" / "data" / "tiny-vertical.toml")), prepare_assets(tmp / "s", rr, lambda m: None), sc.seed)
+    self_lit.renderer.set_board(T)
+    ssc = self_lit.rr.scene.render
+    _render_view(self_lit.rr, self_lit.renderer, cam, ssc.spp, ssc.feature_spp, 2, truths[cam], leds)
+    times = []
+    for rep in range(3):
+        t = time.perf_counter()
+        _render_view(self_lit.rr, self_lit.renderer, cam, ssc.spp, ssc.feature_spp, 3 + rep, truths[cam], leds)
+        times.append(time.perf_counter() - t)
+    out["self_lit_view_same_rig"] = {"spp": ssc.spp, "feature_spp": ssc.feature_spp, "seconds": float(np.median(times)),
+                                     "seconds_all": times}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true", help="default configuration only")
@@ -129,11 +214,14 @@ def main() -> None:
                                       "llvm": llvm, "scalar": scalar,
                                       "llvm_over_scalar": (llvm.get("samples_per_s", 0) / scalar["samples_per_s"])
                                       if scalar.get("samples_per_s") else None},
-               "full_view": full_view(tmp / "c", a.quick), "target_seconds_per_view": 5.0}
+               "full_view": full_view(tmp / "c", a.quick), "target_seconds_per_view": 5.0,
+               "lit_view": lit_view(tmp / "d", a.quick)}
     write_json_atomic(a.out, res)
     fv = res["full_view"]["default"]
     print(json.dumps({"llvm_over_scalar": res["samples_per_second"]["llvm_over_scalar"],
-                      "seconds_per_view": fv["seconds"], "maps_s": res["full_view"]["maps_s"]}, indent=1))
+                      "seconds_per_view": fv["seconds"], "maps_s": res["full_view"]["maps_s"],
+                      "lit_seconds_per_view": res["lit_view"]["view"]["seconds"],
+                      "lit_feature_spp": res["lit_view"]["chosen_feature_spp"]}, indent=1))
 
 
 if __name__ == "__main__":

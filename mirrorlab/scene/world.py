@@ -2,10 +2,12 @@
 
 World frame: ``z`` up, the floor at ``z = 0``; mm and radians inside.
 
-Everything in the world is *self-lit* (an emitter with a black BSDF): path
-traced diffuse lighting needs about 1000 spp for 5 % noise on this kind of
+Everything in the world is *self-lit* (an emitter with a black BSDF) by default:
+path traced diffuse lighting needs about 1000 spp for 5 % noise on this kind of
 machine, self-lit textures give clean corners at 16 spp, and noise realism
-comes from the sensor model instead.
+comes from the sensor model instead.  ``[render] lighting = "lit"`` makes the
+same surfaces diffuse (the self-lit values become albedos) under the
+:class:`AreaLight` lamps of ``lights`` (none given: :func:`default_lights`).
 
 Board frame (OpenCV's convention): origin at inner corner ``(row 0, col 0)``,
 ``x`` along a row (``cols`` corners), ``y`` down the rows, the printed face
