@@ -262,7 +262,10 @@ def test_dataset_config_hash_of_the_jud_rig_is_unchanged():
                              world=dataclasses.replace(sc.world, placements={}, placement_name=""))
     rr = realise(sc)
     assert "provenance" in rr.to_dict()["mirrors"]["top"]["deformation"]
-    assert _config_hash(_config(sc, rr, 1.0, 1, 0, None, True, True)) == "e883bbfefeb7e44e"
+    cfg = _config(sc, rr, 1.0, 1, 0, None, True, True)
+    # rough chrome (the coat's roughness, rendered since) changes the images on purpose and is marked
+    assert cfg.pop("mirror_bsdf")["top"]["type"] == "roughconductor"
+    assert _config_hash(cfg) == "e883bbfefeb7e44e"
 
 
 @pytest.mark.parametrize("which", ["one mirror names its class", "ozawa: both do"])
