@@ -1,13 +1,15 @@
 """Manufacturing classes (cad/deformations/): seeded, reproducible, the commercial form error, relative
 amplitudes, per-mirror classes in scenes, and the surfaces and dataset hashes made before the classes existed."""
 
+import dataclasses
 import hashlib
+import re
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from mirrorlab.deform import (AssemblyTolerance, Deformation, DeformationSpec, FormSpec, SandingSpec,
+from mirrorlab.deform import (AssemblyTolerance, CoatSpec, Deformation, DeformationSpec, FormSpec, SandingSpec,
                               load_deformation_spec, manufacturing_class_path, manufacturing_classes)
 from mirrorlab.design import load_design
 from mirrorlab.errors import DeformationError, InputError
@@ -176,7 +178,7 @@ def test_bad_class_name_names_the_scene_file_and_field(tmp_path):
     assert msg.startswith(f"{p}: rig.mirrors[1].manufacturing: ")
     for c in manufacturing_classes():  # the available classes are listed
         assert c in msg
-    p = _scene(tmp_path, _tiny().replace("[deformation]\n", '[deformation]\nspec = "nope"\n'))
+    p = _scene(tmp_path, re.sub(r'\nspec = "[^"]*"', '\nspec = "nope"', _tiny(), count=1))
     with pytest.raises(InputError, match=r"deformation\.spec: no manufacturing class .*commercial-moulded"):
         realise(load_scene(p), scale=0.1)
 
@@ -186,7 +188,9 @@ def test_each_mirror_is_made_by_its_own_class(tmp_path):
     rr = realise(sc, scale=0.1)
     up, lo = rr.mirrors["upper"], rr.mirrors["lower"]
     assert up.manufacturing == "commercial-moulded" and up.deformation.spec.sanding is None
-    assert lo.manufacturing is None and lo.deformation.spec == DeformationSpec(seed=2)  # the scene's default spec
+    # the scene's default spec (objet-sanded-smooth: the defaults' print and sanding with a smooth coat)
+    assert lo.manufacturing is None
+    assert dataclasses.replace(lo.deformation.spec, coat=CoatSpec(), provenance={}) == DeformationSpec(seed=2)
     # the same design and seed through another class is another surface; the fallback one is the old default's
     R, P = _grid(up.design, 33, 64)
     assert np.abs(up.surface.sag(R, P) - lo.surface.sag(R, P)).max() > 0.05
