@@ -74,6 +74,7 @@ def realism_report(scene: str = "jud2014-compact", out_dir: str | Path = "result
                    test_seed: int = 202, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Render, check and calibrate every variant; write ``effects.md`` and ``effects.json``."""
     from .. import dataset
+    from ..errors import InputError
     from ..calibrate.dataset import calibrate_dataset
     from ..provenance import redo_command, versions
     from ..render.check import check_dataset
@@ -104,9 +105,14 @@ def realism_report(scene: str = "jud2014-compact", out_dir: str | Path = "result
                    sb_views_not_found=chk.sb_views_not_found)
         say(f"{v}: corner error rms {chk.overall.rms_px} px; calibrating {model}")
         cal_p = work / f"{sc0.name}.{v}.calib.json"
-        cal = calibrate_dataset(folders["train"], model, cal_p, echo=lambda m: None)
-        row.update(model=model, converged=cal.converged, reason=cal.reason, train_px=cal.train_reprojection_rms_px)
-        if cal.ok:
+        try:
+            cal = calibrate_dataset(folders["train"], model, cal_p, echo=lambda m: None)
+        except InputError as e:   # e.g. no board detected: this variant's row says why, the others go on
+            cal = None
+            row.update(model=model, converged=False, reason=e.message)
+        if cal is not None:
+            row.update(model=model, converged=cal.converged, reason=cal.reason, train_px=cal.train_reprojection_rms_px)
+        if cal is not None and cal.ok:
             s = score_calibration(cal_p, folders["test"], work / f"{sc0.name}.{v}.score.json", plot=False)
             row["test_px"] = s.test_reprojection_rms_px
             row["test_all_px"] = s.test_reprojection_rms_all_px
@@ -137,9 +143,12 @@ def _markdown(doc: dict[str, Any]) -> str:
              f"on the training set, test RMS with the rig fixed and the test boards re-estimated.", "",
              "| variant | subpix rms (px) | subpix p95 (px) | sb rms (px) | sb views found | train RMS (px) | test RMS (px) | render per view (s) |",
              "|---|---|---|---|---|---|---|---|"]
+    notes = []
     for r in doc["rows"]:
         lines.append(f"| {r['variant']} | {_f(r['subpix'].get('rms_px'))} | {_f(r['subpix'].get('p95_px'))} | "
                      f"{_f(r['sb'].get('rms_px'))} | {r['sb_views_found']} of {r['sb_views_found'] + r['sb_views_not_found']} | "
                      f"{_f(r.get('train_px'))} | {_f(r.get('test_px'))} | {_f(r.get('render_per_view_s'), 1)} |")
-    lines += ["", f"Redo: `{doc['redo']}`", ""]
+        if r.get("reason") and r.get("test_px") is None:
+            notes.append(f"- {r['variant']}: no calibration result: {r['reason']}")
+    lines += [""] + notes + ([""] if notes else []) + [f"Redo: `{doc['redo']}`", ""]
     return "\n".join(lines)
