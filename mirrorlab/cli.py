@@ -552,7 +552,8 @@ def depth(inputs, out_dir, rig, disparities, min_distance, block, mode, distance
 @click.option("--repeats", default=20, show_default=True, type=int)
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
 @click.option("--geometry", "geometries", default="nominal,truth", show_default=True,
-              help="Comma-separated: nominal, truth, and/or CALIB.json files; each measures the same images.")
+              help="Comma-separated: nominal, nominal-centred (nominal with the image centres found from the "
+                   "mirror's rim in one frame), truth, and/or CALIB.json files; each measures the same images.")
 @click.option("--width", default=2048, show_default=True, type=int)
 @click.option("--height", default=None, type=int)
 @click.option("--elevation", default=None, help="MIN,MAX elevation (deg).")

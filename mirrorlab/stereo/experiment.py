@@ -5,7 +5,9 @@ distance is measured ``repeats`` times, each time with its own sensor-noise seed
 random jitter of the target's pose (distance, azimuth, height, yaw: the actual distance of
 every repeat is recorded).  The frame is rendered once per distance (only the part of the image
 the mirror covers); each repeat re-renders the target's window with the jittered pose.  Every
-geometry (``nominal``: Ozawa's exact central expansion with the catalogue mirror; ``truth``:
+geometry (``nominal``: Ozawa's exact central expansion with the catalogue mirror about the nominal
+image centre; ``nominal-centred``: the same about the image centre measured in one frame, the
+centre of the mirror's rim, as a user of the method finds ``(x_c, y_c)``; ``truth``:
 the model-based expansion of the as-built, deformed, mis-assembled rig, i.e. what a perfect
 calibration gives; or a CALIB.json) measures the same images.  The measured distance of a
 repeat is the median over the matched pixels of the target's central part (60 % of its width
@@ -34,6 +36,7 @@ from ..frames import apply_T, invert_T
 from ..serialize import DocumentResult, write_json_atomic
 from .depth import MatcherSettings, StereoPipeline, depth_colour, refine_region
 from ..render.dataset import film_window
+from .geometry import CENTRED
 from .panorama import PanoramaSpec
 
 __all__ = ["OZAWA_TABLE2", "Jitter", "ExperimentSettings", "DistanceSummary", "distance_experiment", "depth_resolution", "target_region", "target_centre_px"]
@@ -117,7 +120,8 @@ def _summary(actual: np.ndarray, measured: np.ndarray) -> dict[str, Any]:
 class ExperimentSettings:
     """Everything that determines a distance experiment besides the scene (what its redo command passes).
 
-    ``geometries``: ``nominal``, ``truth`` and/or CALIB.json paths, each measuring the same images;
+    ``geometries``: ``nominal``, ``nominal-centred`` (the nominal one with the image centres measured
+    from a frame: :func:`_centred_geometry`), ``truth`` and/or CALIB.json paths, each measuring the same images;
     the panorama: ``width`` x ``height`` px (default: square pixels at the horizon) over
     ``elevation_deg`` (default: the scene's stereo band), or ``spec`` given whole; ``matcher``: default from
     the nearest distance; target size, height, azimuth, finest texture (mm, deg); ``scale`` of the
@@ -221,9 +225,71 @@ def _experiment_geometries(sc, rr, st: ExperimentSettings) -> dict[str, Any]:
     for g in st.geometries:
         if g in ("nominal", "truth"):
             geoms[g] = from_real(rr, g, sc.source or sc.name)
+        elif g == CENTRED:
+            geoms[g] = None      # needs an image: made by _centred_geometry once the renderer is up
         else:
             geoms[Path(g).stem] = load_geometry(g, sc)
     return geoms
+
+
+def _centred_geometry(renderer, key: str, sc, rr, tgt0, spp: int, seed: int, out: Path, say):
+    """The ``nominal-centred`` geometry: the nominal one with each camera's image centre ``(x_c, y_c)``
+    measured in a picture, as a user of Ozawa's method does once after assembly.  The picture: the
+    first distance's scene (target at its nominal pose), rendered over the mirror and its holder and
+    read through the sensor model (its own noise seed); the centre: :func:`mirrorlab.detect.rim.detect_rim`,
+    searched from the nominal rim's image, between it and the holder flange's outer edge.  Only the
+    image is used; the as-built rim's true image centre and the image of its axis point are recorded
+    beside it for checking (``image_centre`` of the geometry in distance.json), never used."""
+    from ..detect.rim import detect_rim
+    from ..io.images import write_png
+    from ..render.scene_dict import target_to_world
+    from ..render.sensor import apply_sensor
+    from ..surfaces.design import DesignSurface
+    from .geometry import from_real, rim_centre_px, with_image_centres
+
+    nominal = from_real(rr, "nominal", sc.source or sc.name)
+    renderer.set_transform(key, target_to_world(tgt0, rr.T_world_rig))
+    found: dict[str, Any] = {}
+    t0 = time.perf_counter()
+    for cam, c in rr.cameras.items():
+        m = rr.mirrors[c.mirror]
+        prof, body = m.design.profile, m.design.body
+        K = c.intrinsics
+        T_mc_nom = invert_T(m.T_world_mirror_nominal) @ c.T_world_cam_nominal
+        guess, r_rim, _ = rim_centre_px(DesignSurface.of(m.design), K, T_mc_nom, prof.outer_radius)
+        if not body.flange_radius > prof.outer_radius:
+            raise InputError(f"the image centre is found at the mirror's edge against its holder; mirror {m.name!r} has "
+                             f"none beyond its rim (body.flange_radius = profile.outer_radius)", field="body.flange_radius",
+                             source=m.design.name)
+        fl = K.project(apply_T(invert_T(T_mc_nom), np.array([[body.flange_radius, 0.0, body.flange_top_z]])))[0]
+        r_fl = float(np.hypot(fl[0] - guess[0], fl[1] - guess[1]))
+        q = 0.5 * (r_fl - r_rim)          # the search covers centres within q / 2 of the nominal one
+        win = film_window(np.array([[guess[0] - r_fl, guess[1] - r_fl], [guess[0] + r_fl, guess[1] + r_fl]]),
+                          K.width, K.height, 8.0)
+        x0, y0, w, h = win
+        lin = renderer.render(cam, spp=spp, seed=zlib.crc32(f"centre:{seed}:{cam}".encode()) & 0x7FFFFFFF, crop=win)
+        digital = apply_sensor(lin, sc.sensor, zlib.crc32(f"noise:centre:{seed}:{cam}".encode()) & 0x7FFFFFFF)
+        (out / "examples").mkdir(exist_ok=True)
+        write_png(out / "examples" / f"centre_frame.{cam}.png", digital if digital.dtype == np.uint8 else
+                  (digital >> 8).astype(np.uint8))
+        fit = detect_rim(digital, (guess[0] - x0, guess[1] - y0), (r_rim - q, r_rim + q))
+        det = (fit.centre[0] + x0, fit.centre[1] + y0)
+        true_c, true_r, axis = rim_centre_px(m.surface, K, rr.T_mirror_cam(cam), prof.outer_radius)
+        found[cam] = {"detected_px": list(det), "nominal_px": list(guess), "true_rim_centre_px": list(true_c),
+                      "true_axis_px": list(axis),
+                      "detected_minus_true_px": [det[0] - true_c[0], det[1] - true_c[1]],
+                      "detected_minus_nominal_px": [det[0] - guess[0], det[1] - guess[1]],
+                      "radius_px": {"detected": float(math.sqrt(fit.ellipse.axes[0] * fit.ellipse.axes[1])),
+                                    "true": true_r, "nominal": r_rim},
+                      "search_px": [r_rim - q, r_rim + q], "window": [int(v) for v in win],
+                      "fit": {**fit.to_dict(), "centre_px": list(det),
+                              "guess_px": list(guess)},
+                      "frame": {"distance_m": tgt0.distance_mm / 1000, "spp": spp}}
+        say(f"image centre of {cam}: detected ({det[0]:.2f}, {det[1]:.2f}) px, nominal ({guess[0]:.2f}, {guess[1]:.2f}), "
+            f"as-built rim ({true_c[0]:.2f}, {true_c[1]:.2f}): detected - true ({det[0] - true_c[0]:+.3f}, "
+            f"{det[1] - true_c[1]:+.3f}) px; {fit.n_edges} of {fit.n_rays} rays, rms {fit.ellipse.rms_px:.2f} px")
+    say(f"image centres found in {time.perf_counter() - t0:.1f} s")
+    return with_image_centres(nominal, {c: tuple(v["detected_px"]) for c, v in found.items()}), found
 
 
 def _run_experiment(scene, sc, rr, tgt0, geoms, st: ExperimentSettings, out: Path, say, progress: bool) -> DistanceSummary:
@@ -237,6 +303,16 @@ def _run_experiment(scene, sc, rr, tgt0, geoms, st: ExperimentSettings, out: Pat
     t_start = time.perf_counter()
     dists, repeats, jit, scale, seed = st.distances_m, st.repeats, st.jitter, st.scale, st.seed
     spec = st.spec or PanoramaSpec(st.width, st.height, st.elevation_deg or sc.stereo.panorama_elevation_deg)
+    assets = prepare_assets(out, rr, say)
+    bodies = {n: read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
+    renderer = Renderer(build_scene_dict(rr, assets, sc.render, None, None, seed, bodies=bodies),
+                        prefer=st.variant or sc.render.variant)
+    say(f"variant {renderer.choice.variant}; scene loaded in {renderer.load_seconds:.1f} s")
+    key = "target__target"
+    spp = valid_spp(sc.render.spp if st.spp is None else int(st.spp), sc.render.sampler)
+    centres = None
+    if CENTRED in geoms:
+        geoms[CENTRED], centres = _centred_geometry(renderer, key, sc, rr, tgt0, spp, seed, out, say)
     any_g = next(iter(geoms.values()))
     up, lo = any_g.upper_lower()
     matcher = st.matcher
@@ -259,14 +335,7 @@ def _run_experiment(scene, sc, rr, tgt0, geoms, st: ExperimentSettings, out: Pat
             e = p.exp_upper if cam == up else p.exp_lower
             pts.append(np.stack([e.map_x[e.valid], e.map_y[e.valid]], -1))
         crops[cam] = film_window(np.concatenate(pts), K.width, K.height, 4.0)
-    spp = valid_spp(sc.render.spp if st.spp is None else int(st.spp), sc.render.sampler)
     wspp = valid_spp(sc.render.feature_spp if st.window_spp is None else int(st.window_spp), sc.render.sampler)
-    assets = prepare_assets(out, rr, say)
-    bodies = {n: read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
-    renderer = Renderer(build_scene_dict(rr, assets, sc.render, None, None, seed, bodies=bodies),
-                        prefer=st.variant or sc.render.variant)
-    say(f"variant {renderer.choice.variant}; scene loaded in {renderer.load_seconds:.1f} s")
-    key = "target__target"
     f_v, B = spec.f_v, {n: p.baseline_mm for n, p in pipes.items()}
     per: dict[str, dict[str, Any]] = {n: {} for n in pipes}
     timing = {"render_frame": [], "render_window": [], "sensor": [], "depth": {n: [] for n in pipes}}
@@ -275,7 +344,7 @@ def _run_experiment(scene, sc, rr, tgt0, geoms, st: ExperimentSettings, out: Pat
 
     def document(status: str) -> dict[str, Any]:
         return _document(status, sc, rr, st, spec, matcher, spp, wspp, up, geoms, pipes, B, f_v, per, timing,
-                         time.perf_counter() - t_start, redo)
+                         time.perf_counter() - t_start, redo, centres)
 
     with tqdm(total=len(dists) * repeats, desc="distance experiment", unit="repeat", disable=not progress) as bar:
         for di, D in enumerate(dists):
@@ -332,7 +401,8 @@ def _mean(v) -> float | None:
 
 
 def _document(status: str, sc, rr, st: ExperimentSettings, spec: PanoramaSpec, matcher, spp: int, wspp: int, up: str,
-              geoms, pipes, B, f_v: float, per, timing, total_s: float, redo: str) -> dict[str, Any]:
+              geoms, pipes, B, f_v: float, per, timing, total_s: float, redo: str,
+              centres: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """The ``distance.json`` document (so far: ``status`` running, then complete)."""
     dists, repeats, jit, scale, seed = st.distances_m, st.repeats, st.jitter, st.scale, st.seed
     return {
@@ -344,7 +414,8 @@ def _document(status: str, sc, rr, st: ExperimentSettings, spec: PanoramaSpec, m
                                 "azimuth_deg": st.target_azimuth_deg, "feature_mm": st.target_feature_mm},
                      "panorama": spec.to_dict(), "matcher": matcher.to_dict(), "region_fraction": 0.6},
         "geometries": {n: {"source": g.source, "expansion": pipes[n].method, "distance": pipes[n].distance,
-                           "baseline_mm": B[n], "f_v_px": f_v} for n, g in geoms.items()},
+                           "baseline_mm": B[n], "f_v_px": f_v, **({"image_centre": centres} if n == CENTRED else {})}
+                       for n, g in geoms.items()},
         "results": per, "ozawa_table2": {f"{k:g}": list(v) for k, v in OZAWA_TABLE2.items()},
         "timing_s": {"total": total_s,
                      "render_frame_mean": _mean(timing["render_frame"]),
@@ -503,6 +574,7 @@ def distance_table(doc: dict[str, Any]) -> str:
              "", "Geometries: " + "; ".join(f"`{n}` = {g['source']} geometry, {g['expansion']} expansion, distance by "
                                             f"{g['distance']}, baseline {g['baseline_mm']:.1f} mm"
                                             for n, g in doc["geometries"].items()), "",
+             *_centre_lines(doc),
              "Measured: the median of the SGM distances over the target's central 60 % (Ozawa's method: "
              "semi-global matching, then distance); refined: the disparity of that region by direct photometric "
              "alignment (a plane of disparities with gain and offset, Gauss-Newton from the SGM values), at the "
@@ -542,6 +614,18 @@ def distance_table(doc: dict[str, Any]) -> str:
                                                       for n in names)
               + "; Ozawa et al. 2.6 %.", "", f"Redo: `{doc['redo']}`", ""]
     return "\n".join(lines)
+
+
+def _centre_lines(doc: dict[str, Any]) -> list[str]:
+    """The image centres a ``nominal-centred`` geometry measured (none: no lines)."""
+    c = doc["geometries"].get(CENTRED, {}).get("image_centre")
+    if not c:
+        return []
+    return ["Image centres of `nominal-centred` (the mirror's rim found in one frame; x, y px): " + "; ".join(
+        f"{cam}: detected ({v['detected_px'][0]:.2f}, {v['detected_px'][1]:.2f}), nominal ({v['nominal_px'][0]:.2f}, "
+        f"{v['nominal_px'][1]:.2f}), as-built rim ({v['true_rim_centre_px'][0]:.2f}, {v['true_rim_centre_px'][1]:.2f}), "
+        f"detected - true ({v['detected_minus_true_px'][0]:+.3f}, {v['detected_minus_true_px'][1]:+.3f})"
+        for cam, v in c.items()) + ".", ""]
 
 
 def distance_plot(doc: dict[str, Any], path: Path) -> Path:

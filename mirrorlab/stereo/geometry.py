@@ -24,7 +24,11 @@ from ..geometry.rig import RigModel
 from ..surfaces.base import Surface
 
 __all__ = ["SensorGeometry", "StereoGeometry", "GeometrySource", "load_geometry", "from_rigs", "from_dataset", "from_real",
-           "from_scene", "from_calibration", "expand", "stereo_band", "elevation_band"]
+           "from_scene", "from_calibration", "expand", "stereo_band", "elevation_band", "rim_points_px", "rim_centre_px",
+           "with_image_centres", "CENTRED"]
+
+#: the nominal geometry with each camera's image centre measured from its image (:func:`with_image_centres`)
+CENTRED = "nominal-centred"
 
 
 @dataclass(frozen=True, eq=False)
@@ -290,7 +294,7 @@ def expand(geometry: StereoGeometry, camera: str, spec, method: str = "auto", ra
 
     s = geometry.sensor(camera)
     if method == "auto":
-        method = "central" if (s.central and geometry.source == "nominal") else "model"
+        method = "central" if (s.central and geometry.source in ("nominal", CENTRED)) else "model"
     if method == "central":
         if not s.central:
             raise InputError(f"mirror {s.mirror!r} is not a central hyperboloid (r0 = {s.r0} mm): the central expansion "
@@ -301,6 +305,48 @@ def expand(geometry: StereoGeometry, camera: str, spec, method: str = "auto", ra
         raise InputError(f"unknown expansion method {method!r} (auto, central, model)", field="--method")
     return model_expansion(spec, s.surface, s.intrinsics, s.T_mirror_cam, s.T_rig_mirror, s.T_rig_pano, s.r_range,
                            radius_mm=radius_mm, camera=camera, extra_top=extra_top, progress=progress)
+
+
+def rim_points_px(surface: Surface, intrinsics: PinholeCamera, T_mirror_cam: np.ndarray, radius_mm: float,
+                  n: int = 360) -> np.ndarray:
+    """Image points ``(n, 2)`` (px) of the mirror's rim, the circle of ``radius_mm`` on ``surface`` (mirror
+    frame; ``T_mirror_cam``: the camera in the mirror frame): the outline a rim detector sees."""
+    t = np.linspace(0.0, 2 * math.pi, n, endpoint=False)
+    r = np.full_like(t, float(radius_mm))
+    P = np.stack([r * np.cos(t), r * np.sin(t), surface.sag(r, t)], -1)
+    p_cam = apply_T(invert_T(T_mirror_cam), P)
+    if np.any(p_cam[:, 2] <= 0):
+        raise InputError(f"the rim (r = {radius_mm} mm) is not in front of the camera", field="T_mirror_cam")
+    return intrinsics.project(p_cam)
+
+
+def rim_centre_px(surface: Surface, intrinsics: PinholeCamera, T_mirror_cam: np.ndarray, radius_mm: float,
+                  n: int = 360) -> tuple[tuple[float, float], float, tuple[float, float]]:
+    """Centre of the ellipse through the rim's image (:func:`rim_points_px`; what a perfect rim detector
+    returns), its mean semi-axis (px), and the image of the rim plane's axis point ``(0, 0, sag(radius))``
+    (mirror frame), which the ellipse centre misses by the perspective bias of a tilted circle."""
+    from ..detect.rim import fit_ellipse
+
+    e = fit_ellipse(rim_points_px(surface, intrinsics, T_mirror_cam, radius_mm, n))
+    z = float(np.asarray(surface.sag(np.array([float(radius_mm)]), np.array([0.0])))[0])
+    axis = intrinsics.project(apply_T(invert_T(T_mirror_cam), np.array([[0.0, 0.0, z]])))[0]
+    return e.centre, float(math.sqrt(e.axes[0] * e.axes[1])), (float(axis[0]), float(axis[1]))
+
+
+def with_image_centres(geometry: StereoGeometry, centres: Mapping[str, tuple[float, float]]) -> StereoGeometry:
+    """``geometry`` (nominal) with each camera's principal point moved to ``centres[camera]`` (px): Ozawa et
+    al.'s ``(x_c, y_c)``, the image centre a user measures in the picture (the centre of the mirror's
+    image, :func:`mirrorlab.detect.rim.detect_rim`).  Surfaces, poses and focal lengths stay nominal;
+    ``source`` becomes :data:`CENTRED` (still expanded in closed form)."""
+    if geometry.source != "nominal":
+        raise InputError(f"image centres replace the nominal geometry's, not the {geometry.source!r} one's",
+                         field="--geometry", source=geometry.origin or None)
+    m = geometry.model
+    missing = set(m.camera_names) - set(centres)
+    if missing:
+        raise InputError(f"no image centre for camera(s) {sorted(missing)}", field="centres", source=geometry.origin or None)
+    K = tuple(replace(k, cx=float(centres[c][0]), cy=float(centres[c][1])) for c, k in zip(m.camera_names, m.intrinsics))
+    return replace(geometry, model=replace(m, intrinsics=K, source=CENTRED))
 
 
 @dataclass(frozen=True)
