@@ -3,7 +3,9 @@
 geometry-only error breakdown of scripts/ozawa_nominal_sensitivity.py.
 
     PYTHONPATH=. .venv/bin/python scripts/ozawa_table2_summary.py results/realism
-(reads results/realism/ozawa-table2/distance.json and results/realism/ozawa-nominal-sensitivity.json)
+(reads results/realism/ozawa-table2/distance.json and results/realism/ozawa-nominal-sensitivity.json, and, when
+it is there, results/realism/ozawa-table2-centred/distance.json: the same experiment with the ``nominal-centred``
+geometry, Ozawa's method with the image centre measured from the mirror's rim in a frame)
 """
 
 import json
@@ -11,6 +13,64 @@ import sys
 from pathlib import Path
 
 TARGET_PCT = (0.5, 5.0)   # the range issue 13 asks the defaults to land in (Ozawa et al. Table 2: 2.6 %)
+
+
+def centred_section(doc: dict, sens: dict) -> tuple[dict, list[str]]:
+    """The ``nominal-centred`` run beside Table 2 (its own nominal and truth measured the same images)."""
+    res, paper, reps = doc["results"], doc["ozawa_table2"], doc["settings"]["repeats"]
+    keys = [f"{d:g}" for d in doc["settings"]["distances_m"]]
+    names = [g for g in ("nominal", "nominal-centred", "truth") if g in res]
+    summary = {g: {"max_relative_error_pct": max(res[g][k]["relative_error_pct"] for k in keys),
+                   "relative_error_pct": {k: res[g][k]["relative_error_pct"] for k in keys},
+                   "measured_m": {k: res[g][k]["measured_m"] for k in keys},
+                   "n": {k: res[g][k]["n"] for k in keys}} for g in names}
+    cen = doc["geometries"]["nominal-centred"]["image_centre"]
+    worst = summary["nominal-centred"]["max_relative_error_pct"]
+    inside = TARGET_PCT[0] <= worst <= TARGET_PCT[1]
+    lines = ["## Ozawa's method with the image centre from the picture (`nominal-centred`)", "",
+             f"Run: `{doc['redo']}` (folder `ozawa-table2-centred/`; {reps} repeats per distance; the same scene, "
+             "settings and seeds as above, all three geometries measuring the same images).", "",
+             "`nominal-centred`: Ozawa's central closed-form expansion of the nominal mirror and lens, about the image "
+             "centre (x_c, y_c) measured in the picture: the mirror's rim is found in one frame of each camera (the "
+             "first distance's scene through the sensor model; edge points along 720 rays from the nominal centre, "
+             "a robust least-squares ellipse, `mirrorlab/detect/rim.py`), once for the whole experiment.  Only "
+             "the image is used; the as-built rim's image centre is recorded beside it for checking.", "",
+             "| actual (m) | Ozawa measured (m) | Ozawa RE (%) | " + " | ".join(f"{g} measured (m) | {g} RE (%)" for g in names) + " |",
+             "|---|---|---|" + "---|---|" * len(names)]
+    for k in keys:
+        pm, _mae, pr = paper[k]
+        row = f"| {float(k):.2f} | {pm:.2f} | {pr:.1f} |"
+        for g in names:
+            r = res[g][k]
+            fails = f" ({r['n']} of {r['n'] + r['failed']})" if r["failed"] else ""
+            row += f" {r['measured_m']:.3f}{fails} | {r['relative_error_pct']:.2f} |"
+        lines.append(row)
+    lines += ["", "Max relative error at 1-5 m: " + ", ".join(f"{g} {summary[g]['max_relative_error_pct']:.2f} %" for g in names)
+              + f"; Ozawa et al. 2.6 %.  The `nominal-centred` figure is **{worst:.2f} %**, "
+              f"{'inside' if inside else 'outside'} the {TARGET_PCT[0]}-{TARGET_PCT[1]} % the issue expected"
+              f" ({reps} repeats per distance).", "",
+              "Image centres (px; x, y):", "",
+              "| camera | nominal | detected | as-built rim (true) | detected - true | nominal - true | as-built axis point |",
+              "|---|---|---|---|---|---|---|"]
+    for cam, v in cen.items():
+        n, d, t, a = v["nominal_px"], v["detected_px"], v["true_rim_centre_px"], v["true_axis_px"]
+        lines.append(f"| {cam} | ({n[0]:.2f}, {n[1]:.2f}) | ({d[0]:.2f}, {d[1]:.2f}) | ({t[0]:.2f}, {t[1]:.2f}) | "
+                     f"({d[0] - t[0]:+.3f}, {d[1] - t[1]:+.3f}) | ({n[0] - t[0]:+.2f}, {n[1] - t[1]:+.2f}) | "
+                     f"({a[0]:.2f}, {a[1]:.2f}) |")
+    lines += ["", "True rim centre: the centre of the ellipse through the as-built rim projected into the as-built "
+              "camera (what a perfect detector finds); the as-built axis point, the image of the rim plane's point "
+              "on the mirror axis, differs from it by the perspective of the tilted circle.", ""]
+    rc = sens.get("relative_error_percent_centred")
+    if rc:
+        lines += ["Geometry only, centred (`scripts/ozawa_nominal_sensitivity.py`: the nominal back-projection about "
+                  "the as-built rim's image centre, i.e. a perfect detector; signed relative error, %):", "",
+                  "| source | " + " | ".join(f"{d:g} m" for d in sens["distances_m"]) + " |",
+                  "|---|" + "---|" * len(sens["distances_m"])]
+        for name, v in rc.items():
+            lines.append(f"| {name} | " + " | ".join(f"{e:+.2f}" for e in v) + " |")
+        lines.append("")
+    return {"redo": doc["redo"], "repeats": reps, "summary": summary, "image_centre": cen,
+            "nominal_centred_inside_expected_range": inside}, lines
 
 
 def main(folder: str) -> None:
@@ -64,14 +124,20 @@ def main(folder: str) -> None:
               "not describe their alignment; a real set-up is adjusted until the mirror's image is centred (and its "
               "centre found in the image for the expansion), which removes most of the camera rotation and offset "
               "that mirrorlab's nominal expansion, which uses the nominal intrinsics and poses, cannot see.  "
-              "mirrorlab models neither that adjustment nor a per-sensor error of the frame (both parts of one "
-              "sensor moving together).", ""]
+              "The `nominal-centred` geometry below models the second part (the centre found in the image); "
+              "mirrorlab models neither the mechanical adjustment nor a per-sensor error of the frame (both parts "
+              "of one sensor moving together).", ""]
+    centred = None
+    cfile = root / "ozawa-table2-centred" / "distance.json"
+    if cfile.exists():
+        centred, more = centred_section(json.loads(cfile.read_text()), sens)
+        lines += more
     (root / "ozawa-table2.md").write_text("\n".join(lines))
     out = {"what": "Ozawa et al. Table 2 with the ozawa2023-vertical defaults (commercial-moulded, bought-sensor assembly)",
            "redo": doc["redo"], "settings": doc["settings"], "ozawa_table2": paper, "summary": summary,
            "max_relative_error_pct": {"nominal": worst, "truth": summary["truth"]["max_relative_error_pct"], "ozawa": 2.6},
            "expected_range_pct": list(TARGET_PCT), "nominal_inside_expected_range": inside,
-           "sensitivity": sens}
+           "sensitivity": sens, "centred": centred}
     (root / "ozawa-table2.json").write_text(json.dumps(out, indent=1))
     print("\n".join(lines))
 

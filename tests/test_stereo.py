@@ -223,11 +223,25 @@ def test_small_rendered_distance_experiment(tmp_path):
     from mirrorlab.stereo.experiment import distance_experiment
 
     doc = distance_experiment(OZ, tmp_path, distances_m=(1.0, 2.0), repeats=2, scale=0.25,
+                              geometries=("nominal", "nominal-centred", "truth"),
                               spec=PanoramaSpec(1024, None, (-50.0, 3.0)), progress=False)
     assert doc.relative_error_pct["truth"]["1"] == doc.to_dict()["results"]["truth"]["1"]["relative_error_pct"]
     doc = doc.to_dict()
     res = doc["results"]
-    assert set(res) == {"nominal", "truth"}
+    assert set(res) == {"nominal", "nominal-centred", "truth"}
+    # the image centres found in a frame, with the as-built rim's beside them (tests/test_rim.py: 0.5 px)
+    g = doc["geometries"]["nominal-centred"]
+    assert g["source"] == "nominal-centred" and g["expansion"] == "central"
+    assert set(g["image_centre"]) == {"upper", "lower"}
+    for cam, c in g["image_centre"].items():
+        assert np.hypot(*c["detected_minus_true_px"]) < 0.5, (cam, c)
+        assert np.hypot(*c["detected_minus_nominal_px"]) > 1.0, (cam, c)     # the assembly errors moved it
+        assert (tmp_path / "examples" / f"centre_frame.{cam}.png").exists()
+    assert "Image centres of `nominal-centred`" in (tmp_path / "table.md").read_text()
+    # centring removes most of the nominal expansion's error at 1 m (geometry alone: nominal -11.3 %,
+    # centred +0.6 %, scripts/ozawa_nominal_sensitivity.py); 3 % as for the truth
+    assert res["nominal"]["1"]["relative_error_pct"] > 5.0
+    assert res["nominal-centred"]["1"]["relative_error_pct"] < 3.0, res["nominal-centred"]["1"]
     for k in ("1", "2"):
         s = res["truth"][k]
         assert s["n"] == 2, s

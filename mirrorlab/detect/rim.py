@@ -94,6 +94,8 @@ def fit_ellipse(pts: np.ndarray) -> EllipseFit:
     if not s > 0:
         raise InputError("the points coincide", field="points")
     x, y = ((p - m) / s).T
+    if np.linalg.svd(np.stack([x, y], 1), compute_uv=False)[-1] < 1e-6 * math.sqrt(len(p)):
+        raise InputError("the points lie on a line", field="points")
     M = np.stack([x * x, x * y, y * y, x, y], axis=1)
     coef, *_ = np.linalg.lstsq(M, np.ones(len(p)), rcond=None)
     A, B, C, D, E = coef
