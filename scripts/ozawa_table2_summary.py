@@ -68,6 +68,19 @@ def centred_section(doc: dict, sens: dict) -> tuple[dict, list[str]]:
                   "|---|" + "---|" * len(sens["distances_m"])]
         for name, v in rc.items():
             lines.append(f"| {name} | " + " | ".join(f"{e:+.2f}" for e in v) + " |")
+        signed = ", ".join(f"{100 * res['nominal-centred'][k]['mean_error_m'] / res['nominal-centred'][k]['actual_m']:+.2f}"
+                           for k in keys)
+        seeds = {n.rsplit(" ", 1)[1]: max(abs(e) for e in v) for n, v in rc.items() if n.startswith("assembly only, assembly seed")}
+        lines += ["", f"Rendered `nominal-centred`, signed mean error per distance (%): {signed}; the geometry-only "
+                  f"prediction for the same seeds with a perfect detector: "
+                  + ", ".join(f"{e:+.2f}" for e in rc["scene default (form error + assembly)"]) + ".  The truth geometry's "
+                  f"own error on these images (matching and sampling alone) reaches {summary['truth']['max_relative_error_pct']:.2f} %.  "
+                  "Centring absorbs the image shift of the camera rotation almost entirely; what stays is what "
+                  "moves the viewpoint rather than the image: the mirror tilt and the pinhole's offset from the outer "
+                  "focus (non-central), and the axial error.  Over other assembly seeds (geometry only, centred) the worst "
+                  "error at 1-5 m is " + ", ".join(f"{v:.1f} % (seed {k})" for k, v in seeds.items())
+                  + ": seed 1, the scene's, is a favourable draw for the centred method, as it was an unfavourable one "
+                  "for the nominal.", ""]
         lines.append("")
     return {"redo": doc["redo"], "repeats": reps, "summary": summary, "image_centre": cen,
             "nominal_centred_inside_expected_range": inside}, lines

@@ -10,9 +10,9 @@ Tolerances and where they come from:
   sigma^2 / (2 R) = 0.01 px), the orientation to 0.01 rad (a 10 % eccentric ellipse);
 * the rendered frame (quarter resolution, f/8 thin lens at 1 sample per pixel): the edge points
   scatter by ~1 px rms (defocus sampled once per pixel, the reflected scene's contrast changing
-  along the rim) and the centre came out 0.07-0.21 px from the as-built rim's image in the runs
-  made while writing it; 0.5 px, while the nominal centre is 1.8 and 4.4 px off, so a detector
-  that returned its guess fails.
+  along the rim) and the centre came out 0.10-0.22 px from the as-built rim's image in the
+  quarter-resolution frames looked at while writing it (0.03-0.29 px at full resolution); 0.5 px,
+  while the nominal centre is 1.8 and 4.4 px off, so a detector that returned its guess fails.
 """
 
 from __future__ import annotations
