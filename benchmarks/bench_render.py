@@ -116,10 +116,10 @@ def full_view(tmp: Path, quick: bool) -> dict:
 
 def lit_view(tmp: Path, quick: bool) -> dict:
     """The lit world (``[render] lighting = "lit"``) on the tiny test rig at its full 800x600 (the
-    compact rig's 5 Mpx lit views are too slow to sweep here): the board-window spp whose corners
-    (cornerSubPix from the truth, as ``render check``) stay within 0.02 px RMS of the noise-free
-    ones (window at 4096 spp), sensor noise off in both so that only the Monte Carlo noise counts;
-    then the seconds per view at that spp (median of three after a warm-up)."""
+    compact rig's 5 Mpx lit views are too slow to sweep here): the board-window spp whose corner
+    detection error (cornerSubPix from the truth, as ``render check``) is within 0.02 px of the
+    noise-free one (window at 4096 spp), sensor noise off in both so that only the Monte Carlo
+    noise counts; then the seconds per view at that spp (median of three after a warm-up)."""
     import dataclasses
 
     from mirrorlab.render.assets import prepare_assets
@@ -151,25 +151,32 @@ def lit_view(tmp: Path, quick: bool) -> dict:
     sweep = []
     chosen = None
     for fspp in ([16, 64, 256, 1024] if not quick else [64, 256]):
-        disp, err = [], []
+        disp, err, excess = [], [], []
         for seed in (11, 12, 13):
             for c in cams:
                 det, used, gt = corners(c, fspp, seed)
                 d0, u0, _ = ref[c]
                 u = used & u0
+                e = float(np.sqrt(np.mean(np.sum((det[u] - gt[u]) ** 2, 1))))
+                e0 = float(np.sqrt(np.mean(np.sum((d0[u] - gt[u]) ** 2, 1))))
                 disp.append(np.sqrt(np.mean(np.sum((det[u] - d0[u]) ** 2, 1))))
-                err.append(np.sqrt(np.mean(np.sum((det[u] - gt[u]) ** 2, 1))))
+                err.append(e)
+                excess.append(abs(e - e0))
         ref_err = float(np.sqrt(np.mean([np.mean(np.sum((ref[c][0][ref[c][1]] - ref[c][2][ref[c][1]]) ** 2, 1)) for c in cams])))
-        row = {"feature_spp": fspp, "rms_vs_noise_free_px_max": float(max(disp)), "rms_vs_truth_px_mean": float(np.mean(err)),
-               "rms_vs_truth_noise_free_px": ref_err}
+        row = {"feature_spp": fspp, "error_excess_px_max": float(max(excess)), "rms_vs_noise_free_px_max": float(max(disp)),
+               "rms_vs_truth_px_mean": float(np.mean(err)), "rms_vs_truth_noise_free_px": ref_err}
         sweep.append(row)
         print(json.dumps(row), flush=True)
-        if chosen is None and row["rms_vs_noise_free_px_max"] <= 0.02:
+        if row["error_excess_px_max"] <= 0.02:
             chosen = fspp
+            break
     out = {"scene": "tests/data/tiny-vertical.toml, lighting = lit (default lamps), 800x600", "lit_spp": st.lit_spp,
            "lit_max_depth": st.lit_max_depth, "sampler": st.active_sampler, "criterion":
-           "smallest board-window spp whose cornerSubPix corners are within 0.02 px RMS of the 4096-spp ones "
-           "(worst of 3 seeds x 2 cameras; sensor noise off)", "sweep": sweep, "chosen_feature_spp": chosen}
+           "smallest board-window spp (16, 64, 256, 1024) whose corner detection error (cornerSubPix from the "
+           "truth, RMS against the truth) is within 0.02 px of the noise-free one (window at 4096 spp), worst "
+           "of 3 seeds x 2 cameras (error_excess_px_max); sensor noise off.  rms_vs_noise_free_px_max: the "
+           "RMS displacement from the 4096-spp corners (includes that reference's own noise)",
+           "sweep": sweep, "chosen_feature_spp": chosen}
     fs = chosen or sweep[-1]["feature_spp"]
     cam = cams[0]
     leds = led_truth(rr, s.renderer, cam)
