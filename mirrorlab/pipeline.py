@@ -32,6 +32,21 @@ DEMO_TOLERANCE_MM = 0.005
 DEMO_GRID = (192, 512)
 DEMO_MESH = (128, 512)
 DEMO_SCENE = "jud2014-compact"
+
+
+def _demo_scene():
+    """The demo's scene: the compact rig rendered clean, with pinhole cameras and a smooth chrome coat
+    (``objet-sanded-smooth``: the same surface), because at the demo's half scale the default f/2.5
+    lens and rough chrome leave too few detectable boards for a calibration (measured: one of four)."""
+    import dataclasses
+
+    from .scene.scene import load_scene
+
+    sc = load_scene(DEMO_SCENE)
+    cams = tuple(dataclasses.replace(c, f_number=None, focus_distance_mm=None) for c in sc.rig.cameras)
+    return dataclasses.replace(sc, rig=dataclasses.replace(sc.rig, cameras=cams),
+                               deformation=dataclasses.replace(sc.deformation, spec="objet-sanded-smooth"))
+
 DEMO_PAIRS = 4          # training pairs (a calibration needs >= 3 board poses)
 DEMO_TEST_PAIRS = 3     # an independent test set for the score
 DEMO_MODEL = "hyperbola:1"
@@ -89,7 +104,7 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
         from .render.check import check_dataset
         from .render.dataset import render_dataset
 
-        m = render_dataset(DEMO_SCENE, run / "render", pairs=DEMO_PAIRS, scale=DEMO_SCALE, deform_seed=seed,
+        m = render_dataset(_demo_scene(), run / "render", pairs=DEMO_PAIRS, scale=DEMO_SCALE, deform_seed=seed,
                            progress=False, echo=say)
         chk = check_dataset(run / "render")
         state["render"] = {"manifest": m, "check": chk}
@@ -102,7 +117,7 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
         from .render.dataset import render_dataset
 
         sc_seed = state["render"]["manifest"].settings.seed
-        render_dataset(DEMO_SCENE, run / "render-test", pairs=DEMO_TEST_PAIRS, scale=DEMO_SCALE, deform_seed=seed,
+        render_dataset(_demo_scene(), run / "render-test", pairs=DEMO_TEST_PAIRS, scale=DEMO_SCALE, deform_seed=seed,
                        seed=sc_seed + 1000, progress=False, echo=say)
         c = calibrate_dataset(run / "render", DEMO_MODEL, run / "calib.json", echo=say, plot=True)
         state["calib"] = c
