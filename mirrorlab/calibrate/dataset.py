@@ -29,7 +29,8 @@ from .setup import start_state
 from .solver import SolveOptions, per_point_errors
 from .synthetic import board_grid
 
-__all__ = ["load_dataset", "detect_dataset", "calibrate_dataset", "CalibrationSummary", "CALIB_SCHEMA", "nominal_state"]
+__all__ = ["load_dataset", "detect_dataset", "calibrate_dataset", "CalibrationSummary", "CALIB_SCHEMA", "nominal_state",
+           "rig_pose_prior_sigma"]
 
 CALIB_SCHEMA = "mirrorlab.calibration/1"
 
@@ -171,6 +172,13 @@ class CalibrationSummary(DocumentResult):
         return cls.from_dict(read_json(path), source=str(path))
 
 
+def rig_pose_prior_sigma(tol) -> tuple[float, float]:
+    """``(rad, mm)`` of the Gaussian prior holding the rig poses to the CAD rig: sqrt(2) times the largest
+    rotational and translational assembly tolerance (``tol``: the scene's ``assembly.tolerance``)."""
+    return (float(np.sqrt(2.0) * max(tol.mirror_tilt, tol.mirror_clocking, tol.camera_rotation)),
+            float(np.sqrt(2.0) * max(tol.mirror_decentre, tol.mirror_axial, tol.camera_offset)))
+
+
 def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, options: SolveOptions | None = None,
                       reg_weight: float = DEFAULT_REG, echo: Callable[[str], None] | None = None,
                       workers: int = 2, max_frames: int | None = None, plot: bool = True,
@@ -210,9 +218,7 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
     obs = observations_from_views(views, st0, board)
     say(f"{obs.n} corners in {obs.n_frames} board poses; model {spec.name}")
     t1 = time.perf_counter()
-    tol = ds.scene().assembly.tolerance
-    prior_sigma = (float(np.sqrt(2.0) * max(tol.mirror_tilt, tol.mirror_clocking, tol.camera_rotation)),
-                   float(np.sqrt(2.0) * max(tol.mirror_decentre, tol.mirror_axial, tol.camera_offset)))
+    prior_sigma = rig_pose_prior_sigma(ds.scene().assembly.tolerance)
     say(f"rig pose prior: the CAD rig, sigma {prior_sigma[0] * 1e3:.1f} mrad / {prior_sigma[1]:.2f} mm (assembly tolerance)")
     res = calibrate_observations(st0, obs, (cols, rows), spec, hyperbolas=hyp, options=options, reg_weight=reg_weight,
                                  log=say, prior_sigma=prior_sigma)

@@ -37,7 +37,7 @@ from ..geometry.projection import backproject
 from ..geometry.rays import ray_midpoints
 from ..serialize import DocumentResult, read_json, write_json_atomic
 
-__all__ = ["SCORE_SCHEMA", "ScoreSummary", "MirrorScore", "score_calibration", "align_gauge", "surface_errors", "GAUGE_NOTE"]
+__all__ = ["SCORE_SCHEMA", "ScoreSummary", "MirrorScore", "score_calibration", "fit_test_boards", "align_gauge", "surface_errors", "GAUGE_NOTE"]
 
 SCORE_SCHEMA = "mirrorlab.score/1"
 GAUGE_NOTE = ("one rigid transform (6 DOF) of the whole calibrated rig, fitted to the true mirror surfaces: the board "
@@ -148,6 +148,24 @@ class ScoreSummary(DocumentResult):
         return cls.from_dict(read_json(path))
 
 
+def fit_test_boards(state: RigState, obs, pattern: tuple[int, int]):
+    """Step 1 of the protocol: each test board's pose estimated with the calibrated rig ``state`` held
+    fixed (both cameras), from ``obs`` (test corners, detection numbering).
+
+    Returns ``(result, obs, failed, rms_all_px, errors_all_px)``: the solve (``result.rms_px`` is
+    ``test_reprojection_rms_px``, over the corners kept after outlier rejection), the observations
+    renumbered as the boards were initialised, the frames that could not be initialised, and the
+    RMS and per-corner errors over every corner of the initialised boards.
+    """
+    Tb, obs, failed = init_board_poses(state, obs, pattern)
+    lay = Layout.build(state, obs.n_frames, surfaces=False, rig=False, board_centre=obs.board_points.mean(0))
+    r = solve(state, Tb, obs, lay, SolveOptions(), log=None)
+    ev_all = evaluate(r.state, r.T_ref_board, obs, None)
+    e_all = per_point_errors(ev_all.residual)[ev_all.valid]
+    rms_all = float(np.sqrt(np.mean(e_all ** 2))) if e_all.size else None
+    return r, obs, failed, rms_all, e_all
+
+
 def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | Path,
                       echo: Callable[[str], None] | None = None, workers: int = 2, plot: bool = True,
                       max_frames: int | None = None) -> ScoreSummary:
@@ -176,12 +194,7 @@ def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | P
 
     views = detect_dataset(ds, detection_cache(out, ds), workers, echo)
     obs = observations_from_views(views, state, board)
-    Tb, obs, failed = init_board_poses(state, obs, (cols, rows))
-    lay = Layout.build(state, obs.n_frames, surfaces=False, rig=False, board_centre=board.mean(0))
-    r = solve(state, Tb, obs, lay, SolveOptions(), log=None)
-    ev_all = evaluate(r.state, r.T_ref_board, obs, None)
-    e_all = per_point_errors(ev_all.residual)[ev_all.valid]
-    rms_all = float(np.sqrt(np.mean(e_all ** 2))) if e_all.size else None
+    r, obs, failed, rms_all, e_all = fit_test_boards(state, obs, (cols, rows))
     say(f"test: {r.obs.n} corners in {r.obs.n_frames} board poses, reprojection rms {r.rms_px:.4f} px "
         f"({rms_all:.4f} px over all {e_all.size} detected corners)")
     # -- truth ---------------------------------------------------------------------------------
