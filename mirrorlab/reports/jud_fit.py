@@ -202,8 +202,9 @@ def fig10_span(rr) -> dict[str, dict[str, Any]]:
         R, P = np.meshgrid(np.linspace(lo, hi, 40), 2 * np.pi * np.arange(128) / 128, indexing="ij")
         z = m.surface.sag(R, P)
         s0 = InterpolatedHyperbolas.uniform(4, p.a, p.b, p.r0)
-        sol = least_squares(lambda q: (s0.with_params(q).sag(R, P) - z).ravel(), s0.params, x_scale="jac")
-        fit = s0.with_params(sol.x)
+        # in log a, log b: a and b stay positive whatever step the solver tries
+        sol = least_squares(lambda q: (s0.with_params(np.exp(q)).sag(R, P) - z).ravel(), np.log(s0.params))
+        fit = s0.with_params(np.exp(sol.x))
         out[n] = {"four_hyperbolas": _deviation_span(fit, (lo, hi)), "truth": _deviation_span(m.surface, (lo, hi)),
                   "fit_rms_mm": float(np.sqrt(np.mean(sol.fun ** 2))), "r_band_mm": [float(lo), float(hi)]}
     return out
@@ -221,6 +222,7 @@ def misfit(table: Mapping[str, Mapping[str, Any]]) -> float:
 #: "int": steps of one
 SEARCH_SPACE: dict[str, tuple[str, float, float]] = {
     "amplitude": ("log", 0.02, 1.0),
+    "radial_variation": ("log", 0.001, 0.2),
     "corner_harmonic": ("log", 0.3, 8.0),
     "spectral_slope": ("log", 0.5, 8.0),
     "max_harmonic": ("int", 1, 16),
@@ -231,7 +233,9 @@ SEARCH_SPACE: dict[str, tuple[str, float, float]] = {
 
 
 class Evaluator:
-    """Synthetic tables of a protocol, cached by (parameters, seed, models): one rig per deformation."""
+    """Synthetic tables of a protocol, one per (parameters, deformation seed, model), kept in
+    ``work/tables.json`` (a result depends only on its key: the full sanding spec, the seed, the model
+    and the protocol), so a rerun of the report redoes only what is new."""
 
     def __init__(self, protocol: Protocol, work: str | Path, echo: Callable[[str], None] | None = None):
         self.protocol = protocol
@@ -239,18 +243,31 @@ class Evaluator:
         self.say = echo or (lambda m: None)
         self.poses = (board_poses(protocol.scene, protocol.train_seed, protocol.train_pairs, work, echo),
                       board_poses(protocol.scene, protocol.test_seed, protocol.test_pairs, work, echo))
-        self.cache: dict[str, Any] = {}
-        self.log: list[dict[str, Any]] = []
+        self.path = self.work / "tables.json"
+        self.cache: dict[str, Any] = json.loads(self.path.read_text()) if self.path.exists() else {}
+
+    def _key(self, spec, model: str | None) -> str:
+        from dataclasses import asdict
+
+        return json.dumps([asdict(spec), model, self.protocol.to_dict()], sort_keys=True, default=float)
 
     def table(self, params: Mapping[str, Any], seed: int, models: Sequence[str] = FIT_MODELS) -> dict[str, Any]:
-        key = json.dumps([sorted(params.items()), seed, list(models), self.protocol.to_dict()], default=float)
-        if key not in self.cache:
+        spec = sanding_spec(params, seed)
+        todo = [m for m in models if self._key(spec, m) not in self.cache]
+        if todo or self._key(spec, None) not in self.cache:
             t0 = time.perf_counter()
             self.say(f"seed {seed}: {dict(params)}")
-            rr = as_built(self.protocol.scene, sanding_spec(params, seed))
-            tab = synthetic_table(rr, self.protocol, models, *self.poses, noise_seed=seed, echo=self.say)
-            self.cache[key] = {"rows": tab, "fig10": fig10_span(rr), "seconds": time.perf_counter() - t0}
-        return self.cache[key]
+            rr = as_built(self.protocol.scene, spec)
+            self.cache[self._key(spec, None)] = fig10_span(rr)
+            tab = synthetic_table(rr, self.protocol, todo, *self.poses, noise_seed=seed, echo=self.say)
+            for m, row in tab.items():
+                self.cache[self._key(spec, m)] = row
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = self.path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(self.cache, default=_json_default))
+            tmp.replace(self.path)
+            self.say(f"seed {seed}: {len(todo)} model(s) in {time.perf_counter() - t0:.0f} s")
+        return {"rows": {m: self.cache[self._key(spec, m)] for m in models}, "fig10": self.cache[self._key(spec, None)]}
 
     def mean_table(self, params: Mapping[str, Any], seeds: Sequence[int], models: Sequence[str] = FIT_MODELS) -> dict[str, Any]:
         """Per model the test RMS averaged over the deformation seeds (and each seed's), the misfit, Fig. 10."""
@@ -322,7 +339,7 @@ def coordinate_search(ev: Evaluator, start: Mapping[str, Any], names: Sequence[s
 # -- the report ---------------------------------------------------------------------------------------
 
 #: the parameters the fit moves (and the sensitivity study perturbs)
-FIT_PARAMS = ("amplitude", "corner_harmonic", "spectral_slope", "radial_modes", "spots", "spot_size")
+FIT_PARAMS = ("amplitude", "radial_variation", "corner_harmonic", "spectral_slope", "radial_modes", "spots", "spot_size")
 
 
 def _perturbed(name: str, value: float, rel: float) -> float:

@@ -1,0 +1,78 @@
+"""The synthetic Table 1 of mirrorlab.reports.jud_fit: its rig is the rendered truth, its views are whole
+boards, its targets say pass and fail where they should."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mirrorlab.reports.calibration import JUD_TABLE1
+from mirrorlab.reports.jud_fit import _observations, as_built, sanding_spec, targets
+
+
+def test_as_built_is_the_render_truth():
+    """With the scene's own deformation spec and seed, the synthetic rig is realise()'s, bit for bit
+    (surfaces and poses): the synthetic corners go through the rig a render would use."""
+    from mirrorlab.scene import load_scene
+    from mirrorlab.scene.realise import realise
+
+    sc = load_scene("jud2014-compact")
+    ref = realise(sc)
+    rr = as_built("jud2014-compact", sanding_spec(None, sc.deformation.seed))
+    for n, m in ref.mirrors.items():
+        np.testing.assert_array_equal(rr.mirrors[n].surface.values, m.surface.values)
+        np.testing.assert_array_equal(rr.mirrors[n].T_world_mirror, m.T_world_mirror)
+    for n, c in ref.cameras.items():
+        np.testing.assert_array_equal(rr.cameras[n].T_world_cam, c.T_world_cam)
+    # and an override reaches the surfaces
+    other = as_built("jud2014-compact", sanding_spec({"amplitude": 0.1}, sc.deformation.seed))
+    assert not np.array_equal(other.mirrors["top"].surface.values, ref.mirrors["top"].surface.values)
+
+
+def test_synthetic_views_are_whole_boards():
+    """Like the detector, a synthetic view is kept only with every corner of the board."""
+    from mirrorlab.calibrate.setup import state_from_rig
+    from mirrorlab.calibrate.synthetic import board_grid
+    from mirrorlab.scene import load_scene
+    from mirrorlab.scene.realise import realise
+
+    sc = load_scene("jud2014-compact")
+    rr = realise(sc, deform=False)
+    truth = state_from_rig(rr, nominal=False)
+    spec = sc.world.board
+    board = board_grid(spec.cols, spec.rows, spec.square_mm)
+    rng = np.random.default_rng(3)
+    poses = np.array([sc.world.placement.draw(spec, rng, rr.T_world_rig) for _ in range(6)])
+    # one board far below the stereo band: seen by neither camera, or only in part
+    low = poses[0].copy()
+    low[2, 3] -= 300.0
+    poses = np.concatenate([poses, low[None]])
+    obs = _observations(truth, rr.mirrors[truth.mirror_names[0]].T_world_mirror, poses, board, 0.0, rng)
+    key = obs.frame * 2 + obs.camera
+    _, counts = np.unique(key, return_counts=True)
+    assert obs.n > 0
+    assert set(counts.tolist()) == {len(board)}
+    assert not np.any(obs.frame == len(poses) - 1)
+
+
+def test_targets_pass_and_fail():
+    paper = {m: {"test_px": v} for m, v in JUD_TABLE1.items()}
+    t = targets(paper, 0.25)
+    assert all(x["pass"] for x in t), t
+    bad = {**paper, "hyperbola:8": {"test_px": 0.85 * JUD_TABLE1["hyperbola:4"]},
+           "poly:2": {"test_px": 1.31 * JUD_TABLE1["poly:2"]}}
+    t = {x["target"]: x["pass"] for x in targets(bad, 0.4)}
+    assert not t["hyperbola:8 not better than hyperbola:4 by more than 10 %"]
+    assert not t["poly:2 within +-30 % of 3.93 px"]
+    assert not [v for k, v in t.items() if k.startswith("Fig. 10")][0]
+    assert t["hyperbola:1 within +-30 % of 2.72 px"]
+    worse = {**paper, "poly:10": {"test_px": 2.1}}
+    t = {x["target"]: x for x in targets(worse, 0.25)}
+    assert not t["hyperbola:4 better than hyperbola:1, hyperbola:2 and every poly"]["pass"]
+    assert t["hyperbola:4 better than hyperbola:1, hyperbola:2 and every poly"]["value"] == "not: poly:10"
+
+
+@pytest.mark.parametrize("name", ["max_harmonic", "radial_modes", "spots"])
+def test_integer_overrides_stay_integers(name):
+    spec = sanding_spec({name: 3.0}, 1)
+    assert getattr(spec.sanding, name) == 3 and isinstance(getattr(spec.sanding, name), int)
