@@ -380,28 +380,31 @@ def report_calibration(out_dir, work_dir, scene, pairs, models, real, real_only)
 @report.command("jud-fit")
 @click.option("--out", "out_dir", default="results/realism", show_default=True, type=click.Path(file_okay=False))
 @click.option("--work", "work_dir", default="runs/jud-fit", show_default=True, type=click.Path(file_okay=False),
-              help="Where the drawn board poses are cached.")
+              help="Where the drawn board poses and every evaluated table are kept (a rerun redoes only what is new).")
 @click.option("--noise", "noise_px", default=0.03, show_default=True, type=float,
-              help="Corner noise (px per coordinate): the calibration's detector on thin-lens renders.")
+              help="Corner noise (px per coordinate): the calibration's detector on f/2.5 renders.")
+@click.option("--sections", default=",".join(("full", "fit", "verify", "sensitivity")), show_default=True,
+              help="Which parts to run (comma-separated).")
 @click.option("--fit-seeds", default="1,2,3", show_default=True)
 @click.option("--verify-seeds", default="4,5,6", show_default=True)
-@click.option("--full-seeds", default="1", show_default=True, help="Deformation seeds of the full-size table.")
+@click.option("--full-seeds", default="1", show_default=True, help="Deformation seeds of the full Table 1.")
 @click.option("--sensitivity-seeds", default="1", show_default=True)
-@click.option("--search-pairs", default=15, show_default=True, type=int)
+@click.option("--seed-pairs", default=50, show_default=True, type=int, help="Pairs of the fit / verification tables.")
+@click.option("--sensitivity-pairs", default=15, show_default=True, type=int)
 @click.option("--full-pairs", default=50, show_default=True, type=int)
-@click.option("--search", is_flag=True, help="Run the coordinate search from the file's values first (hours).")
-@click.option("--probe", "probes", multiple=True, help="JSON sanding overrides also evaluated on the fit seeds.")
-def report_jud_fit(out_dir, work_dir, noise_px, fit_seeds, verify_seeds, full_seeds, sensitivity_seeds, search_pairs,
-                   full_pairs, search, probes) -> None:
+@click.option("--search", is_flag=True, help="Run the coordinate search from the file's values first (many hours).")
+def report_jud_fit(out_dir, work_dir, noise_px, sections, fit_seeds, verify_seeds, full_seeds, sensitivity_seeds, seed_pairs,
+                   sensitivity_pairs, full_pairs, search) -> None:
     """The printed-sanded class against Jud et al. Table 1 and Fig. 10 on synthetic corners (results/realism/jud-table1.*)."""
     from .reports.jud_fit import jud_fit_report
 
     seeds = lambda v: tuple(int(x) for x in v.split(","))  # noqa: E731
     doc = jud_fit_report(out_dir, work_dir, noise_px=noise_px, fit_seeds=seeds(fit_seeds), verify_seeds=seeds(verify_seeds),
-                         search_pairs=search_pairs, full_pairs=full_pairs, full_seeds=seeds(full_seeds),
-                         sensitivity_seeds=seeds(sensitivity_seeds), search=search,
-                         probes=[json.loads(p) for p in probes], echo=lambda m: click.echo(f"  {m}", err=True))
-    for t in doc["targets"]:
+                         seed_pairs=seed_pairs, full_pairs=full_pairs, full_seeds=seeds(full_seeds),
+                         sensitivity_seeds=seeds(sensitivity_seeds), sensitivity_pairs=sensitivity_pairs,
+                         sections=tuple(x.strip() for x in sections.split(",") if x.strip()), search=search,
+                         echo=lambda m: click.echo(f"  {m}", err=True))
+    for t in doc.get("targets", []):
         click.echo(f"{'PASS' if t['pass'] else 'FAIL'}: {t['target']}: {t['value']}")
     click.echo(f"wrote {out_dir}/jud-table1.md, jud-table1.json")
 

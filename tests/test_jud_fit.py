@@ -30,9 +30,11 @@ def test_as_built_is_the_render_truth():
 
 
 def test_synthetic_views_are_whole_boards():
-    """Like the detector, a synthetic view is kept only with every corner of the board."""
+    """Like the detector, a synthetic view is kept only with every corner of the board, and every such
+    view is kept."""
     from mirrorlab.calibrate.setup import state_from_rig
-    from mirrorlab.calibrate.synthetic import board_grid
+    from mirrorlab.calibrate.synthetic import board_grid, synthetic_observations
+    from mirrorlab.frames import invert_T
     from mirrorlab.scene import load_scene
     from mirrorlab.scene.realise import realise
 
@@ -41,18 +43,22 @@ def test_synthetic_views_are_whole_boards():
     truth = state_from_rig(rr, nominal=False)
     spec = sc.world.board
     board = board_grid(spec.cols, spec.rows, spec.square_mm)
-    rng = np.random.default_rng(3)
-    poses = np.array([sc.world.placement.draw(spec, rng, rr.T_world_rig) for _ in range(6)])
-    # one board far below the stereo band: seen by neither camera, or only in part
-    low = poses[0].copy()
-    low[2, 3] -= 300.0
-    poses = np.concatenate([poses, low[None]])
-    obs = _observations(truth, rr.mirrors[truth.mirror_names[0]].T_world_mirror, poses, board, 0.0, rng)
-    key = obs.frame * 2 + obs.camera
-    _, counts = np.unique(key, return_counts=True)
-    assert obs.n > 0
-    assert set(counts.tolist()) == {len(board)}
-    assert not np.any(obs.frame == len(poses) - 1)
+    T0 = sc.world.placement.draw(spec, np.random.default_rng(3), rr.T_world_rig)
+    # the same board moved up and down through the edge of the stereo band: whole, partial and unseen views
+    poses = []
+    for dz in np.linspace(-200.0, 200.0, 17):
+        T = T0.copy()
+        T[2, 3] += dz
+        poses.append(T)
+    poses = np.array(poses)
+    T_world_ref = rr.mirrors[truth.mirror_names[0]].T_world_mirror
+    raw = synthetic_observations(truth, invert_T(T_world_ref)[None] @ poses, board, 0.0)
+    ids, counts = np.unique(raw.frame * 2 + raw.camera, return_counts=True)
+    assert np.any(counts < len(board)) and np.any(counts == len(board))   # the case is there to be filtered
+    obs = _observations(truth, T_world_ref, poses, board, 0.0, np.random.default_rng(0))
+    kept, kc = np.unique(obs.frame * 2 + obs.camera, return_counts=True)
+    assert set(kc.tolist()) == {len(board)}
+    np.testing.assert_array_equal(kept, ids[counts == len(board)])
 
 
 def test_targets_pass_and_fail():

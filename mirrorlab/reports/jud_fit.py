@@ -375,72 +375,95 @@ def targets(rows: Mapping[str, Mapping[str, Any]], fig10_half_span_mm: float | N
     return t
 
 
+#: the parts of the report, in the order they run (each is written out as soon as it is done)
+SECTIONS = ("full", "fit", "verify", "sensitivity")
+
+
 def jud_fit_report(out_dir: str | Path = "results/realism", work_dir: str | Path = "runs/jud-fit",
                    noise_px: float = 0.03, fit_seeds: Sequence[int] = (1, 2, 3), verify_seeds: Sequence[int] = (4, 5, 6),
-                   search_pairs: int = 15, full_pairs: int = 50, full_seeds: Sequence[int] = (1,),
-                   sensitivity_seeds: Sequence[int] = (1,), sensitivity_rel: float = 0.2, search: bool = False,
-                   start: Mapping[str, Any] | None = None, probes: Sequence[Mapping[str, Any]] = (),
+                   seed_pairs: int = 50, full_pairs: int = 50, full_seeds: Sequence[int] = (1,),
+                   sensitivity_seeds: Sequence[int] = (1,), sensitivity_pairs: int = 15,
+                   sensitivity_models: Sequence[str] = ("hyperbola:1", "hyperbola:4", "poly:6"),
+                   sensitivity_rel: float = 0.2, sections: Sequence[str] = SECTIONS, search: bool = False,
+                   start: Mapping[str, Any] | None = None,
                    rendered_table: str | Path | None = "results/calibration/jud2014-compact.table.json",
+                   baseline: str | Path | None = "results/realism/jud-table1.baseline.json",
                    echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Evaluate (and with ``search`` fit) the default printed-sanded class against Jud et al. Table 1 and
-    Fig. 10 on synthetic corners; write ``jud-table1.md`` / ``.json`` to ``out_dir``.
+    Fig. 10 on synthetic corners; write ``jud-table1.md`` / ``.json`` to ``out_dir`` (after each section).
 
-    The evaluated parameters are the default spec file's (``cad/deformations/objet-sanded.toml``); with
-    ``search``, :func:`coordinate_search` from ``start`` (default: the file's values) on ``fit_seeds``
-    finds them first.  ``probes``: further parameter sets (overrides of the file) evaluated on
-    ``fit_seeds`` and listed, e.g. the search that led to the values."""
+    Sections: ``full`` (every Table 1 model at ``full_pairs`` + ``full_pairs`` pairs on ``full_seeds``;
+    the targets are judged on it), ``fit`` / ``verify`` (:data:`FIT_MODELS` at ``seed_pairs`` pairs on
+    the fit and verification seeds), ``sensitivity`` (each of :data:`FIT_PARAMS` moved by
+    +-``sensitivity_rel`` alone, ``sensitivity_models`` at ``sensitivity_pairs`` pairs).  Fewer than
+    about 50 training pairs leave azimuth gaps between the boards that the richer models do not
+    generalise across (measured: ``hyperbola:8`` at 15 pairs, train 1.5 px, test 8.9 px), so the
+    table-level numbers use 50.  The evaluated parameters are the default spec file's
+    (``cad/deformations/objet-sanded.toml``); with ``search``, :func:`coordinate_search` from ``start``
+    (default: the file's values) on ``fit_seeds`` at ``seed_pairs`` pairs finds them first (many hours)."""
     say = echo or (lambda m: None)
     t_start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     base = sanding_spec(None, 0).sanding
-    file_params = {n: getattr(base, n) for n in FIT_PARAMS}
-    small = Protocol(train_pairs=search_pairs, test_pairs=search_pairs, noise_px=noise_px)
-    ev = Evaluator(small, work_dir, say)
-    doc: dict[str, Any] = {"schema": "mirrorlab.jud-fit/1", "protocol": small.to_dict(), "fit_seeds": list(fit_seeds),
-                           "verify_seeds": list(verify_seeds), "file_params": file_params}
-    params = dict(file_params)
-    if search:
-        s = coordinate_search(ev, {**file_params, **(start or {})}, FIT_PARAMS, fit_seeds)
-        params = s["params"]
-        doc["search"] = {"start": {**file_params, **(start or {})}, "path": s["path"], "objective": s["objective"]}
-    doc["params"] = params
-    doc["probes"] = []
-    for p in probes:
-        mt = ev.mean_table({**file_params, **p}, fit_seeds)
-        doc["probes"].append({"overrides": dict(p), "rows": {m: r["test_px"] for m, r in mt["rows"].items()},
-                              "fig10_half_span_mm": mt["fig10_half_span_mm"], "objective": objective(mt)})
-    say("fit seeds")
-    doc["fit"] = ev.mean_table(params, fit_seeds)
-    say("verification seeds")
-    doc["verify"] = ev.mean_table(params, verify_seeds)
-    say("sensitivity")
-    sens = []
-    for n in FIT_PARAMS:
-        for rel in (-sensitivity_rel, sensitivity_rel):
-            v = _perturbed(n, params[n], rel)
-            mt = ev.mean_table({**params, n: v}, sensitivity_seeds)
-            sens.append({"param": n, "value": v, "rel": rel, "rows": {m: r["test_px"] for m, r in mt["rows"].items()},
-                         "fig10_half_span_mm": mt["fig10_half_span_mm"]})
-    centre = ev.mean_table(params, sensitivity_seeds)
-    doc["sensitivity"] = {"seeds": list(sensitivity_seeds), "rel": sensitivity_rel,
-                          "centre": {m: r["test_px"] for m, r in centre["rows"].items()},
-                          "centre_fig10_half_span_mm": centre["fig10_half_span_mm"], "rows": sens}
-    say(f"full table: {full_pairs} + {full_pairs} pairs")
-    full = Protocol(train_pairs=full_pairs, test_pairs=full_pairs, noise_px=noise_px)
-    evf = Evaluator(full, work_dir, say)
-    doc["full"] = {"protocol": full.to_dict(), "seeds": list(full_seeds),
-                   "per_seed": {s: evf.table(params, s, TABLE_MODELS) for s in full_seeds}}
-    fm = evf.mean_table(params, full_seeds, TABLE_MODELS)
-    doc["full"]["mean"] = fm
-    doc["targets"] = targets(fm["rows"], fm["fig10_half_span_mm"])
+    params = {n: getattr(base, n) for n in FIT_PARAMS}
+    seeded = Protocol(train_pairs=seed_pairs, test_pairs=seed_pairs, noise_px=noise_px)
+    doc: dict[str, Any] = {"schema": "mirrorlab.jud-fit/1", "noise_px": noise_px, "fit_seeds": list(fit_seeds),
+                           "verify_seeds": list(verify_seeds), "sections_run": []}
     if rendered_table and Path(rendered_table).exists():
         rt = json.loads(Path(rendered_table).read_text())
         doc["rendered"] = {"file": str(rendered_table), "pairs": rt.get("pairs"),
                            "rows": {r["model"]: r.get("test_px") for r in rt["rows"]}}
-    doc["seconds"] = time.perf_counter() - t_start
-    (out / "jud-table1.json").write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")
-    (out / "jud-table1.md").write_text(_markdown(doc))
+    if baseline and Path(baseline).exists():
+        doc["baseline"] = json.loads(Path(baseline).read_text())
+    if search:
+        ev = Evaluator(seeded, work_dir, say)
+        st = {**params, **(start or {})}
+        sr = coordinate_search(ev, st, FIT_PARAMS, fit_seeds)
+        params = sr["params"]
+        doc["search"] = {"start": st, "path": sr["path"], "objective": sr["objective"]}
+    doc["params"] = params
+
+    def write() -> None:
+        doc["seconds"] = time.perf_counter() - t_start
+        (out / "jud-table1.json").write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")
+        (out / "jud-table1.md").write_text(_markdown(doc))
+
+    for sec in sections:
+        if sec not in SECTIONS:
+            raise ValueError(f"unknown section {sec!r} (known: {', '.join(SECTIONS)})")
+    for sec in SECTIONS:
+        if sec not in sections:
+            continue
+        say(f"section {sec}")
+        if sec == "full":
+            full = Protocol(train_pairs=full_pairs, test_pairs=full_pairs, noise_px=noise_px)
+            evf = Evaluator(full, work_dir, say)
+            fm = evf.mean_table(params, full_seeds, TABLE_MODELS)
+            doc["full"] = {"protocol": full.to_dict(), "seeds": list(full_seeds), "mean": fm,
+                           "per_seed": {s: evf.table(params, s, TABLE_MODELS) for s in full_seeds}}
+            doc["targets"] = targets(fm["rows"], fm["fig10_half_span_mm"])
+        elif sec in ("fit", "verify"):
+            ev = Evaluator(seeded, work_dir, say)
+            doc[sec] = {**ev.mean_table(params, fit_seeds if sec == "fit" else verify_seeds), "protocol": seeded.to_dict()}
+        else:
+            sp = Protocol(train_pairs=sensitivity_pairs, test_pairs=sensitivity_pairs, noise_px=noise_px)
+            ev = Evaluator(sp, work_dir, say)
+            centre = ev.mean_table(params, sensitivity_seeds, sensitivity_models)
+            rows = []
+            for n in FIT_PARAMS:
+                for rel in (-sensitivity_rel, sensitivity_rel):
+                    v = _perturbed(n, params[n], rel)
+                    mt = ev.mean_table({**params, n: v}, sensitivity_seeds, sensitivity_models)
+                    rows.append({"param": n, "value": v, "rel": rel, "rows": {m: r["test_px"] for m, r in mt["rows"].items()},
+                                 "fig10_half_span_mm": mt["fig10_half_span_mm"]})
+            doc["sensitivity"] = {"protocol": sp.to_dict(), "seeds": list(sensitivity_seeds), "rel": sensitivity_rel,
+                                  "models": list(sensitivity_models),
+                                  "centre": {m: r["test_px"] for m, r in centre["rows"].items()},
+                                  "centre_fig10_half_span_mm": centre["fig10_half_span_mm"], "rows": rows}
+        doc["sections_run"].append(sec)
+        write()
+    write()
     return doc
 
 
@@ -458,65 +481,81 @@ def _f(v, nd=2):
     return "n/a" if v is None else f"{v:.{nd}f}"
 
 
+def _row_cells(rows: Mapping[str, Any], models: Sequence[str]) -> str:
+    return " | ".join(_f((rows.get(m) or {}).get("test_px") if isinstance(rows.get(m), Mapping) else rows.get(m)) for m in models)
+
+
 def _markdown(doc: Mapping[str, Any]) -> str:
-    pr = doc["protocol"]
-    fm = doc["full"]["mean"]["rows"]
     rend = (doc.get("rendered") or {}).get("rows", {})
+    basel = (doc.get("baseline") or {}).get("rows", {})
     L = ["# The printed-sanded class against Jud et al. Table 1 and Fig. 10 (synthetic corners)", "",
-         "Regenerate: `mirrorlab report jud-fit --out results/realism` (see mirrorlab/reports/jud_fit.py).  Corners: exact "
-         "non-central projection through the as-built rig of `scenes/jud2014-compact.toml` (true deformed surfaces, the "
-         "scene's assembly errors) of board poses drawn as the renders draw them (seeds "
-         f"{pr['train_seed']} / {pr['test_seed']}), whole boards only, plus Gaussian noise of {pr['noise_px']} px per "
-         "coordinate (the calibration's detector on full-resolution thin-lens renders, see below).  Calibration from the CAD "
-         "rig with the assembly prior and test RMS with the test boards re-estimated on the calibrated rig held fixed: the "
-         "rendered table's functions (`calibrate_observations`, `fit_test_boards`).", "",
-         "## Fitted sanding parameters (`cad/deformations/objet-sanded.toml`)", "",
-         "| parameter | value | before the fit |", "|---|---|---|"]
+         "Regenerate: `mirrorlab report jud-fit --out results/realism` (see mirrorlab/reports/jud_fit.py; sections run "
+         f"this time: {', '.join(doc['sections_run']) or 'none'}).  Corners: exact non-central projection through the "
+         "as-built rig of `scenes/jud2014-compact.toml` (true deformed surfaces, the scene's assembly errors) of board poses "
+         "drawn as the renders draw them (board seeds 101 / 202: the rendered table's poses), whole boards only, plus "
+         f"Gaussian noise of {doc['noise_px']} px per coordinate (the calibration's detector on full-resolution f/2.5 "
+         "renders).  Calibration from the CAD rig with the assembly prior, test RMS with the test boards re-estimated on "
+         "the calibrated rig held fixed: the rendered table's functions (`calibrate_observations`, `fit_test_boards`).", "",
+         "## Sanding parameters evaluated (`cad/deformations/objet-sanded.toml`)", "",
+         "| parameter | value |", "|---|---|"]
     for n, v in doc["params"].items():
-        L.append(f"| {n} | {v:g} | {doc['file_params_before'].get(n, 'n/a') if 'file_params_before' in doc else 'n/a'} |")
-    L += ["", f"## Table 1 at {doc['full']['protocol']['train_pairs']} + {doc['full']['protocol']['test_pairs']} pairs, "
-          f"deformation seed(s) {', '.join(map(str, doc['full']['seeds']))}", "",
-          "| model | paper (px) | synthetic test (px) | ratio | rendered table before the fit (px) | synthetic train (px) |",
-          "|---|---|---|---|---|---|"]
-    for m in TABLE_MODELS:
-        r = fm.get(m, {})
-        t = r.get("test_px")
-        L.append(f"| {m} | {JUD_TABLE1[m]:.2f} | {_f(t)} | {_f(t / JUD_TABLE1[m] if t else None)} | {_f(rend.get(m))} | "
-                 f"{_f(r.get('train_px'))} |")
-    L += ["", "## Targets", "", "| target | value | pass |", "|---|---|---|"]
-    for t in doc["targets"]:
-        L.append(f"| {t['target']} | {t['value']} | {'PASS' if t['pass'] else 'FAIL'} |")
-    sm = f"{pr['train_pairs']} + {pr['test_pairs']} pairs"
-    L += ["", f"## Fit and verification seeds ({sm}, test RMS averaged over the seeds)", "",
-          "| seeds | " + " | ".join(FIT_MODELS) + " | Fig. 10 half span (mm) |", "|---|" + "---|" * (len(FIT_MODELS) + 1)]
-    L.append("| paper | " + " | ".join(f"{JUD_TABLE1[m]:.2f}" for m in FIT_MODELS) + " | 0.25 |")
-    for key in ("fit", "verify"):
+        L.append(f"| {n} | {v:g} |")
+    if "full" in doc:
+        fu = doc["full"]
+        fm = fu["mean"]["rows"]
+        L += ["", f"## Table 1 at {fu['protocol']['train_pairs']} + {fu['protocol']['test_pairs']} pairs, deformation seed(s) "
+              f"{', '.join(map(str, fu['seeds']))}", "",
+              "| model | paper (px) | synthetic test (px) | / paper | synthetic train (px) | before the fit: synthetic (px) | "
+              "before the fit: rendered (px) |", "|---|---|---|---|---|---|---|"]
+        for m in TABLE_MODELS:
+            r = fm.get(m, {})
+            t = r.get("test_px")
+            L.append(f"| {m} | {JUD_TABLE1[m]:.2f} | {_f(t)} | {_f(t / JUD_TABLE1[m] if t else None)} | "
+                     f"{_f(r.get('train_px'))} | {_f((basel.get(m) or {}).get('test_px'))} | {_f(rend.get(m))} |")
+        L += ["", "Before the fit: the old default values (synthetic: `jud-table1.baseline.json`, the same functions, seed 1, "
+              "50 + 50 pairs; rendered: `results/calibration/jud2014-compact.table.md`, pinhole renders).", "",
+              "## Targets", "", "| target | value | pass |", "|---|---|---|"]
+        for t in doc["targets"]:
+            L.append(f"| {t['target']} | {t['value']} | {'PASS' if t['pass'] else 'FAIL'} |")
+        L += ["", "Fig. 10 half span: the largest |deviation| from the rotational average of a least-squares four-hyperbola "
+              "fit (eq. 1, the design's r0) of the true surface over the stereo band, averaged over both mirrors and seeds.", "",
+              "| seed | mirror | four hyperbolas min / max (mm) | true surface min / max (mm) |", "|---|---|---|---|"]
+        for sd, t in fu["per_seed"].items():
+            for n, e in t["fig10"].items():
+                L.append(f"| {sd} | {n} | {e['four_hyperbolas']['min_mm']:+.3f} / {e['four_hyperbolas']['max_mm']:+.3f} | "
+                         f"{e['truth']['min_mm']:+.3f} / {e['truth']['max_mm']:+.3f} |")
+    else:
+        L += ["", "## Table 1", "", "Not run this time."]
+    for key, title in (("fit", "Fit seeds"), ("verify", "Verification seeds")):
+        L += ["", f"## {title}"]
+        if key not in doc:
+            L += ["", "Not run this time."]
+            continue
         mt = doc[key]
-        L.append(f"| {key}: {', '.join(map(str, mt['seeds']))} | " + " | ".join(_f(mt["rows"][m]["test_px"]) for m in FIT_MODELS)
-                 + f" | {mt['fig10_half_span_mm']:.3f} |")
-        for i, s in enumerate(mt["seeds"]):
-            L.append(f"| {key} seed {s} | " + " | ".join(_f(mt["rows"][m]["per_seed_test_px"][i]) for m in FIT_MODELS) + " | |")
-    se = doc["sensitivity"]
-    L += ["", f"## Sensitivity (seed(s) {', '.join(map(str, se['seeds']))}, {sm}; each parameter moved alone by "
-          f"+-{se['rel'] * 100:.0f} %, integers by at least one)", "",
-          "| parameter | value | " + " | ".join(FIT_MODELS) + " | Fig. 10 half span (mm) |", "|---|---|" + "---|" * (len(FIT_MODELS) + 1),
-          "| (fitted) | | " + " | ".join(_f(se["centre"][m]) for m in FIT_MODELS) + f" | {se['centre_fig10_half_span_mm']:.3f} |"]
-    for r in se["rows"]:
-        L.append(f"| {r['param']} | {r['value']:g} | " + " | ".join(_f(r["rows"][m]) for m in FIT_MODELS)
-                 + f" | {r['fig10_half_span_mm']:.3f} |")
-    if doc.get("probes"):
-        L += ["", f"## Parameter sets tried on the fit seeds ({sm})", "",
-              "| overrides | " + " | ".join(FIT_MODELS) + " | Fig. 10 (mm) | objective |", "|---|" + "---|" * (len(FIT_MODELS) + 2)]
-        for p in doc["probes"]:
-            L.append(f"| {json.dumps(p['overrides'])} | " + " | ".join(_f(p["rows"][m]) for m in FIT_MODELS)
-                     + f" | {p['fig10_half_span_mm']:.3f} | {p['objective']:.3f} |")
-    L += ["", "## Fig. 10", "",
-          "Half span: the largest |deviation| from the rotational average of a least-squares four-hyperbola fit (eq. 1) "
-          "of the true surface over the stereo band, averaged over both mirrors and the seeds.  Per seed of the full table:", "",
-          "| seed | mirror | four hyperbolas min / max (mm) | true surface min / max (mm) |", "|---|---|---|---|"]
-    for s, t in doc["full"]["per_seed"].items():
-        for n, e in t["fig10"].items():
-            L.append(f"| {s} | {n} | {e['four_hyperbolas']['min_mm']:+.3f} / {e['four_hyperbolas']['max_mm']:+.3f} | "
-                     f"{e['truth']['min_mm']:+.3f} / {e['truth']['max_mm']:+.3f} |")
-    L += ["", f"Total time: {doc['seconds'] / 60:.0f} min."]
+        pr = mt["protocol"]
+        L += ["", f"{pr['train_pairs']} + {pr['test_pairs']} pairs, seeds {', '.join(map(str, mt['seeds']))}; test RMS (px).", "",
+              "| seeds | " + " | ".join(FIT_MODELS) + " | Fig. 10 half span (mm) |", "|---|" + "---|" * (len(FIT_MODELS) + 1),
+              "| paper | " + " | ".join(f"{JUD_TABLE1[m]:.2f}" for m in FIT_MODELS) + " | 0.25 |",
+              "| mean | " + _row_cells(mt["rows"], FIT_MODELS) + f" | {mt['fig10_half_span_mm']:.3f} |"]
+        for i, sd in enumerate(mt["seeds"]):
+            L.append(f"| seed {sd} | " + " | ".join(_f(mt["rows"][m]["per_seed_test_px"][i]) for m in FIT_MODELS) + " | |")
+    L += ["", "## Sensitivity"]
+    if "sensitivity" in doc:
+        se = doc["sensitivity"]
+        ms = se["models"]
+        L += ["", f"Each parameter moved alone by +-{se['rel'] * 100:.0f} % (integers by at least one); seed(s) "
+              f"{', '.join(map(str, se['seeds']))}, {se['protocol']['train_pairs']} + {se['protocol']['test_pairs']} pairs "
+              "(cheap: read the directions, not the levels; fewer pairs inflate the test RMS of the flexible models).", "",
+              "| parameter | value | " + " | ".join(ms) + " | Fig. 10 half span (mm) |", "|---|---|" + "---|" * (len(ms) + 1),
+              "| (evaluated) | | " + " | ".join(_f(se["centre"][m]) for m in ms) + f" | {se['centre_fig10_half_span_mm']:.3f} |"]
+        for r in se["rows"]:
+            L.append(f"| {r['param']} | {r['value']:g} | " + " | ".join(_f(r["rows"][m]) for m in ms)
+                     + f" | {r['fig10_half_span_mm']:.3f} |")
+    else:
+        L += ["", "Not run this time."]
+    if "search" in doc:
+        L += ["", "## Search path", "", "| params | objective |", "|---|---|"]
+        for q in doc["search"]["path"]:
+            L.append(f"| {json.dumps(q['params'])} | {q['objective']:.4f} |")
+    L += ["", f"Time: {doc['seconds'] / 60:.0f} min."]
     return "\n".join(L) + "\n"
