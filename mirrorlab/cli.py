@@ -391,10 +391,13 @@ def report_calibration(out_dir, work_dir, scene, pairs, models, real, real_only)
 @click.option("--sensitivity-seeds", default="1", show_default=True)
 @click.option("--seed-pairs", default=50, show_default=True, type=int, help="Pairs of the fit / verification tables.")
 @click.option("--sensitivity-pairs", default=15, show_default=True, type=int)
+@click.option("--sensitivity-models", default="hyperbola:1;hyperbola:4;poly:6", show_default=True)
+@click.option("--sensitivity-params", default="amplitude,radial_variation,corner_harmonic,spectral_slope,radial_modes,spots,spot_size",
+              show_default=True)
 @click.option("--full-pairs", default=50, show_default=True, type=int)
 @click.option("--search", is_flag=True, help="Run the coordinate search from the file's values first (many hours).")
 def report_jud_fit(out_dir, work_dir, noise_px, sections, fit_seeds, verify_seeds, full_seeds, sensitivity_seeds, seed_pairs,
-                   sensitivity_pairs, full_pairs, search) -> None:
+                   sensitivity_pairs, sensitivity_models, sensitivity_params, full_pairs, search) -> None:
     """The printed-sanded class against Jud et al. Table 1 and Fig. 10 on synthetic corners (results/realism/jud-table1.*)."""
     from .reports.jud_fit import jud_fit_report
 
@@ -402,6 +405,8 @@ def report_jud_fit(out_dir, work_dir, noise_px, sections, fit_seeds, verify_seed
     doc = jud_fit_report(out_dir, work_dir, noise_px=noise_px, fit_seeds=seeds(fit_seeds), verify_seeds=seeds(verify_seeds),
                          seed_pairs=seed_pairs, full_pairs=full_pairs, full_seeds=seeds(full_seeds),
                          sensitivity_seeds=seeds(sensitivity_seeds), sensitivity_pairs=sensitivity_pairs,
+                         sensitivity_models=tuple(m.strip() for m in sensitivity_models.split(";")),
+                         sensitivity_params=tuple(x.strip() for x in sensitivity_params.split(",")),
                          sections=tuple(x.strip() for x in sections.split(",") if x.strip()), search=search,
                          echo=lambda m: click.echo(f"  {m}", err=True))
     for t in doc.get("targets", []):

@@ -16,6 +16,20 @@ on the as-built rig without deformation (so the poses do not depend on the defor
 they are cached in the work folder.  Like the detector, which finds whole boards only, a synthetic view
 is kept only when all corners of the board project through the stereo part of the deformed mirror.
 
+What the probes showed (results/realism/jud-table1.md lists them):
+
+* the synthetic pipeline reproduces the rendered table with the old default values (seed 1, 50 + 50
+  pairs: hyperbola:1/2/4/8 4.68/4.67/3.09/1.78 px against the renders' 4.60/4.72/3.21/1.70; train RMS
+  within 0.02 px), so the renders' corner detection adds nothing that matters at this level;
+* fewer than about 50 training boards leave azimuth gaps that the richer models do not generalise
+  across (hyperbola:8 at 15 pairs: train 1.5 px, test 8.9 px), so table-level numbers need 50;
+* a smooth low-harmonic asymmetry is mostly absorbed by the rig poses (0.2 mm of it: 0.5 px);
+* hyperbola:4 holds harmonics 0, 1 and one phase of 2 (the Nyquist term its sample angles fix),
+  hyperbola:8 both phases of 2, 3 and one of 4; with the old spectrum (flat to m of about 2.5, slope 2)
+  m = 3, 4 carry as much slope as m = 2, which is why 8 hyperbolas beat 4 by a factor of two there;
+  a steep spectrum (slope 8) and more radial modes (structure no model with two radial parameters per
+  angle can follow) give Jud's pattern: a modest gain from 4 hyperbolas, none from 8.
+
 Units: mm and rad inside; reprojection errors in px (full resolution).
 """
 
@@ -137,9 +151,11 @@ def _observations(truth, T_world_ref: np.ndarray, T_world_board: np.ndarray, boa
 
 
 def synthetic_table(rr, protocol: Protocol, models: Sequence[str], poses_train: np.ndarray, poses_test: np.ndarray,
-                    noise_seed: int = 0, echo: Callable[[str], None] | None = None) -> dict[str, dict[str, Any]]:
+                    noise_seed: int = 0, echo: Callable[[str], None] | None = None,
+                    on_row: Callable[[str, dict[str, Any]], None] | None = None) -> dict[str, dict[str, Any]]:
     """Per model: train and test reprojection RMS (px) of a calibration of the as-built rig ``rr`` from
-    synthetic corners of ``poses_train``, scored on ``poses_test`` (the rendered table's protocol)."""
+    synthetic corners of ``poses_train``, scored on ``poses_test`` (the rendered table's protocol).
+    ``on_row(model, row)`` is called as each model is done."""
     from ..calibrate.dataset import rig_pose_prior_sigma
     from ..calibrate.run import calibrate_observations
     from ..calibrate.setup import start_state, state_from_rig
@@ -173,6 +189,8 @@ def synthetic_table(rr, protocol: Protocol, models: Sequence[str], poses_train: 
         say(f"  {model}: train {row.get('train_px', float('nan')):.3f} px, test {row.get('test_px', float('nan')):.3f} px "
             f"({row['seconds']:.0f} s)")
         out[model] = row
+        if on_row is not None:
+            on_row(model, row)
     return out
 
 
@@ -259,13 +277,15 @@ class Evaluator:
             self.say(f"seed {seed}: {dict(params)}")
             rr = as_built(self.protocol.scene, spec)
             self.cache[self._key(spec, None)] = fig10_span(rr)
-            tab = synthetic_table(rr, self.protocol, todo, *self.poses, noise_seed=seed, echo=self.say)
-            for m, row in tab.items():
+
+            def keep(m: str, row: dict[str, Any]) -> None:     # each model is kept as soon as it is done
                 self.cache[self._key(spec, m)] = row
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = self.path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(self.cache, default=_json_default))
-            tmp.replace(self.path)
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                tmp = self.path.with_suffix(".tmp")
+                tmp.write_text(json.dumps(self.cache, default=_json_default))
+                tmp.replace(self.path)
+
+            synthetic_table(rr, self.protocol, todo, *self.poses, noise_seed=seed, echo=self.say, on_row=keep)
             self.say(f"seed {seed}: {len(todo)} model(s) in {time.perf_counter() - t0:.0f} s")
         return {"rows": {m: self.cache[self._key(spec, m)] for m in models}, "fig10": self.cache[self._key(spec, None)]}
 
@@ -384,6 +404,7 @@ def jud_fit_report(out_dir: str | Path = "results/realism", work_dir: str | Path
                    seed_pairs: int = 50, full_pairs: int = 50, full_seeds: Sequence[int] = (1,),
                    sensitivity_seeds: Sequence[int] = (1,), sensitivity_pairs: int = 15,
                    sensitivity_models: Sequence[str] = ("hyperbola:1", "hyperbola:4", "poly:6"),
+                   sensitivity_params: Sequence[str] = FIT_PARAMS,
                    sensitivity_rel: float = 0.2, sections: Sequence[str] = SECTIONS, search: bool = False,
                    start: Mapping[str, Any] | None = None,
                    rendered_table: str | Path | None = "results/calibration/jud2014-compact.table.json",
@@ -394,7 +415,7 @@ def jud_fit_report(out_dir: str | Path = "results/realism", work_dir: str | Path
 
     Sections: ``full`` (every Table 1 model at ``full_pairs`` + ``full_pairs`` pairs on ``full_seeds``;
     the targets are judged on it), ``fit`` / ``verify`` (:data:`FIT_MODELS` at ``seed_pairs`` pairs on
-    the fit and verification seeds), ``sensitivity`` (each of :data:`FIT_PARAMS` moved by
+    the fit and verification seeds), ``sensitivity`` (each of ``sensitivity_params`` moved by
     +-``sensitivity_rel`` alone, ``sensitivity_models`` at ``sensitivity_pairs`` pairs).  Fewer than
     about 50 training pairs leave azimuth gaps between the boards that the richer models do not
     generalise across (measured: ``hyperbola:8`` at 15 pairs, train 1.5 px, test 8.9 px), so the
@@ -423,6 +444,19 @@ def jud_fit_report(out_dir: str | Path = "results/realism", work_dir: str | Path
         params = sr["params"]
         doc["search"] = {"start": st, "path": sr["path"], "objective": sr["objective"]}
     doc["params"] = params
+    # sections not run this time are kept from the previous report of the same parameters and noise
+    prev_p = out / "jud-table1.json"
+    if prev_p.exists():
+        prev = json.loads(prev_p.read_text())
+        if prev.get("params") == params and prev.get("noise_px") == noise_px:
+            for sec in SECTIONS:
+                if sec not in sections and sec in prev:
+                    doc[sec] = prev[sec]
+                    doc["sections_run"].append(sec)
+                    if sec == "full":
+                        doc["targets"] = prev["targets"]
+
+    doc["tried"] = _tried(Path(work_dir) / "tables.json", params)
 
     def write() -> None:
         doc["seconds"] = time.perf_counter() - t_start
@@ -451,7 +485,7 @@ def jud_fit_report(out_dir: str | Path = "results/realism", work_dir: str | Path
             ev = Evaluator(sp, work_dir, say)
             centre = ev.mean_table(params, sensitivity_seeds, sensitivity_models)
             rows = []
-            for n in FIT_PARAMS:
+            for n in sensitivity_params:
                 for rel in (-sensitivity_rel, sensitivity_rel):
                     v = _perturbed(n, params[n], rel)
                     mt = ev.mean_table({**params, n: v}, sensitivity_seeds, sensitivity_models)
@@ -465,6 +499,30 @@ def jud_fit_report(out_dir: str | Path = "results/realism", work_dir: str | Path
         write()
     write()
     return doc
+
+
+def _tried(path: Path, params: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """Every parameter set evaluated in this work folder (the search and probes that led to ``params``):
+    per (sanding values that differ from the built-in defaults, seed, pairs) the test RMS per model."""
+    from dataclasses import asdict
+
+    from ..deform.manufacturing import SandingSpec
+
+    if not path.exists():
+        return []
+    dflt = asdict(SandingSpec())
+    groups: dict[str, dict[str, Any]] = {}
+    for key, row in json.loads(path.read_text()).items():
+        spec, model, prot = json.loads(key)
+        if model is None or spec.get("sanding") is None:
+            continue
+        diff = {k: v for k, v in spec["sanding"].items() if dflt.get(k) != v}
+        g = json.dumps([diff, spec["seed"], prot["train_pairs"], prot["test_pairs"], prot["noise_px"]], sort_keys=True)
+        e = groups.setdefault(g, {"sanding_changed": diff, "seed": spec["seed"], "pairs": [prot["train_pairs"], prot["test_pairs"]],
+                                  "noise_px": prot["noise_px"], "rows": {}})
+        e["rows"][model] = {"test_px": row.get("test_px"), "train_px": row.get("train_px")}
+    out = sorted(groups.values(), key=lambda e: (e["pairs"], json.dumps(e["sanding_changed"], sort_keys=True), e["seed"]))
+    return out
 
 
 def _json_default(o):
@@ -489,8 +547,8 @@ def _markdown(doc: Mapping[str, Any]) -> str:
     rend = (doc.get("rendered") or {}).get("rows", {})
     basel = (doc.get("baseline") or {}).get("rows", {})
     L = ["# The printed-sanded class against Jud et al. Table 1 and Fig. 10 (synthetic corners)", "",
-         "Regenerate: `mirrorlab report jud-fit --out results/realism` (see mirrorlab/reports/jud_fit.py; sections run "
-         f"this time: {', '.join(doc['sections_run']) or 'none'}).  Corners: exact non-central projection through the "
+         "Regenerate: `mirrorlab report jud-fit --out results/realism` (see mirrorlab/reports/jud_fit.py; sections "
+         f"in this report: {', '.join(doc['sections_run']) or 'none'}).  Corners: exact non-central projection through the "
          "as-built rig of `scenes/jud2014-compact.toml` (true deformed surfaces, the scene's assembly errors) of board poses "
          "drawn as the renders draw them (board seeds 101 / 202: the rendered table's poses), whole boards only, plus "
          f"Gaussian noise of {doc['noise_px']} px per coordinate (the calibration's detector on full-resolution f/2.5 "
@@ -553,6 +611,20 @@ def _markdown(doc: Mapping[str, Any]) -> str:
                      + f" | {r['fig10_half_span_mm']:.3f} |")
     else:
         L += ["", "Not run this time."]
+    if doc.get("tried"):
+        ms = [m for m in TABLE_MODELS if any(m in e["rows"] for e in doc["tried"])]
+        L += ["", "## Every parameter set evaluated in the work folder", "",
+              "Sanding values that differ from the built-in defaults (amplitude 0.25, radial_variation 0.05, "
+              "corner_harmonic 2.5, spectral_slope 2, radial_modes 4, spots 6, spot_size 3); test (train) RMS in px.  "
+              "The values above were chosen from these by hand (see the module's notes); 15-pair sets show the "
+              "azimuth-gap inflation of the test RMS.", "",
+              "| sanding changed | seed | pairs | " + " | ".join(ms) + " |", "|---|---|---|" + "---|" * len(ms)]
+        for e in doc["tried"]:
+            cells = []
+            for m in ms:
+                r = e["rows"].get(m)
+                cells.append("" if r is None else f"{_f(r['test_px'])} ({_f(r['train_px'])})")
+            L.append(f"| {json.dumps(e['sanding_changed'])} | {e['seed']} | {e['pairs'][0]} + {e['pairs'][1]} | " + " | ".join(cells) + " |")
     if "search" in doc:
         L += ["", "## Search path", "", "| params | objective |", "|---|---|"]
         for q in doc["search"]["path"]:
