@@ -93,6 +93,20 @@ def test_central_expansion_equals_reflection_solve(nominal):
         assert (step.max(axis=1) / step.min(axis=1)).max() < 1.02
 
 
+def _bilinear_bound(map_x: np.ndarray, map_y: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Per panorama point ``uv`` ``(N, 2)``: the bilinear interpolation error bound of the maps,
+    ``(|d2/du2| + |d2/dv2|) / 8`` (second differences, largest over the 4 x 4 pixels around the cell),
+    both maps together (px)."""
+    def curv(m):
+        m = m.astype(float)
+        c = np.full(m.shape, np.nan)
+        c[1:-1, 1:-1] = np.abs(m[1:-1, 2:] - 2 * m[1:-1, 1:-1] + m[1:-1, :-2]) + np.abs(m[2:, 1:-1] - 2 * m[1:-1, 1:-1] + m[:-2, 1:-1])
+        return c
+    c = np.hypot(curv(map_x), curv(map_y)) / 8.0
+    ui, vi = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+    return np.nanmax(np.stack([c[vi + dv, ui + du] for dv in (-1, 0, 1, 2) for du in (-1, 0, 1, 2)]), axis=0)
+
+
 def test_model_expansion_lands_where_the_mirror_images_the_point(truth):
     """A world point on the virtual cylinder, imaged through the as-built (deformed, mis-assembled)
     mirror by the reflection solve, is where the model panorama samples the image."""
@@ -115,7 +129,12 @@ def test_model_expansion_lands_where_the_mirror_images_the_point(truth):
         ok = np.isfinite(px[:, 0])
         assert ok.sum() >= 40
         err = np.hypot(mx - px[:, 0], my - px[:, 1])[ok]
-        assert err.max() < 0.05, err.max()
+        # up to the bilinear interpolation of the map between panorama pixels: at most h^2/8 |f''| per
+        # axis (h = 1 px), f'' from the map's own second differences around the sample's cell, plus
+        # 1e-3 px for float32 maps; a rougher mirror (the deformation) curves the map more
+        bound = _bilinear_bound(e.map_x, e.map_y, uv[ok]) + 1e-3
+        assert np.all(err <= bound), (err.max(), (err / bound).max())
+        assert err.max() < 0.2, err.max()     # and it stays a small fraction of a pixel
         # the stored ray of that pixel passes through the point (exact, at any distance)
         vi, ui = np.rint(uv[ok, 1]).astype(int), np.rint(uv[ok, 0]).astype(int)
         o, d = e.ray_origin[vi, ui], e.ray_direction[vi, ui]

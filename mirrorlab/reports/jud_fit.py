@@ -625,6 +625,14 @@ def _markdown(doc: Mapping[str, Any]) -> str:
                 r = e["rows"].get(m)
                 cells.append("" if r is None else f"{_f(r['test_px'])} ({_f(r['train_px'])})")
             L.append(f"| {json.dumps(e['sanding_changed'])} | {e['seed']} | {e['pairs'][0]} + {e['pairs'][1]} | " + " | ".join(cells) + " |")
+    logged = ((doc.get("baseline") or {}).get("probes_from_logs") or {})
+    if logged.get("sets"):
+        L += ["", "## Further sets (seed 1, 50 + 50 pairs) stopped before every model was done", "",
+              f"From `jud-table1.baseline.json`: {logged.get('how', '')}.", "",
+              "| sanding changed | test (train) px | reading |", "|---|---|---|"]
+        for e in logged["sets"]:
+            cells = "; ".join(f"{m} {_f(r['test_px'])} ({_f(r['train_px'])})" for m, r in e["rows"].items())
+            L.append(f"| {json.dumps(e['sanding_changed'])} | {cells} | {e.get('reading', '')} |")
     if "search" in doc:
         L += ["", "## Search path", "", "| params | objective |", "|---|---|"]
         for q in doc["search"]["path"]:
