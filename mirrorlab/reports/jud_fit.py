@@ -365,7 +365,7 @@ FIT_PARAMS = ("amplitude", "radial_variation", "corner_harmonic", "spectral_slop
 def _perturbed(name: str, value: float, rel: float) -> float:
     kind = SEARCH_SPACE[name][0]
     if kind == "int":
-        step = max(1, int(round(abs(value) * rel)))
+        step = max(1, int(round(abs(value * rel))))
         return max(SEARCH_SPACE[name][1], int(round(value)) + (step if rel > 0 else -step))
     return value * (1.0 + rel)
 
@@ -637,5 +637,5 @@ def _markdown(doc: Mapping[str, Any]) -> str:
         L += ["", "## Search path", "", "| params | objective |", "|---|---|"]
         for q in doc["search"]["path"]:
             L.append(f"| {json.dumps(q['params'])} | {q['objective']:.4f} |")
-    L += ["", f"Time: {doc['seconds'] / 60:.0f} min."]
+    L += ["", f"Time of the last run (sections not run were kept): {doc['seconds'] / 60:.0f} min."]
     return "\n".join(L) + "\n"
