@@ -221,7 +221,7 @@ def test_ozawa_rig_uses_the_commercial_class_and_its_assembly_tolerances():
     # the Jud rig keeps objet-sanded and the hand-assembly tolerances
     jud = realise(load_scene("jud2014-compact"))
     for m in jud.mirrors.values():
-        assert m.manufacturing is None and m.deformation.spec == DeformationSpec(seed=1)
+        assert m.manufacturing is None and m.deformation.spec == _spec("objet-sanded", 1)
     assert jud.assembly.tolerance == AssemblyTolerance()
 
 
@@ -229,18 +229,20 @@ def test_ozawa_rig_uses_the_commercial_class_and_its_assembly_tolerances():
 # manufacturing.py and cad/deformations/) by this very sampling: deviation on a 9 x 7 grid (radii from inner to
 # outer, angles 0.1 + k 2 pi / 7), rounded to 1e-9 mm (so the last-bit differences between CPUs' vector paths,
 # README "Determinism", cannot change the hash), int64 bytes, SHA-256; and one value (row 4, column 3).
+# objet-sanded.toml was DeformationSpec() written out then; its sanding has since been fitted to Jud et al.
+# Table 1 on purpose, so those rows check DeformationSpec() (cls None), which keeps the old values.
 REFERENCE = [
-    ("jud2014-bottom", "objet-sanded", 1, "c81a8aefa8d4f98d", -0.15324835761909997),
-    ("jud2014-top", "objet-sanded", 5, "23ea948aec602c7f", -0.2877356879053447),
+    ("jud2014-bottom", None, 1, "c81a8aefa8d4f98d", -0.15324835761909997),
+    ("jud2014-top", None, 5, "23ea948aec602c7f", -0.2877356879053447),
     ("jud2014-bottom", "fdm-lightly-sanded", 2, "4257ef97faf278c3", -0.2200069434786329),
-    ("vstone-vs-c450mr", "objet-sanded", 1, "1bdae408bc461f96", -0.256135473021976),
+    ("vstone-vs-c450mr", None, 1, "1bdae408bc461f96", -0.256135473021976),
 ]
 
 
 @pytest.mark.parametrize("design,cls,seed,digest,value", REFERENCE)
 def test_existing_specs_give_the_surfaces_they_gave_before(design, cls, seed, digest, value):
     d = load_design(design)
-    df = Deformation(d, _spec(cls, seed))
+    df = Deformation(d, DeformationSpec(seed=seed) if cls is None else _spec(cls, seed))
     p = d.profile
     R, P = np.meshgrid(np.linspace(p.inner_radius, p.outer_radius, 9), np.linspace(0.0, 2 * np.pi, 7, endpoint=False) + 0.1,
                        indexing="ij")
@@ -249,7 +251,7 @@ def test_existing_specs_give_the_surfaces_they_gave_before(design, cls, seed, di
     assert hashlib.sha256(np.round(dev * 1e9).astype(np.int64).tobytes()).hexdigest()[:16] == digest
 
 
-def test_dataset_config_hash_of_the_jud_rig_is_unchanged():
+def test_dataset_config_hash_of_the_jud_rig_is_unchanged(tmp_path):
     """The Jud scene's render config, with the settings of `mirrorlab report render` (scale 1, spp 1, seed 0),
     hashes to the value stored in that dataset's manifest before the manufacturing classes existed
     (runs/render-report/jud2014-compact/manifest.json: config_hash e883bbfefeb7e44e), so the dataset resumes.
@@ -264,6 +266,13 @@ def test_dataset_config_hash_of_the_jud_rig_is_unchanged():
     cams = tuple(dataclasses.replace(c, f_number=None, focus_distance_mm=None) for c in sc.rig.cameras)
     sc = dataclasses.replace(sc, rig=dataclasses.replace(sc.rig, cameras=cams),
                              world=dataclasses.replace(sc.world, placements={}, placement_name=""))
+    # and objet-sanded as it was then (DeformationSpec() written out), before its sanding was fitted to
+    # Jud et al. Table 1 on purpose; objet-sanded-smooth keeps those values with a smooth coat
+    from mirrorlab.deform.manufacturing import manufacturing_class_path
+
+    old = manufacturing_class_path("objet-sanded-smooth").read_text().replace("roughness = 0.0\n", "roughness = 0.005\n")
+    (tmp_path / "objet-sanded-before-fit.toml").write_text(old)
+    sc = dataclasses.replace(sc, deformation=dataclasses.replace(sc.deformation, spec=str(tmp_path / "objet-sanded-before-fit.toml")))
     rr = realise(sc)
     assert "provenance" in rr.to_dict()["mirrors"]["top"]["deformation"]
     cfg = _config(sc, rr, 1.0, 1, 0, None, True, True)
