@@ -58,6 +58,12 @@ class ThinLens:
             raise InputError(f"a lens of {self.focal_mm} mm cannot focus at {self.focus_distance_mm} mm "
                              f"(the plane in focus must lie beyond the focal length)", field="focus_distance_mm")
 
+    @classmethod
+    def unfocused(cls, focal_mm: float, f_number: float) -> "ThinLens":
+        """The lens at a placeholder focus (twice the focal length, plus 1 mm): for checking an
+        f-number and for :func:`default_focus`, which sets the focus itself."""
+        return cls(focal_mm, f_number, 2.0 * focal_mm + 1.0)
+
     @property
     def aperture_radius_mm(self) -> float:
         """Radius of the entrance pupil (mm): ``focal / (2 N)``."""

@@ -160,7 +160,10 @@ def realise(scene: Scene, scale: float = 1.0, deform: bool | None = None, assemb
         K = cm.intrinsics().scaled(scale) if scale != 1.0 else cm.intrinsics()
         lens = None
         if cm.f_number is not None:
-            focus = cm.focus_distance_mm if cm.focus_distance_mm is not None else default_focus_mm(scene, cm.name)
+            # the default focus from the nominal design and poses (full resolution), as focus_choice
+            focus = (cm.focus_distance_mm if cm.focus_distance_mm is not None else
+                     _rounded_focus(_nominal_focus_choice(scene, cm, float(cm.f_number), mirrors[cm.mirror].design,
+                                                          mirrors[cm.mirror].T_world_mirror_nominal, T_nom)))
             lens = ThinLens(cm.focal_mm, float(cm.f_number), float(focus))
         cameras[cm.name] = RealCamera(cm.name, cm.mirror, K, T_act, T_nom, cm.lens_radius_mm, cm.lens_front_mm,
                                       cm.lens_length_mm, cm.body_size_mm, lens)
@@ -174,16 +177,34 @@ def band_distances_mm(scene: Scene) -> tuple[float, ...]:
     return tuple(float(v) for v in np.geomspace(lo, hi, 4))
 
 
-def focus_choice(scene: Scene, camera: str, f_number: float | None = None):
-    """:class:`~mirrorlab.geometry.lens.FocusChoice` of ``camera`` (nominal design and pose, full
-    resolution): the focus distance with the smallest worst blur over the stereo band
-    (``scene.stereo.panorama_elevation_deg``) at :func:`band_distances_mm`, at the camera's
-    ``f_number`` (or the one given)."""
+def _nominal_focus_choice(scene: Scene, cm, f_number: float, design: MirrorDesign, T_world_mirror_nom: np.ndarray,
+                          T_world_cam_nom: np.ndarray):
+    """:class:`~mirrorlab.geometry.lens.FocusChoice` of camera ``cm`` through the nominal ``design`` at
+    the nominal poses, full-resolution intrinsics (see :func:`focus_choice`)."""
     import math
 
     from ..frames import invert_T
     from ..geometry.lens import band_points, default_focus
 
+    surf = DesignSurface.of(design)
+    r = (design.profile.stereo_inner_radius, design.profile.outer_radius)
+    T = T_mirror_cam(T_world_mirror_nom, T_world_cam_nom)
+    up = invert_T(T_world_mirror_nom)[:3, :3] @ scene.rig.T_world_rig[:3, 2]
+    el = tuple(math.radians(v) for v in scene.stereo.panorama_elevation_deg)
+    X = band_points(surf, T, r, band_distances_mm(scene), elevation_rad=el, up_mirror=up)
+    return default_focus(surf, cm.intrinsics(), T, X, r, ThinLens.unfocused(cm.focal_mm, f_number))
+
+
+def _rounded_focus(choice) -> float:
+    """A focus choice's distance rounded to 0.1 mm (a lens is focused by hand to about that)."""
+    return round(float(choice.focus_distance_mm), 1)
+
+
+def focus_choice(scene: Scene, camera: str, f_number: float | None = None):
+    """:class:`~mirrorlab.geometry.lens.FocusChoice` of ``camera`` (nominal design and pose, full
+    resolution): the focus distance with the smallest worst blur over the stereo band
+    (``scene.stereo.panorama_elevation_deg``) at :func:`band_distances_mm`, at the camera's
+    ``f_number`` (or the one given)."""
     cm = scene.rig.camera(camera)
     n = f_number if f_number is not None else cm.f_number
     if n is None:
@@ -193,14 +214,10 @@ def focus_choice(scene: Scene, camera: str, f_number: float | None = None):
                  deform=False, assembly=False)
     cam = rr.cameras[camera]
     m = rr.mirrors[cam.mirror]
-    T = rr.T_mirror_cam(camera)
-    up = invert_T(m.T_world_mirror)[:3, :3] @ rr.T_world_rig[:3, 2]
-    el = tuple(math.radians(v) for v in scene.stereo.panorama_elevation_deg)
-    X = band_points(m.surface, T, m.r_stereo, band_distances_mm(scene), elevation_rad=el, up_mirror=up)
-    return default_focus(m.surface, cam.intrinsics, T, X, m.r_stereo, ThinLens(cm.focal_mm, float(n), 2.0 * cm.focal_mm + 1.0))
+    return _nominal_focus_choice(scene, cm, float(n), m.design, m.T_world_mirror_nominal, cam.T_world_cam_nominal)
 
 
 def default_focus_mm(scene: Scene, camera: str) -> float:
     """The default focus distance (mm) of ``camera``'s thin lens: :func:`focus_choice`'s, rounded to
     0.1 mm (a lens is focused by hand to about that)."""
-    return round(float(focus_choice(scene, camera).focus_distance_mm), 1)
+    return _rounded_focus(focus_choice(scene, camera))

@@ -143,8 +143,8 @@ class CameraMount:
             from ..geometry.lens import ThinLens
 
             # the same checks as the lens itself (f-number >= 0.5, focus beyond the focal length)
-            ThinLens(self.focal_mm, self.f_number, self.focus_distance_mm if self.focus_distance_mm is not None
-                     else 2.0 * self.focal_mm + 1.0)
+            (ThinLens(self.focal_mm, self.f_number, self.focus_distance_mm) if self.focus_distance_mm is not None
+             else ThinLens.unfocused(self.focal_mm, self.f_number))
 
     def intrinsics(self) -> PinholeCamera:
         if self.fx is not None:
