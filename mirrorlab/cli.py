@@ -79,10 +79,14 @@ def cad_list(provenance: bool) -> None:
 
 
 def _deformation(design, seed: int, spec_file: str | None, overrides: dict[str, Any] | None = None):
-    """``spec_file``: a spec TOML or a manufacturing class name (``cad/deformations/``); None: the default."""
+    """``spec_file``: a spec TOML or a manufacturing class name (``cad/deformations/``); None: the default
+    class (``objet-sanded``)."""
     from .deform import Deformation, load_deformation_spec, manufacturing_class_path, manufacturing_classes
     from .errors import DeformationError
 
+    from .deform.manufacturing import DEFAULT_CLASS
+
+    spec_file = DEFAULT_CLASS if spec_file is None else spec_file
     if spec_file is not None:
         path = manufacturing_class_path(spec_file)
         if path is None:
@@ -139,7 +143,7 @@ def _echo_deformation(ds: dict[str, Any]) -> None:
 @click.option("--seed", required=True, type=int, help="Deformation seed (same seed, same surface).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
 @click.option("--spec", "spec_file", default=None, type=click.Path(dir_okay=False),
-              help="Deformation spec TOML or manufacturing class name (cad/deformations/).")
+              help="Deformation spec TOML or manufacturing class name (cad/deformations/; default: objet-sanded).")
 @click.option("--layer-height", default=None, type=float, help="Print layer height (mm).")
 @click.option("--amplitude", default=None, type=float, help="Sanding asymmetry amplitude (mm).")
 @click.option("--smoothing", default=None, type=float, help="Sanding smoothing width (mm).")

@@ -3,7 +3,8 @@
 Run directory layout::
 
     RUN/design.toml            the design as used (a copy, so the run does not depend on cad/)
-    RUN/deformation.toml       the deformation spec with its seed
+    RUN/deformation.toml       the deformation spec with its seed (the demo scene's class, coarser grid)
+    RUN/demo-class.toml        that class with a smooth coat: what the demo's renders use
     RUN/cad/<name>.{step,stl,json}
     RUN/deform/<name>.deform<seed>.{json,heightfield.exr,surface.ply,surface.stl,deviation.png}
     RUN/run.json               steps, status, timing, versions, headline numbers
@@ -37,17 +38,16 @@ DEMO_SCENE = "jud2014-compact"
 def _demo_scene(run: Path):
     """The demo's scene: the compact rig rendered clean, with pinhole cameras and a smooth chrome coat
     on the same surface (the scene's manufacturing class with coat roughness 0, written to
-    ``run/demo-deformation.toml``), because at the demo's half scale the default f/2.5 lens and rough
+    ``RUN/demo-class.toml``), because at the demo's half scale the default f/2.5 lens and rough
     chrome leave too few detectable boards for a calibration (measured: one of four)."""
     import dataclasses
 
-    from .deform.manufacturing import load_deformation_spec, manufacturing_class_path
+    from .deform.manufacturing import write_smooth_coat_copy
     from .scene.scene import load_scene
 
     sc = load_scene(DEMO_SCENE)
-    spec = load_deformation_spec(str(manufacturing_class_path(sc.deformation.spec)), sc.deformation.seed)
-    path = run / "demo-deformation.toml"
-    dataclasses.replace(spec, coat=dataclasses.replace(spec.coat, roughness=0.0)).save(path)
+    path = write_smooth_coat_copy(sc.deformation_spec_path(), run / "demo-class.toml",
+                                  "mirrorlab demo (sharp images at half scale)")
     cams = tuple(dataclasses.replace(c, f_number=None, focus_distance_mm=None) for c in sc.rig.cameras)
     return dataclasses.replace(sc, rig=dataclasses.replace(sc.rig, cameras=cams),
                                deformation=dataclasses.replace(sc.deformation, spec=str(path.resolve())))
@@ -68,7 +68,7 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
     from tqdm import tqdm
 
     from .cad import export_design
-    from .deform import Deformation, DeformationSpec, GridSpec
+    from .deform import Deformation
     from .deform.products import write_deformation_products
     from .design import load_design
 
@@ -100,7 +100,12 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
                 "seconds": s["timing_s"]["total"]}
 
     def step_deform() -> dict[str, Any]:
-        spec = DeformationSpec(seed=seed, grid=GridSpec(*DEMO_GRID))
+        # the demo scene's manufacturing class (the surface its render uses), on the demo's coarser grid
+        from .deform.manufacturing import load_deformation_spec
+        from .scene.scene import load_scene
+
+        spec = load_deformation_spec(str(load_scene(DEMO_SCENE).deformation_spec_path()), seed,
+                                     **{"grid.n_r": DEMO_GRID[0], "grid.n_phi": DEMO_GRID[1]})
         spec.save(run / "deformation.toml")
         s = write_deformation_products(Deformation(state["design"], spec), run / "deform", mesh_resolution=DEMO_MESH)
         state["deform"] = s

@@ -236,6 +236,11 @@ REFERENCE = [
     ("jud2014-top", None, 5, "23ea948aec602c7f", -0.2877356879053447),
     ("jud2014-bottom", "fdm-lightly-sanded", 2, "4257ef97faf278c3", -0.2200069434786329),
     ("vstone-vs-c450mr", None, 1, "1bdae408bc461f96", -0.256135473021976),
+    # the smooth-coat copy of the pre-fit values: the coat's roughness does not enter the surface
+    ("jud2014-bottom", "objet-sanded-smooth", 1, "c81a8aefa8d4f98d", -0.15324835761909997),
+    # objet-sanded after its Table 1 fit (values from the merge of that fit, f055c99): guards the default class
+    ("jud2014-bottom", "objet-sanded", 1, "2a418e1fcaa5af29", -0.19535808832088006),
+    ("jud2014-top", "objet-sanded", 5, "b1c41dde5f88e9af", -0.243786213314642),
 ]
 
 
@@ -270,7 +275,9 @@ def test_dataset_config_hash_of_the_jud_rig_is_unchanged(tmp_path):
     # Jud et al. Table 1 on purpose; objet-sanded-smooth keeps those values with a smooth coat
     from mirrorlab.deform.manufacturing import manufacturing_class_path
 
-    old = manufacturing_class_path("objet-sanded-smooth").read_text().replace("roughness = 0.0\n", "roughness = 0.005\n")
+    old = manufacturing_class_path("objet-sanded-smooth").read_text()
+    assert "roughness = 0.0\n" in old
+    old = old.replace("roughness = 0.0\n", "roughness = 0.005\n")
     (tmp_path / "objet-sanded-before-fit.toml").write_text(old)
     sc = dataclasses.replace(sc, deformation=dataclasses.replace(sc.deformation, spec=str(tmp_path / "objet-sanded-before-fit.toml")))
     rr = realise(sc)

@@ -73,7 +73,13 @@ from ..surfaces.heightfield import HeightField
 __all__ = [
     "PrintSpec", "SandingSpec", "CoatSpec", "FormSpec", "GridSpec", "DeformationSpec", "Deformation",
     "smoothed_sawtooth", "load_deformation_spec", "manufacturing_classes", "manufacturing_class_path",
+    "write_smooth_coat_copy", "DEFAULT_CLASS",
 ]
+
+DEFAULT_CLASS = "objet-sanded"
+"""The manufacturing class a scene and the CLI use when none is named (``cad/deformations/objet-sanded.toml``:
+Jud et al.'s printed, sanded and chromed mirrors, its sanding fitted to their Table 1).  ``DeformationSpec()``
+is not it: the built-in defaults are the values before that fit."""
 
 
 @dataclass(frozen=True)
@@ -587,6 +593,24 @@ def manufacturing_class_path(ref: str, base_dir: str | os.PathLike | None = None
         if cand.suffix == ".toml" and cand.is_file():
             return cand
     return None
+
+
+def write_smooth_coat_copy(src: str | os.PathLike, out: str | os.PathLike, why: str) -> Path:
+    """Write a copy of the class file ``src`` to ``out`` with an ideal smooth coat (roughness 0: a
+    smooth conductor in the render).  The coat's roughness does not enter the height field, so the
+    copy gives the same surface, with sharp images; its name, description and provenance are kept and
+    ``why`` is recorded as the provenance of ``coat.roughness``.  Returns ``out``."""
+    import tomllib
+
+    import tomli_w
+
+    src, out = Path(src), Path(out)
+    data = tomllib.loads(src.read_text())
+    data.setdefault("coat", {})["roughness"] = 0.0
+    data.setdefault("provenance", {})["coat.roughness"] = f"{src.stem} with a smooth coat: {why}"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(tomli_w.dumps(data))
+    return out
 
 
 def load_deformation_spec(path: str | None, seed: int, **overrides: Any) -> DeformationSpec:

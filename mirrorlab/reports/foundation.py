@@ -26,7 +26,8 @@ def foundation_report(out_dir: str | Path, tolerances: tuple[float, ...] = (0.00
                       echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Write ``out_dir/{foundation.json, cad_export.md, deformation.md, poly_capacity.md, *.deviation.png}``."""
     from ..cad import export_design
-    from ..deform import Deformation, DeformationSpec
+    from ..deform import Deformation
+    from ..deform.manufacturing import DEFAULT_CLASS, load_deformation_spec, manufacturing_class_path
     from ..deform.products import write_deformation_products
     from ..design import load_design, preset_names
     from ..provenance import versions
@@ -53,7 +54,8 @@ def foundation_report(out_dir: str | Path, tolerances: tuple[float, ...] = (0.00
                 })
             say(f"{name}: deformation seed {seed}")
             t0 = time.perf_counter()
-            ds = write_deformation_products(Deformation(d, DeformationSpec(seed=seed)), Path(tmp) / f"{name}-def",
+            spec = load_deformation_spec(str(manufacturing_class_path(DEFAULT_CLASS)), seed)
+            ds = write_deformation_products(Deformation(d, spec), Path(tmp) / f"{name}-def",
                                             mesh_resolution=(64, 256), write_stl=False)
             shutil.copy(Path(tmp) / f"{name}-def" / ds["files"]["deviation_plot"], out / f"{name}.deviation.png")
             st = ds["stats"]
@@ -84,8 +86,9 @@ def foundation_report(out_dir: str | Path, tolerances: tuple[float, ...] = (0.00
                                  ("stl_vertex_max_sag_error_um", "STL vertex max (um)", ".1e"),
                                  ("stl_facet_max_sag_error_um", "STL facet max (um)", ".3f"),
                                  ("mass_g", "mass (g)", ".1f"), ("export_s", "export (s)", ".2f")]))
-    def_md = (f"# Default manufacturing deformation (seed {seed})\n\nObjet Eden 350V print (16 um layers), hand "
-              "sanding (0.3 mm smoothing, asymmetric removal scaled to 0.25 mm, Jud et al. Fig. 10), chrome coat. "
+    def_md = (f"# Default manufacturing deformation (class `{DEFAULT_CLASS}`, seed {seed})\n\nObjet Eden 350V print "
+              "(16 um layers), hand sanding (0.3 mm smoothing; asymmetric removal of 0.24 mm amplitude, its spectrum "
+              "and radial scale fitted to Jud et al. Table 1, results/realism/jud-table1.md), chrome coat. "
               "`asym`: deviation from the rotationally averaged surface; `total`: from the design. Maps: "
               "`<design>.deviation.png`. `interp max`: worst difference between the ground-truth height field and "
               "the analytic deformation at cell centres.\n\n"

@@ -267,7 +267,8 @@ class Evaluator:
     def _key(self, spec, model: str | None) -> str:
         from dataclasses import asdict
 
-        return json.dumps([asdict(spec), model, self.protocol.to_dict()], sort_keys=True, default=float)
+        d = {k: v for k, v in asdict(spec).items() if k != "provenance"}   # provenance does not change a surface
+        return json.dumps([d, model, self.protocol.to_dict()], sort_keys=True, default=float)
 
     def table(self, params: Mapping[str, Any], seed: int, models: Sequence[str] = FIT_MODELS) -> dict[str, Any]:
         spec = sanding_spec(params, seed)
@@ -276,14 +277,19 @@ class Evaluator:
             t0 = time.perf_counter()
             self.say(f"seed {seed}: {dict(params)}")
             rr = as_built(self.protocol.scene, spec)
-            self.cache[self._key(spec, None)] = fig10_span(rr)
 
-            def keep(m: str, row: dict[str, Any]) -> None:     # each model is kept as soon as it is done
-                self.cache[self._key(spec, m)] = row
+            def save() -> None:
                 self.path.parent.mkdir(parents=True, exist_ok=True)
                 tmp = self.path.with_suffix(".tmp")
                 tmp.write_text(json.dumps(self.cache, default=_json_default))
                 tmp.replace(self.path)
+
+            self.cache[self._key(spec, None)] = fig10_span(rr)
+            save()
+
+            def keep(m: str, row: dict[str, Any]) -> None:     # each model is kept as soon as it is done
+                self.cache[self._key(spec, m)] = row
+                save()
 
             synthetic_table(rr, self.protocol, todo, *self.poses, noise_seed=seed, echo=self.say, on_row=keep)
             self.say(f"seed {seed}: {len(todo)} model(s) in {time.perf_counter() - t0:.0f} s")
@@ -325,8 +331,8 @@ def _step(name: str, value: float, direction: int, factor: float) -> float | Non
 def coordinate_search(ev: Evaluator, start: Mapping[str, Any], names: Sequence[str], seeds: Sequence[int],
                       rounds: int = 2, factors: Sequence[float] = (1.5, 1.2)) -> dict[str, Any]:
     """Coordinate descent on ``names`` from ``start``: per round and step factor, try each parameter up
-    and down (multiplicatively, or by one for integers) and keep the best improvement of
-    :func:`objective`; deterministic, so the same command gives the same path."""
+    and down (multiplicatively; integers by ``round(factor)``, at least one) and keep the first step
+    that improves :func:`objective`; deterministic, so the same command gives the same path."""
     x = dict(start)
     best = ev.mean_table(x, seeds)
     best_f = objective(best)
@@ -377,13 +383,13 @@ def targets(rows: Mapping[str, Mapping[str, Any]], fig10_half_span_mm: float | N
     t = []
     v = {m: r.get("test_px") for m, r in rows.items()}
     for m, p in JUD_TABLE1.items():
-        if v.get(m) is not None:
-            t.append({"target": f"{m} within +-30 % of {p:.2f} px", "value": round(v[m], 3),
-                      "pass": bool(abs(v[m] / p - 1.0) <= 0.30)})
+        if m in v:      # a model that failed (no test RMS) fails its row
+            t.append({"target": f"{m} within +-30 % of {p:.2f} px", "value": round(v[m], 3) if v[m] is not None else "failed",
+                      "pass": v[m] is not None and bool(abs(v[m] / p - 1.0) <= 0.30)})
     h4 = v.get("hyperbola:4")
     if h4 is not None:
         others = [m for m in v if m in ("hyperbola:1", "hyperbola:2") or m.startswith("poly:")]
-        worse = [m for m in others if v[m] is not None and not h4 < v[m]]
+        worse = [m for m in others if v[m] is None or not h4 < v[m]]    # a failed model proves nothing
         t.append({"target": "hyperbola:4 better than hyperbola:1, hyperbola:2 and every poly",
                   "value": "all" if not worse else "not: " + ", ".join(worse), "pass": not worse})
         if v.get("hyperbola:8") is not None:

@@ -33,18 +33,10 @@ VARIANTS = ("ideal", "lens", "rough", "lit", "mosaic", "all")
 def _smooth_spec(scene, work: Path) -> str:
     """A copy of the scene's default manufacturing class with a smooth coat (same surface: the coat's
     roughness does not enter the height field), as a path the scene can name."""
-    import tomllib
-
-    import tomli_w
+    from ..deform.manufacturing import write_smooth_coat_copy
 
     src = scene.deformation_spec_path()
-    data = tomllib.loads(src.read_text())
-    data.setdefault("coat", {})["roughness"] = 0.0
-    data.setdefault("provenance", {})["coat.roughness"] = f"{src.stem} with a smooth coat (mirrorlab report realism)"
-    out = work / f"{src.stem}-smooth.toml"
-    work.mkdir(parents=True, exist_ok=True)
-    out.write_text(tomli_w.dumps(data))
-    return str(out.resolve())
+    return str(write_smooth_coat_copy(src, work / f"{src.stem}-coat0.toml", "mirrorlab report realism").resolve())
 
 
 def variant_scene(scene, variant: str, work: Path, bayer: str = "RGGB"):

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, Mapping
 
 from ..deform.assembly import AssemblyTolerance
+from ..deform.manufacturing import DEFAULT_CLASS
 from ..errors import InputError
 from ..serialize import dataclass_from_dict, fields_to_dict
 from .rig import Rig
@@ -142,7 +143,7 @@ class DeformationSettings:
     mirrors of different designs get different surfaces because the design name enters the seed."""
 
     enabled: bool = True
-    spec: str = "objet-sanded"
+    spec: str = DEFAULT_CLASS
     seed: int = 1
 
 
