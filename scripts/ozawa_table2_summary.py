@@ -15,7 +15,18 @@ from pathlib import Path
 TARGET_PCT = (0.5, 5.0)   # the range issue 13 asks the defaults to land in (Ozawa et al. Table 2: 2.6 %)
 
 
-def centred_section(doc: dict, sens: dict) -> tuple[dict, list[str]]:
+def _render_settings(scene_file: Path, coat: str = "rendered with their coat's roughness") -> str:
+    """One sentence on how the folder's images were rendered (lens and mirror coat), from its scene.json."""
+    sc = json.loads(scene_file.read_text())
+    lens = sorted({(c.get("f_number"), c.get("focus_distance_mm")) for c in sc["rig"]["cameras"]}, key=str)
+    lenses = ", ".join("pinhole" if n is None else f"thin lens f/{n:g} " + ("at the default focus" if f is None else f"focused at {f:g} mm")
+                       for n, f in lens)
+    classes = sorted({m.get("manufacturing") or sc["deformation"]["spec"] for m in sc["rig"]["mirrors"]})
+    return (f"Rendered with: cameras {lenses}; mirrors {', '.join(classes)} ({coat}); "
+            f"lighting {sc['render'].get('lighting', 'self-lit')}.")
+
+
+def centred_section(doc: dict, sens: dict, scene_file: Path) -> tuple[dict, list[str]]:
     """The ``nominal-centred`` run beside Table 2 (its own nominal and truth measured the same images)."""
     res, paper, reps = doc["results"], doc["ozawa_table2"], doc["settings"]["repeats"]
     keys = [f"{d:g}" for d in doc["settings"]["distances_m"]]
@@ -34,7 +45,8 @@ def centred_section(doc: dict, sens: dict) -> tuple[dict, list[str]]:
              "centre (x_c, y_c) measured in the picture: the mirror's rim is found in one frame of each camera (the "
              "first distance's scene through the sensor model; edge points along 720 rays from the nominal centre, "
              "a robust least-squares ellipse, `mirrorlab/detect/rim.py`), once for the whole experiment.  Only "
-             "the image is used; the as-built rim's image centre is recorded beside it for checking.", "",
+             "the image is used; the as-built rim's image centre is recorded beside it for checking.  "
+             + _render_settings(scene_file), "",
              "| actual (m) | Ozawa measured (m) | Ozawa RE (%) | " + " | ".join(f"{g} measured (m) | {g} RE (%)" for g in names) + " |",
              "|---|---|---|" + "---|---|" * len(names)]
     for k in keys:
@@ -102,7 +114,9 @@ def main(folder: str) -> None:
     inside = TARGET_PCT[0] <= worst <= TARGET_PCT[1]
     lines = ["# Ozawa et al. Table 2 with the rig's manufacturing and assembly defaults", "",
              f"Run: `{doc['redo']}` (folder `ozawa-table2/`; {doc['settings']['repeats']} repeats per distance, full "
-             "resolution, sensor noise on).  Rig defaults (`scenes/ozawa2023-vertical.toml`): both mirrors "
+             "resolution, sensor noise on).  " + _render_settings(root / "ozawa-table2" / "scene.json",
+                                                                   "smooth conductors: made before the coat's roughness was rendered")
+             + "  Rig defaults (`scenes/ozawa2023-vertical.toml`): both mirrors "
              "`commercial-moulded` (2 um RMS low-order form error, seed 1; `cad/deformations/commercial-moulded.toml`), "
              "assembly tolerances of bought sensors on a frame (1 sigma: mirror tilt 1 mrad, decentre 0.05 mm, axial "
              "0.05 mm, camera offset 0.1 mm, camera rotation 1 mrad; seed 1).  Values and their sources or assumptions "
@@ -143,7 +157,7 @@ def main(folder: str) -> None:
     centred = None
     cfile = root / "ozawa-table2-centred" / "distance.json"
     if cfile.exists():
-        centred, more = centred_section(json.loads(cfile.read_text()), sens)
+        centred, more = centred_section(json.loads(cfile.read_text()), sens, cfile.parent / "scene.json")
         lines += more
     (root / "ozawa-table2.md").write_text("\n".join(lines))
     out = {"what": "Ozawa et al. Table 2 with the ozawa2023-vertical defaults (commercial-moulded, bought-sensor assembly)",
