@@ -78,6 +78,26 @@ def test_targets_pass_and_fail():
     assert t["hyperbola:4 better than hyperbola:1, hyperbola:2 and every poly"]["value"] == "not: poly:10"
 
 
+def test_a_failed_model_fails_its_targets():
+    paper = {m: {"test_px": v} for m, v in JUD_TABLE1.items()}
+    t = {x["target"]: x for x in targets({**paper, "hyperbola:2": {"test_px": None}}, None)}
+    assert not t["hyperbola:2 within +-30 % of 2.66 px"]["pass"] and t["hyperbola:2 within +-30 % of 2.66 px"]["value"] == "failed"
+    assert not t["hyperbola:4 better than hyperbola:1, hyperbola:2 and every poly"]["pass"]
+
+
+def test_rendered_table_is_read_with_what_it_was_rendered_with():
+    from mirrorlab.reports.jud_fit import rendered_verification
+
+    table = {"pairs": 50, "rows": [{"model": "hyperbola:4", "test_px": 2.5, "train_px": 2.4}],
+             "rendered_with": {"config_hash": "abc", "lenses": {"top": None},
+                               "mirrors": {"top": {"deformation": {"sanding": {"amplitude": 0.24}}}}}}
+    r = rendered_verification(table, "t.json")
+    assert r["rows"] == {"hyperbola:4": 2.5} and r["sanding"] == {"top": {"amplitude": 0.24}} and r["config_hash"] == "abc"
+    # a table written before it recorded its inputs: no sanding, so it cannot count as the verification
+    old = rendered_verification({"pairs": 50, "rows": table["rows"]}, "t.json")
+    assert old["sanding"] == {}
+
+
 @pytest.mark.parametrize("name", ["max_harmonic", "radial_modes", "spots"])
 def test_integer_overrides_stay_integers(name):
     spec = sanding_spec({name: 3.0}, 1)

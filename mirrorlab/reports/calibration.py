@@ -86,12 +86,25 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
         rows.append(row)
         old[model] = row
         merged = sorted(old.values(), key=lambda r: order.index(r["model"]) if r["model"] in order else len(order))
-        _write_table(out, tag, scene, pairs, merged, reg_weight)
+        _write_table(out, tag, scene, pairs, merged, reg_weight, _rendered_with(train))
     return {"rows": rows}
 
 
-def _write_table(out: Path, tag: str, scene: str, pairs: int, rows: list[dict[str, Any]], reg_weight: float) -> None:
-    (out / f"{tag}.table.json").write_text(json.dumps({"scene": scene, "pairs": pairs, "rows": rows}, indent=1) + "\n")
+def _rendered_with(train: Path) -> dict[str, Any]:
+    """What the training set was rendered with (from its manifest): its config hash, each mirror's
+    deformation spec and manufacturing class, each camera's lens (None: pinhole)."""
+    m = json.loads((train / "manifest.json").read_text())
+    rig = m.get("rig") or {}
+    return {"dataset": str(train), "config_hash": m.get("config_hash"),
+            "mirrors": {n: {"manufacturing": v.get("manufacturing"), "deformation": v.get("deformation")}
+                        for n, v in (rig.get("mirrors") or {}).items()},
+            "lenses": {n: v.get("lens") for n, v in (rig.get("cameras") or {}).items()}}
+
+
+def _write_table(out: Path, tag: str, scene: str, pairs: int, rows: list[dict[str, Any]], reg_weight: float,
+                 rendered_with: dict[str, Any] | None = None) -> None:
+    (out / f"{tag}.table.json").write_text(json.dumps({"scene": scene, "pairs": pairs, "rendered_with": rendered_with,
+                                                       "rows": rows}, indent=1) + "\n")
     names = sorted({n for r in rows for n in (r.get("mirrors") or {})})
     lines = [f"# Calibration on renders: {scene}, {pairs} training and {pairs} test image pairs",
              "",

@@ -401,6 +401,17 @@ def targets(rows: Mapping[str, Mapping[str, Any]], fig10_half_span_mm: float | N
     return t
 
 
+def rendered_verification(table: Mapping[str, Any], file: str) -> dict[str, Any]:
+    """The rendered Table 1 (``mirrorlab report calibration``'s table JSON) for the report: test RMS per
+    model and the sanding values each mirror was rendered with (from the table's ``rendered_with``;
+    empty for a table written before it recorded them)."""
+    rw = table.get("rendered_with") or {}
+    sanding = {n: ((m.get("deformation") or {}).get("sanding") or {}) for n, m in (rw.get("mirrors") or {}).items()}
+    return {"file": file, "pairs": table.get("pairs"), "config_hash": rw.get("config_hash"), "lenses": rw.get("lenses"),
+            "sanding": sanding, "rows": {r["model"]: r.get("test_px") for r in table["rows"]},
+            "train_rows": {r["model"]: r.get("train_px") for r in table["rows"]}}
+
+
 #: the parts of the report, in the order they run (each is written out as soon as it is done)
 SECTIONS = ("full", "fit", "verify", "sensitivity")
 
@@ -438,9 +449,7 @@ def jud_fit_report(out_dir: str | Path = "results/realism", work_dir: str | Path
     doc: dict[str, Any] = {"schema": "mirrorlab.jud-fit/1", "noise_px": noise_px, "fit_seeds": list(fit_seeds),
                            "verify_seeds": list(verify_seeds), "sections_run": []}
     if rendered_table and Path(rendered_table).exists():
-        rt = json.loads(Path(rendered_table).read_text())
-        doc["rendered"] = {"file": str(rendered_table), "pairs": rt.get("pairs"),
-                           "rows": {r["model"]: r.get("test_px") for r in rt["rows"]}}
+        doc["rendered"] = rendered_verification(json.loads(Path(rendered_table).read_text()), str(rendered_table))
     if baseline and Path(baseline).exists():
         doc["baseline"] = json.loads(Path(baseline).read_text())
     if search:
@@ -450,6 +459,11 @@ def jud_fit_report(out_dir: str | Path = "results/realism", work_dir: str | Path
         params = sr["params"]
         doc["search"] = {"start": st, "path": sr["path"], "objective": sr["objective"]}
     doc["params"] = params
+    if doc.get("rendered") is not None:
+        r = doc["rendered"]
+        r["sanding_matches"] = bool(r["sanding"]) and all(
+            all(sd.get(n) == v for n, v in params.items()) for sd in r["sanding"].values())
+        r["targets"] = targets({m: {"test_px": v} for m, v in r["rows"].items()}, None) if r["sanding_matches"] else None
     # sections not run this time are kept from the previous report of the same parameters and noise
     prev_p = out / "jud-table1.json"
     if prev_p.exists():
@@ -550,8 +564,10 @@ def _row_cells(rows: Mapping[str, Any], models: Sequence[str]) -> str:
 
 
 def _markdown(doc: Mapping[str, Any]) -> str:
-    rend = (doc.get("rendered") or {}).get("rows", {})
+    rd = doc.get("rendered") or {}
+    rend = rd.get("rows", {}) if rd.get("sanding_matches") else {}     # rendered with the evaluated values
     basel = (doc.get("baseline") or {}).get("rows", {})
+    rend_before = {m: r.get("test_px") for m, r in ((doc.get("baseline") or {}).get("rendered_rows") or {}).items()}
     L = ["# The printed-sanded class against Jud et al. Table 1 and Fig. 10 (synthetic corners)", "",
          "Regenerate: `mirrorlab report jud-fit --out results/realism` (see mirrorlab/reports/jud_fit.py; sections "
          f"in this report: {', '.join(doc['sections_run']) or 'none'}).  Corners: exact non-central projection through the "
@@ -569,18 +585,30 @@ def _markdown(doc: Mapping[str, Any]) -> str:
         fm = fu["mean"]["rows"]
         L += ["", f"## Table 1 at {fu['protocol']['train_pairs']} + {fu['protocol']['test_pairs']} pairs, deformation seed(s) "
               f"{', '.join(map(str, fu['seeds']))}", "",
-              "| model | paper (px) | synthetic test (px) | / paper | synthetic train (px) | before the fit: synthetic (px) | "
-              "before the fit: rendered (px) |", "|---|---|---|---|---|---|---|"]
+              "| model | paper (px) | synthetic test (px) | / paper | synthetic train (px) | rendered test (px) | / paper | "
+              "before the fit: synthetic (px) | before the fit: rendered (px) |", "|---|---|---|---|---|---|---|---|---|"]
         for m in TABLE_MODELS:
             r = fm.get(m, {})
             t = r.get("test_px")
+            rt = rend.get(m)
             L.append(f"| {m} | {JUD_TABLE1[m]:.2f} | {_f(t)} | {_f(t / JUD_TABLE1[m] if t else None)} | "
-                     f"{_f(r.get('train_px'))} | {_f((basel.get(m) or {}).get('test_px'))} | {_f(rend.get(m))} |")
-        L += ["", "Before the fit: the old default values (synthetic: `jud-table1.baseline.json`, the same functions, seed 1, "
-              "50 + 50 pairs; rendered: `results/calibration/jud2014-compact.table.md`, pinhole renders).", "",
-              "## Targets", "", "| target | value | pass |", "|---|---|---|"]
+                     f"{_f(r.get('train_px'))} | {_f(rt)} | {_f(rt / JUD_TABLE1[m] if rt else None)} | "
+                     f"{_f((basel.get(m) or {}).get('test_px'))} | {_f(rend_before.get(m))} |")
+        lens = ", ".join(f"{c} " + ("pinhole" if v is None else f"f/{v['f_number']:g} at {v['focus_distance_mm']:g} mm")
+                         for c, v in (rd.get("lenses") or {}).items())
+        L += ["", "Rendered test: " + (f"`{rd['file']}` ({rd['pairs']} + {rd['pairs']} pairs, full resolution, corners detected; "
+              f"rendered with these sanding values, lenses {lens or 'n/a'}, the class's rough chrome; config {rd.get('config_hash')}), "
+              "the verification on renders." if rend else
+              "no rendered table with these sanding values (`mirrorlab report calibration` renders and writes it)."),
+              "Before the fit: the old default values (synthetic: `jud-table1.baseline.json`, the same functions, seed 1, "
+              "50 + 50 pairs; rendered: the rendered table then, pinhole renders).", "",
+              "## Targets (synthetic)", "", "| target | value | pass |", "|---|---|---|"]
         for t in doc["targets"]:
             L.append(f"| {t['target']} | {t['value']} | {'PASS' if t['pass'] else 'FAIL'} |")
+        if rd.get("targets"):
+            L += ["", "## Targets (on renders)", "", "| target | value | pass |", "|---|---|---|"]
+            for t in rd["targets"]:
+                L.append(f"| {t['target']} | {t['value']} | {'PASS' if t['pass'] else 'FAIL'} |")
         L += ["", "Fig. 10 half span: the largest |deviation| from the rotational average of a least-squares four-hyperbola "
               "fit (eq. 1, the design's r0) of the true surface over the stereo band, averaged over both mirrors and seeds.", "",
               "| seed | mirror | four hyperbolas min / max (mm) | true surface min / max (mm) |", "|---|---|---|---|"]
