@@ -40,7 +40,7 @@ def test_mirror_bsdf_follows_the_coat_roughness():
     for n, m in rough.mirrors.items():
         b = mirror_bsdf(rough, n)
         assert b == {"type": "roughconductor", "material": "Cr", "distribution": "ggx",
-                     "alpha": m.deformation.spec.coat.roughness} and b["alpha"] == 0.005
+                     "alpha": m.deformation.spec.coat.roughness} and b["alpha"] == 0.001   # objet-sanded's coat
     for rr in (realise(load_scene("jud2014-compact"), deform=False), realise(load_scene(TINY))):
         for n in rr.mirrors:
             assert mirror_bsdf(rr, n) == {"type": "conductor", "material": "Cr"}
