@@ -182,15 +182,17 @@ def test_spec_files_and_their_errors(tmp_path):
         from mirrorlab.design import cad_dir
 
         load_deformation_spec(cad_dir() / "deformations" / f"{f}.toml", seed=1)
-    # the written-out default equals the built-in default but for the sanding values fitted to Jud et al.
+    # the written-out default equals the built-in default but for the sanding values fitted to Jud et al. Table 1
     # Table 1 (mirrorlab.reports.jud_fit; the file says so)
     from dataclasses import replace
 
     fitted = ("amplitude", "radial_variation", "corner_harmonic", "spectral_slope", "radial_modes")
     f = load_deformation_spec(cad_dir() / "deformations" / "objet-sanded.toml", seed=1)
     d = DeformationSpec(seed=1)
-    assert replace(f, sanding=replace(f.sanding, **{k: getattr(d.sanding, k) for k in fitted})) == d
+    assert replace(f, sanding=replace(f.sanding, **{k: getattr(d.sanding, k) for k in fitted}), coat=d.coat) == d
     assert all(getattr(f.sanding, k) != getattr(d.sanding, k) for k in fitted)
+    # and its coat's roughness, chosen so that its boards stay detectable (the file's provenance says why)
+    assert f.coat == replace(d.coat, roughness=0.001) and "coat.roughness" in f.provenance
 
 
 def test_assembly_errors_are_seeded_per_part():
