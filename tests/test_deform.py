@@ -182,7 +182,7 @@ def test_spec_files_and_their_errors(tmp_path):
         from mirrorlab.design import cad_dir
 
         load_deformation_spec(cad_dir() / "deformations" / f"{f}.toml", seed=1)
-    # the written-out default equals the built-in default but for the sanding values fitted to Jud et al. Table 1
+    # the written-out default equals the built-in default but for the sanding values fitted to Jud et al.
     # Table 1 (mirrorlab.reports.jud_fit; the file says so)
     from dataclasses import replace
 
