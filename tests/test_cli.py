@@ -97,10 +97,11 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
     rman = json.loads((out / m["headline"]["render_dataset"]).read_text())
     assert rman["schema"] == "mirrorlab.dataset/2" and m["headline"]["render_views"] == 8
     # ... and ends with a calibration on those 4 pairs, scored on 3 independent pairs (half resolution,
-    # hyperbola:1 against a deformed surface: model misfit, not noise; measured 0.69 px train, 1.97 px
-    # test, the same to 1e-4 px with the AVX2 code paths (scripts/as-avx2.sh); bounds 3x those)
+    # hyperbola:1 against a deformed surface: model misfit, not noise; measured on the fitted objet-sanded
+    # surface 0.98 px train, 2.50 px test (before the fit 0.69 / 1.97, the same to 1e-4 px with the AVX2 code
+    # paths, scripts/as-avx2.sh); bounds 3x those)
     h = m["headline"]
-    assert 0 < h["train_reprojection_rms_px"] < 2.1 and 0 < h["test_reprojection_rms_px"] < 6.0
+    assert 0 < h["train_reprojection_rms_px"] < 3.0 and 0 < h["test_reprojection_rms_px"] < 7.5
     score = json.loads((out / "score.json").read_text())
     assert score["schema"] == "mirrorlab.score/1" and score["n_test_points"] > 100
     assert set(score["mirrors"]) == {"top", "bottom"} and (out / "score.surface.png").exists()
