@@ -342,7 +342,8 @@ def report_render(out_dir: str, work_dir: str, pairs: int, scale: float) -> None
     s = render_report(out_dir, work_dir, pairs=pairs, scale=scale, echo=lambda m: click.echo(f"  {m}", err=True))
     for name, r in s["scenes"].items():
         o = r["check"]["overall"]
-        click.echo(f"{name}: mean {o['mean_px']:.3f} px, max {o['max_px']:.3f} px ({'pass' if r['check']['passed'] else 'FAIL'})")
+        verdict = ("pass" if r["check"]["passed"] else "FAIL") if r["kind"] == "geometric" else "no bound"
+        click.echo(f"{name}: mean {o['mean_px']:.3f} px, max {o['max_px']:.3f} px ({verdict})")
     click.echo(f"wrote {out_dir}/fidelity.md, fidelity.json and overlays")
 
 

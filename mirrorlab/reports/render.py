@@ -82,6 +82,26 @@ def plot_view_maps(ds: Path, view: View, out_png: Path) -> None:
     plt.close(fig)
 
 
+def geometric_scene(name: str, work: Path):
+    """``name``'s scene for the geometric fidelity check: pinhole cameras and each mirror's manufacturing
+    class with a smooth coat (the same surfaces; written to ``work``), so that the renderer's geometry is
+    checked without the defocus and rough-chrome blur of the defaults, which move detected corners on
+    purpose (``results/realism/lens.md``, ``effects.md``)."""
+    import dataclasses
+
+    from ..deform.manufacturing import write_smooth_coat_copy
+    from ..scene.scene import load_scene
+
+    sc = load_scene(name)
+    cams = tuple(dataclasses.replace(c, f_number=None, focus_distance_mm=None) for c in sc.rig.cameras)
+    mirrors = []
+    for m in sc.rig.mirrors:
+        src = sc.deformation_spec_path(m.name)
+        path = write_smooth_coat_copy(src, work / f"{src.stem}-coat0.toml", "mirrorlab report render (geometric check)")
+        mirrors.append(dataclasses.replace(m, manufacturing=str(path.resolve())))
+    return dataclasses.replace(sc, rig=dataclasses.replace(sc.rig, cameras=cams, mirrors=tuple(mirrors)))
+
+
 def render_report(out_dir: str | Path = "results/render", work_dir: str | Path = "runs/render-report",
                   pairs: int = 2, scale: float = 1.0, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Render both seed rigs at ``scale`` with deformation and assembly errors on, run the
@@ -96,10 +116,10 @@ def render_report(out_dir: str | Path = "results/render", work_dir: str | Path =
     work = Path(work_dir)
     rows = []
     summary: dict[str, Any] = {"schema": "mirrorlab.render-report/1", "pairs": pairs, "scale": scale, "scenes": {}}
-    for name in RENDER_SCENES:
-        say(f"rendering {name} ({pairs} pairs, scale {scale:g})")
-        ds = work / name
-        m = render_dataset(name, ds, pairs=pairs, scale=scale, echo=say)
+    for name, kind in [(n, k) for n in RENDER_SCENES for k in ("geometric", "defaults")]:
+        say(f"rendering {name}, {kind} ({pairs} pairs, scale {scale:g})")
+        ds = work / (f"{name}-geometric" if kind == "geometric" else name)
+        m = render_dataset(geometric_scene(name, work) if kind == "geometric" else name, ds, pairs=pairs, scale=scale, echo=say)
         chk = check_dataset(ds)
         dset = open_dataset(ds)
         views = [v for _f, v in dset.views()]
@@ -107,21 +127,26 @@ def render_report(out_dir: str | Path = "results/render", work_dir: str | Path =
         mt = [v.seconds["maps"] for v in views]
         K = dset.nominal_rig().intrinsics[0]     # the cameras' intrinsics (the truth surfaces are not needed here)
         cd = chk.to_dict()
-        summary["scenes"][name] = {"check": {k: cd[k] for k in ("overall", "per_camera", "passed", "spp")},
+        key = f"{name}-geometric" if kind == "geometric" else name
+        summary["scenes"][key] = {"kind": kind, "check": {k: cd[k] for k in ("overall", "per_camera", "passed", "spp")},
                                    "resolution": [K.width, K.height], "variant": m.variant["variant"],
                                    "render_s_per_view": float(np.mean(rt)), "maps_s_per_view": float(np.mean(mt)),
                                    "feature_spp": dset.scene().render.feature_spp,
                                    "deformation_seed": next(iter(m.rig["mirrors"].values()))["deformation"]["seed"]}
         o, b = chk.overall, chk.sb
-        summary["scenes"][name]["check"]["sb"] = cd["sb"]
-        rows.append(f"| {name} | {K.width}x{K.height} | {len(views)} | subpix | {o.n} | {o.mean_px:.3f} | "
-                    f"{o.median_px:.3f} | {o.p95_px:.3f} | {o.max_px:.3f} | {'pass' if chk.passed else 'FAIL'} | "
+        summary["scenes"][key]["check"]["sb"] = cd["sb"]
+        verdict = ('pass' if chk.passed else 'FAIL') if kind == "geometric" else "(no bound)"
+        rows.append(f"| {name}, {kind} | {K.width}x{K.height} | {len(views)} | subpix | {o.n} | {o.mean_px:.3f} | "
+                    f"{o.median_px:.3f} | {o.p95_px:.3f} | {o.max_px:.3f} | {verdict} | "
                     f"{np.mean(rt):.1f} | {np.mean(mt):.1f} |")
         if b.n:
             rows.append(f"| | | {chk.sb_views_found} found, {chk.sb_views_not_found} not | SB | {b.n} | {b.mean_px:.3f} | "
                         f"{b.median_px:.3f} | {b.p95_px:.3f} | {b.max_px:.3f} | | | |")
-        _overlay(ds, views[0], out / f"{name}.corners.png")
-        plot_view_maps(ds, views[0], out / f"{name}.{views[0].camera}.maps.png")
+        if kind == "geometric":
+            _overlay(ds, views[0], out / f"{name}.corners.png")
+            plot_view_maps(ds, views[0], out / f"{name}.{views[0].camera}.maps.png")
+        else:
+            _overlay(ds, views[0], out / f"{name}.defaults.corners.png")
     md = [
         "# Render fidelity: rendered corners against the exact ground truth",
         "",
@@ -135,7 +160,12 @@ def render_report(out_dir: str | Path = "results/render", work_dir: str | Path =
         "board, an independent detection with no start from the ground truth, matched one to one to the nearest "
         "ground-truth corner.",
         "",
-        f"Bounds (issue): mean <= {MEAN_BOUND_PX} px, max <= {MAX_BOUND_PX} px at full resolution on both rigs.",
+        "Two renders per rig, same seeds, same surfaces: *geometric* (pinhole cameras, each mirror's class with a smooth "
+        "coat: the renderer's geometry against the truth) and *defaults* (the scene as it is: thin lens and rough chrome, "
+        "whose blur moves detected corners on purpose, see `results/realism/lens.md` and `effects.md`).",
+        "",
+        f"Bounds (issue), on the geometric renders: mean <= {MEAN_BOUND_PX} px, max <= {MAX_BOUND_PX} px at full "
+        "resolution on both rigs.  The defaults rows have no bound: they show what the blur does to the same check.",
         "",
         "| scene | resolution | views | method | corners | mean px | median px | p95 px | max px | result | render s/view | maps s/view |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
