@@ -64,6 +64,11 @@ def main() -> None:
         b = sc.world.board
         sq = b.square_mm * (b.cols + 1) / (cols + 1)
         sc = dataclasses.replace(sc, world=dataclasses.replace(sc.world, board=dataclasses.replace(b, cols=cols, rows=rows, square_mm=sq)))
+    import dataclasses as _dc
+
+    # pinhole cameras: the chrome's blur alone (the lens's is measured in results/realism/lens.md)
+    sc = _dc.replace(sc, rig=_dc.replace(sc.rig, cameras=tuple(_dc.replace(c, f_number=None, focus_distance_mm=None)
+                                                             for c in sc.rig.cameras)))
     rr = realise(sc, scale=a.scale)
     spec = sc.world.board
     default_alpha = {n: mirror_bsdf(rr, n).get("alpha", 0.0) for n in rr.mirrors}
@@ -120,6 +125,8 @@ def main() -> None:
     write_json_atomic(out / "mirror_blur.json", res)
     cams = list(rr.cameras)
     lines = [f"# Image blur of rough chrome ({a.scene}, scale {a.scale:g}, {a.spp} spp in the board window)", "",
+             "Cameras: pinholes (the scene's lenses removed), so the table is the chrome's blur alone; the lens's is in "
+             "`lens.md`.  "
              f"Board: {spec.cols} x {spec.rows} inner corners, {spec.square_mm:g} mm squares (the scene's board width, "
              "bigger squares so that the edge profiles reach their plateaus).", "",
              f"Command: `{res['command']}`.  Default coat roughness (GGX alpha) of the deformed mirrors: "
