@@ -64,11 +64,8 @@ def main() -> None:
         b = sc.world.board
         sq = b.square_mm * (b.cols + 1) / (cols + 1)
         sc = dataclasses.replace(sc, world=dataclasses.replace(sc.world, board=dataclasses.replace(b, cols=cols, rows=rows, square_mm=sq)))
-    import dataclasses as _dc
-
     # pinhole cameras: the chrome's blur alone (the lens's is measured in results/realism/lens.md)
-    sc = _dc.replace(sc, rig=_dc.replace(sc.rig, cameras=tuple(_dc.replace(c, f_number=None, focus_distance_mm=None)
-                                                             for c in sc.rig.cameras)))
+    sc = sc.with_pinhole_cameras()
     rr = realise(sc, scale=a.scale)
     spec = sc.world.board
     default_alpha = {n: mirror_bsdf(rr, n).get("alpha", 0.0) for n in rr.mirrors}

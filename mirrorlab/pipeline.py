@@ -45,12 +45,10 @@ def _demo_scene(run: Path):
     from .deform.manufacturing import write_smooth_coat_copy
     from .scene.scene import load_scene
 
-    sc = load_scene(DEMO_SCENE)
+    sc = load_scene(DEMO_SCENE).with_pinhole_cameras()
     path = write_smooth_coat_copy(sc.deformation_spec_path(), run / "demo-class.toml",
                                   "mirrorlab demo (sharp images at half scale)")
-    cams = tuple(dataclasses.replace(c, f_number=None, focus_distance_mm=None) for c in sc.rig.cameras)
-    return dataclasses.replace(sc, rig=dataclasses.replace(sc.rig, cameras=cams),
-                               deformation=dataclasses.replace(sc.deformation, spec=str(path.resolve())))
+    return dataclasses.replace(sc, deformation=dataclasses.replace(sc.deformation, spec=str(path.resolve())))
 
 
 DEMO_PAIRS = 4          # training pairs (a calibration needs >= 3 board poses)
@@ -115,7 +113,8 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
         from .render.check import check_dataset
         from .render.dataset import render_dataset
 
-        m = render_dataset(_demo_scene(run), run / "render", pairs=DEMO_PAIRS, scale=DEMO_SCALE, deform_seed=seed,
+        state["scene"] = _demo_scene(run)
+        m = render_dataset(state["scene"], run / "render", pairs=DEMO_PAIRS, scale=DEMO_SCALE, deform_seed=seed,
                            progress=False, echo=say)
         chk = check_dataset(run / "render")
         state["render"] = {"manifest": m, "check": chk}
@@ -128,7 +127,7 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
         from .render.dataset import render_dataset
 
         sc_seed = state["render"]["manifest"].settings.seed
-        render_dataset(_demo_scene(run), run / "render-test", pairs=DEMO_TEST_PAIRS, scale=DEMO_SCALE, deform_seed=seed,
+        render_dataset(state["scene"], run / "render-test", pairs=DEMO_TEST_PAIRS, scale=DEMO_SCALE, deform_seed=seed,
                        seed=sc_seed + 1000, progress=False, echo=say)
         c = calibrate_dataset(run / "render", DEMO_MODEL, run / "calib.json", echo=say, plot=True)
         state["calib"] = c

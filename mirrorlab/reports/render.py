@@ -92,14 +92,13 @@ def geometric_scene(name: str, work: Path):
     from ..deform.manufacturing import write_smooth_coat_copy
     from ..scene.scene import load_scene
 
-    sc = load_scene(name)
-    cams = tuple(dataclasses.replace(c, f_number=None, focus_distance_mm=None) for c in sc.rig.cameras)
+    sc = load_scene(name).with_pinhole_cameras()
     mirrors = []
     for m in sc.rig.mirrors:
         src = sc.deformation_spec_path(m.name)
         path = write_smooth_coat_copy(src, work / f"{src.stem}-coat0.toml", "mirrorlab report render (geometric check)")
         mirrors.append(dataclasses.replace(m, manufacturing=str(path.resolve())))
-    return dataclasses.replace(sc, rig=dataclasses.replace(sc.rig, cameras=cams, mirrors=tuple(mirrors)))
+    return dataclasses.replace(sc, rig=dataclasses.replace(sc.rig, mirrors=tuple(mirrors)))
 
 
 def render_report(out_dir: str | Path = "results/render", work_dir: str | Path = "runs/render-report",
@@ -118,7 +117,8 @@ def render_report(out_dir: str | Path = "results/render", work_dir: str | Path =
     summary: dict[str, Any] = {"schema": "mirrorlab.render-report/1", "pairs": pairs, "scale": scale, "scenes": {}}
     for name, kind in [(n, k) for n in RENDER_SCENES for k in ("geometric", "defaults")]:
         say(f"rendering {name}, {kind} ({pairs} pairs, scale {scale:g})")
-        ds = work / (f"{name}-geometric" if kind == "geometric" else name)
+        key = f"{name}-geometric" if kind == "geometric" else name   # the dataset folder and the summary's key
+        ds = work / key
         m = render_dataset(geometric_scene(name, work) if kind == "geometric" else name, ds, pairs=pairs, scale=scale, echo=say)
         chk = check_dataset(ds)
         dset = open_dataset(ds)
@@ -127,7 +127,6 @@ def render_report(out_dir: str | Path = "results/render", work_dir: str | Path =
         mt = [v.seconds["maps"] for v in views]
         K = dset.nominal_rig().intrinsics[0]     # the cameras' intrinsics (the truth surfaces are not needed here)
         cd = chk.to_dict()
-        key = f"{name}-geometric" if kind == "geometric" else name
         summary["scenes"][key] = {"kind": kind, "check": {k: cd[k] for k in ("overall", "per_camera", "passed", "spp")},
                                    "resolution": [K.width, K.height], "variant": m.variant["variant"],
                                    "render_s_per_view": float(np.mean(rt)), "maps_s_per_view": float(np.mean(mt)),

@@ -9,7 +9,7 @@ intrinsics (scaled) and ``T_world_cam``.  Pure numpy, no renderer.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -209,9 +209,7 @@ def focus_choice(scene: Scene, camera: str, f_number: float | None = None):
     n = f_number if f_number is not None else cm.f_number
     if n is None:
         raise InputError(f"camera {camera!r} has no f_number (a pinhole has no focus)", field="f_number", source=scene.source)
-    rr = realise(replace(scene, rig=replace(scene.rig, cameras=tuple(replace(c, f_number=None, focus_distance_mm=None)
-                                                                     for c in scene.rig.cameras))),
-                 deform=False, assembly=False)
+    rr = realise(scene.with_pinhole_cameras(), deform=False, assembly=False)
     cam = rr.cameras[camera]
     m = rr.mirrors[cam.mirror]
     return _nominal_focus_choice(scene, cm, float(n), m.design, m.T_world_mirror_nominal, cam.T_world_cam_nominal)

@@ -221,6 +221,12 @@ class Scene:
         except InputError as e:
             raise e.with_source(self.source) if self.source else e
 
+    def with_pinhole_cameras(self) -> "Scene":
+        """The scene with every camera a pinhole (no ``f_number`` or ``focus_distance_mm``): the same
+        rig and truth without the thin lens's defocus."""
+        cams = tuple(dataclasses.replace(c, f_number=None, focus_distance_mm=None) for c in self.rig.cameras)
+        return _with_source(dataclasses.replace(self, rig=dataclasses.replace(self.rig, cameras=cams)), self.source)
+
     def base_dir(self) -> Path:
         return Path(self.source).parent if self.source else Path.cwd()
 
