@@ -30,7 +30,7 @@ from .solver import SolveOptions, per_point_errors
 from .synthetic import board_grid
 
 __all__ = ["load_dataset", "detect_dataset", "calibrate_dataset", "CalibrationSummary", "CALIB_SCHEMA", "nominal_state",
-           "rig_pose_prior_sigma"]
+           "rig_pose_prior_sigma", "covariance_path"]
 
 CALIB_SCHEMA = "mirrorlab.calibration/1"
 
@@ -229,6 +229,10 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
                                 "rig_pose_prior_sigma": {"rad": prior_sigma[0], "mm": prior_sigma[1]},
                                 "intrinsics": {c: (pre[c] if c in pre else "rig file") for c in st0.camera_names}},
                                {"detection_s": t_det, "solve_s": t_solve, "total_s": time.perf_counter() - t0})
+    unc = None
+    if res.result is not None and res.result.layout is not None:
+        unc = _uncertainty(res, st0, spec, reg_weight, prior_sigma, out, say)
+        doc["uncertainty"] = unc
     doc["redo"] = redo_command("calibrate", (ds.folder,), {
         "model": spec.name, "out": out, "reg": reg_weight, "max-frames": max_frames, "workers": workers,
         "intrinsics": [str(p) for p in intrinsics_dirs] or None})
@@ -238,7 +242,43 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
         from .plots import residual_maps
 
         residual_maps(res.result, out.with_name(out.stem + ".residuals.png"))
+        if unc is not None and "mirrors" in unc:
+            from .plots import uncertainty_plot
+
+            uncertainty_plot(unc, out.with_name(out.stem + ".uncertainty.png"), f"{spec.name}: predicted uncertainty")
     return CalibrationSummary.from_dict(doc)
+
+
+def covariance_path(calib: str | Path) -> Path:
+    """Where the parameter covariance of ``calib`` (a CALIB.json) is kept: ``<stem>.cov.npz`` beside it."""
+    calib = Path(calib)
+    return calib.with_name(calib.stem + ".cov.npz")
+
+
+def _uncertainty(res, st0: RigState, spec, reg_weight: float, prior_sigma, out: Path, say) -> dict[str, Any]:
+    """The uncertainty section of CALIB.json; the covariance itself goes to :func:`covariance_path`."""
+    from .problem import PosePrior
+    from .uncertainty import for_solve
+
+    prior = PosePrior(st0.T_ref_mirror, st0.T_ref_cam, float(prior_sigma[0]), float(prior_sigma[1]))
+    reg = reg_weight if spec.kind == "spline" else 0.0
+    t0 = time.perf_counter()
+    cov, desc = for_solve(res.result, reg, prior)
+    if cov is None:
+        say(f"uncertainty: {desc['reason']}")
+        return desc
+    path = covariance_path(out)
+    desc["covariance_file"] = path.name
+    desc["covariance_sha256"] = cov.save(path)
+    desc["seconds"] = time.perf_counter() - t0
+    for n, e in desc["mirrors"].items():
+        t = e.get("total", e["noise"])
+        say(f"uncertainty, mirror {n}: height rms {t['height_rms_um']:.2f} um predicted (piston sigma "
+            f"{t['piston_sigma_um']:.2f}, shape {t['shape_rms_um']:.2f}; noise alone {e['noise']['height_rms_um']:.2f}), "
+            f"normals {t['normal_rms_mrad']:.3f} mrad")
+    say(f"uncertainty: pixel noise {cov.sigma_px:.4f} px per coordinate from the residuals "
+        f"({cov.n_eff:.1f} effective parameters), {desc['seconds']:.1f} s")
+    return desc
 
 
 def calibration_document(res, st0: RigState, obs0: Observations, views, options: SolveOptions, reg_weight: float,

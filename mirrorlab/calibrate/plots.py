@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["residual_maps", "surface_error_maps"]
+__all__ = ["residual_maps", "surface_error_maps", "uncertainty_plot"]
 
 
 def _plt():
@@ -69,3 +69,44 @@ def surface_error_maps(maps: dict[str, dict], path: str | Path, title: str = "")
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+def uncertainty_plot(desc: dict, path: str | Path, title: str = "") -> Path:
+    """Predicted height sigma maps (um, total) per mirror over (r, phi), and depth sigma against range."""
+    plt = _plt()
+    mirrors = desc.get("mirrors", {})
+    n = len(mirrors) + 1
+    fig, axs = plt.subplots(1, n, figsize=(5.2 * n, 4.4), squeeze=False)
+    for ax, (name, e) in zip(axs[0], mirrors.items()):
+        part = e.get("total") or e["noise"]
+        S = np.asarray(part["sigma_um"])
+        r, phi = np.asarray(e["r_mm"]), np.degrees(np.asarray(e["phi_rad"]))
+        im = ax.pcolormesh(phi, r, S, shading="auto", cmap="magma")
+        fig.colorbar(im, ax=ax, label="height sigma (um)")
+        ax.set_xlabel("phi (deg)")
+        ax.set_ylabel("r (mm)")
+        ax.set_title(f"mirror {name}: rms {part['height_rms_um']:.1f} um, piston {part['piston_sigma_um']:.1f}, "
+                     f"shape {part['shape_rms_um']:.1f}", fontsize=9)
+    ax = axs[0][-1]
+    rows = [r for r in desc.get("depth_against_range", []) if "noise" in r]
+    if rows:
+        rng = np.array([r["range_mm"] for r in rows]) / 1e3
+        for part, style in (("noise", "-o"), ("total", "--s")):
+            if part in rows[0]:
+                ax.plot(rng, [r[part]["depth_sigma_mm"] for r in rows], style, label=part)
+        ax.plot(rng, [r["pixel_noise_depth_sigma_mm"] for r in rows], ":", label="new pixels' noise alone")
+        ax.set_yscale("log")
+        ax.set_xlabel("range (m)")
+        ax.set_ylabel("depth sigma (mm)")
+        ax.legend(fontsize=8)
+        ax.grid(True, which="both", alpha=0.3)
+        ax.set_title(f"depth sigma (pixel noise {desc.get('sigma_px', float('nan')):.3f} px)", fontsize=9)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    from ..atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=90)
+    plt.close(fig)
+    return Path(path)

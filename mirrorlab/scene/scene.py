@@ -23,7 +23,7 @@ from ..serialize import dataclass_from_dict, fields_to_dict
 from .rig import Rig
 from .world import World
 
-__all__ = ["LIGHTINGS", "LIT_RENDER_FIELDS", "SensorModel", "RenderSettings", "DeformationSettings", "AssemblySettings", "StereoSettings", "Scene",
+__all__ = ["LIGHTINGS", "LIT_RENDER_FIELDS", "SensorModel", "RenderSettings", "DeformationSettings", "AssemblySettings", "StereoSettings", "CalibrationSettings", "Scene",
            "scenes_dir", "scene_names", "load_scene"]
 
 SCHEMA = "mirrorlab.scene/1"
@@ -178,6 +178,21 @@ class StereoSettings:
 
 
 @dataclass(frozen=True)
+class CalibrationSettings:
+    """Per-rig figures of the calibration stage that the planner (``mirrorlab plan``) uses.
+
+    ``detector_noise_px``: the corner detector's noise per image coordinate (px) on this rig's
+    default renders: the planner's synthetic corners carry it.  The default is the compact rig's
+    measured figure (see each scene's provenance)."""
+
+    detector_noise_px: float = 0.062
+
+    def __post_init__(self) -> None:
+        if not self.detector_noise_px > 0:
+            raise InputError(f"must be > 0, got {self.detector_noise_px}", field="calibration.detector_noise_px")
+
+
+@dataclass(frozen=True)
 class Scene:
     name: str
     rig: Rig
@@ -187,6 +202,7 @@ class Scene:
     deformation: DeformationSettings = field(default_factory=DeformationSettings)
     assembly: AssemblySettings = field(default_factory=AssemblySettings)
     stereo: StereoSettings = field(default_factory=StereoSettings)
+    calibration: CalibrationSettings = field(default_factory=CalibrationSettings)
     pairs: int = 4
     seed: int = 0
     description: str = ""

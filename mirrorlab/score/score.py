@@ -238,12 +238,38 @@ def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | P
         "failed_frames": {obs.frame_labels[f]: w for f, w in failed.items()},
         "timing_s": time.perf_counter() - t0,
     }
+    pred = _predicted(calib_path, cal, state, r, bands, tri, say)
+    doc["predicted"] = pred
+    if "reason" not in pred:
+        tp = pred["test_reprojection"]
+        doc["test_reprojection_rms_predicted_px"] = tp.get(pred["part"], {}).get("rms_px")
+        t = pred.get("triangulation", {})
+        doc["triangulation_rms_predicted_mm"] = t.get(pred["part"], {}).get("rms_mm")
+        for m, e in pred["mirrors"].items():
+            p_ = e[pred["part"]]
+            me = doc["mirrors"][names[m]]
+            me["height_rms_predicted_um"] = p_["height_rms_um"]
+            me["piston_predicted_um"] = p_["piston_sigma_um"]
+            me["shape_rms_predicted_um"] = p_["shape_rms_um"]
+            me["normal_rms_predicted_mrad"] = p_["normal_rms_mrad"]
+            me["height_rms_predicted_noise_um"] = e["noise"]["height_rms_um"]
+        pred["mirrors"] = {names[m]: {k: {kk: vv for kk, vv in v.items() if kk != "sigma_um"} if isinstance(v, dict) else v
+                                      for k, v in e.items() if k not in ("r_mm", "phi_rad")}
+                           for m, e in pred["mirrors"].items()}
     for n, e in doc["mirrors"].items():
         say(f"mirror {n}: height rms {e['rms_um']:.2f} um, max {e['max_um']:.2f} um, normals {e['normal_rms_mrad']:.3f} mrad "
             f"over r {e['r_band_mm'][0]:.1f}..{e['r_band_mm'][1]:.1f} mm")
         e["height_rms_um"], e["height_max_um"] = e.pop("rms_um"), e.pop("max_um")
+        if "height_rms_predicted_um" in e:
+            say(f"  predicted: height rms {e['height_rms_predicted_um']:.2f} um (piston sigma {e['piston_predicted_um']:.2f}, "
+                f"shape {e['shape_rms_predicted_um']:.2f}), normals {e['normal_rms_predicted_mrad']:.3f} mrad")
+    tri.pop("points_ref_cal", None)
     if tri.get("rms_mm") is not None:
-        say(f"triangulation: rms {tri['rms_mm']:.3f} mm over {tri['n']} corners")
+        say(f"triangulation: rms {tri['rms_mm']:.3f} mm over {tri['n']} corners"
+            + (f" (predicted {doc['triangulation_rms_predicted_mm']:.3f} mm)" if doc.get("triangulation_rms_predicted_mm") else ""))
+    if doc.get("test_reprojection_rms_predicted_px") is not None:
+        say(f"test reprojection: predicted {doc['test_reprojection_rms_predicted_px']:.4f} px "
+            f"(measured {r.rms_px:.4f} px over the kept corners)")
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out, doc)
     if plot:
@@ -265,11 +291,13 @@ def _triangulation(r, views, ds, state: RigState, G: np.ndarray, T_world_reftrue
             gt[(f"frame{f.index:04d}", v.camera)] = (g.corners_px, g.corners_world)
     T_world_refcal = T_world_reftrue @ G
     errs = []
+    pair = (0, 1)
     for f, lab in enumerate(obs.frame_labels):
         cams = sorted(set(obs.camera[obs.frame == f].tolist()))
         if len(cams) < 2:
             continue
         ca, cb = cams[:2]
+        pair = (ca, cb)
         rays = {}
         for c in (ca, cb):
             s = np.nonzero((obs.frame == f) & (obs.camera == c))[0]
@@ -297,14 +325,45 @@ def _triangulation(r, views, ds, state: RigState, G: np.ndarray, T_world_reftrue
     if not errs:
         return {"n": 0, "rms_mm": None, "reason": "no test corner was seen by two cameras"}
     Xc = np.concatenate([a for a, _ in errs])
+    X_refcal = (Xc - T_world_refcal[:3, 3]) @ T_world_refcal[:3, :3]
     Xt = np.concatenate([b for _, b in errs])
     direct = np.linalg.norm(Xc - Xt, axis=1)
     Ta, _ = kabsch(Xc, Xt)
     e = np.linalg.norm(Xc @ Ta[:3, :3].T + Ta[:3, 3] - Xt, axis=1)
     return {"n": int(e.size), "rms_mm": float(np.sqrt(np.mean(e ** 2))), "median_mm": float(np.median(e)),
             "max_mm": float(e.max()),
-            "rms_in_surface_gauge_mm": float(np.sqrt(np.mean(direct ** 2))),
+            "rms_in_surface_gauge_mm": float(np.sqrt(np.mean(direct ** 2))), "points_ref_cal": X_refcal,
+            "cameras": [int(c) for c in pair],
             "rule": "midpoint of the two calibrated rays vs the true corner, after one rigid alignment of all test "
                     "corners (the rig's placement is not observed; with a nearly symmetric mirror the surface gauge "
                     "leaves the rotation about the axis loose, which moves far points by metres); "
                     "rms_in_surface_gauge_mm: the same in the surface-fitted gauge"}
+
+
+def _predicted(calib_path: Path, cal: Mapping[str, Any], state: RigState, r, bands, tri, say) -> dict[str, Any]:
+    """What the calibration's covariance (``<calib>.cov.npz``) predicts for every figure the score measures:
+    per mirror over the same radii, the test board fit, the triangulation of the same corners."""
+    from ..calibrate.dataset import covariance_path
+    from ..calibrate import uncertainty as U
+
+    unc = cal.get("uncertainty") or {}
+    path = covariance_path(calib_path)
+    if "covariance_file" not in unc or not path.is_file():
+        return {"reason": unc.get("reason") or "the calibration has no covariance (written before the uncertainty existed, "
+                                                f"or {path.name} is missing)"}
+    import hashlib
+
+    if hashlib.sha256(path.read_bytes()).hexdigest() != unc.get("covariance_sha256"):
+        return {"reason": f"{path.name} does not match the calibration's covariance_sha256"}
+    cov = U.ParameterCovariance.load(path)
+    part = "total" if cov.prior is not None else "noise"
+    out: dict[str, Any] = {"part": part, "sigma_px": cov.sigma_px, "assumptions": U.UNCERTAINTY_NOTE,
+                           "mirrors": U.surface_uncertainty(state, cov, bands),
+                           "test_reprojection": U.reprojection_uncertainty(state, cov, r.T_ref_board, r.obs,
+                                                                           r.obs.board_points.mean(0))}
+    X = tri.get("points_ref_cal")
+    if X is not None and len(X):
+        g = np.random.default_rng(0)
+        pick = g.choice(len(X), min(len(X), 1500), replace=False)   # an expected RMS: a sample of the points
+        out["triangulation"] = U.triangulation_uncertainty(state, cov, X[pick], tuple(tri.get("cameras", (0, 1))))
+    return out
