@@ -535,6 +535,62 @@ def score(calib, test_dir, out_path, max_frames) -> None:
                f"{'n/a' if tri is None else f'{tri:.3f} mm'}; {ms}; wrote {out_path}")
 
 
+@main.command()
+@click.argument("scene")
+@click.option("--placement", default=None, help="A named placement of the scene's [world.placements] (default: the scene's).")
+@click.option("--boards", default=None, type=int, help="Training board poses (default: the scene's pairs).")
+@click.option("--test-boards", default=None, type=int, help="Test board poses (default: as many as --boards).")
+@click.option("--model", default=None, help="Calibration model (default: the scene's stereo.calibration_model).")
+@click.option("--seed", default=None, type=int, help="Board-pose seed (default: the scene's); test boards use seed + 1.")
+@click.option("--noise-px", default=None, type=float, help="Corner noise per coordinate (default: the scene's [calibration] detector_noise_px).")
+@click.option("--distance", default=None, help="MIN,MAX board distance (mm), replacing the placement's.")
+@click.option("--elevation", "elev", default=None, help="MIN,MAX board elevation (deg), replacing the placement's.")
+@click.option("--tilt", default=None, help="YAW,PITCH,ROLL board turn limits (deg), replacing the placement's.")
+@click.option("--prior", default="tolerance", show_default=True, type=click.Choice(["tolerance", "bayes", "none"]),
+              help="Weighting of the pose prior: as mirrorlab calibrate does (tolerance), Bayes-consistent with the "
+                   "detector noise (bayes), or none.")
+@click.option("--json", "json_path", default=None, type=click.Path(dir_okay=False), help="Write the prediction (JSON).")
+@click.option("--plot", "plot_path", default=None, type=click.Path(dir_okay=False), help="Write the uncertainty plot (PNG).")
+def plan(scene, placement, boards, test_boards, model, seed, noise_px, distance, elev, tilt, prior, json_path, plot_path) -> None:
+    """Predict a calibration protocol's uncertainty without rendering (synthetic corners, exact projection)."""
+    from .calibrate.plan import plan_calibration
+    from .serialize import write_json_atomic
+
+    over = {}
+    if distance is not None:
+        over["distance_mm"] = _pair(distance, "--distance")
+    if elev is not None:
+        over["elevation_deg"] = _pair(elev, "--elevation")
+    if tilt is not None:
+        try:
+            over["yaw_deg"], over["pitch_deg"], over["roll_deg"] = (float(v) for v in tilt.split(","))
+        except ValueError:
+            raise click.BadParameter(f"expected YAW,PITCH,ROLL in degrees, got {tilt!r}", param_hint="--tilt") from None
+    r = plan_calibration(scene, placement, boards, test_boards, model, seed, noise_px, over, prior=prior,
+                         echo=lambda m: click.echo(m, err=True))
+    if json_path:
+        write_json_atomic(json_path, r.to_dict())
+    if plot_path:
+        from .calibrate.plots import uncertainty_plot
+
+        uncertainty_plot(r.prediction, plot_path, f"plan: {r.scene}, {r.placement}, {r.boards} boards, {r.model}")
+    h = r.headline()
+    tri = h["triangulation_rms_predicted_mm"]
+    ms = "; ".join(f"{n}: height {h[f'{n}.height_rms_predicted_um']:.1f} um (piston {h[f'{n}.piston_predicted_um']:.1f}, "
+                   f"shape {h[f'{n}.shape_rms_predicted_um']:.2f}), normals {h[f'{n}.normal_rms_predicted_mrad']:.3f} mrad"
+                   for n in r.prediction["mirrors"])
+    click.echo(f"{r.model}, {r.boards} boards ({r.placement}): test reprojection {h['test_reprojection_rms_predicted_px']:.3f} px; "
+               f"triangulation {'n/a' if tri is None else f'{tri:.2f} mm'}; {ms} (predicted, {r.seconds:.0f} s)")
+
+
+def _pair(value: str, hint: str) -> tuple[float, float]:
+    try:
+        lo, hi = (float(x) for x in value.split(","))
+    except ValueError:
+        raise click.BadParameter(f"expected MIN,MAX, got {value!r}", param_hint=hint) from None
+    return lo, hi
+
+
 # ----------------------------------------------------------------------------- stereo
 def _elevation(value: str | None) -> tuple[float, float] | None:
     if value is None:

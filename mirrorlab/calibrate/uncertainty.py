@@ -131,10 +131,11 @@ def _shared_blocks(layout: Layout) -> tuple[Block, ...]:
 
 def parameter_covariance(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: Layout,
                          reg_weight: float = 0.0, prior: PosePrior | None = None,
-                         sigma_px: float | None = None) -> ParameterCovariance:
+                         sigma_px: float | None = None, prior_spread: float = 1.0) -> ParameterCovariance:
     """Covariance of the shared parameters of ``layout`` at ``state`` (the solution of a solve with the same
     ``layout``, ``reg_weight`` and ``prior``), boards marginalised.  ``sigma_px``: the pixel noise per
-    coordinate; None estimates it from the residuals (degrees-of-freedom corrected).
+    coordinate; None estimates it from the residuals (degrees-of-freedom corrected).  ``prior_spread``: the as-built
+    rig's spread about the CAD in units of the prior's sigmas (the prior term is scaled by its square).
     Raises ``np.linalg.LinAlgError`` when the normal matrix is singular (a freedom nothing observes)."""
     ev = evaluate(state, T_ref_board, obs, layout, None, reg_weight, None)
     W = np.repeat(ev.valid.astype(float), 2)
@@ -161,7 +162,7 @@ def parameter_covariance(state: RigState, T_ref_board: np.ndarray, obs: Observat
     else:
         sigma, source = float(sigma_px), "given"
     C_noise = sigma ** 2 * (X.T @ B @ X)
-    C_prior = (X.T @ (Jp.T @ Jp) @ X) if Jp is not None else None
+    C_prior = prior_spread ** 2 * (X.T @ (Jp.T @ Jp) @ X) if Jp is not None else None
     C_noise = 0.5 * (C_noise + C_noise.T)
     if C_prior is not None:
         C_prior = 0.5 * (C_prior + C_prior.T)
@@ -402,7 +403,7 @@ def depth_against_range(state: RigState, cov: ParameterCovariance, ranges_mm: Se
             row["pixel_noise_depth_sigma_mm"] = float(np.median(np.sqrt(dn)))
             for part, C in cov.parts().items():
                 Mu = np.einsum("pi,pin->pn", uu, M[ok])
-                dc = _trace_rows(Mu, C)
+                dc = np.maximum(_trace_rows(Mu, C), 0.0)
                 full = np.einsum("pin,nm,pim->p", M[ok], C, M[ok]) + np.trace(D[ok], axis1=1, axis2=2)
                 row[part] = {"depth_sigma_mm": float(np.median(np.sqrt(dc + dn))),
                              "depth_sigma_pct": float(np.median(np.sqrt(dc + dn)) / rng * 100),

@@ -1,0 +1,207 @@
+"""The calibration planner: what a protocol can give, predicted without rendering (``mirrorlab plan SCENE``).
+
+For a scene's rig as built (assembly errors; the design surfaces in the calibration model, so the
+prediction is the information limit of the protocol, model error aside), board poses are drawn as
+``mirrorlab render dataset`` draws them (the scene's placement, its seeds) and kept when every
+corner is seen by every camera by the exact non-central projection (occlusion by rig parts is not
+tested: the render does that).  The Jacobian of the calibration at the truth, with the scene's
+detector noise (``[calibration] detector_noise_px``), gives the parameter covariance
+(:mod:`.uncertainty`); test boards drawn with the next seed give the predicted test reprojection
+and triangulation, as ``mirrorlab score`` measures them.  Seconds, not hours.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping
+
+import numpy as np
+
+from ..errors import InputError
+from .models import parse_model
+from .problem import Layout, Observations, PosePrior, RigState
+from .run import DEFAULT_REG, model_state
+from .synthetic import board_grid, synthetic_observations
+from . import uncertainty as U
+
+__all__ = ["PlanResult", "plan_calibration", "draw_boards", "PLAN_SCHEMA"]
+
+PLAN_SCHEMA = "mirrorlab.plan/1"
+
+
+@dataclass(frozen=True)
+class PlanResult:
+    """A planner's prediction (``to_dict`` is its JSON)."""
+
+    scene: str
+    placement: str
+    model: str
+    boards: int
+    test_boards: int
+    detector_noise_px: float
+    prediction: Mapping[str, Any] = field(repr=False)
+    seconds: float = 0.0
+    inputs: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    def headline(self) -> dict[str, Any]:
+        p = self.prediction
+        part = "total" if "total" in p["test_reprojection"] else "noise"
+        out = {"test_reprojection_rms_predicted_px": p["test_reprojection"][part]["rms_px"],
+               "triangulation_rms_predicted_mm": p.get("triangulation", {}).get(part, {}).get("rms_mm")}
+        for n, e in p["mirrors"].items():
+            out[f"{n}.height_rms_predicted_um"] = e[part]["height_rms_um"]
+            out[f"{n}.piston_predicted_um"] = e[part]["piston_sigma_um"]
+            out[f"{n}.shape_rms_predicted_um"] = e[part]["shape_rms_um"]
+            out[f"{n}.normal_rms_predicted_mrad"] = e[part]["normal_rms_mrad"]
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"schema": PLAN_SCHEMA, "scene": self.scene, "placement": self.placement, "model": self.model,
+                "boards": self.boards, "test_boards": self.test_boards, "detector_noise_px": self.detector_noise_px,
+                "headline": self.headline(), "prediction": self.prediction, "seconds": self.seconds, "inputs": self.inputs}
+
+
+def _min_square_px(px: np.ndarray, cols: int, rows: int) -> float:
+    g = px.reshape(rows, cols, 2)
+    d = [np.linalg.norm(np.diff(g, axis=a), axis=-1).min() for a in (0, 1) if g.shape[a] > 1]
+    return float(min(d)) if d else float("nan")
+
+
+def draw_boards(sc, rr, truth: RigState, n: int, seed: int, max_tries: int | None = None) -> tuple[np.ndarray, dict[str, int]]:
+    """``(n, 4, 4)`` ``T_ref_board`` drawn with the scene's placement and ``seed`` (frame ``k`` from the
+    seed sequence the renderer uses), each seen whole by every camera with squares of at least the
+    placement's ``min_square_px``; and the reasons of the rejected draws."""
+    from ..frames import invert_T
+
+    pl, spec, room = sc.world.placement, sc.world.board, sc.world.room
+    board = board_grid(spec.cols, spec.rows, spec.square_mm)
+    T_ref_world = invert_T(rr.mirrors[truth.mirror_names[0]].T_world_mirror)
+    tries = max_tries or pl.max_tries
+    out, why = [], {}
+    for k in range(n):
+        rng = np.random.default_rng(np.random.SeedSequence([seed, k, 0xB0A2D]))
+        for _attempt in range(tries):
+            T = pl.draw(spec, rng, rr.T_world_rig)
+            outline = spec.outline_board() @ T[:3, :3].T + T[:3, 3]
+            if not np.all(room.contains(outline, 5.0)):
+                why["board outside the room"] = why.get("board outside the room", 0) + 1
+                continue
+            Tr = T_ref_world @ T
+            obs = synthetic_observations(truth, Tr[None], board, margin_px=2.0)
+            ok = True
+            for c in range(len(truth.camera_names)):
+                s = obs.camera == c
+                if s.sum() < pl.min_visible_fraction * len(board):
+                    why[f"{truth.camera_names[c]}: corners not all seen"] = why.get(f"{truth.camera_names[c]}: corners not all seen", 0) + 1
+                    ok = False
+                    break
+                if s.sum() == len(board):
+                    px = np.full((len(board), 2), np.nan)
+                    px[obs.corner[s]] = obs.px[s]
+                    if not _min_square_px(px, spec.cols, spec.rows) * (1.0 / rr.scale) >= pl.min_square_px:
+                        why[f"{truth.camera_names[c]}: squares too small"] = why.get(f"{truth.camera_names[c]}: squares too small", 0) + 1
+                        ok = False
+                        break
+            if ok:
+                out.append(Tr)
+                break
+        else:
+            raise InputError(f"board {k}: no pose seen by every camera after {tries} tries "
+                             f"({'; '.join(f'{a} ({b}x)' for a, b in why.items())})", field="world.placement", source=sc.source)
+    return np.array(out), why
+
+
+def _whole_boards(obs: Observations, n_corners: int, n_cams: int) -> Observations:
+    key = obs.frame * n_cams + obs.camera
+    ids, counts = np.unique(key, return_counts=True)
+    return obs.subset(np.isin(key, ids[counts == n_corners]))
+
+
+def plan_calibration(scene: str, placement: str | None = None, boards: int | None = None, test_boards: int | None = None,
+                     model: str | None = None, seed: int | None = None, noise_px: float | None = None,
+                     placement_overrides: Mapping[str, Any] | None = None, scale: float = 1.0,
+                     prior: str = "tolerance", echo: Callable[[str], None] | None = None) -> PlanResult:
+    """Predict what a calibration of ``scene`` with ``boards`` board poses (default: the scene's ``pairs``)
+    of its placement (``placement``: a named one; ``placement_overrides``: fields of
+    :class:`~mirrorlab.scene.world.BoardPlacement` replaced) gives for ``model`` (default: the scene's
+    ``stereo.calibration_model``), scored on ``test_boards`` (default: as many) drawn with ``seed + 1``.
+
+    ``prior``: how the pose prior is weighted against the corners: ``"tolerance"`` as ``mirrorlab
+    calibrate`` weights it today (its residuals in units of the assembly tolerance, beside pixel
+    residuals in px: as if the corners had 1 px of noise), ``"bayes"`` scaled by the detector noise
+    (both in units of their own sigma), ``"none"`` without a prior."""
+    from ..scene.realise import realise
+    from ..scene.scene import load_scene
+    from .dataset import rig_pose_prior_sigma
+    from .setup import start_state, state_from_rig
+
+    t0 = time.perf_counter()
+    say = echo or (lambda m: None)
+    sc = load_scene(scene).with_placement(placement)
+    if placement_overrides:
+        try:
+            pl = dataclasses.replace(sc.world.placement, **dict(placement_overrides))
+        except TypeError as e:
+            raise InputError(str(e), field="placement") from e
+        sc = dataclasses.replace(sc, world=dataclasses.replace(sc.world, placement=pl))
+    spec = parse_model(model or sc.stereo.calibration_model)
+    n_train = int(boards or sc.pairs)
+    n_test = int(test_boards or n_train)
+    seed = sc.seed if seed is None else int(seed)
+    sigma = float(noise_px if noise_px is not None else sc.calibration.detector_noise_px)
+    rr = realise(sc, scale=scale, deform=False)       # the as-built rig; design surfaces (the model's information limit)
+    truth = state_from_rig(rr, nominal=False)
+    nominal = start_state(rr.model(nominal=True))
+    hyp = {i: h for i, h in enumerate(nominal.hyperbolas)}
+    if spec.kind == "spline":
+        base = model_state(truth, parse_model("hyperbola:1"), hyperbolas=hyp)
+        st = model_state(base, spec, bases={m: s for m, s in enumerate(base.surfaces)})
+    else:
+        st = model_state(truth, spec, hyperbolas=hyp, refs={m: s for m, s in enumerate(truth.surfaces)})
+    bspec = sc.world.board
+    board = board_grid(bspec.cols, bspec.rows, bspec.square_mm)
+    say(f"plan: {sc.name}, placement {sc.world.placement_name or '(inline)'}, {n_train} + {n_test} boards, model {spec.name}, "
+        f"detector noise {sigma:.3f} px")
+    Tb, why_train = draw_boards(sc, rr, st, n_train, seed)
+    Tt, why_test = draw_boards(sc, rr, st, n_test, seed + 1)
+    obs = _whole_boards(synthetic_observations(st, Tb, board), len(board), len(st.camera_names))
+    obs_t = _whole_boards(synthetic_observations(st, Tt, board), len(board), len(st.camera_names))
+    lay = Layout.build(st, obs.n_frames, board_centre=board.mean(0))
+    ps = rig_pose_prior_sigma(sc.assembly.tolerance)
+    if prior not in ("tolerance", "bayes", "none"):
+        raise InputError(f"unknown prior weighting {prior!r} (tolerance, bayes, none)", field="--prior")
+    k = sigma if prior == "bayes" else 1.0
+    pp = PosePrior(nominal.T_ref_mirror, nominal.T_ref_cam, ps[0] / k, ps[1] / k) if prior != "none" else None
+    reg = DEFAULT_REG if spec.kind == "spline" else 0.0
+    cov = U.parameter_covariance(st, Tb, obs, lay, reg, pp, sigma_px=sigma, prior_spread=k)
+    # the score's radii: those of the test corners' reflection points
+    bands = U.used_bands(st, Tt, obs_t)
+    g = np.random.default_rng(0)
+    ray_px = {}
+    for c in range(len(st.camera_names)):
+        p = obs_t.px[obs_t.camera == c]
+        ray_px[c] = p[g.choice(len(p), min(len(p), 60), replace=False)] if len(p) else p
+    pred = U.describe(st, cov, bands, ray_px)
+    pred["test_reprojection"] = U.reprojection_uncertainty(st, cov, Tt, obs_t, board.mean(0))
+    X = np.einsum("fij,kj->fki", Tt[:, :3, :3], board) + Tt[:, None, :3, 3]
+    key = obs_t.frame * len(board) + obs_t.corner
+    both = np.intersect1d(key[obs_t.camera == 0], key[obs_t.camera == 1]) if len(st.camera_names) > 1 else np.zeros(0, int)
+    if both.size:
+        pred["triangulation"] = U.triangulation_uncertainty(st, cov, X.reshape(-1, 3)[both])
+        d = np.linalg.norm((X.reshape(-1, 3)[both] - U.rig_centre_axis(st)[0])[:, :2], axis=1)
+        pred["triangulation"]["test_range_mm"] = [float(d.min()), float(d.max())]
+    pred["n_train_corners"] = int(obs.n)
+    pred["n_test_corners"] = int(obs_t.n)
+    pl = sc.world.placement
+    res = PlanResult(sc.name, sc.world.placement_name or "(inline)", spec.name, n_train, n_test, sigma, pred,
+                     time.perf_counter() - t0,
+                     {"placement": dataclasses.asdict(pl), "seed": seed, "test_seed": seed + 1, "scale": scale,
+                      "board": {"cols": bspec.cols, "rows": bspec.rows, "square_mm": bspec.square_mm},
+                      "rejected_draws": {"train": why_train, "test": why_test}, "reg_weight": reg,
+                      "prior_sigma": {"rad": ps[0], "mm": ps[1]}, "prior_weighting": prior, "surfaces": "design surfaces in the model (no model error)"})
+    for k, v in res.headline().items():
+        say(f"  {k}: {v:.4g}" if v is not None else f"  {k}: -")
+    say(f"plan: {res.seconds:.1f} s")
+    return res

@@ -1,0 +1,134 @@
+"""Calibration uncertainty against a Monte Carlo of re-solves on a small synthetic problem, and the planner.
+
+The truth is a rig whose mirrors the model represents exactly (the test problem of test_calibrate), so
+the only error is the corner noise: the predicted sigmas must match the spread of re-solves with new
+noise, measured the way ``mirrorlab score`` measures it (heights after the rigid gauge, triangulation
+after one rigid alignment)."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from mirrorlab.calibrate.problem import Layout, PosePrior
+from mirrorlab.calibrate.solver import SolveOptions, solve
+from mirrorlab.calibrate.synthetic import boards_around, synthetic_observations
+from mirrorlab.calibrate.uncertainty import (parameter_covariance, reprojection_uncertainty, rig_centre_axis,
+                                             surface_uncertainty, triangulation_uncertainty)
+from mirrorlab.frames import invert_T
+from mirrorlab.geometry.align import kabsch
+from mirrorlab.geometry.projection import backproject
+from mirrorlab.geometry.rays import ray_midpoints
+from mirrorlab.scene.realise import realise
+from mirrorlab.scene.scene import load_scene
+from mirrorlab.score.score import align_gauge, surface_errors
+
+from test_calibrate import _problem
+
+SIGMA = 0.2   # px per coordinate
+
+
+@pytest.fixture(scope="module")
+def rigs():
+    sc = load_scene("jud2014-compact")
+    return realise(sc), realise(sc, deform=False, assembly=False)
+
+
+def _triangulate(st, obs_t, px, both, key):
+    rays = {}
+    for c in (0, 1):
+        s = obs_t.camera == c
+        kk = key[s]
+        sel = np.isin(kk, both)
+        m = st.camera_mirror[c]
+        bp = backproject(st.surfaces[m], st.intrinsics[c], st.T_mirror_cam(c), px[s][sel])
+        T = st.T_ref_mirror[m]
+        order = np.argsort(kk[sel])
+        rays[c] = ((bp.origin @ T[:3, :3].T + T[:3, 3])[order], (bp.direction @ T[:3, :3].T)[order])
+    X, *_ = ray_midpoints(rays[0][0], rays[0][1], rays[1][0], rays[1][1])
+    return X
+
+
+def test_predicted_sigmas_match_a_monte_carlo_of_resolves(rigs):
+    _nominal, _hyp, truth, Tb, obs, board = _problem(rigs, "hyperbola:1", n_boards=10)
+    prior = PosePrior(truth.T_ref_mirror, truth.T_ref_cam, 0.0042, 0.14)   # centred on the truth: no pull
+    lay = Layout.build(truth, obs.n_frames, board_centre=board.mean(0))
+    cov = parameter_covariance(truth, Tb, obs, lay, 0.0, prior, sigma_px=SIGMA)
+    bands = {m: truth.r_ranges[m] for m in range(2)}
+    su = surface_uncertainty(truth, cov, bands)
+    c, _ax = rig_centre_axis(truth)
+    Tt = boards_around(6, board, np.random.default_rng(77), height_mm=0.0)
+    Tt[:, :3, 3] += c
+    obs_t = synthetic_observations(truth, Tt, board)
+    X_all = (np.einsum("nij,kj->nki", Tt[:, :3, :3], board) + Tt[:, None, :3, 3]).reshape(-1, 3)
+    key = obs_t.frame * len(board) + obs_t.corner
+    both = np.intersect1d(key[obs_t.camera == 0], key[obs_t.camera == 1])
+    assert both.size > 100
+    tu = triangulation_uncertainty(truth, cov, X_all[both], sigma_px=SIGMA)
+    T_true_ref = {m: invert_T(truth.T_ref_mirror[m]) for m in range(2)}
+    samples = {m: np.meshgrid(np.linspace(*bands[m], 24), 2 * np.pi * np.arange(96) / 96, indexing="ij") for m in range(2)}
+    g = np.random.default_rng(5)
+    H, TR, SIG = [], [], []
+    for _ in range(16):
+        o = replace(obs, px=obs.px + g.normal(0, SIGMA, obs.px.shape))
+        r = solve(truth, Tb, o, lay, SolveOptions(outlier_rounds=0, huber_px=100.0), prior=prior)
+        st = r.state
+        SIG.append(parameter_covariance(st, r.T_ref_board, o, lay, 0.0, prior).sigma_px)
+        G = align_gauge(st, T_true_ref, truth.surfaces, samples)
+        se = surface_errors(st, T_true_ref, truth.surfaces, G, bands, 20, 72)
+        H.append([(se[m]["rms_um"], se[m]["piston_um"], se[m]["shape_rms_um"], se[m]["normal_rms_mrad"]) for m in range(2)])
+        X = _triangulate(st, obs_t, obs_t.px + g.normal(0, SIGMA, obs_t.px.shape), both, key)
+        Xt = X_all[np.sort(both)]
+        Ta, _ = kabsch(X, Xt)
+        TR.append(np.sqrt(np.mean(np.sum((X @ Ta[:3, :3].T + Ta[:3, 3] - Xt) ** 2, 1))))
+    H = np.array(H)
+    rms = lambda a: np.sqrt(np.mean(np.square(a), axis=0))   # noqa: E731
+    # the residual-based noise estimate (degrees-of-freedom corrected): 2 N = 1400 coordinates -> ~2 % scatter
+    assert abs(np.mean(SIG) / SIGMA - 1) < 0.03
+    # measured (16 re-solves) over predicted (noise part: the prior is centred on the truth).  Measured when
+    # written: height 1.04, piston 0.91, shape 1.04, normals 1.04, triangulation 1.00.  Bounds: a RMS over
+    # maps of ~2000 correlated samples scatters by ~10 % over 16 runs; the piston is one number per run
+    # (chi with 16 degrees of freedom: 18 % sd), so it gets wider bounds
+    for m in range(2):
+        p = su[m]["noise"]
+        assert 0.8 < rms(H[:, m, 0]) / p["height_rms_um"] < 1.25
+        assert 0.55 < rms(H[:, m, 1]) / p["piston_sigma_um"] < 1.5
+        assert 0.8 < rms(H[:, m, 2]) / p["shape_rms_um"] < 1.25
+        assert 0.8 < rms(H[:, m, 3]) / p["normal_rms_mrad"] < 1.25
+    assert 0.8 < rms(np.array(TR)) / tu["noise"]["rms_mm"] < 1.25
+    # the test board fit: the calibration's error through each board's own pose plus the new noise
+    rp = reprojection_uncertainty(truth, cov, Tt, obs_t, board.mean(0), sigma_px=SIGMA)
+    assert rp["noise"]["rms_px"] > rp["pixel_noise_rms_px"] > 0.9 * SIGMA * np.sqrt(2) * np.sqrt(1 - 6 / 70)
+
+
+def test_a_prior_only_adds_information(rigs):
+    """The covariance with a pose prior is never larger than without (in any direction)."""
+    _nominal, _hyp, truth, Tb, obs, board = _problem(rigs, "hyperbola:1", n_boards=6)
+    lay = Layout.build(truth, obs.n_frames, board_centre=board.mean(0))
+    c0 = parameter_covariance(truth, Tb, obs, lay, sigma_px=SIGMA)
+    c1 = parameter_covariance(truth, Tb, obs, lay, prior=PosePrior(truth.T_ref_mirror, truth.T_ref_cam, 0.004, 0.1),
+                              sigma_px=SIGMA)
+    assert c0.prior is None and c1.prior is not None
+    assert np.linalg.eigvalsh(c0.noise - c1.noise).min() > -1e-12 * np.abs(c0.noise).max()
+
+
+def test_planner_predicts_in_seconds_and_says_what_the_protocol_gives():
+    from mirrorlab.calibrate.plan import plan_calibration
+
+    r = plan_calibration("jud2014-compact", boards=8, test_boards=6, model="hyperbola:1", prior="bayes")
+    assert r.seconds < 30
+    d = r.to_dict()
+    assert d["schema"] == "mirrorlab.plan/1" and d["detector_noise_px"] == pytest.approx(0.062)
+    h = r.headline()
+    assert 0 < h["test_reprojection_rms_predicted_px"] < 1.0 and h["triangulation_rms_predicted_mm"] > 0
+    assert all(h[f"{n}.piston_predicted_um"] <= h[f"{n}.height_rms_predicted_um"] * 1.0001 for n in ("top", "bottom"))
+    # more boards of the same protocol never predict a worse calibration
+    r2 = plan_calibration("jud2014-compact", boards=24, test_boards=6, model="hyperbola:1", prior="bayes")
+    for n in ("top", "bottom"):
+        assert r2.headline()[f"{n}.height_rms_predicted_um"] < h[f"{n}.height_rms_predicted_um"]
+    dr = r.prediction["depth_against_range"]
+    assert [row["range_mm"] for row in dr] == sorted(row["range_mm"] for row in dr)
+    s = [row["total"]["depth_sigma_mm"] for row in dr if "total" in row]
+    assert len(s) >= 4 and s[-1] > s[0]    # depth gets worse with range
