@@ -329,6 +329,17 @@ def report_foundation(out_dir: str) -> None:
     click.echo(f"wrote {out_dir}/cad_export.md, deformation.md, poly_capacity.md, foundation.json and deviation maps")
 
 
+@report.command("uncertainty")
+@click.option("--out", "out_dir", default="results/calibration", show_default=True, type=click.Path(file_okay=False))
+@click.option("--seeds", default=20, show_default=True, type=int, help="Synthetic seeds of the validation.")
+def report_uncertainty(out_dir: str, seeds: int) -> None:
+    """Predicted uncertainty against the truth over seeds, and the planner's protocols (results/calibration/uncertainty.*)."""
+    from .reports.uncertainty import uncertainty_report
+
+    p = uncertainty_report(out_dir, seeds=seeds, echo=lambda m: click.echo(m, err=True))
+    click.echo(f"wrote {p} and uncertainty.json")
+
+
 @report.command("render")
 @click.option("--out", "out_dir", default="results/render", show_default=True, type=click.Path(file_okay=False))
 @click.option("--work", "work_dir", default="runs/render-report", show_default=True, type=click.Path(file_okay=False),

@@ -105,6 +105,11 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
     score = json.loads((out / "score.json").read_text())
     assert score["schema"] == "mirrorlab.score/1" and score["n_test_points"] > 100
     assert set(score["mirrors"]) == {"top", "bottom"} and (out / "score.surface.png").exists()
+    # the calibration's covariance predicts every figure the score measures, beside it
+    calib = json.loads((out / "calib.json").read_text())
+    assert calib["uncertainty"]["covariance_file"] == "calib.cov.npz" and (out / "calib.cov.npz").exists()
+    assert score["triangulation_rms_predicted_mm"] > 0 and score["test_reprojection_rms_predicted_px"] > 0
+    assert all(e["height_rms_predicted_um"] > 0 and e["normal_rms_predicted_mrad"] > 0 for e in score["mirrors"].values())
     assert m["headline"]["render_corner_check_mean_px"] < 0.22   # measured 0.073 px (cornerSubPix, half resolution)
     # ... and the depth of one test frame through the as-built geometry and through the calibration
     # (median relative error against the renderer's depth as built: measured 1.77 %, SGBM's
@@ -126,6 +131,17 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
     hf = read_heightfield_exr(next((out / "deform").glob("*.heightfield.exr")))
     again = Deformation(d, spec).ground_truth()
     assert abs(again.values - hf.values).max() < 1e-7  # float32 storage only
+
+
+def test_plan_predicts_a_protocol_and_writes_its_json(run, tmp_path):
+    r = run("plan", "jud2014-compact", "--boards", "6", "--test-boards", "4", "--model", "hyperbola:1",
+            "--json", str(tmp_path / "plan.json"), "--plot", str(tmp_path / "plan.png"))
+    assert r.exit_code == 0, r.output
+    d = json.loads((tmp_path / "plan.json").read_text())
+    assert d["schema"] == "mirrorlab.plan/1" and d["boards"] == 6 and d["inputs"]["prior_weighting"] == "tolerance"
+    assert d["headline"]["triangulation_rms_predicted_mm"] > 0 and (tmp_path / "plan.png").stat().st_size > 10000
+    bad = run("plan", "jud2014-compact", "--distance", "0.5")
+    assert bad.exit_code != 0 and "--distance" in bad.output
 
 
 def test_doctor_reports_a_variant(run):

@@ -131,11 +131,12 @@ def _shared_blocks(layout: Layout) -> tuple[Block, ...]:
 
 def parameter_covariance(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: Layout,
                          reg_weight: float = 0.0, prior: PosePrior | None = None,
-                         sigma_px: float | None = None, prior_spread: float = 1.0) -> ParameterCovariance:
+                         sigma_px: float | None = None, prior_spread: float | np.ndarray = 1.0) -> ParameterCovariance:
     """Covariance of the shared parameters of ``layout`` at ``state`` (the solution of a solve with the same
     ``layout``, ``reg_weight`` and ``prior``), boards marginalised.  ``sigma_px``: the pixel noise per
     coordinate; None estimates it from the residuals (degrees-of-freedom corrected).  ``prior_spread``: the as-built
-    rig's spread about the CAD in units of the prior's sigmas (the prior term is scaled by its square).
+    rig's spread about the CAD in units of the prior's sigmas, one number or one per prior row
+    (the prior term is scaled by its square).
     Raises ``np.linalg.LinAlgError`` when the normal matrix is singular (a freedom nothing observes)."""
     ev = evaluate(state, T_ref_board, obs, layout, None, reg_weight, None)
     W = np.repeat(ev.valid.astype(float), 2)
@@ -162,7 +163,10 @@ def parameter_covariance(state: RigState, T_ref_board: np.ndarray, obs: Observat
     else:
         sigma, source = float(sigma_px), "given"
     C_noise = sigma ** 2 * (X.T @ B @ X)
-    C_prior = prior_spread ** 2 * (X.T @ (Jp.T @ Jp) @ X) if Jp is not None else None
+    C_prior = None
+    if Jp is not None:
+        s2 = np.broadcast_to(np.asarray(prior_spread, float) ** 2, (Jp.shape[0],))
+        C_prior = X.T @ ((Jp.T * s2) @ Jp) @ X
     C_noise = 0.5 * (C_noise + C_noise.T)
     if C_prior is not None:
         C_prior = 0.5 * (C_prior + C_prior.T)

@@ -1,0 +1,240 @@
+"""``mirrorlab report uncertainty``: the predicted uncertainty checked against the truth, and the planner's protocols.
+
+* validation: per seed (assembly, board poses, corner noise), a calibration from synthetic corners
+  (exact projection plus the scene's detector noise, whole boards) through the pipeline's own
+  :func:`~mirrorlab.calibrate.run.calibrate_observations` (CAD start, pose prior), scored as ``mirrorlab
+  score`` scores (heights after the rigid gauge over the test radii, triangulation after one rigid
+  alignment, test board fit); the measured error divided by the predicted sigma, RMS over the seeds.
+  ``exact``: the true mirrors are in the model (the design's hyperbola): noise and prior only.
+  ``deformed``: the scene's manufacturing (objet-sanded): what the model cannot represent shows as bias,
+  ``sqrt(measured^2 - predicted^2)``.
+* protocols: the planner (``mirrorlab plan``) on named and candidate placements.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+__all__ = ["validation", "prior_spreads", "uncertainty_report"]
+
+
+def prior_spreads(tol, state, sigma_rad: float, sigma_mm: float) -> np.ndarray:
+    """Per prior row (:class:`~mirrorlab.calibrate.problem.PosePrior`: mirrors ``m >= 1`` then cameras, 3 rotation
+    and 3 translation rows each) the as-built spread about the CAD in units of the prior's sigma, from the
+    scene's 1-sigma tolerances (approximate: relative to mirror 0, the reference; a tilt of mirror 0 moves a
+    camera by the tilt times its distance from the vertex)."""
+    rows = []
+    for _m in range(1, len(state.T_ref_mirror)):
+        r = np.sqrt(2.0) * np.array([tol.mirror_tilt, tol.mirror_tilt, tol.mirror_clocking])
+        t = np.sqrt(2.0) * np.array([tol.mirror_decentre, tol.mirror_decentre, tol.mirror_axial])
+        rows.append(np.concatenate([r / sigma_rad, t / sigma_mm]))
+    for c in range(len(state.T_ref_cam)):
+        d = float(np.linalg.norm(state.T_ref_cam[c][:3, 3]))
+        r = np.sqrt(tol.camera_rotation ** 2 + np.array([tol.mirror_tilt, tol.mirror_tilt, tol.mirror_clocking]) ** 2)
+        t = np.sqrt(tol.camera_offset ** 2 + np.array([tol.mirror_decentre, tol.mirror_decentre, tol.mirror_axial]) ** 2
+                    + (tol.mirror_tilt * d) ** 2)
+        rows.append(np.concatenate([r / sigma_rad, t / sigma_mm]))
+    return np.concatenate(rows)
+
+
+def _one_seed(scene: str, seed: int, kind: str, model: str, boards: int, test_boards: int, noise_px: float | None):
+    from ..calibrate import uncertainty as U
+    from ..calibrate.dataset import rig_pose_prior_sigma
+    from ..calibrate.models import parse_model
+    from ..calibrate.plan import _whole_boards, draw_boards
+    from ..calibrate.problem import PosePrior
+    from ..calibrate.run import DEFAULT_REG, calibrate_observations, model_state
+    from ..calibrate.setup import start_state, state_from_rig
+    from ..calibrate.synthetic import board_grid, synthetic_observations
+    from ..frames import invert_T
+    from ..geometry.align import kabsch
+    from ..geometry.projection import backproject
+    from ..geometry.rays import ray_midpoints
+    from ..scene.realise import realise
+    from ..scene.scene import load_scene
+    from ..score.score import align_gauge, fit_test_boards, surface_errors
+
+    sc = load_scene(scene)
+    sc = replace(sc, assembly=replace(sc.assembly, seed=seed), deformation=replace(sc.deformation, seed=seed))
+    rr = realise(sc, deform=(kind == "deformed"))
+    truth = state_from_rig(rr, nominal=False)
+    nominal = start_state(rr.model(nominal=True))
+    hyp = {i: h for i, h in enumerate(nominal.hyperbolas)}
+    if kind == "exact":   # the design's hyperbola is the stereo part of the design: exact in hyperbola:1
+        truth = model_state(truth, parse_model("hyperbola:1"), hyperbolas=hyp)
+    sigma = float(noise_px if noise_px is not None else sc.calibration.detector_noise_px)
+    spec = sc.world.board
+    board = board_grid(spec.cols, spec.rows, spec.square_mm)
+    Tb, _ = draw_boards(sc, rr, truth, boards, 1000 + seed)
+    Tt, _ = draw_boards(sc, rr, truth, test_boards, 2000 + seed)
+    g = np.random.default_rng(np.random.SeedSequence([seed, 0x0BC]))
+    n_c = len(truth.camera_names)
+    obs = _whole_boards(synthetic_observations(truth, Tb, board, sigma, g), len(board), n_c)
+    obs_t = _whole_boards(synthetic_observations(truth, Tt, board, sigma, g), len(board), n_c)
+    ps = rig_pose_prior_sigma(sc.assembly.tolerance)
+    t0 = time.perf_counter()
+    res = calibrate_observations(nominal, obs, (spec.cols, spec.rows), model, hyperbolas=hyp, prior_sigma=ps)
+    t_solve = time.perf_counter() - t0
+    if res.result is None or not np.isfinite(res.result.rms_px):
+        return {"seed": seed, "failed": res.reason}
+    r = res.result
+    st = r.state
+    prior = PosePrior(nominal.T_ref_mirror, nominal.T_ref_cam, ps[0], ps[1])
+    spread = prior_spreads(sc.assembly.tolerance, nominal, ps[0], ps[1])
+    reg = DEFAULT_REG if parse_model(model).kind == "spline" else 0.0
+    cov = U.parameter_covariance(st, r.T_ref_board, r.obs, r.layout, reg, prior, prior_spread=spread)
+    # -- measured, as the score measures ----------------------------------------------------------
+    rt, obs_t2, _failed, _rms_all, _e = fit_test_boards(st, obs_t, (spec.cols, spec.rows))
+    bands = U.used_bands(st, rt.T_ref_board, rt.obs)
+    T_true_ref = {m: invert_T(truth.T_ref_mirror[m]) for m in range(len(truth.mirror_names))}
+    samples = {m: np.meshgrid(np.linspace(*bands[m], 24), 2 * np.pi * np.arange(96) / 96, indexing="ij") for m in bands}
+    G = align_gauge(st, T_true_ref, truth.surfaces, samples)
+    se = surface_errors(st, T_true_ref, truth.surfaces, G, bands, 20, 72)
+    su = U.surface_uncertainty(st, cov, bands)
+    X_all = (np.einsum("nij,kj->nki", Tt[:, :3, :3], board) + Tt[:, None, :3, 3]).reshape(-1, 3)
+    key = obs_t.frame * len(board) + obs_t.corner
+    both = np.intersect1d(key[obs_t.camera == 0], key[obs_t.camera == 1])
+    rays = {}
+    for c in (0, 1):
+        s = obs_t.camera == c
+        kk = key[s]
+        sel = np.isin(kk, both)
+        m = st.camera_mirror[c]
+        bp = backproject(st.surfaces[m], st.intrinsics[c], st.T_mirror_cam(c), obs_t.px[s][sel])
+        T = st.T_ref_mirror[m]
+        order = np.argsort(kk[sel])
+        rays[c] = ((bp.origin @ T[:3, :3].T + T[:3, 3])[order], (bp.direction @ T[:3, :3].T)[order])
+    X, *_ = ray_midpoints(rays[0][0], rays[0][1], rays[1][0], rays[1][1])
+    Xt = X_all[np.sort(both)]
+    Ta, _ = kabsch(X, Xt)
+    tri = float(np.sqrt(np.mean(np.sum((X @ Ta[:3, :3].T + Ta[:3, 3] - Xt) ** 2, 1))))
+    pick = np.random.default_rng(0).choice(len(Xt), min(len(Xt), 1500), replace=False)
+    tu = U.triangulation_uncertainty(st, cov, X[pick] @ np.eye(3), (0, 1))
+    rp = U.reprojection_uncertainty(st, cov, rt.T_ref_board, rt.obs, board.mean(0))
+    row: dict[str, Any] = {"seed": seed, "solve_s": t_solve, "sigma_px_estimated": cov.sigma_px, "train_px": r.rms_px,
+                           "test_px": rt.rms_px, "test_px_predicted": rp["total"]["rms_px"],
+                           "triangulation_mm": tri, "triangulation_predicted_mm": tu["total"]["rms_mm"],
+                           "triangulation_predicted_noise_mm": tu["noise"]["rms_mm"], "mirrors": {}}
+    for m, e in se.items():
+        p, pn = su[m]["total"], su[m]["noise"]
+        row["mirrors"][truth.mirror_names[m]] = {
+            "height_rms_um": e["rms_um"], "height_rms_predicted_um": p["height_rms_um"],
+            "piston_um": e["piston_um"], "piston_predicted_um": p["piston_sigma_um"], "piston_predicted_noise_um": pn["piston_sigma_um"],
+            "shape_rms_um": e["shape_rms_um"], "shape_rms_predicted_um": p["shape_rms_um"],
+            "normal_rms_mrad": e["normal_rms_mrad"], "normal_rms_predicted_mrad": p["normal_rms_mrad"]}
+    return row
+
+
+def _ratios(rows: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Per figure: RMS over seeds of measured / predicted, and the bias sqrt(mean(meas^2) - mean(pred^2))."""
+    ok = [r for r in rows if "failed" not in r]
+    pairs: dict[str, list[tuple[float, float]]] = {"test reprojection (px)": [(r["test_px"], r["test_px_predicted"]) for r in ok],
+                                                   "triangulation (mm)": [(r["triangulation_mm"], r["triangulation_predicted_mm"]) for r in ok]}
+    for n in (ok[0]["mirrors"] if ok else {}):
+        for label, a, b in (("height rms", "height_rms_um", "height_rms_predicted_um"), ("piston", "piston_um", "piston_predicted_um"),
+                            ("shape rms", "shape_rms_um", "shape_rms_predicted_um"), ("normals", "normal_rms_mrad", "normal_rms_predicted_mrad")):
+            unit = "mrad" if label == "normals" else "um"
+            pairs[f"{n}: {label} ({unit})"] = [(r["mirrors"][n][a], r["mirrors"][n][b]) for r in ok]
+    out = {}
+    for k, v in pairs.items():
+        m, p = np.array(v).T
+        out[k] = {"measured_rms": float(np.sqrt(np.mean(m ** 2))), "predicted_rms": float(np.sqrt(np.mean(p ** 2))),
+                  "ratio_rms": float(np.sqrt(np.mean((m / p) ** 2))),
+                  "bias": float(np.sqrt(max(np.mean(m ** 2) - np.mean(p ** 2), 0.0)))}
+    return out
+
+
+def validation(scene: str = "jud2014-compact", kind: str = "exact", model: str = "hyperbola:1", seeds: int = 20,
+               boards: int = 20, test_boards: int = 10, noise_px: float | None = None,
+               echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+    say = echo or (lambda m: None)
+    rows = []
+    for k in range(1, seeds + 1):
+        row = _one_seed(scene, k, kind, model, boards, test_boards, noise_px)
+        rows.append(row)
+        if "failed" in row:
+            say(f"  {kind} seed {k}: failed ({row['failed']})")
+            continue
+        mt = next(iter(row["mirrors"].values()))
+        say(f"  {kind} {model} seed {k}: test {row['test_px']:.3f} px (pred {row['test_px_predicted']:.3f}), tri "
+            f"{row['triangulation_mm']:.3f} mm (pred {row['triangulation_predicted_mm']:.3f}), piston {mt['piston_um']:+.1f} um "
+            f"(sigma {mt['piston_predicted_um']:.1f}), shape {mt['shape_rms_um']:.2f} (pred {mt['shape_rms_predicted_um']:.2f}) "
+            f"[{row['solve_s']:.0f} s]")
+    return {"scene": scene, "kind": kind, "model": model, "seeds": seeds, "boards": boards, "test_boards": test_boards,
+            "rows": rows, "ratios": _ratios(rows)}
+
+
+PROTOCOLS = {
+    "jud2014": ({}, "Jud et al.: 0.45-0.9 m, +-3 deg"),
+    "near": ({"distance_mm": (200.0, 400.0)}, "0.2-0.4 m, +-3 deg"),
+    "near-wide": ({"distance_mm": (200.0, 450.0), "elevation_deg": (-10.0, 10.0), "pitch_deg": 30.0, "yaw_deg": 35.0},
+                  "0.2-0.45 m, +-10 deg, larger tilts"),
+    "wide": ({"elevation_deg": (-10.0, 10.0)}, "0.45-0.9 m, +-10 deg"),
+}
+
+
+def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int = 0, models=("spline:8,64", "hyperbola:4"),
+                       echo: Callable[[str], None] | None = None) -> Path:
+    from ..calibrate.plan import plan_calibration
+    from ..serialize import write_json_atomic
+
+    say = echo or (lambda m: None)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    plans = []
+    for model in models:
+        for name, (over, what) in PROTOCOLS.items():
+            for prior in ("tolerance", "bayes"):
+                try:
+                    p = plan_calibration("jud2014-compact", boards=50, model=model, placement_overrides=over, prior=prior)
+                except Exception as e:  # noqa: BLE001 - a protocol the rig cannot see is a row with its reason
+                    plans.append({"protocol": name, "what": what, "model": model, "prior": prior, "failed": str(e)})
+                    continue
+                plans.append({"protocol": name, "what": what, "model": model, "prior": prior, "headline": p.headline(),
+                              "noise_only": {"test_px": p.prediction["test_reprojection"]["noise"]["rms_px"],
+                                             "triangulation_mm": p.prediction["triangulation"]["noise"]["rms_mm"]},
+                              "seconds": p.seconds})
+                say(f"  plan {model} {name} ({prior}): " + ", ".join(f"{k} {v:.3g}" for k, v in p.headline().items() if v is not None))
+    val = [validation(kind="exact", seeds=seeds, echo=say), validation(kind="deformed", seeds=seeds, echo=say)]
+    doc = {"plans": plans, "validation": val, "seconds": time.perf_counter() - t0,
+           "command": f"mirrorlab report uncertainty --out {out_dir} --seeds {seeds}"}
+    write_json_atomic(out / "uncertainty.json", doc)
+    L = ["# Calibration uncertainty: predicted against the truth, and the planner's protocols", "",
+         f"Regenerate: `{doc['command']}` ({doc['seconds'] / 60:.0f} min on 2 cores).", "",
+         "## Predicted against measured over seeds (synthetic corners)", "",
+         "Per seed k = 1..N: assembly errors and (deformed) manufacturing of seed k, board poses drawn by the scene's placement "
+         "(20 train, 10 test), corners by the exact projection plus the scene's detector noise (0.062 px per coordinate); "
+         "calibrated by the pipeline (CAD start, pose prior as `mirrorlab calibrate` weights it); measured as `mirrorlab score` "
+         "measures; predicted: the covariance at the solution (noise from the residuals, plus the prior's pull with the "
+         "scene's tolerances as the as-built spread). Ratio: RMS over seeds of measured / predicted (target 0.75-1.25). "
+         "Bias: sqrt(mean measured^2 - mean predicted^2), the part the uncertainty does not explain (model error).", ""]
+    for v in val:
+        L += [f"### {v['kind']} truth, {v['model']}, {v['seeds']} seeds", "",
+              "| figure | measured (RMS over seeds) | predicted | ratio | bias |", "|---|---|---|---|---|"]
+        for k, e in v["ratios"].items():
+            L.append(f"| {k} | {e['measured_rms']:.4g} | {e['predicted_rms']:.4g} | {e['ratio_rms']:.2f} | {e['bias']:.3g} |")
+        L.append("")
+    L += ["## The planner's protocols (compact rig, 50 + 50 boards, design surfaces: the information limit)", "",
+          "`mirrorlab plan jud2014-compact --boards 50 --model M [--distance ..] [--elevation ..] [--tilt ..] --prior P`. "
+          "tolerance: the pose prior weighted as `mirrorlab calibrate` does (residual per tolerance sigma beside px: as if the corners "
+          "had 1 px of noise), with the as-built rig off the CAD by the prior's sigma; bayes: the prior weighted with the detector noise.", "",
+          "| model | protocol | prior | test px | (noise only) | triangulation mm | (noise only) | height um (top) | piston um | shape um | normals mrad |",
+          "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for p in plans:
+        if "failed" in p:
+            L.append(f"| {p['model']} | {p['protocol']}: {p['what']} | {p['prior']} | failed: {p['failed']} |")
+            continue
+        h = p["headline"]
+        L.append(f"| {p['model']} | {p['protocol']}: {p['what']} | {p['prior']} | {h['test_reprojection_rms_predicted_px']:.3f} | "
+                 f"{p['noise_only']['test_px']:.3f} | {h['triangulation_rms_predicted_mm']:.2f} | {p['noise_only']['triangulation_mm']:.2f} | "
+                 f"{h['top.height_rms_predicted_um']:.1f} | {h['top.piston_predicted_um']:.1f} | {h['top.shape_rms_predicted_um']:.2f} | "
+                 f"{h['top.normal_rms_predicted_mrad']:.3f} |")
+    (out / "uncertainty.md").write_text("\n".join(L) + "\n")
+    return out / "uncertainty.md"
