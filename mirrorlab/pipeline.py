@@ -141,7 +141,11 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
         state["score"] = s
         return {"file": "score.json", "test_reprojection_rms_px": s.test_reprojection_rms_px,
                 "triangulation_rms_mm": s.triangulation_rms_mm,
-                "height_rms_um": {n: e.height_rms_um for n, e in s.mirrors.items()}}
+                "height_rms_um": {n: e.height_rms_um for n, e in s.mirrors.items()},
+                # what the calibration's own covariance predicts for the same figures (model error not included)
+                "test_reprojection_rms_predicted_px": s.document.get("test_reprojection_rms_predicted_px"),
+                "triangulation_rms_predicted_mm": s.document.get("triangulation_rms_predicted_mm"),
+                "height_rms_predicted_um": {n: e.get("height_rms_predicted_um") for n, e in s.document["mirrors"].items()}}
 
     def step_depth() -> dict[str, Any]:
         from .dataset import open as open_dataset
