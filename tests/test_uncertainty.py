@@ -19,11 +19,9 @@ from mirrorlab.calibrate.uncertainty import (parameter_covariance, reprojection_
                                              surface_uncertainty, triangulation_uncertainty)
 from mirrorlab.frames import invert_T
 from mirrorlab.geometry.align import kabsch
-from mirrorlab.geometry.projection import backproject
-from mirrorlab.geometry.rays import ray_midpoints
 from mirrorlab.scene.realise import realise
 from mirrorlab.scene.scene import load_scene
-from mirrorlab.score.score import align_gauge, surface_errors
+from mirrorlab.score.score import align_gauge, surface_errors, triangulate_corners
 
 from test_calibrate import _problem
 
@@ -34,21 +32,6 @@ SIGMA = 0.2   # px per coordinate
 def rigs():
     sc = load_scene("jud2014-compact")
     return realise(sc), realise(sc, deform=False, assembly=False)
-
-
-def _triangulate(st, obs_t, px, both, key):
-    rays = {}
-    for c in (0, 1):
-        s = obs_t.camera == c
-        kk = key[s]
-        sel = np.isin(kk, both)
-        m = st.camera_mirror[c]
-        bp = backproject(st.surfaces[m], st.intrinsics[c], st.T_mirror_cam(c), px[s][sel])
-        T = st.T_ref_mirror[m]
-        order = np.argsort(kk[sel])
-        rays[c] = ((bp.origin @ T[:3, :3].T + T[:3, 3])[order], (bp.direction @ T[:3, :3].T)[order])
-    X, *_ = ray_midpoints(rays[0][0], rays[0][1], rays[1][0], rays[1][1])
-    return X
 
 
 def test_predicted_sigmas_match_a_monte_carlo_of_resolves(rigs):
@@ -79,8 +62,9 @@ def test_predicted_sigmas_match_a_monte_carlo_of_resolves(rigs):
         G = align_gauge(st, T_true_ref, truth.surfaces, samples)
         se = surface_errors(st, T_true_ref, truth.surfaces, G, bands, 20, 72)
         H.append([(se[m]["rms_um"], se[m]["piston_um"], se[m]["shape_rms_um"], se[m]["normal_rms_mrad"]) for m in range(2)])
-        X = _triangulate(st, obs_t, obs_t.px + g.normal(0, SIGMA, obs_t.px.shape), both, key)
-        Xt = X_all[np.sort(both)]
+        keys, X = triangulate_corners(st, obs_t, obs_t.px + g.normal(0, SIGMA, obs_t.px.shape))
+        assert np.array_equal(keys, both)
+        Xt = X_all[both]
         Ta, _ = kabsch(X, Xt)
         TR.append(np.sqrt(np.mean(np.sum((X @ Ta[:3, :3].T + Ta[:3, 3] - Xt) ** 2, 1))))
     H = np.array(H)

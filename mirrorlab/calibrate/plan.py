@@ -21,9 +21,9 @@ import numpy as np
 
 from ..errors import InputError
 from .models import parse_model
-from .problem import Layout, Observations, PosePrior, RigState
+from .problem import Layout, PosePrior, RigState
 from .run import DEFAULT_REG, model_state
-from .synthetic import board_grid, synthetic_observations
+from .synthetic import board_grid, synthetic_observations, whole_boards
 from . import uncertainty as U
 
 __all__ = ["PlanResult", "plan_calibration", "draw_boards", "PLAN_SCHEMA"]
@@ -81,7 +81,7 @@ def draw_boards(sc, rr, truth: RigState, n: int, seed: int, max_tries: int | Non
     tries = max_tries or pl.max_tries
     out, why = [], {}
     for k in range(n):
-        rng = np.random.default_rng(np.random.SeedSequence([seed, k, 0xB0A2D]))
+        rng = pl.rng(seed, k)
         for _attempt in range(tries):
             T = pl.draw(spec, rng, rr.T_world_rig)
             outline = spec.outline_board() @ T[:3, :3].T + T[:3, 3]
@@ -111,12 +111,6 @@ def draw_boards(sc, rr, truth: RigState, n: int, seed: int, max_tries: int | Non
             raise InputError(f"board {k}: no pose seen by every camera after {tries} tries "
                              f"({'; '.join(f'{a} ({b}x)' for a, b in why.items())})", field="world.placement", source=sc.source)
     return np.array(out), why
-
-
-def _whole_boards(obs: Observations, n_corners: int, n_cams: int) -> Observations:
-    key = obs.frame * n_cams + obs.camera
-    ids, counts = np.unique(key, return_counts=True)
-    return obs.subset(np.isin(key, ids[counts == n_corners]))
 
 
 def plan_calibration(scene: str, placement: str | None = None, boards: int | None = None, test_boards: int | None = None,
@@ -166,8 +160,8 @@ def plan_calibration(scene: str, placement: str | None = None, boards: int | Non
         f"detector noise {sigma:.3f} px")
     Tb, why_train = draw_boards(sc, rr, st, n_train, seed)
     Tt, why_test = draw_boards(sc, rr, st, n_test, seed + 1)
-    obs = _whole_boards(synthetic_observations(st, Tb, board), len(board), len(st.camera_names))
-    obs_t = _whole_boards(synthetic_observations(st, Tt, board), len(board), len(st.camera_names))
+    obs = whole_boards(synthetic_observations(st, Tb, board), len(board), len(st.camera_names))
+    obs_t = whole_boards(synthetic_observations(st, Tt, board), len(board), len(st.camera_names))
     lay = Layout.build(st, obs.n_frames, board_centre=board.mean(0))
     ps = rig_pose_prior_sigma(sc.assembly.tolerance)
     if prior not in ("tolerance", "bayes", "none"):
@@ -178,12 +172,7 @@ def plan_calibration(scene: str, placement: str | None = None, boards: int | Non
     cov = U.parameter_covariance(st, Tb, obs, lay, reg, pp, sigma_px=sigma, prior_spread=k)
     # the score's radii: those of the test corners' reflection points
     bands = U.used_bands(st, Tt, obs_t)
-    g = np.random.default_rng(0)
-    ray_px = {}
-    for c in range(len(st.camera_names)):
-        p = obs_t.px[obs_t.camera == c]
-        ray_px[c] = p[g.choice(len(p), min(len(p), 60), replace=False)] if len(p) else p
-    pred = U.describe(st, cov, bands, ray_px)
+    pred = U.describe(st, cov, bands, obs_t)
     pred["test_reprojection"] = U.reprojection_uncertainty(st, cov, Tt, obs_t, board.mean(0))
     X = np.einsum("fij,kj->fki", Tt[:, :3, :3], board) + Tt[:, None, :3, 3]
     key = obs_t.frame * len(board) + obs_t.corner

@@ -10,7 +10,7 @@ import numpy as np
 
 from .problem import Observations, RigState, evaluate
 
-__all__ = ["board_grid", "boards_around", "synthetic_observations"]
+__all__ = ["board_grid", "boards_around", "synthetic_observations", "whole_boards"]
 
 
 def board_grid(cols: int, rows: int, square_mm: float) -> np.ndarray:
@@ -63,3 +63,11 @@ def synthetic_observations(state: RigState, T_ref_board: np.ndarray, board: np.n
     if noise_px > 0:
         px = px + (rng or np.random.default_rng(0)).normal(0, noise_px, px.shape)
     return Observations(obs.frame[ok], obs.camera[ok], obs.corner[ok], px[ok], board, obs.frame_labels)
+
+
+def whole_boards(obs: Observations, n_corners: int, n_cameras: int) -> Observations:
+    """``obs`` without the (board pose, camera) views that miss any of the ``n_corners`` corners: the
+    detector finds whole boards only."""
+    key = obs.frame * n_cameras + obs.camera
+    ids, counts = np.unique(key, return_counts=True)
+    return obs.subset(np.isin(key, ids[counts == n_corners]))

@@ -315,7 +315,7 @@ def point_jacobians(state: RigState, cov: ParameterCovariance, X_ref: np.ndarray
         Jx[:, 0, k] = np.asarray(Jb[2 * rows, 3 * fr + k]).ravel()
         Jx[:, 1, k] = np.asarray(Jb[2 * rows + 1, 3 * fr + k]).ravel()
     valid = ev.valid.copy()
-    for i, c in enumerate(cameras):
+    for c in cameras:
         s = ca == c
         valid[s] &= state.intrinsics[c].in_image(ev.px[s], 0.0)
     return Jx.reshape(P, C, 2, 3), Jp, valid.reshape(P, C), ev.px.reshape(P, C, 2)
@@ -349,12 +349,17 @@ def point_uncertainty(state: RigState, cov: ParameterCovariance, X_ref: np.ndarr
 
 
 def triangulation_uncertainty(state: RigState, cov: ParameterCovariance, X_ref: np.ndarray, cameras=(0, 1),
-                              sigma_px: float | None = None, remove_rigid: bool = True) -> dict[str, Any]:
+                              sigma_px: float | None = None, remove_rigid: bool = True,
+                              max_points: int | None = None) -> dict[str, Any]:
     """Expected RMS (mm) of the triangulation error of points ``X_ref`` ``(P, 3)`` (the score's rule: after one
     rigid alignment of all points when ``remove_rigid``), split into the calibration's part (per
-    covariance part) and the new pixels' noise."""
+    covariance part) and the new pixels' noise.  ``max_points``: an expected RMS needs only a sample of
+    the points; at most that many, drawn with a fixed seed."""
+    X_ref = np.asarray(X_ref, float).reshape(-1, 3)
+    if max_points is not None and len(X_ref) > 0:
+        X_ref = X_ref[np.random.default_rng(0).choice(len(X_ref), min(len(X_ref), max_points), replace=False)]
     M, D, ok = point_uncertainty(state, cov, X_ref, cameras, sigma_px)
-    X = np.asarray(X_ref, float).reshape(-1, 3)[ok]
+    X = X_ref[ok]
     M, D = M[ok], D[ok]
     P = len(X)
     if P == 0:
@@ -473,21 +478,22 @@ DEPTH_RANGES_MM = (250.0, 450.0, 600.0, 900.0, 1200.0, 1600.0, 2500.0, 4000.0)
 
 
 def describe(state: RigState, cov: ParameterCovariance, bands: Mapping[int, tuple[float, float]],
-             ray_px: Mapping[int, np.ndarray] | None = None, ranges_mm: Sequence[float] = DEPTH_RANGES_MM,
-             sigma_px: float | None = None) -> dict[str, Any]:
+             obs: Observations | None = None, ranges_mm: Sequence[float] = DEPTH_RANGES_MM,
+             sigma_px: float | None = None, n_rays: int = 60) -> dict[str, Any]:
     """The uncertainty section of a CALIB.json (or of a plan): covariance summary, per mirror height and
-    normal predictions with sigma maps, per camera ray sigmas at ``ray_px`` (camera index -> ``(K, 2)``),
-    depth against range for the first two cameras."""
+    normal predictions with sigma maps, per camera the median ray sigmas over ``n_rays`` pixels of ``obs``
+    (drawn with a fixed seed), depth against range for the first two cameras."""
     su = surface_uncertainty(state, cov, bands)
     out: dict[str, Any] = {**cov.summary(),
                            "mirrors": {state.mirror_names[m]: e for m, e in su.items()}}
     rays = {}
-    for c, px in (ray_px or {}).items():
+    g = np.random.default_rng(0)
+    for c in range(len(state.camera_names)) if obs is not None else ():
+        px = obs.px[obs.camera == c]
         if len(px):
-            r = ray_uncertainty(state, cov, c, px)
-            rays[state.camera_names[c]] = {k: (v if not isinstance(v, dict) else
-                                              {kk: vv for kk, vv in v.items() if kk.endswith("median_mrad") or kk.endswith("median_um")})
-                                           for k, v in r.items() if k not in ("px", "valid")}
+            r = ray_uncertainty(state, cov, c, px[g.choice(len(px), min(len(px), n_rays), replace=False)])
+            rays[state.camera_names[c]] = {part: {k: v for k, v in r[part].items() if k.endswith("_median_mrad")
+                                                  or k.endswith("_median_um")} for part in cov.parts() if part in r}
     out["rays"] = rays
     if len(state.camera_names) >= 2:
         out["depth_against_range"] = depth_against_range(state, cov, ranges_mm, (0, 1), sigma_px=sigma_px)
@@ -502,12 +508,7 @@ def for_solve(result, reg_weight: float, prior: PosePrior | None, sigma_px: floa
     except (np.linalg.LinAlgError, ValueError) as e:
         return None, {"reason": f"no covariance: the normal matrix is singular ({e})"}
     bands = used_bands(result.state, result.T_ref_board, result.obs)
-    g = np.random.default_rng(0)
-    ray_px = {}
-    for c in range(len(result.state.camera_names)):
-        p = result.obs.px[result.obs.camera == c]
-        ray_px[c] = p[g.choice(len(p), min(len(p), 60), replace=False)] if len(p) else p
-    return cov, describe(result.state, cov, bands, ray_px, sigma_px=sigma_px)
+    return cov, describe(result.state, cov, bands, result.obs, sigma_px=sigma_px)
 
 
 def reprojection_uncertainty(state: RigState, cov: ParameterCovariance, T_ref_board: np.ndarray, obs: Observations,

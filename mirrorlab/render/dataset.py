@@ -161,7 +161,7 @@ def _draw_board(rr: RealRig, renderer, frame: int, seed: int) -> tuple[np.ndarra
 
     sc = rr.scene
     pl, spec, room = sc.world.placement, sc.world.board, sc.world.room
-    rng = np.random.default_rng(np.random.SeedSequence([seed, frame, 0xB0A2D]))
+    rng = pl.rng(seed, frame)
     why: dict[str, int] = {}
     for attempt in range(1, pl.max_tries + 1):
         T = pl.draw(spec, rng, rr.T_world_rig)

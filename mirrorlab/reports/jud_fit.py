@@ -138,16 +138,12 @@ def as_built(scene: str, spec) -> Any:
 def _observations(truth, T_world_ref: np.ndarray, T_world_board: np.ndarray, board: np.ndarray, noise_px: float,
                   rng: np.random.Generator):
     """Synthetic corners of every board in every camera, noisy, whole boards only (as the detector)."""
-    from ..calibrate.synthetic import synthetic_observations
+    from ..calibrate.synthetic import synthetic_observations, whole_boards
     from ..frames import invert_T
 
     T_ref_board = invert_T(T_world_ref)[None] @ T_world_board
     obs = synthetic_observations(truth, T_ref_board, board, noise_px, rng)
-    K = len(board)
-    key = obs.frame * len(truth.camera_names) + obs.camera
-    ids, counts = np.unique(key, return_counts=True)
-    keep = np.isin(key, ids[counts == K])
-    return obs.subset(keep)
+    return whole_boards(obs, len(board), len(truth.camera_names))
 
 
 def synthetic_table(rr, protocol: Protocol, models: Sequence[str], poses_train: np.ndarray, poses_test: np.ndarray,

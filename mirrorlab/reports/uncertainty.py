@@ -13,7 +13,6 @@
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -47,18 +46,16 @@ def _one_seed(scene: str, seed: int, kind: str, model: str, boards: int, test_bo
     from ..calibrate import uncertainty as U
     from ..calibrate.dataset import rig_pose_prior_sigma
     from ..calibrate.models import parse_model
-    from ..calibrate.plan import _whole_boards, draw_boards
+    from ..calibrate.plan import draw_boards
     from ..calibrate.problem import PosePrior
     from ..calibrate.run import DEFAULT_REG, calibrate_observations, model_state
     from ..calibrate.setup import start_state, state_from_rig
-    from ..calibrate.synthetic import board_grid, synthetic_observations
+    from ..calibrate.synthetic import board_grid, synthetic_observations, whole_boards
     from ..frames import invert_T
     from ..geometry.align import kabsch
-    from ..geometry.projection import backproject
-    from ..geometry.rays import ray_midpoints
     from ..scene.realise import realise
     from ..scene.scene import load_scene
-    from ..score.score import align_gauge, fit_test_boards, surface_errors
+    from ..score.score import align_gauge, fit_test_boards, surface_errors, triangulate_corners
 
     sc = load_scene(scene)
     sc = replace(sc, assembly=replace(sc.assembly, seed=seed), deformation=replace(sc.deformation, seed=seed))
@@ -75,8 +72,8 @@ def _one_seed(scene: str, seed: int, kind: str, model: str, boards: int, test_bo
     Tt, _ = draw_boards(sc, rr, truth, test_boards, 2000 + seed)
     g = np.random.default_rng(np.random.SeedSequence([seed, 0x0BC]))
     n_c = len(truth.camera_names)
-    obs = _whole_boards(synthetic_observations(truth, Tb, board, sigma, g), len(board), n_c)
-    obs_t = _whole_boards(synthetic_observations(truth, Tt, board, sigma, g), len(board), n_c)
+    obs = whole_boards(synthetic_observations(truth, Tb, board, sigma, g), len(board), n_c)
+    obs_t = whole_boards(synthetic_observations(truth, Tt, board, sigma, g), len(board), n_c)
     ps = rig_pose_prior_sigma(sc.assembly.tolerance)
     t0 = time.perf_counter()
     res = calibrate_observations(nominal, obs, (spec.cols, spec.rows), model, hyperbolas=hyp, prior_sigma=ps)
@@ -98,24 +95,11 @@ def _one_seed(scene: str, seed: int, kind: str, model: str, boards: int, test_bo
     se = surface_errors(st, T_true_ref, truth.surfaces, G, bands, 20, 72)
     su = U.surface_uncertainty(st, cov, bands)
     X_all = (np.einsum("nij,kj->nki", Tt[:, :3, :3], board) + Tt[:, None, :3, 3]).reshape(-1, 3)
-    key = obs_t.frame * len(board) + obs_t.corner
-    both = np.intersect1d(key[obs_t.camera == 0], key[obs_t.camera == 1])
-    rays = {}
-    for c in (0, 1):
-        s = obs_t.camera == c
-        kk = key[s]
-        sel = np.isin(kk, both)
-        m = st.camera_mirror[c]
-        bp = backproject(st.surfaces[m], st.intrinsics[c], st.T_mirror_cam(c), obs_t.px[s][sel])
-        T = st.T_ref_mirror[m]
-        order = np.argsort(kk[sel])
-        rays[c] = ((bp.origin @ T[:3, :3].T + T[:3, 3])[order], (bp.direction @ T[:3, :3].T)[order])
-    X, *_ = ray_midpoints(rays[0][0], rays[0][1], rays[1][0], rays[1][1])
-    Xt = X_all[np.sort(both)]
+    both, X = triangulate_corners(st, obs_t)
+    Xt = X_all[both]
     Ta, _ = kabsch(X, Xt)
     tri = float(np.sqrt(np.mean(np.sum((X @ Ta[:3, :3].T + Ta[:3, 3] - Xt) ** 2, 1))))
-    pick = np.random.default_rng(0).choice(len(Xt), min(len(Xt), 1500), replace=False)
-    tu = U.triangulation_uncertainty(st, cov, X[pick] @ np.eye(3), (0, 1))
+    tu = U.triangulation_uncertainty(st, cov, X, (0, 1), max_points=1500)
     rp = U.reprojection_uncertainty(st, cov, rt.T_ref_board, rt.obs, board.mean(0))
     row: dict[str, Any] = {"seed": seed, "solve_s": t_solve, "sigma_px_estimated": cov.sigma_px, "train_px": r.rms_px,
                            "test_px": rt.rms_px, "test_px_predicted": rp["total"]["rms_px"],

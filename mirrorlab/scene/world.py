@@ -156,6 +156,11 @@ class BoardPlacement:
         if self.max_tries < 1:
             raise InputError("must be >= 1", field="max_tries")
 
+    @staticmethod
+    def rng(seed: int, frame: int) -> np.random.Generator:
+        """The generator frame ``frame``'s board draws come from (``render dataset --seed``, the planner)."""
+        return np.random.default_rng(np.random.SeedSequence([seed, frame, 0xB0A2D]))
+
     def draw(self, spec: BoardSpec, rng: np.random.Generator, T_world_rig: np.ndarray) -> np.ndarray:
         """One candidate ``T_world_board`` ``(4, 4)``."""
         az = math.radians(rng.uniform(*self.azimuth_deg))

@@ -29,6 +29,7 @@ from ..calibrate.dataset import detect_dataset, load_dataset, observations_from_
 from ..calibrate.problem import Layout, RigState, evaluate
 from ..calibrate.setup import init_board_poses
 from ..calibrate.synthetic import board_grid
+from ..calibrate.uncertainty import used_bands
 from ..calibrate.solver import SolveOptions, per_point_errors, solve
 from ..errors import InputError
 from ..frames import invert_T, rotation_from_rotvec
@@ -37,7 +38,8 @@ from ..geometry.projection import backproject
 from ..geometry.rays import ray_midpoints
 from ..serialize import DocumentResult, read_json, write_json_atomic
 
-__all__ = ["SCORE_SCHEMA", "ScoreSummary", "MirrorScore", "score_calibration", "fit_test_boards", "align_gauge", "surface_errors", "GAUGE_NOTE"]
+__all__ = ["SCORE_SCHEMA", "ScoreSummary", "MirrorScore", "score_calibration", "fit_test_boards", "align_gauge", "surface_errors", "GAUGE_NOTE",
+           "triangulate_corners"]
 
 SCORE_SCHEMA = "mirrorlab.score/1"
 GAUGE_NOTE = ("one rigid transform (6 DOF) of the whole calibrated rig, fitted to the true mirror surfaces: the board "
@@ -204,17 +206,7 @@ def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | P
     T_true_ref = {m: invert_T(T_world_true[m]) @ T_world_true[0] for m in range(len(names))}  # true ref -> true mirror m
     true_surf = {m: rt.surfaces[rt.mirror_index(n)] for m, n in enumerate(names)}
     # region the cameras use: radii of the test reflection points on each mirror
-    bands = {}
-    ev = evaluate(r.state, r.T_ref_board, r.obs, None)
-    for c in range(len(state.camera_names)):
-        m = state.camera_mirror[c]
-        s = (r.obs.camera == c) & ev.valid
-        if s.any():
-            rad = np.hypot(ev.start_xy[s, 0], ev.start_xy[s, 1])
-            lo, hi = float(rad.min()), float(rad.max())
-            if m in bands:
-                lo, hi = min(lo, bands[m][0]), max(hi, bands[m][1])
-            bands[m] = (lo, hi)
+    bands = used_bands(r.state, r.T_ref_board, r.obs)
     samples = {}
     for m, (lo, hi) in bands.items():
         R, P = np.meshgrid(np.linspace(lo, hi, 24), 2 * np.pi * np.arange(96) / 96, indexing="ij")
@@ -279,6 +271,26 @@ def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | P
         surface_error_maps({names[m]: e for m, e in surf.items()}, out.with_name(out.stem + ".surface.png"),
                            f"{cal['model']}: calibrated - true surface")
     return ScoreSummary.from_dict(doc)
+
+
+def triangulate_corners(state: RigState, obs, px: np.ndarray | None = None, cameras=(0, 1)):
+    """Midpoint triangulation of every corner that both ``cameras`` see in ``obs`` (pixels ``px`` ``(N, 2)``,
+    default ``obs.px``).  Returns ``(key, X_ref)``: ``key = frame * n_corners + corner`` ``(P,)`` sorted, and
+    the points ``(P, 3)`` (mm, reference frame)."""
+    px = obs.px if px is None else px
+    key = obs.frame * len(obs.board_points) + obs.corner
+    both = np.intersect1d(key[obs.camera == cameras[0]], key[obs.camera == cameras[1]])
+    rays = []
+    for c in cameras:
+        s = obs.camera == c
+        sel = np.isin(key[s], both)
+        m = state.camera_mirror[c]
+        bp = backproject(state.surfaces[m], state.intrinsics[c], state.T_mirror_cam(c), px[s][sel])
+        T = state.T_ref_mirror[m]
+        order = np.argsort(key[s][sel])
+        rays.append(((bp.origin @ T[:3, :3].T + T[:3, 3])[order], (bp.direction @ T[:3, :3].T)[order]))
+    X, *_ = ray_midpoints(rays[0][0], rays[0][1], rays[1][0], rays[1][1])
+    return both, X
 
 
 def _triangulation(r, views, ds, state: RigState, G: np.ndarray, T_world_reftrue: np.ndarray) -> dict[str, Any]:
@@ -363,7 +375,5 @@ def _predicted(calib_path: Path, cal: Mapping[str, Any], state: RigState, r, ban
                                                                            r.obs.board_points.mean(0))}
     X = tri.get("points_ref_cal")
     if X is not None and len(X):
-        g = np.random.default_rng(0)
-        pick = g.choice(len(X), min(len(X), 1500), replace=False)   # an expected RMS: a sample of the points
-        out["triangulation"] = U.triangulation_uncertainty(state, cov, X[pick], tuple(tri.get("cameras", (0, 1))))
+        out["triangulation"] = U.triangulation_uncertainty(state, cov, X, tuple(tri.get("cameras", (0, 1))), max_points=1500)
     return out
