@@ -505,7 +505,11 @@ def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_pat
 # ----------------------------------------------------------------------------- calibrate / score
 @main.command()
 @click.argument("train_dir", type=click.Path(file_okay=False, exists=True))
-@click.option("--model", required=True, help="hyperbola:N, poly:K, polyfourier:K,M or spline:NR,NPHI.")
+@click.option("--model", required=True, help="hyperbola:N, poly:K, polyfourier:K,M or spline:NR,NPHI; auto: chosen by "
+              "cross-validation among --candidates (held-out error, then the uncertainty; CALIB.json says why).")
+@click.option("--candidates", default=None, help='With --model auto: space-separated models (default: "hyperbola:1 '
+              'hyperbola:4 polyfourier:6,4 spline:8,32 spline:8,64"). Each costs (folds + 1) calibrations.')
+@click.option("--folds", default=3, show_default=True, type=int, help="With --model auto: cross-validation folds (by frame).")
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="CALIB.json to write.")
 @click.option("--reg", "reg_weight", default=None, type=float, help="Spline smoothness weight (1/mm); default 2 (results/calibration/spline_smoothness.md).")
 @click.option("--max-frames", default=None, type=int, help="Use only the first N frames.")
@@ -513,14 +517,16 @@ def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_pat
 @click.option("--intrinsics", "intrinsics_dirs", multiple=True, type=click.Path(file_okay=False, exists=True),
               help="Pinhole dataset of one camera (mirrorlab render pinhole CAMERA): pre-calibrate its intrinsics "
                    "with OpenCV instead of taking the rig file's. Repeat per camera.")
-def calibrate(train_dir, model, out_path, reg_weight, max_frames, workers, intrinsics_dirs) -> None:
+def calibrate(train_dir, model, candidates, folds, out_path, reg_weight, max_frames, workers, intrinsics_dirs) -> None:
     """Calibrate a rendered rig dataset (mirror shapes, rig poses, board poses) from detected corners."""
     from .calibrate.dataset import calibrate_dataset
     from .calibrate.run import DEFAULT_REG
 
+    if candidates is not None and model != "auto":
+        raise click.BadParameter("only with --model auto", param_hint="--candidates")
     r = calibrate_dataset(train_dir, model, out_path, reg_weight=DEFAULT_REG if reg_weight is None else reg_weight,
                           echo=lambda m: click.echo(m, err=True), workers=workers, max_frames=max_frames,
-                          intrinsics_dirs=intrinsics_dirs)
+                          intrinsics_dirs=intrinsics_dirs, candidates=candidates, folds=folds)
     if not r.ok:
         click.echo(f"calibration failed: {r.reason}; wrote {out_path}", err=True)
         sys.exit(1)
@@ -557,9 +563,9 @@ def score(calib, test_dir, out_path, max_frames) -> None:
 @click.option("--distance", default=None, help="MIN,MAX board distance (mm), replacing the placement's.")
 @click.option("--elevation", "elev", default=None, help="MIN,MAX board elevation (deg), replacing the placement's.")
 @click.option("--tilt", default=None, help="YAW,PITCH,ROLL board turn limits (deg), replacing the placement's.")
-@click.option("--prior", default="tolerance", show_default=True, type=click.Choice(["tolerance", "bayes", "none"]),
-              help="Weighting of the pose prior: as mirrorlab calibrate does (tolerance), Bayes-consistent with the "
-                   "detector noise (bayes), or none.")
+@click.option("--prior", default="bayes", show_default=True, type=click.Choice(["bayes", "tolerance", "none"]),
+              help="Weighting of the pose prior: Bayes-consistent with the detector noise, as mirrorlab calibrate does "
+                   "(bayes); in units of the tolerance beside px, as calibrate did before (tolerance); or none.")
 @click.option("--json", "json_path", default=None, type=click.Path(dir_okay=False), help="Write the prediction (JSON).")
 @click.option("--plot", "plot_path", default=None, type=click.Path(dir_okay=False), help="Write the uncertainty plot (PNG).")
 def plan(scene, placement, boards, test_boards, model, seed, noise_px, distance, elev, tilt, prior, json_path, plot_path) -> None:

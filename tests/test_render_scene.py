@@ -362,13 +362,58 @@ def test_named_placements(tmp_path):
     p = tmp_path / "two.toml"
     p.write_text(text)
     sc = load_scene(p)
-    assert sc.world.placement_name == "jud2014" and sc.world.placement.distance_mm == (450.0, 900.0)
+    assert sc.world.placement_name == "near-to-far" and len(sc.world.placement.bands) == 3
+    ref = sc.with_reference_placement()     # the paper's protocol, as the reports render
+    assert ref.world.placement_name == "jud2014" and ref.world.placement.distance_mm == (450.0, 900.0)
     far = sc.with_placement("far")
     assert far.world.placement_name == "far" and far.world.placement.distance_mm == (1000.0, 1500.0)
     back = Scene.from_dict(far.to_dict())
     assert back.world.placement == far.world.placement and back.world.placement_name == "far"
-    with pytest.raises(InputError, match=re.escape(str(p)) + ".*world.placements.*far, jud2014"):
+    with pytest.raises(InputError, match=re.escape(str(p)) + ".*world.placements.*far, jud2014, near-to-far"):
         sc.with_placement("near")
-    p.write_text(text.replace('placement = "jud2014"', 'placement = "near"'))
+    p.write_text(text.replace('placement = "near-to-far"', 'placement = "near"'))
     with pytest.raises(InputError, match=re.escape(str(p)) + ": world.placement"):
         load_scene(p)
+    p.write_text(text.replace('reference_placement = "jud2014"', 'reference_placement = "paper"'))
+    with pytest.raises(InputError, match="world.reference_placement"):
+        load_scene(p)
+
+
+def test_a_protocol_of_bands_draws_each_prefix_in_its_shares(tmp_path):
+    """Frame k of a banded placement is drawn in the band furthest below its share, so any first N
+    frames follow the protocol; each band's boards land at its distances and elevations; a scene that
+    gains another named protocol keeps the config hash of datasets drawn from the old one."""
+    import math
+
+    from mirrorlab.render.dataset import _config, _config_hash
+    from mirrorlab.scene.realise import realise
+    from mirrorlab.scene.scene import load_scene
+    from mirrorlab.scene.world import BoardPlacement, PlacementBand
+
+    pl = BoardPlacement(bands=(PlacementBand((200.0, 300.0), (-10.0, 10.0), 2.0), PlacementBand((500.0, 900.0), (-3.0, 3.0), 1.0)))
+    idx = [pl.band_index(k) for k in range(30)]
+    for n in range(1, 31):
+        assert abs(idx[:n].count(0) - 2 * n / 3) <= 1.0
+    sc = load_scene("jud2014-compact")
+    rr = realise(sc, deform=False, assembly=False)
+    spec = sc.world.board
+    for k in range(12):
+        f = sc.world.placement.for_frame(k)
+        b = sc.world.placement.bands[sc.world.placement.band_index(k)]
+        assert f.bands == () and f.distance_mm == b.distance_mm and f.yaw_deg == (b.yaw_deg or sc.world.placement.yaw_deg)
+        T = f.draw(spec, f.rng(5, k), rr.T_world_rig)
+        c_rig = (np.linalg.inv(rr.T_world_rig) @ np.append(T[:3, :3] @ spec.outline_board().mean(0) + T[:3, 3], 1.0))[:3]
+        d = math.hypot(c_rig[0], c_rig[1])
+        assert b.distance_mm[0] - 120 < d < b.distance_mm[1] + 120      # the board's centre, give or take its size
+    assert sc.world.placement.distance_range_mm() == (200.0, 900.0)
+    with pytest.raises(Exception, match="share"):
+        PlacementBand((200.0, 300.0), (-1.0, 1.0), 0.0)
+    ref = sc.with_reference_placement()
+    more = ref.with_placement("jud2014")
+    import dataclasses
+    fewer = dataclasses.replace(ref, world=dataclasses.replace(ref.world, placements={"jud2014": ref.world.placements["jud2014"]},
+                                                               reference_placement=""))
+    rr2 = realise(ref, deform=False, assembly=False)
+    h = lambda s: _config_hash(_config(s, rr2, 1.0, 1, 0, None, False, False))   # noqa: E731
+    assert h(more) == h(fewer)
+    assert h(sc) != h(ref)

@@ -116,3 +116,30 @@ def test_planner_predicts_in_seconds_and_says_what_the_protocol_gives():
     assert [row["range_mm"] for row in dr] == sorted(row["range_mm"] for row in dr)
     s = [row["total"]["depth_sigma_mm"] for row in dr if "total" in row]
     assert len(s) >= 4 and s[-1] > s[0]    # depth gets worse with range
+
+
+def test_bayes_weighted_prior_gives_the_posterior_covariance(rigs):
+    """With the prior's solver sigma at tolerance / noise (as calibrate weights it) and the as-built spread
+    equal to the tolerance, noise + prior parts add up to sigma^2 A^-1: the Bayesian posterior; weighting
+    it as if the corners had 1 px of noise (the old rule) is far from it."""
+    from mirrorlab.calibrate.dataset import rig_pose_prior_sigma
+    from mirrorlab.calibrate.problem import _prior_rows, evaluate
+
+    _nominal, _hyp, truth, Tb, obs, board = _problem(rigs, "hyperbola:1", n_boards=6)
+    tol = load_scene("jud2014-compact").assembly.tolerance
+    noise = 0.062
+    ps, pb = rig_pose_prior_sigma(tol), rig_pose_prior_sigma(tol, noise)
+    assert pb == pytest.approx((ps[0] / noise, ps[1] / noise))
+    lay = Layout.build(truth, obs.n_frames, board_centre=board.mean(0))
+    prior = PosePrior(truth.T_ref_mirror, truth.T_ref_cam, *pb)
+    cov = parameter_covariance(truth, Tb, obs, lay, 0.0, prior, sigma_px=noise, prior_spread=noise)
+    # the posterior, written out: (J_o^T J_o / s^2 + J_p^T J_p / s^2 ...) in tolerance units, boards marginalised
+    ev = evaluate(truth, Tb, obs, lay, None, 0.0, None)
+    Jo = ev.J.toarray()[np.repeat(ev.valid, 2)]
+    _r, Jp = _prior_rows(truth, PosePrior(truth.T_ref_mirror, truth.T_ref_cam, *ps), {(b.kind, b.index): b for b in lay.blocks}, lay.n)
+    post = np.linalg.inv(Jo.T @ Jo / noise ** 2 + Jp.T @ Jp)[:lay.n_shared, :lay.n_shared]
+    total = cov.noise + cov.prior
+    assert np.allclose(total, post, rtol=1e-6, atol=1e-9 * np.abs(post).max())
+    old = parameter_covariance(truth, Tb, obs, lay, 0.0, PosePrior(truth.T_ref_mirror, truth.T_ref_cam, *ps), sigma_px=noise)
+    d = np.sqrt(np.diag(post))
+    assert np.max(np.abs(np.sqrt(np.diag(old.noise + old.prior)) / d - 1)) > 0.3

@@ -172,25 +172,47 @@ class CalibrationSummary(DocumentResult):
         return cls.from_dict(read_json(path), source=str(path))
 
 
-def rig_pose_prior_sigma(tol) -> tuple[float, float]:
+def rig_pose_prior_sigma(tol, detector_noise_px: float | None = None) -> tuple[float, float]:
     """``(rad, mm)`` of the Gaussian prior holding the rig poses to the CAD rig: sqrt(2) times the largest
-    rotational and translational assembly tolerance (``tol``: the scene's ``assembly.tolerance``)."""
-    return (float(np.sqrt(2.0) * max(tol.mirror_tilt, tol.mirror_clocking, tol.camera_rotation)),
-            float(np.sqrt(2.0) * max(tol.mirror_decentre, tol.mirror_axial, tol.camera_offset)))
+    rotational and translational assembly tolerance (``tol``: the scene's ``assembly.tolerance``).
+
+    ``detector_noise_px``: the solver's sigmas instead.  Its cost adds the prior's residuals (pose offset
+    over sigma) to pixel residuals in px, which weights the prior as if the corners had 1 px of noise.
+    Dividing both terms by their own sigma (Bayes) puts the prior's sigma in the solver at
+    ``tolerance / detector_noise_px``: about 16x weaker than the tolerance itself at 0.06 px."""
+    s = (float(np.sqrt(2.0) * max(tol.mirror_tilt, tol.mirror_clocking, tol.camera_rotation)),
+         float(np.sqrt(2.0) * max(tol.mirror_decentre, tol.mirror_axial, tol.camera_offset)))
+    if detector_noise_px is None:
+        return s
+    if not detector_noise_px > 0:
+        raise InputError(f"must be > 0, got {detector_noise_px}", field="calibration.detector_noise_px")
+    return (s[0] / float(detector_noise_px), s[1] / float(detector_noise_px))
 
 
 def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, options: SolveOptions | None = None,
                       reg_weight: float = DEFAULT_REG, echo: Callable[[str], None] | None = None,
                       workers: int = 2, max_frames: int | None = None, plot: bool = True,
-                      intrinsics_dirs: tuple[str | Path, ...] = ()) -> CalibrationSummary:
+                      intrinsics_dirs: tuple[str | Path, ...] = (), candidates: str | None = None,
+                      folds: int = 3) -> CalibrationSummary:
     """Calibrate ``model`` on a rendered dataset and write ``out`` (CALIB.json, the summary's ``to_dict``);
     returns the :class:`CalibrationSummary` (a failed calibration too: ``ok`` False and its ``reason``).
+
+    ``model = "auto"``: the model is chosen among ``candidates`` (space-separated; None: the default
+    list) by ``folds``-fold cross-validation and the uncertainty (:mod:`.select`); CALIB.json's
+    ``model_selection`` keeps every candidate's figures and the reason.
 
     ``intrinsics_dirs``: pinhole datasets (``mirrorlab render pinhole CAMERA``); each camera found
     there gets OpenCV-calibrated intrinsics instead of the rig file's (held fixed in the solve).
     """
     t0 = time.perf_counter()
-    spec = parse_model(model)
+    auto = model == "auto"
+    if auto:
+        from .select import parse_candidates
+
+        cand = parse_candidates(candidates)
+        spec = parse_model(cand[0])
+    else:
+        spec = parse_model(model)
     ds = load_dataset(train_dir, max_frames)
     out = Path(out)
     say = echo or (lambda m: None)
@@ -216,25 +238,49 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
                 f"(OpenCV rms {rep['rms_px']:.3f} px, {len(rep['images_used'])} images)")
         st0 = st0.with_intrinsics(Ks)
     obs = observations_from_views(views, st0, board)
-    say(f"{obs.n} corners in {obs.n_frames} board poses; model {spec.name}")
+    say(f"{obs.n} corners in {obs.n_frames} board poses; model {'auto (' + ' '.join(cand) + ')' if auto else spec.name}")
     t1 = time.perf_counter()
-    prior_sigma = rig_pose_prior_sigma(ds.scene().assembly.tolerance)
-    say(f"rig pose prior: the CAD rig, sigma {prior_sigma[0] * 1e3:.1f} mrad / {prior_sigma[1]:.2f} mm (assembly tolerance)")
-    res = calibrate_observations(st0, obs, (cols, rows), spec, hyperbolas=hyp, options=options, reg_weight=reg_weight,
-                                 log=say, prior_sigma=prior_sigma)
+    scene = ds.scene()
+    noise = float(scene.calibration.detector_noise_px)
+    tol_sigma = rig_pose_prior_sigma(scene.assembly.tolerance)
+    prior_sigma = rig_pose_prior_sigma(scene.assembly.tolerance, noise)
+    say(f"rig pose prior: the CAD rig, sigma {tol_sigma[0] * 1e3:.1f} mrad / {tol_sigma[1]:.2f} mm (assembly tolerance), "
+        f"weighted against {noise:.3f} px of corner noise (the scene's calibration.detector_noise_px)")
+    choice = None
+    if auto:
+        from .run import CalibrationResult
+        from .select import choose_model
+
+        say(f"model auto: {folds}-fold cross-validation of {len(cand)} candidates, then each on all boards")
+        choice, fits = choose_model(st0, obs, (cols, rows), cand, folds, hyp, reg_weight, prior_sigma, noise, options, echo=say)
+        say(f"model auto: {choice.why}")
+        if choice.chosen is None:
+            res = CalibrationResult("auto", None, reason=choice.why)
+        else:
+            spec = parse_model(choice.chosen)
+            res = fits[choice.chosen]
+    else:
+        res = calibrate_observations(st0, obs, (cols, rows), spec, hyperbolas=hyp, options=options, reg_weight=reg_weight,
+                                     log=say, prior_sigma=prior_sigma)
     t_solve = time.perf_counter() - t1
     doc = calibration_document(res, st0, obs, views, options or SolveOptions(), reg_weight,
                                {"dataset": str(ds.folder), "scene": ds.scene_name, "pattern": [cols, rows], "square_mm": sq,
                                 "scale": ds.scale, "frames": len(ds.frames),
-                                "rig_pose_prior_sigma": {"rad": prior_sigma[0], "mm": prior_sigma[1]},
+                                "rig_pose_prior_sigma": {"rad": tol_sigma[0], "mm": tol_sigma[1]},
+                                "rig_pose_prior_weighting": {"detector_noise_px": noise, "solver_sigma_rad": prior_sigma[0],
+                                                             "solver_sigma_mm": prior_sigma[1],
+                                                             "rule": "tolerance / detector noise (both terms in units of their own sigma)"},
                                 "intrinsics": {c: (pre[c] if c in pre else "rig file") for c in st0.camera_names}},
                                {"detection_s": t_det, "solve_s": t_solve, "total_s": time.perf_counter() - t0})
+    if choice is not None:
+        doc["model_selection"] = choice.to_dict()
     unc = None
     if res.result is not None and res.result.layout is not None:
-        unc = _uncertainty(res, st0, spec, reg_weight, prior_sigma, out, say)
+        unc = _uncertainty(res, st0, spec, reg_weight, prior_sigma, noise, out, say)
         doc["uncertainty"] = unc
     doc["redo"] = redo_command("calibrate", (ds.folder,), {
-        "model": spec.name, "out": out, "reg": reg_weight, "max-frames": max_frames, "workers": workers,
+        "model": "auto" if auto else spec.name, "candidates": " ".join(cand) if auto else None,
+        "folds": folds if auto else None, "out": out, "reg": reg_weight, "max-frames": max_frames, "workers": workers,
         "intrinsics": [str(p) for p in intrinsics_dirs] or None})
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json(out, doc)
@@ -255,15 +301,18 @@ def covariance_path(calib: str | Path) -> Path:
     return calib.with_name(calib.stem + ".cov.npz")
 
 
-def _uncertainty(res, st0: RigState, spec, reg_weight: float, prior_sigma, out: Path, say) -> dict[str, Any]:
-    """The uncertainty section of CALIB.json; the covariance itself goes to :func:`covariance_path`."""
+def _uncertainty(res, st0: RigState, spec, reg_weight: float, prior_sigma, prior_spread: float, out: Path,
+                 say) -> dict[str, Any]:
+    """The uncertainty section of CALIB.json; the covariance itself goes to :func:`covariance_path`.
+    ``prior_spread``: the as-built rig's spread about the CAD in units of the prior's solver sigma
+    (the detector noise, when the tolerance is the spread)."""
     from .problem import PosePrior
     from .uncertainty import for_solve
 
     prior = PosePrior(st0.T_ref_mirror, st0.T_ref_cam, float(prior_sigma[0]), float(prior_sigma[1]))
     reg = reg_weight if spec.kind == "spline" else 0.0
     t0 = time.perf_counter()
-    cov, desc = for_solve(res.result, reg, prior)
+    cov, desc = for_solve(res.result, reg, prior, prior_spread=prior_spread)
     if cov is None:
         say(f"uncertainty: {desc['reason']}")
         return desc

@@ -75,12 +75,13 @@ def draw_boards(sc, rr, truth: RigState, n: int, seed: int, max_tries: int | Non
     placement's ``min_square_px``; and the reasons of the rejected draws."""
     from ..frames import invert_T
 
-    pl, spec, room = sc.world.placement, sc.world.board, sc.world.room
+    spec, room = sc.world.board, sc.world.room
     board = board_grid(spec.cols, spec.rows, spec.square_mm)
     T_ref_world = invert_T(rr.mirrors[truth.mirror_names[0]].T_world_mirror)
-    tries = max_tries or pl.max_tries
+    tries = max_tries or sc.world.placement.max_tries
     out, why = [], {}
     for k in range(n):
+        pl = sc.world.placement.for_frame(k)
         rng = pl.rng(seed, k)
         for _attempt in range(tries):
             T = pl.draw(spec, rng, rr.T_world_rig)
@@ -116,16 +117,16 @@ def draw_boards(sc, rr, truth: RigState, n: int, seed: int, max_tries: int | Non
 def plan_calibration(scene: str, placement: str | None = None, boards: int | None = None, test_boards: int | None = None,
                      model: str | None = None, seed: int | None = None, noise_px: float | None = None,
                      placement_overrides: Mapping[str, Any] | None = None, scale: float = 1.0,
-                     prior: str = "tolerance", echo: Callable[[str], None] | None = None) -> PlanResult:
+                     prior: str = "bayes", echo: Callable[[str], None] | None = None) -> PlanResult:
     """Predict what a calibration of ``scene`` with ``boards`` board poses (default: the scene's ``pairs``)
     of its placement (``placement``: a named one; ``placement_overrides``: fields of
     :class:`~mirrorlab.scene.world.BoardPlacement` replaced) gives for ``model`` (default: the scene's
     ``stereo.calibration_model``), scored on ``test_boards`` (default: as many) drawn with ``seed + 1``.
 
-    ``prior``: how the pose prior is weighted against the corners: ``"tolerance"`` as ``mirrorlab
-    calibrate`` weights it today (its residuals in units of the assembly tolerance, beside pixel
-    residuals in px: as if the corners had 1 px of noise), ``"bayes"`` scaled by the detector noise
-    (both in units of their own sigma), ``"none"`` without a prior."""
+    ``prior``: how the pose prior is weighted against the corners: ``"bayes"`` as ``mirrorlab calibrate``
+    weights it (both terms in units of their own sigma: :func:`.dataset.rig_pose_prior_sigma` with the
+    detector noise), ``"tolerance"`` as it did before (prior residuals in units of the assembly
+    tolerance beside pixel residuals in px: as if the corners had 1 px of noise), ``"none"`` without."""
     from ..scene.realise import realise
     from ..scene.scene import load_scene
     from .dataset import rig_pose_prior_sigma

@@ -29,7 +29,7 @@ from .problem import Layout, Observations, PosePrior, RigState
 from .setup import init_board_poses
 from .solver import SolveOptions, SolveResult, solve
 
-__all__ = ["CalibrationResult", "calibrate_observations", "model_state", "solve_model", "DEFAULT_REG"]
+__all__ = ["CalibrationResult", "calibrate_observations", "model_state", "solve_model", "fit_boards_to_rig", "DEFAULT_REG"]
 
 #: spline smoothness weight (1/mm), see models.regularisation_rows: a 1 um kink per grid step
 #: costs as much as 0.02 px of reprojection error
@@ -202,3 +202,24 @@ def calibrate_observations(state0: RigState, obs: Observations, pattern: tuple[i
     out.reason = r.reason
     out.seconds = time.perf_counter() - t0
     return out
+
+
+def fit_boards_to_rig(state: RigState, obs: Observations, pattern: tuple[int, int]):
+    """Board poses of ``obs`` (detection numbering) estimated with the rig ``state`` held fixed (every
+    camera): how a calibration is judged on boards it was not fitted to (``mirrorlab score``'s test
+    boards, the held-out folds of :mod:`.select`).
+
+    Returns ``(result, obs, failed, rms_all_px, errors_all_px)``: the solve (``result.rms_px``: over the
+    corners kept after outlier rejection), the observations renumbered as the boards were initialised,
+    the frames that could not be initialised, and the RMS and per-corner errors over every corner of
+    the initialised boards."""
+    from .problem import evaluate
+    from .solver import per_point_errors
+
+    Tb, obs, failed = init_board_poses(state, obs, pattern)
+    lay = Layout.build(state, obs.n_frames, surfaces=False, rig=False, board_centre=obs.board_points.mean(0))
+    r = solve(state, Tb, obs, lay, SolveOptions(), log=None)
+    ev_all = evaluate(r.state, r.T_ref_board, obs, None)
+    e_all = per_point_errors(ev_all.residual)[ev_all.valid]
+    rms_all = float(np.sqrt(np.mean(e_all ** 2))) if e_all.size else None
+    return r, obs, failed, rms_all, e_all

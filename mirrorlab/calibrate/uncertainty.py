@@ -500,11 +500,13 @@ def describe(state: RigState, cov: ParameterCovariance, bands: Mapping[int, tupl
     return out
 
 
-def for_solve(result, reg_weight: float, prior: PosePrior | None, sigma_px: float | None = None):
+def for_solve(result, reg_weight: float, prior: PosePrior | None, sigma_px: float | None = None,
+              prior_spread: float | np.ndarray = 1.0):
     """``(covariance, description)`` of a :class:`.solver.SolveResult` (its layout, kept observations and
     solution), or ``(None, {"reason": ...})`` when the normal matrix is singular."""
     try:
-        cov = parameter_covariance(result.state, result.T_ref_board, result.obs, result.layout, reg_weight, prior, sigma_px)
+        cov = parameter_covariance(result.state, result.T_ref_board, result.obs, result.layout, reg_weight, prior, sigma_px,
+                                   prior_spread)
     except (np.linalg.LinAlgError, ValueError) as e:
         return None, {"reason": f"no covariance: the normal matrix is singular ({e})"}
     bands = used_bands(result.state, result.T_ref_board, result.obs)

@@ -96,6 +96,12 @@ def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform
 
     d = _without_new_defaults(scene.to_dict())
     world, render = dict(d["world"]), dict(d["render"])
+    # of the named placements only the one drawn from changes the images (a folder rendered before a
+    # scene gained another protocol keeps its hash); nor does the name of the reports' protocol
+    world.pop("reference_placement", None)
+    named = {k: v for k, v in (world.pop("placements", None) or {}).items() if k == scene.world.placement_name}
+    if named:
+        world["placements"] = named
     cfg: dict[str, Any] = {}
     if scene.render.lit:
         world["lights"] = [dataclass_to_dict(x) for x in scene.world.lamps()]   # the defaults resolved
@@ -135,7 +141,8 @@ def _config_rig(rig: dict[str, Any]) -> dict[str, Any]:
 #: scene fields added after datasets were made, with the value that means "as before": while a field
 #: holds it, it is left out of the configuration, so those datasets keep their config hash and resume
 NEW_FIELD_DEFAULTS: dict[str, dict[str, Any]] = {"rig.cameras": {"f_number": None, "focus_distance_mm": None},
-                                                 "world": {"placements": {}, "placement_name": ""}}
+                                                 "world": {"placements": {}, "placement_name": ""},
+                                                 "world.placement": {"bands": []}, "world.placements.*": {"bands": []}}
 
 
 def _without_new_defaults(d: dict[str, Any]) -> dict[str, Any]:
@@ -144,7 +151,10 @@ def _without_new_defaults(d: dict[str, Any]) -> dict[str, Any]:
     for path, fields in NEW_FIELD_DEFAULTS.items():
         node: Any = out
         for key in path.split("."):
-            node = node.get(key) if isinstance(node, dict) else None
+            if key == "*":      # every value of a table (e.g. each named placement)
+                node = list(node.values()) if isinstance(node, dict) else None
+            else:
+                node = node.get(key) if isinstance(node, dict) else None
         for item in (node if isinstance(node, list) else [node] if isinstance(node, dict) else []):
             for k, v in fields.items():
                 if k in item and item[k] == v:
@@ -160,7 +170,7 @@ def _draw_board(rr: RealRig, renderer, frame: int, seed: int) -> tuple[np.ndarra
     from .truth import corner_truth, square_px
 
     sc = rr.scene
-    pl, spec, room = sc.world.placement, sc.world.board, sc.world.room
+    pl, spec, room = sc.world.placement.for_frame(frame), sc.world.board, sc.world.room
     rng = pl.rng(seed, frame)
     why: dict[str, int] = {}
     for attempt in range(1, pl.max_tries + 1):

@@ -43,6 +43,7 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
                        scene: str = "jud2014-compact", pairs: int = 50, models=DEFAULT_MODELS, train_seed: int = 101,
                        test_seed: int = 202, reg_weight: float = DEFAULT_REG, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     from ..render.dataset import render_dataset
+    from ..scene.scene import load_scene
     from ..score import score_calibration
     from ..calibrate.dataset import calibrate_dataset
 
@@ -53,7 +54,7 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
     train, test = work / f"{tag}-train", work / f"{tag}-test"
     for d, seed in ((train, train_seed), (test, test_seed)):
         say(f"dataset {d} ({pairs} pairs, seed {seed})")
-        render_dataset(scene, d, pairs=pairs, seed=seed, maps=False, echo=say)
+        render_dataset(load_scene(scene).with_reference_placement(), d, pairs=pairs, seed=seed, maps=False, echo=say)
     # rows of models not run this time are kept from the previous table (one model can be redone alone)
     old_p = out / f"{tag}.table.json"
     old = {r["model"]: r for r in json.loads(old_p.read_text())["rows"]} if old_p.exists() else {}

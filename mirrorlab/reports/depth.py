@@ -41,7 +41,7 @@ def depth_report(out: str | Path = "results/depth", work: str | Path = "runs/dep
         st = load_scene(rig).stereo
         ds = work / f"{rig}-frame"
         say(f"{rig}: frame in {ds}")
-        render_dataset(rig, ds, pairs=1, scale=scale, seed=st.report_seed, maps=True, progress=False, echo=say)
+        render_dataset(load_scene(rig).with_reference_placement(), ds, pairs=1, scale=scale, seed=st.report_seed, maps=True, progress=False, echo=say)
         dset = open_dataset(ds)
         fdir = ds / "frames" / "0000"
         geoms = [("nominal", lambda: from_dataset(dset, "nominal")), ("truth", lambda: from_dataset(dset, "truth"))]

@@ -76,7 +76,7 @@ class Protocol:
 def _scene(name: str):
     from ..scene import load_scene
 
-    return load_scene(name)
+    return load_scene(name).with_reference_placement()     # Jud et al.'s protocol
 
 
 def board_poses(scene: str, seed: int, pairs: int, work: str | Path, echo: Callable[[str], None] | None = None) -> np.ndarray:
@@ -169,7 +169,7 @@ def synthetic_table(rr, protocol: Protocol, models: Sequence[str], poses_train: 
     obs_test = _observations(truth, T_world_ref, poses_test, board, protocol.noise_px, rng)
     st0 = start_state(rr.model(nominal=True))
     hyp = {i: h for i, h in enumerate(st0.hyperbolas)}
-    prior = rig_pose_prior_sigma(rr.scene.assembly.tolerance)
+    prior = rig_pose_prior_sigma(rr.scene.assembly.tolerance, rr.scene.calibration.detector_noise_px)
     out: dict[str, dict[str, Any]] = {}
     for model in models:
         t0 = time.perf_counter()

@@ -113,7 +113,7 @@ def lens_report(scene: str = "jud2014-compact", out_dir: str | Path = "results/r
     from ..scene.scene import load_scene
 
     say = echo or (lambda m: None)
-    sc = load_scene(scene)
+    sc = load_scene(scene).with_reference_placement()
     out, work = Path(out_dir), Path(work)
     out.mkdir(parents=True, exist_ok=True)
     rows = []

@@ -75,7 +75,7 @@ def realism_report(scene: str = "jud2014-compact", out_dir: str | Path = "result
     from ..score import score_calibration
 
     say = echo or (lambda m: None)
-    sc0 = load_scene(scene)
+    sc0 = load_scene(scene).with_reference_placement()
     model = model or sc0.stereo.calibration_model
     out, work = Path(out_dir), Path(work)
     out.mkdir(parents=True, exist_ok=True)

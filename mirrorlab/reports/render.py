@@ -92,7 +92,7 @@ def geometric_scene(name: str, work: Path):
     from ..deform.manufacturing import write_smooth_coat_copy
     from ..scene.scene import load_scene
 
-    sc = load_scene(name).with_pinhole_cameras()
+    sc = load_scene(name).with_reference_placement().with_pinhole_cameras()
     mirrors = []
     for m in sc.rig.mirrors:
         src = sc.deformation_spec_path(m.name)
@@ -108,6 +108,7 @@ def render_report(out_dir: str | Path = "results/render", work_dir: str | Path =
     from ..dataset import open as open_dataset
     from ..render.check import MAX_BOUND_PX, MEAN_BOUND_PX, check_dataset
     from ..render.dataset import render_dataset
+    from ..scene.scene import load_scene
 
     say = echo or (lambda m: None)
     out = Path(out_dir)
@@ -119,7 +120,8 @@ def render_report(out_dir: str | Path = "results/render", work_dir: str | Path =
         say(f"rendering {name}, {kind} ({pairs} pairs, scale {scale:g})")
         key = f"{name}-geometric" if kind == "geometric" else name   # the dataset folder and the summary's key
         ds = work / key
-        m = render_dataset(geometric_scene(name, work) if kind == "geometric" else name, ds, pairs=pairs, scale=scale, echo=say)
+        sc = geometric_scene(name, work) if kind == "geometric" else load_scene(name).with_reference_placement()
+        m = render_dataset(sc, ds, pairs=pairs, scale=scale, echo=say)
         chk = check_dataset(ds)
         dset = open_dataset(ds)
         views = [v for _f, v in dset.views()]

@@ -74,7 +74,7 @@ def _one_seed(scene: str, seed: int, kind: str, model: str, boards: int, test_bo
     n_c = len(truth.camera_names)
     obs = whole_boards(synthetic_observations(truth, Tb, board, sigma, g), len(board), n_c)
     obs_t = whole_boards(synthetic_observations(truth, Tt, board, sigma, g), len(board), n_c)
-    ps = rig_pose_prior_sigma(sc.assembly.tolerance)
+    ps = rig_pose_prior_sigma(sc.assembly.tolerance, sc.calibration.detector_noise_px)   # as calibrate weights it
     t0 = time.perf_counter()
     res = calibrate_observations(nominal, obs, (spec.cols, spec.rows), model, hyperbolas=hyp, prior_sigma=ps)
     t_solve = time.perf_counter() - t0

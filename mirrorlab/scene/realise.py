@@ -172,8 +172,8 @@ def realise(scene: Scene, scale: float = 1.0, deform: bool | None = None, assemb
 
 def band_distances_mm(scene: Scene) -> tuple[float, ...]:
     """World distances (mm from the mirror) over which a lens focus is judged: the board placement's
-    distance range (four steps, geometric)."""
-    lo, hi = scene.world.placement.distance_mm
+    distance range, over all its bands (four steps, geometric)."""
+    lo, hi = scene.world.placement.distance_range_mm()
     return tuple(float(v) for v in np.geomspace(lo, hi, 4))
 
 

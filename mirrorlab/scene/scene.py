@@ -237,6 +237,11 @@ class Scene:
         except InputError as e:
             raise e.with_source(self.source) if self.source else e
 
+    def with_reference_placement(self) -> "Scene":
+        """The scene with the board placement of the paper it reproduces (``[world] reference_placement``),
+        as the reports that compare with the paper render it; as it is when it names none."""
+        return self.with_placement(self.world.reference_placement or None)
+
     def with_pinhole_cameras(self) -> "Scene":
         """The scene with every camera a pinhole (no ``f_number`` or ``focus_distance_mm``): the same
         rig and truth without the thin lens's defocus."""

@@ -26,7 +26,7 @@ import numpy as np
 from ..errors import InputError
 from ..frames import make_T, rotation_from_rotvec
 
-__all__ = ["Room", "BoardSpec", "BoardPlacement", "Led", "FlatTarget", "AreaLight", "World", "board_pose_facing",
+__all__ = ["Room", "BoardSpec", "BoardPlacement", "PlacementBand", "Led", "FlatTarget", "AreaLight", "World", "board_pose_facing",
            "default_lights", "DEFAULT_LAMP_RADIANCE"]
 
 #: radiance of a lamp without its own (the self-lit unit: a radiance of 1 fills ``sensor.exposure``
@@ -125,6 +125,27 @@ def board_pose_facing(spec: BoardSpec, centre_world: np.ndarray, towards_world: 
 
 
 @dataclass(frozen=True)
+class PlacementBand:
+    """One part of a calibration protocol: ``share`` of the frames (relative to the other bands') drawn at
+    ``distance_mm`` and ``elevation_deg``, with the turn limits given here (None: the placement's)."""
+
+    distance_mm: tuple[float, float]
+    elevation_deg: tuple[float, float]
+    share: float = 1.0
+    yaw_deg: float | None = None
+    pitch_deg: float | None = None
+    roll_deg: float | None = None
+
+    def __post_init__(self) -> None:
+        if not (0 < self.distance_mm[0] <= self.distance_mm[1]):
+            raise InputError("need 0 < min <= max", field="distance_mm")
+        if not self.elevation_deg[0] <= self.elevation_deg[1]:
+            raise InputError("need min <= max", field="elevation_deg")
+        if not self.share > 0:
+            raise InputError(f"must be > 0, got {self.share}", field="share")
+
+
+@dataclass(frozen=True)
 class BoardPlacement:
     """How ground-truth board poses are drawn (seeded) around the rig.
 
@@ -135,6 +156,12 @@ class BoardPlacement:
     of the corners are visible in *every* camera with image squares of at
     least ``min_square_px`` (at full resolution); after ``max_tries`` draws
     without one, the dataset is refused.
+
+    ``bands``: a protocol of several distance / elevation bands (e.g. near boards at 0.2-0.45 m over
+    the whole stereo band beside far ones); frame ``k`` is drawn in band :meth:`band_index` ``(k)``,
+    which keeps every prefix of the frames as close to the bands' shares as whole frames allow (so
+    the first N frames of a longer dataset follow the protocol too).  With bands, ``distance_mm`` and
+    ``elevation_deg`` of the placement itself are not used.
     """
 
     distance_mm: tuple[float, float] = (400.0, 1000.0)
@@ -147,6 +174,7 @@ class BoardPlacement:
     min_visible_fraction: float = 1.0
     min_square_px: float = 6.0
     max_tries: int = 300
+    bands: tuple[PlacementBand, ...] = ()
 
     def __post_init__(self) -> None:
         if not (0 < self.distance_mm[0] <= self.distance_mm[1]):
@@ -155,6 +183,37 @@ class BoardPlacement:
             raise InputError("must be in (0, 1]", field="min_visible_fraction")
         if self.max_tries < 1:
             raise InputError("must be >= 1", field="max_tries")
+
+    def distance_range_mm(self) -> tuple[float, float]:
+        """``(min, max)`` distance of the boards this placement draws (over its bands, if any)."""
+        if not self.bands:
+            return self.distance_mm
+        return (min(b.distance_mm[0] for b in self.bands), max(b.distance_mm[1] for b in self.bands))
+
+    def band_index(self, frame: int) -> int:
+        """The band frame ``frame`` is drawn in (0 without bands): at each frame the band furthest below
+        its share of the frames so far (ties: the first)."""
+        if not self.bands:
+            return 0
+        w = np.array([b.share for b in self.bands], float)
+        w /= w.sum()
+        count = np.zeros(len(w))
+        b = 0
+        for k in range(int(frame) + 1):
+            b = int(np.argmax(w * (k + 1) - count))
+            count[b] += 1
+        return b
+
+    def for_frame(self, frame: int) -> "BoardPlacement":
+        """The placement frame ``frame`` is drawn with: this one without bands, else its band's distance,
+        elevation and turn limits."""
+        if not self.bands:
+            return self
+        b = self.bands[self.band_index(frame)]
+        return dataclasses.replace(self, distance_mm=b.distance_mm, elevation_deg=b.elevation_deg, bands=(),
+                                   yaw_deg=self.yaw_deg if b.yaw_deg is None else b.yaw_deg,
+                                   pitch_deg=self.pitch_deg if b.pitch_deg is None else b.pitch_deg,
+                                   roll_deg=self.roll_deg if b.roll_deg is None else b.roll_deg)
 
     @staticmethod
     def rng(seed: int, frame: int) -> np.random.Generator:
@@ -291,7 +350,9 @@ class World:
     ``placements``: named board placements (protocols) a render may select instead of ``placement``
     (``render dataset --placement NAME``); ``placement_name`` says which one ``placement`` is (empty:
     the file's own ``[world.placement]``).  In a scene file ``[world] placement = "NAME"`` selects a
-    named one as the default.
+    named one as the default.  ``reference_placement``: the named placement of the paper the scene
+    reproduces (empty: none); the reports that compare with the paper render with it
+    (:meth:`~mirrorlab.scene.scene.Scene.with_reference_placement`).
     Lamps of the lit world: ``lights`` (none given: :func:`default_lights`)."""
 
     room: Room = field(default_factory=Room)
@@ -302,6 +363,13 @@ class World:
     boards: bool = True
     placements: dict[str, BoardPlacement] = field(default_factory=dict)
     placement_name: str = ""
+    reference_placement: str = ""
+
+    def __post_init__(self) -> None:
+        if self.reference_placement and self.reference_placement not in self.placements:
+            known = ", ".join(sorted(self.placements)) or "none"
+            raise InputError(f"names placement {self.reference_placement!r}, which [world.placements] does not have "
+                             f"(it has: {known})", field="world.reference_placement")
 
     def with_placement(self, name: str) -> "World":
         """This world with its board placement replaced by the named one of :attr:`placements`."""

@@ -26,11 +26,10 @@ from typing import Any, Callable, Mapping
 import numpy as np
 
 from ..calibrate.dataset import detect_dataset, load_dataset, observations_from_views
-from ..calibrate.problem import Layout, RigState, evaluate
-from ..calibrate.setup import init_board_poses
+from ..calibrate.problem import RigState
+from ..calibrate.run import fit_boards_to_rig
 from ..calibrate.synthetic import board_grid
 from ..calibrate.uncertainty import used_bands
-from ..calibrate.solver import SolveOptions, per_point_errors, solve
 from ..errors import InputError
 from ..frames import invert_T, rotation_from_rotvec
 from ..geometry.align import kabsch
@@ -152,20 +151,8 @@ class ScoreSummary(DocumentResult):
 
 def fit_test_boards(state: RigState, obs, pattern: tuple[int, int]):
     """Step 1 of the protocol: each test board's pose estimated with the calibrated rig ``state`` held
-    fixed (both cameras), from ``obs`` (test corners, detection numbering).
-
-    Returns ``(result, obs, failed, rms_all_px, errors_all_px)``: the solve (``result.rms_px`` is
-    ``test_reprojection_rms_px``, over the corners kept after outlier rejection), the observations
-    renumbered as the boards were initialised, the frames that could not be initialised, and the
-    RMS and per-corner errors over every corner of the initialised boards.
-    """
-    Tb, obs, failed = init_board_poses(state, obs, pattern)
-    lay = Layout.build(state, obs.n_frames, surfaces=False, rig=False, board_centre=obs.board_points.mean(0))
-    r = solve(state, Tb, obs, lay, SolveOptions(), log=None)
-    ev_all = evaluate(r.state, r.T_ref_board, obs, None)
-    e_all = per_point_errors(ev_all.residual)[ev_all.valid]
-    rms_all = float(np.sqrt(np.mean(e_all ** 2))) if e_all.size else None
-    return r, obs, failed, rms_all, e_all
+    fixed (both cameras): :func:`mirrorlab.calibrate.run.fit_boards_to_rig`."""
+    return fit_boards_to_rig(state, obs, pattern)
 
 
 def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | Path,
