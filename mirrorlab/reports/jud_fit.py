@@ -169,7 +169,9 @@ def synthetic_table(rr, protocol: Protocol, models: Sequence[str], poses_train: 
     obs_test = _observations(truth, T_world_ref, poses_test, board, protocol.noise_px, rng)
     st0 = start_state(rr.model(nominal=True))
     hyp = {i: h for i, h in enumerate(st0.hyperbolas)}
-    prior = rig_pose_prior_sigma(rr.scene.assembly.tolerance, rr.scene.calibration.detector_noise_px)
+    # the pose prior as results/realism/jud-table1 was made with (in tolerance units beside px); mirrorlab
+    # calibrate now weights it against the detector noise (rig_pose_prior_sigma's second argument)
+    prior = rig_pose_prior_sigma(rr.scene.assembly.tolerance)
     out: dict[str, dict[str, Any]] = {}
     for model in models:
         t0 = time.perf_counter()
