@@ -35,7 +35,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..frames import invert_T, rotation_from_rotvec
-from ..geometry.projection import project_points_jacobian
+from ..geometry.projection import project_points, project_points_jacobian
 from ..geometry.rig import RigModel
 from ..geometry.camera import PinholeCamera
 from ..surfaces.heightfield import HeightField
@@ -321,16 +321,22 @@ def evaluate(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout
                 kw["start_xy"] = st
         span = hi - lo   # the models extend smoothly past the stereo region: a point the start model puts
         r_ext = (max(0.0, lo - 0.15 * span), hi + 0.15 * span)  # just outside it must not flicker in and out
+        if layout is None:     # residuals only: the forward projection
+            px, refl = project_points(surf, K, T_m_c, X_m, r_ext, **kw)
+            ok = refl.converged & np.all(np.isfinite(px), axis=1)
+            valid[sel] = ok
+            px_all[sel] = px
+            res[sel] = np.where(ok[:, None], px - obs.px[sel], 0.0)
+            new_start[sel] = refl.point[:, :2]
+            continue
         J = project_points_jacobian(surf, K, T_m_c, X_m, r_ext,
-                                    param_derivatives=(lambda x, y, s=surf: surface_param_derivatives(s, x, y)) if want_sb and layout else None,
+                                    param_derivatives=(lambda x, y, s=surf: surface_param_derivatives(s, x, y)) if want_sb else None,
                                     **kw)
         ok = J.reflection.converged & np.all(np.isfinite(J.px), axis=1)
         valid[sel] = ok
         px_all[sel] = J.px
         res[sel] = np.where(ok[:, None], J.px - obs.px[sel], 0.0)
         new_start[sel] = J.reflection.point[:, :2]
-        if layout is None:
-            continue
         z = lambda D: np.where(ok[:, None, None], D, 0.0)  # noqa: E731
         dP, dC, dW = z(J.d_point), z(J.d_centre), z(J.d_rotation)
         R_m_c = T_m_c[:3, :3]

@@ -109,7 +109,9 @@ def _normal_matrix(J, W: np.ndarray, n_shared: int) -> np.ndarray:
     Jb = J[:, n_shared:].tocsc()
     A = np.empty((n, n))
     WJs = Js * W[:, None]
-    A[:n_shared, :n_shared] = Js.T @ WJs
+    # symmetric rank-k update (half the work of Js.T @ WJs; W >= 0): the upper triangle, then mirrored
+    S = sla.blas.dsyrk(1.0, np.asfortranarray(Js * np.sqrt(W)[:, None]), trans=1, lower=0)
+    A[:n_shared, :n_shared] = np.triu(S) + np.triu(S, 1).T
     C = (Jb.T @ WJs)                       # (n_board, n_shared)
     A[n_shared:, :n_shared] = C
     A[:n_shared, n_shared:] = C.T
@@ -184,8 +186,8 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
             if opt.pose_clip > 0:
                 step, n_clip = _clip_pose_steps(step, layout, opt.pose_clip)
             s2, Tb2 = apply_step(state, Tb, layout, step)
-            try:
-                ev2 = evaluate(s2, Tb2, obs, layout, ev.start_xy, opt.reg_weight, prior)
+            try:   # a trial step needs the cost only: the Jacobian is formed once a step is accepted
+                ev2 = evaluate(s2, Tb2, obs, None, ev.start_xy, opt.reg_weight, prior)
             except (ValueError, FloatingPointError) as ex:  # a step that leaves a model's domain
                 lam *= 10
                 if log:
@@ -195,6 +197,8 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
             cost2 = _cost(ev2, k) if lost == 0 else np.inf
             if cost2 < cost:
                 accepted = True
+                ev2 = evaluate(s2, Tb2, obs, layout, ev2.start_xy, opt.reg_weight, prior)
+                cost2 = _cost(ev2, k)
                 break
             lam *= nu   # Nielsen's update: grow faster after repeated failures
             nu *= 2

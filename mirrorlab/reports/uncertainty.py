@@ -154,16 +154,21 @@ def validation(scene: str = "jud2014-compact", kind: str = "exact", model: str =
             "rows": rows, "ratios": _ratios(rows)}
 
 
+#: the protocols the planner compares: (named placement, overrides, description); all start from a
+#: named placement of the compact rig (overrides of distance and elevation replace a placement's own)
 PROTOCOLS = {
-    "jud2014": ({}, "Jud et al.: 0.45-0.9 m, +-3 deg"),
-    "near": ({"distance_mm": (200.0, 400.0)}, "0.2-0.4 m, +-3 deg"),
-    "near-wide": ({"distance_mm": (200.0, 450.0), "elevation_deg": (-10.0, 10.0), "pitch_deg": 30.0, "yaw_deg": 35.0},
+    "jud2014": ("jud2014", {}, "Jud et al.: 0.45-0.9 m, +-3 deg"),
+    "near": ("jud2014", {"distance_mm": (200.0, 400.0)}, "0.2-0.4 m, +-3 deg"),
+    "near-wide": ("jud2014", {"distance_mm": (200.0, 450.0), "elevation_deg": (-10.0, 10.0), "pitch_deg": 30.0, "yaw_deg": 35.0},
                   "0.2-0.45 m, +-10 deg, larger tilts"),
-    "wide": ({"elevation_deg": (-10.0, 10.0)}, "0.45-0.9 m, +-10 deg"),
+    "wide": ("jud2014", {"elevation_deg": (-10.0, 10.0)}, "0.45-0.9 m, +-10 deg"),
+    "near-to-far": ("near-to-far", {}, "the default: thirds at 0.2-0.3 m +-10 deg, 0.3-0.5 m +-8 deg (both larger tilts), "
+                    "0.5-0.9 m +-3 deg"),
 }
 
 
-def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int = 0, models=("spline:8,64", "hyperbola:4"),
+def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int = 0,
+                       models=("spline:8,64", "spline:8,16", "hyperbola:4"),
                        echo: Callable[[str], None] | None = None) -> Path:
     from ..calibrate.plan import plan_calibration
     from ..serialize import write_json_atomic
@@ -174,10 +179,12 @@ def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int
     t0 = time.perf_counter()
     plans = []
     for model in models:
-        for name, (over, what) in PROTOCOLS.items():
-            for prior in ("tolerance", "bayes"):
+        for name, (placement, over, what) in PROTOCOLS.items():
+            # the old weighting (tolerance units beside px) once, on Jud's protocol, to show what it cost
+            for prior in (("tolerance", "bayes") if name == "jud2014" else ("bayes",)):
                 try:
-                    p = plan_calibration("jud2014-compact", boards=50, model=model, placement_overrides=over, prior=prior)
+                    p = plan_calibration("jud2014-compact", placement=placement, boards=50, model=model,
+                                         placement_overrides=over, prior=prior)
                 except Exception as e:  # noqa: BLE001 - a protocol the rig cannot see is a row with its reason
                     plans.append({"protocol": name, "what": what, "model": model, "prior": prior, "failed": str(e)})
                     continue
@@ -207,8 +214,11 @@ def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int
         L.append("")
     L += ["## The planner's protocols (compact rig, 50 + 50 boards, design surfaces: the information limit)", "",
           "`mirrorlab plan jud2014-compact --boards 50 --model M [--distance ..] [--elevation ..] [--tilt ..] --prior P`. "
-          "tolerance: the pose prior weighted as `mirrorlab calibrate` does (residual per tolerance sigma beside px: as if the corners "
-          "had 1 px of noise), with the as-built rig off the CAD by the prior's sigma; bayes: the prior weighted with the detector noise.", "",
+          "bayes: the pose prior weighted against the detector noise, as `mirrorlab calibrate` does; tolerance: as it did before "
+          "(residual per tolerance sigma beside px: as if the corners had 1 px of noise), with the as-built rig off the CAD by the "
+          "prior's sigma. Test boards are drawn by the same protocol (seed + 1). The default protocol of the compact rig "
+          "(`near-to-far`) is the one of these with the lowest predicted test reprojection for the spline models and the lowest "
+          "piston for hyperbola:4; no protocol tried brings a spline's piston near 5 um (about 35 um at 50 boards).", "",
           "| model | protocol | prior | test px | (noise only) | triangulation mm | (noise only) | height um (top) | piston um | shape um | normals mrad |",
           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for p in plans:
