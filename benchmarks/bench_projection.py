@@ -9,7 +9,9 @@ ground-truth height field and through the calibration models; plus the projectio
 (implicit differentiation) the solver evaluates with every residual; and the compiled (numba)
 solve of :mod:`mirrorlab.geometry.kernels` (``compiled=True``), cold (the same radius search) and
 warm, with its largest distance from the numpy reflection points and whether both accept the same
-points.  Last, the path that needs the speed: the model-based panorama expansion
+points; and the compiled projection Jacobian (:func:`mirrorlab.geometry.kernels.projection_jacobian_sparse`,
+warm-started as the solver calls it, parameter columns sparse: 16 B-spline coefficients per point for a
+spline) with its largest difference from the numpy Jacobian.  Last, the path that needs the speed: the model-based panorama expansion
 (:func:`mirrorlab.stereo.panorama.model_expansion`, 2048 px wide, -50..3 deg) of the Ozawa rig's
 as-built lower mirror, numpy against compiled.
 """
@@ -84,7 +86,7 @@ def main(n: int = 50_000, repeats: int = 3) -> dict:
     p = mir.design.profile
     hyp = (p.a, p.b, p.r0)
     models = {"ground truth heightfield": mir.surface}
-    for name in ("hyperbola:4", "poly:6", "polyfourier:4,3", "spline:8,32"):
+    for name in ("hyperbola:4", "poly:6", "polyfourier:4,3", "spline:8,32", "spline:8,64"):
         s = initial_surface(parse_model(name), DesignSurface.of(mir.design), mir.r_stereo, hyperbola=hyp)
         models[name] = s
     out = {"n_points": n, "camera_offset_mm": float(np.linalg.norm(T[:2, 3])), "cases": {}}
@@ -107,7 +109,21 @@ def main(n: int = 50_000, repeats: int = 3) -> dict:
                                                  compiled=True), repeats)
             cpx, crefl = project_points(s, cam.intrinsics, T, X, mir.r_stereo, compiled=True)
             both = refl.converged & crefl.converged
-            extra = {"compiled_cold_Mpts_per_s": n / ccold / 1e6, "compiled_warm_Mpts_per_s": n / cwarm / 1e6,
+            # the compiled Jacobian (what the solver and the score evaluate), its parameter columns sparse
+            wants = not name.startswith("ground")
+            kernels.projection_jacobian_sparse(s, cam.intrinsics, T, X[:10], mir.r_stereo, params=wants)   # compile
+            cjac = _time(lambda: kernels.projection_jacobian_sparse(s, cam.intrinsics, T, X, mir.r_stereo,
+                                                                    start_xy=warm_start, params=wants), repeats)
+            a = project_points_jacobian(s, cam.intrinsics, T, X, mir.r_stereo, start_xy=warm_start, param_derivatives=pd)
+            b = kernels.projection_jacobian(s, cam.intrinsics, T, X, mir.r_stereo, start_xy=warm_start, params=wants)
+            okj = a.reflection.converged & b.reflection.converged
+            dj = {k: float(np.abs(getattr(a, k)[okj] - getattr(b, k)[okj]).max())
+                  for k in ("px", "d_point", "d_centre", "d_rotation") + (("d_params",) if wants else ())}
+            sp = kernels.projection_jacobian_sparse(s, cam.intrinsics, T, X[:5], mir.r_stereo, params=wants)
+            extra = {"compiled_jacobian_warm_Mpts_per_s": n / cjac / 1e6, "compiled_jacobian_over_numpy_jacobian": jac / cjac,
+                     "compiled_jacobian_param_columns_per_point": int(sp.param_index.shape[1]),
+                     "compiled_jacobian_max_difference": dj,
+                     "compiled_cold_Mpts_per_s": n / ccold / 1e6, "compiled_warm_Mpts_per_s": n / cwarm / 1e6,
                      "compiled_cold_over_numpy_cold": cold / ccold, "compiled_warm_over_numpy_warm": warm / cwarm,
                      "compiled_same_converged": bool(np.array_equal(refl.converged, crefl.converged)),
                      "compiled_max_point_difference_mm": float(np.abs(crefl.point[both] - refl.point[both]).max()),
@@ -122,8 +138,12 @@ def main(n: int = 50_000, repeats: int = 3) -> dict:
                   f"warm {extra['compiled_warm_Mpts_per_s']:6.3f} M/s  (x{extra['compiled_cold_over_numpy_cold']:.1f}, "
                   f"x{extra['compiled_warm_over_numpy_warm']:.1f}; max difference "
                   f"{extra['compiled_max_point_difference_mm']:.1e} mm)")
+            print(f"{'':28s} compiled jacobian {extra['compiled_jacobian_warm_Mpts_per_s']:6.3f} M/s "
+                  f"(x{extra['compiled_jacobian_over_numpy_jacobian']:.1f}, {extra['compiled_jacobian_param_columns_per_point']} "
+                  f"parameter columns per point; max difference px {dj['px']:.1e})")
     out["model_expansion"] = _expansion()
     out["target_Mpts_per_s"] = 5.0
+    out["target_jacobian_Mpts_per_s"] = 1.0
     out["note"] = ("timed side by side in one run; absolute rates depend on machine load (compare ratios); "
                    "numba threads: " + str(__import__("os").environ.get("NUMBA_NUM_THREADS", "default")))
     out["machine"] = {"python": platform.python_version(), "numpy": np.__version__, "cpus": __import__("os").cpu_count(),

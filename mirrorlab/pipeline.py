@@ -147,6 +147,26 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
                 "triangulation_rms_predicted_mm": s.document.get("triangulation_rms_predicted_mm"),
                 "height_rms_predicted_um": {n: e.get("height_rms_predicted_um") for n, e in s.document["mirrors"].items()}}
 
+    def step_plan() -> dict[str, Any]:
+        # what the planner predicts for this very protocol (same board draws, model, scale), beside what
+        # the render gave: the difference is model error and what the render adds to the detector noise
+        from .calibrate.plan import plan_calibration
+
+        sc_seed = state["render"]["manifest"].settings.seed
+        p = plan_calibration(state["scene"], boards=DEMO_PAIRS, test_boards=DEMO_TEST_PAIRS, model=DEMO_MODEL,
+                             seed=sc_seed, test_seed=sc_seed + 1000, scale=DEMO_SCALE)
+        write_json_atomic(run / "plan.json", p.to_dict())
+        h, s = p.headline(), state["score"]
+        rows = {"test_reprojection_rms_px": (s.test_reprojection_rms_px, h["test_reprojection_rms_predicted_px"]),
+                "triangulation_rms_mm": (s.triangulation_rms_mm, h["triangulation_rms_predicted_mm"])}
+        for n, e in s.mirrors.items():
+            rows[f"{n}.height_rms_um"] = (e.height_rms_um, h[f"{n}.height_rms_predicted_um"])
+        for k, (m, pr) in rows.items():
+            say(f"planner against the render: {k} measured {m:.4g}, planned {pr:.4g}" if m is not None and pr is not None
+                else f"planner against the render: {k} measured {m}, planned {pr}")
+        state["plan"] = {k: {"measured": m, "planned": pr} for k, (m, pr) in rows.items()}
+        return {"file": "plan.json", "seconds": p.seconds, "against_render": state["plan"]}
+
     def step_depth() -> dict[str, Any]:
         from .dataset import open as open_dataset
         from .stereo.geometry import from_calibration, from_dataset
@@ -166,7 +186,7 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
 
     steps: list[tuple[str, Callable[[], dict[str, Any]]]] = [
         ("design", step_design), ("cad-export", step_cad), ("deformation", step_deform), ("render", step_render),
-        ("calibrate", step_calibrate), ("score", step_score), ("depth", step_depth)]
+        ("calibrate", step_calibrate), ("score", step_score), ("plan", step_plan), ("depth", step_depth)]
     ok = True
     with tqdm(total=len(steps), desc="demo", unit="step", file=sys.stderr, disable=echo is None) as bar:
         for name, fn in steps:
@@ -207,6 +227,8 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
             "triangulation_rms_mm": (None if state["score"].triangulation_rms_mm is None
                                      else round(state["score"].triangulation_rms_mm, 3)),
             "height_rms_um": {n: round(e.height_rms_um, 2) for n, e in state["score"].mirrors.items()},
+            "planner_against_render": {k: {kk: (None if vv is None else round(vv, 4)) for kk, vv in v.items()}
+                                       for k, v in state["plan"].items()},
             "depth_median_rel_error_pct": {n: (None if d["median_rel_error_pct"] is None else round(d["median_rel_error_pct"], 2))
                                            for n, d in state["depth"].items()},
             "depth_matched_fraction": {n: (None if d["matched_fraction"] is None else round(d["matched_fraction"], 3))

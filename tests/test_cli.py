@@ -92,7 +92,7 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
     assert r.exit_code == 0, r.output
     m = json.loads((out / "run.json").read_text())
     assert m["status"] == "ok" and [s["step"] for s in m["steps"]] == ["design", "cad-export", "deformation", "render",
-                                                                       "calibrate", "score", "depth"]
+                                                                       "calibrate", "score", "plan", "depth"]
     # the demo now also renders one image pair of the compact rig and checks its corners
     rman = json.loads((out / m["headline"]["render_dataset"]).read_text())
     assert rman["schema"] == "mirrorlab.dataset/2" and m["headline"]["render_views"] == 8

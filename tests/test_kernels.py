@@ -10,7 +10,12 @@ Tolerances and where they come from:
 * the converged masks and the iteration counts are equal: a point decides differently only
   within rounding (~1e-13) of an acceptance bound, which the point sets here do not place
   anything at (the nearest is 1e-6 mm from the range's end);
-* panorama maps 1e-3 px: float32 maps, one float32 step at 5472 px is 4.9e-4 px.
+* panorama maps 1e-3 px: float32 maps, one float32 step at 5472 px is 4.9e-4 px;
+* the projection Jacobian: pixels 1e-9 px; pose and point derivatives 1e-10 relative (rounding
+  through the same formulas: measured <= 1.1e-13); parameter columns 1e-8 relative: exact for the
+  linear models and the height field (measured <= 3e-13), and for the hyperbolas both take the same
+  central difference of the sag (step 1e-6 a), whose rounding, ~1e-16 |z| / 3e-5 mm, differs
+  between numba's and numpy's series evaluation (measured 9e-11 relative).
 """
 
 from __future__ import annotations
@@ -21,7 +26,7 @@ import pytest
 from mirrorlab.calibrate.models import initial_surface, parse_model
 from mirrorlab.frames import invert_T
 from mirrorlab.geometry import kernels
-from mirrorlab.geometry.projection import project_points, reflection_points, start_index
+from mirrorlab.geometry.projection import project_points, project_points_jacobian, reflection_points, start_index
 from mirrorlab.scene.realise import realise
 from mirrorlab.scene.scene import load_scene
 from mirrorlab.surfaces.design import DesignSurface
@@ -219,3 +224,31 @@ def test_unsupported_surfaces_and_missing_numba_fall_back_to_numpy(rigs, monkeyp
     a = reflection_points(s, T[:3, 3], X, r_range)
     b = reflection_points(s, T[:3, 3], X, r_range, compiled=True)
     assert all(np.array_equal(x, y, equal_nan=True) for x, y in zip(a[:4], b[:4]))
+
+
+@pytest.mark.parametrize("kind", ["hyperbola:4", "poly:6", "polyfourier:4,3", "heightfield: spline:8,32",
+                                  "heightfield on hyperbolas"])
+def test_compiled_projection_jacobian_equals_numpy(rigs, kind):
+    """kernels.projection_jacobian (what the solver and the score evaluate) against the numpy Jacobian,
+    with lens distortion, cold and warm; the sparse columns of a spline are its 16 coefficients."""
+    from dataclasses import replace
+
+    from mirrorlab.calibrate.models import surface_param_derivatives
+
+    s, scene, r_range = _surface(rigs, kind)
+    cam, _, T = _sensor(rigs, scene)
+    K = replace(cam.intrinsics, dist=(0.01, -0.002, 1e-4, -2e-4, 3e-4))
+    X = _points(s, T[:3, 3], r_range, n=200)
+    a = project_points_jacobian(s, K, T, X, r_range, param_derivatives=lambda x, y: surface_param_derivatives(s, x, y))
+    b = kernels.projection_jacobian(s, K, T, X, r_range)
+    ok = a.reflection.converged
+    assert np.array_equal(ok, b.reflection.converged) and ok.sum() > 150 and (~ok).sum() > 10
+    assert np.all(np.isnan(b.px[~ok])) and np.all(np.isnan(b.d_params[~ok]))
+    assert np.abs(a.px[ok] - b.px[ok]).max() < 1e-9
+    for name, rel in (("d_point", 1e-10), ("d_centre", 1e-10), ("d_rotation", 1e-10), ("d_params", 1e-8)):
+        A, B = getattr(a, name)[ok], getattr(b, name)[ok]
+        assert np.abs(A - B).max() <= rel * np.abs(A).max(), name
+    sp = kernels.projection_jacobian_sparse(s, K, T, X, r_range, start_xy=a.reflection.point[:, :2])
+    assert sp.param_index.shape[1] == (16 if isinstance(s, HeightField) else s.n_params)
+    assert sp.coefficient_space == isinstance(s, HeightField)
+    assert np.abs(sp.px[ok] - a.px[ok]).max() < 1e-9       # warm-started: the same solution

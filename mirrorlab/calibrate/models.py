@@ -20,7 +20,6 @@ others, which are cheap closed forms).  Units: mm, rad.
 
 from __future__ import annotations
 
-import functools
 import re
 from dataclasses import dataclass
 
@@ -28,7 +27,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..surfaces.base import Surface
-from ..surfaces.heightfield import HeightField, bspline_basis, bspline_coefficients
+from ..surfaces.heightfield import HeightField, bspline_basis, coefficient_map
 from ..surfaces.hyperbolas import InterpolatedHyperbolas
 from ..surfaces.polynomial import EvenPolynomial, PolyFourier
 
@@ -162,14 +161,6 @@ def _fit_hyperbola(ref: Surface, r_range: tuple[float, float]) -> tuple[float, f
 
 # -- parameter derivatives -----------------------------------------------------------------------
 
-@functools.lru_cache(maxsize=16)
-def _coeff_map(n_r: int, n_phi: int) -> np.ndarray:
-    """``(n_r + 2) * n_phi x n_r * n_phi`` matrix: grid values -> B-spline coefficients (linear)."""
-    eye = np.eye(n_r * n_phi)
-    cols = [bspline_coefficients(eye[k].reshape(n_r, n_phi)).ravel() for k in range(n_r * n_phi)]
-    return np.stack(cols, axis=1)
-
-
 def _heightfield_param_derivatives(hf: HeightField, x: np.ndarray, y: np.ndarray):
     """Exact ``dz, dz_x, dz_y / d values`` ``(N, P)`` of a height field (linear in its values)."""
     r = np.maximum(np.hypot(x, y), 1e-9)
@@ -187,7 +178,7 @@ def _heightfield_param_derivatives(hf: HeightField, x: np.ndarray, y: np.ndarray
     w_p = (Br0[:, :, None] * Bp1[:, None, :] / hp + dr[:, None, None] * Br1[:, :, None] * Bp1[:, None, :] / (hr * hp)).reshape(-1, 16)
     import scipy.sparse as sps
 
-    M = _coeff_map(n_r, n_phi)            # (n_coeff, P)
+    M = coefficient_map(n_r, n_phi)       # (n_coeff, P)
     rows = np.repeat(np.arange(len(r)), 16)
     shape = (len(r), M.shape[0])
     # each point touches 16 coefficients: a sparse (N, n_coeff) map times the dense coefficient map

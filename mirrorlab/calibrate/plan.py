@@ -117,11 +117,13 @@ def draw_boards(sc, rr, truth: RigState, n: int, seed: int, max_tries: int | Non
 def plan_calibration(scene: str, placement: str | None = None, boards: int | None = None, test_boards: int | None = None,
                      model: str | None = None, seed: int | None = None, noise_px: float | None = None,
                      placement_overrides: Mapping[str, Any] | None = None, scale: float = 1.0,
-                     prior: str = "bayes", echo: Callable[[str], None] | None = None) -> PlanResult:
+                     prior: str = "bayes", test_seed: int | None = None,
+                     echo: Callable[[str], None] | None = None) -> PlanResult:
     """Predict what a calibration of ``scene`` with ``boards`` board poses (default: the scene's ``pairs``)
     of its placement (``placement``: a named one; ``placement_overrides``: fields of
     :class:`~mirrorlab.scene.world.BoardPlacement` replaced) gives for ``model`` (default: the scene's
-    ``stereo.calibration_model``), scored on ``test_boards`` (default: as many) drawn with ``seed + 1``.
+    ``stereo.calibration_model``), scored on ``test_boards`` (default: as many) drawn with ``test_seed``
+    (default ``seed + 1``; the seed a rendered test set was drawn with, to predict its score).
 
     ``prior``: how the pose prior is weighted against the corners: ``"bayes"`` as ``mirrorlab calibrate``
     weights it (both terms in units of their own sigma: :func:`.dataset.rig_pose_prior_sigma` with the
@@ -145,6 +147,7 @@ def plan_calibration(scene: str, placement: str | None = None, boards: int | Non
     n_train = int(boards or sc.pairs)
     n_test = int(test_boards or n_train)
     seed = sc.seed if seed is None else int(seed)
+    test_seed = seed + 1 if test_seed is None else int(test_seed)
     sigma = float(noise_px if noise_px is not None else sc.calibration.detector_noise_px)
     rr = realise(sc, scale=scale, deform=False)       # the as-built rig; design surfaces (the model's information limit)
     truth = state_from_rig(rr, nominal=False)
@@ -160,7 +163,7 @@ def plan_calibration(scene: str, placement: str | None = None, boards: int | Non
     say(f"plan: {sc.name}, placement {sc.world.placement_name or '(inline)'}, {n_train} + {n_test} boards, model {spec.name}, "
         f"detector noise {sigma:.3f} px")
     Tb, why_train = draw_boards(sc, rr, st, n_train, seed)
-    Tt, why_test = draw_boards(sc, rr, st, n_test, seed + 1)
+    Tt, why_test = draw_boards(sc, rr, st, n_test, test_seed)
     obs = whole_boards(synthetic_observations(st, Tb, board), len(board), len(st.camera_names))
     obs_t = whole_boards(synthetic_observations(st, Tt, board), len(board), len(st.camera_names))
     lay = Layout.build(st, obs.n_frames, board_centre=board.mean(0))
@@ -187,7 +190,7 @@ def plan_calibration(scene: str, placement: str | None = None, boards: int | Non
     pl = sc.world.placement
     res = PlanResult(sc.name, sc.world.placement_name or "(inline)", spec.name, n_train, n_test, sigma, pred,
                      time.perf_counter() - t0,
-                     {"placement": dataclasses.asdict(pl), "seed": seed, "test_seed": seed + 1, "scale": scale,
+                     {"placement": dataclasses.asdict(pl), "seed": seed, "test_seed": test_seed, "scale": scale,
                       "board": {"cols": bspec.cols, "rows": bspec.rows, "square_mm": bspec.square_mm},
                       "rejected_draws": {"train": why_train, "test": why_test}, "reg_weight": reg,
                       "prior_sigma": {"rad": ps[0], "mm": ps[1]}, "prior_weighting": prior, "surfaces": "design surfaces in the model (no model error)"})

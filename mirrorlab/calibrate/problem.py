@@ -28,6 +28,7 @@ Units: mm, rad, px.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -35,6 +36,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..frames import invert_T, rotation_from_rotvec
+from ..geometry import kernels
 from ..geometry.projection import project_points, project_points_jacobian
 from ..geometry.rig import RigModel
 from ..geometry.camera import PinholeCamera
@@ -45,6 +47,11 @@ __all__ = ["RigState", "Observations", "Layout", "Evaluation", "evaluate", "appl
            "PosePrior"]
 
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+
+
+#: the Jacobian of :func:`evaluate` by the compiled kernel (:func:`mirrorlab.geometry.kernels.projection_jacobian`)
+#: where numba is installed and supports the surface; ``MIRRORLAB_COMPILED=0`` keeps the numpy path
+COMPILED = os.environ.get("MIRRORLAB_COMPILED", "1") != "0"
 
 
 def skew(v: np.ndarray) -> np.ndarray:
@@ -329,9 +336,12 @@ def evaluate(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout
             res[sel] = np.where(ok[:, None], px - obs.px[sel], 0.0)
             new_start[sel] = refl.point[:, :2]
             continue
-        J = project_points_jacobian(surf, K, T_m_c, X_m, r_ext,
-                                    param_derivatives=(lambda x, y, s=surf: surface_param_derivatives(s, x, y)) if want_sb else None,
-                                    **kw)
+        if COMPILED and kernels.supports(surf):     # the numba Jacobian: the numpy one's result to ~1e-11 px
+            J = kernels.projection_jacobian(surf, K, T_m_c, X_m, r_ext, params=want_sb, **kw)
+        else:
+            J = project_points_jacobian(surf, K, T_m_c, X_m, r_ext,
+                                        param_derivatives=(lambda x, y, s=surf: surface_param_derivatives(s, x, y)) if want_sb else None,
+                                        **kw)
         ok = J.reflection.converged & np.all(np.isfinite(J.px), axis=1)
         valid[sel] = ok
         px_all[sel] = J.px

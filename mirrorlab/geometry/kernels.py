@@ -46,13 +46,15 @@ Units: mm, rad; arrays ``(N, 3)`` / ``(N, 2)``.
 from __future__ import annotations
 
 import math
+from typing import NamedTuple
 
 import numpy as np
 
 from .reflection_rules import (GRADIENT_TOL, RANGE_SLACK_MM, Reflection, newton_step_limit, newton_stop_length,
                                search_radii)
 
-__all__ = ["available", "supports", "encode_surface", "reflection_points", "start_index"]
+__all__ = ["available", "supports", "encode_surface", "reflection_points", "start_index", "projection_jacobian",
+           "projection_jacobian_sparse", "SparseProjectionJacobian"]
 
 try:  # optional: the numpy path is always there
     import numba as _nb
@@ -500,3 +502,304 @@ def reflection_points(surface, c_mirror: np.ndarray, x_mirror: np.ndarray, r_ran
         its = _numpy_iterations(it_c, max_iter)
     return Reflection(res[:, 0:3].reshape(shape + (3,)), res[:, 3:6].reshape(shape + (3,)), conv.reshape(shape),
                       res[:, 6].reshape(shape), its)
+
+
+# -- the projection Jacobian --------------------------------------------------------------------
+#
+# Per point at its solved reflection point: the implicit derivatives of the reflection condition
+# (as :func:`mirrorlab.geometry.projection.project_points_jacobian`), the pinhole-with-distortion
+# Jacobian, and the surface-parameter columns.  Those columns are *sparse* where the model is: a
+# height field's sag depends on the 16 B-spline coefficients around the point (``param_index`` holds
+# their indices into the coefficient array, ghost rows included; :func:`projection_jacobian` maps
+# them to the grid values, the model's parameters, with the height field's linear coefficient map,
+# as the numpy path does).  The analytic kinds (hyperbolas, polynomials) have few parameters, all
+# of which move the sag anywhere: their columns are dense, by the difference of the sag of the
+# encoded surface with one parameter moved (``h = 1``, exact, for the linear kinds; central with
+# the numpy path's steps for the hyperbolas), as :func:`mirrorlab.calibrate.models.surface_param_derivatives`.
+
+if _nb is not None:
+
+    @_njit
+    def _camera_jacobian(K, qx, qy, qz, out):
+        """Pixel and ``d px / d p_cam`` ``(2, 3)`` of camera-frame ``(qx, qy, qz)``; ``K``: fx fy cx cy k1 k2 p1 p2 k3."""
+        fx, fy, cx, cy, k1, k2, p1, p2, k3 = K[0], K[1], K[2], K[3], K[4], K[5], K[6], K[7], K[8]
+        x, y = qx / qz, qy / qz
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+        yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+        dr = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+        j00 = radial + x * dr * 2 * x + 2 * p1 * y + 6 * p2 * x
+        j01 = x * dr * 2 * y + 2 * p1 * x + 2 * p2 * y
+        j10 = y * dr * 2 * x + 2 * p1 * x + 2 * p2 * y
+        j11 = radial + y * dr * 2 * y + 6 * p1 * y + 2 * p2 * x
+        iz = 1.0 / qz
+        # d(x, y)/d q = [[1/z, 0, -x/z], [0, 1/z, -y/z]]
+        out[0, 0] = fx * j00 * iz
+        out[0, 1] = fx * j01 * iz
+        out[0, 2] = fx * (-j00 * x - j01 * y) * iz
+        out[1, 0] = fy * j10 * iz
+        out[1, 1] = fy * j11 * iz
+        out[1, 2] = fy * (-j10 * x - j11 * y) * iz
+        return fx * xd + cx, fy * yd + cy
+
+    @_njit
+    def _heightfield_columns(p, x, y, idx, wz, wx, wy):
+        """The 16 B-spline coefficients a height field's sag at ``(x, y)`` depends on: indices into its
+        coefficient array and ``dz``, ``dz_x``, ``dz_y`` per unit coefficient (the numpy path's weights)."""
+        r = max(math.hypot(x, y), 1e-9)
+        phi = math.atan2(y, x)
+        r_min, r_max = p[1], p[2]
+        n_r, n_phi = int(p[3]), int(p[4])
+        hr = (r_max - r_min) / (n_r - 1)
+        hp = 2.0 * math.pi / n_phi
+        rc = min(max(r, r_min), r_max)
+        u = (rc - r_min) / hr
+        i = min(max(int(math.floor(u)), 0), n_r - 2)
+        tr = u - i
+        v = (phi % (2.0 * math.pi)) / hp
+        jf = math.floor(v)
+        tp = v - jf
+        j = int(jf) % n_phi
+        br0, br1, _b = _basis(tr)
+        bp0, bp1, _c = _basis(tp)
+        dr = r - rc
+        c, s = math.cos(phi), math.sin(phi)
+        n = 0
+        for k in range(4):
+            for l in range(4):
+                idx[n] = (i + k) * n_phi + (j - 1 + l) % n_phi
+                w0 = br0[k] * bp0[l] + dr * br1[k] * bp0[l] / hr
+                w_r = br1[k] * bp0[l] / hr
+                w_p = br0[k] * bp1[l] / hp + dr * br1[k] * bp1[l] / (hr * hp)
+                wz[n] = w0
+                wx[n] = c * w_r - s * w_p / r
+                wy[n] = s * w_r + c * w_p / r
+                n += 1
+
+    @_njit
+    def _param_columns(p, pert_hi, pert_lo, steps, kind_hf, x, y, ez0, ez1, sz, i00, i01, i11, zx, zy, JR,
+                       pidx_row, pval_row):
+        """One point's surface-parameter columns into ``pidx_row`` ``(K,)``, ``pval_row`` ``(2, K)``:
+        ``dg = (P_i^T (A1 + A2) e_z) dz + s_z (dz_x, dz_y)``, ``dy = -H^-1 dg``, ``dP = P_t dy + e_z dz``."""
+        nq = pert_hi.shape[0]
+        if kind_hf:
+            ncol = 16
+            idx = np.empty(16, np.int64)
+            wz = np.empty(16)
+            wx = np.empty(16)
+            wy = np.empty(16)
+            _heightfield_columns(p, x, y, idx, wz, wx, wy)
+        else:
+            ncol = nq
+            idx = np.empty(nq, np.int64)
+            wz = np.empty(nq)
+            wx = np.empty(nq)
+            wy = np.empty(nq)
+            for q in range(nq):
+                hi = _sag_xy(pert_hi[q], x, y)
+                lo = _sag_xy(pert_lo[q], x, y)
+                idx[q] = q
+                wz[q] = (hi[0] - lo[0]) / steps[q]
+                wx[q] = (hi[1] - lo[1]) / steps[q]
+                wy[q] = (hi[2] - lo[2]) / steps[q]
+        for q in range(ncol):
+            pidx_row[q] = idx[q]
+            g0 = ez0 * wz[q] + sz * wx[q]
+            g1 = ez1 * wz[q] + sz * wy[q]
+            y0 = -(i00 * g0 + i01 * g1)
+            y1 = -(i01 * g0 + i11 * g1)
+            dq0 = y0
+            dq1 = y1
+            dq2 = zx * y0 + zy * y1 + wz[q]
+            for a in range(2):
+                pval_row[a, q] = JR[a, 0] * dq0 + JR[a, 1] * dq1 + JR[a, 2] * dq2
+
+    @_njit
+    def _point_jacobian(p, pert_hi, pert_lo, steps, R, cx, cy, cz, K, X, Y, Z, x, y, kind_hf,
+                        px_row, dX_row, dC_row, dW_row, pidx_row, pval_row):
+        """One point at its reflection point ``(x, y)``: its pixel and derivatives into the rows given."""
+        gx, gy, hxx, hxy, hyy, u1, u2, d1, d2, sag = _path_terms(p, x, y, cx, cy, cz, X, Y, Z)
+        z, zx, zy = sag[0], sag[1], sag[2]
+        det = hxx * hyy - hxy * hxy
+        i00, i01, i11 = hyy / det, -hxy / det, hxx / det          # H^-1 (symmetric)
+        Pr = np.empty((2, 3))                                      # rows P_x, P_y
+        Pr[0, 0], Pr[0, 1], Pr[0, 2] = 1.0, 0.0, zx
+        Pr[1, 0], Pr[1, 1], Pr[1, 2] = 0.0, 1.0, zy
+        U1 = np.array([u1[0], u1[1], u1[2]])
+        U2 = np.array([u2[0], u2[1], u2[2]])
+        # B_k = P_y A_k (2 x 3), A_k = (I - u u^T) / d
+        B1 = np.empty((2, 3))
+        B2 = np.empty((2, 3))
+        for a in range(2):
+            pu1 = Pr[a, 0] * U1[0] + Pr[a, 1] * U1[1] + Pr[a, 2] * U1[2]
+            pu2 = Pr[a, 0] * U2[0] + Pr[a, 1] * U2[1] + Pr[a, 2] * U2[2]
+            for b in range(3):
+                B1[a, b] = (Pr[a, b] - pu1 * U1[b]) / d1
+                B2[a, b] = (Pr[a, b] - pu2 * U2[b]) / d2
+        # dy/dX = H^-1 B2, dy/dc = H^-1 B1; dP = P_t dy (P_t: columns P_x, P_y); d px/d c has -I besides
+        dPX = np.empty((3, 3))
+        dPc = np.empty((3, 3))
+        for b in range(3):
+            yx0 = i00 * B2[0, b] + i01 * B2[1, b]
+            yx1 = i01 * B2[0, b] + i11 * B2[1, b]
+            yc0 = i00 * B1[0, b] + i01 * B1[1, b]
+            yc1 = i01 * B1[0, b] + i11 * B1[1, b]
+            for a in range(3):
+                dPX[a, b] = Pr[0, a] * yx0 + Pr[1, a] * yx1
+                dPc[a, b] = Pr[0, a] * yc0 + Pr[1, a] * yc1 - (1.0 if a == b else 0.0)
+        # p_cam = R^T (P - c)
+        vx, vy, vz = x - cx, y - cy, z - cz
+        q0 = R[0, 0] * vx + R[1, 0] * vy + R[2, 0] * vz
+        q1 = R[0, 1] * vx + R[1, 1] * vy + R[2, 1] * vz
+        q2 = R[0, 2] * vx + R[1, 2] * vy + R[2, 2] * vz
+        Jp = np.empty((2, 3))
+        u_, v_ = _camera_jacobian(K, q0, q1, q2, Jp)
+        px_row[0], px_row[1] = u_, v_
+        JR = np.empty((2, 3))                 # d px / d P (mirror frame) = Jp R^T
+        for a in range(2):
+            for b in range(3):
+                JR[a, b] = Jp[a, 0] * R[b, 0] + Jp[a, 1] * R[b, 1] + Jp[a, 2] * R[b, 2]
+        for a in range(2):
+            for b in range(3):
+                sx_ = 0.0
+                sc_ = 0.0
+                for k in range(3):
+                    sx_ += JR[a, k] * dPX[k, b]
+                    sc_ += JR[a, k] * dPc[k, b]
+                dX_row[a, b] = sx_
+                dC_row[a, b] = sc_
+            # d p_cam / d omega = [p_cam]x
+            dW_row[a, 0] = Jp[a, 1] * q2 - Jp[a, 2] * q1
+            dW_row[a, 1] = -Jp[a, 0] * q2 + Jp[a, 2] * q0
+            dW_row[a, 2] = Jp[a, 0] * q1 - Jp[a, 1] * q0
+        if pidx_row.shape[0] > 0 and (kind_hf or pert_hi.shape[0] > 0):
+            sz = U1[2] + U2[2]
+            # P_i^T (A1 + A2) e_z
+            ez0 = (Pr[0, 2] - (Pr[0, 0] * U1[0] + Pr[0, 1] * U1[1] + Pr[0, 2] * U1[2]) * U1[2]) / d1 + \
+                  (Pr[0, 2] - (Pr[0, 0] * U2[0] + Pr[0, 1] * U2[1] + Pr[0, 2] * U2[2]) * U2[2]) / d2
+            ez1 = (Pr[1, 2] - (Pr[1, 0] * U1[0] + Pr[1, 1] * U1[1] + Pr[1, 2] * U1[2]) * U1[2]) / d1 + \
+                  (Pr[1, 2] - (Pr[1, 0] * U2[0] + Pr[1, 1] * U2[1] + Pr[1, 2] * U2[2]) * U2[2]) / d2
+            _param_columns(p, pert_hi, pert_lo, steps, kind_hf, x, y, ez0, ez1, sz, i00, i01, i11, zx, zy, JR,
+                           pidx_row, pval_row)
+
+    @_pnjit
+    def _jacobian_points(p, pert_hi, pert_lo, steps, R, cvec, K, Xs, XY, ok, kind_hf, px, dX, dC, dW, pidx, pval):
+        """:func:`_point_jacobian` of every point ``i`` with ``ok[i]``; rows of the others NaN.
+        ``pert_hi`` / ``pert_lo`` ``(Q, L)``: the analytic surface's encoding with parameter ``q`` moved up /
+        down (``steps[q]``: the divisor).  ``prange``: points are independent."""
+        for i in _prange(Xs.shape[0]):
+            if ok[i]:
+                _point_jacobian(p, pert_hi, pert_lo, steps, R, cvec[0], cvec[1], cvec[2], K, Xs[i, 0], Xs[i, 1],
+                                Xs[i, 2], XY[i, 0], XY[i, 1], kind_hf, px[i], dX[i], dC[i], dW[i], pidx[i], pval[i])
+            else:
+                px[i, :] = math.nan
+                dX[i, :, :] = math.nan
+                dC[i, :, :] = math.nan
+                dW[i, :, :] = math.nan
+                pval[i, :, :] = math.nan
+
+
+class SparseProjectionJacobian(NamedTuple):
+    """:func:`projection_jacobian_sparse`'s result (mirror frame, mm, rad; rows of points without an
+    accepted reflection point NaN)."""
+
+    px: np.ndarray            # (N, 2)
+    d_point: np.ndarray       # (N, 2, 3)
+    d_centre: np.ndarray      # (N, 2, 3)
+    d_rotation: np.ndarray    # (N, 2, 3)
+    param_index: np.ndarray   # (N, K): parameter (analytic) or B-spline coefficient (height field) of each column
+    param_value: np.ndarray   # (N, 2, K): d px / d that parameter or coefficient
+    reflection: Reflection
+    coefficient_space: bool   # True: param_index indexes a height field's coefficients, not its values
+
+
+def _perturbed_encodings(surface):
+    """``(hi, lo, steps)``: the encodings of ``surface`` with each parameter moved, as
+    :func:`mirrorlab.calibrate.models.surface_param_derivatives` moves it."""
+    from ..surfaces.polynomial import EvenPolynomial, PolyFourier
+
+    p0 = surface.params
+    linear = isinstance(surface, (EvenPolynomial, PolyFourier))
+    base = encode_surface(surface)
+    hi, lo, st = [], [], []
+    for k in range(len(p0)):
+        h = 1.0 if linear else 1e-6 * max(1.0, abs(p0[k]))
+        q = p0.copy()
+        q[k] += h
+        hi.append(encode_surface(surface.with_params(q)))
+        if linear:
+            lo.append(base)
+            st.append(h)
+        else:
+            q[k] -= 2 * h
+            lo.append(encode_surface(surface.with_params(q)))
+            st.append(2 * h)
+    L = max([len(a) for a in hi + lo] + [1])
+    pad = lambda rows: np.array([np.pad(a, (0, L - len(a))) for a in rows]) if rows else np.zeros((0, L))  # noqa: E731
+    return np.ascontiguousarray(pad(hi)), np.ascontiguousarray(pad(lo)), np.array(st, float)
+
+
+def projection_jacobian_sparse(surface, camera, T_mirror_cam: np.ndarray, x_mirror: np.ndarray,
+                               r_range: tuple[float, float], params: bool = True, **kw) -> SparseProjectionJacobian:
+    """:func:`mirrorlab.geometry.projection.project_points_jacobian`, compiled, with the surface-parameter
+    columns kept sparse (``params``: False leaves them out).  ``kw``: the reflection solve's
+    (``start_xy``, ``search_range``, ``n_search``, ``tol``, ``max_iter``).  Raises ``TypeError``
+    where :func:`supports` is False."""
+    from ..surfaces.heightfield import HeightField
+
+    X = np.ascontiguousarray(np.asarray(x_mirror, float).reshape(-1, 3))
+    T = np.asarray(T_mirror_cam, float)
+    c = np.ascontiguousarray(T[:3, 3])
+    refl = reflection_points(surface, np.broadcast_to(c, X.shape), X, r_range, **kw)
+    p = encode_surface(surface)
+    hf = type(surface) is HeightField
+    if params and not hf:
+        hi, lo, steps = _perturbed_encodings(surface)
+    else:
+        hi = lo = np.zeros((0, 1))
+        steps = np.zeros(0)
+    K = np.array([camera.fx, camera.fy, camera.cx, camera.cy, *camera.dist], float)
+    N = len(X)
+    ncol = (16 if hf else len(steps)) if params else 0
+    px = np.empty((N, 2))
+    dX, dC, dW = (np.empty((N, 2, 3)) for _ in range(3))
+    pidx = np.empty((N, ncol), np.int64)
+    pval = np.empty((N, 2, ncol))
+    # a point behind the camera has no pixel (NaN, as the numpy path)
+    P = refl.point.reshape(-1, 3)
+    zc = (P - c) @ T[:3, 2]
+    ok = np.ascontiguousarray(refl.converged.reshape(-1) & (zc > 0))
+    XY = np.ascontiguousarray(P[:, :2])
+    _jacobian_points(p, hi, lo, steps, np.ascontiguousarray(T[:3, :3]), c, K, X, XY, ok,
+                     bool(hf and params), px, dX, dC, dW, pidx if ncol else np.empty((N, 16), np.int64),
+                     pval if ncol else np.empty((N, 2, 16)))
+    return SparseProjectionJacobian(px, dX, dC, dW, pidx, pval, refl, hf)
+
+
+def projection_jacobian(surface, camera, T_mirror_cam: np.ndarray, x_mirror: np.ndarray, r_range: tuple[float, float],
+                        params: bool = True, **kw):
+    """The compiled :func:`mirrorlab.geometry.projection.project_points_jacobian`: the same
+    :class:`~mirrorlab.geometry.projection.ProjectionJacobian` (``d_params`` dense over the model's
+    parameters when ``params``; a height field's from its coefficient columns by its linear
+    coefficient map)."""
+    from .projection import ProjectionJacobian
+
+    s = projection_jacobian_sparse(surface, camera, T_mirror_cam, x_mirror, r_range, params, **kw)
+    d_params = None
+    if params:
+        N, _two, k = s.param_value.shape
+        if s.coefficient_space:
+            from ..surfaces.heightfield import coefficient_map
+
+            M = coefficient_map(*surface.shape)            # (n_coeff, P)
+            D = np.zeros((N, 2, M.shape[0]))
+            rows = np.repeat(np.arange(N), k)
+            for a in range(2):
+                np.add.at(D[:, a, :], (rows, np.where(np.isfinite(s.param_value[:, a, :]), s.param_index, 0).ravel()),
+                          np.nan_to_num(s.param_value[:, a, :]).ravel())
+            d_params = D @ M
+        else:
+            d_params = s.param_value.copy()
+        d_params[~np.all(np.isfinite(s.px), axis=1)] = np.nan
+    return ProjectionJacobian(s.px, s.d_point, s.d_centre, s.d_rotation, s.reflection, d_params)

@@ -243,6 +243,10 @@ def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | P
             say(f"  predicted: height rms {e['height_rms_predicted_um']:.2f} um (piston sigma {e['piston_predicted_um']:.2f}, "
                 f"shape {e['shape_rms_predicted_um']:.2f}), normals {e['normal_rms_predicted_mrad']:.3f} mrad")
     tri.pop("points_ref_cal", None)
+    tri.pop("band_of_point", None)
+    for b in tri.get("by_range", []):
+        say(f"triangulation at {b['range_mm'][0] / 1000:g}-{b['range_mm'][1] / 1000:g} m: rms {b['rms_mm']:.3f} mm over {b['n']} corners"
+            + (f" (predicted {b['rms_predicted_mm']:.3f} mm)" if b.get("rms_predicted_mm") else ""))
     if tri.get("rms_mm") is not None:
         say(f"triangulation: rms {tri['rms_mm']:.3f} mm over {tri['n']} corners"
             + (f" (predicted {doc['triangulation_rms_predicted_mm']:.3f} mm)" if doc.get("triangulation_rms_predicted_mm") else ""))
@@ -278,6 +282,24 @@ def triangulate_corners(state: RigState, obs, px: np.ndarray | None = None, came
         rays.append(((bp.origin @ T[:3, :3].T + T[:3, 3])[order], (bp.direction @ T[:3, :3].T)[order]))
     X, *_ = ray_midpoints(rays[0][0], rays[0][1], rays[1][0], rays[1][1])
     return both, X
+
+
+#: horizontal distance bands (mm, from the rig axis) of the triangulation figures by range
+RANGE_BANDS_MM = ((150.0, 300.0), (300.0, 450.0), (450.0, 600.0), (600.0, 900.0), (900.0, 1500.0), (1500.0, 5000.0))
+
+
+def _range_band(X_ref: np.ndarray, state: RigState) -> tuple[np.ndarray, np.ndarray]:
+    """Horizontal distance (mm) of points ``(N, 3)`` (reference frame) from the rig axis, and the index
+    of their band in :data:`RANGE_BANDS_MM` (-1: none)."""
+    from ..calibrate.uncertainty import rig_centre_axis
+
+    c, ax = rig_centre_axis(state)
+    v = X_ref - c
+    d = np.linalg.norm(v - np.outer(v @ ax, ax), axis=1)
+    band = np.full(len(d), -1)
+    for i, (lo, hi) in enumerate(RANGE_BANDS_MM):
+        band[(d >= lo) & (d < hi)] = i
+    return d, band
 
 
 def _triangulation(r, views, ds, state: RigState, G: np.ndarray, T_world_reftrue: np.ndarray) -> dict[str, Any]:
@@ -329,8 +351,13 @@ def _triangulation(r, views, ds, state: RigState, G: np.ndarray, T_world_reftrue
     direct = np.linalg.norm(Xc - Xt, axis=1)
     Ta, _ = kabsch(Xc, Xt)
     e = np.linalg.norm(Xc @ Ta[:3, :3].T + Ta[:3, 3] - Xt, axis=1)
+    rng, band = _range_band(X_refcal, state)
+    by_range = [{"range_mm": list(b), "n": int((band == i).sum()),
+                 "rms_mm": float(np.sqrt(np.mean(e[band == i] ** 2))) if (band == i).any() else None}
+                for i, b in enumerate(RANGE_BANDS_MM)]
     return {"n": int(e.size), "rms_mm": float(np.sqrt(np.mean(e ** 2))), "median_mm": float(np.median(e)),
-            "max_mm": float(e.max()),
+            "max_mm": float(e.max()), "range_mm": [float(rng.min()), float(rng.max())],
+            "by_range": [b for b in by_range if b["n"]], "band_of_point": band,
             "rms_in_surface_gauge_mm": float(np.sqrt(np.mean(direct ** 2))), "points_ref_cal": X_refcal,
             "cameras": [int(c) for c in pair],
             "rule": "midpoint of the two calibrated rays vs the true corner, after one rigid alignment of all test "
@@ -362,5 +389,12 @@ def _predicted(calib_path: Path, cal: Mapping[str, Any], state: RigState, r, ban
                                                                            r.obs.board_points.mean(0))}
     X = tri.get("points_ref_cal")
     if X is not None and len(X):
-        out["triangulation"] = U.triangulation_uncertainty(state, cov, X, tuple(tri.get("cameras", (0, 1))), max_points=1500)
+        pair = tuple(tri.get("cameras", (0, 1)))
+        out["triangulation"] = U.triangulation_uncertainty(state, cov, X, pair, max_points=1500)
+        band = tri["band_of_point"]
+        for b in tri.get("by_range", []):
+            i = RANGE_BANDS_MM.index(tuple(b["range_mm"]))
+            t = U.triangulation_uncertainty(state, cov, X[band == i], pair, max_points=400)
+            b["rms_predicted_mm"] = t.get(part, {}).get("rms_mm")
+            b["rms_predicted_noise_mm"] = t.get("noise", {}).get("rms_mm")
     return out

@@ -30,7 +30,7 @@ from scipy.linalg import solve_banded
 from ..serialize import decode_array, encode_array
 from .base import Sag, Surface, register_surface, surface_from_dict
 
-__all__ = ["HeightField", "bspline_coefficients", "bspline_basis"]
+__all__ = ["HeightField", "bspline_coefficients", "bspline_basis", "coefficient_map"]
 
 
 def _radial_coeffs_1d(f: np.ndarray) -> np.ndarray:
@@ -93,6 +93,18 @@ def bspline_basis(t: np.ndarray, order: int) -> tuple[np.ndarray, ...]:
         return b0, b1
     b2 = np.stack([u, 3 * t - 2, -3 * t + 1, t], axis=-1)
     return b0, b1, b2
+
+
+@functools.lru_cache(maxsize=16)
+def coefficient_map(n_r: int, n_phi: int) -> np.ndarray:
+    """``((n_r + 2) * n_phi, n_r * n_phi)`` matrix taking a height field's grid values (its parameters,
+    row-major) to its B-spline coefficients (ghost rows included): the interpolation is linear, so
+    a sag derivative per coefficient times this is the derivative per grid value."""
+    eye = np.eye(n_r * n_phi)
+    cols = [bspline_coefficients(eye[k].reshape(n_r, n_phi)).ravel() for k in range(n_r * n_phi)]
+    out = np.stack(cols, axis=1)
+    out.flags.writeable = False
+    return out
 
 
 @register_surface
