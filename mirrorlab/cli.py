@@ -340,6 +340,23 @@ def report_uncertainty(out_dir: str, seeds: int) -> None:
     click.echo(f"wrote {p} and uncertainty.json")
 
 
+@report.command("targets")
+@click.option("--out", "out_dir", default="results/calibration", show_default=True, type=click.Path(file_okay=False))
+@click.option("--work", "work_dir", default="runs/protocol", show_default=True, type=click.Path(file_okay=False),
+              help="Where the protocol's datasets and calibrations are kept (rendered if missing).")
+@click.option("--models", default="spline:8,16;spline:8,32;spline:8,64;hyperbola:4", show_default=True,
+              help="Models, separated by ';'.")
+@click.option("--jud-test", default="runs/calib-fit2/jud2014-compact-test", show_default=True,
+              help="A Jud-protocol test set to score the full-resolution calibrations on as well (skipped if absent).")
+def report_targets(out_dir: str, work_dir: str, models: str, jud_test: str) -> None:
+    """The compact rig's default protocol on renders against the calibration targets, beside the planner (targets.*)."""
+    from .reports.targets import targets_report
+
+    p = targets_report(out_dir, work_dir, models=tuple(m for m in models.split(";") if m), jud_test=jud_test,
+                       echo=lambda m: click.echo(m, err=True))
+    click.echo(f"wrote {p} and targets.json")
+
+
 @report.command("render")
 @click.option("--out", "out_dir", default="results/render", show_default=True, type=click.Path(file_okay=False))
 @click.option("--work", "work_dir", default="runs/render-report", show_default=True, type=click.Path(file_okay=False),

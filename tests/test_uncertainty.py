@@ -143,3 +143,17 @@ def test_bayes_weighted_prior_gives_the_posterior_covariance(rigs):
     old = parameter_covariance(truth, Tb, obs, lay, 0.0, PosePrior(truth.T_ref_mirror, truth.T_ref_cam, *ps), sigma_px=noise)
     d = np.sqrt(np.diag(post))
     assert np.max(np.abs(np.sqrt(np.diag(old.noise + old.prior)) / d - 1)) > 0.3
+
+
+def test_covariance_file_round_trip(rigs, tmp_path):
+    """save/load keep every part, the noise's source included."""
+    from mirrorlab.calibrate.uncertainty import ParameterCovariance
+
+    _nominal, _hyp, truth, Tb, obs, board = _problem(rigs, "hyperbola:1", n_boards=5)
+    lay = Layout.build(truth, obs.n_frames, board_centre=board.mean(0))
+    c = parameter_covariance(truth, Tb, obs, lay, prior=PosePrior(truth.T_ref_mirror, truth.T_ref_cam, 0.004, 0.1),
+                             sigma_px=SIGMA)
+    c.save(tmp_path / "c.npz")
+    d = ParameterCovariance.load(tmp_path / "c.npz")
+    assert d.sigma_source == c.sigma_source == "given" and d.names == c.names and d.blocks == c.blocks
+    assert np.array_equal(d.noise, c.noise) and np.array_equal(d.prior, c.prior) and d.n_eff == c.n_eff

@@ -105,7 +105,8 @@ class ParameterCovariance:
         buf = io.BytesIO()
         arrays = {"noise": self.noise, "names": np.array(self.names),
                   "blocks": np.array([(b.kind, b.index, b.start, ",".join(map(str, b.mask))) for b in self.blocks]),
-                  "scalars": np.array([self.sigma_px, self.n_obs, self.n_params, self.n_eff])}
+                  "scalars": np.array([self.sigma_px, self.n_obs, self.n_params, self.n_eff]),
+                  "sigma_source": np.array(self.sigma_source)}
         if self.prior is not None:
             arrays["prior"] = self.prior
         np.savez(buf, **arrays)
@@ -115,8 +116,10 @@ class ParameterCovariance:
         return hashlib.sha256(data).hexdigest()
 
     @classmethod
-    def load(cls, path: str | Path, sigma_source: str = "residuals") -> "ParameterCovariance":
+    def load(cls, path: str | Path) -> "ParameterCovariance":
         with np.load(path) as z:
+            # files written before the source was kept: their sigma always came from the residuals
+            sigma_source = str(z["sigma_source"]) if "sigma_source" in z else "residuals"
             blocks = tuple(Block(str(k), int(i), int(s), tuple(int(v) for v in m.split(",") if v != ""))
                            for k, i, s, m in z["blocks"])
             sc = z["scalars"]

@@ -1,0 +1,179 @@
+"""``mirrorlab report targets``: the compact rig's default protocol on renders, against the calibration
+targets and beside the planner's prediction for the very same board draws (results/calibration/targets.*).
+
+For each protocol run (full resolution, 50 + 50 pairs; half resolution, 16 + 10 pairs) the train and
+test sets are rendered with the scene's defaults if missing (resumable, hash-checked), every model is
+calibrated on the train set and scored on the test set (and, where given, on the Jud-protocol test set
+of ``mirrorlab report calibration``: boards at 0.45-0.9 m, where the triangulation target lies), and
+the planner predicts the same figures from the same seeds without rendering.  The table gives each
+target, the measured figure and the planned one (total, and noise alone: the information limit).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from ..calibrate.run import DEFAULT_REG
+
+__all__ = ["ProtocolRun", "DEFAULT_RUNS", "TARGET_MODELS", "targets_report"]
+
+
+@dataclass(frozen=True)
+class ProtocolRun:
+    """One rendered protocol: ``pairs`` train and ``test_pairs`` test pairs at ``scale``."""
+
+    label: str
+    scale: float
+    pairs: int
+    test_pairs: int
+    train_seed: int = 101
+    test_seed: int = 202
+
+    def folders(self, work: Path, scene: str) -> tuple[Path, Path]:
+        tag = "" if self.scale == 1.0 else f"-s{self.scale:g}"
+        return work / f"{scene}{tag}-train", work / f"{scene}{tag}-test"
+
+
+DEFAULT_RUNS = (ProtocolRun("full resolution, 50 + 50 pairs", 1.0, 50, 50),
+                ProtocolRun("half resolution, 16 + 10 pairs", 0.5, 16, 10))
+TARGET_MODELS = ("spline:8,16", "spline:8,32", "spline:8,64", "hyperbola:4")
+
+#: the issue's targets (compact rig, default protocol, full resolution)
+TARGETS = {"test_px": 0.10, "test_all_px": 0.15, "height_um": 5.0, "normals_mrad": 1.0, "tri_near_mm": 0.5,
+           "solve_s": 30.0}
+
+
+def _band(tri: dict[str, Any], lo: float, hi: float, key: str = "rms_mm"):
+    for b in tri.get("by_range", []):
+        if b["range_mm"][0] == lo and b["range_mm"][1] == hi:
+            return b.get(key)
+    return None
+
+
+def _row(model: str, run: ProtocolRun, cal, score, score_jud, plan) -> dict[str, Any]:
+    h = plan.headline() if plan is not None else {}
+    pn = plan.prediction if plan is not None else {}
+    row: dict[str, Any] = {"model": model, "run": run.label, "scale": run.scale, "converged": cal.converged,
+                           "reason": cal.reason, "solve_s": cal.solve_s, "train_px": cal.train_reprojection_rms_px}
+    if score is not None:
+        d = score.document
+        row.update({"test_px": score.test_reprojection_rms_px, "test_all_px": score.test_reprojection_rms_all_px,
+                    "test_px_predicted": d.get("test_reprojection_rms_predicted_px"),
+                    "triangulation_mm": score.triangulation_rms_mm,
+                    "triangulation_predicted_mm": d.get("triangulation_rms_predicted_mm"),
+                    "triangulation_by_range": d["triangulation"].get("by_range", []),
+                    "mirrors": {n: {"height_rms_um": e.height_rms_um, "normal_rms_mrad": e.normal_rms_mrad,
+                                    "piston_um": d["mirrors"][n].get("piston_um"),
+                                    "shape_rms_um": d["mirrors"][n].get("shape_rms_um"),
+                                    "height_rms_predicted_um": d["mirrors"][n].get("height_rms_predicted_um")}
+                                for n, e in score.mirrors.items()}})
+    if score_jud is not None:
+        t = score_jud.document["triangulation"]
+        row["jud_test"] = {"test_px": score_jud.test_reprojection_rms_px, "test_all_px": score_jud.test_reprojection_rms_all_px,
+                           "triangulation_mm": score_jud.triangulation_rms_mm, "by_range": t.get("by_range", [])}
+    if plan is not None:
+        row["planned"] = {"test_px": h["test_reprojection_rms_predicted_px"],
+                          "test_px_noise": pn["test_reprojection"]["noise"]["rms_px"],
+                          "triangulation_mm": h["triangulation_rms_predicted_mm"],
+                          "triangulation_noise_mm": pn.get("triangulation", {}).get("noise", {}).get("rms_mm"),
+                          "mirrors": {n: {"height_rms_um": h[f"{n}.height_rms_predicted_um"],
+                                          "piston_um": h[f"{n}.piston_predicted_um"],
+                                          "normal_rms_mrad": h[f"{n}.normal_rms_predicted_mrad"]} for n in pn["mirrors"]},
+                          "seconds": plan.seconds}
+    return row
+
+
+def targets_report(out_dir: str | Path = "results/calibration", work_dir: str | Path = "runs/protocol",
+                   scene: str = "jud2014-compact", models=TARGET_MODELS, runs=DEFAULT_RUNS,
+                   jud_test: str | Path | None = "runs/calib-fit2/jud2014-compact-test", reg_weight: float = DEFAULT_REG,
+                   echo: Callable[[str], None] | None = None) -> Path:
+    from ..calibrate.dataset import calibrate_dataset
+    from ..calibrate.plan import plan_calibration
+    from ..render.dataset import render_dataset
+    from ..score import score_calibration
+    from .calibration import model_slug
+
+    say = echo or (lambda m: None)
+    out, work = Path(out_dir), Path(work_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    rows = []
+    jud = Path(jud_test) if jud_test is not None and (Path(jud_test) / "manifest.json").is_file() else None
+    for run in runs:
+        train, test = run.folders(work, scene)
+        for d, n, seed in ((train, run.pairs, run.train_seed), (test, run.test_pairs, run.test_seed)):
+            say(f"{run.label}: dataset {d} ({n} pairs, seed {seed})")
+            render_dataset(scene, d, pairs=n, scale=run.scale, seed=seed, maps=False, echo=say)
+        for model in models:
+            stem = train.with_name(f"{train.name}.{model_slug(model)}")
+            say(f"{run.label}: calibrate {model}")
+            cal = calibrate_dataset(train, model, stem.with_suffix(".calib.json"), reg_weight=reg_weight, echo=say)
+            score = score_jud = None
+            if cal.ok:
+                score = score_calibration(stem.with_suffix(".calib.json"), test, stem.with_suffix(".score.json"), echo=say)
+                if jud is not None and run.scale == 1.0:
+                    score_jud = score_calibration(stem.with_suffix(".calib.json"), jud, stem.with_suffix(".score-jud.json"),
+                                                  echo=say, plot=False)
+            say(f"{run.label}: plan {model}")
+            try:
+                plan = plan_calibration(scene, boards=run.pairs, test_boards=run.test_pairs, model=model,
+                                        seed=run.train_seed, test_seed=run.test_seed, scale=run.scale)
+            except Exception as e:  # noqa: BLE001 - a plan that cannot be made is a row without it, with the reason
+                say(f"  plan failed: {e}")
+                plan = None
+            rows.append(_row(model, run, cal, score, score_jud, plan))
+            _write(out, rows, scene, time.perf_counter() - t0, jud)
+    return out / "targets.md"
+
+
+def _f(v, nd=3):
+    return "n/a" if v is None else f"{v:.{nd}f}"
+
+
+def _write(out: Path, rows: list[dict[str, Any]], scene: str, seconds: float, jud: Path | None) -> None:
+    from ..serialize import write_json_atomic
+
+    cmd = "mirrorlab report targets --out results/calibration"
+    write_json_atomic(out / "targets.json", {"scene": scene, "rows": rows, "targets": TARGETS, "seconds": seconds,
+                                             "command": cmd, "jud_test": None if jud is None else str(jud)})
+    L = ["# The compact rig's default protocol on renders: targets, measured, planned", "",
+         f"Regenerate: `{cmd}` (renders the sets if missing: about 1 h on 2 cores for 50 + 50 full-resolution pairs; "
+         f"then every model; {seconds / 60:.0f} min this time).", "",
+         "Protocol `near-to-far` (scenes/jud2014-compact.toml; chosen with the planner, see uncertainty.md), scene defaults "
+         "(printed-sanded mirrors, f/2.5 lens, chrome roughness, self-lit world), corners detected. Measured: "
+         "`mirrorlab calibrate` then `mirrorlab score` on the test set of the same protocol (test px over kept corners / over "
+         "all corners; heights over the radii the test corners use, both mirrors' worst; triangulation RMS after one rigid "
+         "alignment). Planned: `mirrorlab plan` for the same board draws (train seed 101, test seed 202), the design surfaces "
+         "in the model: noise and prior only, so measured above planned is model error (and render effects beyond the "
+         "detector noise). Jud test: the same calibration scored on the Jud-protocol test set (0.45-0.9 m, +-3 deg).", ""]
+    L += ["| run | model | solve s | train px | test px (all) | planned test px | height um (worst) | piston um | "
+          "planned height um | normals mrad | tri mm | planned tri mm (noise) | Jud test: tri 0.45-0.6 m mm | Jud test px |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if "test_px" not in r:
+            L.append(f"| {r['run']} | {r['model']} | {_f(r['solve_s'], 0)} | failed: {r['reason']} |")
+            continue
+        ms = r["mirrors"].values()
+        hw = max(m["height_rms_um"] for m in ms)
+        pw = max(abs(m["piston_um"] or 0) for m in ms)
+        nw = max(m["normal_rms_mrad"] for m in ms)
+        pl = r.get("planned", {})
+        ph = max((m["height_rms_um"] for m in pl.get("mirrors", {}).values()), default=None)
+        jt = r.get("jud_test", {})
+        near = _band({"by_range": jt.get("by_range", [])}, 450.0, 600.0) if jt else None
+        L.append(f"| {r['run']} | {r['model']} | {_f(r['solve_s'], 0)} | {_f(r['train_px'])} | {_f(r['test_px'])} "
+                 f"({_f(r['test_all_px'])}) | {_f(pl.get('test_px'))} | {_f(hw, 1)} | {_f(pw, 1)} | {_f(ph, 1)} | {_f(nw, 2)} | "
+                 f"{_f(r['triangulation_mm'], 2)} | {_f(pl.get('triangulation_mm'), 2)} ({_f(pl.get('triangulation_noise_mm'), 2)}) | "
+                 f"{_f(near, 2)} | {_f(jt.get('test_px'))} |")
+    L += ["", "Targets (full resolution): test <= 0.10 px over kept corners and <= 0.15 px over all; height <= 5 um RMS "
+          "including the piston; normals <= 1 mrad; triangulation <= 0.5 mm at 0.45-0.6 m and within 1.3x of the planner's "
+          "noise-only prediction; solve <= 30 s. Triangulation by range (test set of the protocol):", ""]
+    L += ["| run | model | range m | n | measured mm | predicted mm (calibration's covariance) |", "|---|---|---|---|---|---|"]
+    for r in rows:
+        for b in r.get("triangulation_by_range", []):
+            L.append(f"| {r['run']} | {r['model']} | {b['range_mm'][0] / 1000:g}-{b['range_mm'][1] / 1000:g} | {b['n']} | "
+                     f"{_f(b['rms_mm'])} | {_f(b.get('rms_predicted_mm'))} |")
+    (out / "targets.md").write_text("\n".join(L) + "\n")
