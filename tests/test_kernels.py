@@ -13,9 +13,9 @@ Tolerances and where they come from:
 * panorama maps 1e-3 px: float32 maps, one float32 step at 5472 px is 4.9e-4 px;
 * the projection Jacobian: pixels 1e-9 px; pose and point derivatives 1e-10 relative (rounding
   through the same formulas: measured <= 1.1e-13); parameter columns 1e-8 relative: exact for the
-  linear models and the height field (measured <= 3e-13), and for the hyperbolas both take the same
-  central difference of the sag (step 1e-6 a), whose rounding, ~1e-16 |z| / 3e-5 mm, differs
-  between numba's and numpy's series evaluation (measured 9e-11 relative).
+  linear models and the height field (measured <= 3e-13); for the hyperbolas the kernel is exact
+  and numpy takes a central difference (step 1e-6 a: truncation ~h^2, rounding ~1e-16 |z| / 3e-5 mm;
+  measured 1.8e-10 relative).
 """
 
 from __future__ import annotations

@@ -513,9 +513,10 @@ def reflection_points(surface, c_mirror: np.ndarray, x_mirror: np.ndarray, r_ran
 # their indices into the coefficient array, ghost rows included; :func:`projection_jacobian` maps
 # them to the grid values, the model's parameters, with the height field's linear coefficient map,
 # as the numpy path does).  The analytic kinds (hyperbolas, polynomials) have few parameters, all
-# of which move the sag anywhere: their columns are dense, by the difference of the sag of the
-# encoded surface with one parameter moved (``h = 1``, exact, for the linear kinds; central with
-# the numpy path's steps for the hyperbolas), as :func:`mirrorlab.calibrate.models.surface_param_derivatives`.
+# of which move the sag anywhere: their columns are dense.  The hyperbolas' are exact (the chain
+# rule through the interpolants' weights, :func:`_hyperbola_columns`; the numpy path takes a central
+# difference there); the linear kinds' are the difference of the sag with one parameter moved by 1
+# (exact), as :func:`mirrorlab.calibrate.models.surface_param_derivatives`.
 
 if _nb is not None:
 
@@ -578,24 +579,61 @@ if _nb is not None:
                 n += 1
 
     @_njit
+    def _hyperbola_columns(p, basis, x, y, wz, wx, wy):
+        """Exact ``dz, dz_x, dz_y`` per sample ``a_k`` then ``b_k`` of interpolated hyperbolas (encoded at
+        0): ``z = b(phi) g(r, a(phi))``, ``a``, ``b`` trigonometric interpolants linear in their samples,
+        ``basis[k]`` the series of sample ``k``'s unit vector (its weight ``w_k(phi)``)."""
+        r = max(math.hypot(x, y), _R_AXIS)
+        phi = math.atan2(y, x)
+        r0 = p[1]
+        a, a1, _a2, nxt = _series(p, 2, phi)
+        b, b1, _b2, _n = _series(p, nxt, phi)
+        u = r - r0
+        q = math.sqrt(u * u + a * a)
+        g = 1.0 - q / a
+        q_r, q_a = u / q, a / q
+        g_r = -q_r / a
+        g_a = -q_a / a + q / (a * a)
+        q3 = q ** 3
+        q_ra, q_aa = -u * a / q3, u * u / q3
+        g_ra = -q_ra / a + q_r / (a * a)
+        g_aa = -q_aa / a + 2 * q_a / (a * a) - 2 * q / a ** 3
+        c, s_ = math.cos(phi), math.sin(phi)
+        zpr = 1.0 / r if r > _R_AXIS else 0.0
+        n = basis.shape[0]
+        for k in range(n):
+            w, w1, _w2, _o = _series(basis[k], 0, phi)
+            # a_k: z = b g, z_r = b g_r, z_phi = b1 g + b g_a a1
+            dz = b * g_a * w
+            dzr = b * g_ra * w
+            dzp = b1 * g_a * w + b * (g_aa * a1 * w + g_a * w1)
+            wz[k] = dz
+            wx[k] = c * dzr - s_ * dzp * zpr
+            wy[k] = s_ * dzr + c * dzp * zpr
+            # b_k
+            dz = g * w
+            dzr = g_r * w
+            dzp = w1 * g + w * g_a * a1
+            wz[n + k] = dz
+            wx[n + k] = c * dzr - s_ * dzp * zpr
+            wy[n + k] = s_ * dzr + c * dzp * zpr
+
+    @_njit
     def _param_columns(p, pert_hi, pert_lo, steps, kind_hf, x, y, ez0, ez1, sz, i00, i01, i11, zx, zy, JR,
-                       pidx_row, pval_row):
+                       pidx_row, pval_row, idx, wz, wx, wy):
         """One point's surface-parameter columns into ``pidx_row`` ``(K,)``, ``pval_row`` ``(2, K)``:
         ``dg = (P_i^T (A1 + A2) e_z) dz + s_z (dz_x, dz_y)``, ``dy = -H^-1 dg``, ``dP = P_t dy + e_z dz``."""
         nq = pert_hi.shape[0]
-        if kind_hf:
+        if kind_hf == 1:
             ncol = 16
-            idx = np.empty(16, np.int64)
-            wz = np.empty(16)
-            wx = np.empty(16)
-            wy = np.empty(16)
             _heightfield_columns(p, x, y, idx, wz, wx, wy)
+        elif kind_hf == 2:     # hyperbolas, analytic: pert_hi holds the samples' series (basis)
+            ncol = 2 * nq
+            _hyperbola_columns(p, pert_hi, x, y, wz, wx, wy)
+            for q in range(ncol):
+                idx[q] = q
         else:
             ncol = nq
-            idx = np.empty(nq, np.int64)
-            wz = np.empty(nq)
-            wx = np.empty(nq)
-            wy = np.empty(nq)
             for q in range(nq):
                 hi = _sag_xy(pert_hi[q], x, y)
                 lo = _sag_xy(pert_lo[q], x, y)
@@ -617,20 +655,20 @@ if _nb is not None:
 
     @_njit
     def _point_jacobian(p, pert_hi, pert_lo, steps, R, cx, cy, cz, K, X, Y, Z, x, y, kind_hf,
-                        px_row, dX_row, dC_row, dW_row, pidx_row, pval_row):
-        """One point at its reflection point ``(x, y)``: its pixel and derivatives into the rows given."""
+                        px_row, dX_row, dC_row, dW_row, pidx_row, pval_row, W, idx, wz, wx, wy):
+        """One point at its reflection point ``(x, y)``: its pixel and derivatives into the rows given.
+        ``W`` ``(9, 3, 3)`` and ``idx``, ``wz``, ``wx``, ``wy``: scratch (one set per chunk of points)."""
         gx, gy, hxx, hxy, hyy, u1, u2, d1, d2, sag = _path_terms(p, x, y, cx, cy, cz, X, Y, Z)
         z, zx, zy = sag[0], sag[1], sag[2]
         det = hxx * hyy - hxy * hxy
         i00, i01, i11 = hyy / det, -hxy / det, hxx / det          # H^-1 (symmetric)
-        Pr = np.empty((2, 3))                                      # rows P_x, P_y
+        Pr, B1, B2, dPX, dPc, Jp, JR, UU = W[0], W[1], W[2], W[3], W[4], W[5], W[6], W[7]
         Pr[0, 0], Pr[0, 1], Pr[0, 2] = 1.0, 0.0, zx
         Pr[1, 0], Pr[1, 1], Pr[1, 2] = 0.0, 1.0, zy
-        U1 = np.array([u1[0], u1[1], u1[2]])
-        U2 = np.array([u2[0], u2[1], u2[2]])
+        U1, U2 = UU[0], UU[1]
+        U1[0], U1[1], U1[2] = u1[0], u1[1], u1[2]
+        U2[0], U2[1], U2[2] = u2[0], u2[1], u2[2]
         # B_k = P_y A_k (2 x 3), A_k = (I - u u^T) / d
-        B1 = np.empty((2, 3))
-        B2 = np.empty((2, 3))
         for a in range(2):
             pu1 = Pr[a, 0] * U1[0] + Pr[a, 1] * U1[1] + Pr[a, 2] * U1[2]
             pu2 = Pr[a, 0] * U2[0] + Pr[a, 1] * U2[1] + Pr[a, 2] * U2[2]
@@ -638,8 +676,6 @@ if _nb is not None:
                 B1[a, b] = (Pr[a, b] - pu1 * U1[b]) / d1
                 B2[a, b] = (Pr[a, b] - pu2 * U2[b]) / d2
         # dy/dX = H^-1 B2, dy/dc = H^-1 B1; dP = P_t dy (P_t: columns P_x, P_y); d px/d c has -I besides
-        dPX = np.empty((3, 3))
-        dPc = np.empty((3, 3))
         for b in range(3):
             yx0 = i00 * B2[0, b] + i01 * B2[1, b]
             yx1 = i01 * B2[0, b] + i11 * B2[1, b]
@@ -653,10 +689,9 @@ if _nb is not None:
         q0 = R[0, 0] * vx + R[1, 0] * vy + R[2, 0] * vz
         q1 = R[0, 1] * vx + R[1, 1] * vy + R[2, 1] * vz
         q2 = R[0, 2] * vx + R[1, 2] * vy + R[2, 2] * vz
-        Jp = np.empty((2, 3))
         u_, v_ = _camera_jacobian(K, q0, q1, q2, Jp)
         px_row[0], px_row[1] = u_, v_
-        JR = np.empty((2, 3))                 # d px / d P (mirror frame) = Jp R^T
+        # JR: d px / d P (mirror frame) = Jp R^T
         for a in range(2):
             for b in range(3):
                 JR[a, b] = Jp[a, 0] * R[b, 0] + Jp[a, 1] * R[b, 1] + Jp[a, 2] * R[b, 2]
@@ -673,7 +708,7 @@ if _nb is not None:
             dW_row[a, 0] = Jp[a, 1] * q2 - Jp[a, 2] * q1
             dW_row[a, 1] = -Jp[a, 0] * q2 + Jp[a, 2] * q0
             dW_row[a, 2] = Jp[a, 0] * q1 - Jp[a, 1] * q0
-        if pidx_row.shape[0] > 0 and (kind_hf or pert_hi.shape[0] > 0):
+        if pidx_row.shape[0] > 0 and (kind_hf == 1 or pert_hi.shape[0] > 0):
             sz = U1[2] + U2[2]
             # P_i^T (A1 + A2) e_z
             ez0 = (Pr[0, 2] - (Pr[0, 0] * U1[0] + Pr[0, 1] * U1[1] + Pr[0, 2] * U1[2]) * U1[2]) / d1 + \
@@ -681,23 +716,33 @@ if _nb is not None:
             ez1 = (Pr[1, 2] - (Pr[1, 0] * U1[0] + Pr[1, 1] * U1[1] + Pr[1, 2] * U1[2]) * U1[2]) / d1 + \
                   (Pr[1, 2] - (Pr[1, 0] * U2[0] + Pr[1, 1] * U2[1] + Pr[1, 2] * U2[2]) * U2[2]) / d2
             _param_columns(p, pert_hi, pert_lo, steps, kind_hf, x, y, ez0, ez1, sz, i00, i01, i11, zx, zy, JR,
-                           pidx_row, pval_row)
+                           pidx_row, pval_row, idx, wz, wx, wy)
 
     @_pnjit
     def _jacobian_points(p, pert_hi, pert_lo, steps, R, cvec, K, Xs, XY, ok, kind_hf, px, dX, dC, dW, pidx, pval):
         """:func:`_point_jacobian` of every point ``i`` with ``ok[i]``; rows of the others NaN.
         ``pert_hi`` / ``pert_lo`` ``(Q, L)``: the analytic surface's encoding with parameter ``q`` moved up /
         down (``steps[q]``: the divisor).  ``prange``: points are independent."""
-        for i in _prange(Xs.shape[0]):
-            if ok[i]:
-                _point_jacobian(p, pert_hi, pert_lo, steps, R, cvec[0], cvec[1], cvec[2], K, Xs[i, 0], Xs[i, 1],
-                                Xs[i, 2], XY[i, 0], XY[i, 1], kind_hf, px[i], dX[i], dC[i], dW[i], pidx[i], pval[i])
-            else:
-                px[i, :] = math.nan
-                dX[i, :, :] = math.nan
-                dC[i, :, :] = math.nan
-                dW[i, :, :] = math.nan
-                pval[i, :, :] = math.nan
+        n = Xs.shape[0]
+        chunk = 256                            # scratch is allocated once per chunk, not per point
+        ncol = max(16, 2 * pert_hi.shape[0])
+        for ch in _prange((n + chunk - 1) // chunk):
+            W = np.empty((9, 3, 3))
+            idx = np.empty(ncol, np.int64)
+            wz = np.empty(ncol)
+            wx = np.empty(ncol)
+            wy = np.empty(ncol)
+            for i in range(ch * chunk, min(n, (ch + 1) * chunk)):
+                if ok[i]:
+                    _point_jacobian(p, pert_hi, pert_lo, steps, R, cvec[0], cvec[1], cvec[2], K, Xs[i, 0], Xs[i, 1],
+                                    Xs[i, 2], XY[i, 0], XY[i, 1], kind_hf, px[i], dX[i], dC[i], dW[i], pidx[i], pval[i],
+                                    W, idx, wz, wx, wy)
+                else:
+                    px[i, :] = math.nan
+                    dX[i, :, :] = math.nan
+                    dC[i, :, :] = math.nan
+                    dW[i, :, :] = math.nan
+                    pval[i, :, :] = math.nan
 
 
 class SparseProjectionJacobian(NamedTuple):
@@ -752,16 +797,22 @@ def projection_jacobian_sparse(surface, camera, T_mirror_cam: np.ndarray, x_mirr
     T = np.asarray(T_mirror_cam, float)
     c = np.ascontiguousarray(T[:3, 3])
     refl = reflection_points(surface, np.broadcast_to(c, X.shape), X, r_range, **kw)
+    from ..surfaces.hyperbolas import InterpolatedHyperbolas
+
     p = encode_surface(surface)
     hf = type(surface) is HeightField
-    if params and not hf:
+    hyp = type(surface) is InterpolatedHyperbolas
+    mode = 1 if hf else 2 if hyp else 0
+    hi = lo = np.zeros((0, 1))
+    steps = np.zeros(0)
+    if params and hyp:     # the weight of each sample in the interpolant: the series of its unit vector
+        n = len(surface.a)
+        hi = np.ascontiguousarray(np.array([_series_coefficients(np.eye(n)[k]) for k in range(n)], float))
+    elif params and not hf:
         hi, lo, steps = _perturbed_encodings(surface)
-    else:
-        hi = lo = np.zeros((0, 1))
-        steps = np.zeros(0)
     K = np.array([camera.fx, camera.fy, camera.cx, camera.cy, *camera.dist], float)
     N = len(X)
-    ncol = (16 if hf else len(steps)) if params else 0
+    ncol = (16 if hf else surface.n_params) if params else 0
     px = np.empty((N, 2))
     dX, dC, dW = (np.empty((N, 2, 3)) for _ in range(3))
     pidx = np.empty((N, ncol), np.int64)
@@ -772,7 +823,7 @@ def projection_jacobian_sparse(surface, camera, T_mirror_cam: np.ndarray, x_mirr
     ok = np.ascontiguousarray(refl.converged.reshape(-1) & (zc > 0))
     XY = np.ascontiguousarray(P[:, :2])
     _jacobian_points(p, hi, lo, steps, np.ascontiguousarray(T[:3, :3]), c, K, X, XY, ok,
-                     bool(hf and params), px, dX, dC, dW, pidx if ncol else np.empty((N, 16), np.int64),
+                     mode if params else 0, px, dX, dC, dW, pidx if ncol else np.empty((N, 16), np.int64),
                      pval if ncol else np.empty((N, 2, 16)))
     return SparseProjectionJacobian(px, dX, dC, dW, pidx, pval, refl, hf)
 
