@@ -111,6 +111,13 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
     assert score["triangulation_rms_predicted_mm"] > 0 and score["test_reprojection_rms_predicted_px"] > 0
     assert all(e["height_rms_predicted_um"] > 0 and e["normal_rms_predicted_mrad"] > 0 for e in score["mirrors"].values())
     assert m["headline"]["render_corner_check_mean_px"] < 0.22   # measured 0.073 px (cornerSubPix, half resolution)
+    # the planner for the same draws (no render, design surfaces in the model): the information limit, so
+    # never above what the render gave (measured 0.109 px planned against 2.33 px: hyperbola:1's model error)
+    pl = h["planner_against_render"]
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["schema"] == "mirrorlab.plan/1" and plan["boards"] == 4
+    for k in ("test_reprojection_rms_px", "triangulation_rms_mm", "top.height_rms_um"):
+        assert 0 < pl[k]["planned"] <= pl[k]["measured"], k
     # ... and the depth of one test frame through the as-built geometry and through the calibration
     # (median relative error against the renderer's depth as built: measured 1.77 %, SGBM's
     # matching at half resolution; bound 3x; the 4-board hyperbola:1 calibration is worse, see the

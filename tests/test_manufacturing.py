@@ -265,12 +265,12 @@ def test_dataset_config_hash_of_the_jud_rig_is_unchanged(tmp_path):
 
     import dataclasses
 
-    sc = load_scene("jud2014-compact")
+    sc = load_scene("jud2014-compact").with_reference_placement()   # Jud's protocol, the default then
     # that dataset predates the thin lens and the named placements, which change the render on purpose:
     # the scene as it was then (pinholes, the same placement as the file's own)
     cams = tuple(dataclasses.replace(c, f_number=None, focus_distance_mm=None) for c in sc.rig.cameras)
     sc = dataclasses.replace(sc, rig=dataclasses.replace(sc.rig, cameras=cams),
-                             world=dataclasses.replace(sc.world, placements={}, placement_name=""))
+                             world=dataclasses.replace(sc.world, placements={}, placement_name="", reference_placement=""))
     # and objet-sanded as it was then (DeformationSpec() written out), before its sanding was fitted to
     # Jud et al. Table 1 on purpose; objet-sanded-smooth keeps those values with a smooth coat
     from mirrorlab.deform.manufacturing import manufacturing_class_path

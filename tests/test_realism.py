@@ -183,11 +183,11 @@ def test_lit_fields_leave_the_self_lit_configuration_unchanged(tmp_path):
         rr = realise(sc, deform=deform)
         return _config_hash(_config(sc, rr, 1.0, 1, 0, None, deform, True))
 
-    sc = load_scene("jud2014-compact")
+    sc = load_scene("jud2014-compact").with_reference_placement()   # Jud's protocol, the default then
     # as the scene was then: the thin lens and the named placements came later and change it on purpose
     cams = tuple(dataclasses.replace(c, f_number=None, focus_distance_mm=None) for c in sc.rig.cameras)
     sc = dataclasses.replace(sc, rig=dataclasses.replace(sc.rig, cameras=cams),
-                             world=dataclasses.replace(sc.world, placements={}, placement_name=""))
+                             world=dataclasses.replace(sc.world, placements={}, placement_name="", reference_placement=""))
     assert h(sc) == "5d8efdff26c3c0af"     # measured before the lit world existed (commit 6d6e574)
     from mirrorlab.scene.world import AreaLight
 
