@@ -344,8 +344,8 @@ def report_uncertainty(out_dir: str, seeds: int) -> None:
 @click.option("--out", "out_dir", default="results/calibration", show_default=True, type=click.Path(file_okay=False))
 @click.option("--work", "work_dir", default="runs/protocol", show_default=True, type=click.Path(file_okay=False),
               help="Where the protocol's datasets and calibrations are kept (rendered if missing).")
-@click.option("--models", default="spline:8,16;spline:8,32;spline:8,64;hyperbola:4", show_default=True,
-              help="Models, separated by ';'.")
+@click.option("--models", default="spline:8,16;spline:8,32;spline:8,64;spline:8,64@noise;hyperbola:4", show_default=True,
+              help="Models, separated by ';' (MODEL@noise: with calibrate --prior-weighting noise).")
 @click.option("--jud-test", default="runs/calib-fit2/jud2014-compact-test", show_default=True,
               help="A Jud-protocol test set to score the full-resolution calibrations on as well (skipped if absent).")
 def report_targets(out_dir: str, work_dir: str, models: str, jud_test: str) -> None:
@@ -527,6 +527,9 @@ def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_pat
 @click.option("--candidates", default=None, help='With --model auto: space-separated models (default: "hyperbola:1 '
               'hyperbola:4 polyfourier:6,4 spline:8,32 spline:8,64"). Each costs (folds + 1) calibrations.')
 @click.option("--folds", default=3, show_default=True, type=int, help="With --model auto: cross-validation folds (by frame).")
+@click.option("--prior-weighting", default="tolerance", show_default=True, type=click.Choice(["tolerance", "noise"]),
+              help="Rig pose prior against the corners: in tolerance units beside px, or Bayes-consistent for the "
+                   "scene's detector noise (weaker; measured worse on renders, see results/calibration/uncertainty.md).")
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False), help="CALIB.json to write.")
 @click.option("--reg", "reg_weight", default=None, type=float, help="Spline smoothness weight (1/mm); default 2 (results/calibration/spline_smoothness.md).")
 @click.option("--max-frames", default=None, type=int, help="Use only the first N frames.")
@@ -534,7 +537,8 @@ def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_pat
 @click.option("--intrinsics", "intrinsics_dirs", multiple=True, type=click.Path(file_okay=False, exists=True),
               help="Pinhole dataset of one camera (mirrorlab render pinhole CAMERA): pre-calibrate its intrinsics "
                    "with OpenCV instead of taking the rig file's. Repeat per camera.")
-def calibrate(train_dir, model, candidates, folds, out_path, reg_weight, max_frames, workers, intrinsics_dirs) -> None:
+def calibrate(train_dir, model, candidates, folds, prior_weighting, out_path, reg_weight, max_frames, workers,
+              intrinsics_dirs) -> None:
     """Calibrate a rendered rig dataset (mirror shapes, rig poses, board poses) from detected corners."""
     from .calibrate.dataset import calibrate_dataset
     from .calibrate.run import DEFAULT_REG
@@ -543,7 +547,8 @@ def calibrate(train_dir, model, candidates, folds, out_path, reg_weight, max_fra
         raise click.BadParameter("only with --model auto", param_hint="--candidates")
     r = calibrate_dataset(train_dir, model, out_path, reg_weight=DEFAULT_REG if reg_weight is None else reg_weight,
                           echo=lambda m: click.echo(m, err=True), workers=workers, max_frames=max_frames,
-                          intrinsics_dirs=intrinsics_dirs, candidates=candidates, folds=folds)
+                          intrinsics_dirs=intrinsics_dirs, candidates=candidates, folds=folds,
+                          prior_weighting=prior_weighting)
     if not r.ok:
         click.echo(f"calibration failed: {r.reason}; wrote {out_path}", err=True)
         sys.exit(1)
@@ -580,9 +585,9 @@ def score(calib, test_dir, out_path, max_frames) -> None:
 @click.option("--distance", default=None, help="MIN,MAX board distance (mm), replacing the placement's.")
 @click.option("--elevation", "elev", default=None, help="MIN,MAX board elevation (deg), replacing the placement's.")
 @click.option("--tilt", default=None, help="YAW,PITCH,ROLL board turn limits (deg), replacing the placement's.")
-@click.option("--prior", default="bayes", show_default=True, type=click.Choice(["bayes", "tolerance", "none"]),
-              help="Weighting of the pose prior: Bayes-consistent with the detector noise, as mirrorlab calibrate does "
-                   "(bayes); in units of the tolerance beside px, as calibrate did before (tolerance); or none.")
+@click.option("--prior", default="tolerance", show_default=True, type=click.Choice(["tolerance", "bayes", "none"]),
+              help="Weighting of the pose prior: in tolerance units beside px, as mirrorlab calibrate does by default "
+                   "(tolerance); Bayes-consistent with the detector noise, as calibrate --prior-weighting noise (bayes); or none.")
 @click.option("--json", "json_path", default=None, type=click.Path(dir_okay=False), help="Write the prediction (JSON).")
 @click.option("--plot", "plot_path", default=None, type=click.Path(dir_okay=False), help="Write the uncertainty plot (PNG).")
 def plan(scene, placement, boards, test_boards, model, seed, noise_px, distance, elev, tilt, prior, json_path, plot_path) -> None:

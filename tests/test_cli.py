@@ -145,7 +145,7 @@ def test_plan_predicts_a_protocol_and_writes_its_json(run, tmp_path):
             "--json", str(tmp_path / "plan.json"), "--plot", str(tmp_path / "plan.png"))
     assert r.exit_code == 0, r.output
     d = json.loads((tmp_path / "plan.json").read_text())
-    assert d["schema"] == "mirrorlab.plan/1" and d["boards"] == 6 and d["inputs"]["prior_weighting"] == "bayes"
+    assert d["schema"] == "mirrorlab.plan/1" and d["boards"] == 6 and d["inputs"]["prior_weighting"] == "tolerance"
     assert d["headline"]["triangulation_rms_predicted_mm"] > 0 and (tmp_path / "plan.png").stat().st_size > 10000
     bad = run("plan", "jud2014-compact", "--distance", "0.5")
     assert bad.exit_code != 0 and "--distance" in bad.output

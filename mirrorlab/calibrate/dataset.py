@@ -30,7 +30,7 @@ from .solver import SolveOptions, per_point_errors
 from .synthetic import board_grid
 
 __all__ = ["load_dataset", "detect_dataset", "calibrate_dataset", "CalibrationSummary", "CALIB_SCHEMA", "nominal_state",
-           "rig_pose_prior_sigma", "covariance_path"]
+           "rig_pose_prior_sigma", "covariance_path", "PRIOR_WEIGHTINGS"]
 
 CALIB_SCHEMA = "mirrorlab.calibration/1"
 
@@ -172,6 +172,16 @@ class CalibrationSummary(DocumentResult):
         return cls.from_dict(read_json(path), source=str(path))
 
 
+#: how ``calibrate`` weights the rig pose prior against the corners.  ``tolerance``: its residuals in
+#: units of the tolerance beside pixel residuals in px (as if the corners had 1 px of noise).  ``noise``:
+#: Bayes-consistent for the scene's detector noise; the planner's information analysis favours it
+#: (about 16x weaker at 0.06 px), but on renders it measured worse (results/calibration/uncertainty.md:
+#: the residuals of a rendered calibration are several times the detector noise, and their systematic
+#: part drags the rig along the weakly observed camera-distance valley), so it is not the default
+PRIOR_WEIGHTINGS = {"tolerance": "in tolerance units beside px (as if the corners had 1 px of noise)",
+                    "noise": "against the scene's calibration.detector_noise_px (both terms in units of their own sigma)"}
+
+
 def rig_pose_prior_sigma(tol, detector_noise_px: float | None = None) -> tuple[float, float]:
     """``(rad, mm)`` of the Gaussian prior holding the rig poses to the CAD rig: sqrt(2) times the largest
     rotational and translational assembly tolerance (``tol``: the scene's ``assembly.tolerance``).
@@ -193,13 +203,17 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
                       reg_weight: float = DEFAULT_REG, echo: Callable[[str], None] | None = None,
                       workers: int = 2, max_frames: int | None = None, plot: bool = True,
                       intrinsics_dirs: tuple[str | Path, ...] = (), candidates: str | None = None,
-                      folds: int = 3) -> CalibrationSummary:
+                      folds: int = 3, prior_weighting: str = "tolerance") -> CalibrationSummary:
     """Calibrate ``model`` on a rendered dataset and write ``out`` (CALIB.json, the summary's ``to_dict``);
     returns the :class:`CalibrationSummary` (a failed calibration too: ``ok`` False and its ``reason``).
 
     ``model = "auto"``: the model is chosen among ``candidates`` (space-separated; None: the default
     list) by ``folds``-fold cross-validation and the uncertainty (:mod:`.select`); CALIB.json's
     ``model_selection`` keeps every candidate's figures and the reason.
+
+    ``prior_weighting``: how the rig pose prior is weighted against the corners (see
+    :data:`PRIOR_WEIGHTINGS`): ``"tolerance"`` (default), or ``"noise"``, against the scene's
+    ``[calibration] detector_noise_px`` (Bayes-consistent for that noise).
 
     ``intrinsics_dirs``: pinhole datasets (``mirrorlab render pinhole CAMERA``); each camera found
     there gets OpenCV-calibrated intrinsics instead of the rig file's (held fixed in the solve).
@@ -241,11 +255,14 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
     say(f"{obs.n} corners in {obs.n_frames} board poses; model {'auto (' + ' '.join(cand) + ')' if auto else spec.name}")
     t1 = time.perf_counter()
     scene = ds.scene()
-    noise = float(scene.calibration.detector_noise_px)
+    if prior_weighting not in PRIOR_WEIGHTINGS:
+        raise InputError(f"unknown prior weighting {prior_weighting!r} ({', '.join(PRIOR_WEIGHTINGS)})", field="--prior-weighting")
     tol_sigma = rig_pose_prior_sigma(scene.assembly.tolerance)
+    # the pixel noise the prior is weighted against: 1 px (tolerance) or the scene's detector noise
+    noise = float(scene.calibration.detector_noise_px) if prior_weighting == "noise" else 1.0
     prior_sigma = rig_pose_prior_sigma(scene.assembly.tolerance, noise)
     say(f"rig pose prior: the CAD rig, sigma {tol_sigma[0] * 1e3:.1f} mrad / {tol_sigma[1]:.2f} mm (assembly tolerance), "
-        f"weighted against {noise:.3f} px of corner noise (the scene's calibration.detector_noise_px)")
+        f"weighted {PRIOR_WEIGHTINGS[prior_weighting]}")
     choice = None
     if auto:
         from .run import CalibrationResult
@@ -267,9 +284,9 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
                                {"dataset": str(ds.folder), "scene": ds.scene_name, "pattern": [cols, rows], "square_mm": sq,
                                 "scale": ds.scale, "frames": len(ds.frames),
                                 "rig_pose_prior_sigma": {"rad": tol_sigma[0], "mm": tol_sigma[1]},
-                                "rig_pose_prior_weighting": {"detector_noise_px": noise, "solver_sigma_rad": prior_sigma[0],
-                                                             "solver_sigma_mm": prior_sigma[1],
-                                                             "rule": "tolerance / detector noise (both terms in units of their own sigma)"},
+                                "rig_pose_prior_weighting": {"weighting": prior_weighting, "against_px": noise,
+                                                             "solver_sigma_rad": prior_sigma[0], "solver_sigma_mm": prior_sigma[1],
+                                                             "rule": PRIOR_WEIGHTINGS[prior_weighting]},
                                 "intrinsics": {c: (pre[c] if c in pre else "rig file") for c in st0.camera_names}},
                                {"detection_s": t_det, "solve_s": t_solve, "total_s": time.perf_counter() - t0})
     if choice is not None:
@@ -280,6 +297,7 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
         doc["uncertainty"] = unc
     doc["redo"] = redo_command("calibrate", (ds.folder,), {
         "model": "auto" if auto else spec.name, "candidates": " ".join(cand) if auto else None,
+        "prior-weighting": prior_weighting,
         "folds": folds if auto else None, "out": out, "reg": reg_weight, "max-frames": max_frames, "workers": workers,
         "intrinsics": [str(p) for p in intrinsics_dirs] or None})
     out.parent.mkdir(parents=True, exist_ok=True)

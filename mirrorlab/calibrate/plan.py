@@ -117,7 +117,7 @@ def draw_boards(sc, rr, truth: RigState, n: int, seed: int, max_tries: int | Non
 def plan_calibration(scene: str, placement: str | None = None, boards: int | None = None, test_boards: int | None = None,
                      model: str | None = None, seed: int | None = None, noise_px: float | None = None,
                      placement_overrides: Mapping[str, Any] | None = None, scale: float = 1.0,
-                     prior: str = "bayes", test_seed: int | None = None,
+                     prior: str = "tolerance", test_seed: int | None = None,
                      echo: Callable[[str], None] | None = None) -> PlanResult:
     """Predict what a calibration of ``scene`` with ``boards`` board poses (default: the scene's ``pairs``)
     of its placement (``placement``: a named one; ``placement_overrides``: fields of
@@ -125,10 +125,11 @@ def plan_calibration(scene: str, placement: str | None = None, boards: int | Non
     ``stereo.calibration_model``), scored on ``test_boards`` (default: as many) drawn with ``test_seed``
     (default ``seed + 1``; the seed a rendered test set was drawn with, to predict its score).
 
-    ``prior``: how the pose prior is weighted against the corners: ``"bayes"`` as ``mirrorlab calibrate``
-    weights it (both terms in units of their own sigma: :func:`.dataset.rig_pose_prior_sigma` with the
-    detector noise), ``"tolerance"`` as it did before (prior residuals in units of the assembly
-    tolerance beside pixel residuals in px: as if the corners had 1 px of noise), ``"none"`` without."""
+    ``prior``: how the pose prior is weighted against the corners: ``"tolerance"`` as ``mirrorlab calibrate``
+    weights it by default (prior residuals in units of the assembly tolerance beside pixel residuals in
+    px: as if the corners had 1 px of noise), ``"bayes"`` as ``calibrate --prior-weighting noise``
+    (both terms in units of their own sigma: :func:`.dataset.rig_pose_prior_sigma` with the detector
+    noise), ``"none"`` without."""
     from ..scene.realise import realise
     from ..scene.scene import load_scene
     from .dataset import rig_pose_prior_sigma

@@ -39,7 +39,9 @@ class ProtocolRun:
 
 DEFAULT_RUNS = (ProtocolRun("full resolution, 50 + 50 pairs", 1.0, 50, 50),
                 ProtocolRun("half resolution, 16 + 10 pairs", 0.5, 16, 10))
-TARGET_MODELS = ("spline:8,16", "spline:8,32", "spline:8,64", "hyperbola:4")
+#: ``MODEL@noise``: that model with the rig pose prior weighted against the detector noise
+#: (``calibrate --prior-weighting noise``, planned with ``--prior bayes``) instead of the default
+TARGET_MODELS = ("spline:8,16", "spline:8,32", "spline:8,64", "spline:8,64@noise", "hyperbola:4")
 
 #: the issue's targets (compact rig, default protocol, full resolution)
 TARGETS = {"test_px": 0.10, "test_all_px": 0.15, "height_um": 5.0, "normals_mrad": 1.0, "tri_near_mm": 0.5,
@@ -107,10 +109,15 @@ def targets_report(out_dir: str | Path = "results/calibration", work_dir: str | 
         for d, n, seed in ((train, run.pairs, run.train_seed), (test, run.test_pairs, run.test_seed)):
             say(f"{run.label}: dataset {d} ({n} pairs, seed {seed})")
             render_dataset(scene, d, pairs=n, scale=run.scale, seed=seed, maps=False, echo=say)
-        for model in models:
-            stem = train.with_name(f"{train.name}.{model_slug(model)}")
-            say(f"{run.label}: calibrate {model}")
-            cal = calibrate_dataset(train, model, stem.with_suffix(".calib.json"), reg_weight=reg_weight, echo=say)
+        for entry in models:
+            model, _, weighting = entry.partition("@")
+            weighting = weighting or "tolerance"
+            if run.scale != 1.0 and weighting != "tolerance":
+                continue                 # the weighting comparison is made at full resolution only
+            stem = train.with_name(f"{train.name}.{model_slug(model)}{'' if weighting == 'tolerance' else '.' + weighting}")
+            say(f"{run.label}: calibrate {entry}")
+            cal = calibrate_dataset(train, model, stem.with_suffix(".calib.json"), reg_weight=reg_weight, echo=say,
+                                    prior_weighting=weighting)
             score = score_jud = None
             if cal.ok:
                 score = score_calibration(stem.with_suffix(".calib.json"), test, stem.with_suffix(".score.json"), echo=say)
@@ -120,11 +127,12 @@ def targets_report(out_dir: str | Path = "results/calibration", work_dir: str | 
             say(f"{run.label}: plan {model}")
             try:
                 plan = plan_calibration(scene, boards=run.pairs, test_boards=run.test_pairs, model=model,
-                                        seed=run.train_seed, test_seed=run.test_seed, scale=run.scale)
+                                        seed=run.train_seed, test_seed=run.test_seed, scale=run.scale,
+                                        prior="tolerance" if weighting == "tolerance" else "bayes")
             except Exception as e:  # noqa: BLE001 - a plan that cannot be made is a row without it, with the reason
                 say(f"  plan failed: {e}")
                 plan = None
-            rows.append(_row(model, run, cal, score, score_jud, plan))
+            rows.append(_row(entry, run, cal, score, score_jud, plan))
             _write(out, rows, scene, time.perf_counter() - t0, jud)
     return out / "targets.md"
 
@@ -148,7 +156,9 @@ def _write(out: Path, rows: list[dict[str, Any]], scene: str, seconds: float, ju
          "all corners; heights over the radii the test corners use, both mirrors' worst; triangulation RMS after one rigid "
          "alignment). Planned: `mirrorlab plan` for the same board draws (train seed 101, test seed 202), the design surfaces "
          "in the model: noise and prior only, so measured above planned is model error (and render effects beyond the "
-         "detector noise). Jud test: the same calibration scored on the Jud-protocol test set (0.45-0.9 m, +-3 deg).", ""]
+         "detector noise). Jud test: the same calibration scored on the Jud-protocol test set (0.45-0.9 m, +-3 deg). "
+         "`@noise`: the rig pose prior weighted against the detector noise (`calibrate --prior-weighting noise`, planned "
+         "with `--prior bayes`) instead of the default tolerance weighting.", ""]
     L += ["| run | model | solve s | train px | test px (all) | planned test px | height um (worst) | piston um | "
           "planned height um | normals mrad | tri mm | planned tri mm (noise) | Jud test: tri 0.45-0.6 m mm | Jud test px |",
           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]

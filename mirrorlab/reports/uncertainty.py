@@ -74,7 +74,7 @@ def _one_seed(scene: str, seed: int, kind: str, model: str, boards: int, test_bo
     n_c = len(truth.camera_names)
     obs = whole_boards(synthetic_observations(truth, Tb, board, sigma, g), len(board), n_c)
     obs_t = whole_boards(synthetic_observations(truth, Tt, board, sigma, g), len(board), n_c)
-    ps = rig_pose_prior_sigma(sc.assembly.tolerance, sc.calibration.detector_noise_px)   # as calibrate weights it
+    ps = rig_pose_prior_sigma(sc.assembly.tolerance)   # as calibrate weights it by default
     t0 = time.perf_counter()
     res = calibrate_observations(nominal, obs, (spec.cols, spec.rows), model, hyperbolas=hyp, prior_sigma=ps)
     t_solve = time.perf_counter() - t0
@@ -180,8 +180,8 @@ def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int
     plans = []
     for model in models:
         for name, (placement, over, what) in PROTOCOLS.items():
-            # the old weighting (tolerance units beside px) once, on Jud's protocol, to show what it cost
-            for prior in (("tolerance", "bayes") if name == "jud2014" else ("bayes",)):
+            # both weightings on Jud's protocol and the default one; the others as calibrate weights by default
+            for prior in (("tolerance", "bayes") if name in ("jud2014", "near-to-far") else ("tolerance",)):
                 try:
                     p = plan_calibration("jud2014-compact", placement=placement, boards=50, model=model,
                                          placement_overrides=over, prior=prior)
@@ -214,9 +214,10 @@ def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int
         L.append("")
     L += ["## The planner's protocols (compact rig, 50 + 50 boards, design surfaces: the information limit)", "",
           "`mirrorlab plan jud2014-compact --boards 50 --model M [--distance ..] [--elevation ..] [--tilt ..] --prior P`. "
-          "bayes: the pose prior weighted against the detector noise, as `mirrorlab calibrate` does; tolerance: as it did before "
-          "(residual per tolerance sigma beside px: as if the corners had 1 px of noise), with the as-built rig off the CAD by the "
-          "prior's sigma. Test boards are drawn by the same protocol (seed + 1). The default protocol of the compact rig "
+          "tolerance: the pose prior weighted as `mirrorlab calibrate` does by default (residual per tolerance sigma beside px: "
+          "as if the corners had 1 px of noise), with the as-built rig off the CAD by the prior's sigma; bayes: weighted against the "
+          "detector noise (`calibrate --prior-weighting noise`), which these predictions favour but renders did not (see the note "
+          "below the table). Test boards are drawn by the same protocol (seed + 1). The default protocol of the compact rig "
           "(`near-to-far`) is the one of these with the lowest predicted test reprojection for the spline models and the lowest "
           "piston for hyperbola:4; no protocol tried brings a spline's piston near 5 um (about 35 um at 50 boards).", "",
           "| model | protocol | prior | test px | (noise only) | triangulation mm | (noise only) | height um (top) | piston um | shape um | normals mrad |",
