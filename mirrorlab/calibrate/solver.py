@@ -109,10 +109,8 @@ def _normal_matrix(J, W: np.ndarray, n_shared: int) -> np.ndarray:
     Jb = J[:, n_shared:].tocsc()
     A = np.empty((n, n))
     WJs = Js * W[:, None]
-    # symmetric rank-k update (half the work of Js.T @ WJs; W >= 0): the upper triangle, then mirrored
-    if n_shared > 0:      # (BLAS refuses an empty output)
-        S = sla.blas.dsyrk(1.0, np.asfortranarray(Js * np.sqrt(W)[:, None]), trans=1, lower=0)
-        A[:n_shared, :n_shared] = np.triu(S) + np.triu(S, 1).T
+    # (scipy's dsyrk, half the flops, measured slower than numpy's matmul here: 0.48 against 0.41 s)
+    A[:n_shared, :n_shared] = Js.T @ WJs
     C = (Jb.T @ WJs)                       # (n_board, n_shared)
     A[n_shared:, :n_shared] = C
     A[:n_shared, n_shared:] = C.T
