@@ -99,7 +99,7 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
     # ... and ends with a calibration on those 4 pairs, scored on 3 independent pairs (half resolution,
     # hyperbola:1 against a deformed surface: model misfit, not noise; measured on the fitted objet-sanded
     # surface 0.98 px train, 2.50 px test (before the fit 0.69 / 1.97, the same to 1e-4 px with the AVX2 code
-    # paths, scripts/as-avx2.sh); bounds 3x those)
+    # paths, scripts/as-avx2.sh); with the near-to-far protocol 1.02 / 2.33 px; bounds 3x those)
     h = m["headline"]
     assert 0 < h["train_reprojection_rms_px"] < 3.0 and 0 < h["test_reprojection_rms_px"] < 7.5
     score = json.loads((out / "score.json").read_text())
