@@ -216,10 +216,13 @@ def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int
           "`mirrorlab plan jud2014-compact --boards 50 --model M [--distance ..] [--elevation ..] [--tilt ..] --prior P`. "
           "tolerance: the pose prior weighted as `mirrorlab calibrate` does by default (residual per tolerance sigma beside px: "
           "as if the corners had 1 px of noise), with the as-built rig off the CAD by the prior's sigma; bayes: weighted against the "
-          "detector noise (`calibrate --prior-weighting noise`), which these predictions favour but renders did not (see the note "
-          "below the table). Test boards are drawn by the same protocol (seed + 1). The default protocol of the compact rig "
-          "(`near-to-far`) is the one of these with the lowest predicted test reprojection for the spline models and the lowest "
-          "piston for hyperbola:4; no protocol tried brings a spline's piston near 5 um (about 35 um at 50 boards).", "",
+          "detector noise (`calibrate --prior-weighting noise`), which these predictions favour but renders did not "
+          "(targets.md, the `@noise` row). Test boards are drawn by the same protocol (seed + 1). The default protocol "
+          "of the compact rig (`near-to-far`) was chosen from a sweep with the bayes weighting (it had the lowest spline test "
+          "reprojection of the banded protocols tried); with the tolerance weighting `near` alone predicts lower, but has no "
+          "boards at the ranges the rig is used at. No protocol tried brings a spline's piston near 5 um (about 35-45 um at "
+          "50 boards). These predictions assume the scene's detector noise for every board; on the near-to-far renders the "
+          "corners are noisier than that (`mirrorlab render check runs/protocol/jud2014-compact-train`), see targets.md.", "",
           "| model | protocol | prior | test px | (noise only) | triangulation mm | (noise only) | height um (top) | piston um | shape um | normals mrad |",
           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for p in plans:
