@@ -50,8 +50,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from .reflection_rules import (GRADIENT_TOL, RANGE_SLACK_MM, Reflection, newton_step_limit, newton_stop_length,
-                               search_radii)
+from .reflection_rules import (GRADIENT_TOL, RANGE_SLACK_MM, ProjectionJacobian, Reflection, newton_step_limit,
+                               newton_stop_length, search_radii)
 
 __all__ = ["available", "supports", "encode_surface", "reflection_points", "start_index", "projection_jacobian",
            "projection_jacobian_sparse", "SparseProjectionJacobian"]
@@ -834,8 +834,6 @@ def projection_jacobian(surface, camera, T_mirror_cam: np.ndarray, x_mirror: np.
     :class:`~mirrorlab.geometry.projection.ProjectionJacobian` (``d_params`` dense over the model's
     parameters when ``params``; a height field's from its coefficient columns by its linear
     coefficient map)."""
-    from .projection import ProjectionJacobian
-
     s = projection_jacobian_sparse(surface, camera, T_mirror_cam, x_mirror, r_range, params, **kw)
     d_params = None
     if params:

@@ -28,8 +28,8 @@ import numpy as np
 from ..frames import apply_R, apply_T, invert_T
 from ..surfaces.base import Surface
 from .rays import intersect_surface, reflect
-from .reflection_rules import (GRADIENT_TOL, RANGE_SLACK_MM, Reflection, newton_step_limit, newton_stop_length,
-                               search_radii, start_index)
+from .reflection_rules import (GRADIENT_TOL, RANGE_SLACK_MM, ProjectionJacobian, Reflection, newton_step_limit,
+                               newton_stop_length, search_radii, start_index)
 
 __all__ = ["Reflection", "reflection_points", "project_points", "ProjectionJacobian", "project_points_jacobian",
            "BackProjection", "backproject", "search_radii", "start_index", "newton_step_limit", "newton_stop_length",
@@ -183,17 +183,6 @@ def project_points(surface: Surface, camera, T_mirror_cam: np.ndarray, x_mirror:
     px = camera.project(p_cam)
     px[~refl.converged] = np.nan
     return px, refl
-
-
-class ProjectionJacobian(NamedTuple):
-    """Pixels and their derivatives; ``(N, 2)`` and ``(N, 2, 3)``, mirror frame, mm and rad."""
-
-    px: np.ndarray
-    d_point: np.ndarray      # d px / d x_mirror (world point)
-    d_centre: np.ndarray     # d px / d c_mirror (pinhole position; camera orientation fixed)
-    d_rotation: np.ndarray   # d px / d omega, camera turned by exp([omega]x) in its own frame
-    reflection: Reflection
-    d_params: np.ndarray | None = None   # d px / d surface parameters (N, 2, P), when asked for
 
 
 def project_points_jacobian(surface: Surface, camera, T_mirror_cam: np.ndarray, x_mirror: np.ndarray,

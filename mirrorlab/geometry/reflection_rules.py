@@ -9,7 +9,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-__all__ = ["Reflection", "search_radii", "start_index", "newton_step_limit", "newton_stop_length", "GRADIENT_TOL",
+__all__ = ["Reflection", "ProjectionJacobian", "search_radii", "start_index", "newton_step_limit", "newton_stop_length", "GRADIENT_TOL",
            "RANGE_SLACK_MM"]
 
 # acceptance of a reflection point: |grad of the path length| below this (dimensionless) ...
@@ -57,3 +57,14 @@ class Reflection(NamedTuple):
     converged: np.ndarray   # bool: Newton stopped, inside the radius range, both points in front, gradient ~0
     gradient: np.ndarray    # |grad of the path length| at the solution (dimensionless)
     iterations: int
+
+
+class ProjectionJacobian(NamedTuple):
+    """Pixels and their derivatives; ``(N, 2)`` and ``(N, 2, 3)``, mirror frame, mm and rad."""
+
+    px: np.ndarray
+    d_point: np.ndarray      # d px / d x_mirror (world point)
+    d_centre: np.ndarray     # d px / d c_mirror (pinhole position; camera orientation fixed)
+    d_rotation: np.ndarray   # d px / d omega, camera turned by exp([omega]x) in its own frame
+    reflection: Reflection
+    d_params: np.ndarray | None = None   # d px / d surface parameters (N, 2, P), when asked for
