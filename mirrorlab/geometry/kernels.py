@@ -841,13 +841,15 @@ def projection_jacobian(surface, camera, T_mirror_cam: np.ndarray, x_mirror: np.
         if s.coefficient_space:
             from ..surfaces.heightfield import coefficient_map
 
+            import scipy.sparse as sps
+
             M = coefficient_map(*surface.shape)            # (n_coeff, P)
-            D = np.zeros((N, 2, M.shape[0]))
             rows = np.repeat(np.arange(N), k)
-            for a in range(2):
-                np.add.at(D[:, a, :], (rows, np.where(np.isfinite(s.param_value[:, a, :]), s.param_index, 0).ravel()),
-                          np.nan_to_num(s.param_value[:, a, :]).ravel())
-            d_params = D @ M
+            good = np.all(np.isfinite(s.px), axis=1)
+            cols = np.where(good[:, None], s.param_index, 0).ravel()
+            # each point's 16 coefficient columns as a sparse (N, n_coeff) map, times the dense coefficient map
+            d_params = np.stack([sps.csr_matrix((np.where(good[:, None], s.param_value[:, a, :], 0.0).ravel(),
+                                                 (rows, cols)), shape=(N, M.shape[0])) @ M for a in range(2)], axis=1)
         else:
             d_params = s.param_value.copy()
         d_params[~np.all(np.isfinite(s.px), axis=1)] = np.nan
