@@ -267,12 +267,10 @@ if _nb is not None:
         return b0, b1, b2
 
     @_njit
-    def _polar(p, r, phi):
-        """z, z_r, z_phi, z_rr, z_rphi, z_phiphi of the encoded surface at ``(r, phi)``."""
-        if int(p[0]) != 4:
-            return _analytic(p, 0, r, phi)
-        if r != r or phi != phi:   # NaN: no cell to look up (numpy's result is NaN too)
-            return math.nan, math.nan, math.nan, math.nan, math.nan, math.nan
+    def _cell(p, r, phi):
+        """The grid cell of the height field encoded at 0 holding ``(r, phi)``: radial index and fraction,
+        angular index and fraction, the steps ``hr`` (mm) and ``hp`` (rad), the radius clamped to the grid,
+        and the grid's shape (the numpy ``HeightField.cells``)."""
         r_min, r_max = p[1], p[2]
         n_r, n_phi = int(p[3]), int(p[4])
         hr = (r_max - r_min) / (n_r - 1)
@@ -280,11 +278,18 @@ if _nb is not None:
         rc = min(max(r, r_min), r_max)
         u = (rc - r_min) / hr
         i = min(max(int(math.floor(u)), 0), n_r - 2)
-        tr = u - i
         v = (phi % (2.0 * math.pi)) / hp
         jf = math.floor(v)
-        tp = v - jf
-        j = int(jf) % n_phi
+        return i, u - i, int(jf) % n_phi, v - jf, hr, hp, rc, n_r, n_phi
+
+    @_njit
+    def _polar(p, r, phi):
+        """z, z_r, z_phi, z_rr, z_rphi, z_phiphi of the encoded surface at ``(r, phi)``."""
+        if int(p[0]) != 4:
+            return _analytic(p, 0, r, phi)
+        if r != r or phi != phi:   # NaN: no cell to look up (numpy's result is NaN too)
+            return math.nan, math.nan, math.nan, math.nan, math.nan, math.nan
+        i, tr, j, tp, hr, hp, rc, n_r, n_phi = _cell(p, r, phi)
         br0, br1, br2 = _basis(tr)
         bp0, bp1, bp2 = _basis(tp)
         cols = ((j - 1) % n_phi, j, (j + 1) % n_phi, (j + 2) % n_phi)
@@ -305,7 +310,7 @@ if _nb is not None:
         zrp0 = c11 / (hr * hp)
         z = c00 + dr * zr0
         zp = c01 / hp + dr * zrp0
-        zrr = c20 / (hr * hr) if (r >= r_min and r <= r_max) else 0.0
+        zrr = c20 / (hr * hr) if r == rc else 0.0        # inside the grid (r not clamped)
         zpp = c02 / (hp * hp) + dr * c12 / (hr * hp * hp)
         if p[5] != 0.0:
             b = _analytic(p, 6 + (n_r + 2) * n_phi, r, phi)
@@ -550,18 +555,7 @@ if _nb is not None:
         coefficient array and ``dz``, ``dz_x``, ``dz_y`` per unit coefficient (the numpy path's weights)."""
         r = max(math.hypot(x, y), 1e-9)
         phi = math.atan2(y, x)
-        r_min, r_max = p[1], p[2]
-        n_r, n_phi = int(p[3]), int(p[4])
-        hr = (r_max - r_min) / (n_r - 1)
-        hp = 2.0 * math.pi / n_phi
-        rc = min(max(r, r_min), r_max)
-        u = (rc - r_min) / hr
-        i = min(max(int(math.floor(u)), 0), n_r - 2)
-        tr = u - i
-        v = (phi % (2.0 * math.pi)) / hp
-        jf = math.floor(v)
-        tp = v - jf
-        j = int(jf) % n_phi
+        i, tr, j, tp, hr, hp, rc, n_r, n_phi = _cell(p, r, phi)
         br0, br1, _b = _basis(tr)
         bp0, bp1, _c = _basis(tp)
         dr = r - rc
