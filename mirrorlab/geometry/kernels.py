@@ -613,28 +613,27 @@ if _nb is not None:
             wy[n + k] = s_ * dzr + c * dzp * zpr
 
     @_njit
-    def _param_columns(p, pert_hi, pert_lo, steps, kind_hf, x, y, ez0, ez1, sz, i00, i01, i11, zx, zy, JR,
+    def _param_columns(p, pert, kind_hf, x, y, z, ez0, ez1, sz, i00, i01, i11, zx, zy, JR,
                        pidx_row, pval_row, idx, wz, wx, wy):
         """One point's surface-parameter columns into ``pidx_row`` ``(K,)``, ``pval_row`` ``(2, K)``:
         ``dg = (P_i^T (A1 + A2) e_z) dz + s_z (dz_x, dz_y)``, ``dy = -H^-1 dg``, ``dP = P_t dy + e_z dz``."""
-        nq = pert_hi.shape[0]
+        nq = pert.shape[0]
         if kind_hf == 1:
             ncol = 16
             _heightfield_columns(p, x, y, idx, wz, wx, wy)
-        elif kind_hf == 2:     # hyperbolas, analytic: pert_hi holds the samples' series (basis)
+        elif kind_hf == 2:     # hyperbolas, analytic: pert holds the samples' series (basis)
             ncol = 2 * nq
-            _hyperbola_columns(p, pert_hi, x, y, wz, wx, wy)
+            _hyperbola_columns(p, pert, x, y, wz, wx, wy)
             for q in range(ncol):
                 idx[q] = q
         else:
             ncol = nq
             for q in range(nq):
-                hi = _sag_xy(pert_hi[q], x, y)
-                lo = _sag_xy(pert_lo[q], x, y)
+                hi = _sag_xy(pert[q], x, y)
                 idx[q] = q
-                wz[q] = (hi[0] - lo[0]) / steps[q]
-                wx[q] = (hi[1] - lo[1]) / steps[q]
-                wy[q] = (hi[2] - lo[2]) / steps[q]
+                wz[q] = hi[0] - z          # exact: the model is linear in its parameters
+                wx[q] = hi[1] - zx
+                wy[q] = hi[2] - zy
         for q in range(ncol):
             pidx_row[q] = idx[q]
             g0 = ez0 * wz[q] + sz * wx[q]
@@ -648,7 +647,7 @@ if _nb is not None:
                 pval_row[a, q] = JR[a, 0] * dq0 + JR[a, 1] * dq1 + JR[a, 2] * dq2
 
     @_njit
-    def _point_jacobian(p, pert_hi, pert_lo, steps, R, cx, cy, cz, K, X, Y, Z, x, y, kind_hf,
+    def _point_jacobian(p, pert, R, cx, cy, cz, K, X, Y, Z, x, y, kind_hf,
                         px_row, dX_row, dC_row, dW_row, pidx_row, pval_row, W, idx, wz, wx, wy):
         """One point at its reflection point ``(x, y)``: its pixel and derivatives into the rows given.
         ``W`` ``(9, 3, 3)`` and ``idx``, ``wz``, ``wx``, ``wy``: scratch (one set per chunk of points)."""
@@ -702,24 +701,24 @@ if _nb is not None:
             dW_row[a, 0] = Jp[a, 1] * q2 - Jp[a, 2] * q1
             dW_row[a, 1] = -Jp[a, 0] * q2 + Jp[a, 2] * q0
             dW_row[a, 2] = Jp[a, 0] * q1 - Jp[a, 1] * q0
-        if pidx_row.shape[0] > 0 and (kind_hf == 1 or pert_hi.shape[0] > 0):
+        if pidx_row.shape[0] > 0 and (kind_hf == 1 or pert.shape[0] > 0):
             sz = U1[2] + U2[2]
             # P_i^T (A1 + A2) e_z
             ez0 = (Pr[0, 2] - (Pr[0, 0] * U1[0] + Pr[0, 1] * U1[1] + Pr[0, 2] * U1[2]) * U1[2]) / d1 + \
                   (Pr[0, 2] - (Pr[0, 0] * U2[0] + Pr[0, 1] * U2[1] + Pr[0, 2] * U2[2]) * U2[2]) / d2
             ez1 = (Pr[1, 2] - (Pr[1, 0] * U1[0] + Pr[1, 1] * U1[1] + Pr[1, 2] * U1[2]) * U1[2]) / d1 + \
                   (Pr[1, 2] - (Pr[1, 0] * U2[0] + Pr[1, 1] * U2[1] + Pr[1, 2] * U2[2]) * U2[2]) / d2
-            _param_columns(p, pert_hi, pert_lo, steps, kind_hf, x, y, ez0, ez1, sz, i00, i01, i11, zx, zy, JR,
+            _param_columns(p, pert, kind_hf, x, y, z, ez0, ez1, sz, i00, i01, i11, zx, zy, JR,
                            pidx_row, pval_row, idx, wz, wx, wy)
 
     @_pnjit
-    def _jacobian_points(p, pert_hi, pert_lo, steps, R, cvec, K, Xs, XY, ok, kind_hf, px, dX, dC, dW, pidx, pval):
+    def _jacobian_points(p, pert, R, cvec, K, Xs, XY, ok, kind_hf, px, dX, dC, dW, pidx, pval):
         """:func:`_point_jacobian` of every point ``i`` with ``ok[i]``; rows of the others NaN.
-        ``pert_hi`` / ``pert_lo`` ``(Q, L)``: the analytic surface's encoding with parameter ``q`` moved up /
-        down (``steps[q]``: the divisor).  ``prange``: points are independent."""
+        ``pert`` ``(Q, L)``: a linear model's encoding with parameter ``q`` moved by 1, or the hyperbolas'
+        sample weights (``kind_hf`` 2).  ``prange``: points are independent."""
         n = Xs.shape[0]
         chunk = 256                            # scratch is allocated once per chunk, not per point
-        ncol = max(16, 2 * pert_hi.shape[0])
+        ncol = max(16, 2 * pert.shape[0])
         for ch in _prange((n + chunk - 1) // chunk):
             W = np.empty((9, 3, 3))
             idx = np.empty(ncol, np.int64)
@@ -728,7 +727,7 @@ if _nb is not None:
             wy = np.empty(ncol)
             for i in range(ch * chunk, min(n, (ch + 1) * chunk)):
                 if ok[i]:
-                    _point_jacobian(p, pert_hi, pert_lo, steps, R, cvec[0], cvec[1], cvec[2], K, Xs[i, 0], Xs[i, 1],
+                    _point_jacobian(p, pert, R, cvec[0], cvec[1], cvec[2], K, Xs[i, 0], Xs[i, 1],
                                     Xs[i, 2], XY[i, 0], XY[i, 1], kind_hf, px[i], dX[i], dC[i], dW[i], pidx[i], pval[i],
                                     W, idx, wz, wx, wy)
                 else:
@@ -753,30 +752,17 @@ class SparseProjectionJacobian(NamedTuple):
     coefficient_space: bool   # True: param_index indexes a height field's coefficients, not its values
 
 
-def _perturbed_encodings(surface):
-    """``(hi, lo, steps)``: the encodings of ``surface`` with each parameter moved, as
-    :func:`mirrorlab.calibrate.models.surface_param_derivatives` moves it."""
-    from ..surfaces.polynomial import EvenPolynomial, PolyFourier
-
+def _perturbed_encodings(surface) -> np.ndarray:
+    """``(Q, L)``: the encodings of a linear model (even polynomial, poly-Fourier) with each parameter
+    moved by 1, as :func:`mirrorlab.calibrate.models.surface_param_derivatives` moves it (the sag's
+    difference is then its exact derivative)."""
     p0 = surface.params
-    linear = isinstance(surface, (EvenPolynomial, PolyFourier))
-    base = encode_surface(surface)
-    hi, lo, st = [], [], []
+    rows = []
     for k in range(len(p0)):
-        h = 1.0 if linear else 1e-6 * max(1.0, abs(p0[k]))
         q = p0.copy()
-        q[k] += h
-        hi.append(encode_surface(surface.with_params(q)))
-        if linear:
-            lo.append(base)
-            st.append(h)
-        else:
-            q[k] -= 2 * h
-            lo.append(encode_surface(surface.with_params(q)))
-            st.append(2 * h)
-    L = max([len(a) for a in hi + lo] + [1])
-    pad = lambda rows: np.array([np.pad(a, (0, L - len(a))) for a in rows]) if rows else np.zeros((0, L))  # noqa: E731
-    return np.ascontiguousarray(pad(hi)), np.ascontiguousarray(pad(lo)), np.array(st, float)
+        q[k] += 1.0
+        rows.append(encode_surface(surface.with_params(q)))
+    return np.ascontiguousarray(np.array(rows, float)) if rows else np.zeros((0, 1))
 
 
 def projection_jacobian_sparse(surface, camera, T_mirror_cam: np.ndarray, x_mirror: np.ndarray,
@@ -797,13 +783,12 @@ def projection_jacobian_sparse(surface, camera, T_mirror_cam: np.ndarray, x_mirr
     hf = type(surface) is HeightField
     hyp = type(surface) is InterpolatedHyperbolas
     mode = 1 if hf else 2 if hyp else 0
-    hi = lo = np.zeros((0, 1))
-    steps = np.zeros(0)
+    pert = np.zeros((0, 1))
     if params and hyp:     # the weight of each sample in the interpolant: the series of its unit vector
         n = len(surface.a)
-        hi = np.ascontiguousarray(np.array([_series_coefficients(np.eye(n)[k]) for k in range(n)], float))
+        pert = np.ascontiguousarray(np.array([_series_coefficients(np.eye(n)[k]) for k in range(n)], float))
     elif params and not hf:
-        hi, lo, steps = _perturbed_encodings(surface)
+        pert = _perturbed_encodings(surface)
     K = np.array([camera.fx, camera.fy, camera.cx, camera.cy, *camera.dist], float)
     N = len(X)
     ncol = (16 if hf else surface.n_params) if params else 0
@@ -816,7 +801,7 @@ def projection_jacobian_sparse(surface, camera, T_mirror_cam: np.ndarray, x_mirr
     zc = (P - c) @ T[:3, 2]
     ok = np.ascontiguousarray(refl.converged.reshape(-1) & (zc > 0))
     XY = np.ascontiguousarray(P[:, :2])
-    _jacobian_points(p, hi, lo, steps, np.ascontiguousarray(T[:3, :3]), c, K, X, XY, ok,
+    _jacobian_points(p, pert, np.ascontiguousarray(T[:3, :3]), c, K, X, XY, ok,
                      mode if params else 0, px, dX, dC, dW, pidx if ncol else np.empty((N, 16), np.int64),
                      pval if ncol else np.empty((N, 2, 16)))
     return SparseProjectionJacobian(px, dX, dC, dW, pidx, pval, refl, hf)
