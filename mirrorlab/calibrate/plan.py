@@ -171,8 +171,9 @@ def plan_calibration(scene: str, placement: str | None = None, boards: int | Non
     ps = rig_pose_prior_sigma(sc.assembly.tolerance)
     if prior not in ("tolerance", "bayes", "none"):
         raise InputError(f"unknown prior weighting {prior!r} (tolerance, bayes, none)", field="--prior")
-    k = sigma if prior == "bayes" else 1.0
-    pp = PosePrior(nominal.T_ref_mirror, nominal.T_ref_cam, ps[0] / k, ps[1] / k) if prior != "none" else None
+    k = sigma if prior == "bayes" else 1.0       # the pixel noise the prior is weighted against (calibrate's rule)
+    pp = (PosePrior(nominal.T_ref_mirror, nominal.T_ref_cam, *rig_pose_prior_sigma(sc.assembly.tolerance, k))
+          if prior != "none" else None)
     reg = DEFAULT_REG if spec.kind == "spline" else 0.0
     cov = U.parameter_covariance(st, Tb, obs, lay, reg, pp, sigma_px=sigma, prior_spread=k)
     # the score's radii: those of the test corners' reflection points

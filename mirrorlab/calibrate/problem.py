@@ -330,23 +330,21 @@ def evaluate(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout
         r_ext = (max(0.0, lo - 0.15 * span), hi + 0.15 * span)  # just outside it must not flicker in and out
         if layout is None:     # residuals only: the forward projection
             px, refl = project_points(surf, K, T_m_c, X_m, r_ext, **kw)
-            ok = refl.converged & np.all(np.isfinite(px), axis=1)
-            valid[sel] = ok
-            px_all[sel] = px
-            res[sel] = np.where(ok[:, None], px - obs.px[sel], 0.0)
-            new_start[sel] = refl.point[:, :2]
-            continue
-        if COMPILED and kernels.supports(surf):     # the numba Jacobian: the numpy one's result to ~1e-11 px
+        elif COMPILED and kernels.supports(surf):     # the numba Jacobian: the numpy one's result to ~1e-11 px
             J = kernels.projection_jacobian(surf, K, T_m_c, X_m, r_ext, params=want_sb, **kw)
+            px, refl = J.px, J.reflection
         else:
             J = project_points_jacobian(surf, K, T_m_c, X_m, r_ext,
                                         param_derivatives=(lambda x, y, s=surf: surface_param_derivatives(s, x, y)) if want_sb else None,
                                         **kw)
-        ok = J.reflection.converged & np.all(np.isfinite(J.px), axis=1)
+            px, refl = J.px, J.reflection
+        ok = refl.converged & np.all(np.isfinite(px), axis=1)
         valid[sel] = ok
-        px_all[sel] = J.px
-        res[sel] = np.where(ok[:, None], J.px - obs.px[sel], 0.0)
-        new_start[sel] = J.reflection.point[:, :2]
+        px_all[sel] = px
+        res[sel] = np.where(ok[:, None], px - obs.px[sel], 0.0)
+        new_start[sel] = refl.point[:, :2]
+        if layout is None:
+            continue
         z = lambda D: np.where(ok[:, None, None], D, 0.0)  # noqa: E731
         dP, dC, dW = z(J.d_point), z(J.d_centre), z(J.d_rotation)
         R_m_c = T_m_c[:3, :3]
