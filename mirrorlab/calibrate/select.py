@@ -151,12 +151,15 @@ def choose_model(state0: RigState, obs: Observations, pattern: tuple[int, int], 
                                          options=options, reg_weight=reg_weight, prior_sigma=prior_sigma)
             if res.result is None or not np.isfinite(res.result.rms_px):
                 fold_rms.append(None)
-                ok, why = False, f"fold {k + 1}: {res.reason or 'no result'}"
+                ok, why = False, (why + "; " if why else "") + f"fold {k + 1}: {res.reason or 'no result'}"
                 continue
             if not res.converged:      # its held-out error is still what that fit gives: kept, and noted
                 why = (why + "; " if why else "") + f"fold {k + 1} not converged ({res.reason})"
             _r, _o, _failed, rms_all, e_all = fit_boards_to_rig(res.result.state, frames_subset(obs, test_f), pattern)
             fold_rms.append(rms_all)
+            if rms_all is None:        # no held-out corner projects under this fit: a fold without a figure
+                ok, why = False, (why + "; " if why else "") + f"fold {k + 1}: no held-out corner projects"
+                continue
             if e_all is not None and e_all.size:
                 sq += float(np.sum(e_all ** 2))
                 cnt += int(e_all.size)
