@@ -48,10 +48,11 @@ TARGETS = {"test_px": 0.10, "test_all_px": 0.15, "height_um": 5.0, "normals_mrad
            "solve_s": 30.0}
 
 
-def _band(tri: dict[str, Any], lo: float, hi: float, key: str = "rms_mm"):
-    for b in tri.get("by_range", []):
+def _band(by_range: list[dict[str, Any]], lo: float, hi: float):
+    """The triangulation RMS (mm) of the range band ``lo``-``hi`` mm of a score's ``by_range``, or None."""
+    for b in by_range:
         if b["range_mm"][0] == lo and b["range_mm"][1] == hi:
-            return b.get(key)
+            return b.get("rms_mm")
     return None
 
 
@@ -173,7 +174,7 @@ def _write(out: Path, rows: list[dict[str, Any]], scene: str, seconds: float, ju
         pl = r.get("planned", {})
         ph = max((m["height_rms_um"] for m in pl.get("mirrors", {}).values()), default=None)
         jt = r.get("jud_test", {})
-        near = _band({"by_range": jt.get("by_range", [])}, 450.0, 600.0) if jt else None
+        near = _band(jt.get("by_range", []), 450.0, 600.0) if jt else None
         L.append(f"| {r['run']} | {r['model']} | {_f(r['solve_s'], 0)} | {_f(r['train_px'])} | {_f(r['test_px'])} "
                  f"({_f(r['test_all_px'])}) | {_f(pl.get('test_px'))} | {_f(hw, 1)} | {_f(pw, 1)} | {_f(ph, 1)} | {_f(nw, 2)} | "
                  f"{_f(r['triangulation_mm'], 2)} | {_f(pl.get('triangulation_mm'), 2)} ({_f(pl.get('triangulation_noise_mm'), 2)}) | "
