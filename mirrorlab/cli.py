@@ -340,6 +340,25 @@ def report_uncertainty(out_dir: str, seeds: int) -> None:
     click.echo(f"wrote {p} and uncertainty.json")
 
 
+@report.command("uncertainty-rendered")
+@click.option("--out", "out_dir", default="results/calibration", show_default=True, type=click.Path(file_okay=False))
+@click.option("--scene", default="ozawa2023-vertical", show_default=True)
+@click.option("--seeds", default=5, show_default=True, type=int, help="As-built rigs (assembly and manufacturing seeds 1..N).")
+@click.option("--pairs", default=12, show_default=True, type=int, help="Training pairs per seed.")
+@click.option("--test-pairs", default=6, show_default=True, type=int, help="Test pairs per seed.")
+@click.option("--scale", default=0.5, show_default=True, type=float, help="Resolution factor of the renders.")
+@click.option("--model", default="hyperbola:1", show_default=True)
+@click.option("--work", "work_dir", default="runs/seeds", show_default=True, type=click.Path(file_okay=False),
+              help="Where the datasets and calibrations are kept (rendered if missing).")
+def report_uncertainty_rendered(out_dir, scene, seeds, pairs, test_pairs, scale, model, work_dir) -> None:
+    """The calibration's predicted uncertainty against the truth over rendered seeds (uncertainty-rendered.*)."""
+    from .reports.uncertainty_rendered import uncertainty_rendered_report
+
+    p = uncertainty_rendered_report(out_dir, scene, seeds, pairs, test_pairs, scale, model, work_dir,
+                                    echo=lambda m: click.echo(m, err=True))
+    click.echo(f"wrote {p} and uncertainty-rendered.json")
+
+
 @report.command("targets")
 @click.option("--out", "out_dir", default="results/calibration", show_default=True, type=click.Path(file_okay=False))
 @click.option("--work", "work_dir", default="runs/protocol", show_default=True, type=click.Path(file_okay=False),
@@ -581,6 +600,8 @@ def score(calib, test_dir, out_path, max_frames) -> None:
 @click.option("--test-boards", default=None, type=int, help="Test board poses (default: as many as --boards).")
 @click.option("--model", default=None, help="Calibration model (default: the scene's stereo.calibration_model).")
 @click.option("--seed", default=None, type=int, help="Board-pose seed (default: the scene's); test boards use seed + 1.")
+@click.option("--test-seed", default=None, type=int, help="Test-board seed (default: --seed + 1; the seed a rendered test set was drawn with, to predict its score).")
+@click.option("--scale", default=1.0, show_default=True, type=float, help="Resolution factor of the cameras, as render dataset --scale.")
 @click.option("--noise-px", default=None, type=float, help="Corner noise per coordinate (default: the scene's [calibration] detector_noise_px).")
 @click.option("--distance", default=None, help="MIN,MAX board distance (mm), replacing the placement's.")
 @click.option("--elevation", "elev", default=None, help="MIN,MAX board elevation (deg), replacing the placement's.")
@@ -590,7 +611,8 @@ def score(calib, test_dir, out_path, max_frames) -> None:
                    "(tolerance); Bayes-consistent with the detector noise, as calibrate --prior-weighting noise (bayes); or none.")
 @click.option("--json", "json_path", default=None, type=click.Path(dir_okay=False), help="Write the prediction (JSON).")
 @click.option("--plot", "plot_path", default=None, type=click.Path(dir_okay=False), help="Write the uncertainty plot (PNG).")
-def plan(scene, placement, boards, test_boards, model, seed, noise_px, distance, elev, tilt, prior, json_path, plot_path) -> None:
+def plan(scene, placement, boards, test_boards, model, seed, test_seed, scale, noise_px, distance, elev, tilt, prior,
+         json_path, plot_path) -> None:
     """Predict a calibration protocol's uncertainty without rendering (synthetic corners, exact projection)."""
     from .calibrate.plan import plan_calibration
     from .serialize import write_json_atomic
@@ -605,8 +627,8 @@ def plan(scene, placement, boards, test_boards, model, seed, noise_px, distance,
             over["yaw_deg"], over["pitch_deg"], over["roll_deg"] = (float(v) for v in tilt.split(","))
         except ValueError:
             raise click.BadParameter(f"expected YAW,PITCH,ROLL in degrees, got {tilt!r}", param_hint="--tilt") from None
-    r = plan_calibration(scene, placement, boards, test_boards, model, seed, noise_px, over, prior=prior,
-                         echo=lambda m: click.echo(m, err=True))
+    r = plan_calibration(scene, placement, boards, test_boards, model, seed, noise_px, over, scale=scale, prior=prior,
+                         test_seed=test_seed, echo=lambda m: click.echo(m, err=True))
     if json_path:
         write_json_atomic(json_path, r.to_dict())
     if plot_path:

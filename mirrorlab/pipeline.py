@@ -114,8 +114,9 @@ def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,
         from .render.dataset import render_dataset
 
         state["scene"] = _demo_scene(run)
+        # no depth/region maps for the training set: the calibration needs images and corners only
         m = render_dataset(state["scene"], run / "render", pairs=DEMO_PAIRS, scale=DEMO_SCALE, deform_seed=seed,
-                           progress=False, echo=say)
+                           progress=False, echo=say, maps=False)
         chk = check_dataset(run / "render")
         state["render"] = {"manifest": m, "check": chk}
         return {"dir": "render", "scene": DEMO_SCENE, "frames": len(m.frames), "scale": DEMO_SCALE,

@@ -147,6 +147,17 @@ def test_plan_predicts_a_protocol_and_writes_its_json(run, tmp_path):
     d = json.loads((tmp_path / "plan.json").read_text())
     assert d["schema"] == "mirrorlab.plan/1" and d["boards"] == 6 and d["inputs"]["prior_weighting"] == "tolerance"
     assert d["headline"]["triangulation_rms_predicted_mm"] > 0 and (tmp_path / "plan.png").stat().st_size > 10000
+    # at half resolution the same pixel noise is twice the angle: the same draws triangulate worse
+    # (noise only: the prior's pull does not depend on the resolution)
+    ts = d["inputs"]["test_seed"]
+    assert ts == d["inputs"]["seed"] + 1
+    r2 = run("plan", "jud2014-compact", "--boards", "6", "--test-boards", "4", "--model", "hyperbola:1",
+             "--scale", "0.5", "--test-seed", str(ts), "--json", str(tmp_path / "plan2.json"))
+    assert r2.exit_code == 0, r2.output
+    d2 = json.loads((tmp_path / "plan2.json").read_text())
+    assert d2["inputs"]["scale"] == 0.5 and d2["inputs"]["test_seed"] == ts
+    noise = [x["prediction"]["triangulation"]["noise"]["rms_mm"] for x in (d, d2)]
+    assert noise[1] > 1.5 * noise[0], noise
     bad = run("plan", "jud2014-compact", "--distance", "0.5")
     assert bad.exit_code != 0 and "--distance" in bad.output
 

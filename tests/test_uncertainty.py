@@ -157,3 +157,27 @@ def test_covariance_file_round_trip(rigs, tmp_path):
     d = ParameterCovariance.load(tmp_path / "c.npz")
     assert d.sigma_source == c.sigma_source == "given" and d.names == c.names and d.blocks == c.blocks
     assert np.array_equal(d.noise, c.noise) and np.array_equal(d.prior, c.prior) and d.n_eff == c.n_eff
+
+
+def test_rendered_validation_ratios_and_rows_from_score_documents():
+    """The rendered check's arithmetic on rows whose ratios are known: a piston counts by its size, a seed
+    without a figure is left out of that figure (and counted), a failed seed out of all."""
+    from mirrorlab.reports.uncertainty_rendered import rendered_ratios, seed_row
+
+    def score(test, tri, piston, sigma):
+        return {"model": "hyperbola:1", "test_reprojection_rms_px": test, "test_reprojection_rms_predicted_px": 0.2,
+                "triangulation_rms_mm": tri, "triangulation_rms_predicted_mm": 2.0,
+                "mirrors": {"upper": {"piston_um": piston, "piston_predicted_um": sigma, "height_rms_um": abs(piston),
+                                      "height_rms_predicted_um": sigma, "shape_rms_um": 1.0, "shape_rms_predicted_um": 2.0,
+                                      "normal_rms_mrad": None, "normal_rms_predicted_mrad": 0.5}}}
+
+    rows = [seed_row(score(0.2, 2.0, -30.0, 10.0), 1, {"converged": True, "train_reprojection_rms_px": 0.19}),
+            seed_row(score(0.4, 6.0, 10.0, 10.0), 2), {"seed": 3, "failed": "calibration: iteration limit"}]
+    assert rows[0]["train_px"] == 0.19 and rows[1]["mirrors"]["upper"]["piston_um"] == 10.0
+    r = rendered_ratios(rows)
+    assert r["test reprojection (px)"]["ratio_rms"] == pytest.approx(np.sqrt((1 + 4) / 2))
+    assert r["triangulation (mm)"]["ratios"] == pytest.approx([1.0, 3.0])
+    assert r["upper: piston (um)"]["ratios"] == pytest.approx([3.0, 1.0])          # |-30| / 10
+    assert r["upper: shape rms (um)"]["bias"] == 0.0                                 # over-predicted: no bias
+    assert r["triangulation (mm)"]["bias"] == pytest.approx(np.sqrt((4 + 36) / 2 - 4))
+    assert r["upper: normals (mrad)"] == {"n": 0, "missing": 2}

@@ -383,8 +383,7 @@ class RenderSession:
             T = previous.T_world_board
             self.renderer.set_board(T)
             return T, {c: corner_truth(self.rr, self.renderer, c, self.spec, T) for c in cams}, previous.tries
-        T, truths, tries, _why = _draw_board(self.rr, self.renderer, frame, seed)
-        self.renderer.set_board(T)
+        T, truths, tries, _why = _draw_board(self.rr, self.renderer, frame, seed)   # leaves the board at T
         return T, truths, tries
 
     def view(self, camera: str, frame: int, seed: int, spp: int, feature_spp: int, truth: dict | None, T_board,
