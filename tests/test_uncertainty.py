@@ -181,3 +181,39 @@ def test_rendered_validation_ratios_and_rows_from_score_documents():
     assert r["upper: shape rms (um)"]["bias"] == 0.0                                 # over-predicted: no bias
     assert r["triangulation (mm)"]["bias"] == pytest.approx(np.sqrt((4 + 36) / 2 - 4))
     assert r["upper: normals (mrad)"] == {"n": 0, "missing": 2}
+
+
+def test_a_noise_per_board_enters_as_the_sandwich_of_an_unweighted_solve(rigs):
+    """A constant per-observation noise is the scalar one; noisier boards add their share, exactly
+    A^-1 J^T diag(s^2) J A^-1 (the solve weights every corner alike); and the planner takes a band's
+    measured noise for the boards drawn in it."""
+    from mirrorlab.calibrate.plan import band_noise, plan_calibration
+    from mirrorlab.calibrate.problem import evaluate
+
+    _nominal, _hyp, truth, Tb, obs, board = _problem(rigs, "hyperbola:1", n_boards=6)
+    lay = Layout.build(truth, obs.n_frames, board_centre=board.mean(0))
+    one = parameter_covariance(truth, Tb, obs, lay, 0.0, None, sigma_px=0.1)
+    same = parameter_covariance(truth, Tb, obs, lay, 0.0, None, obs_sigma_px=np.full(obs.n, 0.1))
+    # (1e-6: the two products round differently through an ill-conditioned normal matrix)
+    assert np.allclose(same.noise, one.noise, rtol=1e-6, atol=1e-9 * np.abs(one.noise).max()) and same.sigma_px == pytest.approx(0.1)
+    s = np.where(obs.frame < 3, 0.3, 0.1)
+    het = parameter_covariance(truth, Tb, obs, lay, 0.0, None, obs_sigma_px=s)
+    ev = evaluate(truth, Tb, obs, lay, None, 0.0, None)
+    keep = np.repeat(ev.valid, 2)
+    J = ev.J.toarray()[keep]
+    Ai = np.linalg.inv(J.T @ J)[:, :lay.n_shared]
+    want = Ai.T @ (J.T * np.repeat(s ** 2, 2)[keep]) @ J @ Ai
+    assert np.allclose(het.noise, want, rtol=1e-6, atol=1e-9 * np.abs(want).max())
+    assert np.all(np.diag(het.noise) > np.diag(one.noise))
+    with pytest.raises(ValueError, match="observations"):
+        parameter_covariance(truth, Tb, obs, lay, 0.0, None, obs_sigma_px=s[:-1])
+
+    sc = load_scene("jud2014-compact")            # near-to-far: a measured noise per band
+    pl = sc.world.placement
+    f = band_noise(pl, 9, 0.062)
+    assert f is not None and [f[k] for k in range(3)] == [pl.bands[pl.band_index(k)].detector_noise_px for k in range(3)]
+    assert band_noise(sc.with_placement("jud2014").world.placement, 9, 0.062) is None
+    p = plan_calibration("jud2014-compact", boards=6, test_boards=3, model="hyperbola:1")
+    q = plan_calibration("jud2014-compact", boards=6, test_boards=3, model="hyperbola:1", noise_px=0.062)
+    assert p.prediction["detector_noise"]["per_band"] and not q.prediction["detector_noise"]["per_band"]
+    assert p.prediction["test_reprojection"]["noise"]["rms_px"] > q.prediction["test_reprojection"]["noise"]["rms_px"]

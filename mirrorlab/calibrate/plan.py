@@ -69,6 +69,14 @@ def _min_square_px(px: np.ndarray, cols: int, rows: int) -> float:
     return float(min(d)) if d else float("nan")
 
 
+def band_noise(placement, n: int, default_px: float) -> np.ndarray | None:
+    """``(n,)`` corner noise per frame ``0..n-1`` from its band's ``detector_noise_px`` (``default_px`` for
+    a band without one), or None when no band of ``placement`` gives one."""
+    if not placement.bands or all(b.detector_noise_px is None for b in placement.bands):
+        return None
+    return np.array([placement.bands[placement.band_index(k)].detector_noise_px or default_px for k in range(n)], float)
+
+
 def draw_boards(sc, rr, truth: RigState, n: int, seed: int, max_tries: int | None = None) -> tuple[np.ndarray, dict[str, int]]:
     """``(n, 4, 4)`` ``T_ref_board`` drawn with the scene's placement and ``seed`` (frame ``k`` from the
     seed sequence the renderer uses), each seen whole by every camera with squares of at least the
@@ -175,18 +183,26 @@ def plan_calibration(scene: str, placement: str | None = None, boards: int | Non
     pp = (PosePrior(nominal.T_ref_mirror, nominal.T_ref_cam, *rig_pose_prior_sigma(sc.assembly.tolerance, k))
           if prior != "none" else None)
     reg = DEFAULT_REG if spec.kind == "spline" else 0.0
-    cov = U.parameter_covariance(st, Tb, obs, lay, reg, pp, sigma_px=sigma, prior_spread=k)
+    # a noise per board from its band's measured figure (without --noise-px); the solve weights all alike
+    f_train, f_test = band_noise(sc.world.placement, n_train, sigma), band_noise(sc.world.placement, n_test, sigma)
+    per_band = noise_px is None and f_train is not None
+    cov = U.parameter_covariance(st, Tb, obs, lay, reg, pp, sigma_px=sigma, prior_spread=k,
+                                 obs_sigma_px=f_train[obs.frame] if per_band else None)
+    s_test = float(np.sqrt(np.mean(f_test[obs_t.frame] ** 2))) if per_band else sigma
     # the score's radii: those of the test corners' reflection points
     bands = U.used_bands(st, Tt, obs_t)
-    pred = U.describe(st, cov, bands, obs_t)
-    pred["test_reprojection"] = U.reprojection_uncertainty(st, cov, Tt, obs_t, board.mean(0))
+    pred = U.describe(st, cov, bands, obs_t, sigma_px=s_test)
+    pred["test_reprojection"] = U.reprojection_uncertainty(st, cov, Tt, obs_t, board.mean(0), sigma_px=s_test)
     X = np.einsum("fij,kj->fki", Tt[:, :3, :3], board) + Tt[:, None, :3, 3]
     key = obs_t.frame * len(board) + obs_t.corner
     both = np.intersect1d(key[obs_t.camera == 0], key[obs_t.camera == 1]) if len(st.camera_names) > 1 else np.zeros(0, int)
     if both.size:
-        pred["triangulation"] = U.triangulation_uncertainty(st, cov, X.reshape(-1, 3)[both])
+        pred["triangulation"] = U.triangulation_uncertainty(st, cov, X.reshape(-1, 3)[both], sigma_px=s_test)
         d = np.linalg.norm((X.reshape(-1, 3)[both] - U.rig_centre_axis(st)[0])[:, :2], axis=1)
         pred["triangulation"]["test_range_mm"] = [float(d.min()), float(d.max())]
+    pred["detector_noise"] = ({"per_band": True, "train_rms_px": cov.sigma_px, "test_rms_px": s_test,
+                               "bands_px": [float(b.detector_noise_px or sigma) for b in sc.world.placement.bands]}
+                              if per_band else {"per_band": False, "px": sigma})
     pred["n_train_corners"] = int(obs.n)
     pred["n_test_corners"] = int(obs_t.n)
     pl = sc.world.placement

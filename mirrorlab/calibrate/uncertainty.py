@@ -134,12 +134,15 @@ def _shared_blocks(layout: Layout) -> tuple[Block, ...]:
 
 def parameter_covariance(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: Layout,
                          reg_weight: float = 0.0, prior: PosePrior | None = None,
-                         sigma_px: float | None = None, prior_spread: float | np.ndarray = 1.0) -> ParameterCovariance:
+                         sigma_px: float | None = None, prior_spread: float | np.ndarray = 1.0,
+                         obs_sigma_px: np.ndarray | None = None) -> ParameterCovariance:
     """Covariance of the shared parameters of ``layout`` at ``state`` (the solution of a solve with the same
     ``layout``, ``reg_weight`` and ``prior``), boards marginalised.  ``sigma_px``: the pixel noise per
     coordinate; None estimates it from the residuals (degrees-of-freedom corrected).  ``prior_spread``: the as-built
     rig's spread about the CAD in units of the prior's sigmas, one number or one per prior row
-    (the prior term is scaled by its square).
+    (the prior term is scaled by its square).  ``obs_sigma_px`` ``(N,)``: a noise per observation instead
+    (e.g. per board distance; the planner): the solve weights every corner alike, so the noise term is
+    the sandwich ``A^-1 J^T diag(sigma^2) J A^-1``; ``sigma_px`` is then their RMS over the valid ones.
     Raises ``np.linalg.LinAlgError`` when the normal matrix is singular (a freedom nothing observes)."""
     ev = evaluate(state, T_ref_board, obs, layout, None, reg_weight, None)
     W = np.repeat(ev.valid.astype(float), 2)
@@ -158,14 +161,22 @@ def parameter_covariance(state: RigState, T_ref_board: np.ndarray, obs: Observat
     X = sla.cho_solve(cf, np.eye(layout.n)[:, :ns], check_finite=False)   # (n, ns): A^-1 restricted
     AiB_trace = float(np.trace(sla.cho_solve(cf, B, check_finite=False)))
     n_meas = int(2 * ev.valid.sum())
-    if sigma_px is None:
+    if obs_sigma_px is not None:
+        s2 = np.repeat(np.asarray(obs_sigma_px, float) ** 2, 2)
+        if s2.shape != W.shape:
+            raise ValueError(f"obs_sigma_px has {len(s2) // 2} values for {len(W) // 2} observations")
+        Bs = _normal_matrix(ev.J, W * s2, ns)
+        sigma, source = float(np.sqrt(np.sum(W * s2) / max(np.sum(W), 1.0))), "given per observation"
+        C_noise = X.T @ Bs @ X
+    elif sigma_px is None:
         r = ev.residual[W > 0]
         dof = max(n_meas - AiB_trace, 1.0)
         sigma = float(np.sqrt(np.sum(r * r) / dof))
         source = "residuals"
     else:
         sigma, source = float(sigma_px), "given"
-    C_noise = sigma ** 2 * (X.T @ B @ X)
+    if obs_sigma_px is None:
+        C_noise = sigma ** 2 * (X.T @ B @ X)
     C_prior = None
     if Jp is not None:
         s2 = np.broadcast_to(np.asarray(prior_spread, float) ** 2, (Jp.shape[0],))

@@ -102,6 +102,10 @@ def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform
     named = {k: v for k, v in (world.pop("placements", None) or {}).items() if k == scene.world.placement_name}
     if named:
         world["placements"] = named
+    # a band's detector noise is the planner's figure, not something the renderer uses
+    for pl in [world.get("placement")] + list((world.get("placements") or {}).values()):
+        for band in (pl or {}).get("bands") or []:
+            band.pop("detector_noise_px", None)
     cfg: dict[str, Any] = {}
     if scene.render.lit:
         world["lights"] = [dataclass_to_dict(x) for x in scene.world.lamps()]   # the defaults resolved

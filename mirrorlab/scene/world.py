@@ -127,7 +127,11 @@ def board_pose_facing(spec: BoardSpec, centre_world: np.ndarray, towards_world: 
 @dataclass(frozen=True)
 class PlacementBand:
     """One part of a calibration protocol: ``share`` of the frames (relative to the other bands') drawn at
-    ``distance_mm`` and ``elevation_deg``, with the turn limits given here (None: the placement's)."""
+    ``distance_mm`` and ``elevation_deg``, with the turn limits given here (None: the placement's).
+
+    ``detector_noise_px``: the corner noise per image coordinate of this band's boards on the default
+    renders, for the planner (None: the scene's ``[calibration] detector_noise_px``).  It does not change
+    the images, so it is not part of a dataset's configuration hash."""
 
     distance_mm: tuple[float, float]
     elevation_deg: tuple[float, float]
@@ -135,6 +139,7 @@ class PlacementBand:
     yaw_deg: float | None = None
     pitch_deg: float | None = None
     roll_deg: float | None = None
+    detector_noise_px: float | None = None
 
     def __post_init__(self) -> None:
         if not (0 < self.distance_mm[0] <= self.distance_mm[1]):
@@ -143,6 +148,8 @@ class PlacementBand:
             raise InputError("need min <= max", field="elevation_deg")
         if not self.share > 0:
             raise InputError(f"must be > 0, got {self.share}", field="share")
+        if self.detector_noise_px is not None and not self.detector_noise_px > 0:
+            raise InputError(f"must be > 0, got {self.detector_noise_px}", field="detector_noise_px")
 
 
 @dataclass(frozen=True)
