@@ -367,10 +367,15 @@ def report_uncertainty_rendered(out_dir, scene, seeds, pairs, test_pairs, scale,
               help="Models, separated by ';' (MODEL@noise: with calibrate --prior-weighting noise).")
 @click.option("--jud-test", default="runs/calib-fit2/jud2014-compact-test", show_default=True,
               help="A Jud-protocol test set to score the full-resolution calibrations on as well (skipped if absent).")
-def report_targets(out_dir: str, work_dir: str, models: str, jud_test: str) -> None:
+@click.option("--replan", is_flag=True, help="Redo only the planner's columns of the existing targets.json (seconds).")
+def report_targets(out_dir: str, work_dir: str, models: str, jud_test: str, replan: bool) -> None:
     """The compact rig's default protocol on renders against the calibration targets, beside the planner (targets.*)."""
-    from .reports.targets import targets_report
+    from .reports.targets import replan_targets, targets_report
 
+    if replan:
+        p = replan_targets(out_dir, echo=lambda m: click.echo(m, err=True))
+        click.echo(f"wrote {p} and targets.json (planned columns redone)")
+        return
     p = targets_report(out_dir, work_dir, models=tuple(m for m in models.split(";") if m), jud_test=jud_test,
                        echo=lambda m: click.echo(m, err=True))
     click.echo(f"wrote {p} and targets.json")

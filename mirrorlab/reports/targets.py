@@ -18,7 +18,7 @@ from typing import Any, Callable
 
 from ..calibrate.run import DEFAULT_REG
 
-__all__ = ["ProtocolRun", "DEFAULT_RUNS", "TARGET_MODELS", "targets_report"]
+__all__ = ["ProtocolRun", "DEFAULT_RUNS", "TARGET_MODELS", "targets_report", "replan_targets"]
 
 
 @dataclass(frozen=True)
@@ -138,26 +138,81 @@ def targets_report(out_dir: str | Path = "results/calibration", work_dir: str | 
     return out / "targets.md"
 
 
+def replan_targets(out_dir: str | Path = "results/calibration", scene: str = "jud2014-compact", runs=DEFAULT_RUNS,
+                   echo: Callable[[str], None] | None = None) -> Path:
+    """Redo only the planner's columns of an existing ``targets.json`` (the measured figures, the renders'
+    and calibrations' outcome, are kept as they are): for a change of the planner alone, in seconds
+    instead of the hour of renders and calibrations."""
+    import json
+
+    from ..calibrate.plan import plan_calibration
+    from ..errors import InputError
+
+    say = echo or (lambda m: None)
+    out = Path(out_dir)
+    path = out / "targets.json"
+    if not path.is_file():
+        raise InputError("no targets.json to re-plan: run `mirrorlab report targets` first", source=str(path))
+    doc = json.loads(path.read_text())
+    by_label = {r.label: r for r in runs}
+    t0 = time.perf_counter()
+    rows = []
+    for row in doc["rows"]:
+        run = by_label.get(row["run"])
+        if run is None:
+            raise InputError(f"run {row['run']!r} is not one of this report's runs", field="rows.run", source=str(path))
+        model, _, weighting = row["model"].partition("@")
+        say(f"{run.label}: plan {row['model']}")
+        try:
+            plan = plan_calibration(scene, boards=run.pairs, test_boards=run.test_pairs, model=model,
+                                    seed=run.train_seed, test_seed=run.test_seed, scale=run.scale,
+                                    prior="bayes" if weighting == "noise" else "tolerance")
+        except Exception as e:  # noqa: BLE001 - as targets_report: a row without its plan, with the reason
+            say(f"  plan failed: {e}")
+            rows.append({k: v for k, v in row.items() if k != "planned"})
+            continue
+        rows.append({**row, "planned": _row(row["model"], run, _Measured(row), None, None, plan)["planned"]})
+    _write(out, rows, scene, float(doc.get("seconds", 0.0)), Path(doc["jud_test"]) if doc.get("jud_test") else None,
+           replanned_s=time.perf_counter() - t0)
+    return out / "targets.md"
+
+
+@dataclass(frozen=True)
+class _Measured:
+    """The calibration fields :func:`_row` reads, from a stored row."""
+
+    row: dict[str, Any]
+
+    def __getattr__(self, k):
+        m = {"converged": "converged", "reason": "reason", "solve_s": "solve_s", "train_reprojection_rms_px": "train_px"}
+        if k in m:
+            return self.row.get(m[k])
+        raise AttributeError(k)
+
+
 def _f(v, nd=3):
     return "n/a" if v is None else f"{v:.{nd}f}"
 
 
-def _write(out: Path, rows: list[dict[str, Any]], scene: str, seconds: float, jud: Path | None) -> None:
+def _write(out: Path, rows: list[dict[str, Any]], scene: str, seconds: float, jud: Path | None,
+           replanned_s: float | None = None) -> None:
     from ..serialize import write_json_atomic
 
     cmd = "mirrorlab report targets --out results/calibration"
     write_json_atomic(out / "targets.json", {"scene": scene, "rows": rows, "targets": TARGETS, "seconds": seconds,
-                                             "command": cmd, "jud_test": None if jud is None else str(jud)})
+                                             "command": cmd, "jud_test": None if jud is None else str(jud),
+                                             **({"replanned_s": replanned_s} if replanned_s is not None else {})})
     L = ["# The compact rig's default protocol on renders: targets, measured, planned", "",
          f"Regenerate: `{cmd}` (renders the sets if missing: about 1 h on 2 cores for 50 + 50 full-resolution pairs; "
-         f"then every model; {seconds / 60:.0f} min this time).", "",
+         f"then every model; {seconds / 60:.0f} min this time)"
+         + (f"; the planned columns alone: `{cmd} --replan` ({replanned_s:.0f} s)" if replanned_s is not None else "") + ".", "",
          "Protocol `near-to-far` (scenes/jud2014-compact.toml; chosen with the planner, see uncertainty.md), scene defaults "
          "(printed-sanded mirrors, f/2.5 lens, chrome roughness, self-lit world), corners detected. Measured: "
          "`mirrorlab calibrate` then `mirrorlab score` on the test set of the same protocol (test px over kept corners / over "
          "all corners; heights over the radii the test corners use, both mirrors' worst; triangulation RMS after one rigid "
          "alignment). Planned: `mirrorlab plan` for the same board draws (train seed 101, test seed 202), the design surfaces "
-         "in the model: noise and prior only, so measured above planned is model error (and render effects beyond the "
-         "detector noise). Jud test: the same calibration scored on the Jud-protocol test set (0.45-0.9 m, +-3 deg). "
+         "in the model, each board with its band's measured detector noise (the scene's near-to-far bands): noise and prior "
+         "only, so measured above planned is model error (and render effects beyond the detector noise). Jud test: the same calibration scored on the Jud-protocol test set (0.45-0.9 m, +-3 deg). "
          "`@noise`: the rig pose prior weighted against the detector noise (`calibrate --prior-weighting noise`, planned "
          "with `--prior bayes`) instead of the default tolerance weighting.", ""]
     L += ["| run | model | solve s | train px | test px (all) | planned test px | height um (worst) | piston um | "
