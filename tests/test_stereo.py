@@ -363,3 +363,23 @@ def test_compiled_triangulation_equals_numpy(truth):
     assert np.array_equal(np.isfinite(ref), np.isfinite(fast)) and np.isfinite(fast).mean() > 0.6
     ok = np.isfinite(ref)
     assert np.max(np.abs(fast[ok] - ref[ok]) / ref[ok]) < 1e-9
+
+
+def test_distance_experiment_refuses_a_calibration_of_another_scale(monkeypatch):
+    """A CALIB.json whose cameras have another size than the experiment's renders (another --scale) is
+    refused before anything is rendered, naming the option, the file and both sizes."""
+    import mirrorlab.stereo.geometry as G
+    from mirrorlab.errors import InputError
+    from mirrorlab.scene.realise import realise
+    from mirrorlab.scene.scene import load_scene
+    from mirrorlab.stereo.experiment import ExperimentSettings, _experiment_geometries
+
+    full = from_scene(OZ, "nominal")                         # stands for a full-resolution calibration
+    monkeypatch.setattr(G, "load_geometry", lambda spec, scene=None, scale=1.0: full)
+    sc = load_scene(OZ)
+    st = ExperimentSettings(geometries=("nominal", "calib-full.json"), scale=0.25)
+    with pytest.raises(InputError, match="--scale 0.25") as e:
+        _experiment_geometries(sc, realise(sc, scale=0.25), st)
+    assert e.value.field == "--geometry" and "calib-full.json" in str(e.value) and "5472x3648" in str(e.value)
+    g = _experiment_geometries(sc, realise(sc, scale=1.0), ExperimentSettings(geometries=("calib-full.json",)))
+    assert set(g) == {"calib-full"}

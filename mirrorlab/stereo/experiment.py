@@ -228,7 +228,19 @@ def _experiment_geometries(sc, rr, st: ExperimentSettings) -> dict[str, Any]:
         elif g == CENTRED:
             geoms[g] = None      # needs an image: made by _centred_geometry once the renderer is up
         else:
-            geoms[Path(g).stem] = load_geometry(g, sc)
+            geo = load_geometry(g, sc)
+            for name, c in rr.cameras.items():
+                try:
+                    K = geo.sensor(name).intrinsics
+                except (KeyError, InputError):
+                    raise InputError(f"the calibration has no camera {name!r} of rig {sc.name!r}", field="--geometry",
+                                     source=str(g)) from None
+                if (K.width, K.height) != (c.intrinsics.width, c.intrinsics.height):
+                    raise InputError(f"camera {name!r} is {K.width}x{K.height} px in the calibration but "
+                                     f"{c.intrinsics.width}x{c.intrinsics.height} px at --scale {st.scale:g}: calibrate "
+                                     "at the scale the experiment renders at (or pass that --scale)",
+                                     field="--geometry", source=str(g))
+            geoms[Path(g).stem] = geo
     return geoms
 
 
