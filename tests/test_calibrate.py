@@ -250,3 +250,25 @@ def test_real_single_mirror_camera_beats_the_toolbox_reference(tmp_path):
     assert doc["n_points_all"] == 420 and len(doc["images_used"]) == 10
     assert doc["rms_all_px"] <= 0.35
     assert (tmp_path / "c.residuals.png").stat().st_size > 10000
+
+
+def test_normal_matrix_sparse_and_dense_paths_agree(monkeypatch):
+    """J^T W J by the sparse product (shared columns below SPARSE_NORMAL_DENSITY, a spline's) and by the
+    dense BLAS path (each forced by the threshold) equal numpy's J^T W J to rounding, sparse or dense J."""
+    import scipy.sparse as sp
+
+    from mirrorlab.calibrate import solver as S
+
+    g = np.random.default_rng(5)
+    rows, ns, nb = 600, 400, 60
+    for density in (0.02, 0.5):
+        Js = sp.random(rows, ns, density=density, random_state=7, format="csr")
+        Jb = sp.random(rows, nb, density=0.05, random_state=8, format="csr")
+        J = sp.hstack([Js, Jb]).tocsr()
+        W = g.uniform(0.1, 1.0, rows)
+        want = J.toarray().T @ (J.toarray() * W[:, None])
+        for threshold in (0.0, 1.0):          # 0: always dense; 1: always sparse
+            monkeypatch.setattr(S, "SPARSE_NORMAL_DENSITY", threshold)
+            got = S._normal_matrix(J, W, ns)
+            assert got.shape == (ns + nb, ns + nb)
+            assert np.allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max()), (density, threshold)

@@ -102,9 +102,23 @@ def _clip_pose_steps(step: np.ndarray, layout: Layout, factor: float = 1.0) -> t
     return step, n_clipped
 
 
+#: shared-column density below which ``J^T W J`` is formed as a sparse product: a spline's corner touches
+#: 16 of its mirror's coefficients (plus the poses), so a dense product over 1000+ columns is mostly zeros
+SPARSE_NORMAL_DENSITY = 0.05
+
+
 def _normal_matrix(J, W: np.ndarray, n_shared: int) -> np.ndarray:
-    """``J^T W J`` with the shared columns dense (BLAS) and the board columns sparse (block diagonal)."""
+    """``J^T W J`` (dense ``(n, n)``): a sparse product when the shared columns are sparse (splines), else
+    the shared columns dense (BLAS) and the board columns sparse (block diagonal)."""
+    import scipy.sparse as sp
+
     n = J.shape[1]
+    if n_shared and J.shape[0] and sp.issparse(J):
+        Jc = J.tocsc()
+        nnz_shared = int(Jc.indptr[n_shared] - Jc.indptr[0])
+        if nnz_shared < SPARSE_NORMAL_DENSITY * J.shape[0] * n_shared:
+            Jr = Jc.tocsr()
+            return np.asarray((Jr.T @ Jr.multiply(W[:, None]).tocsr()).toarray())
     Js = J[:, :n_shared].toarray()
     Jb = J[:, n_shared:].tocsc()
     A = np.empty((n, n))
@@ -171,10 +185,12 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
         d[d <= 0] = 1.0
         accepted = False
         nu = 2.0
+        diag = np.arange(len(d))
         while lam < 1e12:
-            M = A + lam * np.diag(d)
+            M = A.copy()
+            M[diag, diag] += lam * d
             try:
-                cf = sla.cho_factor(M, check_finite=False)
+                cf = sla.cho_factor(M, check_finite=False, overwrite_a=True)
                 step = -sla.cho_solve(cf, g, check_finite=False)
             except (np.linalg.LinAlgError, ValueError):
                 lam *= 10
