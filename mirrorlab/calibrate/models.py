@@ -20,6 +20,8 @@ others, which are cheap closed forms).  Units: mm, rad.
 
 from __future__ import annotations
 
+import functools
+
 import re
 from dataclasses import dataclass
 
@@ -214,8 +216,10 @@ def surface_param_derivatives(surface: Surface, x: np.ndarray, y: np.ndarray) ->
     return out[0], out[1], out[2]
 
 
-def regularisation_rows(surface: Surface, weight: float) -> tuple[np.ndarray, np.ndarray] | None:
-    """Linear penalty rows ``(A, b)`` with residual ``A @ params - b`` for a spline deviation, or None.
+def regularisation_rows(surface: Surface, weight: float):
+    """Linear penalty rows ``(A, b)`` with residual ``A @ params - b`` for a spline deviation, or None;
+    ``A`` a ``scipy.sparse`` CSR matrix (three or one entries a row; the same for every call with the grid
+    shape and weight, so it is built once).
 
     Second differences along r and phi of the grid values, in mm per grid step squared, times
     ``weight`` (1/mm: the residual is in the same units as pixels), plus a weak pull of the
@@ -224,24 +228,28 @@ def regularisation_rows(surface: Surface, weight: float) -> tuple[np.ndarray, np
     """
     if not isinstance(surface, HeightField):
         return None
-    n_r, n_phi = surface.shape
+    A = _regularisation_matrix(tuple(int(v) for v in surface.shape), float(weight))
+    return A, np.zeros(A.shape[0])
+
+
+@functools.lru_cache(maxsize=16)
+def _regularisation_matrix(shape: tuple[int, int], weight: float):
+    import scipy.sparse as sp
+
+    n_r, n_phi = shape
     P = n_r * n_phi
-    rows = []
     idx = np.arange(P).reshape(n_r, n_phi)
-    for i in range(1, n_r - 1):
-        for j in range(n_phi):
-            a = np.zeros(P)
-            a[idx[i - 1, j]] += 1
-            a[idx[i, j]] -= 2
-            a[idx[i + 1, j]] += 1
-            rows.append(a)
-    for i in range(n_r):
-        for j in range(n_phi):
-            a = np.zeros(P)
-            a[idx[i, j - 1]] += 1
-            a[idx[i, j]] -= 2
-            a[idx[i, (j + 1) % n_phi]] += 1
-            rows.append(a)
-    A = np.array(rows) * weight
-    A = np.vstack([A, np.eye(P) * (weight / 100.0)])
-    return A, np.zeros(len(A))
+    # along r: rows (i, j) for i = 1 .. n_r - 2; along phi (periodic): rows (i, j) for every i, j
+    r_c = idx[1:-1, :].ravel()
+    r_rows = np.repeat(np.arange(len(r_c)), 3)
+    r_cols = np.stack([r_c - n_phi, r_c, r_c + n_phi], 1).ravel()
+    i, j = np.divmod(np.arange(P), n_phi)
+    p_rows = len(r_c) + np.repeat(np.arange(P), 3)
+    p_cols = np.stack([idx[i, (j - 1) % n_phi], idx[i, j], idx[i, (j + 1) % n_phi]], 1).ravel()
+    n2 = len(r_c) + P
+    e_rows = n2 + np.arange(P)
+    vals = np.concatenate([np.tile([1.0, -2.0, 1.0], len(r_c) + P) * weight, np.full(P, weight / 100.0)])
+    A = sp.csr_matrix((vals, (np.concatenate([r_rows, p_rows, e_rows]), np.concatenate([r_cols, p_cols, np.arange(P)]))),
+                      shape=(n2 + P, P))
+    A.sum_duplicates()
+    return A

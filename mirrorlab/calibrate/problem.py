@@ -264,7 +264,7 @@ class Evaluation:
     valid: np.ndarray             # (N,) a reflection point was found
     J: sp.csr_matrix | None       # (2N, n) or None when only residuals were asked for
     reg_residual: np.ndarray      # regularisation rows (px-equivalent)
-    reg_J: np.ndarray | None      # (R, n)
+    reg_J: Any | None             # (R, n) scipy.sparse CSR: smoothness and prior rows
     start_xy: np.ndarray          # (N, 2) reflection points (mirror frame x, y): the next warm start
     px: np.ndarray                # (N, 2) predicted pixels (NaN where invalid)
 
@@ -398,19 +398,21 @@ def evaluate(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout
             A, b0 = rr
             parts_r.append(A @ s.params - b0)
             if layout is not None:
-                Jr = np.zeros((len(A), layout.n))
                 blk = blocks.get(("surface", m))
                 if blk is not None:
-                    Jr[:, blk.start:blk.start + blk.size] = A[:, list(blk.mask)]
-                parts_J.append(Jr)
+                    Am = A[:, list(blk.mask)].tocoo()
+                    parts_J.append(sp.csr_matrix((Am.data, (Am.row, blk.start + Am.col)), shape=(A.shape[0], layout.n)))
+                else:
+                    parts_J.append(sp.csr_matrix((A.shape[0], layout.n)))
         if parts_r:
             reg_r = np.concatenate(parts_r)
-            reg_J = np.vstack(parts_J) if parts_J else None
+            reg_J = sp.vstack(parts_J, format="csr") if parts_J else None
     if prior is not None:
         pr, pJ = _prior_rows(state, prior, blocks, None if layout is None else layout.n)
         reg_r = np.concatenate([reg_r, pr])
         if pJ is not None:
-            reg_J = pJ if reg_J is None else np.vstack([reg_J, pJ])
+            pJ = sp.csr_matrix(pJ)
+            reg_J = pJ if reg_J is None else sp.vstack([reg_J, pJ], format="csr")
     return Evaluation(res.ravel(), valid, Jm, reg_r, reg_J, new_start, px_all)
 
 

@@ -179,7 +179,7 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
         A = _normal_matrix(J, W, layout.n_shared)
         g = J.T @ (W * ev.residual)
         if ev.reg_J is not None:
-            A += ev.reg_J.T @ ev.reg_J
+            A += (ev.reg_J.T @ ev.reg_J).toarray()
             g += ev.reg_J.T @ ev.reg_residual
         d = np.diag(A).copy()
         d[d <= 0] = 1.0

@@ -150,7 +150,7 @@ def parameter_covariance(state: RigState, T_ref_board: np.ndarray, obs: Observat
     B = _normal_matrix(ev.J, W, ns)                     # J_o^T J_o
     R = np.zeros_like(B)
     if ev.reg_J is not None:
-        R += ev.reg_J.T @ ev.reg_J
+        R += (ev.reg_J.T @ ev.reg_J).toarray()
     Jp = None
     if prior is not None:
         blocks = {(b.kind, b.index): b for b in layout.blocks}
