@@ -447,14 +447,16 @@ def report_realism(scene, out_dir, work_dir, pairs, scale, variants, model) -> N
 @click.option("--models", default=None, help="Comma-free list separated by ';' (default: Jud's models, polyfourier, spline).")
 @click.option("--real/--no-real", default=True, show_default=True, help="Also the real image sets (real.md).")
 @click.option("--real-only", is_flag=True, help="Only the real image sets.")
-def report_calibration(out_dir, work_dir, scene, pairs, models, real, real_only) -> None:
+@click.option("--scale", default=1.0, show_default=True, type=float,
+              help="Resolution factor of the renders (datasets and calibrations named -sSCALE beside full resolution's).")
+def report_calibration(out_dir, work_dir, scene, pairs, models, real, real_only, scale) -> None:
     """Jud Table 1 reproduced on renders with surface errors, plus real images (results/calibration)."""
     from .reports.calibration import DEFAULT_MODELS, calibration_report, real_report
 
     say = lambda m: click.echo(f"  {m}", err=True)  # noqa: E731
     if not real_only:
         ms = tuple(m.strip() for m in models.split(";")) if models else DEFAULT_MODELS
-        s = calibration_report(out_dir, work_dir, scene=scene, pairs=pairs, models=ms, echo=say)
+        s = calibration_report(out_dir, work_dir, scene=scene, pairs=pairs, models=ms, echo=say, scale=scale)
         for r in s["rows"]:
             click.echo(f"{r['model']}: test {r.get('test_px')} px, train {r.get('train_px')} px")
     if real or real_only:

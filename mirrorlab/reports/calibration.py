@@ -30,18 +30,28 @@ def model_slug(model: str) -> str:
     return model.replace(":", "-").replace(",", "_")
 
 
-def calibration_path(work: str | Path, scene: str, model: str) -> Path:
-    """Where ``calibration_report`` keeps the CALIB.json of ``model`` on ``scene``'s training set."""
-    return Path(work) / f"{scene.replace('/', '_')}.{model_slug(model)}.calib.json"
+def calibration_path(work: str | Path, scene: str, model: str, scale: float = 1.0) -> Path:
+    """Where ``calibration_report`` keeps the CALIB.json of ``model`` on ``scene``'s training set (of
+    resolution ``scale``)."""
+    return Path(work) / f"{_tag(scene, scale)}.{model_slug(model)}.calib.json"
+
+
+def _tag(scene: str, scale: float = 1.0) -> str:
+    return scene.replace("/", "_") + ("" if scale == 1.0 else f"-s{scale:g}")
 
 
 def _fmt(v, nd=3):
     return "n/a" if v is None else f"{v:.{nd}f}"
 
 
+def _pred(v, nd=3) -> str:
+    return "" if v is None else f" (pred {v:.{nd}f})"
+
+
 def calibration_report(out_dir: str | Path = "results/calibration", work_dir: str | Path = "runs/calib",
                        scene: str = "jud2014-compact", pairs: int = 50, models=DEFAULT_MODELS, train_seed: int = 101,
-                       test_seed: int = 202, reg_weight: float = DEFAULT_REG, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+                       test_seed: int = 202, reg_weight: float = DEFAULT_REG, echo: Callable[[str], None] | None = None,
+                       scale: float = 1.0) -> dict[str, Any]:
     from ..render.dataset import render_dataset
     from ..scene.scene import load_scene
     from ..score import score_calibration
@@ -51,10 +61,12 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
     out, work = Path(out_dir), Path(work_dir)
     out.mkdir(parents=True, exist_ok=True)
     tag = scene.replace("/", "_")
-    train, test = work / f"{tag}-train", work / f"{tag}-test"
+    stag = _tag(scene, scale)            # the datasets and calibrations of another resolution sit beside
+    train, test = work / f"{stag}-train", work / f"{stag}-test"
     for d, seed in ((train, train_seed), (test, test_seed)):
-        say(f"dataset {d} ({pairs} pairs, seed {seed})")
-        render_dataset(load_scene(scene).with_reference_placement(), d, pairs=pairs, seed=seed, maps=False, echo=say)
+        say(f"dataset {d} ({pairs} pairs, seed {seed}, scale {scale:g})")
+        render_dataset(load_scene(scene).with_reference_placement(), d, pairs=pairs, seed=seed, maps=False, echo=say,
+                       scale=scale)
     # rows of models not run this time are kept from the previous table (one model can be redone alone)
     old_p = out / f"{tag}.table.json"
     old = {r["model"]: r for r in json.loads(old_p.read_text())["rows"]} if old_p.exists() else {}
@@ -63,7 +75,7 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
     for model in models:
         t0 = time.perf_counter()
         safe = model_slug(model)
-        cal_p, sc_p = calibration_path(work, scene, model), work / f"{tag}.{safe}.score.json"
+        cal_p, sc_p = calibration_path(work, scene, model, scale), work / f"{stag}.{safe}.score.json"
         say(f"calibrate {model}")
         cal = calibrate_dataset(train, model, cal_p, reg_weight=reg_weight, echo=say)
         paper = JUD_TABLE1.get(model) if scene.startswith("jud2014") else None   # Table 1 is Jud's rig only
@@ -78,6 +90,8 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
             row.update({"test_px": s.test_reprojection_rms_px, "n_test": sd["n_test_points"],
                         "test_all_px": s.test_reprojection_rms_all_px, "n_test_all": sd["n_test_points_all"],
                         "test_rejected": sd["test_rejected"], "triangulation_mm": s.triangulation_rms_mm,
+                        "test_px_predicted": sd.get("test_reprojection_rms_predicted_px"),
+                        "triangulation_predicted_mm": sd.get("triangulation_rms_predicted_mm"),
                         "mirrors": sd["mirrors"]})
             for suffix in (".residuals.png", ".surface.png"):
                 src = sc_p.with_name(sc_p.stem + suffix)
@@ -87,7 +101,7 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
         rows.append(row)
         old[model] = row
         merged = sorted(old.values(), key=lambda r: order.index(r["model"]) if r["model"] in order else len(order))
-        _write_table(out, tag, scene, pairs, merged, reg_weight, _rendered_with(train))
+        _write_table(out, tag, scene, pairs, merged, reg_weight, _rendered_with(train), scale)
     return {"rows": rows}
 
 
@@ -103,15 +117,18 @@ def _rendered_with(train: Path) -> dict[str, Any]:
 
 
 def _write_table(out: Path, tag: str, scene: str, pairs: int, rows: list[dict[str, Any]], reg_weight: float,
-                 rendered_with: dict[str, Any] | None = None) -> None:
-    (out / f"{tag}.table.json").write_text(json.dumps({"scene": scene, "pairs": pairs, "rendered_with": rendered_with,
-                                                       "rows": rows}, indent=1) + "\n")
+                 rendered_with: dict[str, Any] | None = None, scale: float = 1.0) -> None:
+    (out / f"{tag}.table.json").write_text(json.dumps({"scene": scene, "pairs": pairs, "scale": scale,
+                                                       "rendered_with": rendered_with, "rows": rows}, indent=1) + "\n")
     names = sorted({n for r in rows for n in (r.get("mirrors") or {})})
-    lines = [f"# Calibration on renders: {scene}, {pairs} training and {pairs} test image pairs",
+    res = "full resolution" if scale == 1.0 else f"resolution x {scale:g}"
+    lines = [f"# Calibration on renders: {scene}, {pairs} training and {pairs} test image pairs"
+             + ("" if scale == 1.0 else f", {res}"),
              "",
              "Regenerate: `mirrorlab report calibration` (renders the two sets if missing, then calibrates and scores "
              "every model; see mirrorlab/reports/calibration.py).  The scene's deformation (its mirrors' manufacturing classes) and assembly "
-             "errors on, full resolution, corners detected (never the renderer's).  Test reprojection: board poses "
+             f"errors on, {res}, corners detected (never the renderer's).  `(pred X)`: the calibration's own predicted "
+             "figure (its covariance: noise from the residuals and the pose prior's pull; SCORE.json `_predicted`).  Test reprojection: board poses "
              "re-estimated with the calibrated rig held fixed (Jud et al.'s protocol).  Paper: Jud et al. Table 1, "
              "real images of the compact rig (n/a for other rigs).  Surface errors: calibrated minus true height over the radii the test corners use, after "
              "removing one rigid transform of the whole rig (the gauge; see SCORE.json).  `train all` includes the "
@@ -126,11 +143,13 @@ def _write_table(out: Path, tag: str, scene: str, pairs: int, rows: list[dict[st
         for n in names:
             e = ms.get(n)
             cells += ([f"{e['height_rms_um']:.1f} / {e['height_max_um']:.1f}"
-                       + (f" (piston {e['piston_um']:+.0f}, shape {e['shape_rms_um']:.1f})" if "piston_um" in e else ""),
+                       + (f" (piston {e['piston_um']:+.0f}, shape {e['shape_rms_um']:.1f})" if "piston_um" in e else "")
+                       + _pred(e.get("height_rms_predicted_um"), 1),
                        f"{e['normal_rms_mrad']:.2f}"] if e else ["n/a", "n/a"])
-        lines.append(f"| {r['model']} | {_fmt(r['paper_px'], 2)} | {_fmt(r.get('test_px'))} | {_fmt(r.get('test_all_px'))} | "
-                     f"{_fmt(r.get('train_px'))} | "
-                     f"{_fmt(r.get('train_all_px'))} | {r['rejected']} | {_fmt(r.get('triangulation_mm'))} | "
+        lines.append(f"| {r['model']} | {_fmt(r['paper_px'], 2)} | {_fmt(r.get('test_px'))}{_pred(r.get('test_px_predicted'))} | "
+                     f"{_fmt(r.get('test_all_px'))} | {_fmt(r.get('train_px'))} | "
+                     f"{_fmt(r.get('train_all_px'))} | {r['rejected']} | {_fmt(r.get('triangulation_mm'))}"
+                     f"{_pred(r.get('triangulation_predicted_mm'))} | "
                      + " | ".join(cells) + f" | {r['solve_s']:.0f} | {'yes' if r['converged'] else 'no: ' + r['reason']} |")
     lines += ["", f"Spline smoothness weight: {reg_weight} (1/mm).  Rig pose prior: the CAD rig with the scene's assembly "
               "tolerance (see CALIB.json data.rig_pose_prior_sigma)."]
