@@ -39,7 +39,8 @@ def _demo_scene(run: Path):
     """The demo's scene: the compact rig rendered clean, with pinhole cameras and a smooth chrome coat
     on the same surface (the scene's manufacturing class with coat roughness 0, written to
     ``RUN/demo-class.toml``), because at the demo's half scale the default f/2.5 lens and rough
-    chrome leave too few detectable boards for a calibration (measured: one of four)."""
+    chrome leave too few detectable boards for a calibration (measured: one of four); and a larger
+    board (:data:`DEMO_BOARD`), the most corners a render can carry at the demo's size."""
     import dataclasses
 
     from .deform.manufacturing import write_smooth_coat_copy
@@ -48,13 +49,22 @@ def _demo_scene(run: Path):
     sc = load_scene(DEMO_SCENE).with_pinhole_cameras()
     path = write_smooth_coat_copy(sc.deformation_spec_path(), run / "demo-class.toml",
                                   "mirrorlab demo (sharp images at half scale)")
-    return dataclasses.replace(sc, deformation=dataclasses.replace(sc.deformation, spec=str(path.resolve())))
+    cols, rows, square = DEMO_BOARD
+    board = dataclasses.replace(sc.world.board, cols=cols, rows=rows, square_mm=square)
+    return dataclasses.replace(sc, deformation=dataclasses.replace(sc.deformation, spec=str(path.resolve())),
+                               world=dataclasses.replace(sc.world, board=board))
 
 
-DEMO_PAIRS = 4          # training pairs (a calibration needs >= 3 board poses)
+# The demo's protocol, chosen with the planner and renders (`mirrorlab plan` on the demo scene, seed 0,
+# scale 0.5; measured with `mirrorlab demo`): a spline is needed against the printed surface
+# (hyperbola:1 on 4 boards: test 2.33 px, 18.4 % depth), and a spline needs boards all around the
+# mirror: 12 pairs of the near-to-far protocol with a 9 x 6 board of 20 mm squares (planned 0.249 px;
+# 7 x 5 squares: 0.284 px; spline:8,32 0.47-0.73 px, over-fitted at this size)
+DEMO_PAIRS = 12         # training pairs
 DEMO_TEST_PAIRS = 3     # an independent test set for the score
-DEMO_MODEL = "hyperbola:1"
+DEMO_MODEL = "spline:8,16"
 DEMO_SCALE = 0.5
+DEMO_BOARD = (9, 6, 20.0)   # columns, rows, square (mm) of the demo's board (the scene's: 7 x 5)
 
 
 def run_demo(out_dir: str | Path, design: str = "jud2014-bottom", seed: int = 1,

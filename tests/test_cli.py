@@ -95,13 +95,14 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
                                                                        "calibrate", "score", "plan", "depth"]
     # the demo now also renders one image pair of the compact rig and checks its corners
     rman = json.loads((out / m["headline"]["render_dataset"]).read_text())
-    assert rman["schema"] == "mirrorlab.dataset/2" and m["headline"]["render_views"] == 8
-    # ... and ends with a calibration on those 4 pairs, scored on 3 independent pairs (half resolution,
-    # hyperbola:1 against a deformed surface: model misfit, not noise; measured on the fitted objet-sanded
-    # surface 0.98 px train, 2.50 px test (before the fit 0.69 / 1.97, the same to 1e-4 px with the AVX2 code
-    # paths, scripts/as-avx2.sh); with the near-to-far protocol 1.02 / 2.33 px; bounds 3x those)
+    assert rman["schema"] == "mirrorlab.dataset/2" and m["headline"]["render_views"] == 24
+    assert rman["board"]["pattern"] == [9, 6] and rman["board"]["square_mm"] == 20.0   # the demo's larger board
+    # ... and ends with a spline:8,16 calibration on those 12 pairs, scored on 3 independent pairs (half
+    # resolution; measured 0.351 px train, 0.380 px test; bounds 3x those. hyperbola:1 on 4 pairs, the
+    # demo before: 1.02 / 2.33 px, the printed surface's model error)
     h = m["headline"]
-    assert 0 < h["train_reprojection_rms_px"] < 3.0 and 0 < h["test_reprojection_rms_px"] < 7.5
+    assert h["calibration_model"] == "spline:8,16"
+    assert 0 < h["train_reprojection_rms_px"] < 1.05 and 0 < h["test_reprojection_rms_px"] < 1.14
     score = json.loads((out / "score.json").read_text())
     assert score["schema"] == "mirrorlab.score/1" and score["n_test_points"] > 100
     assert set(score["mirrors"]) == {"top", "bottom"} and (out / "score.surface.png").exists()
@@ -112,18 +113,19 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
     assert all(e["height_rms_predicted_um"] > 0 and e["normal_rms_predicted_mrad"] > 0 for e in score["mirrors"].values())
     assert m["headline"]["render_corner_check_mean_px"] < 0.22   # measured 0.073 px (cornerSubPix, half resolution)
     # the planner for the same draws (no render, design surfaces in the model): the information limit, so
-    # never above what the render gave (measured 0.109 px planned against 2.33 px: hyperbola:1's model error)
+    # never above what the render gave (measured 0.249 px planned against 0.380 px)
     pl = h["planner_against_render"]
     plan = json.loads((out / "plan.json").read_text())
-    assert plan["schema"] == "mirrorlab.plan/1" and plan["boards"] == 4
+    assert plan["schema"] == "mirrorlab.plan/1" and plan["boards"] == 12
     for k in ("test_reprojection_rms_px", "triangulation_rms_mm", "top.height_rms_um"):
         assert 0 < pl[k]["planned"] <= pl[k]["measured"], k
     # ... and the depth of one test frame through the as-built geometry and through the calibration
     # (median relative error against the renderer's depth as built: measured 1.77 %, SGBM's
-    # matching at half resolution; bound 3x; the 4-board hyperbola:1 calibration is worse, see the
-    # closing note of the depth issue)
+    # matching at half resolution; bound 3x. Through the 12-board calibration: measured 11.8 %, the rays
+    # a few mrad off where no board was (the 50-pair calibration gives 2.35 %, results/depth/dense.md);
+    # bound 3x)
     assert h["depth_median_rel_error_pct"]["truth"] < 5.4 and h["depth_matched_fraction"]["truth"] > 0.5
-    assert h["depth_median_rel_error_pct"]["calibration"] is not None
+    assert h["depth_median_rel_error_pct"]["calibration"] < 35.4
     assert (out / "depth" / "truth" / "depth.png").exists() and (out / "depth" / "calibration" / "quality.png").exists()
     assert (out / "design.toml").exists() and (out / "deformation.toml").exists()
     assert (out / m["headline"]["deviation_plot"]).stat().st_size > 10000
