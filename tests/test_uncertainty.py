@@ -217,3 +217,36 @@ def test_a_noise_per_board_enters_as_the_sandwich_of_an_unweighted_solve(rigs):
     q = plan_calibration("jud2014-compact", boards=6, test_boards=3, model="hyperbola:1", noise_px=0.062)
     assert p.prediction["detector_noise"]["per_band"] and not q.prediction["detector_noise"]["per_band"]
     assert p.prediction["test_reprojection"]["noise"]["rms_px"] > q.prediction["test_reprojection"]["noise"]["rms_px"]
+
+
+def test_assembly_prior_covariance_is_the_spread_of_drawn_rigs(rigs):
+    """The prior's residual over rigs drawn from the assembly model: a second mirror's tilt relative to the
+    first is the difference of two independent tilts (variance 2 tol^2), and a full covariance enters
+    the prior part exactly as its diagonal does when it is diagonal."""
+    from mirrorlab.calibrate.dataset import rig_pose_prior_sigma
+    from mirrorlab.calibrate.setup import start_state
+    from mirrorlab.reports.uncertainty import assembly_prior_covariance
+
+    rt, _rn = rigs
+    tol = rt.scene.assembly.tolerance
+    ps = rig_pose_prior_sigma(tol)
+    nominal = start_state(rt.model(nominal=True))
+    prior = PosePrior(nominal.T_ref_mirror, nominal.T_ref_cam, *ps)
+    S = assembly_prior_covariance(rt, nominal, prior, n=400)
+    R = 6 * (len(nominal.T_ref_mirror) - 1 + len(nominal.T_ref_cam))
+    assert S.shape == (R, R) and np.allclose(S, S.T) and np.all(np.linalg.eigvalsh(S) > -1e-12)
+    # rows 0, 1: the second mirror's tilt about x and y (rad / sigma_rad); 400 draws: 7 % standard error
+    want = 2 * tol.mirror_tilt ** 2 / ps[0] ** 2
+    assert S[0, 0] == pytest.approx(want, rel=0.25) and S[1, 1] == pytest.approx(want, rel=0.25)
+
+    _nominal, _hyp, truth, Tb, obs, board = _problem(rigs, "hyperbola:1", n_boards=6)
+    lay = Layout.build(truth, obs.n_frames, board_centre=board.mean(0))
+    pr = PosePrior(truth.T_ref_mirror, truth.T_ref_cam, *ps)
+    s = np.sqrt(np.diag(S))
+    a = parameter_covariance(truth, Tb, obs, lay, 0.0, pr, sigma_px=0.1, prior_spread=s)
+    b = parameter_covariance(truth, Tb, obs, lay, 0.0, pr, sigma_px=0.1, prior_spread=np.diag(s ** 2))
+    assert np.allclose(a.prior, b.prior, rtol=1e-9, atol=1e-12 * np.abs(a.prior).max())
+    c = parameter_covariance(truth, Tb, obs, lay, 0.0, pr, sigma_px=0.1, prior_spread=S)
+    assert not np.allclose(c.prior, a.prior)          # the correlations count
+    with pytest.raises(ValueError, match="rows"):
+        parameter_covariance(truth, Tb, obs, lay, 0.0, pr, sigma_px=0.1, prior_spread=S[:-1, :-1])

@@ -140,7 +140,7 @@ def parameter_covariance(state: RigState, T_ref_board: np.ndarray, obs: Observat
     ``layout``, ``reg_weight`` and ``prior``), boards marginalised.  ``sigma_px``: the pixel noise per
     coordinate; None estimates it from the residuals (degrees-of-freedom corrected).  ``prior_spread``: the as-built
     rig's spread about the CAD in units of the prior's sigmas, one number or one per prior row
-    (the prior term is scaled by its square).  ``obs_sigma_px`` ``(N,)``: a noise per observation instead
+    (the prior term is scaled by its square), or the ``(R, R)`` covariance of the prior's residual rows.  ``obs_sigma_px`` ``(N,)``: a noise per observation instead
     (e.g. per board distance; the planner): the solve weights every corner alike, so the noise term is
     the sandwich ``A^-1 J^T diag(sigma^2) J A^-1``; ``sigma_px`` is then their RMS over the valid ones.
     Raises ``np.linalg.LinAlgError`` when the normal matrix is singular (a freedom nothing observes)."""
@@ -179,8 +179,14 @@ def parameter_covariance(state: RigState, T_ref_board: np.ndarray, obs: Observat
         C_noise = sigma ** 2 * (X.T @ B @ X)
     C_prior = None
     if Jp is not None:
-        s2 = np.broadcast_to(np.asarray(prior_spread, float) ** 2, (Jp.shape[0],))
-        C_prior = X.T @ ((Jp.T * s2) @ Jp) @ X
+        sp_ = np.asarray(prior_spread, float)
+        if sp_.ndim == 2:       # a covariance of the prior's residual rows (correlations included)
+            if sp_.shape != (Jp.shape[0], Jp.shape[0]):
+                raise ValueError(f"prior_spread is {sp_.shape}, the prior has {Jp.shape[0]} rows")
+            C_prior = X.T @ (Jp.T @ sp_ @ Jp) @ X
+        else:
+            s2 = np.broadcast_to(sp_ ** 2, (Jp.shape[0],))
+            C_prior = X.T @ ((Jp.T * s2) @ Jp) @ X
     C_noise = 0.5 * (C_noise + C_noise.T)
     if C_prior is not None:
         C_prior = 0.5 * (C_prior + C_prior.T)
