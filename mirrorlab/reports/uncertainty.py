@@ -255,8 +255,9 @@ def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int
           "of the compact rig (`near-to-far`) was chosen from a sweep with the bayes weighting (it had the lowest spline test "
           "reprojection of the banded protocols tried); with the tolerance weighting `near` alone predicts lower, but has no "
           "boards at the ranges the rig is used at. No protocol tried brings a spline's piston near 5 um (about 35-45 um at "
-          "50 boards). These predictions assume the scene's detector noise for every board; on the near-to-far renders the "
-          "corners are noisier than that (`mirrorlab render check runs/protocol/jud2014-compact-train`), see targets.md.", "",
+          "50 boards). The protocols drawn from `near-to-far` give each board its band's measured detector noise "
+          "(0.132, 0.103, 0.079 px from near to far, `mirrorlab render check runs/protocol/jud2014-compact-train`); the others the "
+          "scene's 0.062 px.", "",
           "| model | protocol | prior | test px | (noise only) | triangulation mm | (noise only) | height um (top) | piston um | shape um | normals mrad |",
           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for p in plans:
