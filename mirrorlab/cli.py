@@ -609,7 +609,8 @@ def score(calib, test_dir, out_path, max_frames) -> None:
 @click.option("--seed", default=None, type=int, help="Board-pose seed (default: the scene's); test boards use seed + 1.")
 @click.option("--test-seed", default=None, type=int, help="Test-board seed (default: --seed + 1; the seed a rendered test set was drawn with, to predict its score).")
 @click.option("--scale", default=1.0, show_default=True, type=float, help="Resolution factor of the cameras, as render dataset --scale.")
-@click.option("--noise-px", default=None, type=float, help="Corner noise per coordinate (default: the scene's [calibration] detector_noise_px).")
+@click.option("--noise-px", default=None, type=float, help="Corner noise per coordinate for every board (default: each "
+              "protocol band's measured detector_noise_px at scale 1, else the scene's [calibration] detector_noise_px).")
 @click.option("--distance", default=None, help="MIN,MAX board distance (mm), replacing the placement's.")
 @click.option("--elevation", "elev", default=None, help="MIN,MAX board elevation (deg), replacing the placement's.")
 @click.option("--tilt", default=None, help="YAW,PITCH,ROLL board turn limits (deg), replacing the placement's.")

@@ -58,8 +58,8 @@ def _demo_scene(run: Path):
 # The demo's protocol, chosen with the planner and renders (`mirrorlab plan` on the demo scene, seed 0,
 # scale 0.5; measured with `mirrorlab demo`): a spline is needed against the printed surface
 # (hyperbola:1 on 4 boards: test 2.33 px, 18.4 % depth), and a spline needs boards all around the
-# mirror: 12 pairs of the near-to-far protocol with a 9 x 6 board of 20 mm squares (planned 0.249 px;
-# 7 x 5 squares: 0.284 px; spline:8,32 0.47-0.73 px, over-fitted at this size)
+# mirror: 12 pairs of the near-to-far protocol with a 9 x 6 board of 20 mm squares (planned test 0.148 px;
+# 7 x 5 squares: 0.173 px; spline:8,32 0.29-0.59 px; measured 0.380 px)
 DEMO_PAIRS = 12         # training pairs
 DEMO_TEST_PAIRS = 3     # an independent test set for the score
 DEMO_MODEL = "spline:8,16"

@@ -22,6 +22,10 @@ SCALE = 0.5
 WIDTH = 1024
 
 
+def _f(v, fmt: str) -> str:
+    return "n/a" if v is None else format(v, fmt)
+
+
 def main(work: Path, out: Path) -> Path:
     from mirrorlab.dataset import open as open_dataset
     from mirrorlab.render.dataset import render_dataset
@@ -51,7 +55,7 @@ def main(work: Path, out: Path) -> Path:
                          "median_rel_error_pct": q.median_rel_error_pct if q else None,
                          "p90_rel_error_pct": q.p90_rel_error_pct if q else None,
                          "within_5pct": q.within_5pct if q else None})
-            print(f"{f.name} {key}: median {rows[-1]['median_rel_error_pct']:.2f} %", flush=True)
+            print(f"{f.name} {key}: median {_f(rows[-1]['median_rel_error_pct'], '.2f')} %", flush=True)
     cmd = f".venv/bin/python scripts/ozawa_calibrated_depth.py {work} {out}"
     doc = {"scene": SCENE, "scale": SCALE, "width": WIDTH, "rows": rows, "seconds": time.perf_counter() - t0, "command": cmd}
     out.mkdir(parents=True, exist_ok=True)
@@ -64,8 +68,9 @@ def main(work: Path, out: Path) -> Path:
          "the two pixels' rays; against the renderer's depth of every matched pixel of the stereo region.", "",
          "| frame | geometry | matched | median rel. error (%) | p90 (%) | within 5 % |", "|---|---|---|---|---|---|"]
     for r in rows:
-        L.append(f"| {r['frame']} | {r['what']} | {r['matched_fraction'] * 100:.1f} % | {r['median_rel_error_pct']:.2f} | "
-                 f"{r['p90_rel_error_pct']:.1f} | {r['within_5pct'] * 100:.1f} % |")
+        pct = lambda v: "n/a" if v is None else f"{v * 100:.1f} %"  # noqa: E731
+        L.append(f"| {r['frame']} | {r['what']} | {pct(r['matched_fraction'])} | {_f(r['median_rel_error_pct'], '.2f')} | "
+                 f"{_f(r['p90_rel_error_pct'], '.1f')} | {pct(r['within_5pct'])} |")
     (out / "ozawa-calibrated.md").write_text("\n".join(L) + "\n")
     return out / "ozawa-calibrated.md"
 

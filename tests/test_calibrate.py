@@ -253,8 +253,9 @@ def test_real_single_mirror_camera_beats_the_toolbox_reference(tmp_path):
 
 
 def test_normal_matrix_sparse_and_dense_paths_agree(monkeypatch):
-    """J^T W J by the sparse product (shared columns below SPARSE_NORMAL_DENSITY, a spline's) and by the
-    dense BLAS path (each forced by the threshold) equal numpy's J^T W J to rounding, sparse or dense J."""
+    """J^T W J by the sparse product (shared columns below SPARSE_NORMAL_DENSITY) and by the dense BLAS path
+    (each forced by the threshold) equal numpy's J^T W J to rounding, for a sparse J of low and of high
+    shared-column density."""
     import scipy.sparse as sp
 
     from mirrorlab.calibrate import solver as S
@@ -272,3 +273,35 @@ def test_normal_matrix_sparse_and_dense_paths_agree(monkeypatch):
             got = S._normal_matrix(J, W, ns)
             assert got.shape == (ns + nb, ns + nb)
             assert np.allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max()), (density, threshold)
+
+
+def test_smoothness_rows_equal_the_dense_second_differences():
+    """The cached sparse smoothness matrix is the dense construction it replaced: second differences
+    along r, periodic along phi (duplicates summed where n_phi <= 2), and weight / 100 on the diagonal."""
+    from mirrorlab.calibrate.models import _regularisation_matrix
+
+    def dense(n_r, n_phi, w):
+        P = n_r * n_phi
+        idx = np.arange(P).reshape(n_r, n_phi)
+        rows = []
+        for i in range(1, n_r - 1):
+            for j in range(n_phi):
+                a = np.zeros(P)
+                a[idx[i - 1, j]] += 1
+                a[idx[i, j]] -= 2
+                a[idx[i + 1, j]] += 1
+                rows.append(a)
+        for i in range(n_r):
+            for j in range(n_phi):
+                a = np.zeros(P)
+                a[idx[i, j - 1]] += 1
+                a[idx[i, j]] -= 2
+                a[idx[i, (j + 1) % n_phi]] += 1
+                rows.append(a)
+        return np.vstack([np.array(rows).reshape(-1, P) * w, np.eye(P) * (w / 100.0)])
+
+    for shape in ((8, 64), (8, 16), (5, 7), (3, 2), (3, 1), (2, 3), (1, 5)):
+        A = _regularisation_matrix(shape, 2.0)
+        assert np.array_equal(A.toarray(), dense(*shape, 2.0)), shape
+    with pytest.raises(ValueError):
+        A.data[0] = 0.0                   # shared by every caller: read-only

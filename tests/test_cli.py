@@ -93,7 +93,7 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
     m = json.loads((out / "run.json").read_text())
     assert m["status"] == "ok" and [s["step"] for s in m["steps"]] == ["design", "cad-export", "deformation", "render",
                                                                        "calibrate", "score", "plan", "depth"]
-    # the demo now also renders one image pair of the compact rig and checks its corners
+    # the demo renders twelve image pairs of the compact rig and checks their corners
     rman = json.loads((out / m["headline"]["render_dataset"]).read_text())
     assert rman["schema"] == "mirrorlab.dataset/2" and m["headline"]["render_views"] == 24
     assert rman["board"]["pattern"] == [9, 6] and rman["board"]["square_mm"] == 20.0   # the demo's larger board
@@ -113,7 +113,7 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
     assert all(e["height_rms_predicted_um"] > 0 and e["normal_rms_predicted_mrad"] > 0 for e in score["mirrors"].values())
     assert m["headline"]["render_corner_check_mean_px"] < 0.22   # measured 0.073 px (cornerSubPix, half resolution)
     # the planner for the same draws (no render, design surfaces in the model): the information limit, so
-    # never above what the render gave (measured 0.249 px planned against 0.380 px)
+    # never above what the render gave (0.148 px planned against 0.380 px measured)
     pl = h["planner_against_render"]
     plan = json.loads((out / "plan.json").read_text())
     assert plan["schema"] == "mirrorlab.plan/1" and plan["boards"] == 12
@@ -149,16 +149,21 @@ def test_plan_predicts_a_protocol_and_writes_its_json(run, tmp_path):
     d = json.loads((tmp_path / "plan.json").read_text())
     assert d["schema"] == "mirrorlab.plan/1" and d["boards"] == 6 and d["inputs"]["prior_weighting"] == "tolerance"
     assert d["headline"]["triangulation_rms_predicted_mm"] > 0 and (tmp_path / "plan.png").stat().st_size > 10000
-    # at half resolution the same pixel noise is twice the angle: the same draws triangulate worse
-    # (noise only: the prior's pull does not depend on the resolution)
+    # the default protocol's boards carry their band's measured noise at full resolution
+    assert d["prediction"]["detector_noise"]["per_band"] and "per band" in r.output
+    # at half resolution the same pixel noise (--noise-px, for both) is twice the angle: the same draws
+    # triangulate worse (noise only: the prior's pull does not depend on the resolution)
     ts = d["inputs"]["test_seed"]
     assert ts == d["inputs"]["seed"] + 1
-    r2 = run("plan", "jud2014-compact", "--boards", "6", "--test-boards", "4", "--model", "hyperbola:1",
-             "--scale", "0.5", "--test-seed", str(ts), "--json", str(tmp_path / "plan2.json"))
-    assert r2.exit_code == 0, r2.output
-    d2 = json.loads((tmp_path / "plan2.json").read_text())
-    assert d2["inputs"]["scale"] == 0.5 and d2["inputs"]["test_seed"] == ts
-    noise = [x["prediction"]["triangulation"]["noise"]["rms_mm"] for x in (d, d2)]
+    plans = []
+    for k, scale in enumerate(("1", "0.5")):
+        rk = run("plan", "jud2014-compact", "--boards", "6", "--test-boards", "4", "--model", "hyperbola:1", "--noise-px",
+                 "0.062", "--scale", scale, "--test-seed", str(ts), "--json", str(tmp_path / f"plan{k}.json"))
+        assert rk.exit_code == 0, rk.output
+        plans.append(json.loads((tmp_path / f"plan{k}.json").read_text()))
+    assert plans[1]["inputs"]["scale"] == 0.5 and plans[1]["inputs"]["test_seed"] == ts
+    assert not plans[1]["prediction"]["detector_noise"]["per_band"]
+    noise = [x["prediction"]["triangulation"]["noise"]["rms_mm"] for x in plans]
     assert noise[1] > 1.5 * noise[0], noise
     bad = run("plan", "jud2014-compact", "--distance", "0.5")
     assert bad.exit_code != 0 and "--distance" in bad.output

@@ -417,3 +417,13 @@ def test_a_protocol_of_bands_draws_each_prefix_in_its_shares(tmp_path):
     h = lambda s: _config_hash(_config(s, rr2, 1.0, 1, 0, None, False, False))   # noqa: E731
     assert h(more) == h(fewer)
     assert h(sc) != h(ref)
+    # a band's detector noise (the planner's) does not change the images, nor the hash; its distance does
+    pl0 = sc.world.placement
+    def with_band0(**kw):
+        bands = (dataclasses.replace(pl0.bands[0], **kw),) + pl0.bands[1:]
+        return dataclasses.replace(sc, world=dataclasses.replace(sc.world, placement=dataclasses.replace(pl0, bands=bands)))
+    assert pl0.bands[0].detector_noise_px is not None
+    assert h(with_band0(detector_noise_px=None)) == h(with_band0(detector_noise_px=0.5)) == h(sc)
+    assert h(with_band0(distance_mm=(210.0, 300.0))) != h(sc)
+    with pytest.raises(Exception, match="detector_noise_px"):
+        PlacementBand((200.0, 300.0), (-1.0, 1.0), 1.0, detector_noise_px=0.0)

@@ -252,4 +252,6 @@ def _regularisation_matrix(shape: tuple[int, int], weight: float):
     A = sp.csr_matrix((vals, (np.concatenate([r_rows, p_rows, e_rows]), np.concatenate([r_cols, p_cols, np.arange(P)]))),
                       shape=(n2 + P, P))
     A.sum_duplicates()
+    for arr in (A.data, A.indices, A.indptr):   # shared by every caller (cached): read-only
+        arr.flags.writeable = False
     return A

@@ -4,8 +4,10 @@ For a scene's rig as built (assembly errors; the design surfaces in the calibrat
 prediction is the information limit of the protocol, model error aside), board poses are drawn as
 ``mirrorlab render dataset`` draws them (the scene's placement, its seeds) and kept when every
 corner is seen by every camera by the exact non-central projection (occlusion by rig parts is not
-tested: the render does that).  The Jacobian of the calibration at the truth, with the scene's
-detector noise (``[calibration] detector_noise_px``), gives the parameter covariance
+tested: the render does that).  The Jacobian of the calibration at the truth, with the detector
+noise of each board's protocol band (``detector_noise_px`` of a ``[[world.placements.NAME.bands]]``
+entry, measured on full-resolution renders, so used at scale 1 only) or else the scene's
+(``[calibration] detector_noise_px``), gives the parameter covariance
 (:mod:`.uncertainty`); test boards drawn with the next seed give the predicted test reprojection
 and triangulation, as ``mirrorlab score`` measures them.  Seconds, not hours.
 """
@@ -169,8 +171,11 @@ def plan_calibration(scene: str, placement: str | None = None, boards: int | Non
         st = model_state(truth, spec, hyperbolas=hyp, refs={m: s for m, s in enumerate(truth.surfaces)})
     bspec = sc.world.board
     board = board_grid(bspec.cols, bspec.rows, bspec.square_mm)
+    pl0 = sc.world.placement
+    noise_txt = (f"detector noise {sigma:.3f} px" if noise_px is not None or scale != 1.0 or band_noise(pl0, 1, sigma) is None
+                 else "detector noise per band " + " / ".join(f"{b.detector_noise_px or sigma:.3f}" for b in pl0.bands) + " px")
     say(f"plan: {sc.name}, placement {sc.world.placement_name or '(inline)'}, {n_train} + {n_test} boards, model {spec.name}, "
-        f"detector noise {sigma:.3f} px")
+        f"{noise_txt}")
     Tb, why_train = draw_boards(sc, rr, st, n_train, seed)
     Tt, why_test = draw_boards(sc, rr, st, n_test, test_seed)
     obs = whole_boards(synthetic_observations(st, Tb, board), len(board), len(st.camera_names))
@@ -185,7 +190,8 @@ def plan_calibration(scene: str, placement: str | None = None, boards: int | Non
     reg = DEFAULT_REG if spec.kind == "spline" else 0.0
     # a noise per board from its band's measured figure (without --noise-px); the solve weights all alike
     f_train, f_test = band_noise(sc.world.placement, n_train, sigma), band_noise(sc.world.placement, n_test, sigma)
-    per_band = noise_px is None and f_train is not None
+    # (the bands' figures are measured on the scene's full-resolution renders)
+    per_band = noise_px is None and f_train is not None and scale == 1.0
     cov = U.parameter_covariance(st, Tb, obs, lay, reg, pp, sigma_px=sigma, prior_spread=k,
                                  obs_sigma_px=f_train[obs.frame] if per_band else None)
     s_test = float(np.sqrt(np.mean(f_test[obs_t.frame] ** 2))) if per_band else sigma

@@ -114,10 +114,9 @@ def _normal_matrix(J, W: np.ndarray, n_shared: int) -> np.ndarray:
 
     n = J.shape[1]
     if n_shared and J.shape[0] and sp.issparse(J):
-        Jc = J.tocsc()
-        nnz_shared = int(Jc.indptr[n_shared] - Jc.indptr[0])
+        Jr = J.tocsr()
+        nnz_shared = int(np.count_nonzero(Jr.indices < n_shared))
         if nnz_shared < SPARSE_NORMAL_DENSITY * J.shape[0] * n_shared:
-            Jr = Jc.tocsr()
             return np.asarray((Jr.T @ Jr.multiply(W[:, None]).tocsr()).toarray())
     Js = J[:, :n_shared].toarray()
     Jb = J[:, n_shared:].tocsc()

@@ -44,6 +44,21 @@ def _fmt(v, nd=3):
     return "n/a" if v is None else f"{v:.{nd}f}"
 
 
+def _command(scene: str, pairs: int, scale: float, work: str | None, models) -> str:
+    c = ["mirrorlab report calibration --no-real"]
+    if scene != "jud2014-compact":
+        c.append(f"--scene {scene}")
+    if pairs != 50:
+        c.append(f"--pairs {pairs}")
+    if scale != 1.0:
+        c.append(f"--scale {scale:g}")
+    if work is not None and work != "runs/calib":
+        c.append(f"--work {work}")
+    if models is not None and tuple(models) != tuple(DEFAULT_MODELS):
+        c.append("--models '" + ";".join(models) + "'")
+    return " ".join(c)
+
+
 def _pred(v, nd=3) -> str:
     return "" if v is None else f" (pred {v:.{nd}f})"
 
@@ -67,9 +82,12 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
         say(f"dataset {d} ({pairs} pairs, seed {seed}, scale {scale:g})")
         render_dataset(load_scene(scene).with_reference_placement(), d, pairs=pairs, seed=seed, maps=False, echo=say,
                        scale=scale)
-    # rows of models not run this time are kept from the previous table (one model can be redone alone)
-    old_p = out / f"{tag}.table.json"
-    old = {r["model"]: r for r in json.loads(old_p.read_text())["rows"]} if old_p.exists() else {}
+    # rows of models not run this time are kept from the previous table of the same scale and pairs (one
+    # model can be redone alone); another resolution writes its own table (-sSCALE), beside
+    old_p = out / f"{stag}.table.json"
+    old_doc = json.loads(old_p.read_text()) if old_p.exists() else {}
+    same = old_doc.get("pairs") == pairs and float(old_doc.get("scale", 1.0)) == scale
+    old = {r["model"]: r for r in old_doc.get("rows", [])} if same else {}
     order = list(DEFAULT_MODELS) + [m for m in models if m not in DEFAULT_MODELS]
     rows = []
     for model in models:
@@ -96,12 +114,13 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
             for suffix in (".residuals.png", ".surface.png"):
                 src = sc_p.with_name(sc_p.stem + suffix)
                 if src.exists():
-                    shutil.copy(src, out / f"{tag}.{safe}{suffix}")
+                    shutil.copy(src, out / f"{stag}.{safe}{suffix}")
         row["seconds"] = time.perf_counter() - t0
         rows.append(row)
         old[model] = row
         merged = sorted(old.values(), key=lambda r: order.index(r["model"]) if r["model"] in order else len(order))
-        _write_table(out, tag, scene, pairs, merged, reg_weight, _rendered_with(train), scale)
+        _write_table(out, stag, scene, pairs, merged, reg_weight, _rendered_with(train), scale,
+                     work=str(work), models=models)
     return {"rows": rows}
 
 
@@ -117,7 +136,8 @@ def _rendered_with(train: Path) -> dict[str, Any]:
 
 
 def _write_table(out: Path, tag: str, scene: str, pairs: int, rows: list[dict[str, Any]], reg_weight: float,
-                 rendered_with: dict[str, Any] | None = None, scale: float = 1.0) -> None:
+                 rendered_with: dict[str, Any] | None = None, scale: float = 1.0, work: str | None = None,
+                 models=None) -> None:
     (out / f"{tag}.table.json").write_text(json.dumps({"scene": scene, "pairs": pairs, "scale": scale,
                                                        "rendered_with": rendered_with, "rows": rows}, indent=1) + "\n")
     names = sorted({n for r in rows for n in (r.get("mirrors") or {})})
@@ -125,8 +145,8 @@ def _write_table(out: Path, tag: str, scene: str, pairs: int, rows: list[dict[st
     lines = [f"# Calibration on renders: {scene}, {pairs} training and {pairs} test image pairs"
              + ("" if scale == 1.0 else f", {res}"),
              "",
-             "Regenerate: `mirrorlab report calibration` (renders the two sets if missing, then calibrates and scores "
-             "every model; see mirrorlab/reports/calibration.py).  The scene's deformation (its mirrors' manufacturing classes) and assembly "
+             "Regenerate: `" + _command(scene, pairs, scale, work, models) + "` (renders the two sets if missing, then "
+             "calibrates and scores every model; see mirrorlab/reports/calibration.py).  The scene's deformation (its mirrors' manufacturing classes) and assembly "
              f"errors on, {res}, corners detected (never the renderer's).  `(pred X)`: the calibration's own predicted "
              "figure (its covariance: noise from the residuals and the pose prior's pull; SCORE.json `_predicted`).  Test reprojection: board poses "
              "re-estimated with the calibrated rig held fixed (Jud et al.'s protocol).  Paper: Jud et al. Table 1, "

@@ -25,6 +25,7 @@ __all__ = ["validation", "prior_spreads", "assembly_prior_covariance", "uncertai
 #: the as-built spread the validation's predictions assume: "assembly" (:func:`assembly_prior_covariance`)
 #: or "rows" (:func:`prior_spreads`, the former approximation)
 SPREAD = "assembly"
+_SPREAD_CACHE: dict = {}
 
 
 def prior_spreads(tol, state, sigma_rad: float, sigma_mm: float) -> np.ndarray:
@@ -115,8 +116,13 @@ def _one_seed(scene: str, seed: int, kind: str, model: str, boards: int, test_bo
     r = res.result
     st = r.state
     prior = PosePrior(nominal.T_ref_mirror, nominal.T_ref_cam, ps[0], ps[1])
-    spread = assembly_prior_covariance(rr, nominal, prior) if SPREAD == "assembly" else \
-        prior_spreads(sc.assembly.tolerance, nominal, ps[0], ps[1])
+    if SPREAD == "assembly":   # the same nominal rig and tolerances for every seed: drawn once
+        key = (sc.name, repr(sc.assembly.tolerance), ps)
+        if key not in _SPREAD_CACHE:
+            _SPREAD_CACHE[key] = assembly_prior_covariance(rr, nominal, prior)
+        spread = _SPREAD_CACHE[key]
+    else:
+        spread = prior_spreads(sc.assembly.tolerance, nominal, ps[0], ps[1])
     reg = DEFAULT_REG if parse_model(model).kind == "spline" else 0.0
     cov = U.parameter_covariance(st, r.T_ref_board, r.obs, r.layout, reg, prior, prior_spread=spread)
     # -- measured, as the score measures ----------------------------------------------------------
@@ -206,18 +212,22 @@ def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int
     from ..calibrate.plan import plan_calibration
     from ..serialize import write_json_atomic
 
+    from ..scene.scene import load_scene
+
     say = echo or (lambda m: None)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
+    noise = load_scene("jud2014-compact").calibration.detector_noise_px
     plans = []
     for model in models:
         for name, (placement, over, what) in PROTOCOLS.items():
             # both weightings on Jud's protocol and the default one; the others as calibrate weights by default
             for prior in (("tolerance", "bayes") if name in ("jud2014", "near-to-far") else ("tolerance",)):
                 try:
+                    # one detector noise for every protocol (the scene's), so they compare by their geometry
                     p = plan_calibration("jud2014-compact", placement=placement, boards=50, model=model,
-                                         placement_overrides=over, prior=prior)
+                                         placement_overrides=over, prior=prior, noise_px=noise)
                 except Exception as e:  # noqa: BLE001 - a protocol the rig cannot see is a row with its reason
                     plans.append({"protocol": name, "what": what, "model": model, "prior": prior, "failed": str(e)})
                     continue
@@ -255,9 +265,9 @@ def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int
           "of the compact rig (`near-to-far`) was chosen from a sweep with the bayes weighting (it had the lowest spline test "
           "reprojection of the banded protocols tried); with the tolerance weighting `near` alone predicts lower, but has no "
           "boards at the ranges the rig is used at. No protocol tried brings a spline's piston near 5 um (about 35-45 um at "
-          "50 boards). The protocols drawn from `near-to-far` give each board its band's measured detector noise "
-          "(0.132, 0.103, 0.079 px from near to far, `mirrorlab render check runs/protocol/jud2014-compact-train`); the others the "
-          "scene's 0.062 px.", "",
+          "50 boards). All protocols are planned with the scene's 0.062 px for every board, so they compare by their "
+          "geometry; on renders the near boards' corners are noisier (0.132, 0.103, 0.079 px per coordinate in the "
+          "near-to-far bands, `mirrorlab render check runs/protocol/jud2014-compact-train`), which targets.md's plans take.", "",
           "| model | protocol | prior | test px | (noise only) | triangulation mm | (noise only) | height um (top) | piston um | shape um | normals mrad |",
           "|---|---|---|---|---|---|---|---|---|---|---|"]
     for p in plans:

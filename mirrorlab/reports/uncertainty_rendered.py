@@ -30,6 +30,11 @@ MIRROR_FIGURES = (("height rms (um)", "height_rms_um", "height_rms_predicted_um"
                   ("normals (mrad)", "normal_rms_mrad", "normal_rms_predicted_mrad"))
 
 
+def _f(v, fmt: str = ".3f") -> str:
+    """``v`` formatted, or n/a for a figure the score could not give (None)."""
+    return "n/a" if v is None else format(v, fmt)
+
+
 def seed_row(score: dict[str, Any], seed: int, calib: dict[str, Any] | None = None) -> dict[str, Any]:
     """One seed's measured and predicted figures from a SCORE.json document (and its CALIB.json)."""
     row: dict[str, Any] = {"seed": seed, "model": score.get("model"),
@@ -84,8 +89,9 @@ def seeded_scene(scene: str, seed: int):
 def rendered_validation(scene: str = "ozawa2023-vertical", seeds: int = 5, pairs: int = 12, test_pairs: int = 6,
                         scale: float = 0.5, model: str = "hyperbola:1", work_dir: str | Path = "runs/seeds",
                         echo: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Render, calibrate and score ``seeds`` as-built rigs of ``scene`` (resumable: datasets and
-    calibrations already in ``work_dir`` are kept); returns the rows and :func:`rendered_ratios`.
+    """Render, calibrate and score ``seeds`` as-built rigs of ``scene`` (resumable: datasets and corner
+    detections already in ``work_dir`` are kept; the calibrations are solved again); returns the rows and
+    :func:`rendered_ratios`.
     A seed whose render, calibration or score fails is a row with its reason."""
     from ..calibrate.dataset import calibrate_dataset
     from .calibration import model_slug
@@ -121,10 +127,11 @@ def rendered_validation(scene: str = "ozawa2023-vertical", seeds: int = 5, pairs
         row["seconds"] = time.perf_counter() - t0
         row["calibration"], row["score"] = str(cal_p), str(sc_p)
         rows.append(row)
-        mt = ", ".join(f"{n} piston {e['piston_um']:+.1f} um (sigma {e['piston_predicted_um']:.1f}), shape "
-                       f"{e['shape_rms_um']:.2f} (pred {e['shape_rms_predicted_um']:.2f})" for n, e in row["mirrors"].items())
-        say(f"seed {k}: test {row['test_px']:.3f} px (pred {row['test_px_predicted']:.3f}), triangulation "
-            f"{row['triangulation_mm']:.2f} mm (pred {row['triangulation_predicted_mm']:.2f}); {mt} [{row['seconds']:.0f} s]")
+        mt = ", ".join(f"{n} piston {_f(e['piston_um'], '+.1f')} um (sigma {_f(e['piston_predicted_um'], '.1f')}), shape "
+                       f"{_f(e['shape_rms_um'], '.2f')} (pred {_f(e['shape_rms_predicted_um'], '.2f')})" for n, e in row["mirrors"].items())
+        say(f"seed {k}: test {_f(row['test_px'])} px (pred {_f(row['test_px_predicted'])}), triangulation "
+            f"{_f(row['triangulation_mm'], '.2f')} mm (pred {_f(row['triangulation_predicted_mm'], '.2f')}); {mt} "
+            f"[{row['seconds']:.0f} s]")
     return {"scene": scene, "model": model, "seeds": seeds, "pairs": pairs, "test_pairs": test_pairs, "scale": scale,
             "work_dir": str(work), "rows": rows, "ratios": rendered_ratios(rows)}
 
@@ -170,9 +177,10 @@ def uncertainty_rendered_report(out_dir: str | Path = "results/calibration", sce
     names = sorted({n for r in ok for n in r["mirrors"]})
     L.append("|" + "---|" * (4 + 2 * len(names)))
     for r in ok:
-        cells = [f"{r['mirrors'][n]['piston_um']:+.1f} ({r['mirrors'][n]['piston_predicted_um']:.1f}) | "
-                 f"{r['mirrors'][n]['shape_rms_um']:.2f} ({r['mirrors'][n]['shape_rms_predicted_um']:.2f})" for n in names]
-        L.append(f"| {r['seed']} | {r.get('train_px', float('nan')):.3f} | {r['test_px']:.3f} ({r['test_px_predicted']:.3f}) | "
-                 f"{r['triangulation_mm']:.2f} ({r['triangulation_predicted_mm']:.2f}) | " + " | ".join(cells) + " |")
+        ms = {n: r["mirrors"].get(n, {}) for n in names}
+        cells = [f"{_f(ms[n].get('piston_um'), '+.1f')} ({_f(ms[n].get('piston_predicted_um'), '.1f')}) | "
+                 f"{_f(ms[n].get('shape_rms_um'), '.2f')} ({_f(ms[n].get('shape_rms_predicted_um'), '.2f')})" for n in names]
+        L.append(f"| {r['seed']} | {_f(r.get('train_px'))} | {_f(r['test_px'])} ({_f(r['test_px_predicted'])}) | "
+                 f"{_f(r['triangulation_mm'], '.2f')} ({_f(r['triangulation_predicted_mm'], '.2f')}) | " + " | ".join(cells) + " |")
     (out / "uncertainty-rendered.md").write_text("\n".join(L) + "\n")
     return out / "uncertainty-rendered.md"
