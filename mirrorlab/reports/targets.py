@@ -211,7 +211,8 @@ def _write(out: Path, rows: list[dict[str, Any]], scene: str, seconds: float, ju
          "`mirrorlab calibrate` then `mirrorlab score` on the test set of the same protocol (test px over kept corners / over "
          "all corners; heights over the radii the test corners use, both mirrors' worst; triangulation RMS after one rigid "
          "alignment). Planned: `mirrorlab plan` for the same board draws (train seed 101, test seed 202), the design surfaces "
-         "in the model, each board with its band's measured detector noise (the scene's near-to-far bands): noise and prior "
+         "in the model, each board with its band's measured detector noise at full resolution (the scene's near-to-far bands; "
+         "the half-resolution rows with the scene's 0.062 px): noise and prior "
          "only, so measured above planned is model error (and render effects beyond the detector noise). Jud test: the same calibration scored on the Jud-protocol test set (0.45-0.9 m, +-3 deg). "
          "`@noise`: the rig pose prior weighted against the detector noise (`calibrate --prior-weighting noise`, planned "
          "with `--prior bayes`) instead of the default tolerance weighting.", ""]
