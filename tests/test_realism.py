@@ -277,8 +277,9 @@ def test_lit_render_matches_a_plain_mitsuba_path_render_in_mean_and_variance(lit
     distribution).  Variance (Monte Carlo noise kept, not averaged away): each pixel's sample variance
     over the 16 views against that of 16 plain renders at 4 spp outside the windows and at 16 spp
     inside.  Drawn from one distribution, either is the larger with probability 1/2 whatever that
-    distribution (exchangeable), independently per pixel: the count of pixels where the view's is
-    larger lies within 4 sigma of N / 2 (binomial, sigma = sqrt(N) / 2).  Averaging the noise away
+    distribution (exchangeable), independently per pixel (one value per pixel on a grid of every third
+    pixel, so no two share a sample): the count of pixels where the view's is larger lies within 4
+    sigma of N / 2 (binomial, sigma = sqrt(N) / 2).  Averaging the noise away
     (4x the samples) would make nearly every view's variance the smaller."""
     import cv2
 
@@ -339,11 +340,19 @@ def test_lit_render_matches_a_plain_mitsuba_path_render_in_mean_and_variance(lit
     p4 = np.stack([digital(plain(st.lit_spp, 5000 + k)) for k in range(M)])
     p16 = np.stack([digital(plain(st.lit_feature_spp, 6000 + k)) for k in range(M)])
 
-    for sel, pl in ((mask == 0.0, p4), (mask == 1.0, p16)):
-        a, b = proj.var(0, ddof=1)[sel], pl.var(0, ddof=1)[sel]
+    # one value per pixel (the channel mean: the three channels share their paths) on a grid of every
+    # third pixel (the distortion resampling mixes 2 x 2 render pixels, so neighbours share samples):
+    # the pixels compared are then independent, as the binomial bound assumes
+    grid = np.zeros(mask.shape[:2], bool)
+    grid[::3, ::3] = True
+    for inside, pl in ((0.0, p4), (1.0, p16)):
+        sel = grid & np.all(mask == inside, axis=-1)
+        a, b = proj.mean(-1).var(0, ddof=1)[sel], pl.mean(-1).var(0, ddof=1)[sel]
         keep = (a > 0) | (b > 0)
         n = int(keep.sum())
-        assert n > 200
+        # enough to catch averaging: it makes the view's the smaller nearly everywhere, |more - n/2| ~ n/2,
+        # far outside 2 sqrt(n) once n > 16 (measured: 60 pixels outside the windows, 480 inside, this tiny scene)
+        assert n > 40
         more = int(np.sum(a[keep] > b[keep]))
         assert abs(more - n / 2) < 4.0 * np.sqrt(n) / 2, (more, n)
         assert a.sum() > 0.5 * b.sum()   # the noise is there
