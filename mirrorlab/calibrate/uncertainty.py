@@ -33,7 +33,7 @@ Units: mm, rad, px.  Shapes are in the docstrings.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -45,7 +45,7 @@ from .models import surface_param_derivatives
 from .problem import Block, Layout, Observations, PosePrior, RigState, _prior_rows, evaluate, skew
 from .solver import _normal_matrix
 
-__all__ = ["ParameterCovariance", "parameter_covariance", "surface_uncertainty", "point_jacobians",
+__all__ = ["ParameterCovariance", "parameter_covariance", "assembly_prior_covariance", "surface_uncertainty", "point_jacobians",
            "triangulation_uncertainty", "depth_against_range", "ray_uncertainty", "UNCERTAINTY_NOTE",
            "rig_centre_axis", "reprojection_uncertainty", "used_bands", "describe", "for_solve", "DEPTH_RANGES_MM"]
 
@@ -567,3 +567,30 @@ def reprojection_uncertainty(state: RigState, cov: ParameterCovariance, T_ref_bo
     for part, t in tr.items():
         out[part] = {"calibration_rms_px": float(np.sqrt(t / N)), "rms_px": float(np.sqrt((t + sig ** 2 * n_noise) / N))}
     return out
+
+
+def assembly_prior_covariance(rr, state, prior, n: int = 400, seed: int = 0x5EED) -> np.ndarray:
+    """``(R, R)``: the covariance of the pose prior's residual rows (:func:`~mirrorlab.calibrate.problem._prior_rows`:
+    mirrors ``m >= 1`` then cameras, in units of the prior's sigmas) over ``n`` as-built rigs drawn from the
+    scene's assembly model (each part's error about its nominal pose, as :func:`~mirrorlab.scene.realise.realise`
+    applies them; the reference mirror's own error moves every relative pose): the exact second moments,
+    correlations included, where :func:`mirrorlab.reports.uncertainty.prior_spreads` approximates them row by row."""
+    from ..deform.assembly import AssemblyErrors
+    from ..frames import invert_T
+
+    sc = rr.scene
+    tol = sc.assembly.tolerance
+    mnames, cnames = list(state.mirror_names), list(state.camera_names)
+    Tm0 = {m: rr.mirrors[m].T_world_mirror_nominal for m in mnames}
+    Tc0 = {c: rr.cameras[c].T_world_cam_nominal for c in cnames}
+    R = []
+    for k in range(n):
+        asm = AssemblyErrors.sample(tol, seed + k, mirrors=[m.name for m in sc.rig.mirrors],
+                                    cameras=[c.name for c in sc.rig.cameras])
+        Tm = {m: Tm0[m] @ asm.T_nominal_actual(f"mirror:{m}") for m in mnames}
+        Tc = {c: Tc0[c] @ asm.T_nominal_actual(f"camera:{c}") for c in cnames}
+        ref = invert_T(Tm[mnames[0]])
+        st = replace(state, T_ref_mirror=tuple(ref @ Tm[m] for m in mnames), T_ref_cam=tuple(ref @ Tc[c] for c in cnames))
+        R.append(_prior_rows(st, prior, {}, None)[0])
+    R = np.array(R)
+    return R.T @ R / n

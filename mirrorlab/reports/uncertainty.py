@@ -20,6 +20,8 @@ from typing import Any, Callable
 
 import numpy as np
 
+from ..calibrate.uncertainty import assembly_prior_covariance
+
 __all__ = ["validation", "prior_spreads", "assembly_prior_covariance", "uncertainty_report"]
 
 #: the as-built spread the validation's predictions assume: "assembly" (:func:`assembly_prior_covariance`)
@@ -45,34 +47,6 @@ def prior_spreads(tol, state, sigma_rad: float, sigma_mm: float) -> np.ndarray:
                     + (tol.mirror_tilt * d) ** 2)
         rows.append(np.concatenate([r / sigma_rad, t / sigma_mm]))
     return np.concatenate(rows)
-
-
-def assembly_prior_covariance(rr, state, prior, n: int = 400, seed: int = 0x5EED) -> np.ndarray:
-    """``(R, R)``: the covariance of the pose prior's residual rows (:func:`~mirrorlab.calibrate.problem._prior_rows`:
-    mirrors ``m >= 1`` then cameras, in units of the prior's sigmas) over ``n`` as-built rigs drawn from the
-    scene's assembly model (each part's error about its nominal pose, as :func:`~mirrorlab.scene.realise.realise`
-    applies them; the reference mirror's own error moves every relative pose): the exact second moments,
-    correlations included, where :func:`prior_spreads` approximates them row by row."""
-    from ..calibrate.problem import _prior_rows
-    from ..deform.assembly import AssemblyErrors
-    from ..frames import invert_T
-
-    sc = rr.scene
-    tol = sc.assembly.tolerance
-    mnames, cnames = list(state.mirror_names), list(state.camera_names)
-    Tm0 = {m: rr.mirrors[m].T_world_mirror_nominal for m in mnames}
-    Tc0 = {c: rr.cameras[c].T_world_cam_nominal for c in cnames}
-    R = []
-    for k in range(n):
-        asm = AssemblyErrors.sample(tol, seed + k, mirrors=[m.name for m in sc.rig.mirrors],
-                                    cameras=[c.name for c in sc.rig.cameras])
-        Tm = {m: Tm0[m] @ asm.T_nominal_actual(f"mirror:{m}") for m in mnames}
-        Tc = {c: Tc0[c] @ asm.T_nominal_actual(f"camera:{c}") for c in cnames}
-        ref = invert_T(Tm[mnames[0]])
-        st = replace(state, T_ref_mirror=tuple(ref @ Tm[m] for m in mnames), T_ref_cam=tuple(ref @ Tc[c] for c in cnames))
-        R.append(_prior_rows(st, prior, {}, None)[0])
-    R = np.array(R)
-    return R.T @ R / n
 
 
 def _one_seed(scene: str, seed: int, kind: str, model: str, boards: int, test_boards: int, noise_px: float | None):
