@@ -171,9 +171,14 @@ def plan_calibration(scene: str, placement: str | None = None, boards: int | Non
         st = model_state(truth, spec, hyperbolas=hyp, refs={m: s for m, s in enumerate(truth.surfaces)})
     bspec = sc.world.board
     board = board_grid(bspec.cols, bspec.rows, bspec.square_mm)
-    pl0 = sc.world.placement
-    noise_txt = (f"detector noise {sigma:.3f} px" if noise_px is not None or scale != 1.0 or band_noise(pl0, 1, sigma) is None
-                 else "detector noise per band " + " / ".join(f"{b.detector_noise_px or sigma:.3f}" for b in pl0.bands) + " px")
+    # a noise per board from its band's measured figure (without --noise-px; the bands' figures are measured
+    # on the scene's full-resolution renders); the solve weights all alike
+    pl = sc.world.placement
+    f_train, f_test = band_noise(pl, n_train, sigma), band_noise(pl, n_test, sigma)
+    per_band = noise_px is None and f_train is not None and scale == 1.0
+    bands_px = [float(b.detector_noise_px or sigma) for b in pl.bands]
+    noise_txt = ("detector noise per band " + " / ".join(f"{v:.3f}" for v in bands_px) + " px" if per_band
+                 else f"detector noise {sigma:.3f} px")
     say(f"plan: {sc.name}, placement {sc.world.placement_name or '(inline)'}, {n_train} + {n_test} boards, model {spec.name}, "
         f"{noise_txt}")
     Tb, why_train = draw_boards(sc, rr, st, n_train, seed)
@@ -188,10 +193,6 @@ def plan_calibration(scene: str, placement: str | None = None, boards: int | Non
     pp = (PosePrior(nominal.T_ref_mirror, nominal.T_ref_cam, *rig_pose_prior_sigma(sc.assembly.tolerance, k))
           if prior != "none" else None)
     reg = DEFAULT_REG if spec.kind == "spline" else 0.0
-    # a noise per board from its band's measured figure (without --noise-px); the solve weights all alike
-    f_train, f_test = band_noise(sc.world.placement, n_train, sigma), band_noise(sc.world.placement, n_test, sigma)
-    # (the bands' figures are measured on the scene's full-resolution renders)
-    per_band = noise_px is None and f_train is not None and scale == 1.0
     cov = U.parameter_covariance(st, Tb, obs, lay, reg, pp, sigma_px=sigma, prior_spread=k,
                                  obs_sigma_px=f_train[obs.frame] if per_band else None)
     s_test = float(np.sqrt(np.mean(f_test[obs_t.frame] ** 2))) if per_band else sigma
@@ -207,11 +208,10 @@ def plan_calibration(scene: str, placement: str | None = None, boards: int | Non
         d = np.linalg.norm((X.reshape(-1, 3)[both] - U.rig_centre_axis(st)[0])[:, :2], axis=1)
         pred["triangulation"]["test_range_mm"] = [float(d.min()), float(d.max())]
     pred["detector_noise"] = ({"per_band": True, "train_rms_px": cov.sigma_px, "test_rms_px": s_test,
-                               "bands_px": [float(b.detector_noise_px or sigma) for b in sc.world.placement.bands]}
+                               "bands_px": bands_px}
                               if per_band else {"per_band": False, "px": sigma})
     pred["n_train_corners"] = int(obs.n)
     pred["n_test_corners"] = int(obs_t.n)
-    pl = sc.world.placement
     res = PlanResult(sc.name, sc.world.placement_name or "(inline)", spec.name, n_train, n_test, sigma, pred,
                      time.perf_counter() - t0,
                      {"placement": dataclasses.asdict(pl), "seed": seed, "test_seed": test_seed, "scale": scale,

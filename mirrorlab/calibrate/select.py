@@ -119,6 +119,11 @@ def _predicted_px(res: CalibrationResult, state0: RigState, reg_weight: float, p
     return rp.get("total", rp.get("noise", {})).get("rms_px")
 
 
+def _joined(why: str, more: str) -> str:
+    """``why`` with ``more`` added (``; `` between)."""
+    return f"{why}; {more}" if why else more
+
+
 def choose_model(state0: RigState, obs: Observations, pattern: tuple[int, int], candidates=DEFAULT_CANDIDATES,
                  folds: int = 3, hyperbolas: dict[int, tuple[float, float, float]] | None = None,
                  reg_weight: float = DEFAULT_REG, prior_sigma: tuple[float, float] | None = None,
@@ -151,14 +156,14 @@ def choose_model(state0: RigState, obs: Observations, pattern: tuple[int, int], 
                                          options=options, reg_weight=reg_weight, prior_sigma=prior_sigma)
             if res.result is None or not np.isfinite(res.result.rms_px):
                 fold_rms.append(None)
-                ok, why = False, (why + "; " if why else "") + f"fold {k + 1}: {res.reason or 'no result'}"
+                ok, why = False, _joined(why, f"fold {k + 1}: {res.reason or 'no result'}")
                 continue
             if not res.converged:      # its held-out error is still what that fit gives: kept, and noted
-                why = (why + "; " if why else "") + f"fold {k + 1} not converged ({res.reason})"
+                why = _joined(why, f"fold {k + 1} not converged ({res.reason})")
             _r, _o, _failed, rms_all, e_all = fit_boards_to_rig(res.result.state, frames_subset(obs, test_f), pattern)
             fold_rms.append(rms_all)
             if rms_all is None:        # no held-out corner projects under this fit: a fold without a figure
-                ok, why = False, (why + "; " if why else "") + f"fold {k + 1}: no held-out corner projects"
+                ok, why = False, _joined(why, f"fold {k + 1}: no held-out corner projects")
                 continue
             if e_all is not None and e_all.size:
                 sq += float(np.sum(e_all ** 2))
@@ -174,9 +179,9 @@ def choose_model(state0: RigState, obs: Observations, pattern: tuple[int, int], 
             n_par = int(res.result.layout.n_shared)
             pred = _predicted_px(res, state0, reg, prior_sigma, prior_spread)
         else:
-            ok, why = False, (why + "; " if why else "") + f"all boards: {res.reason or 'no result'}"
+            ok, why = False, _joined(why, f"all boards: {res.reason or 'no result'}")
         if ok and not res.converged:     # the model that is chosen is the one fitted here: it must converge
-            ok, why = False, (why + "; " if why else "") + f"all boards: not converged ({res.reason})"
+            ok, why = False, _joined(why, f"all boards: not converged ({res.reason})")
         c = CandidateScore(name, tuple(fold_rms), float(np.sqrt(sq / cnt)) if cnt else None, train, pred, n_par, ok, why,
                            time.perf_counter() - t0)
         scores.append(c)

@@ -161,22 +161,21 @@ def parameter_covariance(state: RigState, T_ref_board: np.ndarray, obs: Observat
     X = sla.cho_solve(cf, np.eye(layout.n)[:, :ns], check_finite=False)   # (n, ns): A^-1 restricted
     AiB_trace = float(np.trace(sla.cho_solve(cf, B, check_finite=False)))
     n_meas = int(2 * ev.valid.sum())
-    if obs_sigma_px is not None:
+    if obs_sigma_px is not None:      # the noise term's J^T diag(sigma^2) J
         s2 = np.repeat(np.asarray(obs_sigma_px, float) ** 2, 2)
         if s2.shape != W.shape:
             raise ValueError(f"obs_sigma_px has {len(s2) // 2} values for {len(W) // 2} observations")
-        Bs = _normal_matrix(ev.J, W * s2, ns)
         sigma, source = float(np.sqrt(np.sum(W * s2) / max(np.sum(W), 1.0))), "given per observation"
-        C_noise = X.T @ Bs @ X
-    elif sigma_px is None:
-        r = ev.residual[W > 0]
-        dof = max(n_meas - AiB_trace, 1.0)
-        sigma = float(np.sqrt(np.sum(r * r) / dof))
-        source = "residuals"
+        Bn = _normal_matrix(ev.J, W * s2, ns)
     else:
-        sigma, source = float(sigma_px), "given"
-    if obs_sigma_px is None:
-        C_noise = sigma ** 2 * (X.T @ B @ X)
+        if sigma_px is None:
+            r = ev.residual[W > 0]
+            dof = max(n_meas - AiB_trace, 1.0)
+            sigma, source = float(np.sqrt(np.sum(r * r) / dof)), "residuals"
+        else:
+            sigma, source = float(sigma_px), "given"
+        Bn = sigma ** 2 * B
+    C_noise = X.T @ Bn @ X
     C_prior = None
     if Jp is not None:
         sp_ = np.asarray(prior_spread, float)
@@ -574,7 +573,7 @@ def assembly_prior_covariance(rr, state, prior, n: int = 400, seed: int = 0x5EED
     mirrors ``m >= 1`` then cameras, in units of the prior's sigmas) over ``n`` as-built rigs drawn from the
     scene's assembly model (each part's error about its nominal pose, as :func:`~mirrorlab.scene.realise.realise`
     applies them; the reference mirror's own error moves every relative pose): the exact second moments,
-    correlations included, where :func:`mirrorlab.reports.uncertainty.prior_spreads` approximates them row by row."""
+    correlations included (a row-by-row approximation from the tolerances overstated them)."""
     from ..deform.assembly import AssemblyErrors
     from ..frames import invert_T
 

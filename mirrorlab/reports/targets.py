@@ -56,9 +56,37 @@ def _band(by_range: list[dict[str, Any]], lo: float, hi: float):
     return None
 
 
+def _plan(scene: str, run: ProtocolRun, entry: str, say: Callable[[str], None]):
+    """The planner for ``run``'s very board draws and ``entry`` (``MODEL`` or ``MODEL@noise``: the prior
+    weighted against the detector noise, planned with ``--prior bayes``); None with the reason said when
+    it cannot be made (a row without its plan)."""
+    from ..calibrate.plan import plan_calibration
+
+    model, _, weighting = entry.partition("@")
+    say(f"{run.label}: plan {entry}")
+    try:
+        return plan_calibration(scene, boards=run.pairs, test_boards=run.test_pairs, model=model,
+                                seed=run.train_seed, test_seed=run.test_seed, scale=run.scale,
+                                prior="bayes" if weighting == "noise" else "tolerance")
+    except Exception as e:  # noqa: BLE001 - a plan that cannot be made is a row without it, with the reason
+        say(f"  plan failed: {e}")
+        return None
+
+
+def _planned(plan) -> dict[str, Any]:
+    """A row's ``planned`` columns from a :class:`~mirrorlab.calibrate.plan.PlanResult`."""
+    h, pn = plan.headline(), plan.prediction
+    return {"test_px": h["test_reprojection_rms_predicted_px"],
+            "test_px_noise": pn["test_reprojection"]["noise"]["rms_px"],
+            "triangulation_mm": h["triangulation_rms_predicted_mm"],
+            "triangulation_noise_mm": pn.get("triangulation", {}).get("noise", {}).get("rms_mm"),
+            "mirrors": {n: {"height_rms_um": h[f"{n}.height_rms_predicted_um"],
+                            "piston_um": h[f"{n}.piston_predicted_um"],
+                            "normal_rms_mrad": h[f"{n}.normal_rms_predicted_mrad"]} for n in pn["mirrors"]},
+            "seconds": plan.seconds}
+
+
 def _row(model: str, run: ProtocolRun, cal, score, score_jud, plan) -> dict[str, Any]:
-    h = plan.headline() if plan is not None else {}
-    pn = plan.prediction if plan is not None else {}
     row: dict[str, Any] = {"model": model, "run": run.label, "scale": run.scale, "converged": cal.converged,
                            "reason": cal.reason, "solve_s": cal.solve_s, "train_px": cal.train_reprojection_rms_px}
     if score is not None:
@@ -78,14 +106,7 @@ def _row(model: str, run: ProtocolRun, cal, score, score_jud, plan) -> dict[str,
         row["jud_test"] = {"test_px": score_jud.test_reprojection_rms_px, "test_all_px": score_jud.test_reprojection_rms_all_px,
                            "triangulation_mm": score_jud.triangulation_rms_mm, "by_range": t.get("by_range", [])}
     if plan is not None:
-        row["planned"] = {"test_px": h["test_reprojection_rms_predicted_px"],
-                          "test_px_noise": pn["test_reprojection"]["noise"]["rms_px"],
-                          "triangulation_mm": h["triangulation_rms_predicted_mm"],
-                          "triangulation_noise_mm": pn.get("triangulation", {}).get("noise", {}).get("rms_mm"),
-                          "mirrors": {n: {"height_rms_um": h[f"{n}.height_rms_predicted_um"],
-                                          "piston_um": h[f"{n}.piston_predicted_um"],
-                                          "normal_rms_mrad": h[f"{n}.normal_rms_predicted_mrad"]} for n in pn["mirrors"]},
-                          "seconds": plan.seconds}
+        row["planned"] = _planned(plan)
     return row
 
 
@@ -94,7 +115,6 @@ def targets_report(out_dir: str | Path = "results/calibration", work_dir: str | 
                    jud_test: str | Path | None = "runs/calib-fit2/jud2014-compact-test", reg_weight: float = DEFAULT_REG,
                    echo: Callable[[str], None] | None = None) -> Path:
     from ..calibrate.dataset import calibrate_dataset
-    from ..calibrate.plan import plan_calibration
     from ..render.dataset import render_dataset
     from ..score import score_calibration
     from .calibration import model_slug
@@ -125,15 +145,7 @@ def targets_report(out_dir: str | Path = "results/calibration", work_dir: str | 
                 if jud is not None and run.scale == 1.0:
                     score_jud = score_calibration(stem.with_suffix(".calib.json"), jud, stem.with_suffix(".score-jud.json"),
                                                   echo=say, plot=False)
-            say(f"{run.label}: plan {model}")
-            try:
-                plan = plan_calibration(scene, boards=run.pairs, test_boards=run.test_pairs, model=model,
-                                        seed=run.train_seed, test_seed=run.test_seed, scale=run.scale,
-                                        prior="tolerance" if weighting == "tolerance" else "bayes")
-            except Exception as e:  # noqa: BLE001 - a plan that cannot be made is a row without it, with the reason
-                say(f"  plan failed: {e}")
-                plan = None
-            rows.append(_row(entry, run, cal, score, score_jud, plan))
+            rows.append(_row(entry, run, cal, score, score_jud, _plan(scene, run, entry, say)))
             _write(out, rows, scene, time.perf_counter() - t0, jud)
     return out / "targets.md"
 
@@ -145,7 +157,6 @@ def replan_targets(out_dir: str | Path = "results/calibration", scene: str = "ju
     instead of the hour of renders and calibrations."""
     import json
 
-    from ..calibrate.plan import plan_calibration
     from ..errors import InputError
 
     say = echo or (lambda m: None)
@@ -161,33 +172,11 @@ def replan_targets(out_dir: str | Path = "results/calibration", scene: str = "ju
         run = by_label.get(row["run"])
         if run is None:
             raise InputError(f"run {row['run']!r} is not one of this report's runs", field="rows.run", source=str(path))
-        model, _, weighting = row["model"].partition("@")
-        say(f"{run.label}: plan {row['model']}")
-        try:
-            plan = plan_calibration(scene, boards=run.pairs, test_boards=run.test_pairs, model=model,
-                                    seed=run.train_seed, test_seed=run.test_seed, scale=run.scale,
-                                    prior="bayes" if weighting == "noise" else "tolerance")
-        except Exception as e:  # noqa: BLE001 - as targets_report: a row without its plan, with the reason
-            say(f"  plan failed: {e}")
-            rows.append({k: v for k, v in row.items() if k != "planned"})
-            continue
-        rows.append({**row, "planned": _row(row["model"], run, _Measured(row), None, None, plan)["planned"]})
+        plan = _plan(scene, run, row["model"], say)
+        rows.append({k: v for k, v in row.items() if k != "planned"} | ({"planned": _planned(plan)} if plan else {}))
     _write(out, rows, scene, float(doc.get("seconds", 0.0)), Path(doc["jud_test"]) if doc.get("jud_test") else None,
            replanned_s=time.perf_counter() - t0)
     return out / "targets.md"
-
-
-@dataclass(frozen=True)
-class _Measured:
-    """The calibration fields :func:`_row` reads, from a stored row."""
-
-    row: dict[str, Any]
-
-    def __getattr__(self, k):
-        m = {"converged": "converged", "reason": "reason", "solve_s": "solve_s", "train_reprojection_rms_px": "train_px"}
-        if k in m:
-            return self.row.get(m[k])
-        raise AttributeError(k)
 
 
 def _f(v, nd=3):

@@ -22,31 +22,10 @@ import numpy as np
 
 from ..calibrate.uncertainty import assembly_prior_covariance
 
-__all__ = ["validation", "prior_spreads", "assembly_prior_covariance", "uncertainty_report"]
+__all__ = ["validation", "assembly_prior_covariance", "uncertainty_report"]
 
-#: the as-built spread the validation's predictions assume: "assembly" (:func:`assembly_prior_covariance`)
-#: or "rows" (:func:`prior_spreads`, the former approximation)
-SPREAD = "assembly"
+#: the as-built spread of a scene's assembly model (:func:`assembly_prior_covariance`), by scene and prior
 _SPREAD_CACHE: dict = {}
-
-
-def prior_spreads(tol, state, sigma_rad: float, sigma_mm: float) -> np.ndarray:
-    """Per prior row (:class:`~mirrorlab.calibrate.problem.PosePrior`: mirrors ``m >= 1`` then cameras, 3 rotation
-    and 3 translation rows each) the as-built spread about the CAD in units of the prior's sigma, from the
-    scene's 1-sigma tolerances (approximate: relative to mirror 0, the reference; a tilt of mirror 0 moves a
-    camera by the tilt times its distance from the vertex)."""
-    rows = []
-    for _m in range(1, len(state.T_ref_mirror)):
-        r = np.sqrt(2.0) * np.array([tol.mirror_tilt, tol.mirror_tilt, tol.mirror_clocking])
-        t = np.sqrt(2.0) * np.array([tol.mirror_decentre, tol.mirror_decentre, tol.mirror_axial])
-        rows.append(np.concatenate([r / sigma_rad, t / sigma_mm]))
-    for c in range(len(state.T_ref_cam)):
-        d = float(np.linalg.norm(state.T_ref_cam[c][:3, 3]))
-        r = np.sqrt(tol.camera_rotation ** 2 + np.array([tol.mirror_tilt, tol.mirror_tilt, tol.mirror_clocking]) ** 2)
-        t = np.sqrt(tol.camera_offset ** 2 + np.array([tol.mirror_decentre, tol.mirror_decentre, tol.mirror_axial]) ** 2
-                    + (tol.mirror_tilt * d) ** 2)
-        rows.append(np.concatenate([r / sigma_rad, t / sigma_mm]))
-    return np.concatenate(rows)
 
 
 def _one_seed(scene: str, seed: int, kind: str, model: str, boards: int, test_boards: int, noise_px: float | None):
@@ -90,13 +69,10 @@ def _one_seed(scene: str, seed: int, kind: str, model: str, boards: int, test_bo
     r = res.result
     st = r.state
     prior = PosePrior(nominal.T_ref_mirror, nominal.T_ref_cam, ps[0], ps[1])
-    if SPREAD == "assembly":   # the same nominal rig and tolerances for every seed: drawn once
-        key = (sc.name, repr(sc.assembly.tolerance), ps)
-        if key not in _SPREAD_CACHE:
-            _SPREAD_CACHE[key] = assembly_prior_covariance(rr, nominal, prior)
-        spread = _SPREAD_CACHE[key]
-    else:
-        spread = prior_spreads(sc.assembly.tolerance, nominal, ps[0], ps[1])
+    key = (sc.name, repr(sc.assembly.tolerance), ps)    # the same nominal rig and tolerances for every seed
+    if key not in _SPREAD_CACHE:
+        _SPREAD_CACHE[key] = assembly_prior_covariance(rr, nominal, prior)
+    spread = _SPREAD_CACHE[key]
     reg = DEFAULT_REG if parse_model(model).kind == "spline" else 0.0
     cov = U.parameter_covariance(st, r.T_ref_board, r.obs, r.layout, reg, prior, prior_spread=spread)
     # -- measured, as the score measures ----------------------------------------------------------
