@@ -525,24 +525,49 @@ def report_depth(out_dir: str, work_dir: str, scale: float) -> None:
 @click.option("--square-mm", required=True, type=float)
 @click.option("--corners", default=None, type=click.Path(dir_okay=False, exists=True),
               help="Corners file (image_names, corners_xy, board_xy_mm); without it corners are detected.")
-@click.option("--model", required=True, help="hyperbola:1, poly:K, polyfourier:K,M or spline:NR,NPHI.")
+@click.option("--model", required=True, help="hyperbola:N, poly:K, polyfourier:K,M or spline:NR,NPHI.")
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False))
 @click.option("--distance-mm", default=100.0, show_default=True, type=float,
               help="Pinhole-to-vertex distance held fixed (the scale gauge).")
-def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_path, distance_mm) -> None:
-    """Calibrate a real single-mirror catadioptric camera from checkerboard images."""
-    from .calibrate.single import calibrate_single, single_summary
+@click.option("--max-rms-px", default=None, type=float,
+              help="RMS over all corners above which the result is implausible (default 1 px).")
+@click.option("--accept-unconverged", is_flag=True,
+              help="Exit 0 even when the calibration did not converge or its verdict says implausible (CALIB.json says so).")
+def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_path, distance_mm, max_rms_px,
+                         accept_unconverged) -> None:
+    """Calibrate a real single-mirror catadioptric camera from checkerboard images.
+
+    Exit status 3 when the calibration did not converge or is implausible (CALIB.json is written either
+    way, with converged false and the verdict), unless --accept-unconverged."""
+    from .calibrate.single import MAX_RMS_PX, calibrate_single, single_summary
 
     try:
         cols, rows = (int(v) for v in pattern.lower().split("x"))
     except ValueError:
         raise click.BadParameter(f"expected COLSxROWS such as 6x7, got {pattern!r}", param_hint="--pattern") from None
     doc = calibrate_single(images_dir, (cols, rows), square_mm, model, out_path, corners=corners,
-                           distance_mm=distance_mm, echo=lambda m: None)
+                           distance_mm=distance_mm, echo=lambda m: None,
+                           max_rms_px=MAX_RMS_PX if max_rms_px is None else max_rms_px)
     ok, line = single_summary(doc)
     click.echo(f"{line}; wrote {out_path}", err=not ok)
-    if not ok:
-        sys.exit(1)
+    if not ok and not accept_unconverged:
+        sys.exit(3)
+
+
+@main.command("export")
+@click.argument("calib", type=click.Path(dir_okay=False, exists=True))
+@click.option("--format", "fmt", required=True, type=click.Choice(["ocamcalib", "omnidir", "kalibr", "rays"]),
+              help="ocamcalib: calib_results.txt; omnidir: OpenCV omnidir YAML; kalibr: camchain YAML (omni-radtan); "
+                   "rays: the exact per-pixel rays (NPZ).")
+@click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False),
+              help="File to write (a rig's cameras: OUT.CAMERA.EXT each, one camchain for kalibr); OUT.fit.json beside it.")
+@click.option("--camera", default=None, help="Only this camera of a rig.")
+def export_cmd(calib, fmt, out_path, camera) -> None:
+    """Export a calibration (CALIB.json) to a format other tools read, with its fit residual."""
+    from .calibrate.export import export_calibration
+
+    for r in export_calibration(calib, fmt, out_path, camera=camera):
+        click.echo(r.line())
 
 
 # ----------------------------------------------------------------------------- calibrate / score

@@ -37,6 +37,12 @@ want=$(sha256sum pyproject.toml | cut -d' ' -f1)
 if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
     echo "[bootstrap] installing mirrorlab and its dependencies into $VENV (first time: a few minutes)"
     "$VENV/bin/python" -m pip install -q --upgrade pip
+    # opencv-python-headless and the contrib build both install cv2: the plain one (an older
+    # pyproject's) goes first, and the contrib build is reinstalled over what it left
+    if "$VENV/bin/python" -m pip show -q opencv-python-headless >/dev/null 2>&1; then
+        "$VENV/bin/python" -m pip uninstall -q -y opencv-python-headless
+        "$VENV/bin/python" -m pip uninstall -q -y opencv-contrib-python-headless >/dev/null 2>&1 || true
+    fi
     "$VENV/bin/python" -m pip install -q -e '.[dev]'
     echo "$want" > "$stamp"
 fi

@@ -44,7 +44,7 @@ from ..surfaces.heightfield import HeightField
 from .models import is_symmetric, regularisation_rows, roll_freedom, surface_param_derivatives
 
 __all__ = ["RigState", "Observations", "Layout", "Evaluation", "evaluate", "apply_step", "skew", "INTRINSIC_NAMES",
-           "PosePrior"]
+           "PosePrior", "ParamPrior"]
 
 INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
 
@@ -128,6 +128,78 @@ class PosePrior:
     def to_dict(self) -> dict[str, Any]:
         return {"sigma_rad": self.sigma_rad, "sigma_mm": self.sigma_mm,
                 "T_ref_mirror": [T.tolist() for T in self.T_ref_mirror], "T_ref_cam": [T.tolist() for T in self.T_ref_cam]}
+
+
+@dataclass(frozen=True, eq=False)
+class ParamPrior:
+    """Priors and bounds on single parameters of the state: surface parameters (``kind`` ``"surface"``,
+    ``index`` the mirror, ``component`` the parameter's index) and intrinsics (``"intrinsics"``, the
+    camera, the index into :data:`INTRINSIC_NAMES`).
+
+    * ``gaussian``: ``(kind, index, component, mean, sigma)``; residual ``(x - mean) / sigma``;
+    * ``bounds``: ``(kind, index, component, lo, hi, scale)``; residual ``(x - hi) / scale`` above ``hi``,
+      ``(x - lo) / scale`` below ``lo``, zero between (a wall: inside the bounds it pulls nothing).
+
+    Each term is one row (so the number of rows never changes between iterations); the units are those of
+    the parameter (mm, px), so ``sigma`` and ``scale`` make the row a px-equivalent residual like the corners'.
+    ``why``: one line per term for the calibration's record."""
+
+    gaussian: tuple[tuple[str, int, int, float, float], ...] = ()
+    bounds: tuple[tuple[str, int, int, float, float, float], ...] = ()
+    why: tuple[str, ...] = ()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"gaussian": [list(g) for g in self.gaussian], "bounds": [list(b) for b in self.bounds],
+                "why": list(self.why),
+                "definition": "gaussian: [kind, index, component, mean, sigma]; bounds: [kind, index, component, lo, hi, "
+                              "scale] (a wall: zero inside, (x - bound) / scale outside)"}
+
+    def values(self, state: RigState) -> tuple[np.ndarray, np.ndarray]:
+        """The present values of the Gaussian and the bounded parameters."""
+        def val(kind, i, c):
+            return float(state.surfaces[i].params[c] if kind == "surface" else _intrinsics_vector(state.intrinsics[i])[c])
+        return (np.array([val(k, i, c) for k, i, c, *_ in self.gaussian]),
+                np.array([val(k, i, c) for k, i, c, *_ in self.bounds]))
+
+    def at_bounds(self, state: RigState, rel: float = 1e-3) -> list[str]:
+        """The bounded parameters within ``rel`` of the bound range from a bound, in words."""
+        _, x = self.values(state)
+        out = []
+        for (k, i, c, lo, hi, _), v in zip(self.bounds, x):
+            tol = rel * (hi - lo)
+            if v <= lo + tol or v >= hi - tol:
+                name = (state.surfaces[i].param_names[c] if k == "surface" else INTRINSIC_NAMES[c])
+                out.append(f"{k} {i} {name} = {v:.6g} at its bound [{lo:.6g}, {hi:.6g}]")
+        return out
+
+
+def _param_prior_rows(state: RigState, prior: ParamPrior, blocks: dict, n: int | None):
+    g, b = prior.values(state)
+    res = [(g - np.array([t[3] for t in prior.gaussian])) / np.array([t[4] for t in prior.gaussian])] if len(g) else []
+    if len(b):
+        lo = np.array([t[3] for t in prior.bounds])
+        hi = np.array([t[4] for t in prior.bounds])
+        sc = np.array([t[5] for t in prior.bounds])
+        res.append(np.where(b > hi, (b - hi) / sc, np.where(b < lo, (b - lo) / sc, 0.0)))
+    r = np.concatenate(res) if res else np.zeros(0)
+    if n is None:
+        return r, None
+    J = np.zeros((len(r), n))
+    terms = [(k, i, c, 1.0 / s) for k, i, c, _, s in prior.gaussian]
+    terms += [(k, i, c, (1.0 / sc) if (v > hi or v < lo) else 0.0) for (k, i, c, lo, hi, sc), v in zip(prior.bounds, b)]
+    for row, (k, i, c, d) in enumerate(terms):
+        blk = blocks.get((k, i))
+        if blk is not None and c in blk.mask:
+            J[row, blk.start + blk.mask.index(c)] = d
+    return r, J
+
+
+def _any_prior_rows(state: RigState, prior, blocks: dict, n: int | None):
+    """Rows of a :class:`PosePrior`, a :class:`ParamPrior` or a tuple of them."""
+    parts = prior if isinstance(prior, tuple) else (prior,)
+    out = [(_param_prior_rows if isinstance(p, ParamPrior) else _prior_rows)(state, p, blocks, n) for p in parts]
+    r = np.concatenate([o[0] for o in out])
+    return r, (None if n is None else np.vstack([o[1] for o in out]))
 
 
 def _prior_rows(state: RigState, prior: PosePrior, blocks: dict, n: int | None):
@@ -278,9 +350,11 @@ def _with_intrinsics(K: PinholeCamera, v: np.ndarray) -> PinholeCamera:
 
 
 def evaluate(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: Layout | None,
-             start_xy: np.ndarray | None = None, reg_weight: float = 0.0, prior: PosePrior | None = None) -> Evaluation:
+             start_xy: np.ndarray | None = None, reg_weight: float = 0.0, prior=None) -> Evaluation:
     """Residuals (and, with a ``layout``, the sparse Jacobian) at the current state.
 
+    ``prior``: a :class:`PosePrior`, a :class:`ParamPrior` or a tuple of them (their rows follow the
+    smoothness rows).
     ``T_ref_board``: ``(F, 4, 4)`` board poses.  ``start_xy``: warm start ``(N, 2)`` for the
     reflection points (NaN rows are searched from scratch).
     """
@@ -408,7 +482,7 @@ def evaluate(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout
             reg_r = np.concatenate(parts_r)
             reg_J = sp.vstack(parts_J, format="csr") if parts_J else None
     if prior is not None:
-        pr, pJ = _prior_rows(state, prior, blocks, None if layout is None else layout.n)
+        pr, pJ = _any_prior_rows(state, prior, blocks, None if layout is None else layout.n)
         reg_r = np.concatenate([reg_r, pr])
         if pJ is not None:
             pJ = sp.csr_matrix(pJ)

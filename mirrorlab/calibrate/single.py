@@ -57,6 +57,17 @@ from .synthetic import board_grid
 
 __all__ = ["calibrate_single", "SingleCalibration", "single_summary", "load_corners_npz", "detect_images"]
 
+N_FULL_STARTS = 3            # the best starts (distinct focal lengths) that get a full hyperbola:1 solve
+F_GRID = tuple(0.8 * 1.25 ** k for k in range(10))      # focal length / rim radius: 0.8 .. 6 (tan of 51 .. 9.5 deg)
+ECC_GRID = (0.5, 0.8, 1.2, 1.8, 2.8)                    # hyperbola a / b
+F_REFINE = 1.1               # the best start's focal length is refined by full solves at f * / F_REFINE ...
+F_WALK = 6                   # ... walking downhill at most this many steps, then a parabola
+TILT_ALLOWANCE_RAD = float(np.radians(2.0))           # the camera's tilt from the mirror axis the pp prior allows
+MAX_RMS_PX = 1.0             # a model that fits a real mirror ends below this (corner detectors: 0.1-0.4 px)
+MIN_KEPT_FRACTION = 0.95     # a fit that maps fewer of the corners has bought its RMS by losing them
+CAMERA_HOLD_MM = 0.5         # a richer model's camera centre ~ N(the symmetric fit's, this): its extra terms
+                             # (a Fourier harmonic 1, a spline's tilt) trade with the camera's decentre
+
 NO_REFLECTION = NO_REFLECTION_REASON
 OUTLIER = "reprojection error above the outlier threshold"
 
@@ -106,7 +117,7 @@ def _start_state(W: int, H: int, f: float, ecc: float, D: float, cx: float, cy: 
 
 def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm: float, model: str, out: str | Path,
                      corners: str | Path | None = None, distance_mm: float = 100.0, workers: int = 2,
-                     echo: Callable[[str], None] | None = None) -> "SingleCalibration":
+                     echo: Callable[[str], None] | None = None, max_rms_px: float = MAX_RMS_PX) -> "SingleCalibration":
     """Calibrate one real mirror camera from the board images in ``images_dir`` (or the corners file
     ``corners``); writes ``out`` (its :meth:`SingleCalibration.to_dict`) and returns the result -- a
     failed one too, with its reason."""
@@ -155,54 +166,87 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
         raise InputError(f"boards found in {len(labels)} image(s); at least 3 are needed", field="corners")
     obs = Observations(np.concatenate(F), np.zeros(sum(len(p) for p in P), int), np.concatenate(K_), np.concatenate(P),
                        board, tuple(labels))
-    # -- start: the best central hyperbola (focal length, eccentricity) --------------------------
-    allpx = obs.px
-    cx0, cy0 = (W - 1) / 2.0, (H - 1) / 2.0
-    rho_max = float(np.max(np.hypot(allpx[:, 0] - cx0, allpx[:, 1] - cy0)))
-    best = None
-    for f in (0.3 * W, 0.5 * W, 0.8 * W, 1.2 * W):
-        for ecc in (0.6, 1.0, 1.5, 2.5):
-            D = distance_mm
-            r_max = 1.3 * rho_max / f * D   # mirror radius that covers the corners (small-angle estimate)
-            st = _start_state(W, H, f, ecc, D, cx0, cy0, r_max)
-            try:
-                Tb, o2, failed = init_board_poses(st, obs, (cols, rows), fix_numbering=numbering)
-                if len(failed) > len(labels) // 2:
-                    continue
-                # the corners that reach the start solve are o2: the frames that failed are dropped
-                lay = Layout.build(st, o2.n_frames, surfaces=False, rig=False, board_centre=board.mean(0))
-                r = solve(st, Tb, o2, lay, SolveOptions(max_iter=6, outlier_rounds=0))
-            except (ValueError, np.linalg.LinAlgError):
-                continue
-            if r.obs.n < 0.8 * obs.n or not np.isfinite(r.rms_px):
-                continue
-            if best is None or r.rms_px < best[0]:
-                best = (r.rms_px, f, ecc, st, r, o2, failed)
-    if best is None:
-        doc = {"schema": "mirrorlab.calibration-single/1", "converged": False,
-               "reason": "no central start fits the detected boards", "per_image": per_image,
+    # -- start: the rim, then the best central hyperbola (focal length, eccentricity) on the same corners --
+    rim, rim_why = _rim_from_images(images_dir, names, (W, H))
+    say(f"rim: centre ({rim['centre_px'][0]:.1f}, {rim['centre_px'][1]:.1f}) px, radius {rim['radius_px']:.1f} px "
+        f"from {rim['n_images']} images" if rim else f"rim: {rim_why}; the start uses the image centre and the corners' extent")
+    search = _start_search(obs, (W, H), rim, distance_mm, (cols, rows), numbering, say)
+    if not search["ranked"]:
+        doc = {"schema": "mirrorlab.calibration-single/1", "converged": False, "solver_converged": False,
+               "reason": "no central start fits the detected boards", "per_image": per_image, "rim": rim,
+               "rim_reason": rim_why, "start_search": search["record"],
+               "plausibility": {"plausible": False, "problems": ["no central start fits the detected boards"]},
                "corner_accounting": {"detected": int(obs.n), "kept": 0, "rejected": {},
                                      "dropped_at_start": {"no central start fits the detected boards": int(obs.n)}}}
         write_json_atomic(out, doc)
         return SingleCalibration.from_dict(doc)
-    _, f, ecc, st, r0, obs_start, failed = best
+    # the full hyperbola:1 solve from the best few starts; the best on all the corners wins; its focal
+    # length is then refined (full solves at f * / F_REFINE and at the parabola's vertex in log f)
+    tries = []
+
+    def full(cand: dict[str, Any]) -> dict[str, Any]:
+        prior = _prior_maker(rim, (W, H), distance_mm, cand["f"])
+        s0 = cand["state"].surfaces[0]
+        rb = _solve_stage(cand["state"], cand["result"].obs, cand["result"].T_ref_board, parse_model("hyperbola:1"),
+                          {0: (s0.a[0], s0.b[0], 0.0)}, prior, say)
+        sc = _score(rb[0].state, rb[0].T_ref_board, cand["obs_start"], obs.n, search["cap_px"]) if np.isfinite(rb[0].rms_px) else np.inf
+        t = {"cand": cand, "result": rb[0], "stages": rb[1], "prior_of": prior, "score_px": sc}
+        tries.append(t)
+        cand["record"]["hyperbola1_score_px"] = None if not np.isfinite(sc) else float(sc)
+        say(f"  start f {cand['f']:.0f} px, a/b {cand['ecc']}: hyperbola:1 {sc:.3f} px on all {obs.n} corners")
+        return t
+
+    for cand in search["ranked"][:N_FULL_STARTS]:
+        full(cand)
+    top = min(tries, key=lambda t: t["score_px"])
+    if np.isfinite(top["score_px"]):
+        f0, e0 = top["cand"]["f"], top["cand"]["ecc"]
+        pts: dict[float, float] = {0.0: top["score_px"]}
+
+        def at(k: float) -> float:
+            if k not in pts:
+                c = search["make"](f0 * F_REFINE ** k, e0)
+                pts[k] = full(c)["score_px"] if c is not None else np.inf
+            return pts[k]
+
+        # walk downhill in steps of F_REFINE (at most F_WALK steps), then a parabola through the lowest and
+        # its two neighbours
+        step = -1.0 if at(-1.0) < at(1.0) else 1.0
+        k = 0.0
+        while at(k + step) < at(k) and abs(k + step) <= F_WALK:
+            k += step
+        at(k - 1.0), at(k + 1.0)
+        ym, y0, yp = pts[k - 1.0], pts[k], pts[k + 1.0]
+        curv = ym - 2 * y0 + yp
+        if np.isfinite(curv) and curv > 0:
+            x = float(np.clip(0.5 * (ym - yp) / curv, -0.5, 0.5))
+            if abs(x) > 0.05:
+                at(k + x)
+    win = min(tries, key=lambda t: t["score_px"])
+    cand = win["cand"]
+    cand["record"]["chosen"] = True
+    f, ecc, st, r0, obs_start, failed = cand["f"], cand["ecc"], cand["state"], cand["result"], cand["obs_start"], cand["failed"]
+    best = (cand["score_px"],)
     start_name = f"central hyperbola, f {f:.0f} px, a/b {ecc}"
     dropped = _start_drops(obs, failed, r0, start_name)
-    say(f"start: f {f:.0f} px, hyperbola eccentricity a/b {ecc}, board-only rms {best[0]:.2f} px")
+    say(f"start: f {f:.0f} px, hyperbola eccentricity a/b {ecc}, board-only {best[0]:.2f} px on all corners")
     # the solve: mirror model, camera tilt/decentre (not its distance; its roll as the model allows), principal point, boards
-    s0 = st.surfaces[0]
-    hyp = {0: (s0.a[0], s0.b[0], 0.0)}
-    obs_used = r0.obs
-    # the board numbering chosen at the start is kept; boards start from the start's fit
-    res = _solve_single(st, obs_used, r0.T_ref_board, spec, hyp, say)
+    res = _solve_single(win, spec, say)
     r = res.result
     rejected = [dict(x) for x in r.rejected] if r is not None else []
     doc: dict[str, Any] = {
-        "schema": "mirrorlab.calibration-single/1", "model": spec.name, "converged": res.converged, "reason": res.reason,
+        "schema": "mirrorlab.calibration-single/1", "model": spec.name, "converged": False,
+        "solver_converged": bool(res.converged), "reason": res.reason,
         "images_dir": str(images_dir), "pattern": [cols, rows], "square_mm": square_mm,
         "corners": None if corners is None else str(corners),
         "held_fixed": {"distance_mm": distance_mm, "focal_px": f,
                        "why": "scale and focal length trade against the mirror's size and shape (see module doc)"},
+        "rim": rim, "rim_reason": rim_why, "start_search": search["record"],
+        "priors": {**win["prior_of"](r.state).to_dict(), "sigma_pp_px": win["prior_of"].sigma_pp,
+                   "centre_px": list(win["prior_of"].centre),
+                   "camera_centre_hold_mm": getattr(res, "camera_hold_mm", None),
+                   "camera_centre_hold": "a richer model's camera centre ~ N(the symmetric reference fit's, hold): "
+                                         "its extra terms trade with the camera's decentre"},
         "stages": res.stages, "per_image": per_image, "timing_s": time.perf_counter() - t0,
     }
     if r is not None:
@@ -213,48 +257,308 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
                     "n_points_all": int(e_all.size),
                     "images_used": sorted(set(r.obs.frame_labels[i] for i in set(r.obs.frame.tolist()))),
                     "rejected": rejected, "dropped_at_start": dropped,
+                    "solver_inputs": {"observations": obs_start.to_dict(),
+                                      "note": "the corners the start passed to the solve (board numbering fixed)"},
                     "state": r.state.to_dict(), "gauge": list(r.layout.gauge)})
         for pi in per_image:
             if pi["image"] in r.obs.frame_labels:
                 sel = r.obs.frame == r.obs.frame_labels.index(pi["image"])
                 pi["n_used"] = int(sel.sum())
-                pi["rms_px"] = float(np.sqrt(np.mean(e[sel] ** 2))) if sel.any() else None
+                pi["rms_px"] = float(np.sqrt(np.mean(e[sel] ** 2))) if sel.any() and len(e) == len(sel) else None
         doc["corner_accounting"] = _account(per_image, int(obs.n), int(r.obs.n), rejected, dropped, int(e_all.size),
                                             n_unmapped)
         acc = doc["corner_accounting"]
+        ref = getattr(res, "reference", None)
+        if ref is not None:
+            doc["reference_fit"] = {"model": ref[0], "rms_px": ref[1].rms_px,
+                                    "principal_point_px": [ref[1].state.intrinsics[0].cx, ref[1].state.intrinsics[0].cy]}
+        doc["plausibility"] = _plausibility(r, ref, win["prior_of"], doc["rms_all_px"], doc["n_points_all"], int(obs.n),
+                                            max_rms_px, spec.kind == "poly" or spec.name == "hyperbola:1")
+        doc["converged"] = bool(res.converged and doc["plausibility"]["plausible"])
+        if not doc["plausibility"]["plausible"] and res.converged:
+            doc["reason"] = "implausible: " + "; ".join(doc["plausibility"]["problems"])
         say(f"corners: {acc['detected']} detected = {acc['kept']} kept + {sum(acc['rejected'].values())} rejected "
             f"+ {sum(acc['dropped_at_start'].values())} dropped at the start")
     doc["redo"] = redo_command("calibrate-single", (images_dir,), {
         "pattern": f"{cols}x{rows}", "square-mm": square_mm, "corners": corners, "model": spec.name, "out": out,
-        "distance-mm": distance_mm})
+        "distance-mm": distance_mm, "max-rms-px": None if max_rms_px == MAX_RMS_PX else max_rms_px})
     write_json_atomic(out, doc)
-    if r is not None:
+    if r is not None and len(r.residuals_px) == r.obs.n:
         from .plots import residual_maps
 
         residual_maps(r, Path(out).with_name(Path(out).stem + ".residuals.png"), f"{spec.name} on {images_dir.name}")
     return SingleCalibration.from_dict(doc)
 
 
-def _solve_single(st: RigState, obs: Observations, Tb: np.ndarray, spec, hyp, say):
-    from .run import DEFAULT_REG, CalibrationResult, model_state, solve_model
+def _solve_stage(state: RigState, obs: Observations, Tb: np.ndarray, spec, hyp, prior_of, say, reg: float = 0.0):
+    """One model stage from ``state`` (its surface replaced by ``spec``'s start), the pp prior and the bounds
+    of that model (``prior_of(state)``)."""
+    from .run import model_state, solve_model
+
+    s = model_state(state, spec, hyperbolas=hyp) if spec.kind != "spline" else state
+    prior = prior_of(s)
+    return solve_model(s, Tb, obs, replace(SolveOptions(), reg_weight=reg), spec.name, log=say, intrinsics={0: ("cx", "cy")},
+                       board_centre=obs.board_points.mean(0), camera_fixed={0: (5,)}, prior=prior)
+
+
+def _solve_single(win: dict[str, Any], spec, say):
+    """The requested model from the winning ``hyperbola:1`` fit; for a model with more freedom than a
+    rotationally symmetric one, also the symmetric fit it is judged against (``reference``)."""
+    from .run import DEFAULT_REG, CalibrationResult, model_state
 
     out = CalibrationResult(spec.name, None)
-    base = parse_model("hyperbola:1") if spec.kind == "spline" else spec
-    state = model_state(st, base, hyperbolas=hyp)
-    intr = {0: ("cx", "cy")}
-    fixed = {0: (5,)}   # the camera's distance along the axis: the scale gauge
-    opt = SolveOptions()
-    r, stages = solve_model(state, Tb, obs, opt, base.name, log=say, intrinsics=intr,
-                            board_centre=obs.board_points.mean(0), camera_fixed=fixed)
-    out.stages += stages
-    if spec.kind == "spline":
-        s2 = model_state(r.state, spec, bases={0: r.state.surfaces[0]})
-        # all the corners again (as in calibrate_observations): this stage's rejections are the result's
-        r, stages = solve_model(s2, r.T_ref_board, obs, replace(opt, reg_weight=DEFAULT_REG), spec.name, log=say,
-                                intrinsics=intr, board_centre=obs.board_points.mean(0), camera_fixed=fixed)
-        out.stages += stages
+    h1, obs = win["result"], win["cand"]["result"].obs
+    prior_of = win["prior_of"]
+    out.stages += win["stages"]
+    reference = None
+    r = h1
+
+    def held(ref_result):
+        """The priors plus the camera centre held near ``ref_result``'s (CAMERA_HOLD_MM)."""
+        from .problem import PosePrior
+
+        pp = PosePrior((np.eye(4),), (ref_result.state.T_ref_cam[0],), 10.0, CAMERA_HOLD_MM)
+        return lambda state: (prior_of(state), pp)
+
+    if spec.name != "hyperbola:1" and np.isfinite(h1.rms_px):
+        s1 = h1.state.surfaces[0]
+        if spec.kind == "spline":
+            s2 = model_state(h1.state, spec, bases={0: s1})
+            # all the corners again (as in calibrate_observations): this stage's rejections are the result's
+            r, st = _solve_stage(s2, obs, h1.T_ref_board, spec, None, held(h1), say, DEFAULT_REG)
+            reference = ("hyperbola:1", h1)
+        elif spec.kind == "polyfourier":
+            base = parse_model(f"poly:{spec.args[0]}")
+            rp, st = _solve_stage(h1.state, obs, h1.T_ref_board, base, None, prior_of, say)
+            out.stages += st
+            reference = (base.name, rp)
+            r, st = _solve_stage(rp.state, obs, rp.T_ref_board, spec, None, held(rp), say)
+        else:
+            hyp = {0: (float(np.mean(s1.a)), float(np.mean(s1.b)), 0.0)}
+            richer = spec.kind == "hyperbola"
+            r, st = _solve_stage(h1.state, obs, h1.T_ref_board, spec, hyp, held(h1) if richer else prior_of, say)
+            if richer:
+                reference = ("hyperbola:1", h1)
+        out.stages += st
     out.result, out.converged, out.reason = r, r.converged, r.reason
+    out.reference = reference
+    out.camera_hold_mm = CAMERA_HOLD_MM if reference is not None else None
     return out
+
+
+def _rim_from_images(images_dir: Path, names: list[str], size: tuple[int, int], n_max: int = 15
+                     ) -> tuple[dict[str, Any] | None, str]:
+    """The mirror's rim (:func:`mirrorlab.detect.rim.find_rim`) on the median of up to ``n_max`` of the
+    images (the median removes the boards, the rim stays); ``(None, why)`` when there is none."""
+    from ..detect.rim import find_rim
+
+    files = [images_dir / n for n in names if (images_dir / n).is_file()]
+    if not files:
+        return None, "no images to find the rim in"
+    files = [files[i] for i in np.unique(np.linspace(0, len(files) - 1, min(n_max, len(files))).round().astype(int))]
+    grey = []
+    for p in files:
+        try:
+            a = read_image(p)
+        except InputError:
+            continue
+        a = a[..., :3].astype(np.float32).mean(-1) if a.ndim == 3 else a.astype(np.float32)
+        if a.shape == (size[1], size[0]):
+            grey.append(a)
+    if not grey:
+        return None, "no readable image of the calibration's size"
+    med = np.median(np.stack(grey), axis=0)
+    if float(np.ptp(med)) < 1e-6 * max(1.0, float(np.abs(med).max())):
+        return None, "the images are uniform (no rim to find)"
+    fit, why = find_rim(med)
+    if fit is None:
+        return None, why
+    a, b = fit.ellipse.axes
+    return {"centre_px": [float(v) for v in fit.centre], "radius_px": float(np.sqrt(a * b)), "axes_px": [float(a), float(b)],
+            "rms_px": float(fit.ellipse.rms_px), "n_edges": int(fit.n_edges),
+            "centre_sigma_px": float(fit.ellipse.rms_px * np.sqrt(2.0 / max(fit.n_edges, 1))),
+            "n_images": len(grey), "method": "mirrorlab.detect.rim.find_rim on the per-pixel median of the images"}, "found"
+
+
+def _edge_radius_mm(a: float, b: float, D: float, tan_theta: float) -> float | None:
+    """Radius (mm) of the hyperbola point the pinhole at ``(0, 0, D)`` sees at ``tan_theta`` from its axis
+    (``r / (D - z(r)) = tan_theta``, increasing in r); None beyond the asymptote's angle."""
+    def g(r):
+        return r / (D - (b - b / a * np.sqrt(r * r + a * a))) - tan_theta
+    hi = 50.0 * D
+    if g(hi) <= 0:
+        return None
+    lo = 0.0
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if g(mid) < 0 else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def _score(state: RigState, Tb: np.ndarray, obs_start: Observations, n_total: int, cap_px: float) -> float:
+    """RMS (px) over *all* ``n_total`` detected corners, each distance capped at ``cap_px``; the corners a
+    start could not use (no board pose, no reflection point) count as ``cap_px``: every candidate is
+    judged on the same corners, so none wins by dropping the hard ones."""
+    from .problem import evaluate
+
+    ev = evaluate(state, Tb, obs_start, None)
+    e = np.where(ev.valid, np.linalg.norm(ev.residual.reshape(-1, 2), axis=1), cap_px)
+    e = np.minimum(np.nan_to_num(e, nan=cap_px), cap_px)
+    return float(np.sqrt((np.sum(e ** 2) + (n_total - obs_start.n) * cap_px ** 2) / n_total))
+
+
+def _start_candidate(obs: Observations, size: tuple[int, int], centre: tuple[float, float], R_px: float, margin: float,
+                     D: float, f: float, ecc: float, pattern: tuple[int, int], numbering: bool, cap: float
+                     ) -> tuple[dict[str, Any], dict[str, Any] | None]:
+    """One start: a central hyperbola (``f``, ``a/b = ecc``, pinhole at its outer focus ``D`` from the vertex)
+    centred on ``centre``, its modelled radii up to where the pinhole sees ``R_px`` (times ``margin``); board poses and a few
+    board-only iterations; scored on all the corners.  ``(record, candidate or None)``."""
+    W, H = size
+    b = D / (1.0 + np.sqrt(1.0 + ecc * ecc))
+    a = ecc * b
+    row: dict[str, Any] = {"f_px": float(f), "ecc": float(ecc)}
+    r_edge = _edge_radius_mm(a, b, D, R_px / f)      # the mirror's radius the pinhole sees at R_px
+    if r_edge is None:
+        row["skipped"] = "this hyperbola never reaches the corners' angle"
+        return row, None
+    st = _start_state(W, H, f, ecc, D, centre[0], centre[1], margin * r_edge)
+    try:
+        Tb, o2, failed = init_board_poses(st, obs, pattern, fix_numbering=numbering)
+        if len(failed) > obs.n_frames // 2:
+            row["skipped"] = f"board poses of {len(failed)} of {obs.n_frames} images not initialised"
+            return row, None
+        lay = Layout.build(st, o2.n_frames, surfaces=False, rig=False, board_centre=obs.board_points.mean(0))
+        r = solve(st, Tb, o2, lay, SolveOptions(max_iter=6, outlier_rounds=0))
+    except (ValueError, np.linalg.LinAlgError) as e:
+        row["skipped"] = f"{type(e).__name__}: {e}"
+        return row, None
+    if not np.isfinite(r.rms_px):
+        row["skipped"] = r.reason
+        return row, None
+    sc = _score(st, r.T_ref_board, o2, obs.n, cap)
+    row["score_px"] = sc
+    return row, {"f": float(f), "ecc": float(ecc), "state": st, "result": r, "obs_start": o2, "failed": failed,
+                 "score_px": sc, "record": row}
+
+
+def _start_search(obs: Observations, size: tuple[int, int], rim: dict[str, Any] | None, D: float,
+                  pattern: tuple[int, int], numbering: bool, say) -> dict[str, Any]:
+    """Every (focal length, eccentricity) of the grid (:func:`_start_candidate`), centred on the rim (or the
+    image centre), the mirror's edge where the rim is seen (or beyond the corners), each scored on all the
+    corners (:func:`_score`).  Returns the candidates ranked (the best one per focal length, best first),
+    a function that makes one more candidate, and the record."""
+    W, H = size
+    if rim is not None:
+        centre = tuple(rim["centre_px"])
+        R_px = rim["radius_px"]
+    else:
+        centre = ((W - 1) / 2.0, (H - 1) / 2.0)
+    R_corners = float(np.max(np.hypot(obs.px[:, 0] - centre[0], obs.px[:, 1] - centre[1])))
+    if rim is None:
+        R_px = R_corners
+    # the modelled mirror covers the corners with a margin (not the whole rim: a fitted polynomial
+    # beyond the data runs wild, and the reflection search with it)
+    R_model, margin = min(R_px, 1.1 * R_corners), 1.15
+    cap = float(np.clip(0.02 * R_px, 3.0, 20.0))
+    rec: list[dict[str, Any]] = []
+    cands = []
+
+    def make(f: float, ecc: float):
+        row, c = _start_candidate(obs, size, centre, R_model, margin, D, f, ecc, pattern, numbering, cap)
+        rec.append(row)
+        return c
+
+    for kf in F_GRID:
+        for ecc in ECC_GRID:
+            c = make(kf * R_px, ecc)
+            if c is not None:
+                cands.append(c)
+    by_f: dict[float, dict[str, Any]] = {}
+    for c in cands:
+        if c["f"] not in by_f or c["score_px"] < by_f[c["f"]]["score_px"]:
+            by_f[c["f"]] = c
+    ranked = sorted(by_f.values(), key=lambda c: c["score_px"])
+    if ranked:
+        say(f"start search: {len(cands)} of {len(rec)} candidates fit; best f {ranked[0]['f']:.0f} px "
+            f"a/b {ranked[0]['ecc']} at {ranked[0]['score_px']:.2f} px (capped at {cap:.1f} px) on all {obs.n} corners")
+    return {"ranked": ranked, "cap_px": cap, "make": make,
+            "record": {"candidates": rec, "cap_px": cap, "centre_px": list(centre), "rim_radius_px": R_px,
+                       "modelled_radius_px": R_model, "modelled_radius_margin": margin,
+                       "centre_from": "rim" if rim is not None else "image centre (no rim found)",
+                       "f_over_rim_radius": list(F_GRID), "ecc": list(ECC_GRID), "n_full_starts": N_FULL_STARTS,
+                       "f_refine_ratio": F_REFINE,
+                       "score": "RMS over all detected corners, each capped at cap_px; unusable corners count cap_px"}}
+
+
+def _prior_maker(rim: dict[str, Any] | None, size: tuple[int, int], D: float, f: float):
+    """``state -> ParamPrior``: the principal point near the rim's centre, hyperbola a and b within bounds."""
+    from .problem import ParamPrior
+
+    W, H = size
+    if rim is not None:
+        c = rim["centre_px"]
+        sig = float(np.hypot(rim["centre_sigma_px"], f * np.tan(TILT_ALLOWANCE_RAD)))
+        why_pp = (f"principal point ~ N(rim centre, {sig:.1f} px): the rim's centre error and a "
+                  f"{np.degrees(TILT_ALLOWANCE_RAD):.0f} deg tilt of the camera from the mirror axis at f {f:.0f} px")
+    else:
+        c = [(W - 1) / 2.0, (H - 1) / 2.0]
+        sig = 0.1 * min(W, H)
+        why_pp = f"principal point ~ N(image centre, {sig:.1f} px): no rim found, a weak prior"
+    lo, hi = D / 100.0, 3.0 * D
+    why_ab = (f"hyperbola a, b in [{lo:g}, {hi:g}] mm (1/100 to 3 times the held camera distance): beyond, the "
+              f"hyperbola runs off along its paraboloid limit")
+
+    def make(state: RigState) -> ParamPrior:
+        g = (("intrinsics", 0, 2, float(c[0]), sig), ("intrinsics", 0, 3, float(c[1]), sig))
+        s = state.surfaces[0]
+        bounds = ()
+        why = (why_pp,)
+        if isinstance(s, InterpolatedHyperbolas):
+            bounds = tuple(("surface", 0, k, lo, hi, 1e-3 * D) for k in range(s.n_params))
+            why += (why_ab,)
+        return ParamPrior(g, bounds, why)
+
+    make.sigma_pp = sig
+    make.centre = (float(c[0]), float(c[1]))
+    return make
+
+
+def _plausibility(r, ref, prior_of, rms_all: float, n_all: int, n_detected: int, max_rms_px: float,
+                  symmetric: bool) -> dict[str, Any]:
+    """The verdict: every check with its value and limit, and the problems in words."""
+    checks: dict[str, Any] = {}
+    probs: list[str] = []
+
+    def check(name, value, limit, ok, problem):
+        checks[name] = {"value": value, "limit": limit, "ok": bool(ok)}
+        if not ok:
+            probs.append(problem)
+
+    check("solver_converged", bool(r.converged), True, r.converged, f"not converged: {r.reason}")
+    check("rms_all_px", rms_all, max_rms_px, np.isfinite(rms_all) and rms_all <= max_rms_px,
+          f"RMS {rms_all:.3f} px over all corners is far above a corner detector's noise (limit {max_rms_px} px)")
+    kept = n_all / max(n_detected, 1)
+    check("fraction_of_corners_counted", kept, MIN_KEPT_FRACTION, kept >= MIN_KEPT_FRACTION,
+          f"only {kept:.0%} of the detected corners are mapped by the fit")
+    K = r.state.intrinsics[0]
+    off = float(np.hypot(K.cx - prior_of.centre[0], K.cy - prior_of.centre[1]))
+    check("principal_point_from_prior_centre_px", off, 3 * prior_of.sigma_pp, off <= 3 * prior_of.sigma_pp,
+          f"principal point {off:.1f} px from the rim centre (3 sigma of its prior: {3 * prior_of.sigma_pp:.1f} px)")
+    at = prior_of(r.state).at_bounds(r.state)
+    check("parameters_at_bounds", at, [], not at, "parameters at a bound: " + "; ".join(at))
+    if ref is not None and not symmetric:
+        name, rr = ref
+        K0 = rr.state.intrinsics[0]
+        moved = float(np.hypot(K.cx - K0.cx, K.cy - K0.cy))
+        c_mm = float(np.linalg.norm(r.state.T_ref_cam[0][:3, 3] - rr.state.T_ref_cam[0][:3, 3]))
+        check("principal_point_moved_from_" + name + "_px", moved, prior_of.sigma_pp, moved <= prior_of.sigma_pp,
+              f"the model's extra freedom moved the camera: principal point {moved:.1f} px from {name}'s "
+              f"(limit {prior_of.sigma_pp:.1f} px, the prior's sigma), camera centre {c_mm:.2f} mm")
+        check("camera_centre_moved_from_" + name + "_mm", c_mm, 3 * CAMERA_HOLD_MM, c_mm <= 3 * CAMERA_HOLD_MM,
+              f"the model's extra freedom moved the camera centre {c_mm:.2f} mm from {name}'s (limit "
+              f"{3 * CAMERA_HOLD_MM:g} mm, 3 sigma of its hold)")
+    return {"plausible": not probs, "problems": probs, "checks": checks,
+            "definition": "implausible when any check fails; converged = the solver converged and the result is plausible"}
 
 
 def _reason_class(reason: str) -> str:
@@ -360,12 +664,16 @@ class SingleCalibration(DocumentResult):
 
 
 def single_summary(r: "SingleCalibration") -> tuple[bool, str]:
-    """``(calibrated?, the line the command line prints)`` of a single-mirror calibration."""
+    """``(converged and plausible?, the lines the command line prints)`` of a single-mirror calibration."""
+    pl = r.document.get("plausibility") or {}
+    verdict = ("plausible" if pl.get("plausible") else
+               "IMPLAUSIBLE: " + "; ".join(pl.get("problems", [])) if pl else "no verdict")
     if not r.ok:
         return False, f"calibration failed: {r.reason}"
     acc = r.corner_accounting
     extra = (f"; of {acc['detected']} detected, {sum(acc['rejected'].values())} rejected and "
              f"{sum(acc['dropped_at_start'].values())} dropped at the start" if acc else "")
-    return True, (f"{r.model}: rms {r.rms_all_px:.4f} px over all {r.n_points_all} corners "
-                  f"({r.rms_px:.4f} px over {r.n_points} kept{extra}), {len(r.images_used)} images; "
-                  f"{'converged' if r.converged else 'NOT converged'}")
+    solved = "solver converged" if r.document.get("solver_converged") else "solver NOT converged"
+    return r.converged, (f"{r.model}: rms {r.rms_all_px:.4f} px over all {r.n_points_all} corners "
+                         f"({r.rms_px:.4f} px over {r.n_points} kept{extra}), {len(r.images_used)} images; "
+                         f"{solved}; {verdict}")

@@ -36,7 +36,7 @@ import numpy as np
 
 from ..errors import InputError
 
-__all__ = ["RimFit", "EllipseFit", "detect_rim", "rim_edge_points", "fit_ellipse", "fit_ellipse_robust"]
+__all__ = ["RimFit", "EllipseFit", "detect_rim", "find_rim", "rim_edge_points", "fit_ellipse", "fit_ellipse_robust"]
 
 
 @dataclass(frozen=True)
@@ -213,3 +213,49 @@ def detect_rim(image: np.ndarray, guess: tuple[float, float], r_search: tuple[fl
                          f"edge between {r_search[0]:.1f} and {r_search[1]:.1f} px", field="image")
     e, keep = fit_ellipse_robust(pts, reject_sigma)
     return RimFit(e, int(n_rays), int(keep.sum()), guess)
+
+
+def find_rim(image: np.ndarray, guess: tuple[float, float] | None = None, min_edges: int = 40,
+             min_axis_ratio: float = 0.95, rms_px: float = 0.3, rms_frac: float = 1e-3) -> tuple[RimFit | None, str]:
+    """The mirror's rim without a radius guess: :func:`detect_rim` over search windows ``(r, 1.35 r)``
+    (``r`` from 15 % of the image's smaller side, in steps of 12 %, while the window fits in the image's
+    half-diagonal) from ``guess`` (default the image centre).
+
+    A window's fit counts when it is a near circle (axis ratio >= ``min_axis_ratio``: a catadioptric
+    camera looks at its mirror nearly along the axis), at least ``min_edges`` rays kept an edge, and the
+    edges lie on it (rms <= ``rms_px + rms_frac * radius``): texture inside the mirror gives scattered
+    edges, the rim a clean curve.  Of those, the one with the most edges (then the smallest rms) is
+    refined with a window of +-15 % about its own radius and centre.  Returns ``(fit, why)``: ``None``
+    and the reason when no window gives a rim."""
+    g = _grey(image)
+    H, W = g.shape
+    c0 = ((W - 1) / 2.0, (H - 1) / 2.0) if guess is None else (float(guess[0]), float(guess[1]))
+
+    def good(f: RimFit) -> bool:
+        a, b = f.ellipse.axes
+        return (b / a >= min_axis_ratio and f.n_edges >= min_edges
+                and f.ellipse.rms_px <= rms_px + rms_frac * math.sqrt(a * b))
+
+    best: RimFit | None = None
+    r0 = 0.15 * min(W, H)
+    tried = 0
+    while 1.35 * r0 < 0.5 * math.hypot(W, H):
+        tried += 1
+        try:
+            f = detect_rim(g, c0, (r0, 1.35 * r0), min_edges=min_edges)
+        except InputError:
+            f = None
+        if f is not None and good(f) and (best is None or (f.n_edges, -f.ellipse.rms_px) > (best.n_edges, -best.ellipse.rms_px)):
+            best = f
+        r0 *= 1.12
+    if best is None:
+        return None, (f"no rim: none of {tried} search windows from ({c0[0]:.0f}, {c0[1]:.0f}) px gave a near-circular "
+                      f"edge of at least {min_edges} rays")
+    R = math.sqrt(best.ellipse.axes[0] * best.ellipse.axes[1])
+    try:
+        f = detect_rim(g, best.centre, (0.85 * R, 1.15 * R), min_edges=min_edges)
+        if good(f):
+            best = f
+    except InputError:
+        pass
+    return best, "found"
