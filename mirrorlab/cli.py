@@ -460,9 +460,14 @@ def report_calibration(out_dir, work_dir, scene, pairs, models, real, real_only,
         for r in s["rows"]:
             click.echo(f"{r['model']}: test {r.get('test_px')} px, train {r.get('train_px')} px")
     if real or real_only:
-        s = real_report(out_dir, echo=None)
+        s = real_report(out_dir, echo=say)
         for r in s["rows"]:
-            click.echo(f"{r['set']} {r['model']}: rms all {r['rms_all_px']:.4f} px ({r['n_all']} corners)")
+            click.echo(f"{r['set']} ({r['corners']}) {r['model']}: rms all "
+                       + (f"{r['rms_all_px']:.4f} px ({r['n_all']} corners)" if r["rms_all_px"] is not None else "n/a")
+                       + f"; {r['verdict']}")
+        for p in s["peer"]:
+            click.echo(f"{p['set']} ({p['corners']}) {p['method']}: " + (f"{p['rms_px']:.4f} px ({p['n_points']} corners)"
+                                                                        if p["ok"] else p["reason"]))
     click.echo(f"wrote {out_dir}")
 
 

@@ -154,7 +154,7 @@ def test_implausible_result_is_not_converged_and_exits_3(tmp_path):
     assert res.exit_code == 3, res.output
     doc = json.loads(out.read_text())
     assert doc["solver_converged"] and not doc["converged"]
-    assert not doc["plausibility"]["plausible"] and not doc["plausibility"]["checks"]["rms_all_px"]["ok"]
+    assert not doc["plausibility"]["plausible"] and not doc["plausibility"]["checks"]["rms_kept_px"]["ok"]
     assert "IMPLAUSIBLE" in res.output and "far above" in res.output
     res = CliRunner().invoke(main, args + ["--accept-unconverged"])
     assert res.exit_code == 0, res.output

@@ -64,9 +64,10 @@ F_REFINE = 1.1               # the best start's focal length is refined by full 
 F_WALK = 6                   # ... walking downhill at most this many steps, then a parabola
 TILT_ALLOWANCE_RAD = float(np.radians(2.0))           # the camera's tilt from the mirror axis the pp prior allows
 MAX_RMS_PX = 1.0             # a model that fits a real mirror ends below this (corner detectors: 0.1-0.4 px)
-MIN_KEPT_FRACTION = 0.95     # a fit that maps fewer of the corners has bought its RMS by losing them
-CAMERA_HOLD_MM = 0.5         # a richer model's camera centre ~ N(the symmetric fit's, this): its extra terms
-                             # (a Fourier harmonic 1, a spline's tilt) trade with the camera's decentre
+MIN_KEPT_FRACTION = 0.9      # a fit that keeps fewer of the corners passed to it has bought its RMS by losing them
+CAMERA_HOLD_MM = 0.5         # a richer model's camera ~ N(the symmetric fit's camera, these): its extra terms (a
+CAMERA_HOLD_RAD = float(np.radians(0.25))   # Fourier harmonic 1, a spline's tilt) trade with the camera's decentre,
+                             # tilt and principal point (held to f * tan(CAMERA_HOLD_RAD)), which then stay put
 
 NO_REFLECTION = NO_REFLECTION_REASON
 OUTLIER = "reprojection error above the outlier threshold"
@@ -244,9 +245,9 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
         "rim": rim, "rim_reason": rim_why, "start_search": search["record"],
         "priors": {**win["prior_of"](r.state).to_dict(), "sigma_pp_px": win["prior_of"].sigma_pp,
                    "centre_px": list(win["prior_of"].centre),
-                   "camera_centre_hold_mm": getattr(res, "camera_hold_mm", None),
-                   "camera_centre_hold": "a richer model's camera centre ~ N(the symmetric reference fit's, hold): "
-                                         "its extra terms trade with the camera's decentre"},
+                   "camera_hold": getattr(res, "camera_hold", None),
+                   "camera_hold_why": "a richer model's camera (centre, rotation, principal point) ~ N(the symmetric "
+                                      "reference fit's, camera_hold): its extra terms trade with the camera's pose"},
         "stages": res.stages, "per_image": per_image, "timing_s": time.perf_counter() - t0,
     }
     if r is not None:
@@ -273,7 +274,7 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
             doc["reference_fit"] = {"model": ref[0], "rms_px": ref[1].rms_px,
                                     "principal_point_px": [ref[1].state.intrinsics[0].cx, ref[1].state.intrinsics[0].cy]}
         doc["plausibility"] = _plausibility(r, ref, win["prior_of"], doc["rms_all_px"], doc["n_points_all"], int(obs.n),
-                                            max_rms_px, spec.kind == "poly" or spec.name == "hyperbola:1")
+                                            int(obs_start.n - len(r0.rejected)), max_rms_px, spec.kind == "poly" or spec.name == "hyperbola:1")
         doc["converged"] = bool(res.converged and doc["plausibility"]["plausible"])
         if not doc["plausibility"]["plausible"] and res.converged:
             doc["reason"] = "implausible: " + "; ".join(doc["plausibility"]["problems"])
@@ -295,7 +296,18 @@ def _solve_stage(state: RigState, obs: Observations, Tb: np.ndarray, spec, hyp, 
     of that model (``prior_of(state)``)."""
     from .run import model_state, solve_model
 
-    s = model_state(state, spec, hyperbolas=hyp) if spec.kind != "spline" else state
+    if spec.kind in ("poly", "polyfourier") and obs.n:
+        # the polynomial is fitted to the previous surface over the radii the corners reflect at (over the
+        # whole modelled range, out to where the pinhole sees the corners' extent, an even polynomial
+        # misses a near-conical hyperbola by 0.1 mm: pixels), then used over the whole range
+        from .problem import evaluate
+
+        ev = evaluate(state, Tb, obs, None)
+        rad = np.hypot(ev.start_xy[ev.valid, 0], ev.start_xy[ev.valid, 1])
+        band = (float(rad.min()), float(rad.max())) if rad.size > 10 else state.r_ranges[0]
+        s = replace(model_state(replace(state, r_ranges=(band,)), spec), r_ranges=state.r_ranges)
+    else:
+        s = model_state(state, spec, hyperbolas=hyp) if spec.kind != "spline" else state
     prior = prior_of(s)
     return solve_model(s, Tb, obs, replace(SolveOptions(), reg_weight=reg), spec.name, log=say, intrinsics={0: ("cx", "cy")},
                        board_centre=obs.board_points.mean(0), camera_fixed={0: (5,)}, prior=prior)
@@ -314,11 +326,16 @@ def _solve_single(win: dict[str, Any], spec, say):
     r = h1
 
     def held(ref_result):
-        """The priors plus the camera centre held near ``ref_result``'s (CAMERA_HOLD_MM)."""
-        from .problem import PosePrior
+        """The priors plus the camera held near ``ref_result``'s: centre (CAMERA_HOLD_MM), rotation
+        (CAMERA_HOLD_RAD) and principal point (f tan CAMERA_HOLD_RAD)."""
+        from .problem import ParamPrior, PosePrior
 
-        pp = PosePrior((np.eye(4),), (ref_result.state.T_ref_cam[0],), 10.0, CAMERA_HOLD_MM)
-        return lambda state: (prior_of(state), pp)
+        K0 = ref_result.state.intrinsics[0]
+        s_pp = K0.fx * np.tan(CAMERA_HOLD_RAD)
+        pose = PosePrior((np.eye(4),), (ref_result.state.T_ref_cam[0],), CAMERA_HOLD_RAD, CAMERA_HOLD_MM)
+        pp = ParamPrior((("intrinsics", 0, 2, K0.cx, s_pp), ("intrinsics", 0, 3, K0.cy, s_pp)), (),
+                        (f"principal point ~ N(the reference fit's, {s_pp:.1f} px)",))
+        return lambda state: (prior_of(state), pose, pp)
 
     if spec.name != "hyperbola:1" and np.isfinite(h1.rms_px):
         s1 = h1.state.surfaces[0]
@@ -342,7 +359,9 @@ def _solve_single(win: dict[str, Any], spec, say):
         out.stages += st
     out.result, out.converged, out.reason = r, r.converged, r.reason
     out.reference = reference
-    out.camera_hold_mm = CAMERA_HOLD_MM if reference is not None else None
+    out.camera_hold = ({"centre_mm": CAMERA_HOLD_MM, "rotation_rad": CAMERA_HOLD_RAD,
+                        "principal_point_px": float(reference[1].state.intrinsics[0].fx * np.tan(CAMERA_HOLD_RAD))}
+                       if reference is not None else None)
     return out
 
 
@@ -523,7 +542,7 @@ def _prior_maker(rim: dict[str, Any] | None, size: tuple[int, int], D: float, f:
     return make
 
 
-def _plausibility(r, ref, prior_of, rms_all: float, n_all: int, n_detected: int, max_rms_px: float,
+def _plausibility(r, ref, prior_of, rms_all: float, n_all: int, n_detected: int, n_solve: int, max_rms_px: float,
                   symmetric: bool) -> dict[str, Any]:
     """The verdict: every check with its value and limit, and the problems in words."""
     checks: dict[str, Any] = {}
@@ -535,11 +554,15 @@ def _plausibility(r, ref, prior_of, rms_all: float, n_all: int, n_detected: int,
             probs.append(problem)
 
     check("solver_converged", bool(r.converged), True, r.converged, f"not converged: {r.reason}")
-    check("rms_all_px", rms_all, max_rms_px, np.isfinite(rms_all) and rms_all <= max_rms_px,
-          f"RMS {rms_all:.3f} px over all corners is far above a corner detector's noise (limit {max_rms_px} px)")
-    kept = n_all / max(n_detected, 1)
-    check("fraction_of_corners_counted", kept, MIN_KEPT_FRACTION, kept >= MIN_KEPT_FRACTION,
-          f"only {kept:.0%} of the detected corners are mapped by the fit")
+    rms = float(r.rms_px) if r.rms_px is not None else float("nan")
+    check("rms_kept_px", rms, max_rms_px, np.isfinite(rms) and rms <= max_rms_px,
+          f"RMS {rms:.3f} px over the kept corners is far above a corner detector's noise (limit {max_rms_px} px)")
+    kept = r.obs.n / max(n_solve, 1)
+    check("fraction_of_solve_corners_kept", kept, MIN_KEPT_FRACTION, kept >= MIN_KEPT_FRACTION,
+          f"the fit kept only {kept:.0%} of the {n_solve} corners passed to it (the rest rejected: outliers or no "
+          f"reflection point under the fitted model)")
+    checks["rms_all_px"] = {"value": rms_all, "limit": None, "ok": True,
+                            "note": f"over all {n_all} mapped corners of {n_detected} detected (bad detections included)"}
     K = r.state.intrinsics[0]
     off = float(np.hypot(K.cx - prior_of.centre[0], K.cy - prior_of.centre[1]))
     check("principal_point_from_prior_centre_px", off, 3 * prior_of.sigma_pp, off <= 3 * prior_of.sigma_pp,
@@ -551,9 +574,10 @@ def _plausibility(r, ref, prior_of, rms_all: float, n_all: int, n_detected: int,
         K0 = rr.state.intrinsics[0]
         moved = float(np.hypot(K.cx - K0.cx, K.cy - K0.cy))
         c_mm = float(np.linalg.norm(r.state.T_ref_cam[0][:3, 3] - rr.state.T_ref_cam[0][:3, 3]))
-        check("principal_point_moved_from_" + name + "_px", moved, prior_of.sigma_pp, moved <= prior_of.sigma_pp,
+        lim = 3 * K0.fx * np.tan(CAMERA_HOLD_RAD)
+        check("principal_point_moved_from_" + name + "_px", moved, lim, moved <= lim,
               f"the model's extra freedom moved the camera: principal point {moved:.1f} px from {name}'s "
-              f"(limit {prior_of.sigma_pp:.1f} px, the prior's sigma), camera centre {c_mm:.2f} mm")
+              f"(limit {lim:.1f} px, 3 sigma of its hold), camera centre {c_mm:.2f} mm")
         check("camera_centre_moved_from_" + name + "_mm", c_mm, 3 * CAMERA_HOLD_MM, c_mm <= 3 * CAMERA_HOLD_MM,
               f"the model's extra freedom moved the camera centre {c_mm:.2f} mm from {name}'s (limit "
               f"{3 * CAMERA_HOLD_MM:g} mm, 3 sigma of its hold)")

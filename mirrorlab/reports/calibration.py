@@ -16,7 +16,7 @@ from typing import Any, Callable
 
 from ..calibrate.run import DEFAULT_REG
 
-__all__ = ["calibration_report", "real_report", "calibration_path", "model_slug", "JUD_TABLE1", "DEFAULT_MODELS"]
+__all__ = ["calibration_report", "real_report", "REAL_MODELS", "REAL_SETS", "calibration_path", "model_slug", "JUD_TABLE1", "DEFAULT_MODELS"]
 
 #: Jud et al. Table 1, test reprojection RMS on real images (px)
 JUD_TABLE1 = {"hyperbola:1": 2.72, "hyperbola:2": 2.66, "hyperbola:4": 2.2, "hyperbola:8": 2.36,
@@ -176,47 +176,125 @@ def _write_table(out: Path, tag: str, scene: str, pairs: int, rows: list[dict[st
     (out / f"{tag}.table.md").write_text("\n".join(lines) + "\n")
 
 
+REAL_MODELS = ("hyperbola:1", "hyperbola:4", "poly:4", "poly:6", "polyfourier:4,2", "spline:8,16")
+
+#: the shared real sets: (name, pattern, square (mm), corners file or None for mirrorlab's detection, reference)
+REAL_SETS = (("ocamcalib_VMRImage", (6, 7), 30.0, "corners_ocam_subpixel.npz", "ocam"),
+             ("ocamcalib_VMRImage", (6, 7), 30.0, None, "ocam"),
+             ("opencv_gsoc_omnidir_images", (6, 9), 80.0, None, "opencv"))
+
+
 def real_report(out_dir: str | Path = "results/calibration", real_dir: str | Path | None = None,
-                models=("hyperbola:1", "poly:4", "poly:6", "polyfourier:4,2"), echo: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Single-mirror calibrations of the real image sets, side by side with the toolbox references."""
-    from ..errors import InputError
+                models=REAL_MODELS, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Single-mirror calibrations of the shared real image sets, every model, beside the toolbox references
+    and, on the same corners, OpenCV's omnidir calibration (:mod:`mirrorlab.calibrate.peer`)."""
+    from ..calibrate.peer import omnidir_peer
+    from ..calibrate.problem import Observations
     from ..calibrate.single import calibrate_single
+    from ..errors import InputError
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     real = Path(real_dir) if real_dir else Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"
     if not real.exists():
         raise InputError("real image sets not found (expected ../shared/data/real beside the checkout)", source=str(real))
-    rows = []
-    oc = real / "ocamcalib_VMRImage"
-    ref = json.loads((oc / "REFERENCE_ocamcalib_urban.json").read_text())["cases"]
-    for model in models:
-        safe = model_slug(model)
-        d = calibrate_single(oc, (6, 7), 30.0, model, out / f"real.ocamcalib.{safe}.json",
-                             corners=oc / "corners_ocam_subpixel.npz", echo=echo)
-        rows.append({"set": "ocamcalib_VMRImage", "corners": "corners_ocam_subpixel.npz", "model": model, **_single_row(d)})
-    cv = real / "opencv_gsoc_omnidir_images"
-    for model in models[:2]:
-        safe = model_slug(model)
-        d = calibrate_single(cv, (6, 9), 80.0, model, out / f"real.opencv.{safe}.json", echo=echo)
-        rows.append({"set": "opencv_gsoc_omnidir_images", "corners": "detected", "model": model, **_single_row(d)})
+    say = echo or (lambda m: None)
+    ref = json.loads((real / "ocamcalib_VMRImage" / "REFERENCE_ocamcalib_urban.json").read_text())["cases"]
+    rows, peers, docs = [], [], {}
+    for name, pattern, square, corners, kind in REAL_SETS:
+        d = real / name
+        src = corners or "detected"
+        tag = "opencv" if kind == "opencv" else ("ocamcalib" if corners else "ocamcalib.detected")
+        for model in models:
+            t0 = time.perf_counter()
+            r = calibrate_single(d, pattern, square, model, out / f"real.{tag}.{model_slug(model)}.json",
+                                 corners=None if corners is None else d / corners)
+            row = {"set": name, "corners": src, "model": model, **_single_row(r), "seconds": time.perf_counter() - t0}
+            rows.append(row)
+            docs[(name, src, model)] = r.document
+            say(f"{name} ({src}) {model}: {_fmt(row['rms_all_px'])} px, {row['verdict']}")
+        # the peer on the corners the calibrations used (the first model's: every model gets the same ones)
+        doc = docs[(name, src, models[0])]
+        o = (doc.get("solver_inputs") or {}).get("observations")
+        if o:
+            K = doc["state"]["cameras"][0]["intrinsics"]
+            pr = omnidir_peer(Observations.from_dict(o), (K["width"], K["height"]))
+            peers.append({"set": name, "corners": src, **pr.to_dict()})
+            say(f"{name} ({src}) cv2.omnidir: {_fmt(pr.rms_px)} px over {pr.n_points} of {pr.n_points_given}")
+    cross = _detection_against_toolbox(real / "ocamcalib_VMRImage", docs, models)
     lines = ["# Real single-mirror catadioptric cameras", "",
              "Regenerate: `mirrorlab report calibration --real-only`.  Same non-central model and solver as the rig "
-             "calibration (one mirror, camera tilt and decentre, principal point; camera distance and focal length "
-             "held, see mirrorlab/calibrate/single.py).  RMS: per-point Euclidean over all corners (`all`) and over "
-             "the corners kept after outlier rejection (`kept`).", "",
-             "| set | corners | model | rms all (px) | rms kept (px) | points (all / kept) | images | reference |",
-             "|---|---|---|---|---|---|---|---|"]
+             "calibration (one mirror, camera tilt and decentre, principal point; camera distance held, focal length "
+             "chosen by the start search and held, see mirrorlab/calibrate/single.py).  RMS: per-point Euclidean over "
+             "all corners (`all`) and over the corners kept after outlier rejection (`kept`).  `verdict`: the "
+             "calibration's plausibility check (converged = the solver converged and the result is plausible).  "
+             "The peer: OpenCV's omnidir calibration (`cv2.omnidir.calibrate`, Mei's unified model, default start, no "
+             "flags) on the same corners, RMS per point over the images it kept.  Times on this machine (2 cores, "
+             "shared); mirrorlab's include its start search and every stage.", "",
+             "| set | corners | model | rms all (px) | rms kept (px) | points (all / kept) | images | f (px) | verdict | s | reference |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        refs = (f"OCamCalib {ref['ocamcalib_subpixel']['rms_per_point_px']:.3f}; Urban BA {ref['urban_BA_subpixel']['rms_per_point_px']:.3f}"
-                if r["set"].startswith("ocam") else "OpenCV omnidir (Mei) ~0.74, measured once (README)")
+        refs = (f"OCamCalib {ref['ocamcalib_subpixel']['rms_per_point_px']:.3f}; Urban BA "
+                f"{ref['urban_BA_subpixel']['rms_per_point_px']:.3f}" if r["set"].startswith("ocam") and
+                r["corners"] != "detected" else "-")
         lines.append(f"| {r['set']} | {r['corners']} | {r['model']} | {_fmt(r['rms_all_px'])} | {_fmt(r['rms_px'])} | "
-                     f"{r['n_all']} / {r['n']} | {r['images']} | {refs} |")
+                     f"{r['n_all']} / {r['n']} | {r['images']} | {_fmt(r['focal_px'], 0)} | {r['verdict']} | "
+                     f"{r['seconds']:.0f} | {refs} |")
+    lines += ["", "## The peer on the same corners", "",
+              "| set | corners | method | rms (px) | points (used / given) | images (used / given) | s | best mirrorlab model (rms all px) |",
+              "|---|---|---|---|---|---|---|---|"]
+    for p in peers:
+        mine = [r for r in rows if r["set"] == p["set"] and r["corners"] == p["corners"] and r["converged"]]
+        best = min(mine, key=lambda r: r["rms_all_px"]) if mine else None
+        lines.append(f"| {p['set']} | {p['corners']} | {p['method']} | {_fmt(p['rms_px'])} | {p['n_points']} / "
+                     f"{p['n_points_given']} | {p['n_images']} / {p['n_images_given']} | {p['seconds']:.2f} | "
+                     + (f"{best['model']} ({best['rms_all_px']:.3f})" if best else "none converged") + " |")
+    if cross:
+        lines += ["", "## Own detection against the toolbox's corners (VMRImage)", "",
+                  f"mirrorlab's detection (findChessboardCornersSB) against the toolbox's sub-pixel corners: "
+                  f"{cross['n_matched']} corners matched, distance median {cross['median_px']:.3f} px, rms "
+                  f"{cross['rms_px']:.3f} px, max {cross['max_px']:.3f} px.  Best model on each: own corners "
+                  f"{cross['best_own']} {cross['best_own_rms']:.3f} px, toolbox corners {cross['best_toolbox']} "
+                  f"{cross['best_toolbox_rms']:.3f} px ({cross['ratio_pct']:+.1f} %).", ""]
     (out / "real.md").write_text("\n".join(lines) + "\n")
-    (out / "real.json").write_text(json.dumps(rows, indent=1) + "\n")
-    return {"rows": rows}
+    (out / "real.json").write_text(json.dumps({"rows": rows, "peer": peers, "detection_vs_toolbox": cross}, indent=1) + "\n")
+    return {"rows": rows, "peer": peers, "cross": cross}
+
+
+def _detection_against_toolbox(d: Path, docs: dict, models) -> dict[str, Any] | None:
+    """How far mirrorlab's detected corners are from the toolbox's (nearest neighbour per toolbox corner,
+    image by image), and the best model's RMS on each."""
+    import numpy as np
+
+    from ..calibrate.single import load_corners_npz
+
+    own = [docs.get(("ocamcalib_VMRImage", "detected", m)) for m in models]
+    tool = [docs.get(("ocamcalib_VMRImage", "corners_ocam_subpixel.npz", m)) for m in models]
+    if not own[0] or not (own[0].get("solver_inputs") or {}).get("observations"):
+        return None
+    names, cxy, _ = load_corners_npz(d / "corners_ocam_subpixel.npz")
+    o = own[0]["solver_inputs"]["observations"]
+    px, fr = np.asarray(o["px"], float), np.asarray(o["frame"], int)
+    dist = []
+    for i, n in enumerate(names):
+        if n not in o["frame_labels"]:
+            continue
+        mine = px[fr == o["frame_labels"].index(n)]
+        dist.append(np.linalg.norm(cxy[i][:, None, :] - mine[None], axis=2).min(1))
+    dist = np.concatenate(dist)
+
+    def best(ds):
+        ok = [(m, x["rms_all_px"]) for m, x in zip(models, ds) if x and x.get("converged") and x.get("rms_all_px")]
+        return min(ok, key=lambda t: t[1]) if ok else (None, float("nan"))
+    bo, bt = best(own), best(tool)
+    return {"n_matched": int(dist.size), "median_px": float(np.median(dist)), "rms_px": float(np.sqrt(np.mean(dist ** 2))),
+            "max_px": float(dist.max()), "best_own": bo[0], "best_own_rms": bo[1], "best_toolbox": bt[0],
+            "best_toolbox_rms": bt[1], "ratio_pct": 100.0 * (bo[1] / bt[1] - 1.0)}
 
 
 def _single_row(r) -> dict[str, Any]:
+    pl = r.document.get("plausibility") or {}
+    verdict = "plausible" if pl.get("plausible") else ("implausible: " + "; ".join(pl.get("problems", [])) if pl else "none")
     return {"rms_all_px": r.rms_all_px, "rms_px": r.rms_px, "n_all": r.n_points_all, "n": r.n_points,
-            "images": len(r.images_used), "converged": r.converged, "reason": r.reason}
+            "images": len(r.images_used), "converged": r.converged, "reason": r.reason, "verdict": verdict,
+            "focal_px": (r.document.get("held_fixed") or {}).get("focal_px")}
