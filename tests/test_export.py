@@ -134,3 +134,23 @@ def test_rig_export_writes_every_camera(tmp_path):
     ref[:3, 3] /= 1000.0
     np.testing.assert_allclose(T, ref, atol=1e-9)
     assert json.loads((tmp_path / "chain.fit.json").read_text())["cameras"][1]["camera"] == rig.camera_names[1]
+
+
+REAL = __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
+
+
+@pytest.mark.skipif(not (REAL / "ocamcalib_VMRImage").exists(), reason="needs ../shared/data/real beside the checkout")
+def test_ocamcalib_export_agrees_with_ocamcalibs_own_calibration(tmp_path):
+    """On VMRImage with the toolbox's corners, the exported calib_results.txt maps the 420 corners to
+    directions within 20 mrad rms of OCamCalib's published model, after the best rotation between the two
+    frames (measured 7.9 mrad: two calibrations of the same corners differ where board poses absorb it); the
+    same comparison with the reference's centre row and column swapped gives about 490 mrad, so the bound
+    tells a right reading of the format from a wrong one."""
+    from mirrorlab.calibrate.single import calibrate_single
+    from mirrorlab.reports.calibration import _export_against_ocamcalib
+
+    d = REAL / "ocamcalib_VMRImage"
+    r = calibrate_single(d, (6, 7), 30.0, "hyperbola:1", tmp_path / "c.json", corners=d / "corners_ocam_subpixel.npz")
+    assert r.converged, r.reason
+    x = _export_against_ocamcalib(d, tmp_path / "c.json", tmp_path / "calib_results.txt")
+    assert x["angle_rms_mrad"] < 20.0 and x["swapped_angle_rms_mrad"] > 200.0, x

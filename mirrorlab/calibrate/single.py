@@ -297,15 +297,23 @@ def _solve_stage(state: RigState, obs: Observations, Tb: np.ndarray, spec, hyp, 
     from .run import model_state, solve_model
 
     if spec.kind in ("poly", "polyfourier") and obs.n:
-        # the polynomial is fitted to the previous surface over the radii the corners reflect at (over the
-        # whole modelled range, out to where the pinhole sees the corners' extent, an even polynomial
-        # misses a near-conical hyperbola by 0.1 mm: pixels), then used over the whole range
+        # the polynomial is fitted to the previous surface over a band of radii and then used over the whole
+        # range: over the whole range (out to where the pinhole sees the corners' extent) an even polynomial
+        # can miss a near-conical hyperbola by 0.1 mm (pixels); over the corners' radii alone it can run off
+        # just beyond them.  So three bands are tried -- the corners' radii, those with a quarter of their span
+        # each side, the whole range -- and the start that fits the corners best (capped RMS) is used.
         from .problem import evaluate
 
         ev = evaluate(state, Tb, obs, None)
         rad = np.hypot(ev.start_xy[ev.valid, 0], ev.start_xy[ev.valid, 1])
-        band = (float(rad.min()), float(rad.max())) if rad.size > 10 else state.r_ranges[0]
-        s = replace(model_state(replace(state, r_ranges=(band,)), spec), r_ranges=state.r_ranges)
+        full = state.r_ranges[0]
+        bands = [full]
+        if rad.size > 10:
+            lo, hi = float(rad.min()), float(rad.max())
+            bands += [(max(full[0], lo), min(full[1], hi)),
+                      (max(full[0], lo - 0.25 * (hi - lo)), min(full[1], hi + 0.25 * (hi - lo)))]
+        starts = [replace(model_state(replace(state, r_ranges=(b,)), spec), r_ranges=state.r_ranges) for b in bands]
+        s = min(starts, key=lambda st: _score(st, Tb, obs, obs.n, 10.0))
     else:
         s = model_state(state, spec, hyperbolas=hyp) if spec.kind != "spline" else state
     prior = prior_of(s)

@@ -222,6 +222,13 @@ def real_report(out_dir: str | Path = "results/calibration", real_dir: str | Pat
             peers.append({"set": name, "corners": src, **pr.to_dict()})
             say(f"{name} ({src}) cv2.omnidir: {_fmt(pr.rms_px)} px over {pr.n_points} of {pr.n_points_given}")
     cross = _detection_against_toolbox(real / "ocamcalib_VMRImage", docs, models)
+    tool_rows = [r for r in rows if r["set"] == "ocamcalib_VMRImage" and r["corners"] != "detected" and r["converged"]]
+    exp = None
+    if tool_rows:
+        b = min(tool_rows, key=lambda r: r["rms_all_px"])
+        exp = _export_against_ocamcalib(real / "ocamcalib_VMRImage", out / f"real.ocamcalib.{model_slug(b['model'])}.json",
+                                        out / f"real.ocamcalib.{model_slug(b['model'])}.calib_results.txt")
+        exp["model"] = b["model"]
     lines = ["# Real single-mirror catadioptric cameras", "",
              "Regenerate: `mirrorlab report calibration --real-only`.  Same non-central model and solver as the rig "
              "calibration (one mirror, camera tilt and decentre, principal point; camera distance held, focal length "
@@ -256,9 +263,63 @@ def real_report(out_dir: str | Path = "results/calibration", real_dir: str | Pat
                   f"{cross['rms_px']:.3f} px, max {cross['max_px']:.3f} px.  Best model on each: own corners "
                   f"{cross['best_own']} {cross['best_own_rms']:.3f} px, toolbox corners {cross['best_toolbox']} "
                   f"{cross['best_toolbox_rms']:.3f} px ({cross['ratio_pct']:+.1f} %).", ""]
+    if exp:
+        lines += ["## The OCamCalib export against OCamCalib's own calibration (VMRImage)", "",
+                  f"`mirrorlab export {exp['calib']} --format ocamcalib` ({exp['model']}, toolbox corners) gives "
+                  f"`{exp['file']}`; its fit residual against the non-central model: {exp['fit_rms_px']:.3f} px rms "
+                  f"at infinity over the corners' radii.  Its cam2world against OCamCalib's published model "
+                  f"(REFERENCE_ocamcalib_urban.json, subpixel run) at the 420 toolbox corners, after the best rotation "
+                  f"between the two frames ({exp['rotation_deg']:.2f} deg): {exp['angle_rms_mrad']:.1f} mrad rms, "
+                  f"{exp['px_rms']:.2f} px rms (max {exp['px_max']:.2f}) through the exported world2cam.  Two "
+                  f"calibrations of the same corners, each within 0.4 px of them, differ by this much where the "
+                  f"board poses absorb the difference; with the centre's row and column swapped (a wrong reading of "
+                  f"the format) the same comparison gives {exp['swapped_angle_rms_mrad']:.0f} mrad.", ""]
     (out / "real.md").write_text("\n".join(lines) + "\n")
-    (out / "real.json").write_text(json.dumps({"rows": rows, "peer": peers, "detection_vs_toolbox": cross}, indent=1) + "\n")
-    return {"rows": rows, "peer": peers, "cross": cross}
+    (out / "real.json").write_text(json.dumps({"rows": rows, "peer": peers, "detection_vs_toolbox": cross,
+                                               "ocamcalib_export": exp}, indent=1) + "\n")
+    return {"rows": rows, "peer": peers, "cross": cross, "ocamcalib_export": exp}
+
+
+def ocamcalib_reference_model(d: Path):
+    """OCamCalib's published calibration of VMRImage (subpixel corners) as an :class:`OcamModel`."""
+    from ..calibrate.export import OcamModel
+
+    ref = json.loads((d / "REFERENCE_ocamcalib_urban.json").read_text())["cases"]["ocamcalib_subpixel"]
+    c, dd, e = ref["affine_c_d_e"]
+    return OcamModel(tuple(ref["ss_taylor_coeffs"]), (0.0,), ref["center_row_0based"], ref["center_col_0based"], c, dd, e,
+                     768, 1024)
+
+
+def _export_against_ocamcalib(d: Path, calib: Path, out_file: Path) -> dict[str, Any]:
+    """Export ``calib`` as OCamCalib and compare its cam2world with OCamCalib's published model at the toolbox
+    corners, after the best rotation between the frames (Kabsch); also with the reference's centre swapped."""
+    import numpy as np
+
+    from ..calibrate.export import OcamModel, export_calibration, ocam_cam2world, ocam_world2cam, read_ocamcalib
+    from ..calibrate.single import load_corners_npz
+
+    rep, = export_calibration(calib, "ocamcalib", out_file)
+    ours = read_ocamcalib(out_file)
+    theirs = ocamcalib_reference_model(d)
+    _, cxy, _ = load_corners_npz(d / "corners_ocam_subpixel.npz")
+    px = cxy.reshape(-1, 2)
+    B = ocam_cam2world(ours, px)
+
+    def aligned(m):
+        A = ocam_cam2world(m, px)
+        U, _, Vt = np.linalg.svd(B.T @ A)
+        R = U @ np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+        Ar = A @ R.T
+        return Ar, R, np.arccos(np.clip((Ar * B).sum(1), -1, 1))
+
+    Ar, R, ang = aligned(theirs)
+    e = np.linalg.norm(ocam_world2cam(ours, Ar) - px, axis=1)
+    sw = OcamModel(theirs.ss, (0.0,), theirs.yc_col, theirs.xc_row, theirs.c, theirs.d, theirs.e, 768, 1024)
+    _, _, ang_sw = aligned(sw)
+    return {"calib": str(calib), "file": str(out_file), "fit_rms_px": rep.residual["infinity"]["rms_px"],
+            "rotation_deg": float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))),
+            "angle_rms_mrad": float(1e3 * np.sqrt(np.mean(ang ** 2))), "px_rms": float(np.sqrt(np.mean(e ** 2))),
+            "px_max": float(e.max()), "swapped_angle_rms_mrad": float(1e3 * np.sqrt(np.mean(ang_sw ** 2)))}
 
 
 def _detection_against_toolbox(d: Path, docs: dict, models) -> dict[str, Any] | None:
