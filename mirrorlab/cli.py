@@ -593,9 +593,16 @@ def export_cmd(calib, fmt, out_path, camera) -> None:
 @click.option("--intrinsics", "intrinsics_dirs", multiple=True, type=click.Path(file_okay=False, exists=True),
               help="Pinhole dataset of one camera (mirrorlab render pinhole CAMERA): pre-calibrate its intrinsics "
                    "with OpenCV instead of taking the rig file's. Repeat per camera.")
+@click.option("--max-rms-px", default=None, type=float,
+              help="RMS over the kept corners above which the result is implausible (default 1 px).")
+@click.option("--accept-unconverged", is_flag=True,
+              help="Exit 0 even when the calibration did not converge or its verdict says implausible (CALIB.json says so).")
 def calibrate(train_dir, model, candidates, folds, prior_weighting, out_path, reg_weight, max_frames, workers,
-              intrinsics_dirs) -> None:
-    """Calibrate a rendered rig dataset (mirror shapes, rig poses, board poses) from detected corners."""
+              intrinsics_dirs, max_rms_px, accept_unconverged) -> None:
+    """Calibrate a rendered rig dataset (mirror shapes, rig poses, board poses) from detected corners.
+
+    Exit status 3 when the calibration did not converge or its verdict says implausible (CALIB.json is
+    written either way), unless --accept-unconverged; 1 when it failed outright."""
     from .calibrate.dataset import calibrate_dataset
     from .calibrate.run import DEFAULT_REG
 
@@ -604,13 +611,18 @@ def calibrate(train_dir, model, candidates, folds, prior_weighting, out_path, re
     r = calibrate_dataset(train_dir, model, out_path, reg_weight=DEFAULT_REG if reg_weight is None else reg_weight,
                           echo=lambda m: click.echo(m, err=True), workers=workers, max_frames=max_frames,
                           intrinsics_dirs=intrinsics_dirs, candidates=candidates, folds=folds,
-                          prior_weighting=prior_weighting)
+                          prior_weighting=prior_weighting, max_rms_px=max_rms_px)
     if not r.ok:
         click.echo(f"calibration failed: {r.reason}; wrote {out_path}", err=True)
         sys.exit(1)
     click.echo(f"{r.model}: train reprojection rms {r.train_reprojection_rms_px:.4f} px over {r.n_points} "
-               f"corners, {r.n_rejected} rejected; {'converged' if r.converged else 'NOT converged'} "
+               f"corners, {r.n_rejected} rejected; {'solver converged' if r.document.get('solver_converged') else 'solver NOT converged'} "
                f"({r.reason}); solve {r.solve_s:.1f} s, detection {r.detection_s:.1f} s; wrote {out_path}")
+    pl = r.document.get("plausibility") or {}
+    click.echo("verdict: " + ("plausible" if pl.get("plausible") else "IMPLAUSIBLE: " + "; ".join(pl.get("problems", []))),
+               err=not r.converged)
+    if not r.converged and not accept_unconverged:
+        sys.exit(3)
 
 
 @main.command()

@@ -203,13 +203,17 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
                       reg_weight: float = DEFAULT_REG, echo: Callable[[str], None] | None = None,
                       workers: int = 2, max_frames: int | None = None, plot: bool = True,
                       intrinsics_dirs: tuple[str | Path, ...] = (), candidates: str | None = None,
-                      folds: int = 3, prior_weighting: str = "tolerance") -> CalibrationSummary:
+                      folds: int = 3, prior_weighting: str = "tolerance", max_rms_px: float | None = None
+                      ) -> CalibrationSummary:
     """Calibrate ``model`` on a rendered dataset and write ``out`` (CALIB.json, the summary's ``to_dict``);
     returns the :class:`CalibrationSummary` (a failed calibration too: ``ok`` False and its ``reason``).
 
     ``model = "auto"``: the model is chosen among ``candidates`` (space-separated; None: the default
     list) by ``folds``-fold cross-validation and the uncertainty (:mod:`.select`); CALIB.json's
     ``model_selection`` keeps every candidate's figures and the reason.
+
+    ``max_rms_px``: the verdict's RMS limit (:mod:`.verdict`; default its MAX_RMS_PX).  ``converged`` in
+    CALIB.json is the solver's and the verdict's together (``solver_converged``: the solver's alone).
 
     ``prior_weighting``: how the rig pose prior is weighted against the corners (see
     :data:`PRIOR_WEIGHTINGS`): ``"tolerance"`` (default), or ``"noise"``, against the scene's
@@ -288,7 +292,8 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
                                                              "solver_sigma_rad": prior_sigma[0], "solver_sigma_mm": prior_sigma[1],
                                                              "rule": PRIOR_WEIGHTINGS[prior_weighting]},
                                 "intrinsics": {c: (pre[c] if c in pre else "rig file") for c in st0.camera_names}},
-                               {"detection_s": t_det, "solve_s": t_solve, "total_s": time.perf_counter() - t0})
+                               {"detection_s": t_det, "solve_s": t_solve, "total_s": time.perf_counter() - t0},
+                               max_rms_px=max_rms_px)
     if choice is not None:
         doc["model_selection"] = choice.to_dict()
     unc = None
@@ -349,11 +354,14 @@ def _uncertainty(res, st0: RigState, spec, reg_weight: float, prior_sigma, prior
 
 
 def calibration_document(res, st0: RigState, obs0: Observations, views, options: SolveOptions, reg_weight: float,
-                         data: dict[str, Any], timing: dict[str, float]) -> dict[str, Any]:
-    """The CALIB.json content of a :class:`.run.CalibrationResult`."""
+                         data: dict[str, Any], timing: dict[str, float], max_rms_px: float | None = None) -> dict[str, Any]:
+    """The CALIB.json content of a :class:`.run.CalibrationResult`, with its verdict (:mod:`.verdict`)."""
+    from .verdict import MAX_RMS_PX, Verdict, solve_checks
+
     r = res.result
     doc: dict[str, Any] = {
-        "schema": CALIB_SCHEMA, "model": res.model, "converged": res.converged, "reason": res.reason,
+        "schema": CALIB_SCHEMA, "model": res.model, "converged": res.converged, "solver_converged": bool(res.converged),
+        "reason": res.reason,
         "data": data, "timing_s": timing, "stages": res.stages, "failed_frames": res.failed_frames,
     }
     per_image = []
@@ -390,4 +398,16 @@ def calibration_document(res, st0: RigState, obs0: Observations, views, options:
     doc["per_image"] = per_image
     doc["solver_inputs"] = {"start_state": st0.to_dict(), "observations": obs0.to_dict(), "options": options.to_dict(),
                             "reg_weight": reg_weight}
+    v = Verdict()
+    if r is None:
+        v.check("solver_converged", False, True, False, f"no result: {res.reason}")
+    else:
+        solve_checks(v, res.converged, res.reason, r.rms_px, int(r.obs.n), int(r.obs.n) + len(r.rejected),
+                     MAX_RMS_PX if max_rms_px is None else max_rms_px)
+        finite = all(np.all(np.isfinite(sf.params)) for sf in r.state.surfaces)
+        v.check("parameters_finite", finite, True, finite, "a mirror model has non-finite parameters")
+    doc["plausibility"] = v.to_dict()
+    doc["converged"] = bool(res.converged and v.plausible)
+    if res.converged and not v.plausible:
+        doc["reason"] = "implausible: " + "; ".join(v.problems)
     return doc

@@ -54,6 +54,7 @@ from .problem import Layout, Observations, RigState
 from .setup import init_board_poses
 from .solver import NO_REFLECTION_REASON, SolveOptions, solve
 from .synthetic import board_grid
+from .verdict import MAX_RMS_PX, Verdict, solve_checks
 
 __all__ = ["calibrate_single", "SingleCalibration", "single_summary", "load_corners_npz", "detect_images"]
 
@@ -63,8 +64,6 @@ ECC_GRID = (0.5, 0.8, 1.2, 1.8, 2.8)                    # hyperbola a / b
 F_REFINE = 1.1               # the best start's focal length is refined by full solves at f * / F_REFINE ...
 F_WALK = 6                   # ... walking downhill at most this many steps, then a parabola
 TILT_ALLOWANCE_RAD = float(np.radians(2.0))           # the camera's tilt from the mirror axis the pp prior allows
-MAX_RMS_PX = 1.0             # a model that fits a real mirror ends below this (corner detectors: 0.1-0.4 px)
-MIN_KEPT_FRACTION = 0.9      # a fit that keeps fewer of the corners passed to it has bought its RMS by losing them
 CAMERA_HOLD_MM = 0.5         # a richer model's camera ~ N(the symmetric fit's camera, these): its extra terms (a
 CAMERA_HOLD_RAD = float(np.radians(0.25))   # Fourier harmonic 1, a spline's tilt) trade with the camera's decentre,
                              # tilt and principal point (held to f * tan(CAMERA_HOLD_RAD)), which then stay put
@@ -552,45 +551,29 @@ def _prior_maker(rim: dict[str, Any] | None, size: tuple[int, int], D: float, f:
 
 def _plausibility(r, ref, prior_of, rms_all: float, n_all: int, n_detected: int, n_solve: int, max_rms_px: float,
                   symmetric: bool) -> dict[str, Any]:
-    """The verdict: every check with its value and limit, and the problems in words."""
-    checks: dict[str, Any] = {}
-    probs: list[str] = []
-
-    def check(name, value, limit, ok, problem):
-        checks[name] = {"value": value, "limit": limit, "ok": bool(ok)}
-        if not ok:
-            probs.append(problem)
-
-    check("solver_converged", bool(r.converged), True, r.converged, f"not converged: {r.reason}")
-    rms = float(r.rms_px) if r.rms_px is not None else float("nan")
-    check("rms_kept_px", rms, max_rms_px, np.isfinite(rms) and rms <= max_rms_px,
-          f"RMS {rms:.3f} px over the kept corners is far above a corner detector's noise (limit {max_rms_px} px)")
-    kept = r.obs.n / max(n_solve, 1)
-    check("fraction_of_solve_corners_kept", kept, MIN_KEPT_FRACTION, kept >= MIN_KEPT_FRACTION,
-          f"the fit kept only {kept:.0%} of the {n_solve} corners passed to it (the rest rejected: outliers or no "
-          f"reflection point under the fitted model)")
-    checks["rms_all_px"] = {"value": rms_all, "limit": None, "ok": True,
-                            "note": f"over all {n_all} mapped corners of {n_detected} detected (bad detections included)"}
+    """The verdict (:mod:`.verdict`): the checks every calibration makes, and the single camera's own."""
+    v = Verdict()
+    solve_checks(v, r.converged, r.reason, r.rms_px, r.obs.n, n_solve, max_rms_px)
+    v.note("rms_all_px", rms_all, f"over all {n_all} mapped corners of {n_detected} detected (bad detections included)")
     K = r.state.intrinsics[0]
     off = float(np.hypot(K.cx - prior_of.centre[0], K.cy - prior_of.centre[1]))
-    check("principal_point_from_prior_centre_px", off, 3 * prior_of.sigma_pp, off <= 3 * prior_of.sigma_pp,
-          f"principal point {off:.1f} px from the rim centre (3 sigma of its prior: {3 * prior_of.sigma_pp:.1f} px)")
+    v.check("principal_point_from_prior_centre_px", off, 3 * prior_of.sigma_pp, off <= 3 * prior_of.sigma_pp,
+            f"principal point {off:.1f} px from the rim centre (3 sigma of its prior: {3 * prior_of.sigma_pp:.1f} px)")
     at = prior_of(r.state).at_bounds(r.state)
-    check("parameters_at_bounds", at, [], not at, "parameters at a bound: " + "; ".join(at))
+    v.check("parameters_at_bounds", at, [], not at, "parameters at a bound: " + "; ".join(at))
     if ref is not None and not symmetric:
         name, rr = ref
         K0 = rr.state.intrinsics[0]
         moved = float(np.hypot(K.cx - K0.cx, K.cy - K0.cy))
         c_mm = float(np.linalg.norm(r.state.T_ref_cam[0][:3, 3] - rr.state.T_ref_cam[0][:3, 3]))
         lim = 3 * K0.fx * np.tan(CAMERA_HOLD_RAD)
-        check("principal_point_moved_from_" + name + "_px", moved, lim, moved <= lim,
-              f"the model's extra freedom moved the camera: principal point {moved:.1f} px from {name}'s "
-              f"(limit {lim:.1f} px, 3 sigma of its hold), camera centre {c_mm:.2f} mm")
-        check("camera_centre_moved_from_" + name + "_mm", c_mm, 3 * CAMERA_HOLD_MM, c_mm <= 3 * CAMERA_HOLD_MM,
-              f"the model's extra freedom moved the camera centre {c_mm:.2f} mm from {name}'s (limit "
-              f"{3 * CAMERA_HOLD_MM:g} mm, 3 sigma of its hold)")
-    return {"plausible": not probs, "problems": probs, "checks": checks,
-            "definition": "implausible when any check fails; converged = the solver converged and the result is plausible"}
+        v.check("principal_point_moved_from_" + name + "_px", moved, lim, moved <= lim,
+                f"the model's extra freedom moved the camera: principal point {moved:.1f} px from {name}'s "
+                f"(limit {lim:.1f} px, 3 sigma of its hold), camera centre {c_mm:.2f} mm")
+        v.check("camera_centre_moved_from_" + name + "_mm", c_mm, 3 * CAMERA_HOLD_MM, c_mm <= 3 * CAMERA_HOLD_MM,
+                f"the model's extra freedom moved the camera centre {c_mm:.2f} mm from {name}'s (limit "
+                f"{3 * CAMERA_HOLD_MM:g} mm, 3 sigma of its hold)")
+    return v.to_dict()
 
 
 def _reason_class(reason: str) -> str:

@@ -262,7 +262,11 @@ def real_report(out_dir: str | Path = "results/calibration", real_dir: str | Pat
                   f"{cross['n_matched']} corners matched, distance median {cross['median_px']:.3f} px, rms "
                   f"{cross['rms_px']:.3f} px, max {cross['max_px']:.3f} px.  Best model on each: own corners "
                   f"{cross['best_own']} {cross['best_own_rms']:.3f} px, toolbox corners {cross['best_toolbox']} "
-                  f"{cross['best_toolbox_rms']:.3f} px ({cross['ratio_pct']:+.1f} %).", ""]
+                  f"{cross['best_toolbox_rms']:.3f} px ({cross['ratio_pct']:+.1f} %): the own corners are the less "
+                  f"noisy, so a model fits them closer.  The own-corner {cross['best_own']} held fixed on the "
+                  f"toolbox's corners (board poses re-estimated): "
+                  + (f"{cross['own_model_on_toolbox_corners_px']:.3f} px" if cross["own_model_on_toolbox_corners_px"]
+                     is not None else "n/a") + ".", ""]
     if exp:
         lines += ["## The OCamCalib export against OCamCalib's own calibration (VMRImage)", "",
                   f"`mirrorlab export {exp['calib']} --format ocamcalib` ({exp['model']}, toolbox corners) gives "
@@ -348,9 +352,39 @@ def _detection_against_toolbox(d: Path, docs: dict, models) -> dict[str, Any] | 
         ok = [(m, x["rms_all_px"]) for m, x in zip(models, ds) if x and x.get("converged") and x.get("rms_all_px")]
         return min(ok, key=lambda t: t[1]) if ok else (None, float("nan"))
     bo, bt = best(own), best(tool)
-    return {"n_matched": int(dist.size), "median_px": float(np.median(dist)), "rms_px": float(np.sqrt(np.mean(dist ** 2))),
+    on_tool = _model_on_corners(own[list(models).index(bo[0])], names, cxy, _board_mm(d)) if bo[0] else None
+    return {"own_model_on_toolbox_corners_px": on_tool, "n_matched": int(dist.size), "median_px": float(np.median(dist)), "rms_px": float(np.sqrt(np.mean(dist ** 2))),
             "max_px": float(dist.max()), "best_own": bo[0], "best_own_rms": bo[1], "best_toolbox": bt[0],
             "best_toolbox_rms": bt[1], "ratio_pct": 100.0 * (bo[1] / bt[1] - 1.0)}
+
+
+def _board_mm(d: Path):
+    from ..calibrate.single import load_corners_npz
+
+    return load_corners_npz(d / "corners_ocam_subpixel.npz")[2]
+
+
+def _model_on_corners(doc: dict, names, cxy, board_xy) -> float | None:
+    """RMS (px, per point, all corners) of a single-mirror calibration's model held fixed on other corners of
+    the same images, with only the board poses re-estimated (from the detections, then least squares)."""
+    import numpy as np
+
+    from ..calibrate.problem import Layout, Observations
+    from ..calibrate.setup import init_board_poses
+    from ..calibrate.solver import SolveOptions, solve
+    from ..geometry.rig import RigModel
+
+    st = RigModel.from_dict(doc["state"])
+    K = cxy.shape[1]
+    fr = np.repeat(np.arange(len(names)), K)
+    obs = Observations(fr, np.zeros_like(fr), np.tile(np.arange(K), len(names)), cxy.reshape(-1, 2),
+                       np.column_stack([board_xy, np.zeros(K)]), tuple(names))
+    Tb, o2, failed = init_board_poses(st, obs, (6, 7), fix_numbering=False)
+    lay = Layout.build(st, o2.n_frames, surfaces=False, rig=False, board_centre=obs.board_points.mean(0))
+    r = solve(st, Tb, o2, lay, SolveOptions(outlier_rounds=0))
+    if failed or not np.isfinite(r.rms_px) or r.obs.n != obs.n:
+        return None
+    return float(r.rms_px)
 
 
 def _single_row(r) -> dict[str, Any]:
