@@ -535,7 +535,7 @@ def report_depth(out_dir: str, work_dir: str, scale: float) -> None:
 @click.option("--distance-mm", default=100.0, show_default=True, type=float,
               help="Pinhole-to-vertex distance held fixed (the scale gauge).")
 @click.option("--max-rms-px", default=None, type=float,
-              help="RMS over all corners above which the result is implausible (default 1 px).")
+              help="RMS over the kept corners above which the result is implausible (default 1 px).")
 @click.option("--accept-unconverged", is_flag=True,
               help="Exit 0 even when the calibration did not converge or its verdict says implausible (CALIB.json says so).")
 def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_path, distance_mm, max_rms_px,
@@ -543,7 +543,7 @@ def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_pat
     """Calibrate a real single-mirror catadioptric camera from checkerboard images.
 
     Exit status 3 when the calibration did not converge or is implausible (CALIB.json is written either
-    way, with converged false and the verdict), unless --accept-unconverged."""
+    way, with converged false and the verdict), unless --accept-unconverged; 1 when it failed outright."""
     from .calibrate.single import MAX_RMS_PX, calibrate_single, single_summary
 
     try:
@@ -555,6 +555,8 @@ def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_pat
                            max_rms_px=MAX_RMS_PX if max_rms_px is None else max_rms_px)
     ok, line = single_summary(doc)
     click.echo(f"{line}; wrote {out_path}", err=not ok)
+    if not doc.ok:          # failed outright: no model at all
+        sys.exit(1)
     if not ok and not accept_unconverged:
         sys.exit(3)
 
@@ -567,11 +569,12 @@ def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_pat
 @click.option("--out", "out_path", required=True, type=click.Path(dir_okay=False),
               help="File to write (a rig's cameras: OUT.CAMERA.EXT each, one camchain for kalibr); OUT.fit.json beside it.")
 @click.option("--camera", default=None, help="Only this camera of a rig.")
-def export_cmd(calib, fmt, out_path, camera) -> None:
+@click.option("--accept-unconverged", is_flag=True, help="Export a calibration that did not converge or is implausible.")
+def export_cmd(calib, fmt, out_path, camera, accept_unconverged) -> None:
     """Export a calibration (CALIB.json) to a format other tools read, with its fit residual."""
     from .calibrate.export import export_calibration
 
-    for r in export_calibration(calib, fmt, out_path, camera=camera):
+    for r in export_calibration(calib, fmt, out_path, camera=camera, accept_unconverged=accept_unconverged):
         click.echo(r.line())
 
 

@@ -133,6 +133,19 @@ def test_rig_export_writes_every_camera(tmp_path):
     ref = np.linalg.inv(A1) @ A0
     ref[:3, 3] /= 1000.0
     np.testing.assert_allclose(T, ref, atol=1e-9)
+    # end to end: points on cam1's rays, put in cam0's model frame, taken by T_cn_cnm1 into cam1's model
+    # frame and projected with cam1's intrinsics land on their pixels within cam1's own fit residual
+    c1 = ch["cam1"]
+    K1 = rig.intrinsics[1]
+    rays, _ = camera_rays(rig, 1, _grid(K1.width, K1.height, 24.0))
+    X_cam1 = rays.origin_mm + 2000.0 * rays.direction
+    X_world = X_cam1 @ rig.T_world_cam(1)[:3, :3].T + rig.T_world_cam(1)[:3, 3]
+    X_m0 = (np.c_[X_world, np.ones(len(X_world))] @ np.linalg.inv(A0).T)[:, :3] / 1000.0    # metres, cam0 model
+    X_m1 = X_m0 @ T[:3, :3].T + T[:3, 3]
+    xi, fu, fv, pu, pv = c1["intrinsics"]
+    e = np.linalg.norm(mei_project(X_m1, fu, fv, pu, pv, 0.0, xi, c1["distortion_coeffs"]) - rays.px, axis=1)
+    fit = json.loads((tmp_path / "chain.fit.json").read_text())["cameras"][1]
+    assert np.sqrt(np.mean(e ** 2)) < 2 * fit["whole_mirror_region"]["rms_px"] + 1.0
     assert json.loads((tmp_path / "chain.fit.json").read_text())["cameras"][1]["camera"] == rig.camera_names[1]
 
 
@@ -154,3 +167,48 @@ def test_ocamcalib_export_agrees_with_ocamcalibs_own_calibration(tmp_path):
     assert r.converged, r.reason
     x = _export_against_ocamcalib(d, tmp_path / "c.json", tmp_path / "calib_results.txt")
     assert x["angle_rms_mrad"] < 20.0 and x["swapped_angle_rms_mrad"] > 200.0, x
+
+
+def test_export_of_a_real_style_calibration_uses_the_corners_band_and_the_rim(tmp_path):
+    """A calibration with a rim, a tilted camera and its corners (the quadrant set of test_single_start):
+    the fit is over the corners' radii inside the rim, its residual against the non-central model is small
+    there (the truth is central but the calibrated camera is tilted and decentred: under 0.3 px, measured
+    0.03-0.1 px), and an implausible calibration is refused unless accepted."""
+    from test_single_start import make_quadrant_set
+
+    from mirrorlab.calibrate.single import calibrate_single
+    from mirrorlab.errors import InputError
+
+    corners = make_quadrant_set(tmp_path)
+    r = calibrate_single(tmp_path, (6, 7), 30.0, "hyperbola:1", tmp_path / "c.json", corners=corners)
+    assert r.converged
+    rep, = export_calibration(tmp_path / "c.json", "omnidir", tmp_path / "o.yaml")
+    assert "inside the rim" in rep.document["fitted_over"] and "corners' radii" in rep.document["fitted_over"]
+    assert rep.residual["infinity"]["rms_px"] < 0.3
+    assert rep.n_pixels < rep.document["whole_mirror_region"]["n_pixels"]
+    doc = json.loads((tmp_path / "c.json").read_text())
+    doc["converged"] = False
+    (tmp_path / "bad.json").write_text(json.dumps(doc))
+    with pytest.raises(InputError, match="accept-unconverged"):
+        export_calibration(tmp_path / "bad.json", "omnidir", tmp_path / "bad.yaml")
+    assert export_calibration(tmp_path / "bad.json", "omnidir", tmp_path / "bad.yaml", accept_unconverged=True)
+
+
+def test_omnidir_peer_on_a_central_camera_fits_to_the_noise():
+    """cv2.omnidir.calibrate on the corners of a central hyperbolic camera (Mei's model is exact for it) with
+    0.2 px of noise per coordinate: every corner used and an RMS at the noise (0.28 px per point; bound
+    0.35 for the fit's own misfit of ten parameters on 420 corners)."""
+    from test_single import NOISE_PX, W as W1, H as H1, _synthetic_corners
+
+    from mirrorlab.calibrate.peer import omnidir_peer
+    from mirrorlab.calibrate.problem import Observations
+
+    px, bxy = _synthetic_corners()
+    n, k = px.shape[:2]
+    fr = np.repeat(np.arange(n), k)
+    obs = Observations(fr, np.zeros_like(fr), np.tile(np.arange(k), n), px.reshape(-1, 2),
+                       np.column_stack([bxy, np.zeros(k)]), tuple(map(str, range(n))))
+    p = omnidir_peer(obs, (W1, H1))
+    assert p.ok, p.reason
+    assert p.n_points == p.n_points_given == n * k and p.n_images == n
+    assert np.sqrt(2) * NOISE_PX * 0.8 < p.rms_px < 0.35

@@ -6,8 +6,12 @@ central formats (OCamCalib's Taylor model, Mei's unified model of OpenCV omnidir
 comes with the fit's residual in px against the non-central model over the mirror region:
 
 * samples: pixels on a grid over the part of the image where the camera's rays meet the modelled
-  mirror (inside the rim where a single-mirror calibration found one); each pixel's reflected ray
-  (origin on the mirror, direction) in the camera frame (mm);
+  mirror (inside the rim where a single-mirror calibration found one) and, where the CALIB.json has
+  its corners (``solver_inputs.observations``), within their radii about the mirror axis's image
+  (5 % margin): the fit and its residual are over where the calibration has data; the residual over
+  the whole mirror region (where the central model extrapolates) is reported beside it
+  (``whole_mirror_region``); each pixel's reflected ray (origin on the mirror, direction) in the
+  camera frame (mm);
 * the central model's viewpoint: the point nearest to all those rays (least squares);
   ``noncentrality_mm``: how far the rays pass from it (rms, max);
 * residual: the central model's pixel of a point on each ray, against the pixel the ray belongs
@@ -136,7 +140,7 @@ def _rot(w: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class MeiModel:
-    """``fx, fy, cx, cy`` (px), skew ``s``, ``xi``, ``D = (k1, k2, p1, p2)``; ``R_model_flip`` the fitted rotation."""
+    """``fx, fy, cx, cy`` (px), skew ``s``, ``xi``, ``D = (k1, k2, p1, p2)``, image ``width``, ``height``."""
 
     fx: float
     fy: float
@@ -247,8 +251,8 @@ def ocam_world2cam(m: OcamModel, X: np.ndarray) -> np.ndarray:
 def fit_ocamcalib(rays: CameraRays, width: int, height: int, order: int = 4, inv_order: int | None = None,
                   centre_px: tuple[float, float] | None = None) -> tuple[OcamModel, np.ndarray, np.ndarray]:
     """OCamCalib's model fitted to the rays' directions: centre, affine and rotation by least squares on the
-    directions (the Taylor polynomial linear for each), then the inverse polynomial fitted to pixels (the
-    lowest order, up to 16, whose pixel error stops falling).  Returns the model, ``R`` (camera -> model is
+    directions (the Taylor polynomial linear for each), then the inverse polynomial fitted to pixels (orders
+    4 to 16: a higher order replaces a lower one only when it cuts the pixel error by 10 %).  Returns the model, ``R`` (camera -> model is
     ``R @ PERM_OCAM``) and the viewpoint."""
     from scipy.optimize import least_squares
 
@@ -348,7 +352,9 @@ class ExportReport:
                 f"rms {r['infinity']['rms_px']:.3f} px (max {r['infinity']['max_px']:.3f}) at infinity, "
                 + ", ".join(f"{r[k]['rms_px']:.3f} px at {k.replace('_mm', ' mm')}" for k in r if k != "infinity")
                 + f"; rays pass {self.noncentrality_mm['rms_mm']:.3f} mm rms from one viewpoint"
-                + (f"; over the whole mirror region {self.document['whole_mirror_region']['rms_px']:.3f} px at infinity"
+                + (f"; over the whole mirror region (extrapolated beyond the corners) "
+                   f"{self.document['whole_mirror_region']['rms_px']:.3f} px rms, max "
+                   f"{self.document['whole_mirror_region']['max_px']:.3f} at infinity"
                    if "whole_mirror_region" in self.document else "") + f" -> {', '.join(self.files)}")
 
 
@@ -371,7 +377,9 @@ def _write_ocam(path: Path, m: OcamModel) -> None:
            "#affine parameters \"c\", \"d\", \"e\"\n\n"
            f"{m.c:.12f} {m.d:.12f} {m.e:.12f} \n\n"
            "#image size: \"height\" and \"width\"\n\n"
-           f"{m.height} {m.width}\n\n")
+           f"{m.height} {m.width}\n\n"
+           "#written by mirrorlab export: the centre is 0-based (the centre of the top-left pixel is (0, 0), as in "
+           "OpenCV); OCamCalib's MATLAB toolbox counts from 1: add 1 to compare with its files\n")
     path.write_text(txt)
 
 
@@ -487,13 +495,19 @@ def _camera_file(out: Path, name: str, several: bool) -> Path:
     return out.with_name(f"{out.stem}.{name}{out.suffix}") if several else out
 
 
-def export_calibration(calib: str | Path, fmt: str, out: str | Path, camera: str | None = None, step_px: float | None = None
-                       ) -> list[ExportReport]:
+def export_calibration(calib: str | Path, fmt: str, out: str | Path, camera: str | None = None, step_px: float | None = None,
+                       accept_unconverged: bool = False) -> list[ExportReport]:
     """Export ``calib`` (CALIB.json) as ``fmt`` to ``out``: one file per camera (``OUT.CAMERA.EXT`` when there
-    are several), one camchain for ``kalibr``; each with ``OUT.fit.json`` beside it (the reports)."""
+    are several), one camchain for ``kalibr``; each with ``OUT.fit.json`` beside it (the reports).  A
+    calibration that is not converged (or is implausible) is refused unless ``accept_unconverged``."""
     if fmt not in FORMATS:
         raise InputError(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}", field="--format")
     rig, doc = load_calibration_rig(calib)
+    if doc.get("converged") is False and not accept_unconverged:
+        pl = doc.get("plausibility") or {}
+        raise InputError("the calibration is not converged or implausible (" + ("; ".join(pl.get("problems", []))
+                         or str(doc.get("reason", ""))) + "); --accept-unconverged exports it anyway",
+                         field="converged", source=str(calib))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     names = list(rig.camera_names)
@@ -566,6 +580,8 @@ def export_calibration(calib: str | Path, fmt: str, out: str | Path, camera: str
         _write_kalibr(out, kalibr)
     fit = out.with_name(out.stem + ".fit.json") if fmt != "rays" else out.with_suffix(".fit.json")
     write_json_atomic(fit, {"schema": "mirrorlab.export/1", "calibration": str(calib), "format": fmt,
+                            "calibration_converged": doc.get("converged"),
+                            "calibration_plausibility": doc.get("plausibility"),
                             "definition": "residual: px between the central model's image of points on each calibrated "
                                           "(non-central) ray and that ray's pixel, at infinity and at distances from "
                                           "the viewpoint; noncentrality_mm: how far the rays pass from the viewpoint",

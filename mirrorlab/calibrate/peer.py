@@ -54,7 +54,7 @@ def omnidir_peer(obs: Observations, size: tuple[int, int], camera: int = 0, max_
     try:
         rms, K, xi, D, rvecs, tvecs, idx = cv2.omnidir.calibrate(obj, img, tuple(int(v) for v in size), None, None,
                                                                  None, 0, crit)
-    except cv2.error as e:
+    except (cv2.error, ValueError, TypeError) as e:
         return PeerResult("cv2.omnidir.calibrate", False, f"OpenCV: {str(e).strip().splitlines()[-1]}", None, 0, n_given,
                           0, len(frames), time.perf_counter() - t0, {})
     dt = time.perf_counter() - t0

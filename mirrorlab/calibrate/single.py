@@ -14,10 +14,23 @@ frame) and one camera whose intrinsics are unknown.  Degeneracies and how they a
   ``hyperbola:N`` with even ``N`` held first and freed for a final solve (see
   :func:`.models.roll_freedom` and :func:`.run.solve_model`).
 
-Start: for each candidate (focal length, hyperbola eccentricity) with the camera at the outer
-focus, board poses from the detections (:func:`.setup.init_board_poses`) and a few board-only
-iterations; the best candidate starts the full solve (mirror model, camera tilt and decentre,
-principal point, boards).
+Start (:func:`_start_search`): the mirror's rim is found on the median of the images
+(:func:`mirrorlab.detect.rim.find_rim`); for each candidate of a grid (focal length 0.8-6 times the
+rim's radius, hyperbola eccentricity) a central hyperbola with the camera at its outer focus,
+centred on the rim, board poses from the detections (:func:`.setup.init_board_poses`) and a few
+board-only iterations, scored on *all* detected corners (:func:`_score`: capped distances, unusable
+corners at the cap).  The best three focal lengths get a full ``hyperbola:1`` solve (mirror, camera
+tilt and decentre, principal point, boards), judged the same way; the best one's focal length is
+refined by full solves walking in steps of 10 % and a parabola, and then held.  The requested model
+starts from the winning ``hyperbola:1`` fit.
+
+Priors (``priors`` in the output; :class:`.problem.ParamPrior`, :class:`.problem.PosePrior`): the
+principal point near the rim's centre, hyperbola ``a`` and ``b`` within walls, and for a model with
+more freedom than a rotationally symmetric one the camera held near the symmetric fit's.  The prior
+rows are scaled for a corner noise of CORNER_NOISE_PX per coordinate (the corner residuals are in
+plain px), so each sigma means what it says when the corners are that noisy.  The verdict
+(``plausibility``, :mod:`.verdict`): ``converged`` only when the solver converged and every check
+passed.
 
 Corner accounting (``corner_accounting`` and the per-image counts of the output): every detected
 corner ends in exactly one of three places,
@@ -56,6 +69,8 @@ from .solver import NO_REFLECTION_REASON, SolveOptions, solve
 from .synthetic import board_grid
 from .verdict import MAX_RMS_PX, Verdict, solve_checks
 
+MIN_USED_FRACTION = 0.8      # of the detected corners (dropped at the start included) the fit must keep
+
 __all__ = ["calibrate_single", "SingleCalibration", "single_summary", "load_corners_npz", "detect_images"]
 
 N_FULL_STARTS = 3            # the best starts (distinct focal lengths) that get a full hyperbola:1 solve
@@ -63,6 +78,7 @@ F_GRID = tuple(0.8 * 1.25 ** k for k in range(10))      # focal length / rim rad
 ECC_GRID = (0.5, 0.8, 1.2, 1.8, 2.8)                    # hyperbola a / b
 F_REFINE = 1.1               # the best start's focal length is refined by full solves at f * / F_REFINE ...
 F_WALK = 6                   # ... walking downhill at most this many steps, then a parabola
+CORNER_NOISE_PX = 0.2        # per coordinate: the prior rows' scale (real corners: 0.15-0.25 px, see real.md)
 TILT_ALLOWANCE_RAD = float(np.radians(2.0))           # the camera's tilt from the mirror axis the pp prior allows
 CAMERA_HOLD_MM = 0.5         # a richer model's camera ~ N(the symmetric fit's camera, these): its extra terms (a
 CAMERA_HOLD_RAD = float(np.radians(0.25))   # Fourier harmonic 1, a spline's tilt) trade with the camera's decentre,
@@ -172,10 +188,11 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
         f"from {rim['n_images']} images" if rim else f"rim: {rim_why}; the start uses the image centre and the corners' extent")
     search = _start_search(obs, (W, H), rim, distance_mm, (cols, rows), numbering, say)
     if not search["ranked"]:
+        v = Verdict()
+        v.check("solver_converged", False, True, False, "no central start fits the detected boards")
         doc = {"schema": "mirrorlab.calibration-single/1", "converged": False, "solver_converged": False,
                "reason": "no central start fits the detected boards", "per_image": per_image, "rim": rim,
-               "rim_reason": rim_why, "start_search": search["record"],
-               "plausibility": {"plausible": False, "problems": ["no central start fits the detected boards"]},
+               "rim_reason": rim_why, "start_search": search["record"], "plausibility": v.to_dict(),
                "corner_accounting": {"detected": int(obs.n), "kept": 0, "rejected": {},
                                      "dropped_at_start": {"no central start fits the detected boards": int(obs.n)}}}
         write_json_atomic(out, doc)
@@ -213,7 +230,7 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
         # its two neighbours
         step = -1.0 if at(-1.0) < at(1.0) else 1.0
         k = 0.0
-        while at(k + step) < at(k) and abs(k + step) <= F_WALK:
+        while abs(k + step) <= F_WALK and at(k + step) < at(k):
             k += step
         at(k - 1.0), at(k + 1.0)
         ym, y0, yp = pts[k - 1.0], pts[k], pts[k + 1.0]
@@ -243,6 +260,9 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
                        "why": "scale and focal length trade against the mirror's size and shape (see module doc)"},
         "rim": rim, "rim_reason": rim_why, "start_search": search["record"],
         "priors": {**win["prior_of"](r.state).to_dict(), "sigma_pp_px": win["prior_of"].sigma_pp,
+                   "corner_noise_px": CORNER_NOISE_PX,
+                   "row_scale": "each prior row is (x - mean) / sigma * corner_noise_px, beside corner residuals in "
+                                "px: the Gaussian's sigma in the rows above is sigma / corner_noise_px",
                    "centre_px": list(win["prior_of"].centre),
                    "camera_hold": getattr(res, "camera_hold", None),
                    "camera_hold_why": "a richer model's camera (centre, rotation, principal point) ~ N(the symmetric "
@@ -339,8 +359,9 @@ def _solve_single(win: dict[str, Any], spec, say):
 
         K0 = ref_result.state.intrinsics[0]
         s_pp = K0.fx * np.tan(CAMERA_HOLD_RAD)
-        pose = PosePrior((np.eye(4),), (ref_result.state.T_ref_cam[0],), CAMERA_HOLD_RAD, CAMERA_HOLD_MM)
-        pp = ParamPrior((("intrinsics", 0, 2, K0.cx, s_pp), ("intrinsics", 0, 3, K0.cy, s_pp)), (),
+        k = 1.0 / CORNER_NOISE_PX          # rows scaled as the principal point prior's (see _prior_maker)
+        pose = PosePrior((np.eye(4),), (ref_result.state.T_ref_cam[0],), k * CAMERA_HOLD_RAD, k * CAMERA_HOLD_MM)
+        pp = ParamPrior((("intrinsics", 0, 2, K0.cx, k * s_pp), ("intrinsics", 0, 3, K0.cy, k * s_pp)), (),
                         (f"principal point ~ N(the reference fit's, {s_pp:.1f} px)",))
         return lambda state: (prior_of(state), pose, pp)
 
@@ -365,6 +386,9 @@ def _solve_single(win: dict[str, Any], spec, say):
                 reference = ("hyperbola:1", h1)
         out.stages += st
     out.result, out.converged, out.reason = r, r.converged, r.reason
+    if spec.name != "hyperbola:1" and not np.isfinite(h1.rms_px):
+        out.converged = False
+        out.reason = f"{spec.name} not fitted: the hyperbola:1 stage it starts from failed ({h1.reason})"
     out.reference = reference
     out.camera_hold = ({"centre_mm": CAMERA_HOLD_MM, "rotation_rad": CAMERA_HOLD_RAD,
                         "principal_point_px": float(reference[1].state.intrinsics[0].fx * np.tan(CAMERA_HOLD_RAD))}
@@ -535,7 +559,8 @@ def _prior_maker(rim: dict[str, Any] | None, size: tuple[int, int], D: float, f:
               f"hyperbola runs off along its paraboloid limit")
 
     def make(state: RigState) -> ParamPrior:
-        g = (("intrinsics", 0, 2, float(c[0]), sig), ("intrinsics", 0, 3, float(c[1]), sig))
+        s_row = sig / CORNER_NOISE_PX      # the row (x - mean) / sigma * noise: Bayes' weight beside px residuals
+        g = (("intrinsics", 0, 2, float(c[0]), s_row), ("intrinsics", 0, 3, float(c[1]), s_row))
         s = state.surfaces[0]
         bounds = ()
         why = (why_pp,)
@@ -554,6 +579,10 @@ def _plausibility(r, ref, prior_of, rms_all: float, n_all: int, n_detected: int,
     """The verdict (:mod:`.verdict`): the checks every calibration makes, and the single camera's own."""
     v = Verdict()
     solve_checks(v, r.converged, r.reason, r.rms_px, r.obs.n, n_solve, max_rms_px)
+    used = r.obs.n / max(n_detected, 1)
+    v.check("fraction_of_detected_corners_kept", used, MIN_USED_FRACTION, used >= MIN_USED_FRACTION,
+            f"only {used:.0%} of the {n_detected} detected corners are kept (the rest dropped at the start or "
+            f"rejected)")
     v.note("rms_all_px", rms_all, f"over all {n_all} mapped corners of {n_detected} detected (bad detections included)")
     K = r.state.intrinsics[0]
     off = float(np.hypot(K.cx - prior_of.centre[0], K.cy - prior_of.centre[1]))

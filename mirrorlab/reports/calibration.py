@@ -188,6 +188,8 @@ def real_report(out_dir: str | Path = "results/calibration", real_dir: str | Pat
                 models=REAL_MODELS, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Single-mirror calibrations of the shared real image sets, every model, beside the toolbox references
     and, on the same corners, OpenCV's omnidir calibration (:mod:`mirrorlab.calibrate.peer`)."""
+    import numpy as np
+
     from ..calibrate.peer import omnidir_peer
     from ..calibrate.problem import Observations
     from ..calibrate.single import calibrate_single
@@ -226,9 +228,13 @@ def real_report(out_dir: str | Path = "results/calibration", real_dir: str | Pat
     exp = None
     if tool_rows:
         b = min(tool_rows, key=lambda r: r["rms_all_px"])
-        exp = _export_against_ocamcalib(real / "ocamcalib_VMRImage", out / f"real.ocamcalib.{model_slug(b['model'])}.json",
-                                        out / f"real.ocamcalib.{model_slug(b['model'])}.calib_results.txt")
-        exp["model"] = b["model"]
+        try:
+            exp = _export_against_ocamcalib(real / "ocamcalib_VMRImage",
+                                            out / f"real.ocamcalib.{model_slug(b['model'])}.json",
+                                            out / f"real.ocamcalib.{model_slug(b['model'])}.calib_results.txt")
+            exp["model"] = b["model"]
+        except (InputError, ValueError, np.linalg.LinAlgError) as e:
+            say(f"OCamCalib export check not made: {e}")
     lines = ["# Real single-mirror catadioptric cameras", "",
              "Regenerate: `mirrorlab report calibration --real-only`.  Same non-central model and solver as the rig "
              "calibration (one mirror, camera tilt and decentre, principal point; camera distance held, focal length "
@@ -346,6 +352,8 @@ def _detection_against_toolbox(d: Path, docs: dict, models) -> dict[str, Any] | 
             continue
         mine = px[fr == o["frame_labels"].index(n)]
         dist.append(np.linalg.norm(cxy[i][:, None, :] - mine[None], axis=2).min(1))
+    if not dist:
+        return None
     dist = np.concatenate(dist)
 
     def best(ds):
@@ -379,9 +387,12 @@ def _model_on_corners(doc: dict, names, cxy, board_xy) -> float | None:
     fr = np.repeat(np.arange(len(names)), K)
     obs = Observations(fr, np.zeros_like(fr), np.tile(np.arange(K), len(names)), cxy.reshape(-1, 2),
                        np.column_stack([board_xy, np.zeros(K)]), tuple(names))
-    Tb, o2, failed = init_board_poses(st, obs, (6, 7), fix_numbering=False)
-    lay = Layout.build(st, o2.n_frames, surfaces=False, rig=False, board_centre=obs.board_points.mean(0))
-    r = solve(st, Tb, o2, lay, SolveOptions(outlier_rounds=0))
+    try:
+        Tb, o2, failed = init_board_poses(st, obs, tuple(doc["pattern"]), fix_numbering=False)
+        lay = Layout.build(st, o2.n_frames, surfaces=False, rig=False, board_centre=obs.board_points.mean(0))
+        r = solve(st, Tb, o2, lay, SolveOptions(outlier_rounds=0))
+    except (ValueError, np.linalg.LinAlgError):
+        return None
     if failed or not np.isfinite(r.rms_px) or r.obs.n != obs.n:
         return None
     return float(r.rms_px)
