@@ -80,9 +80,12 @@ F_REFINE = 1.1               # the best start's focal length is refined by full 
 F_WALK = 6                   # ... walking downhill at most this many steps, then a parabola
 CORNER_NOISE_PX = 0.2        # per coordinate: the prior rows' scale (real corners: 0.15-0.25 px, see real.md)
 TILT_ALLOWANCE_RAD = float(np.radians(2.0))           # the camera's tilt from the mirror axis the pp prior allows
-CAMERA_HOLD_MM = 0.5         # a richer model's camera ~ N(the symmetric fit's camera, these): its extra terms (a
-CAMERA_HOLD_RAD = float(np.radians(0.25))   # Fourier harmonic 1, a spline's tilt) trade with the camera's decentre,
+CAMERA_HOLD_MM = 0.1         # a richer model's camera ~ N(the symmetric fit's camera, these): its extra terms (a
+CAMERA_HOLD_RAD = float(np.radians(0.05))   # Fourier harmonic 1, a spline's tilt) trade with the camera's decentre,
                              # tilt and principal point (held to f * tan(CAMERA_HOLD_RAD)), which then stay put
+CAMERA_MOVE_LIMIT = 0.01     # the verdict: a richer model that moved the camera centre by more than this fraction of
+PP_MOVE_LIMIT_RAD = float(np.radians(0.5))  # the camera distance, or the principal point by more than f tan(this),
+                             # from the symmetric fit's despite the hold has bought its RMS with another camera
 
 NO_REFLECTION = NO_REFLECTION_REASON
 OUTLIER = "reprojection error above the outlier threshold"
@@ -595,13 +598,14 @@ def _plausibility(r, ref, prior_of, rms_all: float, n_all: int, n_detected: int,
         K0 = rr.state.intrinsics[0]
         moved = float(np.hypot(K.cx - K0.cx, K.cy - K0.cy))
         c_mm = float(np.linalg.norm(r.state.T_ref_cam[0][:3, 3] - rr.state.T_ref_cam[0][:3, 3]))
-        lim = 3 * K0.fx * np.tan(CAMERA_HOLD_RAD)
+        lim = K0.fx * np.tan(PP_MOVE_LIMIT_RAD)
+        lim_mm = CAMERA_MOVE_LIMIT * float(np.linalg.norm(rr.state.T_ref_cam[0][:3, 3]))
         v.check("principal_point_moved_from_" + name + "_px", moved, lim, moved <= lim,
                 f"the model's extra freedom moved the camera: principal point {moved:.1f} px from {name}'s "
-                f"(limit {lim:.1f} px, 3 sigma of its hold), camera centre {c_mm:.2f} mm")
-        v.check("camera_centre_moved_from_" + name + "_mm", c_mm, 3 * CAMERA_HOLD_MM, c_mm <= 3 * CAMERA_HOLD_MM,
+                f"(limit {lim:.1f} px: f tan {np.degrees(PP_MOVE_LIMIT_RAD):g} deg), camera centre {c_mm:.2f} mm")
+        v.check("camera_centre_moved_from_" + name + "_mm", c_mm, lim_mm, c_mm <= lim_mm,
                 f"the model's extra freedom moved the camera centre {c_mm:.2f} mm from {name}'s (limit "
-                f"{3 * CAMERA_HOLD_MM:g} mm, 3 sigma of its hold)")
+                f"{lim_mm:.2f} mm: {CAMERA_MOVE_LIMIT:.0%} of the camera distance)")
     return v.to_dict()
 
 
