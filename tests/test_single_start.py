@@ -76,9 +76,20 @@ def _rim_image(st, r_edge):
     return cv2.resize(big, (W, H), interpolation=cv2.INTER_AREA), uv
 
 
-def make_quadrant_set(d: Path, n_boards: int = 6, seed: int = 5) -> Path:
+def _paraboloid_truth(p_mm: float = 30.0):
+    """The module doc's camera looking at a paraboloid (focal length ``p_mm``): a hyperbola with
+    ``a = 3000`` mm and ``b = a^2 / (2 p)``, far beyond the calibration's bounds, i.e. the limit the
+    hyperbola model can only run off towards."""
+    from mirrorlab.surfaces.hyperbolas import InterpolatedHyperbolas
+
+    st, _ = _truth()
+    a = 3000.0
+    return replace(st, surfaces=(InterpolatedHyperbolas.uniform(1, a, a * a / (2 * p_mm), 0.0),), r_ranges=((0.0, 60.0),)), 55.0
+
+
+def make_quadrant_set(d: Path, n_boards: int = 6, seed: int = 5, truth=_truth) -> Path:
     """The set of the module doc in ``d`` (images and a corners file); returns the corners file."""
-    st, r_edge = _truth()
+    st, r_edge = truth()
     board = board_grid(6, 7, 30.0)
     rng = np.random.default_rng(seed)
     T = _boards(rng, 80, board)
@@ -194,3 +205,18 @@ def test_param_prior_rows_and_jacobian():
     inside = ParamPrior((), (("surface", 0, 0, 0.5 * a, a, 0.01),))
     assert inside.at_bounds(st) and "at its bound" in inside.at_bounds(st)[0]
     assert not ParamPrior((), (("surface", 0, 0, 0.5 * a, 2 * a, 0.01),)).at_bounds(st)
+
+
+def test_a_model_that_cannot_represent_the_mirror_is_not_reported_converged(tmp_path):
+    """The same camera and boards, the mirror a paraboloid (module doc of ``_paraboloid_truth``): hyperbola:1
+    runs along its valley towards the paraboloid limit (measured: the iteration limit with a and b still
+    growing) and is reported not converged with the verdict saying so, while poly:4, which can represent
+    the mirror, converges at the noise (0.21 px per point) and is plausible."""
+    corners = make_quadrant_set(tmp_path, truth=_paraboloid_truth)
+    r = calibrate_single(tmp_path, (6, 7), 30.0, "hyperbola:1", tmp_path / "h.json", corners=corners)
+    doc = json.loads((tmp_path / "h.json").read_text())
+    assert not r.converged and not doc["plausibility"]["plausible"]
+    assert not (doc["plausibility"]["checks"]["solver_converged"]["ok"]
+                and doc["plausibility"]["checks"]["parameters_at_bounds"]["ok"])
+    r = calibrate_single(tmp_path, (6, 7), 30.0, "poly:4", tmp_path / "p.json", corners=corners)
+    assert r.converged and r.rms_all_px < 0.25
