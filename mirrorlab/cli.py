@@ -96,6 +96,20 @@ def _deformation(design, seed: int, spec_file: str | None, overrides: dict[str, 
     return Deformation(design, load_deformation_spec(spec_file, seed, **(overrides or {})))
 
 
+@cad.command("validate")
+@click.argument("design")
+def cad_validate(design: str) -> None:
+    """Only validate DESIGN (preset name or file): its shape and body checks, in well under a second, without
+    building the CAD solid.  Exit 0 and the body's clearances when valid; an error naming the field otherwise."""
+    from .design import load_design
+
+    d = load_design(design)          # the design's own checks (mirrorlab/design/mirror.py) raise naming the field
+    cl = {k: v for k, v in d.wall_clearances().items() if v != float("inf")}
+    click.echo(f"{d.name}: valid; outer radius {d.profile.outer_radius:g} mm, viewpoint z {d.viewpoint_z:.3f} mm, "
+               f"body.min_wall {d.body.min_wall:g} mm; clearances (mm): "
+               + ", ".join(f"{k} {v:.3f}" for k, v in cl.items()))
+
+
 @cad.command("export")
 @click.argument("design")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")
@@ -278,15 +292,20 @@ def scene_list() -> None:
 @click.argument("scene_ref")
 @click.option("--distance", default=1000.0, show_default=True, type=float, help="Distance from the rig axis (mm) for the overlap.")
 @click.option("--deform/--no-deform", default=False, show_default=True, help="Use the as-built (deformed) surfaces.")
-def scene_describe(scene_ref: str, distance: float, deform: bool) -> None:
+@click.option("--json", "json_path", default=None, type=click.Path(dir_okay=False), help="Also write the figures as JSON.")
+def scene_describe(scene_ref: str, distance: float, deform: bool, json_path: str | None) -> None:
     """Mirror size in each image, stereo elevation bands, and the stereo overlap at a distance."""
     from .scene import load_scene
     from .scene.describe import describe_lines, describe_rig
     from .scene.realise import realise
+    from .serialize import write_json_atomic
 
     d = describe_rig(realise(load_scene(scene_ref), deform=deform), distance_mm=distance)
     for line in describe_lines(d, distance):
         click.echo(line)
+    if json_path:
+        write_json_atomic(json_path, {"schema": "mirrorlab.scene-describe/1", "scene": scene_ref, "deform": deform, **d})
+        click.echo(f"wrote {json_path}")
 
 
 # ----------------------------------------------------------------------------- report

@@ -343,7 +343,7 @@ def _validate(d: MirrorDesign) -> None:
     vz = d.viewpoint_z
     zmax = float(z.max())
     if not vz > zmax + bd.min_wall:
-        raise E(f"viewpoint z={vz} must lie in front of the surface (highest point z={zmax:.3f})", field="viewpoint_z")
+        raise E(f"viewpoint z={vz:.3f} must lie in front of the surface (highest point z={zmax:.3f})", field="viewpoint_z")
     # Fold-back: the angle under which the viewpoint sees the surface point at
     # radius r, atan(r / (vz - z)), must increase with r; otherwise part of the
     # surface is hidden behind the part nearer the axis (or seen from behind).
@@ -355,7 +355,7 @@ def _validate(d: MirrorDesign) -> None:
     if bad.any():
         rb = float(r[np.argmax(bad)])
         where = "profile.rim_inner_slope" if p.has_rim and rb < p.rim_junction_radius else "profile"
-        raise E(f"profile folds back as seen from the viewpoint z={vz}: the surface at r={rb:.2f} mm is hidden or "
+        raise E(f"profile folds back as seen from the viewpoint z={vz:.3f}: the surface at r={rb:.2f} mm is hidden or "
                 f"seen at grazing incidence (< 2 deg)", field=where)
     if np.any(np.abs(dz) > math.tan(math.radians(80.0))):
         rb = float(r[np.argmax(np.abs(dz) > math.tan(math.radians(80.0)))])
@@ -369,7 +369,7 @@ def _validate(d: MirrorDesign) -> None:
         raise E(f"must be positive, got {bd.depth!r}", field="body.depth")
     cl = _clearances(d, r, z)
     if cl["under_surface"] < w:
-        raise E(f"back face z={bd.back_z} leaves {cl['under_surface']:.3f} mm under the lowest surface point "
+        raise E(f"back face z={bd.back_z:.3f} leaves {cl['under_surface']:.3f} mm under the lowest surface point "
                 f"(z={float(z.min()):.3f}); need at least body.min_wall={w}", field="body.depth")
     if bd.flange_radius < p.outer_radius:
         raise E(f"flange radius {bd.flange_radius} must be >= profile.outer_radius={p.outer_radius}", field="body.flange_radius")
