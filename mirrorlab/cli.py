@@ -563,21 +563,21 @@ def calibrate_single_cmd(images_dir, pattern, square_mm, corners, model, out_pat
 
     Exit status 3 when the calibration did not converge or is implausible (CALIB.json is written either
     way, with converged false and the verdict), unless --accept-unconverged; 1 when it failed outright."""
-    from .calibrate.single import MAX_RMS_PX, calibrate_single, single_summary
+    from .calibrate.single import calibrate_single, single_summary
+    from .calibrate.verdict import EXIT_IMPLAUSIBLE
 
     try:
         cols, rows = (int(v) for v in pattern.lower().split("x"))
     except ValueError:
         raise click.BadParameter(f"expected COLSxROWS such as 6x7, got {pattern!r}", param_hint="--pattern") from None
     doc = calibrate_single(images_dir, (cols, rows), square_mm, model, out_path, corners=corners,
-                           distance_mm=distance_mm, echo=lambda m: None,
-                           max_rms_px=MAX_RMS_PX if max_rms_px is None else max_rms_px)
+                           distance_mm=distance_mm, echo=lambda m: None, max_rms_px=max_rms_px)
     ok, line = single_summary(doc)
     click.echo(f"{line}; wrote {out_path}", err=not ok)
     if not doc.ok:          # failed outright: no model at all
         sys.exit(1)
     if not ok and not accept_unconverged:
-        sys.exit(3)
+        sys.exit(EXIT_IMPLAUSIBLE)
 
 
 @main.command("export")
@@ -627,6 +627,7 @@ def calibrate(train_dir, model, candidates, folds, prior_weighting, out_path, re
     written either way), unless --accept-unconverged; 1 when it failed outright."""
     from .calibrate.dataset import calibrate_dataset
     from .calibrate.run import DEFAULT_REG
+    from .calibrate.verdict import EXIT_IMPLAUSIBLE, verdict_line
 
     if candidates is not None and model != "auto":
         raise click.BadParameter("only with --model auto", param_hint="--candidates")
@@ -640,11 +641,9 @@ def calibrate(train_dir, model, candidates, folds, prior_weighting, out_path, re
     click.echo(f"{r.model}: train reprojection rms {r.train_reprojection_rms_px:.4f} px over {r.n_points} "
                f"corners, {r.n_rejected} rejected; {'solver converged' if r.document.get('solver_converged') else 'solver NOT converged'} "
                f"({r.reason}); solve {r.solve_s:.1f} s, detection {r.detection_s:.1f} s; wrote {out_path}")
-    pl = r.document.get("plausibility") or {}
-    click.echo("verdict: " + ("plausible" if pl.get("plausible") else "IMPLAUSIBLE: " + "; ".join(pl.get("problems", []))),
-               err=not r.converged)
+    click.echo("verdict: " + verdict_line(r.document.get("plausibility")), err=not r.converged)
     if not r.converged and not accept_unconverged:
-        sys.exit(3)
+        sys.exit(EXIT_IMPLAUSIBLE)
 
 
 @main.command()

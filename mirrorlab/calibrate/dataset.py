@@ -406,8 +406,5 @@ def calibration_document(res, st0: RigState, obs0: Observations, views, options:
                      MAX_RMS_PX if max_rms_px is None else max_rms_px)
         finite = all(np.all(np.isfinite(sf.params)) for sf in r.state.surfaces)
         v.check("parameters_finite", finite, True, finite, "a mirror model has non-finite parameters")
-    doc["plausibility"] = v.to_dict()
-    doc["converged"] = bool(res.converged and v.plausible)
-    if res.converged and not v.plausible:
-        doc["reason"] = "implausible: " + "; ".join(v.problems)
+    v.settle(doc, res.converged)
     return doc

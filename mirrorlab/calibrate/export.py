@@ -310,10 +310,11 @@ def fit_ocamcalib(rays: CameraRays, width: int, height: int, order: int = 4, inv
 
 # -- residuals against the non-central model --------------------------------------------------------
 
-def _residuals(project, rays: CameraRays, R_full: np.ndarray, v: np.ndarray) -> dict[str, Any]:
-    """Pixel distances of the central model's image of each ray's points, at infinity and at the distances."""
+def _residuals(project, rays: CameraRays, R_full: np.ndarray, v: np.ndarray, distances=EVAL_DISTANCES_MM
+               ) -> dict[str, Any]:
+    """Pixel distances of the central model's image of each ray's points, at infinity and at ``distances``."""
     out: dict[str, Any] = {}
-    for name, dist in [("infinity", None)] + [(f"{int(D)}_mm", D) for D in EVAL_DISTANCES_MM]:
+    for name, dist in [("infinity", None)] + [(f"{int(D)}_mm", D) for D in distances]:
         if dist is None:
             Xc = rays.direction
         else:
@@ -572,7 +573,7 @@ def export_calibration(calib: str | Path, fmt: str, out: str | Path, camera: str
         region = {"fitted_over": ("pixels whose rays meet the modelled mirror" + (" inside the rim" if doc.get("rim") else "")
                                   + ("" if band is None else f", {band[0]:.0f}-{band[1]:.0f} px from the mirror axis's "
                                                              f"image (the calibration corners' radii)")),
-                  "whole_mirror_region": {"n_pixels": len(every.px), **_residuals(proj, every, Rf, v)["infinity"]}}
+                  "whole_mirror_region": {"n_pixels": len(every.px), **_residuals(proj, every, Rf, v, ())["infinity"]}}
         reports.append(ExportReport(fmt, name, (str(f),), len(rays.px), resid, nc,
                                     {"sample_step_px": step, "viewpoint_cam_mm": v.tolist(), "axis_px": list(axis_px),
                                      **region, **extra}))

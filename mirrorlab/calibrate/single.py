@@ -67,7 +67,7 @@ from .problem import Layout, Observations, RigState
 from .setup import init_board_poses
 from .solver import NO_REFLECTION_REASON, SolveOptions, solve
 from .synthetic import board_grid
-from .verdict import MAX_RMS_PX, Verdict, solve_checks
+from .verdict import MAX_RMS_PX, Verdict, solve_checks, verdict_line
 
 MIN_USED_FRACTION = 0.8      # of the detected corners (dropped at the start included) the fit must keep
 
@@ -136,10 +136,10 @@ def _start_state(W: int, H: int, f: float, ecc: float, D: float, cx: float, cy: 
 
 def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm: float, model: str, out: str | Path,
                      corners: str | Path | None = None, distance_mm: float = 100.0, workers: int = 2,
-                     echo: Callable[[str], None] | None = None, max_rms_px: float = MAX_RMS_PX) -> "SingleCalibration":
+                     echo: Callable[[str], None] | None = None, max_rms_px: float | None = None) -> "SingleCalibration":
     """Calibrate one real mirror camera from the board images in ``images_dir`` (or the corners file
     ``corners``); writes ``out`` (its :meth:`SingleCalibration.to_dict`) and returns the result -- a
-    failed one too, with its reason."""
+    failed one too, with its reason.  ``max_rms_px``: the verdict's RMS limit (None: MAX_RMS_PX)."""
     t0 = time.perf_counter()
     say = echo or (lambda m: None)
     spec = parse_model(model)
@@ -245,11 +245,10 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
     win = min(tries, key=lambda t: t["score_px"])
     cand = win["cand"]
     cand["record"]["chosen"] = True
-    f, ecc, st, r0, obs_start, failed = cand["f"], cand["ecc"], cand["state"], cand["result"], cand["obs_start"], cand["failed"]
-    best = (cand["score_px"],)
+    f, ecc, r0, obs_start, failed = cand["f"], cand["ecc"], cand["result"], cand["obs_start"], cand["failed"]
     start_name = f"central hyperbola, f {f:.0f} px, a/b {ecc}"
     dropped = _start_drops(obs, failed, r0, start_name)
-    say(f"start: f {f:.0f} px, hyperbola eccentricity a/b {ecc}, board-only {best[0]:.2f} px on all corners")
+    say(f"start: f {f:.0f} px, hyperbola eccentricity a/b {ecc}, board-only {cand['score_px']:.2f} px on all corners")
     # the solve: mirror model, camera tilt/decentre (not its distance; its roll as the model allows), principal point, boards
     res = _solve_single(win, spec, say)
     r = res.result
@@ -295,16 +294,14 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
         if ref is not None:
             doc["reference_fit"] = {"model": ref[0], "rms_px": ref[1].rms_px,
                                     "principal_point_px": [ref[1].state.intrinsics[0].cx, ref[1].state.intrinsics[0].cy]}
-        doc["plausibility"] = _plausibility(r, ref, win["prior_of"], doc["rms_all_px"], doc["n_points_all"], int(obs.n),
-                                            int(obs_start.n - len(r0.rejected)), max_rms_px, spec.kind == "poly" or spec.name == "hyperbola:1")
-        doc["converged"] = bool(res.converged and doc["plausibility"]["plausible"])
-        if not doc["plausibility"]["plausible"] and res.converged:
-            doc["reason"] = "implausible: " + "; ".join(doc["plausibility"]["problems"])
+        _plausibility(r, ref, win["prior_of"], doc["rms_all_px"], doc["n_points_all"], int(obs.n),
+                      int(obs_start.n - len(r0.rejected)), MAX_RMS_PX if max_rms_px is None else max_rms_px
+                      ).settle(doc, res.converged)
         say(f"corners: {acc['detected']} detected = {acc['kept']} kept + {sum(acc['rejected'].values())} rejected "
             f"+ {sum(acc['dropped_at_start'].values())} dropped at the start")
     doc["redo"] = redo_command("calibrate-single", (images_dir,), {
         "pattern": f"{cols}x{rows}", "square-mm": square_mm, "corners": corners, "model": spec.name, "out": out,
-        "distance-mm": distance_mm, "max-rms-px": None if max_rms_px == MAX_RMS_PX else max_rms_px})
+        "distance-mm": distance_mm, "max-rms-px": max_rms_px})
     write_json_atomic(out, doc)
     if r is not None and len(r.residuals_px) == r.obs.n:
         from .plots import residual_maps
@@ -577,9 +574,10 @@ def _prior_maker(rim: dict[str, Any] | None, size: tuple[int, int], D: float, f:
     return make
 
 
-def _plausibility(r, ref, prior_of, rms_all: float, n_all: int, n_detected: int, n_solve: int, max_rms_px: float,
-                  symmetric: bool) -> dict[str, Any]:
-    """The verdict (:mod:`.verdict`): the checks every calibration makes, and the single camera's own."""
+def _plausibility(r, ref, prior_of, rms_all: float, n_all: int, n_detected: int, n_solve: int, max_rms_px: float
+                  ) -> Verdict:
+    """The verdict (:mod:`.verdict`): the checks every calibration makes, and the single camera's own; ``ref``
+    (the symmetric fit a richer model started from, None for a symmetric model) for the camera-move checks."""
     v = Verdict()
     solve_checks(v, r.converged, r.reason, r.rms_px, r.obs.n, n_solve, max_rms_px)
     used = r.obs.n / max(n_detected, 1)
@@ -593,7 +591,7 @@ def _plausibility(r, ref, prior_of, rms_all: float, n_all: int, n_detected: int,
             f"principal point {off:.1f} px from the rim centre (3 sigma of its prior: {3 * prior_of.sigma_pp:.1f} px)")
     at = prior_of(r.state).at_bounds(r.state)
     v.check("parameters_at_bounds", at, [], not at, "parameters at a bound: " + "; ".join(at))
-    if ref is not None and not symmetric:
+    if ref is not None:
         name, rr = ref
         K0 = rr.state.intrinsics[0]
         moved = float(np.hypot(K.cx - K0.cx, K.cy - K0.cy))
@@ -606,7 +604,7 @@ def _plausibility(r, ref, prior_of, rms_all: float, n_all: int, n_detected: int,
         v.check("camera_centre_moved_from_" + name + "_mm", c_mm, lim_mm, c_mm <= lim_mm,
                 f"the model's extra freedom moved the camera centre {c_mm:.2f} mm from {name}'s (limit "
                 f"{lim_mm:.2f} mm: {CAMERA_MOVE_LIMIT:.0%} of the camera distance)")
-    return v.to_dict()
+    return v
 
 
 def _reason_class(reason: str) -> str:
@@ -713,9 +711,7 @@ class SingleCalibration(DocumentResult):
 
 def single_summary(r: "SingleCalibration") -> tuple[bool, str]:
     """``(converged and plausible?, the lines the command line prints)`` of a single-mirror calibration."""
-    pl = r.document.get("plausibility") or {}
-    verdict = ("plausible" if pl.get("plausible") else
-               "IMPLAUSIBLE: " + "; ".join(pl.get("problems", [])) if pl else "no verdict")
+    verdict = verdict_line(r.document.get("plausibility"))
     if not r.ok:
         return False, f"calibration failed: {r.reason}"
     acc = r.corner_accounting

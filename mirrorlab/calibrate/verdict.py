@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Verdict", "MAX_RMS_PX", "MIN_KEPT_FRACTION", "EXIT_IMPLAUSIBLE", "solve_checks"]
+__all__ = ["Verdict", "MAX_RMS_PX", "MIN_KEPT_FRACTION", "EXIT_IMPLAUSIBLE", "solve_checks", "verdict_line"]
 
 MAX_RMS_PX = 1.0             # a model that fits a mirror ends below this (corner detectors: 0.03-0.4 px)
 MIN_KEPT_FRACTION = 0.9      # a fit that keeps fewer of the corners passed to it has bought its RMS by losing them
@@ -43,8 +43,22 @@ class Verdict:
                 "definition": "implausible when any check fails; converged = the solver converged and the result is "
                               "plausible"}
 
-    def line(self) -> str:
-        return "plausible" if self.plausible else "IMPLAUSIBLE: " + "; ".join(self.problems)
+    def settle(self, doc: dict[str, Any], solver_converged: bool) -> None:
+        """Write the verdict into a CALIB.json document: ``plausibility``, ``converged`` (solver and verdict) and,
+        for a converged but implausible result, the ``reason``."""
+        doc["plausibility"] = self.to_dict()
+        doc["converged"] = bool(solver_converged and self.plausible)
+        if solver_converged and not self.plausible:
+            doc["reason"] = "implausible: " + "; ".join(self.problems)
+
+
+def verdict_line(plausibility: dict[str, Any] | None, implausible: str = "IMPLAUSIBLE") -> str:
+    """A CALIB.json's ``plausibility`` in words: ``plausible``, or ``implausible`` and its problems."""
+    if not plausibility:
+        return "no verdict"
+    if plausibility.get("plausible"):
+        return "plausible"
+    return f"{implausible}: " + "; ".join(plausibility.get("problems", []))
 
 
 def solve_checks(v: Verdict, solver_converged: bool, reason: str, rms_kept_px: float | None, n_kept: int, n_solve: int,

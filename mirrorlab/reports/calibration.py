@@ -343,7 +343,7 @@ def _detection_against_toolbox(d: Path, docs: dict, models) -> dict[str, Any] | 
     tool = [docs.get(("ocamcalib_VMRImage", "corners_ocam_subpixel.npz", m)) for m in models]
     if not own[0] or not (own[0].get("solver_inputs") or {}).get("observations"):
         return None
-    names, cxy, _ = load_corners_npz(d / "corners_ocam_subpixel.npz")
+    names, cxy, board_xy = load_corners_npz(d / "corners_ocam_subpixel.npz")
     o = own[0]["solver_inputs"]["observations"]
     px, fr = np.asarray(o["px"], float), np.asarray(o["frame"], int)
     dist = []
@@ -360,16 +360,10 @@ def _detection_against_toolbox(d: Path, docs: dict, models) -> dict[str, Any] | 
         ok = [(m, x["rms_all_px"]) for m, x in zip(models, ds) if x and x.get("converged") and x.get("rms_all_px")]
         return min(ok, key=lambda t: t[1]) if ok else (None, float("nan"))
     bo, bt = best(own), best(tool)
-    on_tool = _model_on_corners(own[list(models).index(bo[0])], names, cxy, _board_mm(d)) if bo[0] else None
+    on_tool = _model_on_corners(own[list(models).index(bo[0])], names, cxy, board_xy) if bo[0] else None
     return {"own_model_on_toolbox_corners_px": on_tool, "n_matched": int(dist.size), "median_px": float(np.median(dist)), "rms_px": float(np.sqrt(np.mean(dist ** 2))),
             "max_px": float(dist.max()), "best_own": bo[0], "best_own_rms": bo[1], "best_toolbox": bt[0],
             "best_toolbox_rms": bt[1], "ratio_pct": 100.0 * (bo[1] / bt[1] - 1.0)}
-
-
-def _board_mm(d: Path):
-    from ..calibrate.single import load_corners_npz
-
-    return load_corners_npz(d / "corners_ocam_subpixel.npz")[2]
 
 
 def _model_on_corners(doc: dict, names, cxy, board_xy) -> float | None:
@@ -399,8 +393,9 @@ def _model_on_corners(doc: dict, names, cxy, board_xy) -> float | None:
 
 
 def _single_row(r) -> dict[str, Any]:
-    pl = r.document.get("plausibility") or {}
-    verdict = "plausible" if pl.get("plausible") else ("implausible: " + "; ".join(pl.get("problems", [])) if pl else "none")
+    from ..calibrate.verdict import verdict_line
+
+    verdict = verdict_line(r.document.get("plausibility"), implausible="implausible")
     return {"rms_all_px": r.rms_all_px, "rms_px": r.rms_px, "n_all": r.n_points_all, "n": r.n_points,
             "images": len(r.images_used), "converged": r.converged, "reason": r.reason, "verdict": verdict,
             "focal_px": (r.document.get("held_fixed") or {}).get("focal_px")}
