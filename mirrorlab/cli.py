@@ -110,6 +110,77 @@ def cad_validate(design: str) -> None:
                + ", ".join(f"{k} {v:.3f}" for k, v in cl.items()))
 
 
+@main.group(cls=_Group)
+def design() -> None:
+    """The design loop: a rig's figures of merit."""
+
+
+def _floats(value: str, name: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(v) for v in value.split(",") if v.strip())
+    except ValueError:
+        raise InputError(f"expected comma-separated numbers, got {value!r}", field=name) from None
+
+
+@design.command("metrics")
+@click.argument("target")
+@click.option("--json", "json_path", default=None, type=click.Path(dir_okay=False), help="Write the metrics as JSON.")
+@click.option("--plots", "plots_dir", default=None, type=click.Path(file_okay=False),
+              help="Write coverage, depth and angular-resolution plots into this folder.")
+@click.option("--printability", is_flag=True, help="Also export each mirror's STL and check it for printing (cadquery, ~5 s each).")
+@click.option("--distances", default="500,1000,2000", show_default=True, help="Distances (mm) for the overlap heights.")
+@click.option("--ranges", default="250,500,1000,2000,4000", show_default=True, help="Ranges (mm) for depth resolution.")
+@click.option("--noise-px", default=None, type=float, help="Pixel noise of the depth sigma (default: the scene's detector noise).")
+@click.option("--plan-boards", default=None, type=int,
+              help="Add the calibration planner's predicted test reprojection sigma for this many boards (seconds more).")
+@click.option("--density", default=1.18, show_default=True, type=float, help="Material density (g/cm^3) for the mass.")
+@click.option("--layer-height", default=0.2, show_default=True, type=float, help="Layer height (mm): print time and cusp map.")
+@click.option("--nozzle", default=0.4, show_default=True, type=float, help="Nozzle width (mm): walls must be >= 2x.")
+@click.option("--speed", default=40.0, show_default=True, type=float, help="Print speed (mm/s) for the print-time estimate.")
+def design_metrics_cmd(target, json_path, plots_dir, printability, distances, ranges, noise_px, plan_boards, density,
+                       layer_height, nozzle, speed) -> None:
+    """Figures of merit of TARGET (a scene, or a design alone with a camera at its viewpoint): stereo bands with
+    occlusion, common band, overlap, blind zone, depth and angular resolution, image fill, defocus, the monocular
+    rim view, mass and print time; refused rigs (blocked views, colliding solids, a wrong baseline) exit 3."""
+    from .serialize import write_json_atomic
+    from .sweep.metrics import MakeSettings, design_metrics, metrics_lines, metrics_target
+    from .sweep.plots import metrics_plots
+
+    make = MakeSettings(density_g_cm3=density, layer_height_mm=layer_height, nozzle_mm=nozzle, speed_mm_s=speed,
+                        line_width_mm=1.125 * nozzle)
+    m = design_metrics(metrics_target(target), _floats(distances, "--distances"), _floats(ranges, "--ranges"),
+                       noise_px=noise_px, make=make, printability=printability, plan_boards=plan_boards)
+    for line in metrics_lines(m):
+        click.echo(line)
+    if json_path:
+        write_json_atomic(json_path, m.to_dict())
+        click.echo(f"wrote {json_path}")
+    if plots_dir:
+        for f in metrics_plots(m, plots_dir):
+            click.echo(f"wrote {f}")
+    if not m.check["ok"]:
+        sys.exit(3)
+
+
+@main.command("sweep")
+@click.argument("spec_file", type=click.Path(exists=True, dir_okay=False))
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder (rerun: cached variants skipped).")
+@click.option("--scheduler", default="local", show_default=True, help="'local' (a Dask LocalCluster) or a scheduler address.")
+@click.option("--workers", default=2, show_default=True, type=int, help="Worker processes of the local cluster.")
+@click.option("--memory-limit", default="4GiB", show_default=True, help="Memory limit per local worker.")
+def sweep_cmd(spec_file, out_dir, scheduler, workers, memory_limit) -> None:
+    """Evaluate every variant of SPEC_FILE (a grid or list of design and scene fields, or an [optimise] study) at
+    its level (metrics, plan, render) on Dask; one row per variant in OUT/results.csv and .parquet, plots, and
+    every variant's run directory.  Exit 0 even when variants failed (they are rows with their reasons)."""
+    from .sweep.run import run_sweep
+
+    doc = run_sweep(spec_file, out_dir, scheduler=scheduler, workers=workers, memory_limit=memory_limit, echo=click.echo)
+    c = doc["counts"]
+    click.echo(f"{doc['name']}: {doc['variants']} variants in {doc['seconds']:.1f} s: {c.get('ok', 0)} ok, "
+               f"{c.get('failed', 0)} failed, {c.get('error', 0)} errors; {c.get('cached', 0)} cached, {c.get('ran', 0)} ran; "
+               f"{out_dir}/results.csv")
+
+
 @cad.command("export")
 @click.argument("design")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False), help="Output folder.")

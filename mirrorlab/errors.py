@@ -39,6 +39,10 @@ class DesignError(InputError):
     """A mirror design that is invalid or physically impossible."""
 
 
+class RigError(InputError):
+    """A rig or world that cannot work (camera inside the glass, board behind a wall, a view blocked, ...)."""
+
+
 class DeformationError(InputError):
     """A manufacturing deformation specification that is invalid."""
 

@@ -235,7 +235,11 @@ def test_embedded_cameras_follow_their_host_mirror_when_the_baseline_changes(tmp
     text = (Path(load_scene("jud2014-compact").source)).read_text()
     text = text.replace("vertex_mm = [0.0, 0.0, 45.0]", "vertex_mm = [0.0, 0.0, 60.0]")
     text = text.replace("vertex_mm = [0.0, 0.0, -45.0]", "vertex_mm = [0.0, 0.0, -60.0]")
-    text = text.replace("p0_mm = [41.0, 0.0, -72.0]", "p0_mm = [41.0, 0.0, -87.0]")
+    # the rest of the rig follows, or the rig check refuses it: the standoffs' ends, the rig 15 mm higher
+    # (the bottom mirror's back would enter the robot body), the stereo baseline (viewpoint to viewpoint)
+    text = text.replace("-72.0]", "-87.0]").replace(", 72.0]", ", 87.0]")
+    text = text.replace("position_mm = [0.0, 0.0, 175.0]", "position_mm = [0.0, 0.0, 190.0]")
+    text = text.replace("baseline_mm = 110.0", "baseline_mm = 140.0")
     p = tmp_path / "wide.toml"
     p.write_text(text)
     rr = realise(load_scene(p), deform=False, assembly=False)

@@ -38,7 +38,6 @@ from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
-from scipy import integrate
 
 from ..errors import DesignError
 from ..serialize import dataclass_from_dict, dataclass_to_dict
@@ -124,7 +123,9 @@ class ProfileDesign:
 class BodyDesign:
     """Printed body behind the reflective surface (mm).
 
-    The back face is the plane ``z = -depth``.  A flange ring of radius
+    The back face is the plane ``z = -depth``; ``depth = "auto"`` sizes it from the profile: the
+    smallest depth (rounded up to 0.1 mm) that leaves ``min_wall`` under the lowest surface point and over
+    the pocket, and keeps the flange below the surface's outer edge (:meth:`MirrorDesign.auto_depth_mm`).  A flange ring of radius
     ``flange_radius`` and thickness ``flange_thickness`` sits at the back with
     ``bolt_count`` through holes on ``bolt_circle_radius``.  A rectangular pocket
     ``pocket_width`` (x) by ``pocket_height`` (y), ``pocket_depth`` deep, opens
@@ -132,7 +133,7 @@ class BodyDesign:
     aperture bore joins it to the reflective surface.
     """
 
-    depth: float
+    depth: float | str
     flange_radius: float
     flange_thickness: float
     bolt_count: int = 0
@@ -190,8 +191,14 @@ class MirrorDesign:
     description: str = ""
     provenance: dict[str, str] = field(default_factory=dict)
     viewpoint_z_given: bool = field(init=False, default=True)
+    depth_auto: bool = field(init=False, default=False)
 
     def __post_init__(self) -> None:
+        if isinstance(self.body.depth, str):
+            if self.body.depth != "auto":
+                raise DesignError(f"must be a number (mm) or \"auto\", got {self.body.depth!r}", field="body.depth")
+            object.__setattr__(self, "body", dataclasses.replace(self.body, depth=self.auto_depth_mm()))
+            object.__setattr__(self, "depth_auto", True)
         at_focus = self.profile.r0 == 0.0 and self.viewpoint_z == self.profile.b + self.profile.c
         object.__setattr__(self, "viewpoint_z_given", self.viewpoint_z is not None and not at_focus)
         if self.viewpoint_z is None:
@@ -206,7 +213,9 @@ class MirrorDesign:
         which reads back as derived)."""
         d: dict[str, Any] = {"name": self.name, "description": self.description, "viewpoint_z": self.viewpoint_z,
                              "profile": dataclass_to_dict(self.profile), "body": dataclass_to_dict(self.body)}
-        if self.provenance:
+        if self.depth_auto:   # the value it resolved to, and that it was automatic
+            d["provenance"] = {**self.provenance, "body.depth": f"auto: {self.body.depth:g} mm (MirrorDesign.auto_depth_mm)"}
+        if self.provenance and "provenance" not in d:
             d["provenance"] = dict(self.provenance)
         return d
 
@@ -246,11 +255,29 @@ class MirrorDesign:
         """
         if "viewpoint_z" not in changes and not self.viewpoint_z_given:
             changes["viewpoint_z"] = None
+        if self.depth_auto and "body" not in changes:   # an automatic depth follows the profile
+            changes["body"] = dataclasses.replace(self.body, depth="auto")
         return dataclasses.replace(self, **changes)
+
+    def auto_depth_mm(self) -> float:
+        """The body depth ``body.depth = "auto"`` gives (mm): the smallest, rounded up to 0.1 mm, with
+        ``body.min_wall`` under the lowest surface point and over the pocket's ceiling, and the flange's
+        top no higher than the surface's outer edge."""
+        p, bd = self.profile, self.body
+        r = np.linspace(p.aperture_radius, p.outer_radius, 4001)
+        z = p.z(r)
+        need = [bd.min_wall - float(z.min()), bd.flange_thickness - float(p.z(p.outer_radius))]
+        if bd.has_pocket:
+            inside = r <= math.hypot(bd.pocket_width, bd.pocket_height) / 2.0
+            if inside.any():
+                need.append(bd.pocket_depth + bd.min_wall - float(z[inside].min()))
+        return math.ceil(max(need) * 10.0 - 1e-9) / 10.0
 
     # -- derived quantities ------------------------------------------------------------
     def revolved_volume_mm3(self) -> float:
         """Analytic volume (mm^3) of the body: revolved profile plus flange, minus pocket and bolt holes."""
+        from scipy import integrate
+
         p, bd = self.profile, self.body
         f = lambda r: 2.0 * math.pi * r * (float(p.z(r)) - bd.back_z)  # noqa: E731
         pts = [x for x in (p.rim_junction_radius, p.r0) if x is not None and p.aperture_radius < x < p.outer_radius]
@@ -268,6 +295,8 @@ class MirrorDesign:
 
     def surface_area_mm2(self) -> float:
         """Area (mm^2) of the reflective surface (for coating estimates)."""
+        from scipy import integrate
+
         p = self.profile
         f = lambda r: 2.0 * math.pi * r * math.sqrt(1.0 + float(p.derivs(r)[1]) ** 2)  # noqa: E731
         return integrate.quad(f, p.aperture_radius, p.outer_radius, limit=200)[0]

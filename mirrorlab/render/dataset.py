@@ -26,7 +26,7 @@ import numpy as np
 from dataclasses import dataclass, replace
 
 from ..dataset.format import DATASET_SCHEMA, Board, Frame, Manifest, Settings, ViewTruth
-from ..errors import InputError
+from ..errors import InputError, RigError
 from ..frames import apply_T, invert_T
 from ..provenance import redo_command
 from ..serialize import dataclass_to_dict
@@ -36,10 +36,6 @@ from ..scene.scene import Scene, load_scene
 __all__ = ["RigError", "check_rig", "render_dataset", "RenderRequest", "RenderSession", "film_window"]
 
 
-
-
-class RigError(InputError):
-    """A rig or world that cannot work (camera inside the glass, board behind a wall, ...)."""
 
 
 def check_rig(rr: RealRig) -> None:
@@ -83,6 +79,10 @@ def check_rig(rr: RealRig) -> None:
         if not np.all(room.contains(pts, 0.0)):
             raise RigError(f"target {t.name!r} is not inside the room (behind a wall)", field=f"world.targets[{i}]",
                            source=sc.source)
+    # the geometric check: views blocked, solids overlapping, a baseline that disagrees (scene/rigcheck.py)
+    from ..scene.rigcheck import check_rig_geometry
+
+    check_rig_geometry(rr).raise_if_refused()
 
 
 def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform_seed: int | None, deform: bool,
@@ -95,6 +95,7 @@ def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform
     from .sensor import NOISE_MODEL
 
     d = _without_new_defaults(scene.to_dict())
+    d["rig"]["baseline_mm"] = legacy_baseline_mm(scene)
     world, render = dict(d["world"]), dict(d["render"])
     # of the named placements only the one drawn from changes the images (a folder rendered before a
     # scene gained another protocol keeps its hash); nor does the name of the reports' protocol
@@ -102,8 +103,12 @@ def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform
     named = {k: v for k, v in (world.pop("placements", None) or {}).items() if k == scene.world.placement_name}
     if named:
         world["placements"] = named
-    # a band's detector noise is the planner's figure, not something the renderer uses
+    # a band's detector noise is the planner's figure, not something the renderer uses; nor does the
+    # number of draws a placement may take change a drawn pose (draws are seeded in sequence): it stands
+    # at 300, its value when the first datasets were made, so that their hashes hold
     for pl in [world.get("placement")] + list((world.get("placements") or {}).values()):
+        if pl:
+            pl["max_tries"] = LEGACY_MAX_TRIES
         for band in (pl or {}).get("bands") or []:
             band.pop("detector_noise_px", None)
     cfg: dict[str, Any] = {}
@@ -123,7 +128,9 @@ def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform
         # rough chrome changed the images of deformed mirrors: a folder rendered before (smooth
         # mirrors, same scene and spec) must not be resumed with these
         cfg["mirror_bsdf"] = rough
-    return {"rig": _config_rig(rr.to_dict()), "rig_parts": d["rig"].get("parts", []), "world": world, "sensor": d["sensor"],
+    # what a part is attached to changes no image (the rig check reads it)
+    parts = [{k: v for k, v in p.items() if k != "attached_to"} for p in d["rig"].get("parts", [])]
+    return {"rig": _config_rig(rr.to_dict()), "rig_parts": parts, "world": world, "sensor": d["sensor"],
             "noise_model": NOISE_MODEL, "render": render, "scale": scale, "spp": spp, "seed": seed,
             "deform": deform, "assembly": assembly, **cfg}
 
@@ -142,9 +149,27 @@ def _config_rig(rig: dict[str, Any]) -> dict[str, Any]:
     return {**rig, "mirrors": mirrors}
 
 
+#: ``world.placement.max_tries`` as the configuration records it, whatever its value (see :func:`_config`)
+LEGACY_MAX_TRIES = 300
+
+
+def legacy_baseline_mm(scene: Scene) -> float | None:
+    """``rig.baseline_mm`` as the configuration records it: the baseline changes no image, so the
+    configuration keeps the distance between the first two mirrors' nominal vertices that the seed
+    scenes' field held when their first datasets were made (the field is viewpoint to viewpoint now);
+    None where the scene declares no baseline."""
+    if scene.rig.baseline_mm is None or len(scene.rig.mirrors) < 2:
+        return scene.rig.baseline_mm
+    from ..design.presets import load_design
+
+    a, b = (scene.rig.T_rig_mirror(m.name, load_design(scene.design_ref(m.name)))[:3, 3] for m in scene.rig.mirrors[:2])
+    return round(float(np.linalg.norm(a - b)), 6)
+
+
 #: scene fields added after datasets were made, with the value that means "as before": while a field
 #: holds it, it is left out of the configuration, so those datasets keep their config hash and resume
 NEW_FIELD_DEFAULTS: dict[str, dict[str, Any]] = {"rig.cameras": {"f_number": None, "focus_distance_mm": None},
+                                                 "rig.mirrors": {"viewpoint_mm": None},
                                                  "world": {"placements": {}, "placement_name": ""},
                                                  "world.placement": {"bands": []}, "world.placements.*": {"bands": []}}
 

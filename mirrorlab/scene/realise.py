@@ -145,7 +145,7 @@ def realise(scene: Scene, scale: float = 1.0, deform: bool | None = None, assemb
         # each mirror is made by its own manufacturing class (the scene's [deformation] spec unless it names one)
         deformation = Deformation(design, spec_of(mm.name)) if use_def else None
         surf = deformation.ground_truth() if deformation is not None else DesignSurface.of(design)
-        T_nom = T_world_rig @ mm.T_rig_mirror
+        T_nom = T_world_rig @ rig.T_rig_mirror(mm.name, design)
         T_act = T_nom @ (asm.T_nominal_actual(f"mirror:{mm.name}") if asm else np.eye(4))
         mirrors[mm.name] = RealMirror(mm.name, design, surf, T_act, T_nom, deformation,
                                       Path(mm.manufacturing).stem if use_def and mm.manufacturing is not None else None)
@@ -186,13 +186,27 @@ def _nominal_focus_choice(scene: Scene, cm, f_number: float, design: MirrorDesig
     from ..frames import invert_T
     from ..geometry.lens import band_points, default_focus
 
-    surf = DesignSurface.of(design)
-    r = (design.profile.stereo_inner_radius, design.profile.outer_radius)
+    import json
+
     T = T_mirror_cam(T_world_mirror_nom, T_world_cam_nom)
     up = invert_T(T_world_mirror_nom)[:3, :3] @ scene.rig.T_world_rig[:3, 2]
-    el = tuple(math.radians(v) for v in scene.stereo.panorama_elevation_deg)
-    X = band_points(surf, T, r, band_distances_mm(scene), elevation_rad=el, up_mirror=up)
-    return default_focus(surf, cm.intrinsics(), T, X, r, ThinLens.unfocused(cm.focal_mm, f_number))
+    # the same camera on the same design at the same relative pose (two identical sensors) gives the
+    # same choice: solved once per process
+    key = json.dumps([design.to_dict(), cm.intrinsics().to_dict(), np.round(T, 12).tolist(), np.round(up, 12).tolist(),
+                      list(scene.stereo.panorama_elevation_deg), list(band_distances_mm(scene)), cm.focal_mm, f_number],
+                     sort_keys=True, default=str)
+    if key not in _FOCUS_CACHE:
+        surf = DesignSurface.of(design)
+        r = (design.profile.stereo_inner_radius, design.profile.outer_radius)
+        el = tuple(math.radians(v) for v in scene.stereo.panorama_elevation_deg)
+        X = band_points(surf, T, r, band_distances_mm(scene), elevation_rad=el, up_mirror=up)
+        _FOCUS_CACHE[key] = default_focus(surf, cm.intrinsics(), T, X, r, ThinLens.unfocused(cm.focal_mm, f_number))
+        while len(_FOCUS_CACHE) > 256:
+            _FOCUS_CACHE.pop(next(iter(_FOCUS_CACHE)))
+    return _FOCUS_CACHE[key]
+
+
+_FOCUS_CACHE: dict[str, Any] = {}
 
 
 def _rounded_focus(choice) -> float:

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..frames import make_T, rotation_from_rotvec
+from ..design.mirror import MirrorDesign
 from ..geometry.camera import PinholeCamera
 
 #: colour filter arrays a camera may have (the top-left 2 x 2 pixels, row by row)
@@ -49,30 +50,48 @@ def _vec3(v, name: str) -> np.ndarray:
 
 @dataclass(frozen=True)
 class MirrorMount:
-    """A mirror of the rig: its design (preset name or file) and nominal pose in the rig frame.
+    """A mirror of the rig: its design (preset name, file, or a :class:`~mirrorlab.design.mirror.MirrorDesign`
+    object, written inline in a scene file as a table) and nominal pose in the rig frame.
 
-    ``axis``: direction of the mirror's ``+z`` (towards the camera viewing it)
-    in rig coordinates; ``vertex_mm``: position of the mirror frame origin.
+    ``axis``: direction of the mirror's ``+z`` (towards the camera viewing it) in rig coordinates.
+    Position: ``vertex_mm`` (the mirror frame's origin), or ``viewpoint_mm`` (where its viewpoint goes:
+    the design's inner focus ``z = b - c`` on its axis; the vertex follows), or neither when the rig gives
+    ``baseline_mm``: then the rig is stacked on its ``z`` axis with the first mirror's viewpoint at
+    ``+baseline/2`` and the second's at ``-baseline/2`` (see :meth:`Rig.T_rig_mirror`).
     ``manufacturing``: how it was made, a manufacturing class (a spec in ``cad/deformations/`` by
     name, or a path relative to the scene file); None: the scene's ``[deformation] spec``.
     """
 
     name: str
-    design: str
-    vertex_mm: tuple[float, float, float]
+    design: str | MirrorDesign
+    vertex_mm: tuple[float, float, float] | None = None
     axis: tuple[float, float, float] = (0.0, 0.0, 1.0)
     clocking_deg: float = 0.0
     material: str = "Cr"
     manufacturing: str | None = None
+    viewpoint_mm: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
         a = _vec3(self.axis, "axis")
         if np.linalg.norm(a) < 1e-9:
             raise InputError("axis must not be zero", field="axis")
+        if self.vertex_mm is not None and self.viewpoint_mm is not None:
+            raise InputError("give vertex_mm or viewpoint_mm, not both", field="viewpoint_mm")
+        for name in ("vertex_mm", "viewpoint_mm"):
+            if getattr(self, name) is not None:
+                _vec3(getattr(self, name), name)
+
+    @property
+    def R_rig_mirror(self) -> np.ndarray:
+        return frame_from_axis(np.array(self.axis), math.radians(self.clocking_deg))
 
     @property
     def T_rig_mirror(self) -> np.ndarray:
-        return make_T(frame_from_axis(np.array(self.axis), math.radians(self.clocking_deg)), np.array(self.vertex_mm))
+        """The nominal pose from ``vertex_mm`` (a mount placed by its viewpoint needs its design: use
+        :meth:`Rig.T_rig_mirror`)."""
+        if self.vertex_mm is None:
+            raise InputError("placed by its viewpoint: its pose needs the design (Rig.T_rig_mirror)", field="vertex_mm")
+        return make_T(self.R_rig_mirror, np.array(self.vertex_mm))
 
 
 @dataclass(frozen=True)
@@ -176,7 +195,9 @@ class Part:
     """A non-reflective occluder: ``cylinder`` (``p0_mm`` to ``p1_mm``, ``radius_mm``) or
     ``box`` (``centre_mm``, ``size_mm``, axis-aligned in its ``frame``), in the ``rig`` or ``world`` frame.
 
-    ``shade``: its self-lit grey level (0 black .. 1 white).
+    ``shade``: its self-lit grey level (0 black .. 1 white).  ``attached_to``: the part it is fixed to,
+    ``camera:NAME``, ``mirror:NAME`` or ``part:NAME`` (a holder's arm screwed to a camera body): the rig
+    check accepts that the two touch or overlap.
     """
 
     name: str
@@ -189,6 +210,8 @@ class Part:
     size_mm: tuple[float, float, float] = (1.0, 1.0, 1.0)
     shade: float = 0.15
     note: str = ""
+    attached_to: str = ""
+
 
     def __post_init__(self) -> None:
         if self.kind not in ("cylinder", "box"):
@@ -199,6 +222,8 @@ class Part:
             raise InputError("a cylinder needs radius_mm > 0 and p0_mm != p1_mm", field="radius_mm")
         if self.kind == "box" and min(self.size_mm) <= 0:
             raise InputError("a box needs positive size_mm", field="size_mm")
+        if self.attached_to and self.attached_to.split(":")[0] not in ("camera", "mirror", "part"):
+            raise InputError(f"must be camera:NAME, mirror:NAME or part:NAME, got {self.attached_to!r}", field="attached_to")
 
 
 @dataclass(frozen=True)
@@ -211,7 +236,7 @@ class Rig:
     parts: tuple[Part, ...] = ()
     position_mm: tuple[float, float, float] = (0.0, 0.0, 0.0)
     yaw_deg: float = 0.0
-    baseline_mm: float | None = None
+    baseline_mm: float | None = None     # stereo baseline: viewpoint to viewpoint (checked by the rig check)
     description: str = ""
 
     def __post_init__(self) -> None:
@@ -232,6 +257,30 @@ class Rig:
             if c.mirror not in names:
                 raise InputError(f"camera {c.name!r} views mirror {c.mirror!r}, which the rig does not have "
                                  f"(mirrors: {', '.join(names)})", field=f"cameras[{i}].mirror")
+        unplaced = [i for i, m in enumerate(self.mirrors) if m.vertex_mm is None and m.viewpoint_mm is None]
+        if unplaced:
+            if self.baseline_mm is None or len(self.mirrors) != 2 or len(unplaced) != 2:
+                raise InputError("give vertex_mm or viewpoint_mm (or, for a rig of two mirrors neither of which has "
+                                 "one, the rig's baseline_mm: stacked on the rig's z axis)",
+                                 field=f"mirrors[{unplaced[0]}].vertex_mm")
+            if not self.baseline_mm > 0:
+                raise InputError(f"must be > 0, got {self.baseline_mm}", field="baseline_mm")
+
+    def T_rig_mirror(self, name: str, design) -> np.ndarray:
+        """Nominal ``(4, 4)`` pose of mirror ``name`` in the rig frame (mm), ``design`` its
+        :class:`~mirrorlab.design.mirror.MirrorDesign` (for a mount placed by its viewpoint: the vertex is
+        the viewpoint less ``(b - c)`` along the axis)."""
+        i = next(i for i, m in enumerate(self.mirrors) if m.name == name)
+        m = self.mirrors[i]
+        if m.vertex_mm is not None:
+            return m.T_rig_mirror
+        R = m.R_rig_mirror
+        p = design.profile
+        if m.viewpoint_mm is not None:
+            v = np.array(m.viewpoint_mm, float)
+        else:   # stacked by the baseline: first mirror's viewpoint up, second's down
+            v = np.array([0.0, 0.0, (0.5 if i == 0 else -0.5) * float(self.baseline_mm)])
+        return make_T(R, v - R[:, 2] * (p.b - p.c))
 
     @property
     def T_world_rig(self) -> np.ndarray:

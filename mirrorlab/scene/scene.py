@@ -273,9 +273,12 @@ class Scene:
         m = self.rig.mirror(mirror)
         return m.manufacturing if m.manufacturing is not None else self.deformation.spec
 
-    def design_ref(self, mirror_name: str) -> str:
-        """Design reference of a mirror, resolved relative to the scene file when it is a path."""
+    def design_ref(self, mirror_name: str):
+        """Design reference of a mirror, resolved relative to the scene file when it is a path (a design
+        given as an object or an inline table is returned as the object)."""
         ref = self.rig.mirror(mirror_name).design
+        if not isinstance(ref, str):
+            return ref
         p = self.base_dir() / ref
         return str(p) if ref.endswith(".toml") and p.is_file() else ref
 

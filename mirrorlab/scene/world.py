@@ -162,7 +162,8 @@ class BoardPlacement:
     and ``roll_deg``.  A pose is kept when at least ``min_visible_fraction``
     of the corners are visible in *every* camera with image squares of at
     least ``min_square_px`` (at full resolution); after ``max_tries`` draws
-    without one, the dataset is refused.
+    without one, the dataset is refused with the reasons counted (40 by default: the seed rigs' datasets
+    needed at most 6; a rig that cannot see a whole board should fail in seconds, not minutes).
 
     ``bands``: a protocol of several distance / elevation bands (e.g. near boards at 0.2-0.45 m over
     the whole stereo band beside far ones); frame ``k`` is drawn in band :meth:`band_index` ``(k)``,
@@ -180,7 +181,7 @@ class BoardPlacement:
     roll_deg: float = 20.0
     min_visible_fraction: float = 1.0
     min_square_px: float = 6.0
-    max_tries: int = 300
+    max_tries: int = 40
     bands: tuple[PlacementBand, ...] = ()
 
     def __post_init__(self) -> None:
