@@ -10,6 +10,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ..atomic import atomic_path
+from ..geometry.solids import PRINT_ORIENTATION
 from ..design.mirror import MirrorDesign
 from ..serialize import write_json_atomic
 
@@ -90,6 +91,12 @@ def export_design(
     stl = out / f"{name}.stl"
     with atomic_path(stl) as tmp_stl:
         tmp_stl.write_bytes(mesh.export(file_type="stl"))
+    # the same mesh where a slicer wants it: back face on the bed, reflective surface up
+    printable = mesh.copy()
+    printable.apply_translation([0.0, 0.0, float(design.body.depth)])
+    print_stl = out / f"{name}.print.stl"
+    with atomic_path(print_stl) as tmp_stl:
+        tmp_stl.write_bytes(printable.export(file_type="stl"))
     t_stl = time.perf_counter() - t2
 
     analytic = design.revolved_volume_mm3()
@@ -97,8 +104,10 @@ def export_design(
     summary: dict[str, Any] = {
         "schema": "mirrorlab.cad-export/1",
         "design": design.to_dict(),
-        "files": {"step": step.name, "stl": stl.name},
+        "files": {"step": step.name, "stl": stl.name, "print_stl": print_stl.name},
         "units": "mm (mirror frame: z = mirror axis towards the viewing camera, origin at the vertex)",
+        "print_stl": {"file": print_stl.name, "orientation": PRINT_ORIENTATION,
+                      "note": "the STL translated by body.depth along z; STEP and the other STL stay in the mirror frame"},
         "tessellation": {"tolerance_mm": tolerance, "angular_tolerance_rad": angular_tolerance,
                          "triangles": int(len(mesh.faces)), "vertices": int(len(mesh.vertices)),
                          "degenerate_pole_triangles_dropped": n_degenerate},

@@ -6,14 +6,37 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 
+from ..geometry.solids import PRINT_ORIENTATION
 from ..io.exr import write_heightfield_exr
 from ..plots import deviation_stats, plot_deviation_map
 from ..serialize import write_json_atomic
 from ..surfaces.mesh import surface_mesh
 from .manufacturing import Deformation
 
-__all__ = ["write_deformation_products"]
+__all__ = ["write_deformation_products", "write_print_body"]
+
+def write_print_body(design, path: str | Path, surface=None, n_r: int = 192, n_phi: int = 768) -> dict[str, Any]:
+    """Write ``design``'s body as a binary STL in the print orientation (:data:`PRINT_ORIENTATION`), its
+    reflective top ``surface`` (None: the design's profile); return what the summary says of it."""
+    import trimesh
+
+    from ..atomic import atomic_path
+    from ..frames import make_T
+    from ..geometry import solids
+
+    body = solids.transformed(solids.mirror_body(design, surface=surface, n_r=n_r, n_phi=n_phi),
+                              make_T(None, [0.0, 0.0, float(design.body.depth)]))
+    v, f = solids.to_mesh(body)
+    m = trimesh.Trimesh(v, f, process=False)
+    with atomic_path(Path(path)) as tmp:
+        tmp.write_bytes(m.export(file_type="stl"))
+    return {"file": Path(path).name, "orientation": PRINT_ORIENTATION, "watertight": bool(m.is_watertight),
+            "winding_consistent": bool(m.is_winding_consistent), "manifold": solids.is_manifold(body),
+            "volume_mm3": float(m.volume), "volume_design_mm3": design.revolved_volume_mm3(),
+            "triangles": int(len(f)), "grid": [n_r, n_phi], "bounds_mm": np.asarray(m.bounds).tolist(),
+            "surface": "the design's profile" if surface is None else "the deformed (ground-truth) surface"}
 
 
 def write_deformation_products(
@@ -31,6 +54,10 @@ def write_deformation_products(
     * ``STEM.heightfield.exr``: the ground-truth height field (design base + ``dz`` grid),
     * ``STEM.surface.ply``: render mesh with analytic per-vertex normals,
     * ``STEM.surface.stl``: the same surface for CAD viewers (no normals),
+    * ``STEM.body.stl``: the as-built mirror as a watertight body (the printed body with this deformed
+      reflective surface on top; pocket and bolt holes cut), in the print orientation a slicer expects:
+      mm, ``+z`` the build direction (the mirror's axis), the back face on the bed at ``z = 0``, the
+      reflective surface up (:data:`PRINT_ORIENTATION`; with ``write_stl``),
     * ``STEM.deviation.png``: deviation map like Jud et al. Fig. 10.
     """
     out = Path(out_dir)
@@ -52,9 +79,12 @@ def write_deformation_products(
     n_r, n_phi = mesh_resolution
     mesh = surface_mesh(hf, p.inner_radius, p.outer_radius, n_r, n_phi)
     mesh.write(out / files["mesh_ply"])
+    body_info = None
     if write_stl:
         files["mesh_stl"] = f"{stem}.surface.stl"
         mesh.write(out / files["mesh_stl"])
+        files["body_stl"] = f"{stem}.body.stl"
+        body_info = write_print_body(d.design, out / files["body_stl"], surface=hf, n_r=min(n_r, 192), n_phi=min(n_phi, 768))
     # printed mirrors on Jud et al.'s fixed +-0.25 mm scale (comparable plots); unsanded ones (a commercial form
     # error of a few um) on their own scale, which would otherwise be blank
     vmax = 0.25 if d.spec.sanding is not None else max(1e-6, 1.05 * float(stats["asym_max_abs_mm"]))
@@ -65,6 +95,7 @@ def write_deformation_products(
         "files": files,
         "grid": {"n_r": hf.shape[0], "n_phi": hf.shape[1], "r_min_mm": hf.r_min, "r_max_mm": hf.r_max},
         "mesh": {"n_r": n_r, "n_phi": n_phi, "vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces))},
+        **({"body": body_info} if body_info else {}),
         "stats": stats,
         "heightfield_interpolation_error": interp,
         "warnings": d.resolution_warnings(hf, error=interp),

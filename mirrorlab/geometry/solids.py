@@ -15,8 +15,13 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["mirror_outline_rz", "mirror_body", "from_mesh", "summary", "cylinder", "box", "transformed", "overlap_mm3", "to_mesh", "volume_mm3",
+__all__ = ["PRINT_ORIENTATION", "mirror_outline_rz", "mirror_body", "from_mesh", "summary", "cylinder", "box", "transformed", "overlap_mm3", "to_mesh", "volume_mm3",
            "is_manifold"]
+
+
+#: how a print-ready STL is placed (stated in every summary that writes one)
+PRINT_ORIENTATION = ("mm; +z is the build direction and the mirror's axis; the back face lies on the bed at z = 0; "
+                     "the reflective surface faces up (no support on it)")
 
 
 def _m():
