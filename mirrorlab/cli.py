@@ -168,13 +168,15 @@ def design_metrics_cmd(target, json_path, plots_dir, printability, distances, ra
 @click.option("--scheduler", default="local", show_default=True, help="'local' (a Dask LocalCluster) or a scheduler address.")
 @click.option("--workers", default=2, show_default=True, type=int, help="Worker processes of the local cluster.")
 @click.option("--memory-limit", default="4GiB", show_default=True, help="Memory limit per local worker.")
-def sweep_cmd(spec_file, out_dir, scheduler, workers, memory_limit) -> None:
+@click.option("--limit", default=None, type=int, help="Only the first N variants (or trials): a quick try of a spec.")
+def sweep_cmd(spec_file, out_dir, scheduler, workers, memory_limit, limit) -> None:
     """Evaluate every variant of SPEC_FILE (a grid or list of design and scene fields, or an [optimise] study) at
     its level (metrics, plan, render) on Dask; one row per variant in OUT/results.csv and .parquet, plots, and
     every variant's run directory.  Exit 0 even when variants failed (they are rows with their reasons)."""
     from .sweep.run import run_sweep
 
-    doc = run_sweep(spec_file, out_dir, scheduler=scheduler, workers=workers, memory_limit=memory_limit, echo=click.echo)
+    doc = run_sweep(spec_file, out_dir, scheduler=scheduler, workers=workers, memory_limit=memory_limit, echo=click.echo,
+                    limit=limit)
     c = doc["counts"]
     click.echo(f"{doc['name']}: {doc['variants']} variants in {doc['seconds']:.1f} s: {c.get('ok', 0)} ok, "
                f"{c.get('failed', 0)} failed, {c.get('error', 0)} errors; {c.get('cached', 0)} cached, {c.get('ran', 0)} ran; "

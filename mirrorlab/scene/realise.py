@@ -199,7 +199,10 @@ def _nominal_focus_choice(scene: Scene, cm, f_number: float, design: MirrorDesig
         surf = DesignSurface.of(design)
         r = (design.profile.stereo_inner_radius, design.profile.outer_radius)
         el = tuple(math.radians(v) for v in scene.stereo.panorama_elevation_deg)
-        X = band_points(surf, T, r, band_distances_mm(scene), elevation_rad=el, up_mirror=up)
+        try:
+            X = band_points(surf, T, r, band_distances_mm(scene), elevation_rad=el, up_mirror=up)
+        except ValueError:   # a design that does not image the scene's band (a sweep's variant): its whole stereo part
+            X = band_points(surf, T, r, band_distances_mm(scene), up_mirror=up)
         _FOCUS_CACHE[key] = default_focus(surf, cm.intrinsics(), T, X, r, ThinLens.unfocused(cm.focal_mm, f_number))
         while len(_FOCUS_CACHE) > 256:
             _FOCUS_CACHE.pop(next(iter(_FOCUS_CACHE)))

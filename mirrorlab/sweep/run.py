@@ -240,25 +240,32 @@ def _write_parquet(rows: list[dict[str, Any]], out: Path) -> None:
 
 
 def run_sweep(spec: str | Path | SweepSpec, out: str | Path, scheduler: str = "local", workers: int = 2,
-              memory_limit: str = "4GiB", echo: Callable[[str], None] | None = None, progress: bool = True) -> dict[str, Any]:
-    """Run ``spec`` into ``out`` (see the module's docstring); returns ``sweep.json``'s document."""
+              memory_limit: str = "4GiB", echo: Callable[[str], None] | None = None, progress: bool = True,
+              limit: int | None = None) -> dict[str, Any]:
+    """Run ``spec`` into ``out`` (see the module's docstring); returns ``sweep.json``'s document.  ``limit``:
+    only the first that many variants (or trials): a quick try of a spec."""
     from tqdm import tqdm
 
     say = echo or (lambda m: None)
     sp = spec if isinstance(spec, SweepSpec) else load_spec(spec)
+    if limit is not None and sp.optimise is not None:
+        import dataclasses
+
+        sp = dataclasses.replace(sp, optimise=dataclasses.replace(sp.optimise, trials=min(sp.optimise.trials, limit)))
     out = Path(out)
     (out / "variants").mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     opts = sp.options[sp.level] if sp.level == "metrics" else {**sp.options[sp.level], "metrics": sp.options["metrics"]}
     cl = _Cluster(scheduler, workers, memory_limit, say)
     rows: list[dict[str, Any]] = []
-    counts = {"ok": 0, "failed": 0, "error": 0, "cached": 0, "ran": 0}
+    counts = {"ok": 0, "failed": 0, "error": 0, "cached": 0, "ran": 0, "rejected": 0}
 
     def record(r: Mapping[str, Any], cached: bool, index: int, trial: int | None = None) -> dict[str, Any]:
         row = _row(sp, r, cached, index, trial)
         rows.append(row)
         counts[r["status"]] = counts.get(r["status"], 0) + 1
-        counts["cached" if cached else "ran"] += 1
+        # rejected: the variant's scene could not be built (nothing ran, nothing to cache)
+        counts["rejected" if r.get("hash") is None else "cached" if cached else "ran"] += 1
         _write_table(sorted(rows, key=lambda x: x["variant"]), out)
         return row
 
@@ -273,7 +280,7 @@ def run_sweep(spec: str | Path | SweepSpec, out: str | Path, scheduler: str = "l
 
     try:
         if sp.optimise is None:
-            points = sp.points()
+            points = sp.points()[:limit] if limit is not None else sp.points()
             say(f"sweep {sp.name}: {len(points)} variants at level {sp.level}")
             todo = []
             bar = tqdm(total=len(points), desc=f"sweep {sp.name}", unit="variant", file=sys.stderr, disable=not progress)
@@ -325,7 +332,7 @@ def run_sweep(spec: str | Path | SweepSpec, out: str | Path, scheduler: str = "l
         plots = [p.name for p in sweep_plots(rows, [p for p in sp.params], figs, out, sp.pareto)]
     doc = {"rows_digest": digest, "schema": SWEEP_SCHEMA, "name": sp.name, "spec": sp.raw, "spec_file": sp.source, "level": sp.level,
            "variants": len(rows), "counts": counts, "seconds": time.perf_counter() - t0,
-           "cluster_start_seconds": cl.start_seconds, "scheduler": scheduler, "workers": workers,
+           "cluster_start_seconds": cl.start_seconds, "scheduler": scheduler, "workers": workers, "limit": limit,
            "files": ["results.csv", "results.parquet", *plots], "redo": f"mirrorlab sweep {sp.source} --out {out}"}
     write_json_atomic(out / "sweep.json", doc)
     return doc
@@ -370,7 +377,7 @@ def _optimise(sp: SweepSpec, out: Path, opts, cl: _Cluster, prepare, record, say
         return None if any(x is None or not math.isfinite(float(x)) for x in v) else [float(x) for x in v]
 
     def tell(trial, r):
-        study.set_trial_user_attr(trial.number, "result", {k: v for k, v in r.items() if k != "traceback"})
+        trial.set_user_attr("result", {k: v for k, v in r.items() if k != "traceback"})
         v = values(r)
         study.tell(trial, v if v is not None else None, state=TrialState.COMPLETE if v is not None else TrialState.FAIL)
 

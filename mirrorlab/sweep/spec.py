@@ -19,7 +19,8 @@ Dotted names address any field of the scene file (``rig.baseline_mm``, ``world.b
 ``rig.cameras[0].focal_mm``; a list of named tables by name, ``rig.parts.standoff-0.p0_mm[2]``, ``*``
 matching several) or of a mirror's design (``design.top.profile.a``, ``design.*.body.depth``).  A string
 value that starts with ``=`` is an arithmetic expression (``+ - * / **``, parentheses,
-``min``/``max``/``sqrt``/``abs``) of the variant's parameters by their dotted names.  Errors name the spec file and field.
+``min``/``max``/``sqrt``/``abs``) of the variant's parameters by their dotted names; ``"= none"`` in
+``[set]`` leaves a field out (``"rig.mirrors.*.vertex_mm" = "= none"``: the rig is stacked by its baseline).  Errors name the spec file and field.
 
 ``[metrics]``, ``[plan]`` and ``[render]`` hold each level's options; ``[report]`` the figures kept in
 the table (``figures``) and the Pareto objectives (``pareto = [["pair.overlap_deg", "max"], ...]``);
@@ -331,12 +332,18 @@ def variant_scene_dict(spec: SweepSpec, params: Mapping[str, Any]) -> dict[str, 
         apply_fields(d, designs, params)
         resolved = {}
         for k, v in spec.set_fields.items():
-            resolved[k] = evaluate(v, params, where=f"set.{k}") if _is_expression(v, params) else v
+            if isinstance(v, str) and v.strip().lower() in ("= none", "=none"):
+                resolved[k] = None          # the field left out (e.g. vertex_mm, so the rig stacks by its baseline)
+            else:
+                resolved[k] = evaluate(v, params, where=f"set.{k}") if _is_expression(v, params) else v
         apply_fields(d, designs, resolved)
     except InputError as e:
         raise InputError(e.message, field=e.field, source=spec.source) from None
     for i, m in enumerate(d["rig"]["mirrors"]):
         m["design"] = designs[m["name"]]
+    from ..scene.scene import Scene
+
+    Scene.from_dict(d, source=f"{spec.source or spec.name}: variant {dict(params)}")   # refused here, naming the field
     return d
 
 
