@@ -600,6 +600,19 @@ def report_jud_fit(out_dir, work_dir, noise_px, sections, fit_seeds, verify_seed
     click.echo(f"wrote {out_dir}/jud-table1.md, jud-table1.json")
 
 
+@report.command("design")
+@click.option("--out", "out_dir", default="results/design", show_default=True, type=click.Path(file_okay=False))
+@click.option("--workers", default=2, show_default=True, type=int)
+def report_design(out_dir: str, workers: int) -> None:
+    """The design loop's results: the seed rigs' figures of merit and the example sweeps (results/design/design.md)."""
+    from .reports.design import design_report
+
+    doc = design_report(out_dir, workers=workers, echo=lambda m: click.echo(f"  {m}", err=True))
+    for name, s in doc["sweeps"].items():
+        click.echo(f"{name}: {s['variants']} variants, {s['counts']}")
+    click.echo(f"wrote {out_dir}/design.md, design.json")
+
+
 @report.command("depth")
 @click.option("--out", "out_dir", default="results/depth", show_default=True, type=click.Path(file_okay=False))
 @click.option("--work", "work_dir", default="runs/depth", show_default=True, type=click.Path(file_okay=False),

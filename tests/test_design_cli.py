@@ -6,6 +6,7 @@ import json
 import re
 from pathlib import Path
 
+import pytest
 from click.testing import CliRunner
 
 from mirrorlab.cli import main
@@ -34,3 +35,40 @@ def test_scene_describe_writes_its_figures_as_json(tmp_path):
     d = json.loads(out.read_text())
     assert d["schema"] == "mirrorlab.scene-describe/1" and set(d["cameras"]) == {"bottom", "top"}
     assert d["overlap"]["distance_mm"] == 1000.0
+
+
+def test_design_metrics_writes_json_and_plots_and_exits_3_for_a_refused_rig(tmp_path):
+    from mirrorlab.scene import load_scene
+    from mirrorlab.sweep.metrics import DesignMetrics
+
+    out = tmp_path / "m.json"
+    r = CliRunner().invoke(main, ["design", "metrics", "jud2014-compact", "--json", str(out), "--plots", str(tmp_path / "p")])
+    assert r.exit_code == 0, r.output
+    assert "common band -9..+9 deg" in r.output and "baseline 110.0 mm" in r.output
+    m = DesignMetrics.from_dict(json.loads(out.read_text()))
+    assert m.pair["baseline_mm"] == 110.0 and m.check["ok"]
+    assert {p.name for p in (tmp_path / "p").iterdir()} == {"metrics.coverage.png", "metrics.depth.png", "metrics.resolution.png"}
+    # a design alone: a camera at its viewpoint, no pair
+    r = CliRunner().invoke(main, ["design", "metrics", "vstone-vs-c450mr"])
+    assert r.exit_code == 0 and "vstone-vs-c450mr-alone" in r.output and "pair" not in r.output, r.output
+    # the compact rig with the old vertex-to-vertex figure as its baseline: refused, exit 3, the field named
+    bad = tmp_path / "bad.toml"
+    bad.write_text(Path(load_scene("jud2014-compact").source).read_text().replace("baseline_mm = 110.0", "baseline_mm = 90.0"))
+    r = CliRunner().invoke(main, ["design", "metrics", str(bad)])
+    assert r.exit_code == 3, r.output
+    assert "REFUSED" in r.output and "rig.baseline_mm" in r.output
+
+
+@pytest.mark.cad
+def test_design_metrics_printability_checks_the_exported_stl():
+    """Jud's bottom mirror: watertight; its thinnest wall is the 2.3 mm of flange outside a bolt hole (45 - 41 -
+    1.7 mm, the design's own clearance), found by the inward rays within their sampling; overhangs: the pocket's
+    ceiling (a 36 x 34 mm bridge, less the 8 mm bore) at least; cusp height at most the layer height."""
+    from mirrorlab.sweep.metrics import MakeSettings, design_metrics, single_mirror_scene
+
+    m = design_metrics(single_mirror_scene("jud2014-bottom"), printability=True, make=MakeSettings(layer_height_mm=0.1))
+    p = m.printability["mirror"]
+    assert p["watertight"] and p["winding_consistent"] and abs(p["volume_error_percent"]) < 0.1
+    assert p["wall_thickness"]["ok"] and 2.3 - 1e-3 <= p["wall_thickness"]["min_mm"] < 4.0
+    assert p["overhang"]["area_mm2"] >= 36 * 34 - 3.15 * 16
+    assert p["cusp"]["max_um"] <= 100.0 + 1e-6 and p["cusp"]["min_um"] > 0

@@ -293,7 +293,7 @@ def test_blind_zone_and_overlap_heights_against_a_brute_force_ray_cast():
     rho = np.geomspace(edge, 20000.0, 73)
     step = rho[1] / rho[0]
     checked = 0
-    for b in m.pair["blind_zone"][::6]:
+    for b in m.pair["blind_zone"][1::3]:
         e = math.radians(b["elevation_deg"])
         X = centre + rho[:, None] * (math.cos(e) * u + math.sin(e) * np.array([0.0, 0.0, 1.0]))
         inside = rr.scene.world.room.contains(X, 1.0)

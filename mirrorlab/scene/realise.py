@@ -26,7 +26,8 @@ from ..surfaces.design import DesignSurface
 from ..geometry.camera import PinholeCamera
 from .scene import Scene
 
-__all__ = ["RealMirror", "RealCamera", "RealRig", "realise", "default_focus_mm", "focus_choice", "band_distances_mm"]
+__all__ = ["RealMirror", "RealCamera", "RealRig", "realise", "default_focus_mm", "focus_choice", "band_distances_mm",
+           "quick_focus_mm"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -178,9 +179,10 @@ def band_distances_mm(scene: Scene) -> tuple[float, ...]:
 
 
 def _nominal_focus_choice(scene: Scene, cm, f_number: float, design: MirrorDesign, T_world_mirror_nom: np.ndarray,
-                          T_world_cam_nom: np.ndarray):
+                          T_world_cam_nom: np.ndarray, n_grid: int = 400):
     """:class:`~mirrorlab.geometry.lens.FocusChoice` of camera ``cm`` through the nominal ``design`` at
-    the nominal poses, full-resolution intrinsics (see :func:`focus_choice`)."""
+    the nominal poses, full-resolution intrinsics (see :func:`focus_choice`); ``n_grid``: the search's
+    coarse grid (400 for the renders; the design metrics use a coarser one)."""
     import math
 
     from ..frames import invert_T
@@ -193,7 +195,8 @@ def _nominal_focus_choice(scene: Scene, cm, f_number: float, design: MirrorDesig
     # the same camera on the same design at the same relative pose (two identical sensors) gives the
     # same choice: solved once per process
     key = json.dumps([design.to_dict(), cm.intrinsics().to_dict(), np.round(T, 12).tolist(), np.round(up, 12).tolist(),
-                      list(scene.stereo.panorama_elevation_deg), list(band_distances_mm(scene)), cm.focal_mm, f_number],
+                      list(scene.stereo.panorama_elevation_deg), list(band_distances_mm(scene)), cm.focal_mm, f_number,
+                      n_grid],
                      sort_keys=True, default=str)
     if key not in _FOCUS_CACHE:
         surf = DesignSurface.of(design)
@@ -203,7 +206,8 @@ def _nominal_focus_choice(scene: Scene, cm, f_number: float, design: MirrorDesig
             X = band_points(surf, T, r, band_distances_mm(scene), elevation_rad=el, up_mirror=up)
         except ValueError:   # a design that does not image the scene's band (a sweep's variant): its whole stereo part
             X = band_points(surf, T, r, band_distances_mm(scene), up_mirror=up)
-        _FOCUS_CACHE[key] = default_focus(surf, cm.intrinsics(), T, X, r, ThinLens.unfocused(cm.focal_mm, f_number))
+        _FOCUS_CACHE[key] = default_focus(surf, cm.intrinsics(), T, X, r, ThinLens.unfocused(cm.focal_mm, f_number),
+                                          n_grid=n_grid)
         while len(_FOCUS_CACHE) > 256:
             _FOCUS_CACHE.pop(next(iter(_FOCUS_CACHE)))
     return _FOCUS_CACHE[key]
@@ -215,6 +219,21 @@ _FOCUS_CACHE: dict[str, Any] = {}
 def _rounded_focus(choice) -> float:
     """A focus choice's distance rounded to 0.1 mm (a lens is focused by hand to about that)."""
     return round(float(choice.focus_distance_mm), 1)
+
+
+def quick_focus_mm(scene: Scene, rr: "RealRig", camera: str) -> float | None:
+    """The focus distance (mm) of ``camera``'s lens for the design metrics: its ``focus_distance_mm``, or the
+    default focus searched on a 60-point grid before the same bounded refinement (the renders' default uses
+    400 points); None for a pinhole.  ``rr``: the scene's nominal rig."""
+    cm = scene.rig.camera(camera)
+    if cm.f_number is None:
+        return None
+    if cm.focus_distance_mm is not None:
+        return float(cm.focus_distance_mm)
+    c = rr.cameras[camera]
+    m = rr.mirrors[c.mirror]
+    return _rounded_focus(_nominal_focus_choice(scene, cm, float(cm.f_number), m.design, m.T_world_mirror_nominal,
+                                                c.T_world_cam_nominal, n_grid=60))
 
 
 def focus_choice(scene: Scene, camera: str, f_number: float | None = None):

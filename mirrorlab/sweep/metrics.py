@@ -248,7 +248,7 @@ def _vignetting(rr: RealRig, camera: str, s: CameraSight) -> dict[str, Any]:
     c = rr.cameras[camera]
     pupil = None
     if c.lens is not None and st.any():
-        P = s.origin_world[st][::4]
+        P = s.origin_world[st][::12]
         a = c.lens.aperture_radius_mm
         R = c.T_world_cam[:3, :3]
         blocked = []
@@ -280,11 +280,11 @@ def _defocus(rr: RealRig, camera: str) -> dict[str, Any] | None:
                            "distances_mm": [float(v) for v in dists], "band_deg": list(rr.scene.stereo.panorama_elevation_deg)}
     for key, band in (("", el), ("_whole_stereo_part", None)):
         try:
-            X = band_points(surf, T, r, dists, n_r=12, azimuths=4, elevation_rad=band, up_mirror=up)
+            X = band_points(surf, T, r, dists, n_r=8, azimuths=4, elevation_rad=band, up_mirror=up)
         except ValueError:
             out[f"blur_worst{key}_px"] = out[f"blur_median{key}_px"] = None
             continue
-        d = blur(pencil(surf, c.intrinsics, T, X, r, c.lens), c.intrinsics, c.lens.focus_distance_mm).diameter_px
+        d = blur(pencil(surf, c.intrinsics, T, X, r, c.lens, n_rim=8), c.intrinsics, c.lens.focus_distance_mm).diameter_px
         d = d[np.isfinite(d)]
         out[f"blur_worst{key}_px"] = float(d.max()) if d.size else None
         out[f"blur_median{key}_px"] = float(np.median(d)) if d.size else None
@@ -367,7 +367,7 @@ def _pair(rr: RealRig, cams: tuple[str, str], sights: dict[str, CameraSight], co
     elevs = []
     if common is not None:
         n_e = int(common[1] - common[0]) + 1
-        elevs = np.linspace(common[0], common[1], min(n_e, 25))
+        elevs = np.linspace(common[0], common[1], min(n_e, 13))
     for e in elevs:
         er = math.radians(e)
         blocks.append(np.concatenate([centre + (R @ np.stack([rho * math.cos(er) * math.cos(a), rho * math.cos(er) * math.sin(a),
@@ -447,6 +447,24 @@ def _making(design, make: MakeSettings) -> dict[str, Any]:
 
 # -- entry point ---------------------------------------------------------------------------------
 
+def _nominal_rig(sc: Scene) -> RealRig:
+    """The nominal rig, its lenses focused as the scene's default focus (searched on a coarser grid, see
+    :func:`mirrorlab.scene.realise.quick_focus_mm`): the renders' 400-point search is half of a metrics call."""
+    import dataclasses
+
+    from ..geometry.lens import ThinLens
+    from ..scene.realise import quick_focus_mm
+
+    rr = realise(sc.with_pinhole_cameras(), deform=False, assembly=False)
+    cams = dict(rr.cameras)
+    for cm in sc.rig.cameras:
+        f = quick_focus_mm(sc, rr, cm.name)
+        if f is not None:
+            cams[cm.name] = dataclasses.replace(cams[cm.name], lens=ThinLens(cm.focal_mm, float(cm.f_number), f))
+    return dataclasses.replace(rr, scene=sc, cameras=cams)
+
+
+
 def design_metrics(scene: str | Scene, distances_mm=DEFAULT_DISTANCES_MM, ranges_mm=DEFAULT_RANGES_MM,
                    noise_px: float | None = None, make: MakeSettings = MakeSettings(), printability: bool = False,
                    n_az: int = 72, n_r: int = 160, plan_boards: int | None = None) -> DesignMetrics:
@@ -457,7 +475,7 @@ def design_metrics(scene: str | Scene, distances_mm=DEFAULT_DISTANCES_MM, ranges
     reprojection sigma to the noise (in quadrature): a calibrated rig's depth sigma."""
     t0 = time.perf_counter()
     sc = load_scene(scene)
-    rr = realise(sc, deform=False, assembly=False)
+    rr = _nominal_rig(sc)
     occ = occluders(rr)
     sights = {c: camera_sight(rr, c, n_az=n_az, n_r=n_r, occ=occ) for c in rr.cameras}
     check: RigCheck = check_rig_geometry(rr, sights=sights)

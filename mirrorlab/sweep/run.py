@@ -23,7 +23,8 @@
 
 Level ``metrics``: :func:`mirrorlab.sweep.metrics.design_metrics`.  ``plan``: the metrics and the
 calibration planner's prediction.  ``render``: the metrics, then a small training and test dataset,
-their render check, a calibration and its score (and, with ``distance_m``, a distance experiment).
+their render check, a calibration and its score (and, with ``distance_m``, a distance experiment); on a Dask
+worker the two datasets render as tasks of their own on the cluster's workers, side by side.
 """
 
 from __future__ import annotations
@@ -68,20 +69,21 @@ def evaluate_variant(level: str, options: Mapping[str, Any], scene_dict: Mapping
     write_json_atomic(out / "variant.json", {"schema": RESULT_SCHEMA, "hash": vhash, "level": level, "options": dict(options),
                                              "params": dict(params), "scene": dict(scene_dict)})
     res: dict[str, Any] = {"schema": RESULT_SCHEMA, "hash": vhash, "params": dict(params), "level": level}
+    figures: dict[str, Any] = {}          # filled as the stages finish: a failure keeps what came before it
     try:
-        figures, reason = _evaluate(level, options, scene_dict, out)
+        reason = _evaluate(level, options, scene_dict, out, figures)
         res.update(status="ok" if reason is None else "failed", reason=reason, figures=figures)
     except InputError as e:
-        res.update(status="failed", reason=str(e), figures={})
+        res.update(status="failed", reason=str(e), figures=figures)
     except Exception as e:  # noqa: BLE001  (a row with its reason, never a crash mid-sweep)
-        res.update(status="error", reason=f"{type(e).__name__}: {e}", figures={},
+        res.update(status="error", reason=f"{type(e).__name__}: {e}", figures=figures,
                    traceback=traceback.format_exc().strip().splitlines()[-3:])
     res["seconds"] = time.perf_counter() - t0
     write_json_atomic(out / "result.json", res)
     return res
 
 
-def _evaluate(level: str, o: Mapping[str, Any], scene_dict: Mapping[str, Any], out: Path) -> tuple[dict[str, Any], str | None]:
+def _evaluate(level: str, o: Mapping[str, Any], scene_dict: Mapping[str, Any], out: Path, figures: dict[str, Any]) -> str | None:
     from ..scene.scene import Scene
     from ..serialize import write_json_atomic as wj
     from .metrics import design_metrics
@@ -93,9 +95,9 @@ def _evaluate(level: str, o: Mapping[str, Any], scene_dict: Mapping[str, Any], o
     m = design_metrics(sc, mo["distances_mm"], mo["ranges_mm"], noise_px=mo["noise_px"], printability=mo["printability"],
                        n_az=int(mo["fan"][0]), n_r=int(mo["fan"][1]))
     wj(out / "metrics.json", m.to_dict())
-    figures: dict[str, Any] = dict(m.figures())
+    figures.update(m.figures())
     if not m.check["ok"]:
-        return figures, "rig check: " + "; ".join(f"{p['field']}: {p['message']}" for p in m.check["problems"])
+        return "rig check: " + "; ".join(f"{p['field']}: {p['message']}" for p in m.check["problems"])
     if level == "plan":
         from ..calibrate.plan import plan_calibration
 
@@ -103,24 +105,30 @@ def _evaluate(level: str, o: Mapping[str, Any], scene_dict: Mapping[str, Any], o
         wj(out / "plan.json", p.to_dict())
         figures.update({f"plan.{k}": v for k, v in p.headline().items()})
     elif level == "render":
-        figures.update(_render_level(sc, o, out))
+        _render_level(sc, o, out, figures)
         if figures.get("calibration.ok") == 0.0:
-            return figures, f"calibration failed: {figures.get('calibration.reason')}"
-    return figures, None
+            return f"calibration failed: {figures.get('calibration.reason')}"
+    return None
 
 
-def _render_level(sc, o: Mapping[str, Any], out: Path) -> dict[str, Any]:
+def _render_level(sc, o: Mapping[str, Any], out: Path, f: dict[str, Any]) -> None:
     from ..calibrate.dataset import calibrate_dataset
     from ..render.check import check_dataset
-    from ..render.dataset import render_dataset
     from ..score import score_calibration
 
     seed = int(o.get("seed") or 0)
-    kw = dict(scale=float(o["scale"]), spp=o.get("spp"), progress=False, maps=False)
-    render_dataset(sc, out / "train", pairs=int(o["pairs"]), seed=seed, **kw)
-    render_dataset(sc, out / "test", pairs=int(o["test_pairs"]), seed=seed + 1000, **kw)
-    chk = check_dataset(out / "train")
-    f: dict[str, Any] = {"render.check_mean_px": chk.to_dict().get("subpix", {}).get("mean_px")}
+    kw = dict(scale=float(o["scale"]), spp=o.get("spp"))
+    jobs = [(str(out / "train"), int(o["pairs"]), seed), (str(out / "test"), int(o["test_pairs"]), seed + 1000)]
+    client = _worker_client()
+    if client is None:
+        for folder, pairs, sd in jobs:
+            render_set(sc.to_dict(), folder, pairs, sd, kw)
+    else:   # on a Dask worker: the two sets render side by side on the cluster's workers
+        with client as c:
+            c.gather([c.submit(render_set, sc.to_dict(), folder, pairs, sd, kw, pure=False) for folder, pairs, sd in jobs])
+    chk = check_dataset(out / "train").to_dict()
+    f["render.check_mean_px"] = (chk.get("overall") or {}).get("mean_px")
+    f["render.check_sb_mean_px"] = (chk.get("sb") or {}).get("mean_px")
     c = calibrate_dataset(out / "train", o["model"], out / "calib.json", workers=1, plot=False)
     cd = c.to_dict()
     f["calibration.ok"] = float(bool(c.ok))
@@ -137,13 +145,35 @@ def _render_level(sc, o: Mapping[str, Any], out: Path) -> dict[str, Any]:
 
             d = distance_experiment(sc, out / "distance", distances_m=(float(o["distance_m"]),), repeats=1,
                                     geometries=(str(out / "calib.json"),), scale=float(o["scale"]), progress=False)
-            dd = d.to_dict() if hasattr(d, "to_dict") else d
-            f["distance.summary"] = None
-            for g in (dd.get("geometries") or {}).values():
-                rows = g.get("summary") or g.get("distances") or []
-                if rows:
-                    f["distance.relative_error"] = rows[0].get("relative_error")
-    return f
+            dd = d.to_dict() if hasattr(d, "to_dict") else dict(d)
+            from ..serialize import write_json_atomic as wj
+
+            wj(out / "distance.summary.json", dd)
+            for g in (dd.get("results") or {}).values():       # one geometry: the calibration
+                row = next(iter(g.values()), {}) if isinstance(g, Mapping) else {}
+                f["distance.measured_m"] = row.get("measured_m")
+                f["distance.relative_error_pct"] = row.get("relative_error_pct")
+
+
+def render_set(scene_dict: Mapping[str, Any], folder: str, pairs: int, seed: int, kw: Mapping[str, Any]) -> str:
+    """Render one dataset of a render-level variant (a task of its own on a Dask worker)."""
+    from ..render.dataset import render_dataset
+    from ..scene.scene import Scene
+
+    render_dataset(Scene.from_dict(scene_dict), folder, pairs=pairs, seed=seed, progress=False, maps=False, **kw)
+    return folder
+
+
+def _worker_client():
+    """A client for tasks submitted from inside a Dask task (``worker_client``: the task leaves its slot while it
+    waits), or None outside a worker."""
+    try:
+        from distributed import get_worker, worker_client
+
+        get_worker()
+    except (ImportError, ValueError):
+        return None
+    return worker_client()
 
 
 # -- the sweep ---------------------------------------------------------------------------------------------
