@@ -63,7 +63,8 @@ def test_design_metrics_writes_json_and_plots_and_exits_3_for_a_refused_rig(tmp_
 def test_design_metrics_printability_checks_the_exported_stl():
     """Jud's bottom mirror: watertight; its thinnest wall is the 2.3 mm of flange outside a bolt hole (45 - 41 -
     1.7 mm, the design's own clearance), found by the inward rays within their sampling; overhangs: the pocket's
-    ceiling (a 36 x 34 mm bridge, less the 8 mm bore) at least; cusp height at most the layer height."""
+    ceiling (a 36 x 34 mm bridge, less the 8 mm bore) at least; the cusp height reaches the layer height where the
+    surface is level."""
     from mirrorlab.sweep.metrics import MakeSettings, design_metrics, single_mirror_scene
 
     m = design_metrics(single_mirror_scene("jud2014-bottom"), printability=True, make=MakeSettings(layer_height_mm=0.1))
@@ -71,4 +72,5 @@ def test_design_metrics_printability_checks_the_exported_stl():
     assert p["watertight"] and p["winding_consistent"] and abs(p["volume_error_percent"]) < 0.1
     assert p["wall_thickness"]["ok"] and 2.3 - 1e-3 <= p["wall_thickness"]["min_mm"] < 4.0
     assert p["overhang"]["area_mm2"] >= 36 * 34 - 3.15 * 16
-    assert p["cusp"]["max_um"] <= 100.0 + 1e-6 and p["cusp"]["min_um"] > 0
+    # c = L |n_z|: the layer height itself where the surface is level (the vertex ring r0 = 10 mm, slope 0)
+    assert p["cusp"]["max_um"] == pytest.approx(100.0, rel=1e-3) and 0 < p["cusp"]["min_um"] < 100.0

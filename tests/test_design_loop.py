@@ -111,6 +111,19 @@ def test_a_baseline_that_disagrees_with_the_viewpoints_is_refused(tmp_path):
 
 @pytest.mark.slow
 @pytest.mark.render
+def test_the_render_accepts_an_old_scene_files_vertex_to_vertex_baseline_with_a_warning(tmp_path):
+    """A dataset's scene.json written before the stereo baseline was defined viewpoint to viewpoint says 90 mm (the
+    compact rig's vertex-to-vertex distance): the render's check warns (the dataset resumes); 100 mm is refused."""
+    from mirrorlab.render.dataset import check_rig
+
+    p = _edited(tmp_path, COMPACT, ("baseline_mm = 110.0", "baseline_mm = 90.0"))
+    c = check_rig(realise(load_scene(p), deform=False, assembly=False))
+    assert c.ok and any("vertex-to-vertex" in w for w in c.warnings)
+    p = _edited(tmp_path, COMPACT, ("baseline_mm = 110.0", "baseline_mm = 100.0"))
+    with pytest.raises(RigError, match="rig.baseline_mm"):
+        check_rig(realise(load_scene(p), deform=False, assembly=False))
+
+
 def test_board_placement_gives_up_after_a_few_tries_with_the_reasons_counted(tmp_path):
     """A board too large for the narrow stereo band (40 mm squares): refused after max_tries draws (40 by default; 12 here, to
     keep the test short: each try projects the board's corners for both cameras), the reasons counted."""
@@ -235,9 +248,11 @@ def test_depth_resolution_of_a_central_pair_against_the_closed_form():
     dpx_del = np.gradient(rho_px[order], el[order])
     e0 = math.radians(m.pair["depth_elevation_deg"])
     centre = 0.5 * (vp["upper"] + vp["lower"])
+    checked = 0
     for row in m.pair["depth"]:
         if row["step_1px_mm"] is None:
             continue
+        checked += 1
         R = row["range_mm"]
         X = centre[2] + R * math.sin(e0)
         horiz = R * math.cos(e0)
@@ -250,19 +265,42 @@ def test_depth_resolution_of_a_central_pair_against_the_closed_form():
             J[i] = [k * (-dz / q), k * (horiz / q)]
         step = float(np.max(np.abs(np.linalg.inv(J)[0])))
         assert row["step_1px_mm"] == pytest.approx(step, rel=0.02), row
+    assert checked >= 4     # of the five default ranges (0.25 m is inside the blind zone at this elevation)
 
 
 # -- the blind zone and overlap against a brute-force forward ray cast --------------------------------------
 
 def _forward_rays(rr, camera: str, azimuth: float, n_az: int = 1440, n_r: int = 700):
-    """A dense fan of ``camera``'s stereo rays (both legs clear up to where the outgoing one meets a solid),
-    those heading within 4 deg of ``azimuth``."""
+    """A dense fan of ``camera``'s stereo rays heading within 4 deg of ``azimuth``, with occlusion found
+    independently of the metrics' analytic solids: each leg is cast against the union of the rig's solids as exact
+    meshes (manifold3d ray casts): the camera-mirror leg must be clear, the outgoing ray is kept up to its first hit."""
+    import manifold3d
+
+    from mirrorlab.scene.rigcheck import rig_solids
     from mirrorlab.scene.sight import REGION_STEREO, camera_sight
 
     s = camera_sight(rr, camera, n_az=n_az, n_r=n_r)
-    ok = (s.region == REGION_STEREO) & s.in_image & (s.blocked_in < 0)
+    ok = (s.region == REGION_STEREO) & s.in_image
     ok &= np.abs(np.angle(np.exp(1j * (s.azimuth - azimuth)))) < math.radians(4.0)
-    return s.origin_world[ok], s.direction_world[ok], s.t_out[ok]
+    P, D = s.origin_world[ok], s.direction_world[ok]
+    C = rr.cameras[camera].T_world_cam[:3, 3]
+    mirror = rr.cameras[camera].mirror
+    solids = rig_solids(rr)
+    union = lambda skip: manifold3d.Manifold.batch_boolean([x[3] for x in solids if x[1] not in skip],  # noqa: E731
+                                                           manifold3d.OpType.Add)
+    inc, out = union({f"mirror:{mirror}", f"camera:{camera}"}), union({f"mirror:{mirror}"})
+    keep = np.zeros(len(P), bool)
+    t_out = np.full(len(P), np.inf)
+    far = 30000.0
+    for k, (p, d) in enumerate(zip(P, D)):
+        a = p - 0.05 * (p - C) / np.linalg.norm(p - C)
+        if inc.ray_cast(C.tolist(), a.tolist()):
+            continue
+        keep[k] = True
+        hits = out.ray_cast((p + 1e-3 * d).tolist(), (p + far * d).tolist())
+        if hits:
+            t_out[k] = hits[0].distance * far
+    return P[keep], D[keep], t_out[keep]
 
 
 def _seen_forward(rays, X: np.ndarray) -> np.ndarray:

@@ -132,6 +132,18 @@ high = 300.0
     assert all(150.0 <= float(r["rig.baseline_mm"]) <= 300.0 for r in rows)
     assert (out / "optuna.journal").is_file() and (out / "optuna.best.json").is_file()
     assert doc["counts"]["ok"] == 4
+    import optuna
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+
+    study = optuna.load_study(study_name="t", storage=JournalStorage(JournalFileBackend(str(out / "optuna.journal"))))
+    done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+    assert len(done) == 4       # every trial was told its value: the overlap figure of its row
+    by_trial = {int(r["trial"]): r for r in rows}
+    for t in done:
+        r = by_trial[t.number]
+        assert float(r["rig.baseline_mm"]) == pytest.approx(t.params["rig.baseline_mm"], rel=1e-12)
+        assert t.values[0] == pytest.approx(float(r["pair.overlap_deg"]), rel=1e-12)
     # the journal continues the study: two more trials
     sp2 = spec_from_dict({**sp.raw, "optimise": {**sp.raw["optimise"], "trials": 6}}, source=str(p))
     run_sweep(sp2, out, workers=2, progress=False)
@@ -149,3 +161,16 @@ def test_the_examples_run_at_tiny_size(tmp_path, example):
     rows = _rows(tmp_path / example)
     assert len(rows) == 3 and doc["counts"]["error"] == 0
     assert sum(r["status"] == "ok" for r in rows) >= 2
+    if example == "small-robot-ab":
+        # each variant's camera at its design's outer focus b + c (a derived viewpoint follows a and b)
+        import json
+
+        from mirrorlab.scene.realise import realise
+        from mirrorlab.scene.scene import Scene
+
+        for r in rows:
+            v = json.loads((tmp_path / example / "variants" / r["hash"] / "variant.json").read_text())
+            rr = realise(Scene.from_dict(v["scene"]), deform=False, assembly=False)
+            for c in rr.cameras.values():
+                p = rr.mirrors[c.mirror].design.profile
+                assert rr.T_mirror_cam(c.name)[2, 3] == pytest.approx(p.b + p.c, abs=1e-9)

@@ -38,8 +38,9 @@ __all__ = ["RigError", "check_rig", "render_dataset", "RenderRequest", "RenderSe
 
 
 
-def check_rig(rr: RealRig) -> None:
-    """Refuse impossible rigs with a reason naming the scene file and field."""
+def check_rig(rr: RealRig):
+    """Refuse impossible rigs with a reason naming the scene file and field; returns the geometric check
+    (:class:`~mirrorlab.scene.rigcheck.RigCheck`, with its warnings)."""
     sc = rr.scene
     room = sc.world.room
     for i, cm in enumerate(sc.rig.cameras):
@@ -79,10 +80,14 @@ def check_rig(rr: RealRig) -> None:
         if not np.all(room.contains(pts, 0.0)):
             raise RigError(f"target {t.name!r} is not inside the room (behind a wall)", field=f"world.targets[{i}]",
                            source=sc.source)
-    # the geometric check: views blocked, solids overlapping, a baseline that disagrees (scene/rigcheck.py)
+    # the geometric check: views blocked, solids overlapping, a baseline that disagrees (scene/rigcheck.py); a
+    # dataset's scene.json written before the baseline was defined viewpoint to viewpoint holds the mirrors'
+    # vertex-to-vertex distance: accepted here with a warning, so that old datasets resume and redo
     from ..scene.rigcheck import check_rig_geometry
 
-    check_rig_geometry(rr).raise_if_refused()
+    c = check_rig_geometry(rr, legacy_baseline=True)
+    c.raise_if_refused()
+    return c
 
 
 def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform_seed: int | None, deform: bool,
@@ -95,7 +100,6 @@ def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform
     from .sensor import NOISE_MODEL
 
     d = _without_new_defaults(scene.to_dict())
-    d["rig"]["baseline_mm"] = legacy_baseline_mm(scene)
     world, render = dict(d["world"]), dict(d["render"])
     # of the named placements only the one drawn from changes the images (a folder rendered before a
     # scene gained another protocol keeps its hash); nor does the name of the reports' protocol
@@ -151,19 +155,6 @@ def _config_rig(rig: dict[str, Any]) -> dict[str, Any]:
 
 #: ``world.placement.max_tries`` as the configuration records it, whatever its value (see :func:`_config`)
 LEGACY_MAX_TRIES = 300
-
-
-def legacy_baseline_mm(scene: Scene) -> float | None:
-    """``rig.baseline_mm`` as the configuration records it: the baseline changes no image, so the
-    configuration keeps the distance between the first two mirrors' nominal vertices that the seed
-    scenes' field held when their first datasets were made (the field is viewpoint to viewpoint now);
-    None where the scene declares no baseline."""
-    if scene.rig.baseline_mm is None or len(scene.rig.mirrors) < 2:
-        return scene.rig.baseline_mm
-    from ..design.presets import load_design
-
-    a, b = (scene.rig.T_rig_mirror(m.name, load_design(scene.design_ref(m.name)))[:3, 3] for m in scene.rig.mirrors[:2])
-    return round(float(np.linalg.norm(a - b)), 6)
 
 
 #: scene fields added after datasets were made, with the value that means "as before": while a field
@@ -477,7 +468,8 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
     sc = req.scene
     t_start = time.perf_counter()
     rr = realise(sc, scale=req.scale, deform=req.deform, assembly=req.assembly, deform_seed=req.deform_seed)
-    check_rig(rr)
+    for w in check_rig(rr).warnings:
+        say(f"rig check: {w}")
     chash = _config_hash(_config(sc, rr, req.scale, req.spp, req.seed, req.deform_seed, req.deform, req.assembly))
     writer = DatasetWriter(req.out, _manifest(req, rr, chash, {}))
     writer.write_inputs(sc, rr)

@@ -209,7 +209,10 @@ def _nominal_focus_choice(scene: Scene, cm, f_number: float, design: MirrorDesig
         _FOCUS_CACHE[key] = default_focus(surf, cm.intrinsics(), T, X, r, ThinLens.unfocused(cm.focal_mm, f_number),
                                           n_grid=n_grid)
         while len(_FOCUS_CACHE) > 256:
-            _FOCUS_CACHE.pop(next(iter(_FOCUS_CACHE)))
+            try:
+                _FOCUS_CACHE.pop(next(iter(_FOCUS_CACHE)), None)
+            except (StopIteration, RuntimeError):   # emptied or changed by another thread meanwhile
+                break
     return _FOCUS_CACHE[key]
 
 

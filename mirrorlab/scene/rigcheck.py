@@ -31,7 +31,7 @@ from ..frames import apply_T
 from .realise import RealRig
 from .sight import REGION_STEREO, CameraSight, camera_sight, occluders
 
-__all__ = ["RigProblem", "RigCheck", "check_rig_geometry", "rig_solids", "viewpoints_world", "stereo_baseline_mm", "MIN_CLEAR_FRACTION",
+__all__ = ["RigProblem", "RigCheck", "check_rig_geometry", "rig_solids", "vertex_distance_mm", "viewpoints_world", "stereo_baseline_mm", "MIN_CLEAR_FRACTION",
            "MAX_BLOCKED_FRACTION", "MAX_OVERLAP_MM3", "BASELINE_TOL_MM"]
 
 MIN_CLEAR_FRACTION = 0.25      # of the stereo part's rays with both legs clear
@@ -117,6 +117,11 @@ def _view_problems(rr: RealRig, sights: dict[str, CameraSight], problems: list, 
             continue
         clear = s.clear()
         info["clear_fraction"] = round(float(clear.sum() / n), 4)
+        world = np.array([oc.owner.startswith("part:") and next(
+            (p.frame == "world" for p in sc.rig.parts if f"part:{p.name}" == oc.owner), False) for oc in s.occluders] + [False])
+        # the refusal below counts the rig's own solids only: the world's parts shadowing the scene is the scene's business
+        clear_rig = st & (s.blocked_in < 0) & ((s.blocked_out < 0) | world[s.blocked_out])
+        refused_here = False
         for leg, arr in (("camera-mirror", s.blocked_in), ("outgoing", s.blocked_out)):
             b = arr[st]
             idx, cnt = np.unique(b[b >= 0], return_counts=True)
@@ -131,11 +136,12 @@ def _view_problems(rr: RealRig, sights: dict[str, CameraSight], problems: list, 
                        f"({leg} leg)")
                 if refuse:
                     problems.append(RigProblem("blocked", oc.field, msg))
+                    refused_here = True
                 elif frac >= WARN_BLOCKED_FRACTION:
                     warnings.append(msg)
-        if clear.sum() / n < MIN_CLEAR_FRACTION and not any(p.kind == "blocked" and cm.name in p.message for p in problems):
-            problems.append(RigProblem("blocked", where, f"camera {cm.name!r} sees only {100 * clear.sum() / n:.0f} % of "
-                                                         f"the stereo part of mirror {cm.mirror!r} unobstructed "
+        if clear_rig.sum() / n < MIN_CLEAR_FRACTION and not refused_here:
+            problems.append(RigProblem("blocked", where, f"camera {cm.name!r} sees only {100 * clear_rig.sum() / n:.0f} % of "
+                                                         f"the stereo part of mirror {cm.mirror!r} past the rig's own solids "
                                                          f"(need {100 * MIN_CLEAR_FRACTION:.0f} %)"))
         out[cm.name] = info
     return out
@@ -195,9 +201,20 @@ def _overlaps(rr: RealRig, problems: list) -> list[dict[str, Any]]:
     return out
 
 
+def vertex_distance_mm(rr: RealRig) -> float | None:
+    """Distance (mm) between the nominal vertices of the first two mirrors (what the seed scenes' ``baseline_mm``
+    held before the stereo baseline was defined viewpoint to viewpoint)."""
+    ms = list(rr.mirrors.values())
+    if len(ms) < 2:
+        return None
+    return float(np.linalg.norm(ms[0].T_world_mirror_nominal[:3, 3] - ms[1].T_world_mirror_nominal[:3, 3]))
+
+
 def check_rig_geometry(rr: RealRig, sights: dict[str, CameraSight] | None = None, n_az: int = 72,
-                       n_r: int = 160) -> RigCheck:
-    """The geometric check of ``rr`` (its poses as given for the rays, nominal poses for the solids)."""
+                       n_r: int = 160, legacy_baseline: bool = False) -> RigCheck:
+    """The geometric check of ``rr`` (its poses as given for the rays, nominal poses for the solids).
+    ``legacy_baseline``: a declared baseline equal to the vertex-to-vertex distance (a scene written before the
+    baseline was defined viewpoint to viewpoint, e.g. an old dataset's scene.json) is a warning, not a problem."""
     t0 = time.perf_counter()
     problems: list[RigProblem] = []
     warnings: list[str] = []
@@ -214,6 +231,11 @@ def check_rig_geometry(rr: RealRig, sights: dict[str, CameraSight] | None = None
         if measured is None:
             problems.append(RigProblem("baseline", "rig.baseline_mm", "a baseline is declared, but the cameras view fewer "
                                                                       "than two mirrors"))
+        elif abs(declared - measured) > BASELINE_TOL_MM and legacy_baseline and \
+                abs(declared - (vertex_distance_mm(rr) or -1.0)) <= BASELINE_TOL_MM:
+            warnings.append(f"baseline_mm = {declared:g} is the mirrors' vertex-to-vertex distance (as scene files said "
+                            f"before the stereo baseline was defined viewpoint to viewpoint); the stereo baseline is "
+                            f"{measured:.2f} mm")
         elif abs(declared - measured) > BASELINE_TOL_MM:
             problems.append(RigProblem("baseline", "rig.baseline_mm",
                                        f"baseline_mm = {declared:g} disagrees with the mirror positions: their viewpoints "

@@ -61,7 +61,9 @@ class Occluder:
         t1 = np.minimum(t1, t_max)
         return np.where(t0 < t1, t0, np.inf)
 
-    def _mirror_entry(self, ol: np.ndarray, dl: np.ndarray, t_max: np.ndarray, steps: int = 96) -> np.ndarray:
+    def _mirror_entry(self, ol: np.ndarray, dl: np.ndarray, t_max: np.ndarray, steps: int | None = None) -> np.ndarray:
+        """Marching along the part of the ray inside the body's bounding cylinder, in steps of at most half the
+        design's minimum wall (at least 96 steps)."""
         p, bd = self.design.profile, self.design.body
         r_out = max(p.outer_radius, bd.flange_radius)
         z_top = float(np.max(p.z(np.linspace(p.aperture_radius, p.outer_radius, 257)))) + 0.01
@@ -72,6 +74,8 @@ class Occluder:
         idx = np.nonzero(t0 < t1)[0]
         if not len(idx):
             return out
+        if steps is None:
+            steps = int(np.clip(np.ceil(np.max(t1[idx] - t0[idx]) / (0.5 * bd.min_wall)), 96, 2048))
         s = (np.arange(steps) + 0.5) / steps
         t = t0[idx, None] + (t1[idx] - t0[idx])[:, None] * s[None, :]
         P = ol[idx, None, :] + t[..., None] * dl[idx, None, :]

@@ -10,10 +10,13 @@ rig's own solids (:mod:`mirrorlab.scene.sight`):
   (chief rays and lens pupil); defocus (blur diameter over the stereo band at the lens's focus,
   :mod:`mirrorlab.geometry.lens`); the monocular view through the inner rim (floor and ceiling
   distances reached; the nearest floor distance from the robot's outline);
-* for the pair: the common band (elevations both cameras see, at infinity), the overlap as an angle
-  and as heights at given distances, the blind zone (per elevation, the nearest range at which both
-  cameras see a point), and depth resolution against range in native pixels (the range change for one
-  pixel in either image, and the depth sigma for a pixel noise, optionally the calibration planner's);
+* for the pair: the common band (elevations at which both cameras see at least half of the world azimuths,
+  at infinity), the overlap as an angle and as heights at given distances (the longest run of heights both
+  see), the blind zone (per elevation from the midpoint of the viewpoints, the nearest distance from that
+  midpoint, searched from the rig's edge radius outwards, at which both cameras see a point out to the
+  room's wall; ``from_edge``: seen already at the edge), and depth resolution against the horizontal
+  distance from the rig axis in native pixels (the change of that distance for one pixel in either image,
+  and the depth sigma for a pixel noise, optionally with the calibration planner's calibration part);
 * making it: volume, mass, surface area and an FDM print-time estimate per mirror; with
   ``printability``, checks on the exported STL (:mod:`mirrorlab.sweep.printability`).
 
@@ -159,20 +162,47 @@ def visible(rr: RealRig, camera: str, X_world: np.ndarray, occ=None, region: str
 
 # -- per camera ----------------------------------------------------------------------------------
 
-def _coverage(s: CameraSight, region: int, clear: bool) -> tuple[np.ndarray, np.ndarray]:
-    """Fraction of the fan's image radii covering each 1-degree elevation bin (centres ``(B,)``, coverage)."""
+_AZ_BIN_DEG = 5.0
+
+
+def _coverage_grid(s: CameraSight, region: int, clear: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Which (world azimuth, elevation) cells the camera sees: ``(A, B)`` booleans over 5-degree azimuth and
+    1-degree elevation bins (rig frame), and the elevation bins' centres ``(B,)``.  Along each image radius,
+    consecutive seen rays cover what lies between them."""
     edges = np.arange(-90.0, 90.0 + _BIN_DEG, _BIN_DEG)
     n_az, n_r = s.grid_shape
     el = np.degrees(s.elevation).reshape(n_az, n_r)
+    az = np.degrees(s.azimuth).reshape(n_az, n_r) % 360.0
     ok = ((s.clear(region) if clear else (s.region == region)) & s.in_image).reshape(n_az, n_r)
-    cov = np.zeros((n_az, len(edges) - 1), bool)
+    n_abin = int(round(360.0 / _AZ_BIN_DEG))
+    cov = np.zeros((n_abin, len(edges) - 1), bool)
     for i in range(n_az):
         idx = np.nonzero(ok[i])[0]
         for a, b in zip(idx[:-1], idx[1:]):
-            if b == a + 1:              # consecutive clear samples cover what lies between them
+            if b == a + 1:
                 lo, hi = sorted((el[i, a], el[i, b]))
-                cov[i, max(0, int(np.floor((lo + 90) / _BIN_DEG))):int(np.ceil((hi + 90) / _BIN_DEG))] = True
-    return 0.5 * (edges[:-1] + edges[1:]), cov.mean(0)
+                k = int(az[i, a] // _AZ_BIN_DEG) % n_abin
+                cov[k, max(0, int(np.floor((lo + 90) / _BIN_DEG))):int(np.ceil((hi + 90) / _BIN_DEG))] = True
+    return cov, 0.5 * (edges[:-1] + edges[1:])
+
+
+def _coverage(s: CameraSight, region: int, clear: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Fraction of the world azimuths (5-degree bins) seen in each 1-degree elevation bin: ``(centres, coverage)``."""
+    cov, centres = _coverage_grid(s, region, clear)
+    return centres, cov.mean(0)
+
+
+def _longest_run(ok: np.ndarray) -> tuple[int, int] | None:
+    """First and last index of the longest run of True in ``ok``."""
+    best, start = None, None
+    for k, g in enumerate(np.append(ok, False)):
+        if g and start is None:
+            start = k
+        elif not g and start is not None:
+            if best is None or k - start > best[1] - best[0] + 1:
+                best = (start, k - 1)
+            start = None
+    return best
 
 
 def _band(centres: np.ndarray, cov: np.ndarray, level: float) -> list[float] | None:
@@ -323,6 +353,11 @@ def _monocular(rr: RealRig, s: CameraSight, footprint_mm: float) -> dict[str, An
             continue
         t = (z - P[going, 2]) / D[going, 2]
         Q = P[going] + t[:, None] * D[going]
+        inside = np.all((Q[:, :2] >= room.lo[:2]) & (Q[:, :2] <= room.hi[:2]), axis=1)   # a wall comes first otherwise
+        if not inside.any():
+            out[name] = None
+            continue
+        Q = Q[inside]
         dist = np.hypot(Q[:, 0] - ax[0], Q[:, 1] - ax[1])
         out[name] = {"nearest_mm": float(dist.min()), "farthest_mm": float(dist.max()),
                      "nearest_from_outline_mm": float(dist.min() - footprint_mm)}
@@ -336,7 +371,9 @@ def _pair(rr: RealRig, cams: tuple[str, str], sights: dict[str, CameraSight], co
           occ, distances_mm, ranges_mm, noise_px: float) -> tuple[dict[str, Any], dict[str, Any]]:
     sc = rr.scene
     centres = cover[cams[0]][0]
-    both = np.minimum(cover[cams[0]][1], cover[cams[1]][1])
+    # joint coverage: the azimuth cells both cameras see, per elevation
+    grids = [_coverage_grid(sights[c], REGION_STEREO, True)[0] for c in cams]
+    both = (grids[0] & grids[1]).mean(0)
     common = _band(centres, both, 0.5)
     out: dict[str, Any] = {"cameras": list(cams), "common_band_deg": common,
                            "overlap_deg": 0.0 if common is None else common[1] - common[0],
@@ -381,8 +418,10 @@ def _pair(rr: RealRig, cams: tuple[str, str], sights: dict[str, CameraSight], co
         z = X[:nz, 2]
         ok = seen[k0:k0 + len(X)].reshape(len(az), nz).mean(0) >= 0.5
         k0 += len(X)
-        heights.append({"distance_mm": float(D), "heights_mm": [float(z[ok].min()), float(z[ok].max())] if ok.any() else None,
-                        "note": "world z seen by both cameras' stereo parts, at the majority of 4 azimuths"})
+        run = _longest_run(ok)
+        heights.append({"distance_mm": float(D), "heights_mm": [float(z[run[0]]), float(z[run[1]])] if run else None,
+                        "seen_fraction_outside": float(ok.sum() - (run[1] - run[0] + 1 if run else 0)) / max(1, len(ok)),
+                        "note": "the longest run of world z seen by both cameras' stereo parts, at the majority of 4 azimuths"})
     out["overlap_heights"] = heights
     # blind zone: per elevation of the common band (from the midpoint of the viewpoints), the nearest range
     # (from the rig's edge) from which both cameras see the point out to the farthest range tried (or the wall)
@@ -394,11 +433,14 @@ def _pair(rr: RealRig, cams: tuple[str, str], sights: dict[str, CameraSight], co
         ok |= ~inside
         far_ok = np.flip(np.cumprod(np.flip(ok)).astype(bool))      # seen from here out to the far end
         k = int(np.argmax(far_ok)) if far_ok.any() else None
-        blind.append({"elevation_deg": float(e), "nearest_mm": float(rho[k]) if k is not None and inside[k] else None})
+        blind.append({"elevation_deg": float(e), "nearest_mm": float(rho[k]) if k is not None and inside[k] else None,
+                      "from_edge": k == 0})
     out["blind_zone"] = blind
     vals = [b["nearest_mm"] for b in blind if b["nearest_mm"] is not None]
     out["blind_zone_min_mm"] = min(vals) if vals else None
     out["blind_zone_max_mm"] = max(vals) if vals and len(vals) == len(blind) else None
+    # every elevation seen right from the rig's edge: the blind zone lies inside the rig (no figure beyond the edge)
+    out["blind_zone_within_edge"] = bool(blind) and all(b["from_edge"] for b in blind)
     # depth resolution against range, at the elevation of the common band's centre
     e0 = 0.0 if common is None else math.radians(0.5 * (common[0] + common[1]))
     depth = []
@@ -471,8 +513,8 @@ def design_metrics(scene: str | Scene, distances_mm=DEFAULT_DISTANCES_MM, ranges
     """The figures of merit of ``scene``'s nominal rig (see the module's docstring).
 
     ``noise_px``: the pixel noise of the depth sigma (default the scene's ``[calibration] detector_noise_px``);
-    ``plan_boards``: also run the calibration planner with that many boards and add its predicted test
-    reprojection sigma to the noise (in quadrature): a calibrated rig's depth sigma."""
+    ``plan_boards``: also run the calibration planner with that many boards and add the calibration's part of its
+    predicted test reprojection (per coordinate) to the noise in quadrature: a calibrated rig's depth sigma."""
     t0 = time.perf_counter()
     sc = load_scene(scene)
     rr = _nominal_rig(sc)
@@ -512,7 +554,9 @@ def design_metrics(scene: str | Scene, distances_mm=DEFAULT_DISTANCES_MM, ranges
         from ..calibrate.plan import plan_calibration
 
         pr = plan_calibration(sc, boards=plan_boards)
-        planned = pr.headline()["test_reprojection_rms_predicted_px"]
+        tr = pr.prediction["test_reprojection"]
+        # the calibration's own part of the predicted test reprojection (per corner, 2-D), per coordinate
+        planned = tr["total" if "total" in tr else "noise"]["calibration_rms_px"] / math.sqrt(2.0)
         noise = math.hypot(base_noise, planned)
     if len(viewed) >= 2:
         pair_cams = tuple(next(c for c in rr.cameras if rr.cameras[c].mirror == m) for m in viewed[:2])

@@ -39,6 +39,7 @@ from typing import Any, Callable, Mapping
 
 from ..errors import InputError
 from ..serialize import read_json, write_json_atomic
+from ..scene.scene import load_scene
 from .spec import SweepSpec, load_spec, variant_hash, variant_scene_dict
 
 __all__ = ["run_sweep", "evaluate_variant", "SWEEP_SCHEMA", "WORKER_ENV"]
@@ -55,10 +56,11 @@ DIE_ONCE_ENV = "MIRRORLAB_SWEEP_TEST_DIE_ONCE"
 # -- one variant (runs in a worker) ------------------------------------------------------------------------
 
 def evaluate_variant(level: str, options: Mapping[str, Any], scene_dict: Mapping[str, Any], run_dir: str,
-                     params: Mapping[str, Any], vhash: str) -> dict[str, Any]:
+                     params: Mapping[str, Any], vhash: str, scene_source: str | None = None) -> dict[str, Any]:
     """Evaluate one variant into ``run_dir``; returns (and writes as ``result.json``) its result: ``status``
     ``ok`` | ``failed`` (its own reason: a refused rig, an invalid design, a failed calibration) | ``error``
-    (an unexpected exception, with its traceback's last line)."""
+    (an unexpected exception, with its traceback's last line).  ``scene_source``: the base scene's file, whose
+    folder the variant's relative paths resolve against (and which errors name)."""
     marker = os.environ.get(DIE_ONCE_ENV)
     if marker and not Path(marker).exists():
         Path(marker).write_text(f"killed the worker running {vhash}\n")
@@ -67,11 +69,11 @@ def evaluate_variant(level: str, options: Mapping[str, Any], scene_dict: Mapping
     out = Path(run_dir)
     out.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out / "variant.json", {"schema": RESULT_SCHEMA, "hash": vhash, "level": level, "options": dict(options),
-                                             "params": dict(params), "scene": dict(scene_dict)})
+                                             "params": dict(params), "scene_source": scene_source, "scene": dict(scene_dict)})
     res: dict[str, Any] = {"schema": RESULT_SCHEMA, "hash": vhash, "params": dict(params), "level": level}
     figures: dict[str, Any] = {}          # filled as the stages finish: a failure keeps what came before it
     try:
-        reason = _evaluate(level, options, scene_dict, out, figures)
+        reason = _evaluate(level, options, scene_dict, out, figures, scene_source)
         res.update(status="ok" if reason is None else "failed", reason=reason, figures=figures)
     except InputError as e:
         res.update(status="failed", reason=str(e), figures=figures)
@@ -83,12 +85,13 @@ def evaluate_variant(level: str, options: Mapping[str, Any], scene_dict: Mapping
     return res
 
 
-def _evaluate(level: str, o: Mapping[str, Any], scene_dict: Mapping[str, Any], out: Path, figures: dict[str, Any]) -> str | None:
+def _evaluate(level: str, o: Mapping[str, Any], scene_dict: Mapping[str, Any], out: Path, figures: dict[str, Any],
+              scene_source: str | None = None) -> str | None:
     from ..scene.scene import Scene
     from ..serialize import write_json_atomic as wj
     from .metrics import design_metrics
 
-    sc = Scene.from_dict(scene_dict)
+    sc = Scene.from_dict(scene_dict, source=scene_source)
     mo = o.get("metrics", o) if level != "metrics" else o
     mo = {**{"distances_mm": [500.0, 1000.0, 2000.0], "ranges_mm": [250.0, 500.0, 1000.0, 2000.0, 4000.0],
              "noise_px": None, "fan": [48, 128], "printability": False}, **(mo or {})}
@@ -122,10 +125,11 @@ def _render_level(sc, o: Mapping[str, Any], out: Path, f: dict[str, Any]) -> Non
     client = _worker_client()
     if client is None:
         for folder, pairs, sd in jobs:
-            render_set(sc.to_dict(), folder, pairs, sd, kw)
+            render_set(sc.to_dict(), folder, pairs, sd, kw, sc.source)
     else:   # on a Dask worker: the two sets render side by side on the cluster's workers
         with client as c:
-            c.gather([c.submit(render_set, sc.to_dict(), folder, pairs, sd, kw, pure=False) for folder, pairs, sd in jobs])
+            c.gather([c.submit(render_set, sc.to_dict(), folder, pairs, sd, kw, sc.source, pure=False)
+                      for folder, pairs, sd in jobs])
     chk = check_dataset(out / "train").to_dict()
     f["render.check_mean_px"] = (chk.get("overall") or {}).get("mean_px")
     f["render.check_sb_mean_px"] = (chk.get("sb") or {}).get("mean_px")
@@ -155,12 +159,13 @@ def _render_level(sc, o: Mapping[str, Any], out: Path, f: dict[str, Any]) -> Non
                 f["distance.relative_error_pct"] = row.get("relative_error_pct")
 
 
-def render_set(scene_dict: Mapping[str, Any], folder: str, pairs: int, seed: int, kw: Mapping[str, Any]) -> str:
+def render_set(scene_dict: Mapping[str, Any], folder: str, pairs: int, seed: int, kw: Mapping[str, Any],
+               scene_source: str | None = None) -> str:
     """Render one dataset of a render-level variant (a task of its own on a Dask worker)."""
     from ..render.dataset import render_dataset
     from ..scene.scene import Scene
 
-    render_dataset(Scene.from_dict(scene_dict), folder, pairs=pairs, seed=seed, progress=False, maps=False, **kw)
+    render_dataset(Scene.from_dict(scene_dict, source=scene_source), folder, pairs=pairs, seed=seed, progress=False, maps=False, **kw)
     return folder
 
 
@@ -204,8 +209,10 @@ class _Cluster:
             from distributed import Client, LocalCluster
 
             t0 = time.perf_counter()
-            dask.config.set({"distributed.scheduler.allowed-failures": 1, "distributed.worker.daemon": False,
-                             "distributed.nanny.pre-spawn-environ": WORKER_ENV})
+            # for this sweep only (undone in close()); a remote scheduler keeps its own configuration: set
+            # distributed.scheduler.allowed-failures = 1 there for the same retry
+            self._config = dask.config.set({"distributed.scheduler.allowed-failures": 1, "distributed.worker.daemon": False,
+                                            "distributed.nanny.pre-spawn-environ": WORKER_ENV})
             if self.scheduler == "local":
                 self.cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                             memory_limit=self.memory_limit, dashboard_address=None, env=dict(WORKER_ENV))
@@ -222,6 +229,9 @@ class _Cluster:
             self.client.close()
         if self.cluster is not None:
             self.cluster.close()
+        if getattr(self, "_config", None) is not None:
+            self._config.__exit__(None, None, None)
+            self._config = None
 
 
 def _row(spec: SweepSpec, r: Mapping[str, Any], cached: bool, index: int, trial: int | None = None) -> dict[str, Any]:
@@ -299,13 +309,15 @@ def run_sweep(spec: str | Path | SweepSpec, out: str | Path, scheduler: str = "l
         _write_table(sorted(rows, key=lambda x: x["variant"]), out)
         return row
 
+    base_scene = load_scene(sp.scene).source
+
     def prepare(index: int, params: Mapping[str, Any]):
         """(hash, run dir, scene dict) of a variant, or a failed result when it cannot even be built."""
         try:
             d = variant_scene_dict(sp, params)
-        except InputError as e:
+            h = variant_hash(sp.level, opts, d, str(Path(base_scene).parent) if base_scene else None)
+        except Exception as e:  # noqa: BLE001  (a bad variant is a row, never the end of the sweep)
             return None, {"hash": None, "status": "failed", "reason": str(e), "params": dict(params), "seconds": 0.0}
-        h = variant_hash(sp.level, opts, d)
         return (h, out / "variants" / h, d), _cached(out / "variants" / h, h)
 
     try:
@@ -327,7 +339,8 @@ def run_sweep(spec: str | Path | SweepSpec, out: str | Path, scheduler: str = "l
                 client = cl.get()
                 futs = {}
                 for i, params, (h, rd, d) in todo:
-                    f = client.submit(evaluate_variant, sp.level, opts, d, str(rd), params, h, key=f"variant-{i}-{h}", pure=False)
+                    f = client.submit(evaluate_variant, sp.level, opts, d, str(rd), params, h, base_scene,
+                                      key=f"variant-{i}-{h}", pure=False)
                     futs[f] = (i, params, h)
                 for f in as_completed(futs):
                     i, params, h = futs[f]
@@ -339,7 +352,7 @@ def run_sweep(spec: str | Path | SweepSpec, out: str | Path, scheduler: str = "l
                         + (f": {r['reason']}" if r.get("reason") else ""))
             bar.close()
         else:
-            _optimise(sp, out, opts, cl, prepare, record, say, workers, progress)
+            _optimise(sp, out, opts, cl, prepare, record, say, workers, progress, base_scene)
     finally:
         cl.close()
     rows.sort(key=lambda x: x["variant"])
@@ -376,7 +389,8 @@ def _result_of(f, params, h) -> dict[str, Any]:
         return {"hash": h, "status": "error", "reason": f"{type(e).__name__}: {e}", "params": dict(params), "seconds": None}
 
 
-def _optimise(sp: SweepSpec, out: Path, opts, cl: _Cluster, prepare, record, say, workers: int, progress: bool) -> None:
+def _optimise(sp: SweepSpec, out: Path, opts, cl: _Cluster, prepare, record, say, workers: int, progress: bool,
+              base_scene: str | None) -> None:
     import optuna
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
@@ -431,8 +445,8 @@ def _optimise(sp: SweepSpec, out: Path, opts, cl: _Cluster, prepare, record, say
                 done += 1
                 continue
             h, rd, d = job
-            f = cl.get().submit(evaluate_variant, sp.level, opts, d, str(rd), params, h, key=f"trial-{trial.number}-{h}",
-                                pure=False)
+            f = cl.get().submit(evaluate_variant, sp.level, opts, d, str(rd), params, h, base_scene,
+                                key=f"trial-{trial.number}-{h}", pure=False)
             running[f] = (trial, params, h)
         if not running:
             continue

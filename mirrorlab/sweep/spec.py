@@ -46,7 +46,7 @@ from typing import Any, Mapping
 from ..errors import InputError
 
 __all__ = ["SweepSpec", "OptimiseSpec", "load_spec", "apply_fields", "variant_scene_dict", "variant_hash", "LEVELS",
-           "evaluate"]
+           "evaluate", "code_digest", "scene_inputs_digest", "scene_base_dir"]
 
 LEVELS = ("metrics", "plan", "render")
 SPEC_SCHEMA = "mirrorlab.sweep/1"
@@ -206,13 +206,18 @@ _NAME = re.compile(r"[A-Za-z_*][\w\-*]*(?:\[\d+\])?(?:\.[A-Za-z_*][\w\-*]*(?:\[\
 def evaluate(expr: str, params: Mapping[str, Any], where: str = "expression") -> float:
     """An arithmetic expression of the variant's parameters (by dotted name)."""
     names = {}
+    text = expr.lstrip("=").strip()
+    for i, p in enumerate(sorted(params, key=len, reverse=True)):   # the parameters by name, longest first
+        if p in text:
+            names[f"_p{i}"] = p
+            text = text.replace(p, f"_p{i}")
 
     def sub(m: re.Match) -> str:
-        key = f"_p{len(names)}"
+        key = f"_q{len(names)}"
         names[key] = m.group(0)
         return key
 
-    text = _NAME.sub(sub, expr.lstrip("=").strip())
+    text = _NAME.sub(sub, text)
     try:
         tree = ast.parse(text, mode="eval")
     except SyntaxError as e:
@@ -237,7 +242,12 @@ def evaluate(expr: str, params: Mapping[str, Any], where: str = "expression") ->
             return float(params[dotted])
         raise InputError(f"not allowed in an expression: {ast.dump(n)[:40]} in {expr!r}", field=where)
 
-    return float(ev(tree))
+    try:
+        return float(ev(tree))
+    except InputError:
+        raise
+    except (ArithmeticError, ValueError, TypeError) as e:
+        raise InputError(f"{expr!r} cannot be evaluated for {dict(params)}: {e}", field=where) from None
 
 
 def _is_expression(v: Any, params: Mapping[str, Any]) -> bool:
@@ -312,6 +322,14 @@ def apply_fields(scene_dict: dict[str, Any], designs: dict[str, dict[str, Any]],
             set_dotted(scene_dict, name, value)
 
 
+def scene_base_dir(spec: SweepSpec) -> str | None:
+    """The folder the base scene's relative paths resolve against (its file's folder)."""
+    from ..scene.scene import load_scene
+
+    src = load_scene(spec.scene).source
+    return str(Path(src).parent) if src else None
+
+
 def variant_scene_dict(spec: SweepSpec, params: Mapping[str, Any]) -> dict[str, Any]:
     """The scene (as a dict, designs inline) of the variant with ``params``: the base scene, its mirrors'
     designs, then the parameters, then ``[set]`` (expressions evaluated against the parameters)."""
@@ -323,9 +341,13 @@ def variant_scene_dict(spec: SweepSpec, params: Mapping[str, Any]) -> dict[str, 
     except InputError as e:
         raise spec.err(f"scene {spec.scene!r}: {e}", "scene") from e
     d = sc.to_dict()
-    designs = {m.name: load_design(sc.design_ref(m.name)).to_dict() for m in sc.rig.mirrors}
-    for m in sc.rig.mirrors:   # an automatic depth stays automatic when the profile changes
-        if load_design(sc.design_ref(m.name)).depth_auto:
+    designs = {}
+    for m in sc.rig.mirrors:
+        design = load_design(sc.design_ref(m.name))
+        designs[m.name] = design.to_dict()
+        if not design.viewpoint_z_given:   # a derived viewpoint (b + c) follows the swept profile
+            designs[m.name].pop("viewpoint_z", None)
+        if design.depth_auto:              # and an automatic depth stays automatic
             designs[m.name]["body"]["depth"] = "auto"
             designs[m.name].get("provenance", {}).pop("body.depth", None)
     try:
@@ -343,15 +365,49 @@ def variant_scene_dict(spec: SweepSpec, params: Mapping[str, Any]) -> dict[str, 
         m["design"] = designs[m["name"]]
     from ..scene.scene import Scene
 
-    Scene.from_dict(d, source=f"{spec.source or spec.name}: variant {dict(params)}")   # refused here, naming the field
+    try:                       # refused here, naming the field
+        Scene.from_dict(d, source=f"{spec.source or spec.name}: variant {dict(params)}")
+    except InputError:
+        raise
+    except Exception as e:     # noqa: BLE001  (any bad value is the variant's failure, never the sweep's)
+        raise InputError(f"variant {dict(params)}: {type(e).__name__}: {e}", source=spec.source) from None
     return d
 
 
-def variant_hash(level: str, options: Mapping[str, Any], scene_dict: Mapping[str, Any]) -> str:
-    """Content hash of what a variant's result depends on: level, its options, the resolved scene (designs
-    inline), the package version."""
-    from .. import __version__
+def scene_inputs_digest(scene_dict: Mapping[str, Any], base_dir: str | None) -> dict[str, str]:
+    """SHA-256 of every file a variant's scene reads besides itself (its manufacturing classes' spec files),
+    so that editing one reruns the variants that use it."""
+    from ..deform.manufacturing import manufacturing_class_path
 
-    blob = json.dumps({"level": level, "options": options, "scene": scene_dict, "version": __version__,
-                       "schema": SPEC_SCHEMA}, sort_keys=True, default=str)
+    out = {}
+    refs = {(scene_dict.get("deformation") or {}).get("spec")}
+    refs |= {m.get("manufacturing") for m in scene_dict["rig"]["mirrors"]}
+    for ref in sorted(r for r in refs if r):
+        p = manufacturing_class_path(ref, Path(base_dir) if base_dir else Path.cwd())
+        out[ref] = hashlib.sha256(p.read_bytes()).hexdigest()[:16] if p is not None and p.is_file() else "missing"
+    return out
+
+
+_CODE_DIGEST: str | None = None
+
+
+def code_digest() -> str:
+    """SHA-256 of the package's own sources (every ``mirrorlab/**/*.py``), once per process: a result is reused only
+    by the code that made it."""
+    global _CODE_DIGEST
+    if _CODE_DIGEST is None:
+        root = Path(__file__).resolve().parents[1]
+        h = hashlib.sha256()
+        for f in sorted(root.rglob("*.py")):
+            h.update(str(f.relative_to(root)).encode())
+            h.update(f.read_bytes())
+        _CODE_DIGEST = h.hexdigest()[:16]
+    return _CODE_DIGEST
+
+
+def variant_hash(level: str, options: Mapping[str, Any], scene_dict: Mapping[str, Any], base_dir: str | None = None) -> str:
+    """Content hash of what a variant's result depends on: level, its options, the resolved scene (designs
+    inline), the files it reads (:func:`scene_inputs_digest`) and the package's code (:func:`code_digest`)."""
+    blob = json.dumps({"level": level, "options": options, "scene": scene_dict, "inputs": scene_inputs_digest(scene_dict, base_dir),
+                       "code": code_digest(), "schema": SPEC_SCHEMA}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
