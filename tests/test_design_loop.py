@@ -357,6 +357,13 @@ def test_blind_zone_and_overlap_heights_against_a_brute_force_ray_cast():
     assert abs(z[both].max() - h["heights_mm"][1]) <= 3 * dz
 
 
+def test_the_common_band_does_not_depend_on_the_fan_of_rays():
+    """The joint coverage is per world azimuth cell, each cell taking its nearest image radius: a coarser fan gives
+    the same common band (the compact rig's -9..+9 deg; its cameras' images are mirrored in azimuth)."""
+    bands = {f: design_metrics(COMPACT, n_az=f[0], n_r=f[1]).pair["common_band_deg"] for f in ((48, 128), (72, 160))}
+    assert bands[(48, 128)] == bands[(72, 160)] == [-9.0, 9.0]
+
+
 def test_metrics_of_a_rig_take_about_a_second():
     """The target is <= 1 s per rig on an idle 2-core machine; a shared test worker gets a generous bound."""
     design_metrics(COMPACT)                 # imports and compilation out of the way
@@ -394,3 +401,47 @@ def test_the_as_built_body_is_watertight_and_its_volume_follows_the_surface(tmp_
     dz = hf.sag(R, P) - DesignSurface.of(d).sag(R, P)
     expected = float(np.trapezoid(2 * np.pi * r * dz.mean(1), r))
     assert built["volume_mm3"] - nom["volume_mm3"] == pytest.approx(expected, rel=0.05, abs=5.0)
+
+
+def test_monocular_rim_view_and_making_figures_against_closed_forms():
+    """A design with an inner rim alone, facing up: its rim's rays (reflected by the profile's own slope, a closed
+    form here) reach the ceiling between the distances the metric reports, to within the fan's sampling; the
+    mass is the analytic volume times the density; the print time the volume over the FDM flow."""
+    from mirrorlab.sweep.metrics import MakeSettings
+
+    d = load_design("jud2014-bottom")
+    sc = single_mirror_scene(d)
+    make = MakeSettings(density_g_cm3=1.25, layer_height_mm=0.15, line_width_mm=0.5, speed_mm_s=30.0)
+    m = design_metrics(sc, make=make)
+    mono = m.cameras["camera"]["monocular"]
+    assert mono["floor"] is None and mono["ceiling"] is not None
+    p = d.profile
+    r = np.linspace(p.aperture_radius, p.rim_junction_radius, 20001)
+    z, dz, _ = p.derivs(r)
+    F = d.viewpoint_z
+    inc = np.stack([r, z - F], 1)                          # (radial, axial) from the pinhole to the surface point
+    inc /= np.linalg.norm(inc, axis=1, keepdims=True)
+    n = np.stack([-dz, np.ones_like(dz)], 1) / np.sqrt(1 + dz * dz)[:, None]
+    out = inc - 2 * np.sum(inc * n, 1, keepdims=True) * n
+    up = out[:, 1] > 0
+    room = sc.world.room
+    r, z, out = r[up], z[up], out[up]
+    t = (room.hi[2] - 1000.0 - z) / out[:, 1]               # the mirror's vertex 1 m above the floor
+    dist = np.abs(r + t * out[:, 0])                        # the rim throws its rays across the axis
+    # the camera's own lens (radius 6 mm, 0.5..10.5 mm behind the pinhole) and housing (30 x 30 mm, to 30.5 mm)
+    # stop the rays that come back near the axis: the nearest radius of each ray over that height, against the
+    # lens radius (surely blocked below it) and the housing's half diagonal (surely clear above it)
+    zz = F + np.array([0.5, 30.5])
+    rr_ = r[:, None] + (zz[None, :] - z[:, None]) / out[:, 1:2] * out[:, 0:1]
+    closest = np.where(np.sign(rr_[:, 0]) != np.sign(rr_[:, 1]), 0.0, np.abs(rr_).min(1))
+    # and the walls: inside at any azimuth within half the room's shorter side, at some azimuth up to its half diagonal
+    half = (room.hi[:2] - room.lo[:2]) / 2
+    maybe = (dist <= float(np.hypot(*half))) & (closest > 6.0)
+    surely = (dist <= float(half.min())) & (closest > 15.0 * math.sqrt(2))
+    c = mono["ceiling"]
+    # the fan samples the rim every few px: its extremes lie between the closed form's sure and possible ends
+    assert dist[maybe].min() - 1.0 <= c["nearest_mm"] <= dist[surely].min() * 1.05
+    assert dist[surely].max() * 0.95 <= c["farthest_mm"] <= dist[maybe].max() + 1.0
+    mm = m.mirrors["mirror"]
+    assert mm["mass_g"] == pytest.approx(d.revolved_volume_mm3() / 1000 * 1.25, rel=1e-12)
+    assert mm["print_time_h"] == pytest.approx(d.revolved_volume_mm3() / (0.15 * 0.5 * 30.0) / 3600, rel=1e-12)

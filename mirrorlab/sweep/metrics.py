@@ -175,14 +175,24 @@ def _coverage_grid(s: CameraSight, region: int, clear: bool) -> tuple[np.ndarray
     az = np.degrees(s.azimuth).reshape(n_az, n_r) % 360.0
     ok = ((s.clear(region) if clear else (s.region == region)) & s.in_image).reshape(n_az, n_r)
     n_abin = int(round(360.0 / _AZ_BIN_DEG))
-    cov = np.zeros((n_abin, len(edges) - 1), bool)
+    line_cov = np.zeros((n_az, len(edges) - 1), bool)
+    line_az = np.full(n_az, np.nan)
     for i in range(n_az):
         idx = np.nonzero(ok[i])[0]
+        if len(idx):   # the line's world azimuth: the circular mean of its seen rays' azimuths
+            line_az[i] = math.degrees(np.angle(np.mean(np.exp(1j * np.radians(az[i, idx]))))) % 360.0
         for a, b in zip(idx[:-1], idx[1:]):
             if b == a + 1:
                 lo, hi = sorted((el[i, a], el[i, b]))
-                k = int(az[i, a] // _AZ_BIN_DEG) % n_abin
-                cov[k, max(0, int(np.floor((lo + 90) / _BIN_DEG))):int(np.ceil((hi + 90) / _BIN_DEG))] = True
+                line_cov[i, max(0, int(np.floor((lo + 90) / _BIN_DEG))):int(np.ceil((hi + 90) / _BIN_DEG))] = True
+    cov = np.zeros((n_abin, len(edges) - 1), bool)
+    have = np.nonzero(np.isfinite(line_az))[0]
+    if len(have):   # each azimuth cell takes the coverage of the image radius nearest to it in world azimuth
+        centres_az = (np.arange(n_abin) + 0.5) * _AZ_BIN_DEG
+        d = np.abs(((centres_az[:, None] - line_az[have][None, :]) + 180.0) % 360.0 - 180.0)
+        nearest = have[np.argmin(d, axis=1)]
+        near_enough = d.min(axis=1) <= max(_AZ_BIN_DEG, 360.0 / n_az)
+        cov = line_cov[nearest] & near_enough[:, None]
     return cov, 0.5 * (edges[:-1] + edges[1:])
 
 

@@ -53,7 +53,7 @@ SPEC_SCHEMA = "mirrorlab.sweep/1"
 
 _LEVEL_DEFAULTS: dict[str, dict[str, Any]] = {
     "metrics": {"distances_mm": [500.0, 1000.0, 2000.0], "ranges_mm": [250.0, 500.0, 1000.0, 2000.0, 4000.0],
-                "noise_px": None, "fan": [48, 128], "printability": False},
+                "noise_px": None, "fan": [72, 160], "printability": False},
     "plan": {"boards": 30, "model": None, "placement": None},
     "render": {"pairs": 4, "test_pairs": 2, "scale": 0.25, "model": "hyperbola:1", "spp": None, "seed": 0,
                "distance_m": None},
