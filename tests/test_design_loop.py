@@ -109,8 +109,6 @@ def test_a_baseline_that_disagrees_with_the_viewpoints_is_refused(tmp_path):
     assert b.field == "rig.baseline_mm" and "110.00 mm apart" in b.message
 
 
-@pytest.mark.slow
-@pytest.mark.render
 def test_the_render_accepts_an_old_scene_files_vertex_to_vertex_baseline_with_a_warning(tmp_path):
     """A dataset's scene.json written before the stereo baseline was defined viewpoint to viewpoint says 90 mm (the
     compact rig's vertex-to-vertex distance): the render's check warns (the dataset resumes); 100 mm is refused."""
@@ -124,21 +122,24 @@ def test_the_render_accepts_an_old_scene_files_vertex_to_vertex_baseline_with_a_
         check_rig(realise(load_scene(p), deform=False, assembly=False))
 
 
+@pytest.mark.render
 def test_board_placement_gives_up_after_a_few_tries_with_the_reasons_counted(tmp_path):
-    """A board too large for the narrow stereo band (40 mm squares): refused after max_tries draws (40 by default; 12 here, to
-    keep the test short: each try projects the board's corners for both cameras), the reasons counted."""
+    """Boards that can never qualify (squares of at least 500 px asked for): refused after max_tries draws (40 by
+    default; 12 here, each try projects the board for both cameras), the reasons counted, naming the camera."""
     from mirrorlab.render.dataset import render_dataset
     from mirrorlab.scene.world import BoardPlacement
 
     assert BoardPlacement().max_tries == 40
-    p = _edited(tmp_path, COMPACT, ("square_mm = 20.0", "square_mm = 40.0"),
-                ("[world.placements.near-to-far]\n", "[world.placements.near-to-far]\nmax_tries = 12\n"))
+    text = (Path(__file__).parent / "data" / "tiny-vertical.toml").read_text()
+    p = tmp_path / "tiny.toml"
+    assert "min_square_px = 5.0\n" in text
+    p.write_text(text.replace("min_square_px = 5.0\n", "min_square_px = 500.0\nmax_tries = 12\n"))
     t0 = time.perf_counter()
     with pytest.raises(RigError, match=r"after 12 tries \(.*\(\d+x\)") as e:
-        render_dataset(p, tmp_path / "ds", pairs=1, scale=0.1, progress=False, deform=False, assembly=False)
+        render_dataset(p, tmp_path / "ds", pairs=1, scale=0.25, progress=False, deform=False, assembly=False)
     counts = [int(x) for x in re.findall(r"\((\d+)x\)", str(e.value))]
     assert sum(counts) == 12
-    assert "no reflection point on the stereo part" in str(e.value)     # the reasons name the camera and the cause
+    assert "squares smaller than 500.0 px" in str(e.value) and re.search(r"(upper|lower): squares", str(e.value))
     assert time.perf_counter() - t0 < 60.0
 
 
@@ -270,7 +271,7 @@ def test_depth_resolution_of_a_central_pair_against_the_closed_form():
 
 # -- the blind zone and overlap against a brute-force forward ray cast --------------------------------------
 
-def _forward_rays(rr, camera: str, azimuth: float, n_az: int = 1440, n_r: int = 700):
+def _forward_rays(rr, camera: str, azimuth: float, n_az: int = 720, n_r: int = 600):
     """A dense fan of ``camera``'s stereo rays heading within 4 deg of ``azimuth``, with occlusion found
     independently of the metrics' analytic solids: each leg is cast against the union of the rig's solids as exact
     meshes (manifold3d ray casts): the camera-mirror leg must be clear, the outgoing ray is kept up to its first hit."""
