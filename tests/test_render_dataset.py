@@ -413,3 +413,38 @@ def test_scalar_fallback_renders_the_same_dataset(tmp_path):
         a = read_png(tmp_path / "s" / vs["image"]).astype(float)
         b = read_png(tmp_path / "l" / vl["image"]).astype(float)
         assert np.median(np.abs(a - b)) <= 3.0
+
+
+def test_a_dataset_rendered_in_shards_and_merged_equals_one_rendered_whole(tmp_path):
+    """Frames 0 and 1 of the tiny rig rendered as two shards (as a sweep's workers render them) and merged: the
+    same views, byte for byte (SHA-256), as the two frames rendered in one go; the merged folder is one dataset
+    (read by open, its rerun renders nothing); a shard made with other settings is refused."""
+    from mirrorlab.dataset import open as open_dataset
+    from mirrorlab.dataset.writer import merge_shards
+    from mirrorlab.render.dataset import render_dataset
+
+    kw = dict(pairs=2, scale=0.2, spp=1, progress=False)
+    whole = render_dataset(TINY, tmp_path / "whole", **kw)
+    s0 = render_dataset(TINY, tmp_path / "s0", frames=[0], **kw)
+    s1 = render_dataset(TINY, tmp_path / "s1", frames=[1], **kw)
+    assert s0.status == s1.status == "shard" and [f.index for f in s1.frames] == [1]
+    # a shard made with other settings (its config hash) is refused, and nothing is written or removed
+    import json
+
+    shutil.copytree(tmp_path / "s1", tmp_path / "s1x")
+    mp = tmp_path / "s1x" / "manifest.json"
+    mp.write_text(json.dumps({**json.loads(mp.read_text()), "config_hash": "0000000000000000"}))
+    with pytest.raises(InputError, match="config_hash"):
+        merge_shards(tmp_path / "bad", [tmp_path / "s0", tmp_path / "s1x"])
+    assert not (tmp_path / "bad").exists() and (tmp_path / "s0" / "manifest.json").is_file()
+    merged = merge_shards(tmp_path / "merged", [tmp_path / "s0", tmp_path / "s1"])
+    assert merged.status == "complete" and [f.index for f in merged.frames] == [0, 1]
+    assert not (tmp_path / "s0").exists() and not (tmp_path / "s1").exists()
+    for fw, fm in zip(whole.frames, merged.frames):
+        for vw in fw.views:
+            assert fm.view(vw.camera).sha256 == vw.sha256
+        np.testing.assert_array_equal(fw.T_world_board, fm.T_world_board)
+    ds = open_dataset(tmp_path / "merged")
+    assert len(ds.manifest.frames) == 2
+    again = render_dataset(TINY, tmp_path / "merged", **kw)
+    assert again.timing_s["rendered_views"] == 0 and again.status == "complete"

@@ -21,7 +21,10 @@ from ..serialize import json_text, read_json, write_json_atomic
 from .format import (TRUTH_SCHEMA, Frame, Manifest, View, ViewTruth, matches_height_field, sha256, write_manifest,
                      write_view_truth)
 
-__all__ = ["DatasetWriter"]
+__all__ = ["DatasetWriter", "merge_shards", "SHARD_STATUS"]
+
+#: the status of a folder holding some of a dataset's frames (``render_dataset(frames=...)``)
+SHARD_STATUS = "shard"
 
 
 class DatasetWriter:
@@ -176,9 +179,67 @@ class DatasetWriter:
         self.manifest = replace(self.manifest, status="failed", failure={"frame": frame, "reason": reason})
         self.flush()
 
-    def complete(self, n_frames: int, timing_s: Mapping[str, Any]) -> Manifest:
-        """Status ``complete``; frames of an earlier, longer run stay listed (their files are untouched)."""
-        self._frames += [f for i, f in sorted(self._old.items()) if i >= n_frames]
-        self.manifest = replace(self.manifest, status="complete", timing_s=dict(timing_s))
+    def complete(self, n_frames: int, timing_s: Mapping[str, Any], status: str = "complete") -> Manifest:
+        """Status ``complete`` (or ``shard``: some of the frames, for :func:`merge_shards`); frames of an earlier,
+        longer run stay listed (their files are untouched)."""
+        done = {f.index for f in self._frames}
+        self._frames += [f for i, f in sorted(self._old.items()) if i >= n_frames and i not in done]
+        self.manifest = replace(self.manifest, status=status, timing_s=dict(timing_s))
         self.flush()
         return self.manifest
+
+
+def merge_shards(out: str | Path, shards: list[str | Path]) -> Manifest:
+    """One dataset folder ``out`` from shard folders that each rendered some of its frames with the same settings
+    (same ``config_hash``; ``render_dataset(..., frames=...)``): the first shard's inputs, truth and assets, every
+    shard's frames (their files moved, their SHA-256 checked), one manifest with the frames in order, status
+    ``complete``.  The shards are removed once ``out`` is written.  ``out`` must not exist yet."""
+    import shutil
+
+    out = Path(out)
+    dirs = [Path(p) for p in shards]
+    if not dirs:
+        raise InputError("no shards to merge", source=str(out))
+    if out.exists():
+        raise InputError("the merged dataset's folder exists already; it is left untouched", source=str(out))
+    mans = []
+    for d in dirs:
+        mp = d / "manifest.json"
+        m = Manifest.from_dict(read_json(mp), source=str(mp))
+        if m.status not in (SHARD_STATUS, "complete"):
+            raise InputError(f"shard not finished (status {m.status!r})", field="status", source=str(mp))
+        if mans and m.config_hash != mans[0].config_hash:
+            raise InputError("shard made with other settings than the first", field="config_hash", source=str(mp))
+        mans.append(m)
+    seen: dict[int, Path] = {}
+    for d, m in zip(dirs, mans):
+        for f in m.frames:
+            if f.index in seen:
+                raise InputError(f"frame {f.index} is in two shards ({seen[f.index]} and {d})", source=str(d))
+            seen[f.index] = d
+    tmp = out.with_name(out.name + ".merging")
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    shutil.copytree(dirs[0], tmp)
+    frames = list(mans[0].frames)
+    for d, m in zip(dirs[1:], mans[1:]):
+        for f in m.frames:
+            src = d / "frames" / f"{f.index:04d}"
+            shutil.copytree(src, tmp / "frames" / f"{f.index:04d}")
+            frames.append(f)
+    frames.sort(key=lambda f: f.index)
+    for f in frames:
+        for v in f.views:
+            if not v.complete(tmp):
+                raise InputError(f"frame {f.index} view {v.camera}: its files do not match their SHA-256 after the merge",
+                                 source=str(tmp))
+    redo = mans[0].redo.replace(str(dirs[0]), str(out)) if mans[0].redo else None
+    timing = {"shards": [dict(m.timing_s) for m in mans],
+              "total": max(float(m.timing_s.get("total") or 0.0) for m in mans),
+              "rendered_views": sum(int(m.timing_s.get("rendered_views") or 0) for m in mans)}
+    merged = replace(mans[0], frames=tuple(frames), status="complete", redo=redo, timing_s=timing)
+    write_manifest(tmp, merged)
+    tmp.rename(out)
+    for d in dirs:
+        shutil.rmtree(d, ignore_errors=True)
+    return merged

@@ -450,13 +450,16 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
                    spp: int | None = None, seed: int | None = None, deform_seed: int | None = None,
                    deform: bool | None = None, assembly: bool | None = None, variant: str | None = None,
                    progress: bool = True, echo: Callable[[str], None] | None = None,
-                   maps: bool | None = None, placement: str | None = None) -> Manifest:
+                   maps: bool | None = None, placement: str | None = None, frames=None) -> Manifest:
     """Render ``pairs`` frames (one board pose each, every camera) into ``out``; returns the manifest.
 
     ``maps`` overrides the scene's ``render.maps`` (depth/region maps in the EXR; off for calibration
     datasets, which need only images and corners); the override is kept in the folder's scene.json.
     ``placement``: a named board placement of the scene's ``[world.placements]`` instead of its
     default (kept in scene.json too, so the redo command needs no option for it).
+    ``frames``: only these frame indices (of ``range(pairs)``), the folder then a shard of the dataset
+    (status ``shard``): shards rendered side by side (e.g. on a cluster's workers) become one dataset with
+    :func:`mirrorlab.dataset.writer.merge_shards`; each frame is the same as in a render of all of them.
     """
     from tqdm import tqdm
 
@@ -481,8 +484,11 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
     cams = list(rr.cameras)
     done_views = skipped = 0
     view_times: list[float] = []
-    with tqdm(total=req.pairs * len(cams), desc=f"render {sc.name}", unit="view", file=sys.stderr, disable=not progress) as bar:
-        for k in range(req.pairs):
+    todo = list(range(req.pairs)) if frames is None else sorted({int(k) for k in frames})
+    if any(not 0 <= k < req.pairs for k in todo):
+        raise InputError(f"frames {todo} must lie in 0..{req.pairs - 1}", field="frames")
+    with tqdm(total=len(todo) * len(cams), desc=f"render {sc.name}", unit="view", file=sys.stderr, disable=not progress) as bar:
+        for k in todo:
             prev = writer.previous_frame(k)
             if writer.frame_complete(prev, cams):
                 writer.keep_frame(prev)
@@ -509,6 +515,9 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
                 writer.write_view(cam, img, lin, mp, vt, rinfo, {**secs, "total": time.perf_counter() - t0})
                 done_views += 1
                 bar.update()
+    from ..dataset.writer import SHARD_STATUS
+
     return writer.complete(req.pairs, {
         "total": time.perf_counter() - t_start, "rendered_views": done_views, "skipped_views": skipped,
-        "render_per_view_mean": float(np.mean(view_times)) if view_times else None, "scene_load": r.load_seconds})
+        "render_per_view_mean": float(np.mean(view_times)) if view_times else None, "scene_load": r.load_seconds},
+        status="complete" if frames is None else SHARD_STATUS)

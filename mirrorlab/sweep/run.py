@@ -24,7 +24,9 @@
 Level ``metrics``: :func:`mirrorlab.sweep.metrics.design_metrics`.  ``plan``: the metrics and the
 calibration planner's prediction.  ``render``: the metrics, then a small training and test dataset,
 their render check, a calibration and its score (and, with ``distance_m``, a distance experiment); on a Dask
-worker the two datasets render as tasks of their own on the cluster's workers, side by side.
+worker the training set's frames render in shards (one per worker) and the test set as tasks of their own on
+the cluster's workers, side by side, and the shards are merged into one dataset
+(:func:`mirrorlab.dataset.writer.merge_shards`).
 """
 
 from __future__ import annotations
@@ -121,15 +123,30 @@ def _render_level(sc, o: Mapping[str, Any], out: Path, f: dict[str, Any]) -> Non
 
     seed = int(o.get("seed") or 0)
     kw = dict(scale=float(o["scale"]), spp=o.get("spp"))
-    jobs = [(str(out / "train"), int(o["pairs"]), seed), (str(out / "test"), int(o["test_pairs"]), seed + 1000)]
     client = _worker_client()
     if client is None:
-        for folder, pairs, sd in jobs:
-            render_set(sc.to_dict(), folder, pairs, sd, kw, sc.source)
-    else:   # on a Dask worker: the two sets render side by side on the cluster's workers
+        render_set(sc.to_dict(), str(out / "train"), int(o["pairs"]), seed, kw, sc.source)
+        render_set(sc.to_dict(), str(out / "test"), int(o["test_pairs"]), seed + 1000, kw, sc.source)
+    else:
+        # on a Dask worker: the training set's frames in shards (one per worker, frame k in shard k mod n) and the
+        # test set render as tasks of their own on the cluster's workers, then the shards become one dataset
+        from ..dataset.writer import merge_shards
+
         with client as c:
-            c.gather([c.submit(render_set, sc.to_dict(), folder, pairs, sd, kw, sc.source, pure=False)
-                      for folder, pairs, sd in jobs])
+            n = max(1, min(int(o["pairs"]), len(c.scheduler_info()["workers"])))
+            pairs = int(o["pairs"])
+            shards = [(str(out / f"train.shard{i}"), [k for k in range(pairs) if k % n == i]) for i in range(n)]
+            train = out / "train"
+            if (train / "manifest.json").is_file():         # a finished training set of an earlier, stopped run
+                shards = [(str(train), None)]
+            futs = [c.submit(render_set, sc.to_dict(), folder, pairs, seed, kw, sc.source, frames, pure=False)
+                    for folder, frames in shards]
+            futs.append(c.submit(render_set, sc.to_dict(), str(out / "test"), int(o["test_pairs"]), seed + 1000, kw,
+                                 sc.source, pure=False))
+            c.gather(futs)
+        if shards[0][1] is not None:
+            merge_shards(train, [Path(f) for f, _ in shards])
+        f["render.train_shards"] = float(len(shards))
     chk = check_dataset(out / "train").to_dict()
     f["render.check_mean_px"] = (chk.get("overall") or {}).get("mean_px")
     f["render.check_sb_mean_px"] = (chk.get("sb") or {}).get("mean_px")
@@ -160,12 +177,13 @@ def _render_level(sc, o: Mapping[str, Any], out: Path, f: dict[str, Any]) -> Non
 
 
 def render_set(scene_dict: Mapping[str, Any], folder: str, pairs: int, seed: int, kw: Mapping[str, Any],
-               scene_source: str | None = None) -> str:
-    """Render one dataset of a render-level variant (a task of its own on a Dask worker)."""
+               scene_source: str | None = None, frames=None) -> str:
+    """Render one dataset of a render-level variant, or a shard of it (``frames``): a task of its own on a worker."""
     from ..render.dataset import render_dataset
     from ..scene.scene import Scene
 
-    render_dataset(Scene.from_dict(scene_dict, source=scene_source), folder, pairs=pairs, seed=seed, progress=False, maps=False, **kw)
+    render_dataset(Scene.from_dict(scene_dict, source=scene_source), folder, pairs=pairs, seed=seed, progress=False,
+                   maps=False, frames=frames, **kw)
     return folder
 
 
