@@ -373,11 +373,20 @@ def scene_describe(scene_ref: str, distance: float, deform: bool, json_path: str
     from .scene.realise import realise
     from .serialize import write_json_atomic
 
-    d = describe_rig(realise(load_scene(scene_ref), deform=deform), distance_mm=distance)
+    from .scene.rigcheck import check_rig_geometry
+
+    rr = realise(load_scene(scene_ref), deform=deform)
+    d = describe_rig(rr, distance_mm=distance)
     for line in describe_lines(d, distance):
         click.echo(line)
+    c = check_rig_geometry(rr)            # what render, design metrics and sweep refuse (occlusion included)
+    click.echo(f"rig check: {'passed' if c.ok else 'REFUSED'} ({len(c.problems)} problems, {len(c.warnings)} warnings; "
+               f"occlusion, collisions and the baseline: mirrorlab design metrics for the figures with occlusion)")
+    for p in c.problems:
+        click.echo(f"  problem {p.field}: {p.message}")
     if json_path:
-        write_json_atomic(json_path, {"schema": "mirrorlab.scene-describe/1", "scene": scene_ref, "deform": deform, **d})
+        write_json_atomic(json_path, {"schema": "mirrorlab.scene-describe/1", "scene": scene_ref, "deform": deform, **d,
+                                      "rig_check": c.to_dict()})
         click.echo(f"wrote {json_path}")
 
 
