@@ -61,14 +61,16 @@ def metrics_plots(m, out_dir: str | Path, stem: str = "metrics") -> list[Path]:
             plt.close(fig)
     cams = m.maps.get("cameras", {})
     if cams:
-        fig, axs = plt.subplots(1, len(cams), figsize=(5 * len(cams), 4), squeeze=False)
-        for ax, (name, c) in zip(axs[0], cams.items()):
+        fig, axs = plt.subplots(2, len(cams), figsize=(5 * len(cams), 7.5), squeeze=False)
+        for j, (name, c) in enumerate(cams.items()):
             res = c["resolution"]
-            v = res["radial_px_per_deg"]
-            ok = np.isfinite(v)
-            sc = ax.scatter(res["azimuth_deg"][ok], res["elevation_deg"][ok], c=v[ok], s=4, cmap="viridis")
-            fig.colorbar(sc, ax=ax, label="px per deg (along elevation)")
-            ax.set(xlabel="azimuth (deg)", ylabel="elevation (deg)", title=f"camera {name}")
+            for i, (key, what) in enumerate((("radial_px_per_deg", "along elevation"), ("tangential_px_per_deg", "along azimuth"))):
+                ax = axs[i][j]
+                v = res[key]
+                ok = np.isfinite(v)
+                sc = ax.scatter(res["azimuth_deg"][ok], res["elevation_deg"][ok], c=v[ok], s=4, cmap="viridis")
+                fig.colorbar(sc, ax=ax, label=f"px per deg ({what})")
+                ax.set(xlabel="azimuth (deg)", ylabel="elevation (deg)", title=f"camera {name}: {what}")
         fig.suptitle(f"{m.scene}: angular resolution")
         fig.tight_layout()
         files.append(out / f"{stem}.resolution.png")
