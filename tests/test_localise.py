@@ -1,0 +1,46 @@
+"""The EKF that tracks a satellite robot from wheel odometry and position fixes (Jud et al. Sect. 5): consistent
+on a synthetic trajectory with known noise, inconsistent when told the wrong noise, and the issue's targets."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from mirrorlab.localise.ekf import OdometryNoise, fix_covariance, wrap_angle
+from mirrorlab.localise.track import TrackSettings, consistency, polar_fix_model, simulate_tracking
+
+# the fixes the localisation targets ask for: 0.005 rad of bearing, 1 % of the range
+FIXES = polar_fix_model(0.005, 0.01)
+
+
+def test_fix_covariance_and_angle_wrapping_closed_forms():
+    R = fix_covariance(np.array([1000.0, 0.0]), np.zeros(2), 0.005, 10.0)
+    np.testing.assert_allclose(R, np.diag([100.0, 25.0]), atol=1e-9)
+    R = fix_covariance(np.array([0.0, 2000.0]), np.zeros(2), 0.005, 10.0)   # at 90 deg: the axes swap
+    np.testing.assert_allclose(R, np.diag([100.0, 100.0]), atol=1e-9)
+    assert wrap_angle(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
+    assert wrap_angle(-math.pi) == pytest.approx(math.pi)
+
+
+def test_the_filter_is_consistent_for_the_noise_it_is_told():
+    """20 runs of the same drive with different noise: the average NEES across runs lies within its 95 % bounds at
+    about 95 % of the fixes (measured 0.99; 0.85 allows for the heading's start and the EKF's linearisation), and
+    its mean is the state's 3 degrees of freedom.  Told a tenth of the odometry's true noise, the same check fails."""
+    runs = [simulate_tracking(FIXES, seed=s) for s in range(20)]
+    c = consistency(runs)
+    assert c["fraction_inside"] >= 0.85 and 2.4 <= c["anees_mean"] <= 3.6, c
+    wrong = dataclasses.replace(TrackSettings(), filter_odometry=OdometryNoise(0.002, 0.1))
+    c_wrong = consistency([simulate_tracking(FIXES, wrong, seed=s) for s in range(20)])
+    assert c_wrong["anees_mean"] > 2 * c_wrong["bounds_95"][1] and c_wrong["fraction_inside"] < 0.5, c_wrong
+
+
+def test_tracking_meets_the_heading_and_position_targets():
+    """The issue's targets: heading RMSE <= 5 deg after the first 2 s of motion; filtered position RMSE at least
+    2x below the raw fixes' at 1-1.6 m (the default loop runs at 1.2-1.5 m from the camera robot)."""
+    s = simulate_tracking(FIXES, seed=7).summary()
+    assert s["start_s"] == pytest.approx(2.0)
+    assert s["heading_rmse_deg"] <= 5.0
+    assert s["position_rmse_band_mm"] * 2 <= s["raw_fix_rmse_band_mm"]
