@@ -638,6 +638,28 @@ def report_depth(out_dir: str, work_dir: str, scale: float) -> None:
     click.echo(f"wrote {out_dir}/dense.md, dense.json and figures")
 
 
+@main.command("localise-experiment")
+@click.option("--scene", "scene_ref", default="jud2014-compact", show_default=True)
+@click.option("--calib", required=True, type=click.Path(exists=True, dir_okay=False), help="CALIB.json (mirrorlab calibrate).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@click.option("--positions", default=200, show_default=True, type=int, help="Positions along the 0.2-1.6 m spiral.")
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--scale", default=1.0, show_default=True, type=float, help="Resolution factor; must be the calibration's.")
+def localise_experiment_cmd(scene_ref, calib, out_dir, positions, seed, scale) -> None:
+    """Jud et al.'s LED localisation (Sect. 4, Fig. 11): an LED along a spiral, detected in both cameras, triangulated
+    through CALIB.json and through the truth; OUT/localisation.json and localisation.png."""
+    from .localise.experiment import localise_experiment
+
+    d = localise_experiment(scene_ref, calib, out_dir, positions=positions, seed=seed, scale=scale,
+                            echo=lambda m: click.echo(f"  {m}", err=True))
+    for name, s in d["summary"].items():
+        b = s["bearing_error_rad"]
+        click.echo(f"{name}: {s['n']} positions; bearing error p50 {b['p50']:.4f} rad, p90 {b['p90']:.4f} rad, "
+                   f"sd {b['sd']:.4f} rad (Jud et al.: 0.02, 0.04, {d['jud2014']['sd_rad']:.4f})" if s["n"] > 1 else
+                   f"{name}: fewer than 2 positions found by both cameras")
+    click.echo(f"wrote {out_dir}/localisation.json, localisation.png")
+
+
 @main.command("calibrate-single")
 @click.argument("images_dir", type=click.Path(file_okay=False, exists=True))
 @click.option("--pattern", required=True, help="Inner corners COLSxROWS, e.g. 6x7.")

@@ -1,0 +1,196 @@
+"""Jud et al.'s LED localisation experiment (Sect. 4, Fig. 11) on renders, through a calibration and the truth.
+
+A satellite's LED is placed at ``N`` positions along a spiral around the camera robot (0.2-1.6 m; the LED 170 mm
+above the floor: on top of the paper's 160 mm sphere, an assumption; the sphere itself is not modelled, so
+nothing of the satellite but its LED is in the images).  What is rendered: the LEDs go into the scene in batches
+of positions at least ``min_separation_deg`` apart in azimuth (one scene load per batch), and for each LED and
+camera only a window of 64 x 64 px around its true image (at the scene's window spp, through the sensor model):
+the detector searches that window, and the rest of the frame holds nothing for it.  Each window is searched by
+:func:`mirrorlab.localise.leds.detect_led`; an LED found by both cameras is triangulated through the calibration
+and through the truth (the as-built rig exactly as rendered); a position seen by only one camera, or not found,
+is a row with the reason.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import InputError
+from ..serialize import write_json_atomic
+from .leds import bearing_and_radial_error, detect_led, spiral_positions, triangulate
+
+__all__ = ["localise_experiment", "LOCALISATION_SCHEMA", "JUD_BEARING"]
+
+LOCALISATION_SCHEMA = "mirrorlab.localisation/1"
+#: Jud et al. Sect. 4: 50 % of the bearing errors within 0.02 rad, 90 % within 0.04 rad, sd 0.9 deg
+JUD_BEARING = {"p50_rad": 0.02, "p90_rad": 0.04, "sd_rad": math.radians(0.9)}
+DISTANCE_BANDS_MM = ((200.0, 500.0), (500.0, 800.0), (800.0, 1100.0), (1100.0, 1400.0), (1400.0, 1600.0))
+LED_COLOUR = (1.0, 0.05, 0.05)
+
+
+def _batches(X: np.ndarray, centre: np.ndarray, min_sep_deg: float) -> list[list[int]]:
+    """Positions in groups whose azimuths (about ``centre``) are at least ``min_sep_deg`` apart."""
+    az = np.degrees(np.arctan2(X[:, 1] - centre[1], X[:, 0] - centre[0]))
+    left = list(range(len(X)))
+    out = []
+    while left:
+        b: list[int] = []
+        for i in list(left):
+            if all(abs((az[i] - az[j] + 180) % 360 - 180) >= min_sep_deg for j in b):
+                b.append(i)
+                left.remove(i)
+        out.append(b)
+    return out
+
+
+def localise_experiment(scene, calib: str | Path, out: str | Path, positions: int = 200, seed: int = 0,
+                        scale: float = 1.0, min_separation_deg: float = 30.0,
+                        echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run the experiment into ``out`` (``localisation.json``, ``localisation.png``); returns the document."""
+    from ..calibrate.export import load_calibration_rig
+    from ..render.assets import prepare_assets
+    from ..render.dataset import RenderSession, check_rig
+    from ..render.sensor import apply_sensor
+    from ..render.truth import led_truth
+    from ..scene.realise import realise
+    from ..scene.scene import load_scene
+    from ..scene.world import Led
+
+    say = echo or (lambda m: None)
+    t0 = time.perf_counter()
+    sc = load_scene(scene)
+    model_cal, doc = load_calibration_rig(calib)
+    cal_scale = float((doc.get("data") or {}).get("scale", float("nan")))
+    if not abs(cal_scale - scale) < 1e-9:
+        raise InputError(f"the calibration was made at scale {cal_scale:g}, the experiment is asked for --scale {scale:g}: "
+                         f"its intrinsics are for the other resolution (calibrate a dataset rendered at {scale:g}, or run "
+                         f"at --scale {cal_scale:g})", field="data.scale", source=str(calib))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = realise(sc, scale=scale)
+    centre = base.T_world_rig[:3, 3]
+    X = spiral_positions(positions, centre_xy_mm=(centre[0], centre[1]))
+    batches = _batches(X, centre, min_separation_deg)
+    say(f"{positions} positions in {len(batches)} batches (LEDs at least {min_separation_deg:g} deg apart in azimuth)")
+    cams = list(base.cameras)
+    px = {c: np.full((positions, 2), np.nan) for c in cams}
+    reasons: dict[int, list[str]] = {k: [] for k in range(positions)}
+    truth_px = {c: np.full((positions, 2), np.nan) for c in cams}
+    spp = sc.render.window_spp
+    for bi, batch in enumerate(batches):
+        leds = tuple(Led(name=f"satellite-{k}", position_mm=tuple(float(v) for v in X[k]), colour=LED_COLOUR) for k in batch)
+        sb = dataclasses.replace(sc, world=dataclasses.replace(sc.world, leds=leds, boards=False))
+        rr = realise(sb, scale=scale)
+        if bi == 0:
+            check_rig(rr)
+        session = RenderSession(rr, prepare_assets(out, rr, say), seed, None, boards=False)
+        for cam in cams:
+            K = rr.cameras[cam].intrinsics
+            for j, t in enumerate(led_truth(rr, session.renderer, cam)):
+                k = batch[j]
+                p = t.get("px_stereo")
+                if p is None:
+                    reasons[k].append(f"{cam}: {t.get('reason_stereo')}")
+                    continue
+                truth_px[cam][k] = p
+                w, h = min(64, K.width), min(64, K.height)
+                x0 = int(np.clip(round(p[0]) - w // 2, 0, K.width - w))
+                y0 = int(np.clip(round(p[1]) - h // 2, 0, K.height - h))
+                lin = session.renderer.render(cam, spp=spp, seed=seed * 100003 + k * 7 + cams.index(cam), crop=(x0, y0, w, h))
+                img = apply_sensor(lin, sb.sensor, seed * 100003 + k * 7 + cams.index(cam) + 1,
+                                   sb.rig.camera(cam).bayer).astype(float)
+                det = detect_led(img, LED_COLOUR)
+                if det.found:
+                    px[cam][k] = det.px + [x0, y0]
+                else:
+                    reasons[k].append(f"{cam}: {det.reason}")
+        say(f"batch {bi + 1}/{len(batches)}: {len(batch)} positions")
+    both = np.all(np.isfinite(px[cams[0]]), 1) & np.all(np.isfinite(px[cams[1]]), 1)
+    model_truth = base.model()
+    rows = []
+    results: dict[str, Any] = {}
+    for name, model in (("calibration", model_cal), ("truth", model_truth)):
+        Xm = np.full((positions, 3), np.nan)
+        if both.any():
+            Xm[both], _ = triangulate(model, {c: px[c][both] for c in cams}, cameras=tuple(cams))
+        eb, er = bearing_and_radial_error(X, Xm, base.T_world_rig)
+        results[name] = (Xm, eb, er)
+    rho = np.hypot(X[:, 0] - centre[0], X[:, 1] - centre[1])
+    for k in range(positions):
+        row: dict[str, Any] = {"index": k, "true_mm": X[k].tolist(), "range_mm": float(rho[k]),
+                               "px": {c: (None if not np.all(np.isfinite(px[c][k])) else px[c][k].tolist()) for c in cams},
+                               "px_error": {c: (None if not (np.all(np.isfinite(px[c][k])) and np.all(np.isfinite(truth_px[c][k])))
+                                                else float(np.hypot(*(px[c][k] - truth_px[c][k])))) for c in cams},
+                               "reasons": reasons[k] or None}
+        for name, (Xm, eb, er) in results.items():
+            row[name] = None if not both[k] else {"measured_mm": Xm[k].tolist(), "bearing_error_rad": float(eb[k]),
+                                                  "radial_error_pct": float(er[k])}
+        rows.append(row)
+    summary = {name: _summary(eb[both], er[both], rho[both]) for name, (_, eb, er) in results.items()}
+    pe = np.array([r["px_error"][c] for r in rows for c in cams if r["px_error"][c] is not None])
+    doc_out = {"schema": LOCALISATION_SCHEMA, "scene": sc.name, "calibration": str(calib), "calibration_model": doc.get("model"),
+               "scale": scale, "seed": seed, "positions": positions, "found_by_both": int(both.sum()),
+               "led_centroid_error_px": {"mean": float(pe.mean()) if pe.size else None,
+                                         "p90": float(np.percentile(pe, 90)) if pe.size else None},
+               "summary": summary, "jud2014": JUD_BEARING, "rows": rows,
+               "rendered": "64 x 64 px windows around each LED's true image, at the scene's window spp, through the sensor model",
+               "assumptions": {"led_height_mm": 170.0, "satellite": "the LED alone (Jud's 160 mm sphere not modelled)",
+                               "spiral": "Archimedean, 3 turns, 0.2 to 1.6 m from the rig axis"},
+               "seconds": time.perf_counter() - t0}
+    write_json_atomic(out / "localisation.json", doc_out)
+    _plot(out / "localisation.png", X, results, both, rho, sc.name)
+    return doc_out
+
+
+def _summary(eb: np.ndarray, er: np.ndarray, rho: np.ndarray) -> dict[str, Any]:
+    a = np.abs(eb)
+    bands = []
+    for lo, hi in DISTANCE_BANDS_MM:
+        m = (rho >= lo) & (rho <= hi)
+        bands.append({"band_mm": [lo, hi], "n": int(m.sum()),
+                      "bias_pct": float(np.mean(er[m])) if m.any() else None,
+                      "sd_pct": float(np.std(er[m])) if m.sum() > 1 else None,
+                      "rms_pct": float(np.sqrt(np.mean(er[m] ** 2))) if m.any() else None})
+    return {"n": int(len(eb)),
+            "bearing_error_rad": {"p50": float(np.percentile(a, 50)) if a.size else None,
+                                  "p90": float(np.percentile(a, 90)) if a.size else None,
+                                  "sd": float(np.std(eb)) if eb.size > 1 else None},
+            "radial_error_pct": bands}
+
+
+def _plot(path: Path, X, results, both, rho, name: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(1, 3, figsize=(15, 4.6))
+    axs[0].plot(X[:, 0], X[:, 1], "k.", ms=3, label="true")
+    for (n, (Xm, eb, er)), col in zip(results.items(), ("C3", "C0")):
+        axs[0].plot(Xm[both, 0], Xm[both, 1], ".", ms=3, color=col, label=f"measured ({n})")
+        axs[1].plot(rho[both] / 1000, rho[both] * (1 + er[both] / 100) / 1000, ".", ms=3, color=col, label=n)
+    axs[0].set(aspect="equal", xlabel="x (mm)", ylabel="y (mm)", title="trajectory")
+    axs[0].legend(fontsize=8)
+    axs[1].plot([0, 1.7], [0, 1.7], "k-", lw=0.8)
+    axs[1].set(xlabel="true distance (m)", ylabel="measured distance (m)", title="radial distance")
+    axs[1].legend(fontsize=8)
+    data, labels = [], []
+    for lo, hi in DISTANCE_BANDS_MM:
+        m = both & (rho >= lo) & (rho <= hi)
+        for n, (_, eb, _) in results.items():
+            data.append(np.abs(eb[m]))
+            labels.append(f"{n[:5]}\n{lo / 1000:.1f}-{hi / 1000:.1f}")
+    axs[2].boxplot(data, showfliers=False)
+    axs[2].set_xticks(range(1, len(labels) + 1), labels, fontsize=6)
+    axs[2].axhline(0.02, color="k", ls=":", lw=0.8)
+    axs[2].set(ylabel="|bearing error| (rad)", title="bearing error (Jud: 50 % < 0.02 rad, dotted)")
+    fig.suptitle(f"{name}: LED localisation")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

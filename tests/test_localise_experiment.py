@@ -1,0 +1,58 @@
+"""The LED localisation experiment on renders (small: a few positions at low resolution, the truth as the
+calibration): LED centroids against their ground-truth pixels, triangulation through the truth within the
+detector's noise, and a calibration of another scale refused."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mirrorlab.errors import InputError
+from mirrorlab.scene import load_scene
+from mirrorlab.scene.realise import realise
+
+pytestmark = pytest.mark.render
+
+
+def _scene(tmp_path: Path) -> Path:
+    text = Path(load_scene("jud2014-compact").source).read_text()
+    text = text.replace("[deformation]\nenabled = true", "[deformation]\nenabled = false")
+    text = text.replace("[assembly]\nenabled = true", "[assembly]\nenabled = false")
+    text = text.replace("[render]\n", "[render]\nmesh_grid = [128, 512]\n")       # a coarser mirror mesh: a quicker test
+    p = tmp_path / "compact.toml"
+    p.write_text(text)
+    return p
+
+
+def _truth_calib(scene: Path, scale: float, path: Path) -> Path:
+    """A CALIB.json holding the rig exactly as rendered (design surfaces, nominal poses): a perfect calibration."""
+    rr = realise(load_scene(scene), scale=scale)
+    path.write_text(json.dumps({"schema": "test", "model": "truth", "data": {"scale": scale}, "state": rr.model().to_dict()}))
+    return path
+
+
+def test_leds_on_renders_are_found_at_their_true_pixels_and_triangulate_within_the_noise(tmp_path):
+    from mirrorlab.localise.experiment import localise_experiment
+
+    sc = _scene(tmp_path)
+    cal = _truth_calib(sc, 0.5, tmp_path / "calib.json")
+    d = localise_experiment(sc, cal, tmp_path / "out", positions=6, scale=0.5, min_separation_deg=40.0)
+    assert (tmp_path / "out" / "localisation.png").is_file()
+    assert d["found_by_both"] >= 4, [r["reasons"] for r in d["rows"]]
+    # the centroid against the ground-truth pixel (measured: mean 0.05, p90 0.08 px at half resolution)
+    assert d["led_centroid_error_px"]["p90"] < 0.25
+    s = d["summary"]["calibration"]
+    # through the truth the error is the centroid's: 0.25 px over ~6.8 px/deg (along azimuth, half scale) is
+    # 0.0006 rad (measured p90 1e-4 rad)
+    assert s["bearing_error_rad"]["p90"] < 0.001
+    for r in d["rows"]:
+        if r["calibration"] is not None:        # measured up to 0.37 %: 0.08 px of disparity at up to 1.3 m
+            assert abs(r["calibration"]["radial_error_pct"]) < 1.5
+    # positions no camera sees (behind the robot body or a standoff) are rows with the reason
+    assert all(r["reasons"] for r in d["rows"] if r["calibration"] is None)
+    # a calibration made at another resolution is refused, naming it
+    with pytest.raises(InputError, match="made at scale 0.5.*--scale 0.25"):
+        localise_experiment(sc, cal, tmp_path / "out2", positions=2, scale=0.25)
