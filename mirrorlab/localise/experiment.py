@@ -83,7 +83,28 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
     reasons: dict[int, list[str]] = {k: [] for k in range(positions)}
     truth_px = {c: np.full((positions, 2), np.nan) for c in cams}
     spp = sc.render.window_spp
+    # the detections do not depend on the calibration: kept batch by batch in detections.json, so a stopped run
+    # resumes and another calibration reuses them (the key: everything that makes the images)
+    import hashlib
+    import json
+
+    key = hashlib.sha256(json.dumps({"scene": sc.to_dict(), "positions": positions, "seed": seed, "scale": scale,
+                                     "sep": min_separation_deg, "colour": LED_COLOUR}, sort_keys=True, default=str)
+                         .encode()).hexdigest()[:16]
+    det_path = out / "detections.json"
+    done: set[int] = set()
+    if det_path.is_file():
+        prev = json.loads(det_path.read_text())
+        if prev.get("key") == key:
+            done = set(prev["batches_done"])
+            for c in cams:
+                px[c] = np.array(prev["px"][c], float)
+                truth_px[c] = np.array(prev["truth_px"][c], float)
+            reasons = {int(k): v for k, v in prev["reasons"].items()}
+            say(f"{len(done)} of {len(batches)} batches detected before (detections.json)")
     for bi, batch in enumerate(batches):
+        if bi in done:
+            continue
         leds = tuple(Led(name=f"satellite-{k}", position_mm=tuple(float(v) for v in X[k]), colour=LED_COLOUR) for k in batch)
         sb = dataclasses.replace(sc, world=dataclasses.replace(sc.world, leds=leds, boards=False))
         rr = realise(sb, scale=scale)
@@ -110,9 +131,22 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
                     px[cam][k] = det.px + [x0, y0]
                 else:
                     reasons[k].append(f"{cam}: {det.reason}")
+        done.add(bi)
+        write_json_atomic(det_path, {"key": key, "batches_done": sorted(done),
+                                     "px": {c: np.where(np.isfinite(px[c]), px[c], None).tolist() for c in cams},
+                                     "truth_px": {c: np.where(np.isfinite(truth_px[c]), truth_px[c], None).tolist() for c in cams},
+                                     "reasons": {str(k): v for k, v in reasons.items()}})
         say(f"batch {bi + 1}/{len(batches)}: {len(batch)} positions")
     both = np.all(np.isfinite(px[cams[0]]), 1) & np.all(np.isfinite(px[cams[1]]), 1)
     model_truth = base.model()
+    placed = "as calibrated"
+    if model_cal.T_world_ref is None:
+        # a rig calibration's frame is its first mirror's: the rig is mounted as designed, so that mirror sits at
+        # its nominal (CAD) pose in the world and the rest follows from the calibration
+        m0 = model_cal.mirror_names[0]
+        T_world_m0 = base.mirrors[m0].T_world_mirror_nominal
+        model_cal = dataclasses.replace(model_cal, T_world_ref=T_world_m0 @ np.linalg.inv(model_cal.T_ref_mirror[0]))
+        placed = f"by mirror {m0!r} at its nominal (CAD) pose"
     rows = []
     results: dict[str, Any] = {}
     for name, model in (("calibration", model_cal), ("truth", model_truth)):
@@ -136,6 +170,7 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
     pe = np.array([r["px_error"][c] for r in rows for c in cams if r["px_error"][c] is not None])
     doc_out = {"schema": LOCALISATION_SCHEMA, "scene": sc.name, "calibration": str(calib), "calibration_model": doc.get("model"),
                "scale": scale, "seed": seed, "positions": positions, "found_by_both": int(both.sum()),
+               "calibration_placed": placed,
                "led_centroid_error_px": {"mean": float(pe.mean()) if pe.size else None,
                                          "p90": float(np.percentile(pe, 90)) if pe.size else None},
                "summary": summary, "jud2014": JUD_BEARING, "rows": rows,
