@@ -141,12 +141,13 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
     model_truth = base.model()
     placed = "as calibrated"
     if model_cal.T_world_ref is None:
-        # a rig calibration's frame is its first mirror's: the rig is mounted as designed, so that mirror sits at
-        # its nominal (CAD) pose in the world and the rest follows from the calibration
-        m0 = model_cal.mirror_names[0]
-        T_world_m0 = base.mirrors[m0].T_world_mirror_nominal
-        model_cal = dataclasses.replace(model_cal, T_world_ref=T_world_m0 @ np.linalg.inv(model_cal.T_ref_mirror[0]))
-        placed = f"by mirror {m0!r} at its nominal (CAD) pose"
+        # the rig is mounted as designed: its first camera sits at its nominal (CAD) pose in the world and the rest
+        # follows from the calibration.  (Not a mirror: a mirror's turn about its own axis is a gauge freedom of the
+        # calibration, a camera's is fixed by its pixels; placing by the first mirror gave a bearing bias of 0.048 rad.)
+        c0 = model_cal.camera_names[0]
+        T_world_c0 = base.cameras[c0].T_world_cam_nominal
+        model_cal = dataclasses.replace(model_cal, T_world_ref=T_world_c0 @ np.linalg.inv(model_cal.T_ref_cam[0]))
+        placed = f"by camera {c0!r} at its nominal (CAD) pose"
     rows = []
     results: dict[str, Any] = {}
     for name, model in (("calibration", model_cal), ("truth", model_truth)):
