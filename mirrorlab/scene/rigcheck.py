@@ -104,6 +104,7 @@ def stereo_baseline_mm(rr: RealRig, nominal: bool = True) -> float | None:
 def _view_problems(rr: RealRig, sights: dict[str, CameraSight], problems: list, warnings: list) -> dict[str, dict[str, Any]]:
     sc = rr.scene
     out: dict[str, dict[str, Any]] = {}
+    world_parts = {f"part:{p.name}" for p in sc.rig.parts if p.frame == "world"}
     for i, cm in enumerate(sc.rig.cameras):
         s = sights[cm.name]
         st = s.region == REGION_STEREO
@@ -117,8 +118,7 @@ def _view_problems(rr: RealRig, sights: dict[str, CameraSight], problems: list, 
             continue
         clear = s.clear()
         info["clear_fraction"] = round(float(clear.sum() / n), 4)
-        world = np.array([oc.owner.startswith("part:") and next(
-            (p.frame == "world" for p in sc.rig.parts if f"part:{p.name}" == oc.owner), False) for oc in s.occluders] + [False])
+        world = np.array([oc.owner in world_parts for oc in s.occluders] + [False])
         # the refusal below counts the rig's own solids only: the world's parts shadowing the scene is the scene's business
         clear_rig = st & (s.blocked_in < 0) & ((s.blocked_out < 0) | world[s.blocked_out])
         refused_here = False
@@ -129,9 +129,7 @@ def _view_problems(rr: RealRig, sights: dict[str, CameraSight], problems: list, 
             info[f"blocked_{leg.replace('-', '_')}"] = by
             for j, c in zip(idx, cnt):
                 oc, frac = s.occluders[j], float(c / n)
-                world_part = oc.owner.startswith("part:") and next(
-                    (p.frame == "world" for p in sc.rig.parts if f"part:{p.name}" == oc.owner), False)
-                refuse = frac > MAX_BLOCKED_FRACTION and not (leg == "outgoing" and world_part)
+                refuse = frac > MAX_BLOCKED_FRACTION and not (leg == "outgoing" and oc.owner in world_parts)
                 msg = (f"camera {cm.name!r}: {oc.name} blocks {100 * frac:.0f} % of the stereo part's rays "
                        f"({leg} leg)")
                 if refuse:

@@ -22,7 +22,7 @@ from ..surfaces.design import DesignSurface
 from .realise import RealRig
 from .rig import frame_from_axis
 
-__all__ = ["Occluder", "occluders", "first_hit", "CameraSight", "camera_sight", "REGION_STEREO", "REGION_RIM", "REGION_NONE"]
+__all__ = ["Occluder", "occluders", "first_hit", "legs_blocked", "CameraSight", "camera_sight", "REGION_STEREO", "REGION_RIM", "REGION_NONE"]
 
 REGION_NONE, REGION_STEREO, REGION_RIM = 0, 1, 2
 _EPS_MM = 1e-3
@@ -205,6 +205,19 @@ def first_hit(occ: tuple[Occluder, ...], skip: set[str], o: np.ndarray, d: np.nd
     return best_i, best_t
 
 
+def legs_blocked(occ: tuple[Occluder, ...], camera: str, mirror: str, C: np.ndarray, P: np.ndarray, D: np.ndarray,
+                 t_out_max) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The two legs of rays of ``camera`` reflected by ``mirror`` at ``P`` ``(N, 3)`` (world): the camera-mirror
+    leg from ``C`` (the camera's own body and the mirror left out) and the outgoing ray along unit ``D`` up to
+    ``t_out_max`` (the mirror left out).  Returns the first solid's index on each leg (-1: clear) and the distance
+    along the outgoing ray to its solid (inf: clear)."""
+    leg = P - C
+    L = np.linalg.norm(leg, axis=1)
+    bi, _ = first_hit(occ, {f"mirror:{mirror}", f"camera:{camera}"}, np.broadcast_to(C, leg.shape), leg / L[:, None], L - 0.05)
+    bo, to = first_hit(occ, {f"mirror:{mirror}"}, P, D, t_out_max)
+    return bi, bo, to
+
+
 def camera_sight(rr: RealRig, camera: str, n_az: int = 72, n_r: int = 160, occ: tuple[Occluder, ...] | None = None,
                  surface=None, far_mm: float = 1e5) -> CameraSight:
     """Rays of ``camera`` on ``n_az`` image radii from its mirror's centre pixel, ``n_r`` pixels each
@@ -240,12 +253,7 @@ def camera_sight(rr: RealRig, camera: str, n_az: int = 72, n_r: int = 160, occ: 
     blocked_out = np.full(len(px), -1)
     t_out = np.full(len(px), np.inf)
     if seen.any():
-        leg = P[seen] - C
-        L = np.linalg.norm(leg, axis=1)
-        bi, _ = first_hit(occ, {f"mirror:{c.mirror}", f"camera:{camera}"}, np.broadcast_to(C, leg.shape), leg / L[:, None],
-                           L - 0.05)
-        bo, to = first_hit(occ, {f"mirror:{c.mirror}"}, P[seen], D[seen], far_mm)
-        blocked_in[seen], blocked_out[seen], t_out[seen] = bi, bo, to
+        blocked_in[seen], blocked_out[seen], t_out[seen] = legs_blocked(occ, camera, c.mirror, C, P[seen], D[seen], far_mm)
     R_rig = rr.T_world_rig[:3, :3]
     d_rig = D @ R_rig
     elev = np.arctan2(d_rig[:, 2], np.hypot(d_rig[:, 0], d_rig[:, 1]))

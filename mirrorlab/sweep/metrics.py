@@ -34,7 +34,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..cad.export import DEFAULT_DENSITY_G_CM3
 from ..frames import apply_T, invert_T
+from ..serialize import fields_to_dict
 from ..geometry.projection import project_points
 from ..scene.realise import RealRig, realise
 from ..scene.rigcheck import RigCheck, check_rig_geometry, stereo_baseline_mm, viewpoints_world
@@ -58,14 +60,14 @@ class MakeSettings:
     print time = volume / (layer height x line width x speed), a solid-infill lower bound without
     travel moves.  ``nozzle_mm``: the printability check's wall limit is twice it."""
 
-    density_g_cm3: float = 1.18
+    density_g_cm3: float = DEFAULT_DENSITY_G_CM3
     layer_height_mm: float = 0.2
     line_width_mm: float = 0.45
     speed_mm_s: float = 40.0
     nozzle_mm: float = 0.4
 
     def to_dict(self) -> dict[str, float]:
-        return {k: getattr(self, k) for k in ("density_g_cm3", "layer_height_mm", "line_width_mm", "speed_mm_s", "nozzle_mm")}
+        return fields_to_dict(self)
 
 
 @dataclass(frozen=True)
@@ -146,16 +148,12 @@ def visible(rr: RealRig, camera: str, X_world: np.ndarray, occ=None, region: str
     px, refl = project_points(DesignSurface.of(m.design), c.intrinsics, T_mc, apply_T(T_mw, X), rng)
     ok = refl.converged & np.all(np.isfinite(px), 1) & c.intrinsics.in_image(np.nan_to_num(px, nan=-1e9))
     if ok.any():
-        from ..scene.sight import first_hit
+        from ..scene.sight import legs_blocked
 
         P = apply_T(m.T_world_mirror, refl.point[ok])
-        C = c.T_world_cam[:3, 3]
-        leg = P - C
-        L = np.linalg.norm(leg, axis=1)
-        bi, _ = first_hit(occ, {f"mirror:{c.mirror}", f"camera:{camera}"}, np.broadcast_to(C, leg.shape), leg / L[:, None], L - 0.05)
         out = X[ok] - P
         Lo = np.linalg.norm(out, axis=1)
-        bo, _ = first_hit(occ, {f"mirror:{c.mirror}"}, P, out / Lo[:, None], Lo - 0.05)
+        bi, bo, _ = legs_blocked(occ, camera, c.mirror, c.T_world_cam[:3, 3], P, out / Lo[:, None], Lo - 0.05)
         ok[np.nonzero(ok)[0]] = (bi < 0) & (bo < 0)
     return ok, px
 
@@ -217,19 +215,10 @@ def _longest_run(ok: np.ndarray) -> tuple[int, int] | None:
 
 def _band(centres: np.ndarray, cov: np.ndarray, level: float) -> list[float] | None:
     """Widest contiguous run of bins with coverage >= ``level``, as ``[lo, hi]`` edges (deg)."""
-    good = cov >= level
-    if not good.any():
+    run = _longest_run(cov >= level)
+    if run is None:
         return None
-    best, start = (0, 0, -1), None
-    for k, g in enumerate(np.append(good, False)):
-        if g and start is None:
-            start = k
-        elif not g and start is not None:
-            if k - start > best[0]:
-                best = (k - start, start, k - 1)
-            start = None
-    _, a, b = best
-    return [float(centres[a] - _BIN_DEG / 2), float(centres[b] + _BIN_DEG / 2)]
+    return [float(centres[run[0]] - _BIN_DEG / 2), float(centres[run[1]] + _BIN_DEG / 2)]
 
 
 def _angular_resolution(s: CameraSight) -> dict[str, np.ndarray]:

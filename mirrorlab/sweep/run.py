@@ -42,7 +42,7 @@ from typing import Any, Callable, Mapping
 from ..errors import InputError
 from ..serialize import read_json, write_json_atomic
 from ..scene.scene import load_scene
-from .spec import SweepSpec, load_spec, variant_hash, variant_scene_dict
+from .spec import METRICS_DEFAULTS, SweepSpec, load_spec, variant_hash, variant_scene_dict
 
 __all__ = ["run_sweep", "evaluate_variant", "SWEEP_SCHEMA", "WORKER_ENV"]
 
@@ -95,8 +95,7 @@ def _evaluate(level: str, o: Mapping[str, Any], scene_dict: Mapping[str, Any], o
 
     sc = Scene.from_dict(scene_dict, source=scene_source)
     mo = o.get("metrics", o) if level != "metrics" else o
-    mo = {**{"distances_mm": [500.0, 1000.0, 2000.0], "ranges_mm": [250.0, 500.0, 1000.0, 2000.0, 4000.0],
-             "noise_px": None, "fan": [72, 160], "printability": False}, **(mo or {})}
+    mo = {**METRICS_DEFAULTS, **(mo or {})}
     m = design_metrics(sc, mo["distances_mm"], mo["ranges_mm"], noise_px=mo["noise_px"], printability=mo["printability"],
                        n_az=int(mo["fan"][0]), n_r=int(mo["fan"][1]))
     wj(out / "metrics.json", m.to_dict())

@@ -46,14 +46,17 @@ from typing import Any, Mapping
 from ..errors import InputError
 
 __all__ = ["SweepSpec", "OptimiseSpec", "load_spec", "apply_fields", "variant_scene_dict", "variant_hash", "LEVELS",
-           "evaluate", "code_digest", "scene_inputs_digest", "scene_base_dir"]
+           "evaluate", "METRICS_DEFAULTS", "code_digest", "scene_inputs_digest", "scene_base_dir"]
 
 LEVELS = ("metrics", "plan", "render")
 SPEC_SCHEMA = "mirrorlab.sweep/1"
 
+#: the metrics level's options when a spec gives none
+METRICS_DEFAULTS: dict[str, Any] = {"distances_mm": [500.0, 1000.0, 2000.0], "ranges_mm": [250.0, 500.0, 1000.0, 2000.0, 4000.0],
+                                    "noise_px": None, "fan": [72, 160], "printability": False}
+
 _LEVEL_DEFAULTS: dict[str, dict[str, Any]] = {
-    "metrics": {"distances_mm": [500.0, 1000.0, 2000.0], "ranges_mm": [250.0, 500.0, 1000.0, 2000.0, 4000.0],
-                "noise_px": None, "fan": [72, 160], "printability": False},
+    "metrics": METRICS_DEFAULTS,
     "plan": {"boards": 30, "model": None, "placement": None},
     "render": {"pairs": 4, "test_pairs": 2, "scale": 0.25, "model": "hyperbola:1", "spp": None, "seed": 0,
                "distance_m": None},
