@@ -660,6 +660,42 @@ def localise_experiment_cmd(scene_ref, calib, out_dir, positions, seed, scale) -
     click.echo(f"wrote {out_dir}/localisation.json, localisation.png")
 
 
+@main.command("track")
+@click.option("--scene", "scene_ref", default="jud2014-compact", show_default=True)
+@click.option("--calib", required=True, type=click.Path(exists=True, dir_okay=False), help="CALIB.json (mirrorlab calibrate).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--scale", default=1.0, show_default=True, type=float, help="Resolution factor; must be the calibration's.")
+@click.option("--runs", default=20, show_default=True, type=int, help="Runs of the trajectory (fresh noise) for the consistency check.")
+@click.option("--localisation", default=None, type=click.Path(exists=True, dir_okay=False),
+              help="A localisation.json (localise-experiment): its LED centroid errors set the fixes' pixel noise.")
+@click.option("--odometry-distance-pct", default=2.0, show_default=True, type=float, help="Odometry: 1-sigma distance error, % of each step.")
+@click.option("--odometry-heading-deg-per-m", default=1.0, show_default=True, type=float, help="Odometry: heading random walk, deg after 1 m.")
+@click.option("--speed-mm-s", default=100.0, show_default=True, type=float)
+def track_cmd(scene_ref, calib, out_dir, seed, scale, runs, localisation, odometry_distance_pct, odometry_heading_deg_per_m,
+              speed_mm_s) -> None:
+    """Jud et al.'s tracking (Sect. 5, Figs. 12-13): a satellite driving waypoints around the camera robot, odometry at
+    40 Hz, position fixes at 5 Hz through CALIB.json, an EKF; OUT/track.json and track.png."""
+    from .localise.track import DEFAULT_WAYPOINTS_MM, TrackSettings
+    from .localise.tracking import GATE_NIS, odometry_from_options, track_experiment
+    from .scene.realise import realise
+    from .scene.scene import load_scene
+
+    o = realise(load_scene(scene_ref), scale=scale).T_world_rig[:3, 3]
+    st = TrackSettings(waypoints_mm=tuple((o[0] + x, o[1] + y) for x, y in DEFAULT_WAYPOINTS_MM), gate_nis=GATE_NIS,
+                       speed_mm_s=speed_mm_s, odometry=odometry_from_options(odometry_distance_pct, odometry_heading_deg_per_m))
+    d = track_experiment(scene_ref, calib, out_dir, seed=seed, scale=scale, runs=runs, localisation=localisation,
+                         settings=st, echo=lambda m: click.echo(f"  {m}", err=True))
+    a, t = d["mean_over_runs"], d["targets"]
+    click.echo(f"heading RMSE {a['heading_rmse_deg']:.2f} deg (target <= 5: {'met' if t['heading_rmse_deg']['met'] else 'NOT met'}); "
+               f"at 1-1.6 m position RMSE filtered {a['position_rmse_band_mm']:.1f} mm, raw {a['raw_fix_rmse_band_mm']:.1f} mm, "
+               f"{d['position_gain_in_band']:.2f}x (target >= 2: {'met' if t['position_gain_in_band']['met'] else 'NOT met'})")
+    c = d["consistency"]
+    click.echo(f"consistency over {c['runs']} runs: average NEES {c['anees_mean']:.2f} (3 if consistent), "
+               f"{100 * c['fraction_inside']:.0f} % of fixes inside the 95 % bounds")
+    click.echo(f"wrote {out_dir}/track.json, track.png")
+
+
 @main.command("calibrate-single")
 @click.argument("images_dir", type=click.Path(file_okay=False, exists=True))
 @click.option("--pattern", required=True, help="Inner corners COLSxROWS, e.g. 6x7.")

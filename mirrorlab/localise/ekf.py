@@ -85,14 +85,18 @@ class PoseEKF:
         self.x[2] = float(wrap_angle(self.x[2]))
         self.P = F @ self.P @ F.T + G @ self.odometry.covariance(ds_mm) @ G.T
 
-    def update(self, z_mm: np.ndarray, R: np.ndarray) -> float:
-        """Fuse a position fix ``z_mm`` (x, y) of covariance ``R``; returns its normalised innovation squared."""
+    def update(self, z_mm: np.ndarray, R: np.ndarray, gate: float | None = None) -> bool:
+        """Fuse a position fix ``z_mm`` (x, y) of covariance ``R``; with ``gate``, a fix whose normalised innovation
+        squared exceeds it is rejected (False; the state is left as it was).  :attr:`last_nis` keeps its NIS."""
         H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
         nu = np.asarray(z_mm, float)[:2] - self.x[:2]
         S = H @ self.P @ H.T + np.asarray(R, float)
+        self.last_nis = float(nu @ np.linalg.solve(S, nu))
+        if gate is not None and self.last_nis > gate:
+            return False
         K = self.P @ H.T @ np.linalg.inv(S)
         self.x = self.x + K @ nu
         self.x[2] = float(wrap_angle(self.x[2]))
         I_KH = np.eye(3) - K @ H
         self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T          # Joseph form: stays symmetric and positive
-        return float(nu @ np.linalg.solve(S, nu))
+        return True

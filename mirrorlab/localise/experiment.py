@@ -25,7 +25,7 @@ from ..errors import InputError
 from ..serialize import write_json_atomic
 from .leds import bearing_and_radial_error, detect_led, spiral_positions, triangulate
 
-__all__ = ["localise_experiment", "LOCALISATION_SCHEMA", "JUD_BEARING"]
+__all__ = ["localise_experiment", "load_calibration_at_scale", "place_calibration", "LOCALISATION_SCHEMA", "JUD_BEARING"]
 
 LOCALISATION_SCHEMA = "mirrorlab.localisation/1"
 #: Jud et al. Sect. 4: 50 % of the bearing errors within 0.02 rad, 90 % within 0.04 rad, sd 0.9 deg
@@ -49,11 +49,38 @@ def _batches(X: np.ndarray, centre: np.ndarray, min_sep_deg: float) -> list[list
     return out
 
 
+def load_calibration_at_scale(calib: str | Path, scale: float):
+    """``(RigModel, document)`` of CALIB.json; an :class:`InputError` when it was made at another scale than ``scale``
+    (its intrinsics are for the other resolution)."""
+    from ..calibrate.export import load_calibration_rig
+
+    model_cal, doc = load_calibration_rig(calib)
+    cal_scale = float((doc.get("data") or {}).get("scale", float("nan")))
+    if not abs(cal_scale - scale) < 1e-9:
+        raise InputError(f"the calibration was made at scale {cal_scale:g}, the experiment is asked for --scale {scale:g}: "
+                         f"its intrinsics are for the other resolution (calibrate a dataset rendered at {scale:g}, or run "
+                         f"at --scale {cal_scale:g})", field="data.scale", source=str(calib))
+    return model_cal, doc
+
+
+def place_calibration(model_cal, base):
+    """The calibration placed in the world of the realised rig ``base``: as calibrated when it knows its world pose;
+    otherwise the rig is taken as mounted as designed: its first camera at its nominal (CAD) pose, the rest from the
+    calibration.  (Not by a mirror: a mirror's turn about its own axis is a gauge freedom of the calibration, a
+    camera's is fixed by its pixels; placing by the first mirror gave a bearing bias of 0.048 rad.)  Returns
+    ``(model, how)``."""
+    if model_cal.T_world_ref is not None:
+        return model_cal, "as calibrated"
+    c0 = model_cal.camera_names[0]
+    T_world_c0 = base.cameras[c0].T_world_cam_nominal
+    return (dataclasses.replace(model_cal, T_world_ref=T_world_c0 @ np.linalg.inv(model_cal.T_ref_cam[0])),
+            f"by camera {c0!r} at its nominal (CAD) pose")
+
+
 def localise_experiment(scene, calib: str | Path, out: str | Path, positions: int = 200, seed: int = 0,
                         scale: float = 1.0, min_separation_deg: float = 30.0,
                         echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the experiment into ``out`` (``localisation.json``, ``localisation.png``); returns the document."""
-    from ..calibrate.export import load_calibration_rig
     from ..render.assets import prepare_assets
     from ..render.dataset import RenderSession, check_rig
     from ..render.sensor import apply_sensor
@@ -65,12 +92,7 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
     say = echo or (lambda m: None)
     t0 = time.perf_counter()
     sc = load_scene(scene)
-    model_cal, doc = load_calibration_rig(calib)
-    cal_scale = float((doc.get("data") or {}).get("scale", float("nan")))
-    if not abs(cal_scale - scale) < 1e-9:
-        raise InputError(f"the calibration was made at scale {cal_scale:g}, the experiment is asked for --scale {scale:g}: "
-                         f"its intrinsics are for the other resolution (calibrate a dataset rendered at {scale:g}, or run "
-                         f"at --scale {cal_scale:g})", field="data.scale", source=str(calib))
+    model_cal, doc = load_calibration_at_scale(calib, scale)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     base = realise(sc, scale=scale)
@@ -139,15 +161,7 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
         say(f"batch {bi + 1}/{len(batches)}: {len(batch)} positions")
     both = np.all(np.isfinite(px[cams[0]]), 1) & np.all(np.isfinite(px[cams[1]]), 1)
     model_truth = base.model()
-    placed = "as calibrated"
-    if model_cal.T_world_ref is None:
-        # the rig is mounted as designed: its first camera sits at its nominal (CAD) pose in the world and the rest
-        # follows from the calibration.  (Not a mirror: a mirror's turn about its own axis is a gauge freedom of the
-        # calibration, a camera's is fixed by its pixels; placing by the first mirror gave a bearing bias of 0.048 rad.)
-        c0 = model_cal.camera_names[0]
-        T_world_c0 = base.cameras[c0].T_world_cam_nominal
-        model_cal = dataclasses.replace(model_cal, T_world_ref=T_world_c0 @ np.linalg.inv(model_cal.T_ref_cam[0]))
-        placed = f"by camera {c0!r} at its nominal (CAD) pose"
+    model_cal, placed = place_calibration(model_cal, base)
     rows = []
     results: dict[str, Any] = {}
     for name, model in (("calibration", model_cal), ("truth", model_truth)):

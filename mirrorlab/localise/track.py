@@ -3,9 +3,10 @@
 :func:`simulate_tracking` drives a differential-drive satellite along waypoints at a set speed (a unicycle with a
 saturated heading controller, the truth), measures its wheel odometry at ``odometry_hz`` with
 :class:`~mirrorlab.localise.ekf.OdometryNoise`, takes a position fix at ``fix_hz`` from ``fix_model`` (what the
-camera robot's localisation gives: a noisy position and its covariance), and runs
-:class:`~mirrorlab.localise.ekf.PoseEKF`.  The filter starts once the robot has driven ``init_s`` seconds: at the
-latest fix, its heading the direction of the fixes' displacement (less half the odometry's turn meanwhile).
+camera robot's localisation gives: a noisy position and its covariance; ``None`` for the position when the LED is
+not seen), and runs :class:`~mirrorlab.localise.ekf.PoseEKF`, optionally gating fixes by their innovation
+(``gate_nis``).  The filter starts once the robot has driven ``init_s`` seconds, from a straight line fitted to the
+fixes so far (:func:`_start_filter`).
 Everything is in the world frame, mm and rad.
 """
 
@@ -35,6 +36,8 @@ class TrackSettings:
     odometry: OdometryNoise = field(default_factory=OdometryNoise)
     filter_odometry: OdometryNoise | None = None     # what the filter assumes (None: the odometry's true noise)
     init_s: float = 2.0
+    gate_nis: float | None = None      # fixes whose innovation's NIS exceeds it are rejected (None: every fix is used)
+    restart_after: int = 10            # with a gate: this many fixes rejected in a row restart the filter from the fixes
     reach_mm: float = 50.0
     max_s: float = 600.0
 
@@ -52,6 +55,8 @@ class TrackResult:
     nees: np.ndarray
     range_mm: np.ndarray
     start_s: float
+    rejected: int = 0
+    restarts: int = 0
 
     def summary(self, band_mm: tuple[float, float] = (1000.0, 1600.0)) -> dict[str, Any]:
         """Heading RMSE (deg), position RMSE of the filter and of the raw fixes (mm, all and within ``band_mm`` of
@@ -63,7 +68,7 @@ class TrackResult:
         inb = (self.range_mm >= band_mm[0]) & (self.range_mm <= band_mm[1])
         n = len(self.nees)
         rms = lambda a: float(np.sqrt(np.mean(np.square(a)))) if len(a) else None  # noqa: E731
-        return {"fixes": n, "start_s": self.start_s, "heading_rmse_deg": rms(eh),
+        return {"fixes": n, "rejected_fixes": self.rejected, "restarts": self.restarts, "start_s": self.start_s, "heading_rmse_deg": rms(eh),
                 "position_rmse_mm": rms(ep), "raw_fix_rmse_mm": rms(er),
                 "band_mm": list(band_mm), "position_rmse_band_mm": rms(ep[inb]), "raw_fix_rmse_band_mm": rms(er[inb]),
                 "nees_mean": float(np.mean(self.nees))}
@@ -96,6 +101,25 @@ def polar_fix_model(sigma_bearing_rad: float, sigma_radial_frac: float, origin_m
     return fix
 
 
+def _start_filter(init: list[tuple[float, np.ndarray, np.ndarray]], turn: float, odometry: OdometryNoise) -> PoseEKF:
+    """The filter's start from the fixes ``(t, z, R)`` of the first seconds: a straight line fitted to them against
+    time (position at the last fix, heading along the fitted velocity plus half the odometry's turn meanwhile, so the
+    heading now); its covariance from the fixes' noise and the line's length, doubled for the turn's chord error."""
+    t = np.array([a[0] for a in init])
+    Z = np.array([a[1] for a in init])
+    A = np.stack([np.ones_like(t), t - t[-1]], 1)
+    coef, *_ = np.linalg.lstsq(A, Z, rcond=None)
+    p, v = coef[0], coef[1]
+    var = float(np.mean([np.trace(a[2]) for a in init])) / 2.0          # one axis's fix variance
+    n, span = len(t), float(t[-1] - t[0])
+    sd_v = math.sqrt(12.0 * var / max(n, 2)) / max(span, 1e-9)       # of the fitted velocity, per axis
+    sd_h = sd_v / max(float(np.hypot(*v)), 1e-9)
+    P0 = np.zeros((3, 3))
+    P0[:2, :2] = np.eye(2) * var * 4.0 / n
+    P0[2, 2] = (2.0 * sd_h) ** 2 + (0.5 * turn) ** 2
+    return PoseEKF(np.array([p[0], p[1], math.atan2(v[1], v[0]) + 0.5 * turn]), P0, odometry)
+
+
 def simulate_tracking(fix_model: Callable, settings: TrackSettings = TrackSettings(), seed: int = 0,
                       start_heading_rad: float | None = None, origin_mm: Sequence[float] = (0.0, 0.0)) -> TrackResult:
     """Drive, measure and filter (see the module's docstring)."""
@@ -109,7 +133,8 @@ def simulate_tracking(fix_model: Callable, settings: TrackSettings = TrackSettin
     dt = 1.0 / st.odometry_hz
     per_fix = int(round(st.odometry_hz / st.fix_hz))
     ekf: PoseEKF | None = None
-    init: list[tuple[np.ndarray, np.ndarray]] = []
+    init: list[tuple[float, np.ndarray, np.ndarray]] = []
+    rejected = restarts = in_a_row = 0
     turn_since = 0.0
     out: dict[str, list] = {k: [] for k in ("t", "truth", "est", "fix", "P", "nees", "range")}
     step = 0
@@ -134,19 +159,22 @@ def simulate_tracking(fix_model: Callable, settings: TrackSettings = TrackSettin
             continue
         z, R = fix_model(x, rng)
         t = step * dt
+        if z is None:                                    # not seen (occluded): no fix, the odometry carries on
+            continue
         if ekf is None:
-            init.append((z, R))
-            if t >= st.init_s:
-                d = init[-1][0] - init[0][0]
-                heading = math.atan2(d[1], d[0]) + 0.5 * turn_since
-                sd = math.sqrt(np.trace(init[0][1]) + np.trace(init[-1][1])) / max(np.hypot(*d), 1e-9)
-                P0 = np.zeros((3, 3))
-                P0[:2, :2] = init[-1][1]
-                P0[2, 2] = (2.0 * sd) ** 2 + (0.5 * turn_since) ** 2
-                ekf = PoseEKF(np.array([z[0], z[1], heading]), P0, st.filter_odometry or st.odometry)
+            init.append((t, z, R))
+            if t >= st.init_s and len(init) >= 2:
+                ekf = _start_filter(init, turn_since, st.filter_odometry or st.odometry)
                 start_s = t
             continue
-        ekf.update(z, R)
+        if not ekf.update(z, R, gate=st.gate_nis):
+            rejected += 1
+            in_a_row += 1
+            if in_a_row >= st.restart_after:               # lost: start again from the fixes
+                ekf, init, turn_since, in_a_row = None, [], 0.0, 0
+                restarts += 1
+            continue
+        in_a_row = 0
         out["t"].append(t)
         out["truth"].append(x.copy())
         out["est"].append(ekf.x.copy())
@@ -157,4 +185,4 @@ def simulate_tracking(fix_model: Callable, settings: TrackSettings = TrackSettin
     if ekf is None:
         raise ValueError("the robot stopped before the filter could start (fewer than init_s seconds of motion)")
     return TrackResult(np.array(out["t"]), np.array(out["truth"]), np.array(out["est"]), np.array(out["fix"]),
-                       np.array(out["P"]), np.array(out["nees"]), np.array(out["range"]), float(start_s))
+                       np.array(out["P"]), np.array(out["nees"]), np.array(out["range"]), float(start_s), rejected, restarts)
