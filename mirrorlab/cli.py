@@ -622,6 +622,34 @@ def report_design(out_dir: str, workers: int) -> None:
     click.echo(f"wrote {out_dir}/design.md, design.json")
 
 
+@report.command("localisation")
+@click.option("--out", "out_dir", default="results/localisation", show_default=True, type=click.Path(file_okay=False))
+@click.option("--work", "work_dir", default="runs", show_default=True, type=click.Path(file_okay=False),
+              help="Where the experiments run (WORK/localise, track, laser; renders kept and reused).")
+@click.option("--calibs", default=None, help="MODEL=CALIB.json;... (default: the compact rig's hyperbola:4 and "
+              "spline:8,64 from `report targets` in runs/protocol).")
+@click.option("--scale", default=1.0, show_default=True, type=float)
+@click.option("--seed", default=0, show_default=True, type=int)
+def report_localisation(out_dir: str, work_dir: str, calibs: str | None, scale: float, seed: int) -> None:
+    """Jud et al.'s localisation experiments through the compact rig's calibrations and the truth, beside the paper
+    (results/localisation/localisation.md)."""
+    from .reports.localisation import localisation_report
+
+    cals = None
+    if calibs:
+        try:
+            cals = dict(item.split("=", 1) for item in calibs.split(";") if item.strip())
+        except ValueError:
+            raise click.BadParameter("expected MODEL=CALIB.json;...", param_hint="--calibs") from None
+    doc = localisation_report(out_dir, work_dir, cals, seed=seed, scale=scale, echo=lambda m: click.echo(f"  {m}", err=True))
+    for m, d in doc["led"].items():
+        b = d["summary"]["bearing_error_rad"]
+        click.echo(f"{m}: LED bearing p50 {b['p50']:.4f}, p90 {b['p90']:.4f} rad; tracking gain "
+                   f"{doc['track'][m]['position_gain_in_band']:.2f}x; laser max error to 300 mm "
+                   f"{doc['laser'][m]['target']['measured_max_mm']} mm")
+    click.echo(f"wrote {out_dir}/localisation.md, localisation.json and figures")
+
+
 @report.command("depth")
 @click.option("--out", "out_dir", default="results/depth", show_default=True, type=click.Path(file_okay=False))
 @click.option("--work", "work_dir", default="runs/depth", show_default=True, type=click.Path(file_okay=False),
@@ -652,12 +680,46 @@ def localise_experiment_cmd(scene_ref, calib, out_dir, positions, seed, scale) -
 
     d = localise_experiment(scene_ref, calib, out_dir, positions=positions, seed=seed, scale=scale,
                             echo=lambda m: click.echo(f"  {m}", err=True))
-    for name, s in d["summary"].items():
+    S = d["summary"]
+    for name, s in (("calibration", S), ("within its support", S["within_support"]), ("truth", S["truth"])):
+        if s is None:
+            continue
         b = s["bearing_error_rad"]
+        far = s["radial_error_pct"][-1]
         click.echo(f"{name}: {s['n']} positions; bearing error p50 {b['p50']:.4f} rad, p90 {b['p90']:.4f} rad, "
-                   f"sd {b['sd']:.4f} rad (Jud et al.: 0.02, 0.04, {d['jud2014']['sd_rad']:.4f})" if s["n"] > 1 else
-                   f"{name}: fewer than 2 positions found by both cameras")
+                   f"sd {b['sd']:.4f} rad (Jud et al.: 0.02, 0.04, {d['jud2014']['sd_rad']:.4f}); radial at "
+                   f"{far['band_mm'][0] / 1000:g}-{far['band_mm'][1] / 1000:g} m: bias {far['bias_pct']} %, sd {far['sd_pct']} %"
+                   if s["n"] > 1 else f"{name}: fewer than 2 positions found by both cameras")
+    click.echo(S["support"])
     click.echo(f"wrote {out_dir}/localisation.json, localisation.png")
+
+
+@main.command("laser-experiment")
+@click.option("--scene", "scene_ref", default="jud2014-compact", show_default=True)
+@click.option("--calib", required=True, type=click.Path(exists=True, dir_okay=False), help="CALIB.json (mirrorlab calibrate).")
+@click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@click.option("--seed", default=0, show_default=True, type=int)
+@click.option("--scale", default=1.0, show_default=True, type=float, help="Resolution factor; must be the calibration's.")
+@click.option("--body-diameter-mm", default=250.0, show_default=True, type=float,
+              help="The camera robot's body on the floor (Jud et al.'s acrylic sphere); distances are from its outline.")
+@click.option("--max-distance-mm", default=300.0, show_default=True, type=float)
+@click.option("--step-mm", default=15.0, show_default=True, type=float, help="Between the rings of test dots.")
+def laser_experiment_cmd(scene_ref, calib, out_dir, seed, scale, body_diameter_mm, max_distance_mm, step_mm) -> None:
+    """Jud et al.'s laser dot (Sect. 5, Fig. 14): green and red dots on the floor seen through the inner rim, the rim
+    calibrated from a floor target of dots, the dots placed on the floor through it and through the truth;
+    OUT/laser.json, laser.png, rim.calib.json."""
+    from .localise.laser import laser_experiment
+
+    d = laser_experiment(scene_ref, calib, out_dir, seed=seed, scale=scale, body_diameter_mm=body_diameter_mm,
+                         max_distance_mm=max_distance_mm, step_mm=step_mm, echo=lambda m: click.echo(f"  {m}", err=True))
+    rim = d["rim_calibration"]
+    click.echo("rim calibration: " + (rim.get("failed") or f"{rim['dots']} target dots, floor rms {rim['rms_mm']:.2f} mm"))
+    click.echo(f"{d['detected']} of {d['in_view']} dots in the rim view detected ({d['dots']} placed); nearest in view "
+               f"{d['nearest_in_view_mm']} mm, nearest detected {d['nearest_detected_mm']} mm from the body")
+    t = d["target"]
+    click.echo(f"floor position error out to {t['out_to_mm']:g} mm through the calibration: max {t['measured_max_mm']}, "
+               f"p95 {t['measured_p95_mm']} mm (target <= {t['error_mm_max']:g}: {'met' if t['met'] else 'NOT met'})")
+    click.echo(f"wrote {out_dir}/laser.json, laser.png, rim.calib.json")
 
 
 @main.command("track")

@@ -44,7 +44,7 @@ def test_leds_on_renders_are_found_at_their_true_pixels_and_triangulate_within_t
     assert d["found_by_both"] >= 4, [r["reasons"] for r in d["rows"]]
     # the centroid against the ground-truth pixel (measured: mean 0.05, p90 0.08 px at half resolution)
     assert d["led_centroid_error_px"]["p90"] < 0.25
-    s = d["summary"]["calibration"]
+    s = d["summary"]
     # through the truth the error is the centroid's: 0.25 px over ~6.8 px/deg (along azimuth, half scale) is
     # 0.0006 rad (measured p90 1e-4 rad)
     assert s["bearing_error_rad"]["p90"] < 0.001
@@ -56,3 +56,30 @@ def test_leds_on_renders_are_found_at_their_true_pixels_and_triangulate_within_t
     # a calibration made at another resolution is refused, naming it
     with pytest.raises(InputError, match="made at scale 0.5.*--scale 0.25"):
         localise_experiment(sc, cal, tmp_path / "out2", positions=2, scale=0.25)
+
+
+def test_laser_dots_through_the_inner_rim_on_renders(tmp_path):
+    """A few dots at half resolution, the truth as the calibration: which dots the rim shows, their centroids against
+    the true pixels, their floor positions through the truth, and the rim's fit as a value (it may fail on so few
+    target dots, with its reason, without stopping the experiment)."""
+    from mirrorlab.localise.laser import laser_experiment
+
+    sc = _scene(tmp_path)
+    cal = _truth_calib(sc, 0.5, tmp_path / "calib.json")
+    d = laser_experiment(sc, cal, tmp_path / "laser", scale=0.5, step_mm=60.0, max_distance_mm=240.0, azimuths=2,
+                         target_azimuths=6)
+    assert (tmp_path / "laser" / "laser.png").is_file() and (tmp_path / "laser" / "rim.calib.json").is_file()
+    rows = d["rows"]
+    # the floor right at the 250 mm body is hidden (occluded by the chassis and the bottom mirror); the metrics put
+    # the rim's nearest floor 63 mm from the sphere (188 mm from the axis)
+    assert all(not r["in_view"] and r["reasons"] for r in rows if r["distance_from_body_mm"] < 50.0)
+    assert d["nearest_in_view_mm"] is not None and 50.0 <= d["nearest_in_view_mm"] <= 130.0
+    found = [r for r in rows if r["detected"]]
+    assert len(found) >= 3, [r["reasons"] for r in rows]
+    # the rim view is out of focus and a dot is a speckled disc: measured up to 1.0 px at half resolution
+    assert max(r["px_error"] for r in found) < 2.0
+    # through the truth the floor error is the centroid's, times the rim's 3-11 mm per px at half resolution
+    # (a detected centroid can fall just past the rim's edge: no floor point there, None)
+    errs = [r["floor_error_mm"]["truth"] for r in found if r["floor_error_mm"]["truth"] is not None]
+    assert len(errs) >= 0.75 * len(found) and np.median(errs) < 5.0, errs
+    assert d["rim_calibration"].get("failed") or d["rim_calibration"]["dots"] >= 4

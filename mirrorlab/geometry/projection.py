@@ -169,16 +169,81 @@ def _newton(surface: Surface, c: np.ndarray, x: np.ndarray, xy: np.ndarray, r_lo
     return Reflection(p, nrm, conv, grad, it)
 
 
+def rim_reflection_points(surface: Surface, c_mirror: np.ndarray, x_mirror: np.ndarray, r_range: tuple[float, float],
+                          tol: float = 1e-10, max_iter: int = 40) -> Reflection:
+    """Reflection points (as :func:`reflection_points`) for a steep inner rim, which throws its rays across the mirror
+    axis: there the optical path is a saddle, not a minimum, and the search along the point's own azimuth finds
+    nothing.  Solved instead by Levenberg-Marquardt on the reflected ray's direction (the unit reflection of the
+    camera ray at ``P(x, y)`` against the unit direction from ``P`` to the point: 3 residuals, 2 unknowns; forward
+    differences), from both sides of the axis at the middle of ``r_range``; the better converged one is kept.
+    ``converged``: the residual is below ``tol`` with the point inside ``r_range`` (+- :data:`RANGE_SLACK_MM`)."""
+    from .rays import reflect
+    from .reflection_rules import RANGE_SLACK_MM
+
+    c = np.asarray(c_mirror, float)
+    x = np.asarray(x_mirror, float)
+    c, x = np.broadcast_arrays(c, x)
+    shape = c.shape[:-1]
+    c, x = c.reshape(-1, 3), x.reshape(-1, 3)
+    r_lo, r_hi = float(r_range[0]), float(r_range[1])
+
+    def resid(xy):
+        P = np.concatenate([xy, surface.sag_xy(xy[:, 0], xy[:, 1])[:, None]], 1)
+        n = surface.normal_xy(xy[:, 0], xy[:, 1])
+        u = P - c
+        u /= np.linalg.norm(u, axis=1, keepdims=True)
+        w = x - P
+        w /= np.linalg.norm(w, axis=1, keepdims=True)
+        return reflect(u, n) - w, P, n
+
+    phi = np.arctan2(x[:, 1], x[:, 0])
+    r0 = 0.5 * (r_lo + r_hi)
+    best = None
+    for sign in (-1.0, 1.0):
+        xy = np.stack([sign * r0 * np.cos(phi), sign * r0 * np.sin(phi)], 1)
+        lam = np.full(len(xy), 1e-3)
+        e, P, n = resid(xy)
+        h = 1e-6
+        for _ in range(max_iter):
+            J = np.stack([(resid(xy + [h, 0.0])[0] - e) / h, (resid(xy + [0.0, h])[0] - e) / h], 2)   # (N, 3, 2)
+            A = np.einsum("nki,nkj->nij", J, J)
+            g = np.einsum("nki,nk->ni", J, e)
+            step = -np.linalg.solve(A + lam[:, None, None] * np.eye(2), g[..., None])[..., 0]
+            step = np.clip(step, -0.25 * r_hi, 0.25 * r_hi)
+            e2, P2, n2 = resid(xy + step)
+            better = np.linalg.norm(e2, axis=1) < np.linalg.norm(e, axis=1)
+            xy = np.where(better[:, None], xy + step, xy)
+            e = np.where(better[:, None], e2, e)
+            P = np.where(better[:, None], P2, P)
+            n = np.where(better[:, None], n2, n)
+            lam = np.where(better, lam * 0.3, lam * 10.0)
+            if np.all(np.linalg.norm(e, axis=1) < tol):
+                break
+        err = np.linalg.norm(e, axis=1)
+        r = np.hypot(xy[:, 0], xy[:, 1])
+        ok = (err < tol) & (r >= r_lo - RANGE_SLACK_MM) & (r <= r_hi + RANGE_SLACK_MM)
+        if best is None:
+            best = [P, n, ok, err]
+        else:
+            take = ok & (~best[2] | (err < best[3]))
+            for k, v in enumerate((P, n, ok, err)):
+                best[k] = np.where(take[:, None], v, best[k]) if v.ndim == 2 else np.where(take, v, best[k])
+    P, n, ok, err = best
+    return Reflection(P.reshape(shape + (3,)), n.reshape(shape + (3,)), ok.reshape(shape), err.reshape(shape), max_iter)
+
+
 def project_points(surface: Surface, camera, T_mirror_cam: np.ndarray, x_mirror: np.ndarray,
                    r_range: tuple[float, float], **kw) -> tuple[np.ndarray, Reflection]:
     """Pixels ``(..., 2)`` of mirror-frame points ``(..., 3)`` seen through ``surface``.
 
     ``camera``: a :class:`~mirrorlab.geometry.camera.PinholeCamera`;
     ``T_mirror_cam`` ``(4, 4)`` places it.  Pixels of points with no converged
-    reflection point in ``r_range`` are NaN.
+    reflection point in ``r_range`` are NaN.  ``rim=True``: through an inner rim
+    (:func:`rim_reflection_points`).
     """
     c = np.broadcast_to(T_mirror_cam[:3, 3], np.shape(x_mirror))
-    refl = reflection_points(surface, c, x_mirror, r_range, **kw)
+    refl = (rim_reflection_points(surface, c, x_mirror, r_range) if kw.pop("rim", False) else
+            reflection_points(surface, c, x_mirror, r_range, **kw))
     p_cam = apply_T(invert_T(T_mirror_cam), refl.point)
     px = camera.project(p_cam)
     px[~refl.converged] = np.nan

@@ -77,42 +77,34 @@ def place_calibration(model_cal, base):
             f"by camera {c0!r} at its nominal (CAD) pose")
 
 
-def localise_experiment(scene, calib: str | Path, out: str | Path, positions: int = 200, seed: int = 0,
-                        scale: float = 1.0, min_separation_deg: float = 30.0,
-                        echo: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run the experiment into ``out`` (``localisation.json``, ``localisation.png``); returns the document."""
+def detect_led_windows(sc, X: np.ndarray, colours, batches: list[list[int]], scale: float, seed: int, out: Path,
+                       region: str, cameras, key_doc: dict, say, radius_mm: float | None = None,
+                       intensity: float | None = None, window_px: int = 64, smooth_px: float = 0.0) -> tuple[dict, dict, dict]:
+    """Emitters at ``X`` ``(N, 3)`` (world, mm; ``colours[k]`` RGB) rendered batch by batch (one scene load per batch),
+    each seen by each of ``cameras`` through ``region`` (``"stereo"`` or ``"rim"``) of its mirror: a ``window_px``
+    window around its true image (at the scene's window spp, through the sensor model), searched by
+    :func:`~mirrorlab.localise.leds.detect_led` for its colour (``smooth_px``: its segmentation's smoothing).  Returns per camera the detected and the true pixels
+    ``(N, 2)`` (NaN where none) and the reasons per position.  Kept batch by batch in ``out/detections.json`` (keyed by
+    ``key_doc``, which must hold all that makes the images), so a stopped run resumes and another calibration reuses them."""
+    import hashlib
+    import json
+
     from ..render.assets import prepare_assets
     from ..render.dataset import RenderSession, check_rig
     from ..render.sensor import apply_sensor
     from ..render.truth import led_truth
     from ..scene.realise import realise
-    from ..scene.scene import load_scene
     from ..scene.world import Led
 
-    say = echo or (lambda m: None)
-    t0 = time.perf_counter()
-    sc = load_scene(scene)
-    model_cal, doc = load_calibration_at_scale(calib, scale)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    base = realise(sc, scale=scale)
-    centre = base.T_world_rig[:3, 3]
-    X = spiral_positions(positions, centre_xy_mm=(centre[0], centre[1]))
-    batches = _batches(X, centre, min_separation_deg)
-    say(f"{positions} positions in {len(batches)} batches (LEDs at least {min_separation_deg:g} deg apart in azimuth)")
-    cams = list(base.cameras)
-    px = {c: np.full((positions, 2), np.nan) for c in cams}
-    reasons: dict[int, list[str]] = {k: [] for k in range(positions)}
-    truth_px = {c: np.full((positions, 2), np.nan) for c in cams}
+    n = len(X)
+    cams = list(cameras)
+    px = {c: np.full((n, 2), np.nan) for c in cams}
+    truth_px = {c: np.full((n, 2), np.nan) for c in cams}
+    reasons: dict[int, list[str]] = {k: [] for k in range(n)}
     spp = sc.render.window_spp
-    # the detections do not depend on the calibration: kept batch by batch in detections.json, so a stopped run
-    # resumes and another calibration reuses them (the key: everything that makes the images)
-    import hashlib
-    import json
-
-    key = hashlib.sha256(json.dumps({"scene": sc.to_dict(), "positions": positions, "seed": seed, "scale": scale,
-                                     "sep": min_separation_deg, "colour": LED_COLOUR}, sort_keys=True, default=str)
-                         .encode()).hexdigest()[:16]
+    led_kw = {**({} if radius_mm is None else {"radius_mm": float(radius_mm)}),
+              **({} if intensity is None else {"intensity": float(intensity)})}
+    key = hashlib.sha256(json.dumps(key_doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
     det_path = out / "detections.json"
     done: set[int] = set()
     if det_path.is_file():
@@ -127,7 +119,8 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
     for bi, batch in enumerate(batches):
         if bi in done:
             continue
-        leds = tuple(Led(name=f"satellite-{k}", position_mm=tuple(float(v) for v in X[k]), colour=LED_COLOUR) for k in batch)
+        leds = tuple(Led(name=f"emitter-{k}", position_mm=tuple(float(v) for v in X[k]), colour=tuple(colours[k]), **led_kw)
+                     for k in batch)
         sb = dataclasses.replace(sc, world=dataclasses.replace(sc.world, leds=leds, boards=False))
         rr = realise(sb, scale=scale)
         if bi == 0:
@@ -137,18 +130,18 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
             K = rr.cameras[cam].intrinsics
             for j, t in enumerate(led_truth(rr, session.renderer, cam)):
                 k = batch[j]
-                p = t.get("px_stereo")
+                p = t.get(f"px_{region}")
                 if p is None:
-                    reasons[k].append(f"{cam}: {t.get('reason_stereo')}")
+                    reasons[k].append(f"{cam}: {t.get(f'reason_{region}')}")
                     continue
                 truth_px[cam][k] = p
-                w, h = min(64, K.width), min(64, K.height)
+                w, h = min(window_px, K.width), min(window_px, K.height)
                 x0 = int(np.clip(round(p[0]) - w // 2, 0, K.width - w))
                 y0 = int(np.clip(round(p[1]) - h // 2, 0, K.height - h))
-                lin = session.renderer.render(cam, spp=spp, seed=seed * 100003 + k * 7 + cams.index(cam), crop=(x0, y0, w, h))
-                img = apply_sensor(lin, sb.sensor, seed * 100003 + k * 7 + cams.index(cam) + 1,
-                                   sb.rig.camera(cam).bayer).astype(float)
-                det = detect_led(img, LED_COLOUR)
+                s0 = seed * 100003 + k * 7 + cams.index(cam)
+                lin = session.renderer.render(cam, spp=spp, seed=s0, crop=(x0, y0, w, h))
+                img = apply_sensor(lin, sb.sensor, s0 + 1, sb.rig.camera(cam).bayer).astype(float)
+                det = detect_led(img, tuple(colours[k]), smooth_px=smooth_px)
                 if det.found:
                     px[cam][k] = det.px + [x0, y0]
                 else:
@@ -158,7 +151,33 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
                                      "px": {c: np.where(np.isfinite(px[c]), px[c], None).tolist() for c in cams},
                                      "truth_px": {c: np.where(np.isfinite(truth_px[c]), truth_px[c], None).tolist() for c in cams},
                                      "reasons": {str(k): v for k, v in reasons.items()}})
-        say(f"batch {bi + 1}/{len(batches)}: {len(batch)} positions")
+        say(f"batch {bi + 1}/{len(batches)}: {len(batch)} emitters")
+    return px, truth_px, reasons
+
+
+def localise_experiment(scene, calib: str | Path, out: str | Path, positions: int = 200, seed: int = 0,
+                        scale: float = 1.0, min_separation_deg: float = 30.0,
+                        echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run the experiment into ``out`` (``localisation.json``, ``localisation.png``); returns the document."""
+    from ..calibrate.support import DEFAULT_MAX_GAP_DEG, corner_support
+    from ..scene.realise import realise
+    from ..scene.scene import load_scene
+
+    say = echo or (lambda m: None)
+    t0 = time.perf_counter()
+    sc = load_scene(scene)
+    model_cal, doc = load_calibration_at_scale(calib, scale)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = realise(sc, scale=scale)
+    centre = base.T_world_rig[:3, 3]
+    X = spiral_positions(positions, centre_xy_mm=(centre[0], centre[1]))
+    batches = _batches(X, centre, min_separation_deg)
+    say(f"{positions} positions in {len(batches)} batches (LEDs at least {min_separation_deg:g} deg apart in azimuth)")
+    cams = list(base.cameras)
+    px, truth_px, reasons = detect_led_windows(sc, X, [LED_COLOUR] * positions, batches, scale, seed, out, "stereo",
+                                               cams, {"scene": sc.to_dict(), "positions": positions, "seed": seed,
+                                                      "scale": scale, "sep": min_separation_deg, "colour": LED_COLOUR}, say)
     both = np.all(np.isfinite(px[cams[0]]), 1) & np.all(np.isfinite(px[cams[1]]), 1)
     model_truth = base.model()
     model_cal, placed = place_calibration(model_cal, base)
@@ -181,7 +200,25 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
             row[name] = None if not both[k] else {"measured_mm": Xm[k].tolist(), "bearing_error_rad": float(eb[k]),
                                                   "radial_error_pct": float(er[k])}
         rows.append(row)
-    summary = {name: _summary(eb[both], er[both], rho[both]) for name, (_, eb, er) in results.items()}
+    # the calibration's support: pixels within its corners' radii and azimuths (calibrate/support.py); a position
+    # outside it in either camera is measured through an extrapolated part of the model
+    sup = np.ones(positions, bool)
+    sup_known = True
+    for c in cams:
+        ok = corner_support(doc, model_cal, c, px[c])
+        if ok is None:
+            sup_known = False
+        else:
+            sup &= ok
+    for k, row in enumerate(rows):
+        row["within_calibration_support"] = (bool(sup[k]) if sup_known and both[k] else None)
+    _, eb_c, er_c = results["calibration"]
+    summary = {**_summary(eb_c[both], er_c[both], rho[both]),
+               "truth": _summary(results["truth"][1][both], results["truth"][2][both], rho[both]),
+               "within_support": (_summary(eb_c[both & sup], er_c[both & sup], rho[both & sup]) if sup_known else None),
+               "support": (f"{int((both & sup).sum())} of {int(both.sum())} positions seen through pixels within the "
+                           f"calibration corners' radii and {DEFAULT_MAX_GAP_DEG:g} deg of their azimuths in both cameras"
+                           if sup_known else "the calibration keeps no corners: its support is unknown")}
     pe = np.array([r["px_error"][c] for r in rows for c in cams if r["px_error"][c] is not None])
     doc_out = {"schema": LOCALISATION_SCHEMA, "scene": sc.name, "calibration": str(calib), "calibration_model": doc.get("model"),
                "scale": scale, "seed": seed, "positions": positions, "found_by_both": int(both.sum()),

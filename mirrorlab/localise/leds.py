@@ -61,7 +61,7 @@ def colour_signal(image: np.ndarray, colour) -> np.ndarray:
 
 def detect_led(image: np.ndarray, colour, allowed: np.ndarray | None = None, min_area_px: int = 2,
                min_signal: float = 0.05, detect_level: float = 0.5, centroid_level: float = 0.1,
-               ambiguity: float = 0.5) -> LedDetection:
+               ambiguity: float = 0.5, smooth_px: float = 0.0) -> LedDetection:
     """The LED of ``colour`` (RGB, any scale) in ``image`` ``(H, W, 3)`` (linear values).
 
     The colour signal (:func:`colour_signal`) is segmented at ``detect_level`` of its maximum (at least
@@ -80,15 +80,18 @@ def detect_led(image: np.ndarray, colour, allowed: np.ndarray | None = None, min
     peak = float(sig.max()) if sig.size else 0.0
     if not peak >= min_signal:
         return LedDetection(np.full(2, np.nan), "no pixel of the LED's colour", 0, max(peak, 0.0))
-    n, lab, stats, _ = cv2.connectedComponentsWithStats((sig >= detect_level * peak).astype(np.uint8), connectivity=8)
-    blobs = sorted(((float(sig[lab == k].max()), k, int(stats[k, cv2.CC_STAT_AREA])) for k in range(1, n)), reverse=True)
+    seg = sig if not smooth_px > 0 else cv2.GaussianBlur(sig, (0, 0), float(smooth_px))
+    if smooth_px > 0:
+        peak = float(seg.max())
+    n, lab, stats, _ = cv2.connectedComponentsWithStats((seg >= detect_level * peak).astype(np.uint8), connectivity=8)
+    blobs = sorted(((float(seg[lab == k].max()), k, int(stats[k, cv2.CC_STAT_AREA])) for k in range(1, n)), reverse=True)
     top, k, area = blobs[0]
     rivals = [b for b in blobs[1:] if b[0] >= ambiguity * top]
     if rivals:
         return LedDetection(np.full(2, np.nan), f"{len(rivals) + 1} blobs of the LED's colour of similar brightness",
                             area, top, len(blobs) - 1)
-    n2, lab2 = cv2.connectedComponents((sig >= centroid_level * top).astype(np.uint8), connectivity=8)
-    y0, x0 = np.unravel_index(np.argmax(np.where(lab == k, sig, -np.inf)), sig.shape)
+    n2, lab2 = cv2.connectedComponents((seg >= centroid_level * top).astype(np.uint8), connectivity=8)
+    y0, x0 = np.unravel_index(np.argmax(np.where(lab == k, seg, -np.inf)), sig.shape)
     region = lab2 == lab2[y0, x0]
     if region.sum() < min_area_px:
         return LedDetection(np.full(2, np.nan), f"the brightest blob has {int(region.sum())} px (< {min_area_px})",

@@ -81,7 +81,8 @@ def led_truth(rr, renderer, camera: str, image_margin_px: float = 2.0) -> list[d
             for o in out:
                 o[f"px_{region}"], o[f"reason_{region}"] = None, "this mirror has no inner rim"
             continue
-        px, refl = project_points(mir.surface, cam.intrinsics, T_mc, apply_T(T_mirror_world, X_world), rng)
+        x_m = apply_T(T_mirror_world, X_world)
+        px, refl = project_points(mir.surface, cam.intrinsics, T_mc, x_m, rng, rim=(region == "rim"))
         P_world = apply_T(mir.T_world_mirror, refl.point)
         ok = refl.converged & cam.intrinsics.in_image(px, image_margin_px)
         C = np.broadcast_to(cam.T_world_cam[:3, 3], X_world.shape)

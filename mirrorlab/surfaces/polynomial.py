@@ -26,7 +26,7 @@ import numpy as np
 
 from .base import Sag, Surface, register_surface
 
-__all__ = ["EvenPolynomial", "PolyFourier", "even_exponents"]
+__all__ = ["EvenPolynomial", "PolyFourier", "RadialPolynomial", "even_exponents"]
 
 
 def even_exponents(k: int) -> np.ndarray:
@@ -205,3 +205,66 @@ class PolyFourier(Surface):
     def from_dict(cls, d: dict[str, Any]) -> "PolyFourier":
         return cls(tuple(d["coeffs"]), tuple(d["fourier"]), int(d["n_harmonics"]),
                    int(d.get("fourier_radial_degree", 2)), float(d.get("r_scale", 1.0)))
+
+
+@register_surface
+@dataclass(frozen=True)
+class RadialPolynomial(Surface):
+    """Rotationally symmetric polynomial about a centre radius, for a narrow annulus (a mirror's inner rim)::
+
+        z(r) = sum_j c_j u^j,   u = (r - r_c) / r_half
+
+    ``coeffs`` in mm, ``r_c`` and ``r_half`` in mm (fixed: the annulus's middle and half-width keep ``u`` in
+    [-1, 1] there).  The design's rim is a second-order polynomial in ``r``; a cubic leaves room for the print."""
+
+    coeffs: tuple[float, ...]
+    r_c: float
+    r_half: float
+    kind = "radialpoly"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "coeffs", tuple(float(c) for c in self.coeffs))
+        if len(self.coeffs) < 1:
+            raise ValueError("a radial polynomial needs at least one coefficient")
+        if not self.r_half > 0:
+            raise ValueError("r_half must be positive")
+
+    @classmethod
+    def fit(cls, r: np.ndarray, z: np.ndarray, degree: int, r_c: float, r_half: float) -> "RadialPolynomial":
+        """Least-squares fit of ``degree`` to samples ``z(r)`` (mm)."""
+        u = (np.asarray(r, float).ravel() - r_c) / r_half
+        c, *_ = np.linalg.lstsq(u[:, None] ** np.arange(degree + 1), np.asarray(z, float).ravel(), rcond=None)
+        return cls(tuple(c), r_c, r_half)
+
+    def derivatives(self, r: np.ndarray, phi: np.ndarray, order: int = 1) -> Sag:
+        r, phi = np.broadcast_arrays(np.asarray(r, float), np.asarray(phi, float))
+        c = np.asarray(self.coeffs)
+        u = (r - self.r_c) / self.r_half
+        j = np.arange(len(c), dtype=float)
+        p0 = u[..., None] ** j
+        p1 = np.where(j >= 1, j * u[..., None] ** np.maximum(j - 1, 0), 0.0)
+        z = p0 @ c
+        z_r = (p1 @ c) / self.r_half
+        zero = np.zeros_like(z)
+        if order < 2:
+            return Sag(z, z_r, zero)
+        p2 = np.where(j >= 2, j * (j - 1) * u[..., None] ** np.maximum(j - 2, 0), 0.0)
+        return Sag(z, z_r, zero, (p2 @ c) / self.r_half ** 2, zero, zero)
+
+    @property
+    def param_names(self) -> tuple[str, ...]:
+        return tuple(f"c{j}" for j in range(len(self.coeffs)))
+
+    @property
+    def params(self) -> np.ndarray:
+        return np.array(self.coeffs, dtype=float)
+
+    def with_params(self, params: np.ndarray) -> "RadialPolynomial":
+        return RadialPolynomial(tuple(np.asarray(params, float)), self.r_c, self.r_half)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "coeffs": list(self.coeffs), "r_c": self.r_c, "r_half": self.r_half}
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> "RadialPolynomial":
+        return cls(tuple(d["coeffs"]), float(d["r_c"]), float(d["r_half"]))

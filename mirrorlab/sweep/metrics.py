@@ -145,7 +145,7 @@ def visible(rr: RealRig, camera: str, X_world: np.ndarray, occ=None, region: str
     T_mc = T_mw @ c.T_world_cam
     rng = (p.stereo_inner_radius, p.outer_radius) if region == "stereo" else (p.aperture_radius, p.rim_junction_radius)
     X = np.asarray(X_world, float).reshape(-1, 3)
-    px, refl = project_points(DesignSurface.of(m.design), c.intrinsics, T_mc, apply_T(T_mw, X), rng)
+    px, refl = project_points(DesignSurface.of(m.design), c.intrinsics, T_mc, apply_T(T_mw, X), rng, rim=(region != "stereo"))
     ok = refl.converged & np.all(np.isfinite(px), 1) & c.intrinsics.in_image(np.nan_to_num(px, nan=-1e9))
     if ok.any():
         from ..scene.sight import legs_blocked

@@ -1,0 +1,302 @@
+"""Jud et al.'s laser dot in the monocular view (Sect. 5, Fig. 14): green and red dots on the floor near the camera
+robot, seen through the inner rim of the downward-facing mirror, detected by colour and placed on the floor.
+
+Assumptions (marked in ``laser.json``):
+
+* the camera robot's body is Jud et al.'s 250 mm acrylic sphere (``body_diameter_mm``): its acrylic is taken as
+  perfectly clear and is not rendered (the 200 mm chassis inside it stays in the scene); distances are measured on
+  the floor from the sphere's outline, ``body_diameter_mm / 2`` from the rig axis;
+* a laser dot is a glowing sphere of :data:`DOT_RADIUS_MM` resting on the floor (its image, seen from above, is the
+  round spot of a laser; its centre that far above the floor), ten times as bright as an LED, green
+  ``(0.05, 1, 0.05)`` or red;
+* the floor plane is known from the rig's mounting: the calibration is placed in the world by its first camera at
+  its nominal pose (as in the LED experiment), the floor is the world's ``z = 0``.
+
+The calibration's mirror models describe the stereo part; the inner rim is calibrated here, from a floor target: dots
+at known floor positions (blue, at positions and render seeds apart from the test dots') seen through the rim, and a
+cubic :class:`~mirrorlab.surfaces.polynomial.RadialPolynomial` plus a spline grid of deviations (the print is not
+symmetric: the design's rim puts the dots 10-30 mm off) for the rim's profile in the calibration's mirror frame fitted (the calibration's camera and poses fixed) so the target's pixels land on their floor positions
+(``rim.calib.json``).  A board would be seen through the 4 mm wide rim as a strip of some 15 px squares, squeezed by
+the rim's compression; dots are centroided without that.  Test dots are placed through the fitted rim and through the
+truth (the as-built mirror exactly as rendered).  Units mm, rad, px.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from ..errors import InputError
+from ..frames import apply_T
+from ..serialize import write_json_atomic
+from .experiment import _batches, detect_led_windows, load_calibration_at_scale, place_calibration
+
+__all__ = ["laser_experiment", "LASER_SCHEMA", "floor_points", "fit_rim", "GREEN", "RED"]
+
+LASER_SCHEMA = "mirrorlab.laser/1"
+GREEN = (0.05, 1.0, 0.05)
+RED = (1.0, 0.05, 0.05)
+TARGET_COLOUR = (0.05, 0.25, 1.0)
+DOT_RADIUS_MM = 2.0
+#: radiance of a dot against the LEDs' 4: a laser pointer's dot outshines the room (an assumption; the real one saturates)
+DOT_INTENSITY = 40.0
+#: the detector's segmentation smoothing (px): the rim view is out of focus, a dot is a speckled disc of some 6 px
+SMOOTH_PX = 1.0
+#: dots rendered together are this far apart in azimuth (in the rim's small image, closer ones share a window)
+BATCH_SEPARATION_DEG = 59.0
+#: the rim model's deviation grid (radii x angles) and its prior (mm of grid height per mm of floor residual)
+RIM_GRID = (4, 24)
+RIM_PRIOR_MM = 0.05
+#: the issue's target: floor position error <= 3 mm out to 30 cm from the body
+TARGET_ERROR_MM, TARGET_OUT_TO_MM = 3.0, 300.0
+
+
+def floor_camera(rr) -> str:
+    """The camera that sees the floor through an inner rim: its mirror faces down and has a rim."""
+    for name, c in rr.cameras.items():
+        m = rr.mirrors[c.mirror]
+        if m.r_rim is not None and m.T_world_mirror[2, 2] < 0:
+            return name
+    raise InputError("no camera views a downward-facing mirror with an inner rim: no monocular floor view",
+                     field="rig.mirrors")
+
+
+def floor_points(surface, K, T_mirror_cam: np.ndarray, T_world_mirror: np.ndarray, px: np.ndarray, plane_z_mm: float,
+                 r_range: tuple[float, float]) -> np.ndarray:
+    """Floor points ``(N, 2)`` (world x, y, mm) of pixels ``(N, 2)`` reflected by ``surface`` (in the mirror frame
+    placed by ``T_world_mirror``) onto the plane ``z = plane_z_mm``; NaN where the camera ray does not meet the surface
+    within ``r_range`` or the reflected ray does not go down to the plane."""
+    from ..geometry.projection import backproject
+
+    p = np.asarray(px, float).reshape(-1, 2)
+    bp = backproject(surface, K, T_mirror_cam, np.nan_to_num(p))
+    r = np.hypot(bp.origin[:, 0], bp.origin[:, 1])
+    o = apply_T(T_world_mirror, bp.origin)
+    d = bp.direction @ T_world_mirror[:3, :3].T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (plane_z_mm - o[:, 2]) / d[:, 2]
+    X = o[:, :2] + t[:, None] * d[:, :2]
+    bad = ~(np.asarray(bp.hit, bool) & np.all(np.isfinite(p), 1) & (r >= r_range[0] - 1e-6) & (r <= r_range[1] + 1e-6)
+            & (t > 0))
+    X[bad] = np.nan
+    return X
+
+
+def rim_surface(q: np.ndarray, r_c: float, r_half: float, grid: tuple[int, int], r_range: tuple[float, float]):
+    """The rim model of parameters ``q``: a cubic :class:`~mirrorlab.surfaces.polynomial.RadialPolynomial` (``q[:4]``)
+    plus a cubic-B-spline deviation ``grid`` ``(n_r, n_phi)`` over ``r_range`` (``q[4:]``, mm): the print's departures
+    from symmetry."""
+    from ..surfaces.heightfield import HeightField
+    from ..surfaces.polynomial import RadialPolynomial
+
+    base = RadialPolynomial(tuple(q[:4]), r_c, r_half)
+    return HeightField(np.asarray(q[4:], float).reshape(grid), r_range[0], r_range[1], base=base)
+
+
+def fit_rim(model, camera: str, design, px: np.ndarray, X_floor: np.ndarray, plane_z_mm: float,
+            grid: tuple[int, int] = RIM_GRID, smooth_mm: float = RIM_PRIOR_MM) -> tuple[Any, dict[str, Any]]:
+    """The rim's profile (:func:`rim_surface`, in the calibration's mirror frame) fitted to target pixels ``(N, 2)``
+    and their floor positions ``(N, 2)`` (mm), the calibration's camera and poses fixed; starts from the design's rim.
+    The deviation grid has a Gaussian prior of ``smooth_mm`` on each value and on each difference of neighbours (in
+    units of a 1 mm floor residual), which keeps it where the dots do not reach.  Returns the surface and the record."""
+    from scipy.optimize import least_squares
+
+    from ..surfaces.design import DesignSurface
+    from ..surfaces.polynomial import RadialPolynomial
+
+    c = model.camera_index(camera)
+    m = model.mirror_of(c)
+    prof = design.profile
+    lo, hi = float(prof.aperture_radius), float(prof.rim_junction_radius)
+    r = np.linspace(lo, hi, 40)
+    r_c, r_half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    start = RadialPolynomial.fit(r, DesignSurface.of(design).sag(r, 0 * r), 3, r_c, r_half)
+    wide = (lo - 0.5, hi + 0.5)                  # let the fit move the rim a little past the design's radii
+    ok = np.all(np.isfinite(px), 1) & np.all(np.isfinite(X_floor), 1)
+    n_par = 4 + grid[0] * grid[1]
+    if ok.sum() * 2 < 8:
+        raise ValueError(f"only {int(ok.sum())} target dots were detected through the rim (need 4)")
+    P, Xf = px[ok], X_floor[ok]
+    T_mc, T_wm, K = model.T_mirror_cam(c), model.T_world_mirror(m), model.intrinsics[c]
+    q0 = np.concatenate([start.params, np.zeros(grid[0] * grid[1])])
+
+    def floor(q):
+        return floor_points(rim_surface(q, r_c, r_half, grid, wide), K, T_mc, T_wm, P, plane_z_mm, wide)
+
+    def resid(q):
+        e = (floor(q) - Xf).ravel()
+        g = q[4:].reshape(grid)
+        prior = np.concatenate([g.ravel(), np.diff(g, axis=0).ravel(), (np.roll(g, -1, axis=1) - g).ravel()]) / smooth_mm
+        return np.concatenate([np.where(np.isfinite(e), e, 100.0), prior])
+
+    # robust (soft L1 beyond 3 mm): a dot detected on a reflection or a speckle must not bend the rim
+    sol = least_squares(resid, q0, x_scale=0.02, method="trf", loss="soft_l1", f_scale=3.0)
+    surf = rim_surface(sol.x, r_c, r_half, grid, wide)
+    e = np.linalg.norm(floor(sol.x) - Xf, axis=1)
+    e0 = np.linalg.norm(floor(q0) - Xf, axis=1)
+    return surf, {"dots": int(ok.sum()), "parameters": n_par, "grid": list(grid), "prior_mm": smooth_mm,
+                  "r_range_mm": list(wide), "rms_mm": float(np.sqrt(np.nanmean(e ** 2))), "median_mm": float(np.nanmedian(e)),
+                  "max_mm": float(np.nanmax(e)),
+                  "design_rim_rms_mm": float(np.sqrt(np.nanmean(e0 ** 2))), "converged": bool(sol.success),
+                  "surface": surf.to_dict(), "mirror": model.mirror_names[m], "camera": camera}
+
+
+def _ring(d_from_body: np.ndarray, n_az: int, body_r: float, centre: np.ndarray, az0_deg: float, h: float):
+    rows = []
+    for i, d in enumerate(d_from_body):
+        for j in range(n_az):
+            a = math.radians(az0_deg + 360.0 * j / n_az + (180.0 / n_az) * (i % 2))
+            rows.append((float(d), a, centre[0] + (body_r + d) * math.cos(a), centre[1] + (body_r + d) * math.sin(a), h))
+    return np.array(rows)
+
+
+def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, scale: float = 1.0,
+                     body_diameter_mm: float = 250.0, max_distance_mm: float = 300.0, step_mm: float = 15.0,
+                     azimuths: int = 6, target_azimuths: int = 24, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run the experiment into ``out`` (``laser.json``, ``laser.png``, ``rim.calib.json``); returns the document."""
+    from ..scene.realise import realise
+    from ..scene.scene import load_scene
+
+    say = echo or (lambda m: None)
+    t0 = time.perf_counter()
+    sc = load_scene(scene)
+    model_cal, doc = load_calibration_at_scale(calib, scale)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = realise(sc, scale=scale)
+    model_cal, placed = place_calibration(model_cal, base)
+    cam = floor_camera(base)
+    mir = base.mirrors[base.cameras[cam].mirror]
+    centre = base.T_world_rig[:3, 3]
+    body_r = 0.5 * body_diameter_mm
+    h = DOT_RADIUS_MM
+    # the test dots (green and red in turn) and the floor target (blue), on rings about the robot
+    d_test = np.arange(0.0, max_distance_mm + 1e-9, step_mm)
+    test = _ring(d_test, azimuths, body_r, centre, 15.0, h)
+    d_target = np.arange(0.5 * step_mm, max_distance_mm, 2 * step_mm)
+    target = _ring(d_target, target_azimuths, body_r, centre, 0.0, h)
+    colours = [GREEN if k % 2 == 0 else RED for k in range(len(test))]
+    say(f"{len(target)} floor-target dots and {len(test)} laser dots, {d_test[0]:g}-{d_test[-1]:g} mm from the "
+        f"{body_diameter_mm:g} mm body, seen by camera {cam!r} through mirror {base.cameras[cam].mirror!r}'s inner rim")
+    key = {"scene": sc.to_dict(), "seed": seed, "scale": scale, "body": body_diameter_mm, "dot_radius": DOT_RADIUS_MM,
+           "dot_intensity": DOT_INTENSITY, "smooth_px": SMOOTH_PX}
+    runs = {}
+    for what, P, cols, s in (("target", target, [TARGET_COLOUR] * len(target), seed + 7919), ("test", test, colours, seed)):
+        X = np.column_stack([P[:, 2], P[:, 3], P[:, 4]])
+        sub = out / what
+        sub.mkdir(exist_ok=True)
+        px, tpx, why = detect_led_windows(sc, X, cols, _batches(X, centre, BATCH_SEPARATION_DEG),
+                                          scale, s, sub, "rim", [cam], {**key, "what": what, "X": X.round(6).tolist()},
+                                          say, radius_mm=DOT_RADIUS_MM, intensity=DOT_INTENSITY,
+                                          window_px=48, smooth_px=SMOOTH_PX)
+        runs[what] = (P, X, px[cam], tpx[cam], why)
+    # the rim, calibrated from the target
+    P, X, px_t, _, _ = runs["target"]
+    try:
+        rim, rim_fit = fit_rim(model_cal, cam, mir.design, px_t, X[:, :2], h)
+        rim_doc = {"schema": "mirrorlab.rim-calibration/1", "calibration": str(calib), "placed": placed, **rim_fit}
+    except ValueError as e:
+        rim, rim_doc = None, {"schema": "mirrorlab.rim-calibration/1", "calibration": str(calib), "failed": str(e)}
+    write_json_atomic(out / "rim.calib.json", rim_doc)
+    # the test dots through the fitted rim and through the truth
+    P, X, px, tpx, why = runs["test"]
+    ci = model_cal.camera_index(cam)
+    mi = model_cal.mirror_of(ci)
+    F_truth = floor_points(mir.surface, base.cameras[cam].intrinsics, base.T_mirror_cam(cam), mir.T_world_mirror, px, h,
+                           mir.r_rim)
+    F_cal = (np.full((len(P), 2), np.nan) if rim is None else
+             floor_points(rim, model_cal.intrinsics[ci], model_cal.T_mirror_cam(ci), model_cal.T_world_mirror(mi), px, h,
+                          tuple(rim_doc["r_range_mm"])))
+    e_truth = np.linalg.norm(F_truth - X[:, :2], axis=1)
+    e_cal = np.linalg.norm(F_cal - X[:, :2], axis=1)
+    e_px = np.linalg.norm(px - tpx, axis=1)
+    rows = []
+    for k in range(len(P)):
+        seen = bool(np.all(np.isfinite(tpx[k])))
+        found = bool(np.all(np.isfinite(px[k])))
+        rows.append({"index": k, "colour": "green" if colours[k] == GREEN else "red", "distance_from_body_mm": P[k, 0],
+                     "azimuth_deg": math.degrees(P[k, 1]), "true_mm": X[k].tolist(), "in_view": seen, "detected": found,
+                     "px": px[k].tolist() if found else None, "px_error": float(e_px[k]) if found and seen else None,
+                     "floor_error_mm": {"calibration": None if not np.isfinite(e_cal[k]) else float(e_cal[k]),
+                                        "truth": None if not np.isfinite(e_truth[k]) else float(e_truth[k])},
+                     "reasons": why[k] or None})
+    bands = []
+    edges = np.arange(0.0, max_distance_mm + step_mm, 2 * step_mm)
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        m = (P[:, 0] >= lo) & (P[:, 0] < hi + (1e-6 if hi >= max_distance_mm else 0))
+        seen = m & np.all(np.isfinite(tpx), 1)
+        det = m & np.all(np.isfinite(px), 1)
+        ec, et = e_cal[det & np.isfinite(e_cal)], e_truth[det & np.isfinite(e_truth)]
+        bands.append({"band_mm": [float(lo), float(hi)], "dots": int(m.sum()), "in_view": int(seen.sum()),
+                      "detected": int(det.sum()), "detection_rate_in_view": (float(det.sum() / seen.sum()) if seen.any() else None),
+                      "floor_error_mm": {"calibration": _stats(ec), "truth": _stats(et)}})
+    seen_all = np.all(np.isfinite(tpx), 1)
+    det_all = np.all(np.isfinite(px), 1)
+    nearest_seen = float(P[seen_all, 0].min()) if seen_all.any() else None
+    nearest_det = float(P[det_all, 0].min()) if det_all.any() else None
+    inside = det_all & (P[:, 0] <= TARGET_OUT_TO_MM) & np.isfinite(e_cal)
+    worst = float(np.max(e_cal[inside])) if inside.any() else None
+    p95 = float(np.percentile(e_cal[inside], 95)) if inside.any() else None
+    d = {"schema": LASER_SCHEMA, "scene": sc.name, "calibration": str(calib), "calibration_model": doc.get("model"),
+         "calibration_placed": placed, "scale": scale, "seed": seed, "camera": cam, "mirror": base.cameras[cam].mirror,
+         "assumptions": {"body": f"Jud et al.'s {body_diameter_mm:g} mm acrylic sphere, taken as perfectly clear and not "
+                                 f"rendered; distances from its outline, {body_r:g} mm from the rig axis",
+                         "dot": f"a glowing sphere of {DOT_RADIUS_MM} mm radius resting on the floor, radiance {DOT_INTENSITY:g} "
+                                "(the LEDs': 4); green and red",
+                         "floor": "the world's z = 0, known from the mounting; the calibration placed by " + placed},
+         "rim_calibration": rim_doc,
+         "nearest_in_view_mm": nearest_seen, "nearest_detected_mm": nearest_det,
+         "detected": int(det_all.sum()), "in_view": int(seen_all.sum()), "dots": len(P),
+         "px_error": _stats(e_px[det_all & seen_all]),
+         "target": {"error_mm_max": TARGET_ERROR_MM, "out_to_mm": TARGET_OUT_TO_MM, "measured_max_mm": worst,
+                    "measured_p95_mm": p95, "met": (worst is not None and worst <= TARGET_ERROR_MM)},
+         "bands": bands, "rows": rows, "seconds": time.perf_counter() - t0}
+    write_json_atomic(out / "laser.json", d)
+    _plot(out / "laser.png", d, P, X, F_cal, F_truth, centre, body_r)
+    return d
+
+
+def _stats(e: np.ndarray) -> dict[str, Any] | None:
+    if not len(e):
+        return None
+    return {"n": int(len(e)), "median": float(np.median(e)), "p90": float(np.percentile(e, 90)), "max": float(np.max(e))}
+
+
+def _plot(path: Path, d, P, X, F_cal, F_truth, centre, body_r) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axs = plt.subplots(1, 2, figsize=(12, 5))
+    a = axs[0]
+    th = np.linspace(0, 2 * np.pi, 200)
+    a.plot(centre[0] + body_r * np.cos(th), centre[1] + body_r * np.sin(th), "k-", lw=0.8, label="body outline")
+    col = np.array(["g" if r["colour"] == "green" else "r" for r in d["rows"]])
+    seen = np.array([r["in_view"] for r in d["rows"]])
+    det = np.array([r["detected"] for r in d["rows"]])
+    a.scatter(X[~seen, 0], X[~seen, 1], s=6, c="0.7", label="not in the rim view")
+    a.scatter(X[seen & ~det, 0], X[seen & ~det, 1], s=14, facecolors="none", edgecolors="k", label="in view, not detected")
+    a.scatter(X[det, 0], X[det, 1], s=10, c=list(col[det]), label="detected (true position)")
+    ok = np.all(np.isfinite(F_cal), 1)
+    a.plot(F_cal[ok, 0], F_cal[ok, 1], "k+", ms=4, label="placed through the calibration")
+    a.set(aspect="equal", xlabel="x (mm)", ylabel="y (mm)", title="laser dots on the floor (Jud Fig. 14)")
+    a.legend(fontsize=7, loc="upper right")
+    a = axs[1]
+    for name, F, c in (("calibration", F_cal, "C3"), ("truth", F_truth, "C0")):
+        e = np.linalg.norm(F - X[:, :2], axis=1)
+        m = np.isfinite(e)
+        a.plot(P[m, 0], e[m], ".", ms=4, color=c, label=f"through the {name}")
+    a.axhline(TARGET_ERROR_MM, color="k", ls=":", lw=0.8, label="target 3 mm")
+    a.set(xlabel="distance from the body (mm)", ylabel="floor position error (mm)", yscale="log",
+          title=f"nearest detected {d['nearest_detected_mm']} mm from the body")
+    a.legend(fontsize=8)
+    fig.suptitle(f"{d['scene']}: laser dots through the inner rim of mirror {d['mirror']!r}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+

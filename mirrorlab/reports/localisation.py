@@ -1,0 +1,202 @@
+"""``mirrorlab report localisation``: Jud et al.'s localisation experiments (Sect. 4-5) on the compact rig, through
+its calibrations and the truth, beside the paper: ``results/localisation/localisation.md`` and ``.json`` and the
+figures.
+
+Per calibration (default: the compact rig's ``hyperbola:4``, Jud et al.'s model, and ``spline:8,64``, the best, both
+from ``mirrorlab report targets`` in ``runs/protocol``): the LED spiral (``localise-experiment``), the tracking
+(``track``; also through the truth) and the laser dots (``laser-experiment``).  Renders are the calibrations' common
+ground: the first calibration's detections are copied to the others (their keys do not depend on the calibration),
+so each rendering is done once and kept in ``work``.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any, Callable
+
+from ..errors import InputError
+from ..provenance import redo_command
+from ..serialize import write_json_atomic
+
+__all__ = ["localisation_report", "DEFAULT_CALIBRATIONS"]
+
+DEFAULT_CALIBRATIONS = {"hyperbola:4": "runs/protocol/jud2014-compact-train.calib.json",
+                        "spline:8,64": "runs/protocol/jud2014-compact-train.spline-8_64.calib.json"}
+_SLUG = {"hyperbola:4": "h4", "spline:8,64": "spline"}
+
+
+def _slug(model: str) -> str:
+    return _SLUG.get(model) or model.replace(":", "-").replace(",", "_")
+
+
+def _share(src: Path, dst: Path, names: tuple[str, ...]) -> None:
+    for n in names:
+        if (src / n).is_file() and not (dst / n).is_file():
+            (dst / n).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copyfile(src / n, dst / n)
+
+
+def localisation_report(out: str | Path = "results/localisation", work: str | Path = "runs",
+                        calibrations: dict[str, str] | None = None, scene: str = "jud2014-compact", seed: int = 0,
+                        scale: float = 1.0, positions: int = 200, runs: int = 20,
+                        echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+    from ..localise.experiment import localise_experiment
+    from ..localise.laser import laser_experiment
+    from ..localise.tracking import track_experiment
+    from ..scene.realise import realise
+    from ..scene.scene import load_scene
+
+    say = echo or (lambda m: None)
+    out, work = Path(out), Path(work)
+    out.mkdir(parents=True, exist_ok=True)
+    cals = dict(calibrations or DEFAULT_CALIBRATIONS)
+    for model, path in cals.items():
+        if not Path(path).is_file():
+            raise InputError(f"no calibration {path} for {model}: `mirrorlab report targets --out results/calibration` "
+                             f"renders the compact rig's protocol and calibrates it into runs/protocol (about 1.5 h)",
+                             field="--calibs", source=str(path))
+    first = None
+    led, track, laser = {}, {}, {}
+    for model, path in cals.items():
+        s = _slug(model)
+        say(f"{model}: LED spiral")
+        if first is not None:
+            _share(work / "localise" / first, work / "localise" / s, ("detections.json",))
+            _share(work / "laser" / first, work / "laser" / s, ("target/detections.json", "test/detections.json"))
+        led[model] = localise_experiment(scene, path, work / "localise" / s, positions=positions, seed=seed, scale=scale,
+                                         echo=say)
+        say(f"{model}: tracking")
+        track[model] = track_experiment(scene, path, work / "track" / s, seed=seed, scale=scale, runs=runs,
+                                        localisation=work / "localise" / s / "localisation.json", echo=say)
+        say(f"{model}: laser dots")
+        laser[model] = laser_experiment(scene, path, work / "laser" / s, seed=seed, scale=scale, echo=say)
+        first = first or s
+        for src, dst in ((work / "localise" / s / "localisation.png", f"led-{s}.png"),
+                         (work / "track" / s / "track.png", f"track-{s}.png"),
+                         (work / "laser" / s / "laser.png", f"laser-{s}.png")):
+            shutil.copyfile(src, out / dst)
+    # the tracking through the truth: what the filter does with white fixes (the detector's noise alone)
+    rr = realise(load_scene(scene), scale=scale)
+    truth_cal = work / "track" / "truth.calib.json"
+    truth_cal.parent.mkdir(parents=True, exist_ok=True)
+    truth_cal.write_text(json.dumps({"schema": "mirrorlab.truth-as-calibration/1", "model": "truth",
+                                     "data": {"scale": scale}, "state": rr.model().to_dict()}))
+    track["truth"] = track_experiment(scene, truth_cal, work / "track" / "truth", seed=seed, scale=scale, runs=runs,
+                                      localisation=work / "localise" / first / "localisation.json", echo=say)
+    shutil.copyfile(work / "track" / "truth" / "track.png", out / "track-truth.png")
+    doc = {"schema": "mirrorlab.localisation-report/1", "scene": scene, "scale": scale, "seed": seed,
+           "calibrations": cals,
+           "led": {m: {k: d[k] for k in ("found_by_both", "led_centroid_error_px", "summary", "calibration_placed", "jud2014")}
+                   for m, d in led.items()},
+           "track": {m: {k: d[k] for k in ("mean_over_runs", "position_gain_in_band", "targets", "consistency",
+                                           "noise_profile", "centroid_sigma_px", "fixes_from")} for m, d in track.items()},
+           "laser": {m: {k: d[k] for k in ("rim_calibration", "nearest_in_view_mm", "nearest_detected_mm", "detected",
+                                           "in_view", "dots", "px_error", "target", "bands", "assumptions")}
+                     for m, d in laser.items()},
+           "redo": redo_command("report localisation", (), {"out": out, "work": work, "scale": scale, "seed": seed})}
+    for m in doc["laser"]:
+        doc["laser"][m]["rim_calibration"] = {k: v for k, v in doc["laser"][m]["rim_calibration"].items() if k != "surface"}
+    write_json_atomic(out / "localisation.json", doc)
+    (out / "localisation.md").write_text(_markdown(doc))
+    return doc
+
+
+def _mm(s) -> str:
+    return "-" if not s else "{:.2f} / {:.2f} mm".format(s["median"], s["max"])
+
+
+def _f(v, fmt="{:.4f}") -> str:
+    return "-" if v is None else fmt.format(v)
+
+
+def _markdown(doc: dict[str, Any]) -> str:
+    L = ["# Localisation on the compact rig (Jud et al. Sect. 4-5), through its calibrations and the truth", "",
+         f"Regenerate: `{doc['redo']}` (the calibrations from `mirrorlab report targets`; the renders are kept in the "
+         f"work folder and reused).  Scale {doc['scale']:g}, seed {doc['seed']}.", "",
+         "## LED localisation on the spiral (Sect. 4, Fig. 11)", "",
+         "An LED 170 mm above the floor at 200 positions on a 0.2-1.6 m spiral; each LED rendered in a 64 px window "
+         "around its true image in both cameras, detected by colour and triangulated.  *Within support*: positions whose "
+         "pixels in both cameras lie within the calibration corners' radii and 3 deg of their azimuths "
+         "(`mirrorlab/calibrate/support.py`); the rest fall in the sectors beside the standoffs where no board corner was "
+         "seen.", "",
+         "| through | positions | bearing p50 | bearing p90 | bearing sd | radial at 1.4-1.6 m: bias, sd |",
+         "|---|---|---|---|---|---|"]
+    jud = None
+    for m, d in doc["led"].items():
+        jud = d["jud2014"]
+        S = d["summary"]
+        for label, s in ((m, S), (f"{m}, within support", S.get("within_support")), ("the truth", S["truth"])):
+            if s is None or (label == "the truth" and m != next(iter(doc["led"]))):
+                continue
+            b, far = s["bearing_error_rad"], s["radial_error_pct"][-1]
+            L.append(f"| {label} | {s['n']} | {_f(b['p50'])} rad | {_f(b['p90'])} rad | {_f(b['sd'])} rad | "
+                     f"{_f(far['bias_pct'], '{:.2f}')} %, {_f(far['sd_pct'], '{:.2f}')} % |")
+    L.append(f"| Jud et al. (paper) | | {jud['p50_rad']} rad | {jud['p90_rad']} rad | {jud['sd_rad']:.4f} rad (0.9 deg) | |")
+    L += ["", "Targets (issue 17) through the best calibration: bearing p50 < 0.005 rad, p90 < 0.01 rad; radial error "
+          "<= 1 % at 1.6 m.", ""]
+    L += ["Radial error per distance band (bias and sd, %):", "", "| through | " +
+          " | ".join(f"{b['band_mm'][0] / 1000:g}-{b['band_mm'][1] / 1000:g} m" for b in
+                     next(iter(doc["led"].values()))["summary"]["radial_error_pct"]) + " |",
+          "|---|" + "---|" * len(next(iter(doc["led"].values()))["summary"]["radial_error_pct"])]
+    for m, d in doc["led"].items():
+        for label, s in ((m, d["summary"]), (f"{m}, within support", d["summary"].get("within_support"))):
+            if s:
+                L.append(f"| {label} | " + " | ".join(f"{_f(b['bias_pct'], '{:.2f}')}, {_f(b['sd_pct'], '{:.2f}')}"
+                                                     for b in s["radial_error_pct"]) + " |")
+    t = next(iter(doc["led"].values()))["summary"]["truth"]
+    L.append("| the truth | " + " | ".join(f"{_f(b['bias_pct'], '{:.2f}')}, {_f(b['sd_pct'], '{:.2f}')}"
+                                          for b in t["radial_error_pct"]) + " |")
+    L += ["", "LED centroid against its ground-truth pixel: " + ", ".join(
+        f"mean {d['led_centroid_error_px']['mean']:.3f} px, p90 {d['led_centroid_error_px']['p90']:.3f} px"
+        for d in list(doc["led"].values())[:1]) + ".", ""]
+    for m in doc["led"]:
+        L.append(f"![LED localisation through {m}](led-{_slug(m)}.png)")
+    L += ["", "## Tracking with odometry (Sect. 5, Figs. 12-13)", "",
+          "A satellite at 0.1 m/s on a loop 1.2-1.5 m around the camera robot; odometry at 40 Hz (2 % of the distance, "
+          "1 deg per metre), fixes at 5 Hz from the predicted-noise pipeline (the LED projected exactly through the "
+          "as-built rig, the analytic occluders, the rendered experiment's centroid noise, triangulation through the "
+          "calibration; a fix outside the calibration's support is not used); an EKF told the fixes' noise measured by "
+          "Monte Carlo through the same pipeline, gating fixes at chi-square 99.9 %.  Means over the runs.", "",
+          "| fixes through | heading RMSE | position RMSE at 1-1.6 m: filtered / raw | gain | average NEES (3) | inside 95 % bounds | rejected fixes |",
+          "|---|---|---|---|---|---|---|"]
+    for m, d in doc["track"].items():
+        a, c = d["mean_over_runs"], d["consistency"]
+        L.append(f"| {m} | {a['heading_rmse_deg']:.2f} deg | {a['position_rmse_band_mm']:.1f} / {a['raw_fix_rmse_band_mm']:.1f} mm | "
+                 f"{d['position_gain_in_band']:.2f}x | {c['anees_mean']:.1f} | {100 * c['fraction_inside']:.0f} % | "
+                 f"{a['rejected_fixes']:.1f} |")
+    L += ["", "Targets: heading RMSE <= 5 deg after the first 2 s of motion; filtered position RMSE at least 2x below "
+          "the raw fixes' at 1-1.6 m.  The paper gives these as plots (Figs. 12-13), not numbers.", ""]
+    for m in doc["track"]:
+        L.append(f"![tracking through {m}](track-{_slug(m) if m != 'truth' else 'truth'}.png)")
+    L += ["", "## Laser dots in the monocular view (Sect. 5, Fig. 14)", "",
+          "Green and red dots on the floor 0-300 mm from Jud et al.'s 250 mm sphere (its acrylic taken as clear), seen by "
+          "the bottom camera through the top mirror's inner rim, detected by colour and placed on the floor through the "
+          "rim calibrated from a floor target of dots (the calibration's camera and poses, a cubic profile plus a spline "
+          "grid for the print's asymmetry) and through the truth.", ""]
+    L += ["| through | rim fit (target dots, floor rms) | detected / in view | nearest in view | nearest detected | "
+          "floor error out to 300 mm: median, p95, max | target <= 3 mm |", "|---|---|---|---|---|---|---|"]
+    for m, d in doc["laser"].items():
+        rim = d["rim_calibration"]
+        fit = rim.get("failed") or f"{rim['dots']} dots, {rim['rms_mm']:.2f} mm"
+        errs = [b["floor_error_mm"]["calibration"] for b in d["bands"] if b["floor_error_mm"]["calibration"]]
+        med = None if not errs else sorted(e["median"] for e in errs)[len(errs) // 2]
+        L.append(f"| {m} | {fit} | {d['detected']} / {d['in_view']} | {_f(d['nearest_in_view_mm'], '{:g}')} mm | "
+                 f"{_f(d['nearest_detected_mm'], '{:g}')} mm | {_f(med, '{:.2f}')} (band median), "
+                 f"{_f(d['target']['measured_p95_mm'], '{:.2f}')}, {_f(d['target']['measured_max_mm'], '{:.2f}')} mm | "
+                 f"{'met' if d['target']['met'] else 'not met'} |")
+    L += ["", "Per band of distance from the body (first calibration; detection rate of the dots in view, floor error "
+          "median / max through the calibration and through the truth):", "",
+          "| band | in view / placed | detected | through the calibration | through the truth |", "|---|---|---|---|---|"]
+    d0 = next(iter(doc["laser"].values()))
+    for b in d0["bands"]:
+        fc, ft = b["floor_error_mm"]["calibration"], b["floor_error_mm"]["truth"]
+        L.append(f"| {b['band_mm'][0]:g}-{b['band_mm'][1]:g} mm | {b['in_view']} / {b['dots']} | "
+                 f"{_f(b['detection_rate_in_view'], '{:.0%}')} | "
+                 f"{_mm(fc)} | {_mm(ft)} |")
+    L += ["", "Jud et al.: the bottom camera detects the dot as close as 5 cm to the robot body.", ""]
+    for m in doc["laser"]:
+        L.append(f"![laser dots through {m}](laser-{_slug(m)}.png)")
+    L.append("")
+    return "\n".join(L)
