@@ -79,11 +79,13 @@ def place_calibration(model_cal, base):
 
 def detect_led_windows(sc, X: np.ndarray, colours, batches: list[list[int]], scale: float, seed: int, out: Path,
                        region: str, cameras, key_doc: dict, say, radius_mm: float | None = None,
-                       intensity: float | None = None, window_px: int = 64, smooth_px: float = 0.0) -> tuple[dict, dict, dict]:
+                       intensity: float | None = None, window_px: int = 64, smooth_px: float = 0.0,
+                       spp: int | None = None) -> tuple[dict, dict, dict]:
     """Emitters at ``X`` ``(N, 3)`` (world, mm; ``colours[k]`` RGB) rendered batch by batch (one scene load per batch),
     each seen by each of ``cameras`` through ``region`` (``"stereo"`` or ``"rim"``) of its mirror: a ``window_px``
     window around its true image (at the scene's window spp, through the sensor model), searched by
-    :func:`~mirrorlab.localise.leds.detect_led` for its colour (``smooth_px``: its segmentation's smoothing).  Returns per camera the detected and the true pixels
+    :func:`~mirrorlab.localise.leds.detect_led` for its colour (``smooth_px``: its segmentation's smoothing; ``spp``:
+    the windows' samples per pixel, default the scene's window spp).  Returns per camera the detected and the true pixels
     ``(N, 2)`` (NaN where none) and the reasons per position.  Kept batch by batch in ``out/detections.json`` (keyed by
     ``key_doc``, which must hold all that makes the images), so a stopped run resumes and another calibration reuses them."""
     import hashlib
@@ -101,7 +103,7 @@ def detect_led_windows(sc, X: np.ndarray, colours, batches: list[list[int]], sca
     px = {c: np.full((n, 2), np.nan) for c in cams}
     truth_px = {c: np.full((n, 2), np.nan) for c in cams}
     reasons: dict[int, list[str]] = {k: [] for k in range(n)}
-    spp = sc.render.window_spp
+    spp = int(spp or sc.render.window_spp)
     led_kw = {**({} if radius_mm is None else {"radius_mm": float(radius_mm)}),
               **({} if intensity is None else {"intensity": float(intensity)})}
     key = hashlib.sha256(json.dumps(key_doc, sort_keys=True, default=str).encode()).hexdigest()[:16]

@@ -44,10 +44,15 @@ TARGET_COLOUR = (0.05, 0.25, 1.0)
 DOT_RADIUS_MM = 2.0
 #: radiance of a dot against the LEDs' 4: a laser pointer's dot outshines the room (an assumption; the real one saturates)
 DOT_INTENSITY = 40.0
-#: the detector's segmentation smoothing (px): the rim view is out of focus, a dot is a speckled disc of some 6 px
-SMOOTH_PX = 1.0
+#: the detector's segmentation smoothing (px at scale 1, times the scale): the rim view is out of focus and a dot is a
+#: speckled disc of some 10 px at full resolution, which unsmoothed splits into 2-20 blobs (1 px: half of them)
+SMOOTH_PX = 2.5
 #: dots rendered together are this far apart in azimuth (in the rim's small image, closer ones share a window)
 BATCH_SEPARATION_DEG = 59.0
+#: samples per pixel of the dot windows: a small bright emitter seen out of focus is Monte Carlo speckle at the
+#: scene's 64 (centroids off by 0.3 px median, 0.8 max at full resolution); 1024 gives 0.12 and 0.29 px for 15 % more
+#: time (a real bright dot is photon-noise limited, far below either)
+DOT_SPP = 1024
 #: the rim model's deviation grid (radii x angles) and its prior (mm of grid height per mm of floor residual)
 RIM_GRID = (4, 24)
 RIM_PRIOR_MM = 0.05
@@ -183,7 +188,7 @@ def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
     say(f"{len(target)} floor-target dots and {len(test)} laser dots, {d_test[0]:g}-{d_test[-1]:g} mm from the "
         f"{body_diameter_mm:g} mm body, seen by camera {cam!r} through mirror {base.cameras[cam].mirror!r}'s inner rim")
     key = {"scene": sc.to_dict(), "seed": seed, "scale": scale, "body": body_diameter_mm, "dot_radius": DOT_RADIUS_MM,
-           "dot_intensity": DOT_INTENSITY, "smooth_px": SMOOTH_PX}
+           "dot_intensity": DOT_INTENSITY, "smooth_px": SMOOTH_PX * scale, "spp": DOT_SPP}
     runs = {}
     for what, P, cols, s in (("target", target, [TARGET_COLOUR] * len(target), seed + 7919), ("test", test, colours, seed)):
         X = np.column_stack([P[:, 2], P[:, 3], P[:, 4]])
@@ -192,7 +197,7 @@ def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
         px, tpx, why = detect_led_windows(sc, X, cols, _batches(X, centre, BATCH_SEPARATION_DEG),
                                           scale, s, sub, "rim", [cam], {**key, "what": what, "X": X.round(6).tolist()},
                                           say, radius_mm=DOT_RADIUS_MM, intensity=DOT_INTENSITY,
-                                          window_px=48, smooth_px=SMOOTH_PX)
+                                          window_px=48, smooth_px=SMOOTH_PX * scale, spp=DOT_SPP)
         runs[what] = (P, X, px[cam], tpx[cam], why)
     # the rim, calibrated from the target
     P, X, px_t, _, _ = runs["target"]
@@ -223,7 +228,9 @@ def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
                      "px": px[k].tolist() if found else None, "px_error": float(e_px[k]) if found and seen else None,
                      "floor_error_mm": {"calibration": None if not np.isfinite(e_cal[k]) else float(e_cal[k]),
                                         "truth": None if not np.isfinite(e_truth[k]) else float(e_truth[k])},
-                     "reasons": why[k] or None})
+                     "reasons": (why[k] + ([] if not found or np.isfinite(e_cal[k]) else
+                                           ["the calibrated rim gives this pixel no floor point (outside its fitted "
+                                            "radii)" if rim is not None else "no rim calibration"])) or None})
     bands = []
     edges = np.arange(0.0, max_distance_mm + step_mm, 2 * step_mm)
     for lo, hi in zip(edges[:-1], edges[1:]):
@@ -238,9 +245,11 @@ def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
     det_all = np.all(np.isfinite(px), 1)
     nearest_seen = float(P[seen_all, 0].min()) if seen_all.any() else None
     nearest_det = float(P[det_all, 0].min()) if det_all.any() else None
-    inside = det_all & (P[:, 0] <= TARGET_OUT_TO_MM) & np.isfinite(e_cal)
+    within = det_all & (P[:, 0] <= TARGET_OUT_TO_MM)
+    inside = within & np.isfinite(e_cal)
     worst = float(np.max(e_cal[inside])) if inside.any() else None
     p95 = float(np.percentile(e_cal[inside], 95)) if inside.any() else None
+    median = float(np.median(e_cal[inside])) if inside.any() else None
     d = {"schema": LASER_SCHEMA, "scene": sc.name, "calibration": str(calib), "calibration_model": doc.get("model"),
          "calibration_placed": placed, "scale": scale, "seed": seed, "camera": cam, "mirror": base.cameras[cam].mirror,
          "assumptions": {"body": f"Jud et al.'s {body_diameter_mm:g} mm acrylic sphere, taken as perfectly clear and not "
@@ -252,8 +261,10 @@ def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
          "nearest_in_view_mm": nearest_seen, "nearest_detected_mm": nearest_det,
          "detected": int(det_all.sum()), "in_view": int(seen_all.sum()), "dots": len(P),
          "px_error": _stats(e_px[det_all & seen_all]),
-         "target": {"error_mm_max": TARGET_ERROR_MM, "out_to_mm": TARGET_OUT_TO_MM, "measured_max_mm": worst,
-                    "measured_p95_mm": p95, "met": (worst is not None and worst <= TARGET_ERROR_MM)},
+         "target": {"error_mm_max": TARGET_ERROR_MM, "out_to_mm": TARGET_OUT_TO_MM, "detected": int(within.sum()),
+                    "placed": int(inside.sum()), "measured_median_mm": median, "measured_max_mm": worst,
+                    "measured_p95_mm": p95,
+                    "met": (worst is not None and worst <= TARGET_ERROR_MM and int(inside.sum()) == int(within.sum()))},
          "bands": bands, "rows": rows, "seconds": time.perf_counter() - t0}
     write_json_atomic(out / "laser.json", d)
     _plot(out / "laser.png", d, P, X, F_cal, F_truth, centre, body_r)

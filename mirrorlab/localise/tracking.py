@@ -123,8 +123,6 @@ def _plot(path: Path, results, con, name: str) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from scipy.stats import chi2
-
     r = results[0]
     fig, axs = plt.subplots(2, 2, figsize=(12, 9))
     a = axs[0, 0]
@@ -132,8 +130,8 @@ def _plot(path: Path, results, con, name: str) -> None:
     a.plot(r.truth[:, 0], r.truth[:, 1], "k-", lw=0.8, label="truth")
     a.plot(r.estimate[:, 0], r.estimate[:, 1], "-", color="C3", lw=1, label="filtered")
     k = slice(None, None, 10)                                   # an arrow every 2 s at 5 Hz
-    a.quiver(r.estimate[k, 0], r.estimate[k, 1], np.cos(r.estimate[k, 2]), np.sin(r.estimate[k, 2]), color="C3",
-             scale=30, width=0.003)
+    a.quiver(r.estimate[k, 0], r.estimate[k, 1], 120 * np.cos(r.estimate[k, 2]), 120 * np.sin(r.estimate[k, 2]),
+             color="C3", angles="xy", scale_units="xy", scale=1.0, width=0.004)        # 120 mm arrows
     a.plot([0], [0], "k+")
     a.set(aspect="equal", xlabel="x (mm)", ylabel="y (mm)", title="trajectory, estimated heading (Jud Fig. 12)")
     a.legend(fontsize=8)
@@ -162,7 +160,7 @@ def _plot(path: Path, results, con, name: str) -> None:
     a.axhline(hi, color="k", ls=":", lw=0.8, label="95 % bounds")
     a.axhline(3.0, color="k", lw=0.5)
     a.set(xlabel="t (s)", ylabel="NEES (3 dof)", yscale="log",
-          title=f"consistency: {100 * con['fraction_inside']:.0f} % inside (chi2 {chi2.ppf(0.5, 3):.1f} median)")
+          title=f"consistency: {100 * con['fraction_inside']:.0f} % of the fixes inside the bounds")
     a.legend(fontsize=8)
     fig.suptitle(f"{name}: tracking with odometry and position fixes")
     fig.tight_layout()

@@ -62,9 +62,9 @@ def localisation_report(out: str | Path = "results/localisation", work: str | Pa
     for model, path in cals.items():
         s = _slug(model)
         say(f"{model}: LED spiral")
-        if first is not None:
-            _share(work / "localise" / first, work / "localise" / s, ("detections.json",))
-            _share(work / "laser" / first, work / "laser" / s, ("target/detections.json", "test/detections.json"))
+        for other in (_slug(o) for o in cals if o != model):       # whichever ran before
+            _share(work / "localise" / other, work / "localise" / s, ("detections.json",))
+            _share(work / "laser" / other, work / "laser" / s, ("target/detections.json", "test/detections.json"))
         led[model] = localise_experiment(scene, path, work / "localise" / s, positions=positions, seed=seed, scale=scale,
                                          echo=say)
         say(f"{model}: tracking")
@@ -86,7 +86,19 @@ def localisation_report(out: str | Path = "results/localisation", work: str | Pa
     track["truth"] = track_experiment(scene, truth_cal, work / "track" / "truth", seed=seed, scale=scale, runs=runs,
                                       localisation=work / "localise" / first / "localisation.json", echo=say)
     shutil.copyfile(work / "track" / "truth" / "track.png", out / "track-truth.png")
+    # how near the floor the rim shows it, as the design metrics predict (nominal rig, analytic occluders), against
+    # the laser experiment's 250 mm body
+    from ..sweep.metrics import design_metrics
+
+    mono = design_metrics(load_scene(scene)).to_dict()["cameras"]
+    floor = next((v["monocular"]["floor"] for v in mono.values() if (v.get("monocular") or {}).get("floor")), None)
+    body_r = 0.5 * 250.0
+    predicted = None if floor is None else {"nearest_floor_from_axis_mm": floor["nearest_mm"],
+                                            "farthest_floor_from_axis_mm": floor["farthest_mm"],
+                                            "nearest_from_250mm_body_mm": floor["nearest_mm"] - body_r,
+                                            "farthest_from_250mm_body_mm": floor["farthest_mm"] - body_r}
     doc = {"schema": "mirrorlab.localisation-report/1", "scene": scene, "scale": scale, "seed": seed,
+           "rim_view_predicted": predicted,
            "calibrations": cals,
            "led": {m: {k: d[k] for k in ("found_by_both", "led_centroid_error_px", "summary", "calibration_placed", "jud2014")}
                    for m, d in led.items()},
@@ -175,21 +187,27 @@ def _markdown(doc: dict[str, Any]) -> str:
           "the bottom camera through the top mirror's inner rim, detected by colour and placed on the floor through the "
           "rim calibrated from a floor target of dots (the calibration's camera and poses, a cubic profile plus a spline "
           "grid for the print's asymmetry) and through the truth.", ""]
+    pr = doc.get("rim_view_predicted")
+    if pr:
+        L += [f"The design metrics (`mirrorlab design metrics {doc['scene']}`) predict the rim's floor view from "
+              f"{pr['nearest_floor_from_axis_mm']:.0f} to {pr['farthest_floor_from_axis_mm']:.0f} mm off the axis: "
+              f"{pr['nearest_from_250mm_body_mm']:.0f} to {pr['farthest_from_250mm_body_mm']:.0f} mm from the 250 mm "
+              f"sphere (the nominal rig; the renders are of the as-built one).", ""]
     L += ["| through | rim fit (target dots, floor rms) | detected / in view | nearest in view | nearest detected | "
           "floor error out to 300 mm: median, p95, max | target <= 3 mm |", "|---|---|---|---|---|---|---|"]
     for m, d in doc["laser"].items():
         rim = d["rim_calibration"]
         fit = rim.get("failed") or f"{rim['dots']} dots, {rim['rms_mm']:.2f} mm"
-        errs = [b["floor_error_mm"]["calibration"] for b in d["bands"] if b["floor_error_mm"]["calibration"]]
-        med = None if not errs else sorted(e["median"] for e in errs)[len(errs) // 2]
+        t = d["target"]
         L.append(f"| {m} | {fit} | {d['detected']} / {d['in_view']} | {_f(d['nearest_in_view_mm'], '{:g}')} mm | "
-                 f"{_f(d['nearest_detected_mm'], '{:g}')} mm | {_f(med, '{:.2f}')} (band median), "
-                 f"{_f(d['target']['measured_p95_mm'], '{:.2f}')}, {_f(d['target']['measured_max_mm'], '{:.2f}')} mm | "
-                 f"{'met' if d['target']['met'] else 'not met'} |")
-    L += ["", "Per band of distance from the body (first calibration; detection rate of the dots in view, floor error "
-          "median / max through the calibration and through the truth):", "",
-          "| band | in view / placed | detected | through the calibration | through the truth |", "|---|---|---|---|---|"]
-    d0 = next(iter(doc["laser"].values()))
+                 f"{_f(d['nearest_detected_mm'], '{:g}')} mm | {_f(t['measured_median_mm'], '{:.2f}')}, "
+                 f"{_f(t['measured_p95_mm'], '{:.2f}')}, {_f(t['measured_max_mm'], '{:.2f}')} mm "
+                 f"({t['placed']} of {t['detected']} detected dots placed) | {'met' if t['met'] else 'not met'} |")
+    m0, d0 = next(iter(doc["laser"].items()))
+    L += ["", f"Per band of distance from the body (through {m0}; the dots in the rim view of those placed on the floor, "
+          "the detection rate of those in view, the floor error median / max through the calibration and through the "
+          "truth):", "",
+          "| band | in view / dots | detected | through the calibration | through the truth |", "|---|---|---|---|---|"]
     for b in d0["bands"]:
         fc, ft = b["floor_error_mm"]["calibration"], b["floor_error_mm"]["truth"]
         L.append(f"| {b['band_mm'][0]:g}-{b['band_mm'][1]:g} mm | {b['in_view']} / {b['dots']} | "
