@@ -8,7 +8,7 @@ import pytest
 
 from mirrorlab.frames import apply_T, invert_T
 from mirrorlab.geometry.projection import project_points
-from mirrorlab.localise.laser import _ring, fit_rim, floor_camera, floor_points
+from mirrorlab.localise.laser import _ring, fit_rim, floor_camera, floor_points, rim_frame
 from mirrorlab.scene import load_scene
 from mirrorlab.scene.realise import realise
 
@@ -66,7 +66,9 @@ def test_the_rim_calibration_from_a_noisy_floor_target_places_held_out_dots_with
     surf, rec = fit_rim(model, cam, m.design, pt, Xt[:, :2], 2.0)
     # the design's symmetric rim is 10-30 mm off on this printed mirror; the fitted one is not
     assert rec["design_rim_rms_mm"] > 10.0
-    F = floor_points(surf, c.intrinsics, rr.T_mirror_cam(cam), m.T_world_mirror, ps, 2.0, tuple(rec["r_range_mm"]))
+    T_rc, T_wr = rim_frame(rr.T_mirror_cam(cam), m.T_world_mirror, rec["offset_xy_mm"])
+    assert np.hypot(*rec["offset_xy_mm"]) < 0.5          # the truth's mirror frame is the rim's own
+    F = floor_points(surf, c.intrinsics, T_rc, T_wr, ps, 2.0, tuple(rec["r_range_mm"]))
     e = np.linalg.norm(F - Xs[:, :2], axis=1)
     seen = np.all(np.isfinite(ps), 1)
     assert np.isfinite(e[seen]).mean() > 0.95

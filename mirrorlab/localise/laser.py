@@ -13,12 +13,14 @@ Assumptions (marked in ``laser.json``):
   its nominal pose (as in the LED experiment), the floor is the world's ``z = 0``.
 
 The calibration's mirror models describe the stereo part; the inner rim is calibrated here, from a floor target: dots
-at known floor positions (blue, at positions and render seeds apart from the test dots') seen through the rim, and a
-cubic :class:`~mirrorlab.surfaces.polynomial.RadialPolynomial` plus a spline grid of deviations (the print is not
-symmetric: the design's rim puts the dots 10-30 mm off) for the rim's profile in the calibration's mirror frame fitted (the calibration's camera and poses fixed) so the target's pixels land on their floor positions
-(``rim.calib.json``).  A board would be seen through the 4 mm wide rim as a strip of some 15 px squares, squeezed by
-the rim's compression; dots are centroided without that.  Test dots are placed through the fitted rim and through the
-truth (the as-built mirror exactly as rendered).  Units mm, rad, px.
+at known floor positions (blue, at positions and render seeds apart from the test dots') seen through the rim.  The
+rim's profile is a cubic :class:`~mirrorlab.surfaces.polynomial.RadialPolynomial` plus a spline grid of deviations
+(the print is not symmetric: with the as-built poses, the design's rim puts the dots 10-30 mm off), and its axis has an
+offset in the calibration's mirror frame (:func:`rim_frame`); both are fitted, the calibration's camera and poses
+fixed, so that the target's pixels land on their floor positions (``rim.calib.json``).  A board would be seen through
+the 4 mm wide rim as a strip of some 15 px squares, squeezed by the rim's compression; dots are centroided without
+that.  Test dots are placed through the fitted rim and through the truth (the as-built mirror exactly as rendered).
+Units mm, rad, px.
 """
 
 from __future__ import annotations
@@ -102,12 +104,23 @@ def rim_surface(q: np.ndarray, r_c: float, r_half: float, grid: tuple[int, int],
     return HeightField(np.asarray(q[4:], float).reshape(grid), r_range[0], r_range[1], base=base)
 
 
+def rim_frame(T_mirror_cam: np.ndarray, T_world_mirror: np.ndarray, offset_xy_mm) -> tuple[np.ndarray, np.ndarray]:
+    """The poses ``(T_rim_cam, T_world_rim)`` of a frame moved by ``offset_xy_mm`` (mm) in the mirror's plane: where
+    the rim's axis is in the calibration's mirror frame (a calibrated stereo surface fixes its frame only up to a
+    gauge, which its height field absorbs; the rim is a separate surface and must be located in that frame)."""
+    T = np.eye(4)
+    T[:2, 3] = np.asarray(offset_xy_mm, float)
+    return np.linalg.inv(T) @ T_mirror_cam, T_world_mirror @ T
+
+
 def fit_rim(model, camera: str, design, px: np.ndarray, X_floor: np.ndarray, plane_z_mm: float,
             grid: tuple[int, int] = RIM_GRID, smooth_mm: float = RIM_PRIOR_MM) -> tuple[Any, dict[str, Any]]:
-    """The rim's profile (:func:`rim_surface`, in the calibration's mirror frame) fitted to target pixels ``(N, 2)``
-    and their floor positions ``(N, 2)`` (mm), the calibration's camera and poses fixed; starts from the design's rim.
-    The deviation grid has a Gaussian prior of ``smooth_mm`` on each value and on each difference of neighbours (in
-    units of a 1 mm floor residual), which keeps it where the dots do not reach.  Returns the surface and the record."""
+    """The rim's profile (:func:`rim_surface`) and its axis's offset in the calibration's mirror frame
+    (:func:`rim_frame`) fitted to target pixels ``(N, 2)`` and their floor positions ``(N, 2)`` (mm), the calibration's
+    camera and poses fixed; starts from the design's rim, centred.  The deviation grid has a Gaussian prior of
+    ``smooth_mm`` on each value and on each difference of neighbours (in units of a 1 mm floor residual), which keeps
+    it where the dots do not reach; a robust loss keeps a wrong detection from bending it.  Returns the surface, with
+    ``offset_xy_mm`` in the record."""
     from scipy.optimize import least_squares
 
     from ..surfaces.design import DesignSurface
@@ -120,32 +133,37 @@ def fit_rim(model, camera: str, design, px: np.ndarray, X_floor: np.ndarray, pla
     r = np.linspace(lo, hi, 40)
     r_c, r_half = 0.5 * (lo + hi), 0.5 * (hi - lo)
     start = RadialPolynomial.fit(r, DesignSurface.of(design).sag(r, 0 * r), 3, r_c, r_half)
-    wide = (lo - 0.5, hi + 0.5)                  # let the fit move the rim a little past the design's radii
+    # the radii the fitted rim may use: wider than the design's, since in the calibration's frame (its gauge) the
+    # rim's image can sit off the design's radii; the fit and every later use take the same range
+    wide = (0.5 * lo, hi + 2.0)
     ok = np.all(np.isfinite(px), 1) & np.all(np.isfinite(X_floor), 1)
-    n_par = 4 + grid[0] * grid[1]
-    if ok.sum() * 2 < 8:
-        raise ValueError(f"only {int(ok.sum())} target dots were detected through the rim (need 4)")
+    n_par = 6 + grid[0] * grid[1]
+    if ok.sum() * 2 < 10:
+        raise ValueError(f"only {int(ok.sum())} target dots were detected through the rim (need 5)")
     P, Xf = px[ok], X_floor[ok]
     T_mc, T_wm, K = model.T_mirror_cam(c), model.T_world_mirror(m), model.intrinsics[c]
-    q0 = np.concatenate([start.params, np.zeros(grid[0] * grid[1])])
+    q0 = np.concatenate([[0.0, 0.0], start.params, np.zeros(grid[0] * grid[1])])
 
-    def floor(q):
-        return floor_points(rim_surface(q, r_c, r_half, grid, wide), K, T_mc, T_wm, P, plane_z_mm, wide)
+    def floor(q, rng):
+        T_rc, T_wr = rim_frame(T_mc, T_wm, q[:2])
+        return floor_points(rim_surface(q[2:], r_c, r_half, grid, wide), K, T_rc, T_wr, P, plane_z_mm, rng)
 
     def resid(q):
-        e = (floor(q) - Xf).ravel()
-        g = q[4:].reshape(grid)
+        e = (floor(q, wide) - Xf).ravel()
+        g = q[6:].reshape(grid)
         prior = np.concatenate([g.ravel(), np.diff(g, axis=0).ravel(), (np.roll(g, -1, axis=1) - g).ravel()]) / smooth_mm
         return np.concatenate([np.where(np.isfinite(e), e, 100.0), prior])
 
     # robust (soft L1 beyond 3 mm): a dot detected on a reflection or a speckle must not bend the rim
-    sol = least_squares(resid, q0, x_scale=0.02, method="trf", loss="soft_l1", f_scale=3.0)
-    surf = rim_surface(sol.x, r_c, r_half, grid, wide)
-    e = np.linalg.norm(floor(sol.x) - Xf, axis=1)
-    e0 = np.linalg.norm(floor(q0) - Xf, axis=1)
+    sol = least_squares(resid, q0, x_scale=np.r_[0.2, 0.2, np.full(len(q0) - 2, 0.02)], method="trf", loss="soft_l1",
+                        f_scale=3.0)
+    surf = rim_surface(sol.x[2:], r_c, r_half, grid, wide)
+    e = np.linalg.norm(floor(sol.x, wide) - Xf, axis=1)
+    e0 = np.linalg.norm(floor(q0, wide) - Xf, axis=1)
     return surf, {"dots": int(ok.sum()), "parameters": n_par, "grid": list(grid), "prior_mm": smooth_mm,
+                  "offset_xy_mm": [float(v) for v in sol.x[:2]],
                   "r_range_mm": list(wide), "rms_mm": float(np.sqrt(np.nanmean(e ** 2))), "median_mm": float(np.nanmedian(e)),
-                  "max_mm": float(np.nanmax(e)),
+                  "max_mm": float(np.nanmax(e)), "placed": int(np.isfinite(e).sum()),
                   "design_rim_rms_mm": float(np.sqrt(np.nanmean(e0 ** 2))), "converged": bool(sol.success),
                   "surface": surf.to_dict(), "mirror": model.mirror_names[m], "camera": camera}
 
@@ -213,9 +231,10 @@ def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
     mi = model_cal.mirror_of(ci)
     F_truth = floor_points(mir.surface, base.cameras[cam].intrinsics, base.T_mirror_cam(cam), mir.T_world_mirror, px, h,
                            mir.r_rim)
-    F_cal = (np.full((len(P), 2), np.nan) if rim is None else
-             floor_points(rim, model_cal.intrinsics[ci], model_cal.T_mirror_cam(ci), model_cal.T_world_mirror(mi), px, h,
-                          tuple(rim_doc["r_range_mm"])))
+    F_cal = np.full((len(P), 2), np.nan)
+    if rim is not None:
+        T_rc, T_wr = rim_frame(model_cal.T_mirror_cam(ci), model_cal.T_world_mirror(mi), rim_doc["offset_xy_mm"])
+        F_cal = floor_points(rim, model_cal.intrinsics[ci], T_rc, T_wr, px, h, tuple(rim_doc["r_range_mm"]))
     e_truth = np.linalg.norm(F_truth - X[:, :2], axis=1)
     e_cal = np.linalg.norm(F_cal - X[:, :2], axis=1)
     e_px = np.linalg.norm(px - tpx, axis=1)

@@ -186,7 +186,7 @@ def _markdown(doc: dict[str, Any]) -> str:
           "Green and red dots on the floor 0-300 mm from Jud et al.'s 250 mm sphere (its acrylic taken as clear), seen by "
           "the bottom camera through the top mirror's inner rim, detected by colour and placed on the floor through the "
           "rim calibrated from a floor target of dots (the calibration's camera and poses, a cubic profile plus a spline "
-          "grid for the print's asymmetry) and through the truth.", ""]
+          "grid for the print's asymmetry, the offset of its axis) and through the truth.", ""]
     pr = doc.get("rim_view_predicted")
     if pr:
         L += [f"The design metrics (`mirrorlab design metrics {doc['scene']}`) predict the rim's floor view from "
