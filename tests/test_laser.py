@@ -72,5 +72,5 @@ def test_the_rim_calibration_from_a_noisy_floor_target_places_held_out_dots_with
     e = np.linalg.norm(F - Xs[:, :2], axis=1)
     seen = np.all(np.isfinite(ps), 1)
     assert np.isfinite(e[seen]).mean() > 0.95
-    # held-out dots (other azimuths and distances): measured median 0.37, p90 0.87, max 1.95 mm; the target is 3 mm
+    # held-out dots (between the target rings): measured median 0.41, p90 1.14, max 2.41 mm; the target is 3 mm
     assert np.nanmedian(e) < 1.0 and np.nanmax(e) < 3.0, (np.nanmedian(e), np.nanmax(e))

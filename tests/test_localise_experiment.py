@@ -66,8 +66,9 @@ def test_laser_dots_through_the_inner_rim_on_renders(tmp_path):
 
     sc = _scene(tmp_path)
     cal = _truth_calib(sc, 0.5, tmp_path / "calib.json")
+    # at the scene's 64 spp, not the experiment's 1024 (a quicker test; centroids about 3x noisier)
     d = laser_experiment(sc, cal, tmp_path / "laser", scale=0.5, step_mm=60.0, max_distance_mm=240.0, azimuths=2,
-                         target_azimuths=6)
+                         target_azimuths=6, spp=64)
     assert (tmp_path / "laser" / "laser.png").is_file() and (tmp_path / "laser" / "rim.calib.json").is_file()
     rows = d["rows"]
     # the floor right at the 250 mm body is hidden (occluded by the chassis and the bottom mirror); the metrics put

@@ -58,6 +58,7 @@ DOT_SPP = 1024
 #: the rim model's deviation grid (radii x angles) and its prior (mm of grid height per mm of floor residual)
 RIM_GRID = (4, 24)
 RIM_PRIOR_MM = 0.05
+RIM_FIT_STEPS = 300
 #: the issue's target: floor position error <= 3 mm out to 30 cm from the body
 TARGET_ERROR_MM, TARGET_OUT_TO_MM = 3.0, 300.0
 
@@ -133,8 +134,9 @@ def fit_rim(model, camera: str, design, px: np.ndarray, X_floor: np.ndarray, pla
     r = np.linspace(lo, hi, 40)
     r_c, r_half = 0.5 * (lo + hi), 0.5 * (hi - lo)
     start = RadialPolynomial.fit(r, DesignSurface.of(design).sag(r, 0 * r), 3, r_c, r_half)
-    # the radii the fitted rim may use: wider than the design's, since in the calibration's frame (its gauge) the
-    # rim's image can sit off the design's radii; the fit and every later use take the same range
+    # the grid spans the design's rim and a little more; a reflection point is accepted farther out (the rim's image in
+    # the calibration's frame, its gauge, can sit off the design's radii), the same range in the fit and after it
+    grid_r = (lo - 0.5, hi + 0.5)
     wide = (0.5 * lo, hi + 2.0)
     ok = np.all(np.isfinite(px), 1) & np.all(np.isfinite(X_floor), 1)
     n_par = 6 + grid[0] * grid[1]
@@ -146,7 +148,7 @@ def fit_rim(model, camera: str, design, px: np.ndarray, X_floor: np.ndarray, pla
 
     def floor(q, rng):
         T_rc, T_wr = rim_frame(T_mc, T_wm, q[:2])
-        return floor_points(rim_surface(q[2:], r_c, r_half, grid, wide), K, T_rc, T_wr, P, plane_z_mm, rng)
+        return floor_points(rim_surface(q[2:], r_c, r_half, grid, grid_r), K, T_rc, T_wr, P, plane_z_mm, rng)
 
     def resid(q):
         e = (floor(q, wide) - Xf).ravel()
@@ -155,16 +157,18 @@ def fit_rim(model, camera: str, design, px: np.ndarray, X_floor: np.ndarray, pla
         return np.concatenate([np.where(np.isfinite(e), e, 100.0), prior])
 
     # robust (soft L1 beyond 3 mm): a dot detected on a reflection or a speckle must not bend the rim
+    # (at most RIM_FIT_STEPS evaluations: an underdetermined fit from few dots would otherwise crawl for minutes)
     sol = least_squares(resid, q0, x_scale=np.r_[0.2, 0.2, np.full(len(q0) - 2, 0.02)], method="trf", loss="soft_l1",
-                        f_scale=3.0)
-    surf = rim_surface(sol.x[2:], r_c, r_half, grid, wide)
+                        f_scale=3.0, max_nfev=RIM_FIT_STEPS)
+    surf = rim_surface(sol.x[2:], r_c, r_half, grid, grid_r)
     e = np.linalg.norm(floor(sol.x, wide) - Xf, axis=1)
     e0 = np.linalg.norm(floor(q0, wide) - Xf, axis=1)
     return surf, {"dots": int(ok.sum()), "parameters": n_par, "grid": list(grid), "prior_mm": smooth_mm,
                   "offset_xy_mm": [float(v) for v in sol.x[:2]],
                   "r_range_mm": list(wide), "rms_mm": float(np.sqrt(np.nanmean(e ** 2))), "median_mm": float(np.nanmedian(e)),
                   "max_mm": float(np.nanmax(e)), "placed": int(np.isfinite(e).sum()),
-                  "design_rim_rms_mm": float(np.sqrt(np.nanmean(e0 ** 2))), "converged": bool(sol.success),
+                  "design_rim_rms_mm": float(np.sqrt(np.nanmean(e0 ** 2))), "converged": bool(sol.status > 0),
+                  "steps": int(sol.nfev), "solver": str(sol.message),
                   "surface": surf.to_dict(), "mirror": model.mirror_names[m], "camera": camera}
 
 
@@ -179,8 +183,10 @@ def _ring(d_from_body: np.ndarray, n_az: int, body_r: float, centre: np.ndarray,
 
 def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, scale: float = 1.0,
                      body_diameter_mm: float = 250.0, max_distance_mm: float = 300.0, step_mm: float = 15.0,
-                     azimuths: int = 6, target_azimuths: int = 24, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run the experiment into ``out`` (``laser.json``, ``laser.png``, ``rim.calib.json``); returns the document."""
+                     azimuths: int = 6, target_azimuths: int = 24, spp: int = DOT_SPP,
+                     echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run the experiment into ``out`` (``laser.json``, ``laser.png``, ``rim.calib.json``); returns the document.
+    ``spp``: the dot windows' samples per pixel (:data:`DOT_SPP`; fewer only for a quick check)."""
     from ..scene.realise import realise
     from ..scene.scene import load_scene
 
@@ -206,7 +212,7 @@ def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
     say(f"{len(target)} floor-target dots and {len(test)} laser dots, {d_test[0]:g}-{d_test[-1]:g} mm from the "
         f"{body_diameter_mm:g} mm body, seen by camera {cam!r} through mirror {base.cameras[cam].mirror!r}'s inner rim")
     key = {"scene": sc.to_dict(), "seed": seed, "scale": scale, "body": body_diameter_mm, "dot_radius": DOT_RADIUS_MM,
-           "dot_intensity": DOT_INTENSITY, "smooth_px": SMOOTH_PX * scale, "spp": DOT_SPP}
+           "dot_intensity": DOT_INTENSITY, "smooth_px": SMOOTH_PX * scale, "spp": int(spp)}
     runs = {}
     for what, P, cols, s in (("target", target, [TARGET_COLOUR] * len(target), seed + 7919), ("test", test, colours, seed)):
         X = np.column_stack([P[:, 2], P[:, 3], P[:, 4]])
@@ -215,7 +221,7 @@ def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
         px, tpx, why = detect_led_windows(sc, X, cols, _batches(X, centre, BATCH_SEPARATION_DEG),
                                           scale, s, sub, "rim", [cam], {**key, "what": what, "X": X.round(6).tolist()},
                                           say, radius_mm=DOT_RADIUS_MM, intensity=DOT_INTENSITY,
-                                          window_px=48, smooth_px=SMOOTH_PX * scale, spp=DOT_SPP)
+                                          window_px=48, smooth_px=SMOOTH_PX * scale, spp=int(spp))
         runs[what] = (P, X, px[cam], tpx[cam], why)
     # the rim, calibrated from the target
     P, X, px_t, _, _ = runs["target"]
@@ -270,7 +276,7 @@ def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
     p95 = float(np.percentile(e_cal[inside], 95)) if inside.any() else None
     median = float(np.median(e_cal[inside])) if inside.any() else None
     d = {"schema": LASER_SCHEMA, "scene": sc.name, "calibration": str(calib), "calibration_model": doc.get("model"),
-         "calibration_placed": placed, "scale": scale, "seed": seed, "camera": cam, "mirror": base.cameras[cam].mirror,
+         "calibration_placed": placed, "scale": scale, "seed": seed, "spp": int(spp), "camera": cam, "mirror": base.cameras[cam].mirror,
          "assumptions": {"body": f"Jud et al.'s {body_diameter_mm:g} mm acrylic sphere, taken as perfectly clear and not "
                                  f"rendered; distances from its outline, {body_r:g} mm from the rig axis",
                          "dot": f"a glowing sphere of {DOT_RADIUS_MM} mm radius resting on the floor, radiance {DOT_INTENSITY:g} "
