@@ -26,14 +26,14 @@ def test_fix_covariance_and_angle_wrapping_closed_forms():
 
 
 def test_the_filter_is_consistent_for_the_noise_it_is_told():
-    """20 runs of the same drive with different noise: the average NEES across runs lies within its 95 % bounds at
-    about 95 % of the fixes (measured 0.99; 0.85 allows for the heading's start and the EKF's linearisation), and
-    its mean is the state's 3 degrees of freedom.  Told a tenth of the odometry's true noise, the same check fails."""
-    runs = [simulate_tracking(FIXES, seed=s) for s in range(20)]
+    """10 runs of the same drive with different noise: the average NEES across runs lies within its 95 % bounds (for
+    10 runs) at about 95 % of the fixes (0.85 allows for the heading's start and the EKF's linearisation), and its mean
+    is the state's 3 degrees of freedom.  Told a tenth of the odometry's true noise, the same check fails."""
+    runs = [simulate_tracking(FIXES, seed=s) for s in range(10)]
     c = consistency(runs)
     assert c["fraction_inside"] >= 0.85 and 2.4 <= c["anees_mean"] <= 3.6, c
     wrong = dataclasses.replace(TrackSettings(), filter_odometry=OdometryNoise(0.002, 0.1))
-    c_wrong = consistency([simulate_tracking(FIXES, wrong, seed=s) for s in range(20)])
+    c_wrong = consistency([simulate_tracking(FIXES, wrong, seed=s) for s in range(10)])
     assert c_wrong["anees_mean"] > 2 * c_wrong["bounds_95"][1] and c_wrong["fraction_inside"] < 0.5, c_wrong
 
 

@@ -66,9 +66,10 @@ def test_laser_dots_through_the_inner_rim_on_renders(tmp_path):
 
     sc = _scene(tmp_path)
     cal = _truth_calib(sc, 0.5, tmp_path / "calib.json")
-    # at the scene's 64 spp, not the experiment's 1024 (a quicker test; centroids about 3x noisier)
+    # at the scene's 64 spp, not the experiment's 1024 (a quicker test; centroids about 3x noisier), and the rim fit
+    # stopped after 20 evaluations (from so few target dots it is underdetermined and crawls: 300 took a minute)
     d = laser_experiment(sc, cal, tmp_path / "laser", scale=0.5, step_mm=60.0, max_distance_mm=240.0, azimuths=2,
-                         target_azimuths=6, spp=64)
+                         target_azimuths=6, spp=64, fit_steps=20)
     assert (tmp_path / "laser" / "laser.png").is_file() and (tmp_path / "laser" / "rim.calib.json").is_file()
     rows = d["rows"]
     # the floor right at the 250 mm body is hidden (occluded by the chassis and the bottom mirror); the metrics put
@@ -83,4 +84,5 @@ def test_laser_dots_through_the_inner_rim_on_renders(tmp_path):
     # (a detected centroid can fall just past the rim's edge: no floor point there, None)
     errs = [r["floor_error_mm"]["truth"] for r in found if r["floor_error_mm"]["truth"] is not None]
     assert len(errs) >= 0.75 * len(found) and np.median(errs) < 5.0, errs
-    assert d["rim_calibration"].get("failed") or d["rim_calibration"]["dots"] >= 4
+    rim = d["rim_calibration"]
+    assert rim.get("failed") or (rim["dots"] >= 4 and rim["steps"] <= 20 + 1), rim

@@ -431,3 +431,18 @@ def test_a_protocol_of_bands_draws_each_prefix_in_its_shares(tmp_path):
     assert h(with_band0(distance_mm=(210.0, 300.0))) != h(sc)
     with pytest.raises(Exception, match="detector_noise_px"):
         PlacementBand((200.0, 300.0), (-1.0, 1.0), 1.0, detector_noise_px=0.0)
+
+
+def test_a_texture_copied_from_an_earlier_dataset_is_the_one_generated_and_a_changed_file_is_not_copied(tmp_path):
+    from mirrorlab.render import assets
+
+    args = ((40, 60), 3.0, 123, 0.1, 0.9)
+    assets._texture_file(tmp_path / "a.png", *args)
+    assets._texture_file(tmp_path / "b.png", *args)                 # copied from a.png
+    assets.write_texture(tmp_path / "fresh.png", assets.noise_texture(*args))
+    fresh = (tmp_path / "fresh.png").read_bytes()
+    assert (tmp_path / "a.png").read_bytes() == fresh and (tmp_path / "b.png").read_bytes() == fresh
+    # the last file written (b.png) is damaged: the next one is generated again, not copied from it
+    (tmp_path / "b.png").write_bytes(b"damaged")
+    assets._texture_file(tmp_path / "c.png", *args)
+    assert (tmp_path / "c.png").read_bytes() == fresh

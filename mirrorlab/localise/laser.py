@@ -115,13 +115,15 @@ def rim_frame(T_mirror_cam: np.ndarray, T_world_mirror: np.ndarray, offset_xy_mm
 
 
 def fit_rim(model, camera: str, design, px: np.ndarray, X_floor: np.ndarray, plane_z_mm: float,
-            grid: tuple[int, int] = RIM_GRID, smooth_mm: float = RIM_PRIOR_MM) -> tuple[Any, dict[str, Any]]:
+            grid: tuple[int, int] = RIM_GRID, smooth_mm: float = RIM_PRIOR_MM,
+            max_steps: int = RIM_FIT_STEPS) -> tuple[Any, dict[str, Any]]:
     """The rim's profile (:func:`rim_surface`) and its axis's offset in the calibration's mirror frame
     (:func:`rim_frame`) fitted to target pixels ``(N, 2)`` and their floor positions ``(N, 2)`` (mm), the calibration's
     camera and poses fixed; starts from the design's rim, centred.  The deviation grid has a Gaussian prior of
     ``smooth_mm`` on each value and on each difference of neighbours (in units of a 1 mm floor residual), which keeps
-    it where the dots do not reach; a robust loss keeps a wrong detection from bending it.  Returns the surface, with
-    ``offset_xy_mm`` in the record."""
+    it where the dots do not reach; a robust loss keeps a wrong detection from bending it; at most ``max_steps``
+    evaluations of the residuals (the record says whether it converged).  Returns the surface, with ``offset_xy_mm``
+    in the record."""
     from scipy.optimize import least_squares
 
     from ..surfaces.design import DesignSurface
@@ -157,9 +159,9 @@ def fit_rim(model, camera: str, design, px: np.ndarray, X_floor: np.ndarray, pla
         return np.concatenate([np.where(np.isfinite(e), e, 100.0), prior])
 
     # robust (soft L1 beyond 3 mm): a dot detected on a reflection or a speckle must not bend the rim
-    # (at most RIM_FIT_STEPS evaluations: an underdetermined fit from few dots would otherwise crawl for minutes)
+    # (at most max_steps evaluations: an underdetermined fit from few dots would otherwise crawl for minutes)
     sol = least_squares(resid, q0, x_scale=np.r_[0.2, 0.2, np.full(len(q0) - 2, 0.02)], method="trf", loss="soft_l1",
-                        f_scale=3.0, max_nfev=RIM_FIT_STEPS)
+                        f_scale=3.0, max_nfev=int(max_steps))
     surf = rim_surface(sol.x[2:], r_c, r_half, grid, grid_r)
     e = np.linalg.norm(floor(sol.x, wide) - Xf, axis=1)
     e0 = np.linalg.norm(floor(q0, wide) - Xf, axis=1)
@@ -183,10 +185,11 @@ def _ring(d_from_body: np.ndarray, n_az: int, body_r: float, centre: np.ndarray,
 
 def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, scale: float = 1.0,
                      body_diameter_mm: float = 250.0, max_distance_mm: float = 300.0, step_mm: float = 15.0,
-                     azimuths: int = 6, target_azimuths: int = 24, spp: int = DOT_SPP,
+                     azimuths: int = 6, target_azimuths: int = 24, spp: int = DOT_SPP, fit_steps: int = RIM_FIT_STEPS,
                      echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the experiment into ``out`` (``laser.json``, ``laser.png``, ``rim.calib.json``); returns the document.
-    ``spp``: the dot windows' samples per pixel (:data:`DOT_SPP`; fewer only for a quick check)."""
+    ``spp``: the dot windows' samples per pixel (:data:`DOT_SPP`); ``fit_steps``: the rim fit's most evaluations
+    (:data:`RIM_FIT_STEPS`); fewer of either only for a quick check."""
     from ..scene.realise import realise
     from ..scene.scene import load_scene
 
@@ -226,7 +229,7 @@ def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
     # the rim, calibrated from the target
     P, X, px_t, _, _ = runs["target"]
     try:
-        rim, rim_fit = fit_rim(model_cal, cam, mir.design, px_t, X[:, :2], h)
+        rim, rim_fit = fit_rim(model_cal, cam, mir.design, px_t, X[:, :2], h, max_steps=fit_steps)
         rim_doc = {"schema": "mirrorlab.rim-calibration/1", "calibration": str(calib), "placed": placed, **rim_fit}
     except ValueError as e:
         rim, rim_doc = None, {"schema": "mirrorlab.rim-calibration/1", "calibration": str(calib), "failed": str(e)}

@@ -124,6 +124,29 @@ def board_meshes(spec: BoardSpec) -> dict[str, tuple[np.ndarray, np.ndarray, np.
     return out
 
 
+#: textures written earlier in this process, by their parameters: a later dataset copies the file (the same bytes)
+#: instead of filtering the noise again (0.3-0.6 s per wall, six walls per dataset); with the file's SHA-256, so a
+#: file changed since is not copied
+_TEXTURES_WRITTEN: dict[tuple, tuple[Path, str]] = {}
+
+
+def _texture_file(p: Path, shape: tuple[int, int], feature_px: float, seed: int, lo: float, hi: float) -> None:
+    """Write :func:`noise_texture` ``(shape, feature_px, seed, lo, hi)`` to ``p`` as :func:`write_texture` does, or copy
+    the file an earlier call of this process wrote for the same parameters."""
+    import hashlib
+
+    key = (tuple(int(v) for v in shape), float(feature_px), int(seed), float(lo), float(hi))
+    prev = _TEXTURES_WRITTEN.get(key)
+    data = prev[0].read_bytes() if prev is not None and prev[0].is_file() else None
+    if data is not None and hashlib.sha256(data).hexdigest() == prev[1]:
+        with atomic_path(p) as tmp:
+            tmp.write_bytes(data)
+    else:
+        write_texture(p, noise_texture(*key))
+        data = p.read_bytes()
+    _TEXTURES_WRITTEN[key] = (p, hashlib.sha256(data).hexdigest())
+
+
 def prepare_assets(out: Path, rr, say: Callable[[str], None]) -> dict[str, str]:
     """Render assets of the as-built rig ``rr`` under ``out/assets`` (made once, kept): per mirror its
     reflective mesh (from the ground-truth surface, analytic normals) and its CAD body; the room's
@@ -154,7 +177,7 @@ def prepare_assets(out: Path, rr, say: Callable[[str], None]) -> dict[str, str]:
             w_mm, h_mm = size[dims[0]], size[dims[1]]
             sc_px = room.texels / max(w_mm, h_mm)
             shape = (max(8, int(h_mm * sc_px)), max(8, int(w_mm * sc_px)))
-            write_texture(p, noise_texture(shape, room.feature_mm * sc_px, room.texture_seed * 100 + k, *room.shade))
+            _texture_file(p, shape, room.feature_mm * sc_px, room.texture_seed * 100 + k, *room.shade)
         paths[f"room__{wall}"] = str(p)
     for t in sc.world.targets:
         p = a / f"target__{t.name}.png"
@@ -162,6 +185,6 @@ def prepare_assets(out: Path, rr, say: Callable[[str], None]) -> dict[str, str]:
             w, h = t.size_mm
             n = 1024
             s = n / max(w, h)
-            write_texture(p, noise_texture((int(h * s), int(w * s)), t.feature_mm * s, 10_000 + t.texture_seed, 0.05, 0.95))
+            _texture_file(p, (int(h * s), int(w * s)), t.feature_mm * s, 10_000 + t.texture_seed, 0.05, 0.95)
         paths[f"target__{t.name}"] = str(p)
     return paths
