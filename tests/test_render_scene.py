@@ -446,3 +446,27 @@ def test_a_texture_copied_from_an_earlier_dataset_is_the_one_generated_and_a_cha
     (tmp_path / "b.png").write_bytes(b"damaged")
     assets._texture_file(tmp_path / "c.png", *args)
     assert (tmp_path / "c.png").read_bytes() == fresh
+
+
+def test_a_realised_ground_truth_and_its_render_mesh_are_made_once_per_process_and_equal_a_fresh_one(tmp_path):
+    from mirrorlab.deform.manufacturing import _GROUND_TRUTHS
+    from mirrorlab.render.assets import _mirror_mesh, mirror_mesh_file
+
+    sc = load_scene("jud2014-compact")
+    a, b = realise(sc, scale=0.25), realise(sc, scale=0.25)
+    m = a.mirrors["top"]
+    assert m.surface is b.mirrors["top"].surface                                 # sampled once
+    assert realise(sc, scale=0.25, deform_seed=sc.deformation.seed + 1).mirrors["top"].surface is not m.surface
+    key = next(k for k, v in _GROUND_TRUTHS.items() if v is m.surface)
+    _GROUND_TRUTHS.pop(key)
+    again = m.deformation.ground_truth()
+    assert again is not m.surface and np.array_equal(again.values, m.surface.values)   # resampled: the same values
+    prof = m.design.profile
+    grid = (16, 64)
+    _mirror_mesh(tmp_path / "a.ply", m.surface, prof.inner_radius, prof.outer_radius, grid)
+    _mirror_mesh(tmp_path / "b.ply", m.surface, prof.inner_radius, prof.outer_radius, grid)     # copied
+    mirror_mesh_file(tmp_path / "fresh.ply", m.surface, prof.inner_radius, prof.outer_radius, grid)
+    assert (tmp_path / "a.ply").read_bytes() == (tmp_path / "b.ply").read_bytes() == (tmp_path / "fresh.ply").read_bytes()
+    (tmp_path / "b.ply").write_bytes(b"damaged")                   # the last one written: not copied from
+    _mirror_mesh(tmp_path / "c.ply", m.surface, prof.inner_radius, prof.outer_radius, grid)
+    assert (tmp_path / "c.ply").read_bytes() == (tmp_path / "fresh.ply").read_bytes()

@@ -54,9 +54,11 @@ one seed get the same surface: for a moulded mirror, two parts from one mould.)
 from __future__ import annotations
 
 import functools
+import json
 import math
 import os
 import zlib
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -310,6 +312,11 @@ def smoothed_sawtooth(x: np.ndarray, kappa: np.ndarray) -> np.ndarray:
     return out
 
 
+#: ground truths sampled in this process, by design, spec and grid (the most recent few; a few MB each)
+_GROUND_TRUTHS: "OrderedDict[str, HeightField]" = OrderedDict()
+_GROUND_TRUTHS_KEPT = 16
+
+
 @dataclass(frozen=True, eq=False)
 class Deformation:
     """A realised manufacturing deformation of one design (a ground-truth generator).
@@ -526,10 +533,21 @@ class Deformation:
 
     # -- products -----------------------------------------------------------------------
     def ground_truth(self, n_r: int | None = None, n_phi: int | None = None) -> HeightField:
-        """The made mirror as a :class:`HeightField` over the reflective surface (design base + grid)."""
+        """The made mirror as a :class:`HeightField` over the reflective surface (design base + grid).  Sampled once
+        per process for a design, spec (seed included) and grid (1-3 s for a compact-rig mirror); later calls return
+        the same (frozen) height field."""
         g = self.spec.grid
-        return HeightField.sample(self.deviation, self.r_in, self.r_out, n_r or g.n_r, n_phi or g.n_phi,
-                                  base=DesignSurface.of(self.design))
+        n_r, n_phi = int(n_r or g.n_r), int(n_phi or g.n_phi)
+        key = json.dumps([self.design.to_dict(), self.spec.to_dict(), n_r, n_phi], sort_keys=True, default=str)
+        hf = _GROUND_TRUTHS.get(key)
+        if hf is None:
+            hf = HeightField.sample(self.deviation, self.r_in, self.r_out, n_r, n_phi, base=DesignSurface.of(self.design))
+            _GROUND_TRUTHS[key] = hf
+            while len(_GROUND_TRUTHS) > _GROUND_TRUTHS_KEPT:
+                _GROUND_TRUTHS.popitem(last=False)
+        else:
+            _GROUND_TRUTHS.move_to_end(key)
+        return hf
 
     def interpolation_error(self, hf: HeightField, n_angles: int = 16) -> dict[str, float]:
         """How well the grid of ``hf`` represents this deformation: the largest |error| (mm) at cell centres.

@@ -10,7 +10,7 @@ facets (flat facets move corners seen in the mirror by 0.3 to 8 px; a
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -147,6 +147,29 @@ def _texture_file(p: Path, shape: tuple[int, int], feature_px: float, seed: int,
     _TEXTURES_WRITTEN[key] = (p, hashlib.sha256(data).hexdigest())
 
 
+#: mirror meshes written earlier in this process, by surface (the very object: a realised ground truth is shared within
+#: a process), radii and grid: a later dataset copies the file, hash-checked (1-1.6 s per mirror otherwise)
+_MESHES_WRITTEN: dict[tuple, tuple[Any, Path, str]] = {}
+
+
+def _mirror_mesh(p: Path, surface, r_min: float, r_max: float, grid: tuple[int, int]) -> None:
+    import hashlib
+
+    key = (id(surface), float(r_min), float(r_max), tuple(int(v) for v in grid))
+    prev = _MESHES_WRITTEN.get(key)
+    data = prev[1].read_bytes() if prev is not None and prev[0] is surface and prev[1].is_file() else None
+    if data is not None and hashlib.sha256(data).hexdigest() == prev[2]:
+        with atomic_path(p) as tmp:
+            tmp.write_bytes(data)
+    else:
+        mirror_mesh_file(p, surface, r_min, r_max, grid)
+        data = p.read_bytes()
+    _MESHES_WRITTEN.pop(key, None)
+    _MESHES_WRITTEN[key] = (surface, p, hashlib.sha256(data).hexdigest())
+    while len(_MESHES_WRITTEN) > 16:            # the most recent few (each keeps its surface alive)
+        _MESHES_WRITTEN.pop(next(iter(_MESHES_WRITTEN)))
+
+
 def prepare_assets(out: Path, rr, say: Callable[[str], None]) -> dict[str, str]:
     """Render assets of the as-built rig ``rr`` under ``out/assets`` (made once, kept): per mirror its
     reflective mesh (from the ground-truth surface, analytic normals) and its CAD body; the room's
@@ -161,7 +184,7 @@ def prepare_assets(out: Path, rr, say: Callable[[str], None]) -> dict[str, str]:
         p = a / f"mirror__{name}.ply"
         if not p.exists():
             say(f"mesh of mirror {name!r}: {grid[0]}x{grid[1]} grid, analytic normals")
-            mirror_mesh_file(p, m.surface, prof.inner_radius, prof.outer_radius, grid)
+            _mirror_mesh(p, m.surface, prof.inner_radius, prof.outer_radius, grid)
         paths[f"mirror__{name}"] = str(p)
         b = a / f"mirror_body.{m.design.name}.ply"
         if not b.exists():
