@@ -57,6 +57,7 @@ import functools
 import json
 import math
 import os
+import threading
 import zlib
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -315,6 +316,7 @@ def smoothed_sawtooth(x: np.ndarray, kappa: np.ndarray) -> np.ndarray:
 #: ground truths sampled in this process, by design, spec and grid (the most recent few; a few MB each)
 _GROUND_TRUTHS: "OrderedDict[str, HeightField]" = OrderedDict()
 _GROUND_TRUTHS_KEPT = 16
+_GROUND_TRUTHS_LOCK = threading.Lock()
 
 
 @dataclass(frozen=True, eq=False)
@@ -539,14 +541,16 @@ class Deformation:
         g = self.spec.grid
         n_r, n_phi = int(n_r or g.n_r), int(n_phi or g.n_phi)
         key = json.dumps([self.design.to_dict(), self.spec.to_dict(), n_r, n_phi], sort_keys=True, default=str)
-        hf = _GROUND_TRUTHS.get(key)
-        if hf is None:
-            hf = HeightField.sample(self.deviation, self.r_in, self.r_out, n_r, n_phi, base=DesignSurface.of(self.design))
-            _GROUND_TRUTHS[key] = hf
+        with _GROUND_TRUTHS_LOCK:
+            hf = _GROUND_TRUTHS.get(key)
+            if hf is not None:
+                _GROUND_TRUTHS.move_to_end(key)
+                return hf
+        hf = HeightField.sample(self.deviation, self.r_in, self.r_out, n_r, n_phi, base=DesignSurface.of(self.design))
+        with _GROUND_TRUTHS_LOCK:
+            hf = _GROUND_TRUTHS.setdefault(key, hf)          # another thread's, if it was quicker: one object per key
             while len(_GROUND_TRUTHS) > _GROUND_TRUTHS_KEPT:
                 _GROUND_TRUTHS.popitem(last=False)
-        else:
-            _GROUND_TRUTHS.move_to_end(key)
         return hf
 
     def interpolation_error(self, hf: HeightField, n_angles: int = 16) -> dict[str, float]:
