@@ -17,7 +17,7 @@ import dataclasses
 import math
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
@@ -25,7 +25,8 @@ from ..errors import InputError
 from ..serialize import write_json_atomic
 from .leds import bearing_and_radial_error, detect_led, spiral_positions, triangulate
 
-__all__ = ["localise_experiment", "load_calibration_at_scale", "place_calibration", "LOCALISATION_SCHEMA", "JUD_BEARING"]
+__all__ = ["localise_experiment", "load_calibration_at_scale", "place_calibration", "open_experiment", "ExperimentSetup",
+           "LOCALISATION_SCHEMA", "JUD_BEARING"]
 
 LOCALISATION_SCHEMA = "mirrorlab.localisation/1"
 #: Jud et al. Sect. 4: 50 % of the bearing errors within 0.02 rad, 90 % within 0.04 rad, sd 0.9 deg
@@ -75,6 +76,32 @@ def place_calibration(model_cal, base):
     T_world_c0 = base.cameras[c0].T_world_cam_nominal
     return (dataclasses.replace(model_cal, T_world_ref=T_world_c0 @ np.linalg.inv(model_cal.T_ref_cam[0])),
             f"by camera {c0!r} at its nominal (CAD) pose")
+
+
+class ExperimentSetup(NamedTuple):
+    """What every localisation experiment starts from (:func:`open_experiment`)."""
+
+    scene: Any              # the Scene
+    base: Any               # its as-built rig (RealRig) at the experiment's scale
+    model: Any              # the calibration's RigModel, placed in that rig's world
+    doc: dict[str, Any]     # the CALIB.json document
+    placed: str             # how the calibration was placed
+    out: Path               # the output folder (made)
+
+
+def open_experiment(scene, calib: str | Path, out: str | Path, scale: float) -> ExperimentSetup:
+    """The scene, its as-built rig at ``scale``, the calibration (refused when made at another scale:
+    :func:`load_calibration_at_scale`) placed in that rig's world (:func:`place_calibration`), and ``out``, made."""
+    from ..scene.realise import realise
+    from ..scene.scene import load_scene
+
+    sc = load_scene(scene)
+    model_cal, doc = load_calibration_at_scale(calib, scale)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    base = realise(sc, scale=scale)
+    model_cal, placed = place_calibration(model_cal, base)
+    return ExperimentSetup(sc, base, model_cal, doc, placed, out)
 
 
 def detect_led_windows(sc, X: np.ndarray, colours, batches: list[list[int]], scale: float, seed: int, out: Path,
@@ -162,16 +189,10 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
                         echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the experiment into ``out`` (``localisation.json``, ``localisation.png``); returns the document."""
     from ..calibrate.support import DEFAULT_MAX_GAP_DEG, corner_support
-    from ..scene.realise import realise
-    from ..scene.scene import load_scene
 
     say = echo or (lambda m: None)
     t0 = time.perf_counter()
-    sc = load_scene(scene)
-    model_cal, doc = load_calibration_at_scale(calib, scale)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    base = realise(sc, scale=scale)
+    sc, base, model_cal, doc, placed, out = open_experiment(scene, calib, out, scale)
     centre = base.T_world_rig[:3, 3]
     X = spiral_positions(positions, centre_xy_mm=(centre[0], centre[1]))
     batches = _batches(X, centre, min_separation_deg)
@@ -182,7 +203,6 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
                                                       "scale": scale, "sep": min_separation_deg, "colour": LED_COLOUR}, say)
     both = np.all(np.isfinite(px[cams[0]]), 1) & np.all(np.isfinite(px[cams[1]]), 1)
     model_truth = base.model()
-    model_cal, placed = place_calibration(model_cal, base)
     rows = []
     results: dict[str, Any] = {}
     for name, model in (("calibration", model_cal), ("truth", model_truth)):

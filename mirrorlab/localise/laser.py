@@ -35,7 +35,7 @@ import numpy as np
 from ..errors import InputError
 from ..frames import apply_T
 from ..serialize import write_json_atomic
-from .experiment import _batches, detect_led_windows, load_calibration_at_scale, place_calibration
+from .experiment import _batches, detect_led_windows, open_experiment
 
 __all__ = ["laser_experiment", "LASER_SCHEMA", "floor_points", "fit_rim", "GREEN", "RED"]
 
@@ -190,17 +190,9 @@ def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
     """Run the experiment into ``out`` (``laser.json``, ``laser.png``, ``rim.calib.json``); returns the document.
     ``spp``: the dot windows' samples per pixel (:data:`DOT_SPP`); ``fit_steps``: the rim fit's most evaluations
     (:data:`RIM_FIT_STEPS`); fewer of either only for a quick check."""
-    from ..scene.realise import realise
-    from ..scene.scene import load_scene
-
     say = echo or (lambda m: None)
     t0 = time.perf_counter()
-    sc = load_scene(scene)
-    model_cal, doc = load_calibration_at_scale(calib, scale)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    base = realise(sc, scale=scale)
-    model_cal, placed = place_calibration(model_cal, base)
+    sc, base, model_cal, doc, placed, out = open_experiment(scene, calib, out, scale)
     cam = floor_camera(base)
     mir = base.mirrors[base.cameras[cam].mirror]
     centre = base.T_world_rig[:3, 3]

@@ -23,7 +23,7 @@ import numpy as np
 from ..errors import InputError
 from ..serialize import write_json_atomic
 from .ekf import OdometryNoise, wrap_angle
-from .experiment import load_calibration_at_scale, place_calibration
+from .experiment import open_experiment
 from .fixes import PixelFixes
 from .track import DEFAULT_WAYPOINTS_MM, TrackSettings, consistency, simulate_tracking
 
@@ -60,20 +60,12 @@ def track_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
                      localisation: str | Path | None = None, settings: TrackSettings | None = None,
                      echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Run the tracking into ``out`` (``track.json``, ``track.png``); returns the document."""
-    from ..scene.realise import realise
-    from ..scene.scene import load_scene
-
     say = echo or (lambda m: None)
     t0 = time.perf_counter()
     if runs < 2:
         raise InputError("the consistency check needs at least 2 runs", field="--runs")
-    sc = load_scene(scene)
-    model_cal, doc = load_calibration_at_scale(calib, scale)
     sigma_px, sigma_from = _centroid_sigma(localisation, scale)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    base = realise(sc, scale=scale)
-    model_cal, placed = place_calibration(model_cal, base)
+    sc, base, model_cal, doc, placed, out = open_experiment(scene, calib, out, scale)
     fixes = PixelFixes(base, model_cal, sigma_px, calibration_doc=doc)
     o = fixes.origin_mm
     st = settings or TrackSettings(waypoints_mm=tuple((o[0] + x, o[1] + y) for x, y in DEFAULT_WAYPOINTS_MM),

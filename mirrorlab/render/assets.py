@@ -124,50 +124,44 @@ def board_meshes(spec: BoardSpec) -> dict[str, tuple[np.ndarray, np.ndarray, np.
     return out
 
 
-#: textures written earlier in this process, by their parameters: a later dataset copies the file (the same bytes)
-#: instead of filtering the noise again (0.3-0.6 s per wall, six walls per dataset); with the file's SHA-256, so a
-#: file changed since is not copied
-_TEXTURES_WRITTEN: dict[tuple, tuple[Path, str]] = {}
+#: files made earlier in this process, by what makes them: ``key -> (object kept alive, path, SHA-256)``; a later
+#: dataset copies the bytes instead of making them again (a room texture 0.3-0.6 s, a mirror mesh 1-1.6 s)
+_MADE: dict[tuple, tuple[Any, Path, str]] = {}
+_MADE_KEPT = 32
 
 
-def _texture_file(p: Path, shape: tuple[int, int], feature_px: float, seed: int, lo: float, hi: float) -> None:
-    """Write :func:`noise_texture` ``(shape, feature_px, seed, lo, hi)`` to ``p`` as :func:`write_texture` does, or copy
-    the file an earlier call of this process wrote for the same parameters."""
+def _made_once(p: Path, key: tuple, make: Callable[[Path], Any], keep: Any = None) -> None:
+    """Make ``p`` with ``make(p)``, or copy the file an earlier call of this process made for ``key`` if it still has
+    the bytes it was made with (SHA-256: a file changed since is not copied).  ``keep``: an object the key names by
+    its ``id`` (held, so the id is not reused; an entry counts only for that very object)."""
     import hashlib
 
-    key = (tuple(int(v) for v in shape), float(feature_px), int(seed), float(lo), float(hi))
-    prev = _TEXTURES_WRITTEN.get(key)
-    data = prev[0].read_bytes() if prev is not None and prev[0].is_file() else None
-    if data is not None and hashlib.sha256(data).hexdigest() == prev[1]:
-        with atomic_path(p) as tmp:
-            tmp.write_bytes(data)
-    else:
-        write_texture(p, noise_texture(*key))
-        data = p.read_bytes()
-    _TEXTURES_WRITTEN[key] = (p, hashlib.sha256(data).hexdigest())
-
-
-#: mirror meshes written earlier in this process, by surface (the very object: a realised ground truth is shared within
-#: a process), radii and grid: a later dataset copies the file, hash-checked (1-1.6 s per mirror otherwise)
-_MESHES_WRITTEN: dict[tuple, tuple[Any, Path, str]] = {}
-
-
-def _mirror_mesh(p: Path, surface, r_min: float, r_max: float, grid: tuple[int, int]) -> None:
-    import hashlib
-
-    key = (id(surface), float(r_min), float(r_max), tuple(int(v) for v in grid))
-    prev = _MESHES_WRITTEN.get(key)
-    data = prev[1].read_bytes() if prev is not None and prev[0] is surface and prev[1].is_file() else None
+    prev = _MADE.get(key)
+    data = prev[1].read_bytes() if prev is not None and prev[0] is keep and prev[1].is_file() else None
     if data is not None and hashlib.sha256(data).hexdigest() == prev[2]:
         with atomic_path(p) as tmp:
             tmp.write_bytes(data)
     else:
-        mirror_mesh_file(p, surface, r_min, r_max, grid)
+        make(p)
         data = p.read_bytes()
-    _MESHES_WRITTEN.pop(key, None)
-    _MESHES_WRITTEN[key] = (surface, p, hashlib.sha256(data).hexdigest())
-    while len(_MESHES_WRITTEN) > 16:            # the most recent few (each keeps its surface alive)
-        _MESHES_WRITTEN.pop(next(iter(_MESHES_WRITTEN)))
+    _MADE.pop(key, None)
+    _MADE[key] = (keep, p, hashlib.sha256(data).hexdigest())
+    while len(_MADE) > _MADE_KEPT:                 # the most recent few
+        _MADE.pop(next(iter(_MADE)))
+
+
+def _texture_file(p: Path, shape: tuple[int, int], feature_px: float, seed: int, lo: float, hi: float) -> None:
+    """Write :func:`noise_texture` ``(shape, feature_px, seed, lo, hi)`` to ``p`` as :func:`write_texture` does, once
+    per process for those parameters (:func:`_made_once`)."""
+    args = (tuple(int(v) for v in shape), float(feature_px), int(seed), float(lo), float(hi))
+    _made_once(p, ("texture", *args), lambda q: write_texture(q, noise_texture(*args)))
+
+
+def _mirror_mesh(p: Path, surface, r_min: float, r_max: float, grid: tuple[int, int]) -> None:
+    """:func:`mirror_mesh_file`, once per process for that very surface object (a realised ground truth is shared
+    within a process), radii and grid (:func:`_made_once`)."""
+    key = ("mirror", id(surface), float(r_min), float(r_max), tuple(int(v) for v in grid))
+    _made_once(p, key, lambda q: mirror_mesh_file(q, surface, r_min, r_max, grid), keep=surface)
 
 
 def prepare_assets(out: Path, rr, say: Callable[[str], None]) -> dict[str, str]:

@@ -119,6 +119,12 @@ def _mm(s) -> str:
     return "-" if not s else "{:.2f} / {:.2f} mm".format(s["median"], s["max"])
 
 
+def _band_row(label: str, summary: dict[str, Any]) -> str:
+    """A row of the radial-error table: bias and sd (%) per distance band of ``summary``."""
+    return (f"| {label} | " + " | ".join(f"{_f(b['bias_pct'], '{:.2f}')}, {_f(b['sd_pct'], '{:.2f}')}"
+                                         for b in summary["radial_error_pct"]) + " |")
+
+
 def _f(v, fmt="{:.4f}") -> str:
     return "-" if v is None else fmt.format(v)
 
@@ -155,11 +161,8 @@ def _markdown(doc: dict[str, Any]) -> str:
     for m, d in doc["led"].items():
         for label, s in ((m, d["summary"]), (f"{m}, within support", d["summary"].get("within_support"))):
             if s:
-                L.append(f"| {label} | " + " | ".join(f"{_f(b['bias_pct'], '{:.2f}')}, {_f(b['sd_pct'], '{:.2f}')}"
-                                                     for b in s["radial_error_pct"]) + " |")
-    t = next(iter(doc["led"].values()))["summary"]["truth"]
-    L.append("| the truth | " + " | ".join(f"{_f(b['bias_pct'], '{:.2f}')}, {_f(b['sd_pct'], '{:.2f}')}"
-                                          for b in t["radial_error_pct"]) + " |")
+                L.append(_band_row(label, s))
+    L.append(_band_row("the truth", next(iter(doc["led"].values()))["summary"]["truth"]))
     L += ["", "LED centroid against its ground-truth pixel: " + ", ".join(
         f"mean {d['led_centroid_error_px']['mean']:.3f} px, p90 {d['led_centroid_error_px']['p90']:.3f} px"
         for d in list(doc["led"].values())[:1]) + ".", ""]
