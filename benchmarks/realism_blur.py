@@ -20,7 +20,6 @@ Run: ``.venv/bin/python benchmarks/realism_blur.py [--scene jud2014-compact] [--
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import time

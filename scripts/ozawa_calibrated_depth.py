@@ -12,7 +12,6 @@ and through every calibration found (``mirrorlab depth FRAME [--rig CALIB.json |
 
 from __future__ import annotations
 
-import json
 import sys
 import time
 from pathlib import Path

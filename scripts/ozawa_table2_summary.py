@@ -104,7 +104,7 @@ def main(folder: str) -> None:
     sens = json.loads((root / "ozawa-nominal-sensitivity.json").read_text())
     res, paper = doc["results"], doc["ozawa_table2"]
     keys = [f"{d:g}" for d in doc["settings"]["distances_m"]]
-    rows, summary = [], {}
+    summary = {}
     for g in ("nominal", "truth"):
         summary[g] = {"max_relative_error_pct": max(res[g][k]["relative_error_pct"] for k in keys),
                       "relative_error_pct": {k: res[g][k]["relative_error_pct"] for k in keys},

@@ -26,7 +26,8 @@ W, H, F, ECC, D = 800, 600, 520.0, 1.1, 100.0
 def central(tmp_path_factory):
     d = tmp_path_factory.mktemp("central")
     st = _start_state(W, H, F, ECC, D, W / 2 - 3.0, H / 2 + 2.0, 45.0)
-    (d / "calib.json").write_text(json.dumps({"schema": "mirrorlab.calibration-single/1", "state": st.to_dict()}))
+    (d / "calib.json").write_text(json.dumps({"schema": "mirrorlab.calibration-single/1", "model": "hyperbola:1", "converged": True,
+                                               "state": st.to_dict()}))
     return d, st
 
 
@@ -119,7 +120,8 @@ def test_rig_export_writes_every_camera(tmp_path):
     from mirrorlab.scene.scene import load_scene
 
     rig = realise(load_scene("jud2014-compact"), deform=False, assembly=False).model(nominal=True)
-    (tmp_path / "calib.json").write_text(json.dumps({"schema": "mirrorlab.calibration/1", "state": rig.to_dict()}))
+    (tmp_path / "calib.json").write_text(json.dumps({"schema": "mirrorlab.calibration/1", "model": "truth", "converged": True,
+                                                         "state": rig.to_dict()}))
     reps = export_calibration(tmp_path / "calib.json", "omnidir", tmp_path / "o.yaml")
     assert [r.camera for r in reps] == list(rig.camera_names)
     for r in reps:

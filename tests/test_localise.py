@@ -57,19 +57,17 @@ def test_corner_support_flags_the_sectors_without_corners():
     ctr = axis_pixel(model, "top")
     az = np.radians(np.r_[np.arange(0, 90, 1.0), np.arange(120, 360, 1.0)])      # corners everywhere but 90-120 deg
     corners = np.stack([ctr[0] + 150 * np.cos(az), ctr[1] + 150 * np.sin(az)], 1)
-    doc = {"solver_inputs": {"observations": {"px": corners.tolist(), "camera": [model.camera_index("top")] * len(az)}}}
     probe_az = np.radians([45.0, 95.0, 105.0, 118.0, 200.0])
     probe = np.stack([ctr[0] + 150 * np.cos(probe_az), ctr[1] + 150 * np.sin(probe_az)], 1)
-    ok = corner_support(doc, model, "top", probe, max_gap_deg=3.0)
+    ok = corner_support(corners, model, "top", probe, max_gap_deg=3.0)
     assert ok.tolist() == [True, False, False, True, True]
     # outside the corners' radii (5 % margin) is unsupported too; so is a NaN pixel
-    assert not corner_support(doc, model, "top", np.array([[ctr[0] + 170.0, ctr[1]], [np.nan, np.nan]])).any()
-    assert corner_support({}, model, "top", probe) is None
+    assert not corner_support(corners, model, "top", np.array([[ctr[0] + 170.0, ctr[1]], [np.nan, np.nan]])).any()
+    assert corner_support(None, model, "top", probe) is None
 
 
 def test_tracking_through_a_perfect_calibration_meets_the_targets_and_refuses_another_scale(tmp_path):
-    import json
-
+    from mirrorlab.calibrate.calibration import Calibration
     from mirrorlab.errors import InputError
     from mirrorlab.localise.tracking import track_experiment
     from mirrorlab.scene import load_scene
@@ -77,7 +75,7 @@ def test_tracking_through_a_perfect_calibration_meets_the_targets_and_refuses_an
 
     rr = realise(load_scene("jud2014-compact"), scale=0.5)
     cal = tmp_path / "calib.json"
-    cal.write_text(json.dumps({"schema": "test", "model": "truth", "data": {"scale": 0.5}, "state": rr.model().to_dict()}))
+    Calibration.of_rig(rr.model(), scale=0.5, scene=rr.scene.name).save(cal)
     d = track_experiment("jud2014-compact", cal, tmp_path / "out", scale=0.5, runs=3)
     assert (tmp_path / "out" / "track.png").is_file()
     assert d["targets"]["heading_rmse_deg"]["met"] and d["targets"]["position_gain_in_band"]["met"], d["mean_over_runs"]

@@ -4,7 +4,6 @@ detector's noise, and a calibration of another scale refused."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
@@ -29,8 +28,10 @@ def _scene(tmp_path: Path) -> Path:
 
 def _truth_calib(scene: Path, scale: float, path: Path) -> Path:
     """A CALIB.json holding the rig exactly as rendered (design surfaces, nominal poses): a perfect calibration."""
+    from mirrorlab.calibrate.calibration import Calibration
+
     rr = realise(load_scene(scene), scale=scale)
-    path.write_text(json.dumps({"schema": "test", "model": "truth", "data": {"scale": scale}, "state": rr.model().to_dict()}))
+    Calibration.of_rig(rr.model(), scale=scale, scene=rr.scene.name).save(path)
     return path
 
 

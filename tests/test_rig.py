@@ -90,11 +90,11 @@ def test_a_geometry_needs_the_design_hyperbolas(rr):
 
 
 def test_a_calib_json_written_before_loads(rr, tmp_path):
-    """CALIB.json files from before the typed results and the one rig type: the summary and the stereo
+    """CALIB.json files from before the typed results and the one rig type: the calibration and the stereo
     geometry read them (the keys users read are unchanged)."""
     import json
 
-    from mirrorlab.calibrate.dataset import CALIB_SCHEMA, CalibrationSummary
+    from mirrorlab.calibrate.calibration import CALIB_SCHEMA, Calibration
     from mirrorlab.calibrate.setup import state_from_rig
     from mirrorlab.stereo.geometry import from_calibration
 
@@ -108,8 +108,9 @@ def test_a_calib_json_written_before_loads(rr, tmp_path):
            "data": {"dataset": str(tmp_path / "gone"), "scene": "jud2014-compact"}, "state": state}
     p = tmp_path / "old.calib.json"
     p.write_text(json.dumps(doc))
-    s = CalibrationSummary.load(p)
+    s = Calibration.load(p)
     assert s.ok and s.converged and s.solve_s == 1.0 and s.to_dict() == doc and s.state.hyperbolas is None
+    assert s.scene == "jud2014-compact" and s.scale is None and s.kind == "rig" and s.path == p
     g = from_calibration(p, "jud2014-compact")
     assert g.source == "calibration" and g.model.hyperbolas is not None and set(g.sensors) == {"top", "bottom"}
 

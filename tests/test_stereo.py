@@ -224,14 +224,17 @@ def test_calibration_of_the_wrong_rig_rejected(tmp_path):
     st = state_from_rig(rn, surfaces={n: DesignSurface.of(m.design) for n, m in rn.mirrors.items()}, nominal=True)
     p = tmp_path / "compact.calib.json"
     write_json_atomic(p, {"schema": "x", "state": st.to_dict()})
-    with pytest.raises(InputError, match="does not match rig"):
+    with pytest.raises(InputError, match="unsupported schema 'x'"):          # not a calibration this mirrorlab writes
+        from_calibration(p, "jud2014-compact")
+    write_json_atomic(p, {"schema": "mirrorlab.calibration/1", "model": "cad", "converged": True, "state": st.to_dict()})
+    with pytest.raises(InputError, match="not of rig 'ozawa2023-vertical'"):
         from_calibration(p, OZ)
     g = from_calibration(p, "jud2014-compact")
     assert g.source == "calibration" and set(g.sensors) == {"top", "bottom"}
     # the calibrated (here: CAD) geometry's baseline is the nominal one
     assert abs(g.baseline_mm - from_scene("jud2014-compact").baseline_mm) < 1e-6
-    write_json_atomic(tmp_path / "bad.json", {"schema": "x"})
-    with pytest.raises(InputError, match="no calibrated state"):
+    write_json_atomic(tmp_path / "bad.json", {"schema": "mirrorlab.calibration/1", "reason": "diverged"})
+    with pytest.raises(InputError, match="no calibrated model \\(diverged\\)"):
         from_calibration(tmp_path / "bad.json", "jud2014-compact")
 
 

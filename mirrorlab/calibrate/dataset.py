@@ -11,17 +11,17 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable
 
 import numpy as np
 
 from ..dataset import Dataset
 from ..errors import InputError
 from ..provenance import redo_command
-from ..serialize import DocumentResult, write_json_atomic as write_json
+from ..serialize import write_json_atomic as write_json
+from .calibration import CALIB_SCHEMA, Calibration, covariance_path
 from .models import parse_model
 from .problem import Observations, RigState
 from .run import DEFAULT_REG, calibrate_observations
@@ -29,10 +29,8 @@ from .setup import start_state
 from .solver import SolveOptions, per_point_errors
 from .synthetic import board_grid
 
-__all__ = ["load_dataset", "detect_dataset", "calibrate_dataset", "CalibrationSummary", "CALIB_SCHEMA", "nominal_state",
-           "rig_pose_prior_sigma", "covariance_path", "PRIOR_WEIGHTINGS"]
-
-CALIB_SCHEMA = "mirrorlab.calibration/1"
+__all__ = ["load_dataset", "detect_dataset", "calibrate_dataset", "nominal_state", "rig_pose_prior_sigma",
+           "PRIOR_WEIGHTINGS"]
 
 
 def load_dataset(path: str | Path, max_frames: int | None = None) -> Dataset:
@@ -131,47 +129,6 @@ def observations_from_views(views: list[dict[str, Any]], state: RigState, board_
                         tuple(f"frame{f:04d}" for f in frames))
 
 
-@dataclass(frozen=True)
-class CalibrationSummary(DocumentResult):
-    """A rig calibration (CALIB.json is :meth:`to_dict`: these fields and the rest of ``document``: the
-    observations, start state and options that redo the solve, per-image results, history).
-
-    A failed calibration is a value too: ``state`` and the rms values are None and ``reason`` says why."""
-
-    model: str
-    converged: bool
-    reason: str
-    train_reprojection_rms_px: float | None
-    train_reprojection_rms_all_px: float | None
-    n_points: int | None
-    n_rejected: int
-    solve_s: float | None
-    detection_s: float | None
-    state: RigState | None = field(repr=False, default=None)
-    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
-
-    @property
-    def ok(self) -> bool:
-        return self.state is not None
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any], source: str | None = None) -> "CalibrationSummary":
-        """Any CALIB.json written so far."""
-        if d.get("schema") != CALIB_SCHEMA:
-            raise InputError(f"unsupported schema {d.get('schema')!r} (expected {CALIB_SCHEMA})", field="schema", source=source)
-        t = d.get("timing_s", {})
-        return cls(str(d["model"]), bool(d.get("converged", False)), str(d.get("reason", "")),
-                   d.get("train_reprojection_rms_px"), d.get("train_reprojection_rms_all_px"), d.get("n_points"),
-                   len(d.get("rejected", [])), t.get("solve_s"), t.get("detection_s"),
-                   RigState.from_dict(d["state"]) if "state" in d else None, dict(d))
-
-    @classmethod
-    def load(cls, path: str | Path) -> "CalibrationSummary":
-        from ..serialize import read_json
-
-        return cls.from_dict(read_json(path), source=str(path))
-
-
 #: how ``calibrate`` weights the rig pose prior against the corners.  ``tolerance``: its residuals in
 #: units of the tolerance beside pixel residuals in px (as if the corners had 1 px of noise).  ``noise``:
 #: Bayes-consistent for the scene's detector noise; the planner's information analysis favours it
@@ -204,9 +161,9 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
                       workers: int = 2, max_frames: int | None = None, plot: bool = True,
                       intrinsics_dirs: tuple[str | Path, ...] = (), candidates: str | None = None,
                       folds: int = 3, prior_weighting: str = "tolerance", max_rms_px: float | None = None
-                      ) -> CalibrationSummary:
-    """Calibrate ``model`` on a rendered dataset and write ``out`` (CALIB.json, the summary's ``to_dict``);
-    returns the :class:`CalibrationSummary` (a failed calibration too: ``ok`` False and its ``reason``).
+                      ) -> Calibration:
+    """Calibrate ``model`` on a rendered dataset and write ``out`` (CALIB.json); returns the
+    :class:`~.calibration.Calibration` (a failed calibration too: ``ok`` False and its ``reason``).
 
     ``model = "auto"``: the model is chosen among ``candidates`` (space-separated; None: the default
     list) by ``folds``-fold cross-validation and the uncertainty (:mod:`.select`); CALIB.json's
@@ -305,8 +262,7 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
         "prior-weighting": prior_weighting,
         "folds": folds if auto else None, "out": out, "reg": reg_weight, "max-frames": max_frames, "workers": workers,
         "intrinsics": [str(p) for p in intrinsics_dirs] or None})
-    out.parent.mkdir(parents=True, exist_ok=True)
-    write_json(out, doc)
+    cal = Calibration.from_dict(doc).save(out)
     if plot and res.result is not None:
         from .plots import residual_maps
 
@@ -315,13 +271,7 @@ def calibrate_dataset(train_dir: str | Path, model: str, out: str | Path, option
             from .plots import uncertainty_plot
 
             uncertainty_plot(unc, out.with_name(out.stem + ".uncertainty.png"), f"{spec.name}: predicted uncertainty")
-    return CalibrationSummary.from_dict(doc)
-
-
-def covariance_path(calib: str | Path) -> Path:
-    """Where the parameter covariance of ``calib`` (a CALIB.json) is kept: ``<stem>.cov.npz`` beside it."""
-    calib = Path(calib)
-    return calib.with_name(calib.stem + ".cov.npz")
+    return cal
 
 
 def _uncertainty(res, st0: RigState, spec, reg_weight: float, prior_sigma, prior_spread: float, out: Path,

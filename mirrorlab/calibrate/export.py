@@ -38,7 +38,6 @@ and read omnidir's YAML.  Units: mm, rad, px (OpenCV convention: the top-left pi
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -49,8 +48,9 @@ from ..errors import InputError
 from ..geometry.projection import backproject
 from ..geometry.rig import RigModel
 from ..serialize import write_json_atomic
+from .calibration import Calibration
 
-__all__ = ["FORMATS", "load_calibration_rig", "camera_rays", "CameraRays", "fit_ocamcalib", "fit_mei", "OcamModel",
+__all__ = ["FORMATS", "camera_rays", "CameraRays", "fit_ocamcalib", "fit_mei", "OcamModel",
            "MeiModel", "read_ocamcalib", "read_omnidir", "read_kalibr", "export_calibration", "ExportReport",
            "mei_project", "ocam_world2cam", "ocam_cam2world"]
 
@@ -62,21 +62,6 @@ FLIP_MEI = np.diag([1.0, 1.0, -1.0])
 PERM_OCAM = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
 
 
-def load_calibration_rig(path: str | Path) -> tuple[RigModel, dict[str, Any]]:
-    """The rig of a CALIB.json (``mirrorlab calibrate`` or ``calibrate-single``) and the document."""
-    path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except (OSError, ValueError) as e:
-        raise InputError(f"cannot read the calibration ({e})", source=str(path)) from e
-    if "state" not in doc:
-        raise InputError("no calibrated model (a failed calibration has none)", field="state", source=str(path))
-    try:
-        return RigModel.from_dict(doc["state"]), doc
-    except (KeyError, TypeError, ValueError) as e:
-        raise InputError(f"the calibrated model cannot be read ({e})", field="state", source=str(path)) from e
-
-
 @dataclass(frozen=True, eq=False)
 class CameraRays:
     """Reflected rays of pixels, camera frame: ``px`` ``(N, 2)``, ``origin_mm`` / ``direction`` ``(N, 3)``."""
@@ -86,18 +71,18 @@ class CameraRays:
     direction: np.ndarray
 
 
-def _in_rim(px: np.ndarray, doc: Mapping[str, Any]) -> np.ndarray:
-    rim = doc.get("rim")
+def _in_rim(px: np.ndarray, rim: Mapping[str, Any] | None) -> np.ndarray:
     if not rim:
         return np.ones(len(px), bool)
     c = np.asarray(rim["centre_px"], float)
     return np.hypot(px[:, 0] - c[0], px[:, 1] - c[1]) <= rim["radius_px"]
 
 
-def camera_rays(rig: RigModel, camera: int | str, px: np.ndarray, doc: Mapping[str, Any] | None = None
+def camera_rays(rig: RigModel, camera: int | str, px: np.ndarray, rim: Mapping[str, Any] | None = None
                 ) -> tuple[CameraRays, np.ndarray]:
     """Rays of pixels ``px`` ``(N, 2)`` through camera ``camera``'s mirror, and which pixels have one
-    (the camera ray meets the modelled mirror within its radii, and lies inside the rim if ``doc`` has one)."""
+    (the camera ray meets the modelled mirror within its radii, and lies inside ``rim`` when given: a
+    single-mirror calibration's image rim, ``centre_px`` and ``radius_px``)."""
     c = rig.camera_index(camera)
     m = rig.mirror_of(c)
     surf, (r_lo, r_hi) = rig.surfaces[m], rig.r_ranges[m]
@@ -105,8 +90,7 @@ def camera_rays(rig: RigModel, camera: int | str, px: np.ndarray, doc: Mapping[s
     bp = backproject(surf, rig.intrinsics[c], T_mc, np.asarray(px, float))
     r = np.hypot(bp.origin[..., 0], bp.origin[..., 1])
     ok = bp.hit & (r >= r_lo) & (r <= r_hi) & np.all(np.isfinite(bp.direction), axis=-1)
-    if doc is not None:
-        ok &= _in_rim(px, doc)
+    ok &= _in_rim(px, rim)
     T_cm = np.linalg.inv(T_mc)
     o = bp.origin @ T_cm[:3, :3].T + T_cm[:3, 3]
     d = bp.direction @ T_cm[:3, :3].T
@@ -479,14 +463,11 @@ def read_kalibr(path: str | Path) -> dict[str, dict[str, Any]]:
     return doc
 
 
-def _corner_band(doc: Mapping[str, Any], camera: int, axis_px: tuple[float, float]) -> tuple[float, float] | None:
+def _corner_band(cal: Calibration, camera: int, axis_px: tuple[float, float]) -> tuple[float, float] | None:
     """The radii (px, about the mirror axis's image) of the calibration's corners seen by ``camera`` (5 %
-    margin), from the CALIB.json's ``solver_inputs.observations``; None without them."""
-    o = (doc.get("solver_inputs") or {}).get("observations")
-    if not o:
-        return None
-    px = np.asarray(o["px"], float).reshape(-1, 2)[np.asarray(o["camera"], int) == camera]
-    if len(px) < 10:
+    margin); None without them."""
+    px = cal.corners(camera)
+    if px is None or len(px) < 10:
         return None
     rho = np.hypot(px[:, 0] - axis_px[0], px[:, 1] - axis_px[1])
     return 0.95 * float(rho.min()), 1.05 * float(rho.max())
@@ -503,11 +484,13 @@ def export_calibration(calib: str | Path, fmt: str, out: str | Path, camera: str
     calibration that is not converged (or is implausible) is refused unless ``accept_unconverged``."""
     if fmt not in FORMATS:
         raise InputError(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}", field="--format")
-    rig, doc = load_calibration_rig(calib)
-    if doc.get("converged") is False and not accept_unconverged:
-        pl = doc.get("plausibility") or {}
+    cal = Calibration.load(calib)
+    rig = cal.require_ok()
+    rim = cal.document.get("rim")
+    if not cal.converged and not accept_unconverged:
+        pl = cal.plausibility or {}
         raise InputError("the calibration is not converged or implausible (" + ("; ".join(pl.get("problems", []))
-                         or str(doc.get("reason", ""))) + "); --accept-unconverged exports it anyway",
+                         or cal.reason) + "); --accept-unconverged exports it anyway",
                          field="converged", source=str(calib))
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -526,7 +509,7 @@ def export_calibration(calib: str | Path, fmt: str, out: str | Path, camera: str
         W, H = int(K.width), int(K.height)
         if fmt == "rays":
             px = _grid(W, H, 1.0)
-            rays, ok = camera_rays(rig, c, px, doc)
+            rays, ok = camera_rays(rig, c, px, rim)
             f = _camera_file(out.with_suffix(".npz"), name, several)
             o = np.full((H * W, 3), np.nan, np.float32)
             dd = np.full((H * W, 3), np.nan, np.float32)
@@ -540,8 +523,8 @@ def export_calibration(calib: str | Path, fmt: str, out: str | Path, camera: str
         step = step_px or max(1.0, round(min(W, H) / 120.0))
         T_cm = np.linalg.inv(rig.T_mirror_cam(c))
         axis_px = tuple(float(x) for x in K.project(T_cm[:3, 3][None])[0])     # the mirror's vertex, seen directly
-        every, _ = camera_rays(rig, c, _grid(W, H, step), doc)
-        band = _corner_band(doc, c, axis_px)
+        every, _ = camera_rays(rig, c, _grid(W, H, step), rim)
+        band = _corner_band(cal, c, axis_px)
         rho = np.hypot(every.px[:, 0] - axis_px[0], every.px[:, 1] - axis_px[1])
         sel = np.ones(len(rho), bool) if band is None else (rho >= band[0]) & (rho <= band[1])
         rays = CameraRays(every.px[sel], every.origin_mm[sel], every.direction[sel])
@@ -570,7 +553,7 @@ def export_calibration(calib: str | Path, fmt: str, out: str | Path, camera: str
             else:
                 kalibr.append((name, m, T_cm, rig.T_ref_cam[c]))
                 f = out
-        region = {"fitted_over": ("pixels whose rays meet the modelled mirror" + (" inside the rim" if doc.get("rim") else "")
+        region = {"fitted_over": ("pixels whose rays meet the modelled mirror" + (" inside the rim" if rim else "")
                                   + ("" if band is None else f", {band[0]:.0f}-{band[1]:.0f} px from the mirror axis's "
                                                              f"image (the calibration corners' radii)")),
                   "whole_mirror_region": {"n_pixels": len(every.px), **_residuals(proj, every, Rf, v, ())["infinity"]}}
@@ -581,8 +564,8 @@ def export_calibration(calib: str | Path, fmt: str, out: str | Path, camera: str
         _write_kalibr(out, kalibr)
     fit = out.with_name(out.stem + ".fit.json") if fmt != "rays" else out.with_suffix(".fit.json")
     write_json_atomic(fit, {"schema": "mirrorlab.export/1", "calibration": str(calib), "format": fmt,
-                            "calibration_converged": doc.get("converged"),
-                            "calibration_plausibility": doc.get("plausibility"),
+                            "calibration_converged": cal.converged,
+                            "calibration_plausibility": cal.plausibility,
                             "definition": "residual: px between the central model's image of points on each calibrated "
                                           "(non-central) ray and that ray's pixel, at infinity and at distances from "
                                           "the viewpoint; noncentrality_mm: how far the rays pass from the viewpoint",

@@ -50,9 +50,9 @@ Images without a detected board contribute no corners; ``per_image`` gives each 
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable
 
 import numpy as np
 
@@ -60,7 +60,7 @@ from ..errors import InputError
 from ..geometry.camera import PinholeCamera
 from ..io.images import IMAGE_EXTENSIONS, is_image_file, read_image
 from ..provenance import redo_command
-from ..serialize import DocumentResult, write_json_atomic
+from .calibration import SINGLE_SCHEMA, Calibration
 from ..surfaces.hyperbolas import InterpolatedHyperbolas
 from .models import parse_model
 from .problem import Layout, Observations, RigState
@@ -71,7 +71,7 @@ from .verdict import MAX_RMS_PX, Verdict, solve_checks, verdict_line
 
 MIN_USED_FRACTION = 0.8      # of the detected corners (dropped at the start included) the fit must keep
 
-__all__ = ["calibrate_single", "SingleCalibration", "single_summary", "load_corners_npz", "detect_images"]
+__all__ = ["calibrate_single", "single_summary", "load_corners_npz", "detect_images"]
 
 N_FULL_STARTS = 3            # the best starts (distinct focal lengths) that get a full hyperbola:1 solve
 F_GRID = tuple(0.8 * 1.25 ** k for k in range(10))      # focal length / rim radius: 0.8 .. 6 (tan of 51 .. 9.5 deg)
@@ -136,9 +136,9 @@ def _start_state(W: int, H: int, f: float, ecc: float, D: float, cx: float, cy: 
 
 def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm: float, model: str, out: str | Path,
                      corners: str | Path | None = None, distance_mm: float = 100.0, workers: int = 2,
-                     echo: Callable[[str], None] | None = None, max_rms_px: float | None = None) -> "SingleCalibration":
+                     echo: Callable[[str], None] | None = None, max_rms_px: float | None = None) -> Calibration:
     """Calibrate one real mirror camera from the board images in ``images_dir`` (or the corners file
-    ``corners``); writes ``out`` (its :meth:`SingleCalibration.to_dict`) and returns the result -- a
+    ``corners``); writes ``out`` (its :class:`~.calibration.Calibration`) and returns the result -- a
     failed one too, with its reason.  ``max_rms_px``: the verdict's RMS limit (None: MAX_RMS_PX)."""
     t0 = time.perf_counter()
     say = echo or (lambda m: None)
@@ -193,13 +193,12 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
     if not search["ranked"]:
         v = Verdict()
         v.check("solver_converged", False, True, False, "no central start fits the detected boards")
-        doc = {"schema": "mirrorlab.calibration-single/1", "converged": False, "solver_converged": False,
+        doc = {"schema": SINGLE_SCHEMA, "converged": False, "solver_converged": False,
                "reason": "no central start fits the detected boards", "per_image": per_image, "rim": rim,
                "rim_reason": rim_why, "start_search": search["record"], "plausibility": v.to_dict(),
                "corner_accounting": {"detected": int(obs.n), "kept": 0, "rejected": {},
                                      "dropped_at_start": {"no central start fits the detected boards": int(obs.n)}}}
-        write_json_atomic(out, doc)
-        return SingleCalibration.from_dict(doc)
+        return Calibration.from_dict(doc).save(out)
     # the full hyperbola:1 solve from the best few starts; the best on all the corners wins; its focal
     # length is then refined (full solves at f * / F_REFINE and at the parabola's vertex in log f)
     tries = []
@@ -254,7 +253,7 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
     r = res.result
     rejected = [dict(x) for x in r.rejected] if r is not None else []
     doc: dict[str, Any] = {
-        "schema": "mirrorlab.calibration-single/1", "model": spec.name, "converged": False,
+        "schema": SINGLE_SCHEMA, "model": spec.name, "converged": False,
         "solver_converged": bool(res.converged), "reason": res.reason,
         "images_dir": str(images_dir), "pattern": [cols, rows], "square_mm": square_mm,
         "corners": None if corners is None else str(corners),
@@ -302,12 +301,12 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
     doc["redo"] = redo_command("calibrate-single", (images_dir,), {
         "pattern": f"{cols}x{rows}", "square-mm": square_mm, "corners": corners, "model": spec.name, "out": out,
         "distance-mm": distance_mm, "max-rms-px": max_rms_px})
-    write_json_atomic(out, doc)
+    cal = Calibration.from_dict(doc).save(out)
     if r is not None and len(r.residuals_px) == r.obs.n:
         from .plots import residual_maps
 
         residual_maps(r, Path(out).with_name(Path(out).stem + ".residuals.png"), f"{spec.name} on {images_dir.name}")
-    return SingleCalibration.from_dict(doc)
+    return cal
 
 
 def _solve_stage(state: RigState, obs: Observations, Tb: np.ndarray, spec, hyp, prior_of, say, reg: float = 0.0):
@@ -678,38 +677,7 @@ def _account(per_image: list[dict[str, Any]], n_detected: int, n_kept: int, reje
     return acc
 
 
-@dataclass(frozen=True)
-class SingleCalibration(DocumentResult):
-    """A single-mirror calibration (its JSON is :meth:`to_dict`: these fields and the rest of
-    ``document``, per-image results, rejected and dropped corners with their reasons, the redo).
-
-    ``rms_px``: over the kept corners; ``rms_all_px``: over every corner with a board pose that the
-    model maps (``n_points_all >= n_points``); ``corner_accounting``: detected = kept + rejected +
-    dropped at the start, counted by reason.  A failed calibration has ``rms_px`` None and a ``reason``."""
-
-    converged: bool
-    reason: str
-    model: str | None
-    rms_px: float | None
-    rms_all_px: float | None
-    n_points: int | None
-    n_points_all: int | None
-    images_used: tuple[str, ...]
-    corner_accounting: Mapping[str, Any]
-    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
-
-    @property
-    def ok(self) -> bool:
-        return self.rms_px is not None
-
-    @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "SingleCalibration":
-        return cls(bool(d.get("converged", False)), str(d.get("reason", "")), d.get("model"), d.get("rms_px"),
-                   d.get("rms_all_px"), d.get("n_points"), d.get("n_points_all"), tuple(d.get("images_used", ())),
-                   dict(d.get("corner_accounting", {})), dict(d))
-
-
-def single_summary(r: "SingleCalibration") -> tuple[bool, str]:
+def single_summary(r: Calibration) -> tuple[bool, str]:
     """``(converged and plausible?, the lines the command line prints)`` of a single-mirror calibration."""
     verdict = verdict_line(r.document.get("plausibility"))
     if not r.ok:

@@ -5,13 +5,11 @@ extrapolates.  With boards that must be seen whole, the sectors of the image beh
 compact rig's standoffs) get no corner at all, and the model there is unconstrained; a point measured through such a
 pixel can be wrong by several percent of its range while the rest of the image is accurate.  :func:`corner_support`
 says, for pixels, whether they lie within the calibration corners' radii about the mirror axis's image (with a 5 %
-margin) and within ``max_gap_deg`` of a corner's azimuth about it.  Corners from CALIB.json's
-``solver_inputs.observations``; a calibration without them supports every pixel (and says so).
+margin) and within ``max_gap_deg`` of a corner's azimuth about it.  The corners are a calibration's own
+(:meth:`mirrorlab.calibrate.calibration.Calibration.support`); a calibration without them has no known support.
 """
 
 from __future__ import annotations
-
-from typing import Any, Mapping
 
 import numpy as np
 
@@ -30,17 +28,15 @@ def axis_pixel(model, camera: int | str) -> np.ndarray:
     return model.intrinsics[c].project(apply_T(invert_T(model.T_mirror_cam(c)), np.zeros((1, 3))))[0]
 
 
-def corner_support(doc: Mapping[str, Any], model, camera: int | str, px: np.ndarray,
+def corner_support(corners: np.ndarray | None, model, camera: int | str, px: np.ndarray,
                    max_gap_deg: float = DEFAULT_MAX_GAP_DEG) -> np.ndarray | None:
-    """Booleans ``(N,)``: pixels ``px`` ``(N, 2)`` of ``camera`` inside the calibration corners' support (see the
-    module); None when ``doc`` keeps no corners for that camera.  NaN pixels are unsupported."""
-    o = (doc.get("solver_inputs") or {}).get("observations")
-    if not o:
+    """Booleans ``(N,)``: pixels ``px`` ``(N, 2)`` of ``camera`` inside the support (see the module) of the
+    calibration ``model``'s ``corners`` ``(M, 2)`` in that camera; None when there are none (or fewer than 10).
+    NaN pixels are unsupported."""
+    if corners is None or len(corners) < 10:
         return None
     c = model.camera_index(camera)
-    corners = np.asarray(o["px"], float).reshape(-1, 2)[np.asarray(o["camera"], int) == c]
-    if len(corners) < 10:
-        return None
+    corners = np.asarray(corners, float).reshape(-1, 2)
     ctr = axis_pixel(model, c)
     rho_c = np.hypot(*(corners - ctr).T)
     az_c = np.sort(np.arctan2(corners[:, 1] - ctr[1], corners[:, 0] - ctr[0]))

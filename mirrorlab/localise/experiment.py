@@ -21,11 +21,10 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
-from ..errors import InputError
 from ..serialize import write_json_atomic
 from .leds import bearing_and_radial_error, detect_led, spiral_positions, triangulate
 
-__all__ = ["localise_experiment", "load_calibration_at_scale", "place_calibration", "open_experiment", "ExperimentSetup",
+__all__ = ["localise_experiment", "open_experiment", "ExperimentSetup",
            "LOCALISATION_SCHEMA", "JUD_BEARING"]
 
 LOCALISATION_SCHEMA = "mirrorlab.localisation/1"
@@ -50,41 +49,13 @@ def _batches(X: np.ndarray, centre: np.ndarray, min_sep_deg: float) -> list[list
     return out
 
 
-def load_calibration_at_scale(calib: str | Path, scale: float):
-    """``(RigModel, document)`` of CALIB.json; an :class:`InputError` when it was made at another scale than ``scale``
-    (its intrinsics are for the other resolution)."""
-    from ..calibrate.export import load_calibration_rig
-
-    model_cal, doc = load_calibration_rig(calib)
-    cal_scale = float((doc.get("data") or {}).get("scale", float("nan")))
-    if not abs(cal_scale - scale) < 1e-9:
-        raise InputError(f"the calibration was made at scale {cal_scale:g}, the experiment is asked for --scale {scale:g}: "
-                         f"its intrinsics are for the other resolution (calibrate a dataset rendered at {scale:g}, or run "
-                         f"at --scale {cal_scale:g})", field="data.scale", source=str(calib))
-    return model_cal, doc
-
-
-def place_calibration(model_cal, base):
-    """The calibration placed in the world of the realised rig ``base``: as calibrated when it knows its world pose;
-    otherwise the rig is taken as mounted as designed: its first camera at its nominal (CAD) pose, the rest from the
-    calibration.  (Not by a mirror: a mirror's turn about its own axis is a gauge freedom of the calibration, a
-    camera's is fixed by its pixels; placing by the first mirror gave a bearing bias of 0.048 rad.)  Returns
-    ``(model, how)``."""
-    if model_cal.T_world_ref is not None:
-        return model_cal, "as calibrated"
-    c0 = model_cal.camera_names[0]
-    T_world_c0 = base.cameras[c0].T_world_cam_nominal
-    return (dataclasses.replace(model_cal, T_world_ref=T_world_c0 @ np.linalg.inv(model_cal.T_ref_cam[0])),
-            f"by camera {c0!r} at its nominal (CAD) pose")
-
-
 class ExperimentSetup(NamedTuple):
     """What every localisation experiment starts from (:func:`open_experiment`)."""
 
     scene: Any              # the Scene
     base: Any               # its as-built rig (RealRig) at the experiment's scale
     model: Any              # the calibration's RigModel, placed in that rig's world
-    doc: dict[str, Any]     # the CALIB.json document
+    doc: Any                # the Calibration
     placed: str             # how the calibration was placed
     out: Path               # the output folder (made)
 
@@ -95,13 +66,15 @@ def open_experiment(scene, calib: str | Path, out: str | Path, scale: float) -> 
     from ..scene.realise import realise
     from ..scene.scene import load_scene
 
+    from ..calibrate.calibration import Calibration
+
     sc = load_scene(scene)
-    model_cal, doc = load_calibration_at_scale(calib, scale)
+    cal = Calibration.load(calib).require_scale(scale)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     base = realise(sc, scale=scale)
-    model_cal, placed = place_calibration(model_cal, base)
-    return ExperimentSetup(sc, base, model_cal, doc, placed, out)
+    model_cal, placed = cal.placed(base.model(nominal=True))
+    return ExperimentSetup(sc, base, model_cal, cal, placed, out)
 
 
 def detect_led_windows(sc, X: np.ndarray, colours, batches: list[list[int]], scale: float, seed: int, out: Path,
@@ -227,7 +200,7 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
     sup = np.ones(positions, bool)
     sup_known = True
     for c in cams:
-        ok = corner_support(doc, model_cal, c, px[c])
+        ok = corner_support(doc.corners(c), model_cal, c, px[c])
         if ok is None:
             sup_known = False
         else:
@@ -242,7 +215,7 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
                            f"calibration corners' radii and {DEFAULT_MAX_GAP_DEG:g} deg of their azimuths in both cameras"
                            if sup_known else "the calibration keeps no corners: its support is unknown")}
     pe = np.array([r["px_error"][c] for r in rows for c in cams if r["px_error"][c] is not None])
-    doc_out = {"schema": LOCALISATION_SCHEMA, "scene": sc.name, "calibration": str(calib), "calibration_model": doc.get("model"),
+    doc_out = {"schema": LOCALISATION_SCHEMA, "scene": sc.name, "calibration": str(calib), "calibration_model": doc.model,
                "scale": scale, "seed": seed, "positions": positions, "found_by_both": int(both.sum()),
                "calibration_placed": placed,
                "led_centroid_error_px": {"mean": float(pe.mean()) if pe.size else None,

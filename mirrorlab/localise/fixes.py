@@ -64,7 +64,7 @@ class PixelFixes:
         self.origin_mm = np.asarray(rr.T_world_rig[:3, 3][:2], float)
         self._occ = occluders(rr)
         self.profile: NoiseProfile | None = None
-        #: with the CALIB.json document, a pixel outside the calibration corners' support gives no fix
+        #: with the Calibration, a pixel outside its corners' support gives no fix
         self.doc = calibration_doc
         self.max_gap_deg = DEFAULT_MAX_GAP_DEG if max_gap_deg is None else float(max_gap_deg)
 
@@ -100,7 +100,7 @@ class PixelFixes:
         noisy = {c: p + self.sigma_px * rng.standard_normal(p.shape) for c, p in px.items()}
         if self.doc is not None:
             for c, p in noisy.items():
-                ok = corner_support(self.doc, self.calibration, c, p, self.max_gap_deg)
+                ok = corner_support(self.doc.corners(c), self.calibration, c, p, self.max_gap_deg)
                 if ok is not None:
                     p[~ok] = np.nan
         X, _ = triangulate(self.calibration, noisy, cameras=self.cameras)

@@ -270,7 +270,7 @@ def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
     worst = float(np.max(e_cal[inside])) if inside.any() else None
     p95 = float(np.percentile(e_cal[inside], 95)) if inside.any() else None
     median = float(np.median(e_cal[inside])) if inside.any() else None
-    d = {"schema": LASER_SCHEMA, "scene": sc.name, "calibration": str(calib), "calibration_model": doc.get("model"),
+    d = {"schema": LASER_SCHEMA, "scene": sc.name, "calibration": str(calib), "calibration_model": doc.model,
          "calibration_placed": placed, "scale": scale, "seed": seed, "spp": int(spp), "camera": cam, "mirror": base.cameras[cam].mirror,
          "assumptions": {"body": f"Jud et al.'s {body_diameter_mm:g} mm acrylic sphere, taken as perfectly clear and not "
                                  f"rendered; distances from its outline, {body_r:g} mm from the rig axis",

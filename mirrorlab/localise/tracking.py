@@ -90,7 +90,7 @@ def track_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
                                     "met": agg["heading_rmse_deg"] <= TRACK_TARGETS["heading_rmse_deg_max"]},
                "position_gain_in_band": {"measured": gain, "target_min": TRACK_TARGETS["position_gain_min"],
                                          "met": gain >= TRACK_TARGETS["position_gain_min"]}}
-    d = {"schema": TRACK_SCHEMA, "scene": sc.name, "calibration": str(calib), "calibration_model": doc.get("model"),
+    d = {"schema": TRACK_SCHEMA, "scene": sc.name, "calibration": str(calib), "calibration_model": doc.model,
          "calibration_placed": placed, "scale": scale, "seed": seed, "runs": runs,
          "fixes_from": "predicted-noise pipeline: exact projection through the as-built rig, analytic occluders, "
                        "Gaussian centroid noise, triangulation through the calibration (not rendered)",

@@ -75,7 +75,6 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
     say = echo or (lambda m: None)
     out, work = Path(out_dir), Path(work_dir)
     out.mkdir(parents=True, exist_ok=True)
-    tag = scene.replace("/", "_")
     stag = _tag(scene, scale)            # the datasets and calibrations of another resolution sit beside
     train, test = work / f"{stag}-train", work / f"{stag}-test"
     for d, seed in ((train, train_seed), (test, test_seed)):
@@ -191,7 +190,6 @@ def real_report(out_dir: str | Path = "results/calibration", real_dir: str | Pat
     import numpy as np
 
     from ..calibrate.peer import omnidir_peer
-    from ..calibrate.problem import Observations
     from ..calibrate.single import calibrate_single
     from ..errors import InputError
 
@@ -213,14 +211,14 @@ def real_report(out_dir: str | Path = "results/calibration", real_dir: str | Pat
                                  corners=None if corners is None else d / corners)
             row = {"set": name, "corners": src, "model": model, **_single_row(r), "seconds": time.perf_counter() - t0}
             rows.append(row)
-            docs[(name, src, model)] = r.document
+            docs[(name, src, model)] = r
             say(f"{name} ({src}) {model}: {_fmt(row['rms_all_px'])} px, {row['verdict']}")
         # the peer on the corners the calibrations used (the first model's: every model gets the same ones)
-        doc = docs[(name, src, models[0])]
-        o = (doc.get("solver_inputs") or {}).get("observations")
-        if o:
-            K = doc["state"]["cameras"][0]["intrinsics"]
-            pr = omnidir_peer(Observations.from_dict(o), (K["width"], K["height"]))
+        cal = docs[(name, src, models[0])]
+        o = cal.observations()
+        if o is not None and cal.ok:
+            K = cal.rig.intrinsics[0]
+            pr = omnidir_peer(o, (K.width, K.height))
             peers.append({"set": name, "corners": src, **pr.to_dict()})
             say(f"{name} ({src}) cv2.omnidir: {_fmt(pr.rms_px)} px over {pr.n_points} of {pr.n_points_given}")
     cross = _detection_against_toolbox(real / "ocamcalib_VMRImage", docs, models)
@@ -341,23 +339,22 @@ def _detection_against_toolbox(d: Path, docs: dict, models) -> dict[str, Any] | 
 
     own = [docs.get(("ocamcalib_VMRImage", "detected", m)) for m in models]
     tool = [docs.get(("ocamcalib_VMRImage", "corners_ocam_subpixel.npz", m)) for m in models]
-    if not own[0] or not (own[0].get("solver_inputs") or {}).get("observations"):
+    o = own[0].observations() if own[0] is not None else None
+    if o is None:
         return None
     names, cxy, board_xy = load_corners_npz(d / "corners_ocam_subpixel.npz")
-    o = own[0]["solver_inputs"]["observations"]
-    px, fr = np.asarray(o["px"], float), np.asarray(o["frame"], int)
     dist = []
     for i, n in enumerate(names):
-        if n not in o["frame_labels"]:
+        if n not in o.frame_labels:
             continue
-        mine = px[fr == o["frame_labels"].index(n)]
+        mine = o.px[o.frame == o.frame_labels.index(n)]
         dist.append(np.linalg.norm(cxy[i][:, None, :] - mine[None], axis=2).min(1))
     if not dist:
         return None
     dist = np.concatenate(dist)
 
     def best(ds):
-        ok = [(m, x["rms_all_px"]) for m, x in zip(models, ds) if x and x.get("converged") and x.get("rms_all_px")]
+        ok = [(m, x.rms_all_px) for m, x in zip(models, ds) if x is not None and x.converged and x.rms_all_px]
         return min(ok, key=lambda t: t[1]) if ok else (None, float("nan"))
     bo, bt = best(own), best(tool)
     on_tool = _model_on_corners(own[list(models).index(bo[0])], names, cxy, board_xy) if bo[0] else None
@@ -366,7 +363,7 @@ def _detection_against_toolbox(d: Path, docs: dict, models) -> dict[str, Any] | 
             "best_toolbox_rms": bt[1], "ratio_pct": 100.0 * (bo[1] / bt[1] - 1.0)}
 
 
-def _model_on_corners(doc: dict, names, cxy, board_xy) -> float | None:
+def _model_on_corners(cal, names, cxy, board_xy) -> float | None:
     """RMS (px, per point, all corners) of a single-mirror calibration's model held fixed on other corners of
     the same images, with only the board poses re-estimated (from the detections, then least squares)."""
     import numpy as np
@@ -374,15 +371,13 @@ def _model_on_corners(doc: dict, names, cxy, board_xy) -> float | None:
     from ..calibrate.problem import Layout, Observations
     from ..calibrate.setup import init_board_poses
     from ..calibrate.solver import SolveOptions, solve
-    from ..geometry.rig import RigModel
-
-    st = RigModel.from_dict(doc["state"])
+    st = cal.require_ok()
     K = cxy.shape[1]
     fr = np.repeat(np.arange(len(names)), K)
     obs = Observations(fr, np.zeros_like(fr), np.tile(np.arange(K), len(names)), cxy.reshape(-1, 2),
                        np.column_stack([board_xy, np.zeros(K)]), tuple(names))
     try:
-        Tb, o2, failed = init_board_poses(st, obs, tuple(doc["pattern"]), fix_numbering=False)
+        Tb, o2, failed = init_board_poses(st, obs, tuple(cal.document["pattern"]), fix_numbering=False)
         lay = Layout.build(st, o2.n_frames, surfaces=False, rig=False, board_centre=obs.board_points.mean(0))
         r = solve(st, Tb, o2, lay, SolveOptions(outlier_rounds=0))
     except (ValueError, np.linalg.LinAlgError):

@@ -11,7 +11,6 @@ so each rendering is done once and kept in ``work``.
 
 from __future__ import annotations
 
-import json
 import shutil
 from pathlib import Path
 from typing import Any, Callable
@@ -42,6 +41,7 @@ def localisation_report(out: str | Path = "results/localisation", work: str | Pa
                         calibrations: dict[str, str] | None = None, scene: str = "jud2014-compact", seed: int = 0,
                         scale: float = 1.0, positions: int = 200, runs: int = 20,
                         echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+    from ..calibrate.calibration import Calibration
     from ..localise.experiment import localise_experiment
     from ..localise.laser import laser_experiment
     from ..localise.tracking import track_experiment
@@ -80,9 +80,7 @@ def localisation_report(out: str | Path = "results/localisation", work: str | Pa
     # the tracking through the truth: what the filter does with white fixes (the detector's noise alone)
     rr = realise(load_scene(scene), scale=scale)
     truth_cal = work / "track" / "truth.calib.json"
-    truth_cal.parent.mkdir(parents=True, exist_ok=True)
-    truth_cal.write_text(json.dumps({"schema": "mirrorlab.truth-as-calibration/1", "model": "truth",
-                                     "data": {"scale": scale}, "state": rr.model().to_dict()}))
+    Calibration.of_rig(rr.model(), scale=scale, scene=rr.scene.name).save(truth_cal)
     track["truth"] = track_experiment(scene, truth_cal, work / "track" / "truth", seed=seed, scale=scale, runs=runs,
                                       localisation=work / "localise" / first / "localisation.json", echo=say)
     shutil.copyfile(work / "track" / "truth" / "track.png", out / "track-truth.png")

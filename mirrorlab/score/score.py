@@ -25,6 +25,7 @@ from typing import Any, Callable, Mapping
 
 import numpy as np
 
+from ..calibrate.calibration import Calibration
 from ..calibrate.dataset import detect_dataset, load_dataset, observations_from_views
 from ..calibrate.problem import RigState
 from ..calibrate.run import fit_boards_to_rig
@@ -161,18 +162,16 @@ def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | P
     t0 = time.perf_counter()
     say = echo or (lambda m: None)
     calib_path = Path(calib_path)
-    from ..calibrate.dataset import CalibrationSummary
-
-    summary = CalibrationSummary.load(calib_path)
-    if not summary.ok:
-        raise InputError(f"the calibration has no result to score ({summary.reason or 'failed'})", field="state",
+    calibration = Calibration.load(calib_path)
+    if not calibration.ok:
+        raise InputError(f"the calibration has no result to score ({calibration.reason or 'failed'})", field="state",
                          source=str(calib_path))
-    state, cal = summary.state, summary.document
+    state, cal = calibration.rig, calibration.document
     ds = load_dataset(test_dir, max_frames)
     d = ds.folder
-    if ds.scene_name != cal["data"].get("scene"):
+    if ds.scene_name != calibration.scene:
         raise InputError(f"the test dataset is of scene {ds.scene_name!r}, the calibration of "
-                         f"{cal['data'].get('scene')!r}", field="scene_name", source=str(ds.manifest_path))
+                         f"{calibration.scene!r}", field="scene_name", source=str(ds.manifest_path))
     if sorted(state.camera_names) != sorted(ds.camera_names()):
         raise InputError("the test dataset's cameras differ from the calibration's", field="rig.cameras",
                          source=str(ds.manifest_path))
@@ -217,7 +216,7 @@ def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | P
         "failed_frames": {obs.frame_labels[f]: w for f, w in failed.items()},
         "timing_s": time.perf_counter() - t0,
     }
-    pred = _predicted(calib_path, cal, state, r, bands, tri, say)
+    pred = _predicted(calibration, state, r, bands, tri)
     doc["predicted"] = pred
     if "reason" not in pred:
         tp = pred["test_reprojection"]
@@ -366,22 +365,14 @@ def _triangulation(r, views, ds, state: RigState, G: np.ndarray, T_world_reftrue
                     "rms_in_surface_gauge_mm: the same in the surface-fitted gauge"}
 
 
-def _predicted(calib_path: Path, cal: Mapping[str, Any], state: RigState, r, bands, tri, say) -> dict[str, Any]:
+def _predicted(calibration: Calibration, state: RigState, r, bands, tri) -> dict[str, Any]:
     """What the calibration's covariance (``<calib>.cov.npz``) predicts for every figure the score measures:
     per mirror over the same radii, the test board fit, the triangulation of the same corners."""
-    from ..calibrate.dataset import covariance_path
     from ..calibrate import uncertainty as U
 
-    unc = cal.get("uncertainty") or {}
-    path = covariance_path(calib_path)
-    if "covariance_file" not in unc or not path.is_file():
-        return {"reason": unc.get("reason") or "the calibration has no covariance (written before the uncertainty existed, "
-                                                f"or {path.name} is missing)"}
-    import hashlib
-
-    if hashlib.sha256(path.read_bytes()).hexdigest() != unc.get("covariance_sha256"):
-        return {"reason": f"{path.name} does not match the calibration's covariance_sha256"}
-    cov = U.ParameterCovariance.load(path)
+    cov, why = calibration.covariance()
+    if cov is None:
+        return {"reason": why}
     part = "total" if cov.prior is not None else "noise"
     out: dict[str, Any] = {"part": part, "sigma_px": cov.sigma_px, "assumptions": U.UNCERTAINTY_NOTE,
                            "mirrors": U.surface_uncertainty(state, cov, bands),

@@ -195,18 +195,15 @@ def from_real(rr, source: str, origin: str = "") -> StereoGeometry:
                      rr.scene.stereo.panorama_elevation_deg)
 
 
-def from_calibration(path: str | Path, scene=None) -> StereoGeometry:
-    """Geometry of a ``mirrorlab calibrate`` result (CALIB.json).  The designs' hyperbolas (viewpoints) and
-    the nominal rig (which way is up and x) come from ``scene`` when given, else from the calibrated
-    dataset."""
-    from ..serialize import read_json
+def from_calibration(calibration, scene=None) -> StereoGeometry:
+    """Geometry of a ``mirrorlab calibrate`` result (a :class:`~mirrorlab.calibrate.calibration.Calibration` or the
+    path of its CALIB.json).  The designs' hyperbolas (viewpoints) and the nominal rig (which way is up and x) come
+    from ``scene`` when given, else from the calibrated dataset; the calibration is placed in that rig's world by
+    its one placement rule (:meth:`~mirrorlab.calibrate.calibration.Calibration.placed`)."""
+    from ..calibrate.calibration import Calibration
 
-    path = Path(path)
-    doc = read_json(path)
-    if "state" not in doc:
-        raise InputError("no calibrated state (the calibration failed or this is not a CALIB.json)", field="state",
-                         source=str(path))
-    st = RigModel.from_dict(doc["state"])
+    cal = calibration if isinstance(calibration, Calibration) else Calibration.load(calibration)
+    cal.require_ok()
     if scene is not None:
         from ..scene.realise import realise
         from ..scene.scene import load_scene
@@ -217,17 +214,16 @@ def from_calibration(path: str | Path, scene=None) -> StereoGeometry:
     else:
         from ..dataset import open as open_dataset
 
-        ds_path = Path(doc.get("data", {}).get("dataset", ""))
+        ds_path = cal.dataset or Path("")
         if not (ds_path / "manifest.json").exists():
             raise InputError(f"the calibrated dataset {ds_path} is not there; pass the rig's scene", field="data.dataset",
-                             source=str(path))
+                             source=cal.where)
         ds = open_dataset(ds_path)
         nominal, T_world_rig, name = ds.nominal_rig(), ds.T_world_rig, ds.scene_name or ""
         band = ds.scene().stereo.panorama_elevation_deg
-    if set(st.camera_names) != set(nominal.camera_names) or set(st.mirror_names) != set(nominal.mirror_names):
-        raise InputError(f"calibration of cameras {sorted(st.camera_names)} / mirrors {sorted(st.mirror_names)} does not "
-                         f"match rig {name!r} ({sorted(nominal.camera_names)} / {sorted(nominal.mirror_names)})", field="state",
-                         source=str(path))
+    cal.require_rig(nominal.camera_names, nominal.mirror_names, name)
+    placed, _how = cal.placed(nominal)
+    st = placed
     hyp = {n: nominal.hyperbolas[nominal.mirror_index(n)] for n in st.mirror_names}
     vps = {n: _viewpoint(T, hyp[n][0], hyp[n][1]) for n, T in zip(st.mirror_names, st.T_ref_mirror)}
     # stereo axis: through the two viewpoints, pointing to the one that is higher in the nominal rig
@@ -236,16 +232,16 @@ def from_calibration(path: str | Path, scene=None) -> StereoGeometry:
     hi, lo = sorted(st.mirror_names, key=lambda n: -nominal_z[n])[:2]
     z = vps[hi] - vps[lo]
     z /= np.linalg.norm(z)
-    # x: the reference frame's direction that is the rig's x in the nominal rig, made orthogonal to z
-    T_rig_ref = Tr @ nominal.T_world_mirror(st.mirror_names[0])
+    # x: the reference frame's direction that is the rig's x where the calibration is placed, orthogonal to z
+    T_rig_ref = Tr @ placed.T_world_ref
     x_ref = T_rig_ref[:3, :3].T @ np.array([1.0, 0.0, 0.0])
     x = x_ref - z * (x_ref @ z)
     x /= np.linalg.norm(x)
     R = np.stack([x, np.cross(z, x), z], axis=1)
     model = replace(st, hyperbolas=tuple(hyp[n] for n in st.mirror_names), source="calibration", name=name,
-                    T_world_ref=T_world_rig @ T_rig_ref, frame=f"mirror:{st.mirror_names[0]}")
+                    frame=f"mirror:{st.mirror_names[0]}")
     pano = {c: make_T(R, vps[st.mirror_names[st.camera_mirror[i]]]) for i, c in enumerate(st.camera_names)}
-    return StereoGeometry(model, pano, str(path), tuple(band))
+    return StereoGeometry(model, pano, cal.where, tuple(band))
 
 
 def elevation_band(geometry: StereoGeometry, camera: str, n_radii: int = 64, n_azimuths: int = 16) -> tuple[float, float]:
