@@ -125,7 +125,7 @@ def lit_view(tmp: Path, quick: bool) -> dict:
     from mirrorlab.render.assets import prepare_assets
     from mirrorlab.render.check import refine_corners
     from mirrorlab.render.dataset import RenderSession, _render_view
-    from mirrorlab.render.sensor import apply_sensor
+    from mirrorlab.scene.sensor import apply_sensor
     from mirrorlab.render.truth import led_truth, square_px
     from mirrorlab.scene import load_scene
     from mirrorlab.scene.realise import realise

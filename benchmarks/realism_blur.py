@@ -45,7 +45,8 @@ def main() -> None:
     from mirrorlab.io.ply import read_ply
     from mirrorlab.provenance import versions
     from mirrorlab.render.assets import prepare_assets
-    from mirrorlab.render.dataset import _draw_board, film_window
+    from mirrorlab.geometry.camera import film_window
+    from mirrorlab.render.dataset import _draw_board
     from mirrorlab.render.edges import edge_profiles, rise_10_90
     from mirrorlab.render.mitsuba_adapter import Renderer
     from mirrorlab.render.scene_dict import build_scene_dict, mirror_bsdf, render_intrinsics

@@ -666,31 +666,29 @@ def report_depth(out_dir: str, work_dir: str, scale: float) -> None:
     click.echo(f"wrote {out_dir}/dense.md, dense.json and figures")
 
 
+def _dataset_option(f):
+    return click.option("--dataset", "dataset_dir", default=None, type=click.Path(file_okay=False),
+                        help="Where the experiment's frames are rendered (kept; a rerun, or another calibration, "
+                             "reuses them); default OUT/dataset.")(f)
+
+
 @main.command("localise-experiment")
 @click.option("--scene", "scene_ref", default="jud2014-compact", show_default=True)
 @click.option("--calib", required=True, type=click.Path(exists=True, dir_okay=False), help="CALIB.json (mirrorlab calibrate).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@_dataset_option
 @click.option("--positions", default=200, show_default=True, type=int, help="Positions along the 0.2-1.6 m spiral.")
 @click.option("--seed", default=0, show_default=True, type=int)
 @click.option("--scale", default=1.0, show_default=True, type=float, help="Resolution factor; must be the calibration's.")
-def localise_experiment_cmd(scene_ref, calib, out_dir, positions, seed, scale) -> None:
-    """Jud et al.'s LED localisation (Sect. 4, Fig. 11): an LED along a spiral, detected in both cameras, triangulated
-    through CALIB.json and through the truth; OUT/localisation.json and localisation.png."""
-    from .localise.experiment import localise_experiment
+def localise_experiment_cmd(scene_ref, calib, out_dir, dataset_dir, positions, seed, scale) -> None:
+    """Jud et al.'s LED localisation (Sect. 4, Fig. 11): an LED along a spiral, rendered into a dataset, detected in
+    both cameras, triangulated through CALIB.json and through the truth; OUT/localisation.json and localisation.png."""
+    from .experiments import led_experiment
 
-    d = localise_experiment(scene_ref, calib, out_dir, positions=positions, seed=seed, scale=scale,
-                            echo=lambda m: click.echo(f"  {m}", err=True))
-    S = d["summary"]
-    for name, s in (("calibration", S), ("within its support", S["within_support"]), ("truth", S["truth"])):
-        if s is None:
-            continue
-        b = s["bearing_error_rad"]
-        far = s["radial_error_pct"][-1]
-        click.echo(f"{name}: {s['n']} positions; bearing error p50 {b['p50']:.4f} rad, p90 {b['p90']:.4f} rad, "
-                   f"sd {b['sd']:.4f} rad (Jud et al.: 0.02, 0.04, {d['jud2014']['sd_rad']:.4f}); radial at "
-                   f"{far['band_mm'][0] / 1000:g}-{far['band_mm'][1] / 1000:g} m: bias {far['bias_pct']} %, sd {far['sd_pct']} %"
-                   if s["n"] > 1 else f"{name}: fewer than 2 positions found by both cameras")
-    click.echo(S["support"])
+    r = led_experiment(scene_ref, calib, out_dir, dataset=dataset_dir, positions=positions, seed=seed, scale=scale,
+                       echo=lambda m: click.echo(f"  {m}", err=True))
+    for line in r.summary_lines():
+        click.echo(line)
     click.echo(f"wrote {out_dir}/localisation.json, localisation.png")
 
 
@@ -698,63 +696,52 @@ def localise_experiment_cmd(scene_ref, calib, out_dir, positions, seed, scale) -
 @click.option("--scene", "scene_ref", default="jud2014-compact", show_default=True)
 @click.option("--calib", required=True, type=click.Path(exists=True, dir_okay=False), help="CALIB.json (mirrorlab calibrate).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@_dataset_option
 @click.option("--seed", default=0, show_default=True, type=int)
 @click.option("--scale", default=1.0, show_default=True, type=float, help="Resolution factor; must be the calibration's.")
 @click.option("--body-diameter-mm", default=250.0, show_default=True, type=float,
               help="The camera robot's body on the floor (Jud et al.'s acrylic sphere); distances are from its outline.")
 @click.option("--max-distance-mm", default=300.0, show_default=True, type=float)
 @click.option("--step-mm", default=15.0, show_default=True, type=float, help="Between the rings of test dots.")
-def laser_experiment_cmd(scene_ref, calib, out_dir, seed, scale, body_diameter_mm, max_distance_mm, step_mm) -> None:
+def laser_experiment_cmd(scene_ref, calib, out_dir, dataset_dir, seed, scale, body_diameter_mm, max_distance_mm,
+                         step_mm) -> None:
     """Jud et al.'s laser dot (Sect. 5, Fig. 14): green and red dots on the floor seen through the inner rim, the rim
     calibrated from a floor target of dots, the dots placed on the floor through it and through the truth;
     OUT/laser.json, laser.png, rim.calib.json."""
-    from .localise.laser import laser_experiment
+    from .experiments import laser_experiment
 
-    d = laser_experiment(scene_ref, calib, out_dir, seed=seed, scale=scale, body_diameter_mm=body_diameter_mm,
-                         max_distance_mm=max_distance_mm, step_mm=step_mm, echo=lambda m: click.echo(f"  {m}", err=True))
-    rim = d["rim_calibration"]
-    click.echo("rim calibration: " + (rim.get("failed") or f"{rim['dots']} target dots, floor rms {rim['rms_mm']:.2f} mm"))
-    click.echo(f"{d['detected']} of {d['in_view']} dots in the rim view detected ({d['dots']} placed); nearest in view "
-               f"{d['nearest_in_view_mm']} mm, nearest detected {d['nearest_detected_mm']} mm from the body")
-    t = d["target"]
-    click.echo(f"floor position error out to {t['out_to_mm']:g} mm through the calibration: max {t['measured_max_mm']}, "
-               f"p95 {t['measured_p95_mm']} mm (target <= {t['error_mm_max']:g}: {'met' if t['met'] else 'NOT met'})")
+    r = laser_experiment(scene_ref, calib, out_dir, dataset=dataset_dir, seed=seed, scale=scale,
+                         body_diameter_mm=body_diameter_mm, max_distance_mm=max_distance_mm, step_mm=step_mm,
+                         echo=lambda m: click.echo(f"  {m}", err=True))
+    for line in r.summary_lines():
+        click.echo(line)
     click.echo(f"wrote {out_dir}/laser.json, laser.png, rim.calib.json")
 
 
 @main.command("track")
-@click.option("--scene", "scene_ref", default="jud2014-compact", show_default=True)
+@click.option("--dataset", "dataset_dir", required=True, type=click.Path(file_okay=False, exists=True),
+              help="A rendered dataset of the rig (e.g. the LED experiment's): the truth the fixes are projected through.")
 @click.option("--calib", required=True, type=click.Path(exists=True, dir_okay=False), help="CALIB.json (mirrorlab calibrate).")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
 @click.option("--seed", default=0, show_default=True, type=int)
-@click.option("--scale", default=1.0, show_default=True, type=float, help="Resolution factor; must be the calibration's.")
 @click.option("--runs", default=20, show_default=True, type=int, help="Runs of the trajectory (fresh noise) for the consistency check.")
 @click.option("--localisation", default=None, type=click.Path(exists=True, dir_okay=False),
               help="A localisation.json (localise-experiment): its LED centroid errors set the fixes' pixel noise.")
 @click.option("--odometry-distance-pct", default=2.0, show_default=True, type=float, help="Odometry: 1-sigma distance error, % of each step.")
 @click.option("--odometry-heading-deg-per-m", default=1.0, show_default=True, type=float, help="Odometry: heading random walk, deg after 1 m.")
 @click.option("--speed-mm-s", default=100.0, show_default=True, type=float)
-def track_cmd(scene_ref, calib, out_dir, seed, scale, runs, localisation, odometry_distance_pct, odometry_heading_deg_per_m,
+def track_cmd(dataset_dir, calib, out_dir, seed, runs, localisation, odometry_distance_pct, odometry_heading_deg_per_m,
               speed_mm_s) -> None:
     """Jud et al.'s tracking (Sect. 5, Figs. 12-13): a satellite driving waypoints around the camera robot, odometry at
     40 Hz, position fixes at 5 Hz through CALIB.json, an EKF; OUT/track.json and track.png."""
-    from .localise.track import DEFAULT_WAYPOINTS_MM, TrackSettings
-    from .localise.tracking import GATE_NIS, odometry_from_options, track_experiment
-    from .scene.realise import realise
-    from .scene.scene import load_scene
+    from .localise.tracking import odometry_from_options, track_experiment
 
-    o = realise(load_scene(scene_ref), scale=scale).T_world_rig[:3, 3]
-    st = TrackSettings(waypoints_mm=tuple((o[0] + x, o[1] + y) for x, y in DEFAULT_WAYPOINTS_MM), gate_nis=GATE_NIS,
-                       speed_mm_s=speed_mm_s, odometry=odometry_from_options(odometry_distance_pct, odometry_heading_deg_per_m))
-    d = track_experiment(scene_ref, calib, out_dir, seed=seed, scale=scale, runs=runs, localisation=localisation,
-                         settings=st, echo=lambda m: click.echo(f"  {m}", err=True))
-    a, t = d["mean_over_runs"], d["targets"]
-    click.echo(f"heading RMSE {a['heading_rmse_deg']:.2f} deg (target <= 5: {'met' if t['heading_rmse_deg']['met'] else 'NOT met'}); "
-               f"at 1-1.6 m position RMSE filtered {a['position_rmse_band_mm']:.1f} mm, raw {a['raw_fix_rmse_band_mm']:.1f} mm, "
-               f"{d['position_gain_in_band']:.2f}x (target >= 2: {'met' if t['position_gain_in_band']['met'] else 'NOT met'})")
-    c = d["consistency"]
-    click.echo(f"consistency over {c['runs']} runs: average NEES {c['anees_mean']:.2f} (3 if consistent), "
-               f"{100 * c['fraction_inside']:.0f} % of fixes inside the 95 % bounds")
+    r = track_experiment(dataset_dir, calib, out_dir, seed=seed, runs=runs, localisation=localisation,
+                         speed_mm_s=speed_mm_s, odometry=odometry_from_options(odometry_distance_pct,
+                                                                               odometry_heading_deg_per_m),
+                         echo=lambda m: click.echo(f"  {m}", err=True))
+    for line in r.summary_lines():
+        click.echo(line)
     click.echo(f"wrote {out_dir}/track.json, track.png")
 
 
@@ -1017,6 +1004,7 @@ def depth(inputs, out_dir, rig, disparities, min_distance, block, mode, distance
 @click.option("--distances", default="1,2,3,4,5", show_default=True, help="Target distances (m), comma-separated.")
 @click.option("--repeats", default=20, show_default=True, type=int)
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False))
+@_dataset_option
 @click.option("--geometry", "geometries", default="nominal,truth", show_default=True,
               help="Comma-separated: nominal, nominal-centred (nominal with the image centres found from the "
                    "mirror's rim in one frame), truth, and/or CALIB.json files; each measures the same images.")
@@ -1035,11 +1023,12 @@ def depth(inputs, out_dir, rig, disparities, min_distance, block, mode, distance
 @click.option("--noise/--no-noise", default=None, help="Sensor noise (default: the scene's).")
 @click.option("--deform/--no-deform", default=None, help="Deformed mirrors (default: the scene's).")
 @click.option("--assembly/--no-assembly", default=None, help="Assembly errors (default: the scene's).")
-def distance_experiment_cmd(scene, distances, repeats, out_dir, geometries, width, height, elevation, scale, seed,
+def distance_experiment_cmd(scene, distances, repeats, out_dir, dataset_dir, geometries, width, height, elevation, scale, seed,
                             target_size, target_height, target_feature_mm, target_azimuth, jitter, noise, deform,
                             assembly) -> None:
     """Ozawa et al.'s distance experiment: a textured target at each distance, measured REPEATS times."""
-    from .stereo.experiment import ExperimentSettings, Jitter, distance_experiment
+    from .experiments import distance_experiment
+    from .stereo.experiment import ExperimentSettings, Jitter
 
     try:
         ds = tuple(float(x) for x in distances.split(","))
@@ -1051,10 +1040,9 @@ def distance_experiment_cmd(scene, distances, repeats, out_dir, geometries, widt
                             width=width, height=height, elevation_deg=_elevation(elevation), target_size_mm=(tw, th), target_height_mm=target_height, target_feature_mm=target_feature_mm,
                             target_azimuth_deg=target_azimuth, jitter=Jitter(jd, ja, jh, jy), scale=scale, seed=seed,
                             deform=deform, assembly=assembly, noise=noise)
-    r = distance_experiment(scene, out_dir, st, echo=lambda m: click.echo(f"  {m}", err=True))
-    for n, errs in r.relative_error_pct.items():
-        e = [float("nan") if v is None else v for v in errs.values()]
-        click.echo(f"{n}: relative error per distance " + ", ".join(f"{x:.2f} %" for x in e) + f" (max {max(e):.2f} %)")
+    r = distance_experiment(scene, out_dir, st, dataset=dataset_dir, echo=lambda m: click.echo(f"  {m}", err=True))
+    for line in r.summary_lines():
+        click.echo(line)
     click.echo(f"wrote {out_dir}/distance.json, table.md, distance.png")
 
 

@@ -95,7 +95,7 @@ def test_demo_writes_a_redoable_run_directory(run, tmp_path):
                                                                        "calibrate", "score", "plan", "depth"]
     # the demo renders twelve image pairs of the compact rig and checks their corners
     rman = json.loads((out / m["headline"]["render_dataset"]).read_text())
-    assert rman["schema"] == "mirrorlab.dataset/2" and m["headline"]["render_views"] == 24
+    assert rman["schema"] == "mirrorlab.dataset/3" and m["headline"]["render_views"] == 24
     assert rman["board"]["pattern"] == [9, 6] and rman["board"]["square_mm"] == 20.0   # the demo's larger board
     # ... and ends with a spline:8,16 calibration on those 12 pairs, scored on 3 independent pairs (half
     # resolution; measured 0.351 px train, 0.380 px test; bounds 3x those. hyperbola:1 on 4 pairs, the

@@ -75,7 +75,7 @@ def test_manifest_and_view_truth_round_trip(seeded):
     from mirrorlab.dataset import Manifest, ViewTruth, open as open_dataset
 
     raw = read_json(seeded / "manifest.json")
-    assert raw["schema"] == "mirrorlab.dataset/2"
+    assert raw["schema"] == "mirrorlab.dataset/3"
     assert Manifest.from_dict(raw).to_dict() == raw
     ds = open_dataset(seeded)
     assert len(ds.frames) == 1 and {v.camera for _f, v in ds.views()} == {"upper", "lower"}

@@ -8,7 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from mirrorlab.localise.leds import bearing_and_radial_error, detect_led, spiral_positions, triangulate
+from mirrorlab.detect.leds import detect_led
+from mirrorlab.localise.leds import bearing_and_radial_error, spiral_positions, triangulate
 from mirrorlab.scene import load_scene
 from mirrorlab.scene.realise import realise
 

@@ -67,19 +67,26 @@ def test_corner_support_flags_the_sectors_without_corners():
 
 
 def test_tracking_through_a_perfect_calibration_meets_the_targets_and_refuses_another_scale(tmp_path):
-    from mirrorlab.calibrate.calibration import Calibration
-    from mirrorlab.errors import InputError
-    from mirrorlab.localise.tracking import track_experiment
-    from mirrorlab.scene import load_scene
-    from mirrorlab.scene.realise import realise
+    import dataclasses
 
-    rr = realise(load_scene("jud2014-compact"), scale=0.5)
-    cal = tmp_path / "calib.json"
-    Calibration.of_rig(rr.model(), scale=0.5, scene=rr.scene.name).save(cal)
-    d = track_experiment("jud2014-compact", cal, tmp_path / "out", scale=0.5, runs=3)
+    from mirrorlab.calibrate.calibration import Calibration
+    from mirrorlab.dataset import open as open_dataset
+    from mirrorlab.errors import InputError
+    from mirrorlab.localise.experiment import led_spiral_scene
+    from mirrorlab.localise.tracking import track_experiment
+    from mirrorlab.render.dataset import render_dataset
+
+    # the truth the fixes are projected through: a rendered dataset's (two LED positions: the rig is what matters)
+    sc = led_spiral_scene("jud2014-compact", positions=2)
+    sc = dataclasses.replace(sc, render=dataclasses.replace(sc.render, mesh_grid=(64, 256)))
+    render_dataset(sc, tmp_path / "ds", scale=0.5, progress=False)
+    ds = open_dataset(tmp_path / "ds")
+    cal = Calibration.of_rig(ds.as_built_rig(), scale=0.5, scene=ds.scene_name).save(tmp_path / "calib.json")
+    d = track_experiment(ds.folder, cal.path, tmp_path / "out", runs=3).to_dict()
     assert (tmp_path / "out" / "track.png").is_file()
     assert d["targets"]["heading_rmse_deg"]["met"] and d["targets"]["position_gain_in_band"]["met"], d["mean_over_runs"]
     # the fixes through the truth carry only the centroid noise, white: the filter is near consistent (3 runs: loose)
     assert 1.0 < d["consistency"]["anees_mean"] < 8.0, d["consistency"]
-    with pytest.raises(InputError, match="made at scale 0.5"):
-        track_experiment("jud2014-compact", cal, tmp_path / "out2", scale=1.0, runs=2)
+    full = Calibration.of_rig(ds.as_built_rig(), scale=1.0, scene=ds.scene_name).save(tmp_path / "full.json")
+    with pytest.raises(InputError, match="made at scale 1, the dataset was rendered at scale 0.5"):
+        track_experiment(ds.folder, full.path, tmp_path / "out2", runs=2)

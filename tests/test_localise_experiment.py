@@ -36,12 +36,23 @@ def _truth_calib(scene: Path, scale: float, path: Path) -> Path:
 
 
 def test_leds_on_renders_are_found_at_their_true_pixels_and_triangulate_within_the_noise(tmp_path):
-    from mirrorlab.localise.experiment import localise_experiment
+    from mirrorlab.dataset import open as open_dataset
+    from mirrorlab.experiments import led_experiment
+    from mirrorlab.localise.experiment import localise_leds
 
     sc = _scene(tmp_path)
     cal = _truth_calib(sc, 0.5, tmp_path / "calib.json")
-    d = localise_experiment(sc, cal, tmp_path / "out", positions=6, scale=0.5, min_separation_deg=40.0)
-    assert (tmp_path / "out" / "localisation.png").is_file()
+    r = led_experiment(sc, cal, tmp_path / "out", positions=6, scale=0.5, min_separation_deg=40.0)
+    d = r.to_dict()
+    assert (tmp_path / "out" / "localisation.png").is_file() and r.found_by_both == d["found_by_both"]
+    # the experiment is a dataset: its LED windows are layers, its truth and detections are in it
+    ds = open_dataset(tmp_path / "out" / "dataset")
+    assert ds.scene().world.sequence.experiment == "led-spiral" and len(ds.frames) >= 2
+    assert all(v.layered and v.image is None for _f, v in ds.views())
+    assert (ds.folder / "detections" / "leds.json").is_file()
+    # measured again from the dataset alone (another calibration would be too): the same document, nothing rendered
+    again = localise_leds(ds.folder, cal, tmp_path / "again").to_dict()
+    assert {k: v for k, v in again.items() if k != "seconds"} == {k: v for k, v in d.items() if k != "seconds"}
     assert d["found_by_both"] >= 4, [r["reasons"] for r in d["rows"]]
     # the centroid against the ground-truth pixel (measured: mean 0.05, p90 0.08 px at half resolution)
     assert d["led_centroid_error_px"]["p90"] < 0.25
@@ -56,21 +67,22 @@ def test_leds_on_renders_are_found_at_their_true_pixels_and_triangulate_within_t
     assert all(r["reasons"] for r in d["rows"] if r["calibration"] is None)
     # a calibration made at another resolution is refused, naming it
     with pytest.raises(InputError, match="made at scale 0.5.*--scale 0.25"):
-        localise_experiment(sc, cal, tmp_path / "out2", positions=2, scale=0.25)
+        led_experiment(sc, cal, tmp_path / "out2", positions=2, scale=0.25)
+    assert not (tmp_path / "out2").exists()           # refused before anything was rendered
 
 
 def test_laser_dots_through_the_inner_rim_on_renders(tmp_path):
     """A few dots at half resolution, the truth as the calibration: which dots the rim shows, their centroids against
     the true pixels, their floor positions through the truth, and the rim's fit as a value (it may fail on so few
     target dots, with its reason, without stopping the experiment)."""
-    from mirrorlab.localise.laser import laser_experiment
+    from mirrorlab.experiments import laser_experiment
 
     sc = _scene(tmp_path)
     cal = _truth_calib(sc, 0.5, tmp_path / "calib.json")
     # at the scene's 64 spp, not the experiment's 1024 (a quicker test; centroids about 3x noisier), and the rim fit
     # stopped after 20 evaluations (from so few target dots it is underdetermined and crawls: 300 took a minute)
     d = laser_experiment(sc, cal, tmp_path / "laser", scale=0.5, step_mm=60.0, max_distance_mm=240.0, azimuths=2,
-                         target_azimuths=6, spp=64, fit_steps=20)
+                         target_azimuths=6, spp=64, fit_steps=20).to_dict()
     assert (tmp_path / "laser" / "laser.png").is_file() and (tmp_path / "laser" / "rim.calib.json").is_file()
     rows = d["rows"]
     # the floor right at the 250 mm body is hidden (occluded by the chassis and the bottom mirror); the metrics put

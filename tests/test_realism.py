@@ -285,7 +285,7 @@ def test_lit_render_matches_a_plain_mitsuba_path_render_in_mean_and_variance(lit
 
     from mirrorlab.render.dataset import _remap_grid, _render_view
     from mirrorlab.render.scene_dict import render_intrinsics
-    from mirrorlab.render.sensor import apply_sensor
+    from mirrorlab.scene.sensor import apply_sensor
     from mirrorlab.render.truth import led_truth
     from mirrorlab.scene.scene import SensorModel
 
@@ -365,7 +365,7 @@ def test_bayer_mosaic_and_demosaic_keep_grey_grey_and_colours_their_colour():
     after mosaic + quantisation + demosaic: channels within one digital step (quantisation; away from
     the 1-px border, where OpenCV extrapolates); a flat colour comes back as that colour for every
     pattern (the OpenCV code of each pattern is right)."""
-    from mirrorlab.render.sensor import apply_sensor
+    from mirrorlab.scene.sensor import apply_sensor
     from mirrorlab.scene.rig import BAYER_PATTERNS
     from mirrorlab.scene.scene import SensorModel
 
@@ -388,7 +388,7 @@ def test_bayer_mosaic_and_demosaic_keep_grey_grey_and_colours_their_colour():
 def test_bayer_noise_is_seeded_and_per_mosaic_pixel():
     """With noise on, the same seed gives the same colour image, another seed another; the noise is
     drawn on the mosaic, so a grey flat field's channels are no longer equal, but its mean is kept."""
-    from mirrorlab.render.sensor import apply_sensor
+    from mirrorlab.scene.sensor import apply_sensor
     from mirrorlab.scene.scene import SensorModel
 
     m = SensorModel(noise=True, bits=16, response="linear", exposure=0.5)

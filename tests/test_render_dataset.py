@@ -57,7 +57,7 @@ def test_dataset_contract(tiny, compact, ozawa):
     from mirrorlab.io.images import read_view_exr
 
     for out, man in (tiny, compact, ozawa):
-        assert man["schema"] == "mirrorlab.dataset/2" and man["status"] == "complete"
+        assert man["schema"] == "mirrorlab.dataset/3" and man["status"] == "complete"
         for key in ("rig", "scene", "settings", "variant", "versions", "redo", "ground_truth_surfaces"):
             assert key in man
         assert man["rig"]["mirrors"] and all(m["deformation"]["seed"] is not None for m in man["rig"]["mirrors"].values())

@@ -182,7 +182,7 @@ def test_mitsuba_sensor_matches_opencv_pixel_convention():
 def test_sensor_noise_statistics_and_quantisation():
     """Shot noise is Poisson in electrons, read noise Gaussian; checked on a flat field
     (4e4 pixels: the variance estimate is good to about 1.5 %, bound 5 %)."""
-    from mirrorlab.render.sensor import apply_sensor
+    from mirrorlab.scene.sensor import apply_sensor
     from mirrorlab.scene.scene import SensorModel
 
     m = SensorModel(noise=True, full_well_e=8000.0, read_noise_e=3.0, exposure=0.5, bits=16, response="linear")
@@ -205,7 +205,7 @@ def test_sensor_noise_is_a_continuous_function_of_the_radiance():
     relative change moves a pixel only where it sits on a quantisation step (measured 0.04 % of
     the pixels, bound 2 %), and by one grey level at most.  Low means use the
     exact Poisson quantile: P(K = 0) = exp(-mu) (2e5 draws: sampling error 0.001, bound 0.005)."""
-    from mirrorlab.render.sensor import apply_sensor, poisson_quantile
+    from mirrorlab.scene.sensor import apply_sensor, poisson_quantile
     from mirrorlab.scene.scene import SensorModel
 
     g = np.random.default_rng(3)

@@ -242,7 +242,7 @@ def test_calibration_of_the_wrong_rig_rejected(tmp_path):
 @pytest.mark.slow
 def test_small_rendered_distance_experiment(tmp_path):
     """Quarter resolution, 2 distances x 2 repeats: the as-built model measures within 3 %."""
-    from mirrorlab.stereo.experiment import distance_experiment
+    from mirrorlab.experiments import distance_experiment
 
     doc = distance_experiment(OZ, tmp_path, distances_m=(1.0, 2.0), repeats=2, scale=0.25,
                               geometries=("nominal", "nominal-centred", "truth"),
@@ -368,21 +368,16 @@ def test_compiled_triangulation_equals_numpy(truth):
     assert np.max(np.abs(fast[ok] - ref[ok]) / ref[ok]) < 1e-9
 
 
-def test_distance_experiment_refuses_a_calibration_of_another_scale(monkeypatch):
-    """A CALIB.json whose cameras have another size than the experiment's renders (another --scale) is
-    refused before anything is rendered, naming the option, the file and both sizes."""
-    import mirrorlab.stereo.geometry as G
+def test_distance_experiment_refuses_a_calibration_of_another_scale(tmp_path):
+    """A CALIB.json made at another scale than the experiment's renders (another --scale) is refused before
+    anything is rendered, naming the option, the file and both scales."""
+    from mirrorlab.calibrate.calibration import Calibration
     from mirrorlab.errors import InputError
-    from mirrorlab.scene.realise import realise
-    from mirrorlab.scene.scene import load_scene
-    from mirrorlab.stereo.experiment import ExperimentSettings, _experiment_geometries
+    from mirrorlab.experiments import distance_experiment
 
     full = from_scene(OZ, "nominal")                         # stands for a full-resolution calibration
-    monkeypatch.setattr(G, "load_geometry", lambda spec, scene=None, scale=1.0: full)
-    sc = load_scene(OZ)
-    st = ExperimentSettings(geometries=("nominal", "calib-full.json"), scale=0.25)
-    with pytest.raises(InputError, match="--scale 0.25") as e:
-        _experiment_geometries(sc, realise(sc, scale=0.25), st)
-    assert e.value.field == "--geometry" and "calib-full.json" in str(e.value) and "5472x3648" in str(e.value)
-    g = _experiment_geometries(sc, realise(sc, scale=1.0), ExperimentSettings(geometries=("calib-full.json",)))
-    assert set(g) == {"calib-full"}
+    p = Calibration.of_rig(full.model, scale=1.0, scene="ozawa2023-vertical").save(tmp_path / "calib-full.json").path
+    with pytest.raises(InputError, match="made at scale 1, the experiment is asked for --scale 0.25") as e:
+        distance_experiment(OZ, tmp_path / "out", geometries=("nominal", str(p)), scale=0.25, progress=False)
+    assert e.value.field == "data.scale" and "calib-full.json" in str(e.value)
+    assert not (tmp_path / "out").exists()

@@ -203,9 +203,10 @@ class Calibration(DocumentResult):
                              source=self.where)
         return self.rig
 
-    def require_scale(self, scale: float, option: str = "--scale") -> "Calibration":
+    def require_scale(self, scale: float, option: str | None = "--scale") -> "Calibration":
         """Itself, when made at resolution ``scale``; else an :class:`InputError`: its intrinsics are for another
-        resolution.  (A calibration of real images, which records no scale, is taken at its images' own.)"""
+        resolution.  ``option``: the command-line option that asked for ``scale`` (None: it is a dataset's).  (A
+        calibration of real images, which records no scale, is taken at its images' own.)"""
         mine = self.scale
         if mine is None:
             if self.kind == "single":
@@ -213,9 +214,12 @@ class Calibration(DocumentResult):
             raise InputError("the calibration does not say at which scale it was made", field="data.scale",
                              source=self.where)
         if not abs(mine - float(scale)) < _SCALE_TOLERANCE:
-            raise InputError(f"the calibration was made at scale {mine:g}, the experiment is asked for {option} "
-                             f"{float(scale):g}: its intrinsics are for the other resolution (calibrate images rendered "
-                             f"at {float(scale):g}, or pass {option} {mine:g})", field="data.scale", source=self.where)
+            asked = (f"the experiment is asked for {option} {float(scale):g}" if option else
+                     f"the dataset was rendered at scale {float(scale):g}")
+            fix = f"pass {option} {mine:g}" if option else f"use a dataset rendered at {mine:g}"
+            raise InputError(f"the calibration was made at scale {mine:g}, {asked}: its intrinsics are for the other "
+                             f"resolution (calibrate images rendered at {float(scale):g}, or {fix})", field="data.scale",
+                             source=self.where)
         return self
 
     def require_rig(self, cameras, mirrors=None, name: str = "") -> "Calibration":

@@ -14,7 +14,7 @@ from ..geometry.camera import PinholeCamera
 from ..geometry.rig import RigModel
 from ..serialize import read_json
 from ..surfaces.base import Surface, surface_from_dict
-from .format import (DATASET_SCHEMA, TRUTH_SCHEMA, Frame, Manifest, View, ViewTruth, matches_height_field, read_manifest,
+from .format import (TRUTH_SCHEMA, Frame, Manifest, View, ViewTruth, matches_height_field, read_manifest,
                      read_view_truth, sha256)
 
 __all__ = ["Dataset", "open"]
@@ -81,9 +81,79 @@ class Dataset:
 
     def scene(self):
         """The scene as rendered (``scene.json``, self-contained)."""
+        return self._scene
+
+    @cached_property
+    def _scene(self):
         from ..scene.scene import load_scene
 
         return load_scene(self.scene_path)
+
+    # -- images ------------------------------------------------------------------------------------
+    def image(self, view: View) -> np.ndarray:
+        """The digital image of ``view`` at its camera's full size: the PNG it was rendered to, or its one exposure
+        synthesised from its layers (:meth:`exposure`; zero outside the exposure's region)."""
+        if not view.layered:
+            from ..io.images import read_png
+
+            return read_png(self.folder / view.image)
+        img, (x0, y0, w, h) = self.exposure(view)
+        K = self._intrinsics(view.camera)
+        full = np.zeros((K.height, K.width) + img.shape[2:], img.dtype)
+        full[y0:y0 + h, x0:x0 + w] = img
+        return full
+
+    def exposure(self, view: View, label: str | None = None) -> tuple[np.ndarray, tuple[int, int, int, int]]:
+        """``(image, region)``: the digital image of exposure ``label`` of a layered view (None: its only one) over its
+        region ``(x0, y0, w, h)``: its layers pasted in order, through the scene's sensor model and the camera's colour
+        filter, the noise drawn from the exposure's seed (:class:`~.format.Exposure`)."""
+        from ..scene.sensor import apply_sensor
+
+        e = view.exposure(label)
+        x0, y0, w, h = e.region
+        lin = np.zeros((h, w, 3), np.float32)
+        for name in e.layers:
+            layer = view.layer(name)
+            lx, ly, lw, lh = layer.window
+            a = self._layer(layer.file, layer.sha256)
+            if a.shape[:2] != (lh, lw):
+                raise InputError(f"layer {name!r} is {a.shape[1]}x{a.shape[0]} px, its window {lw}x{lh}",
+                                 field=f"frames.views.layers.{name}", source=str(self.manifest_path))
+            xa, ya, xb, yb = max(lx, x0), max(ly, y0), min(lx + lw, x0 + w), min(ly + lh, y0 + h)
+            if xa < xb and ya < yb:
+                lin[ya - y0:yb - y0, xa - x0:xb - x0] = a[ya - ly:yb - ly, xa - lx:xb - lx]
+        sc = self.scene()
+        return apply_sensor(lin, sc.sensor, e.sensor_seed, sc.rig.camera(view.camera).bayer), e.region
+
+    def _layer(self, rel: str, digest: str) -> np.ndarray:
+        """A layer's radiance, read once per dataset value (a shared background is read once for its frames)."""
+        cache = self._layers
+        if rel not in cache:
+            from ..io.images import read_layer_exr
+
+            p = self.folder / rel
+            if not p.is_file() or sha256(p) != digest:
+                raise InputError(f"layer {rel} is missing or differs from the one rendered (checksum); redo the dataset: "
+                                 f"{self.manifest.redo}", field="frames.views.layers", source=str(self.manifest_path))
+            while len(cache) >= 4:          # a few backgrounds of 20 Mpx at most
+                cache.pop(next(iter(cache)))
+            cache[rel] = read_layer_exr(p)
+        return cache[rel]
+
+    @cached_property
+    def _layers(self) -> dict[str, np.ndarray]:
+        return {}
+
+    def _intrinsics(self, camera: str) -> PinholeCamera:
+        return PinholeCamera.from_dict(self.manifest.rig["cameras"][camera]["intrinsics"])
+
+    # -- what consumers found in it ------------------------------------------------------------------
+    def detections(self, name: str, key: str):
+        """The records a detector stored in this dataset under ``name`` (:func:`mirrorlab.dataset.writer.write_detections`)
+        when they were made with ``key`` (the detector's settings and the images' checksums); None otherwise."""
+        from .format import read_detections
+
+        return read_detections(self.folder, name, key)
 
     # -- the rig -----------------------------------------------------------------------------------
     @property
@@ -126,7 +196,7 @@ class Dataset:
     @cached_property
     def _truth_surfaces(self) -> dict[str, Surface]:
         man = self.manifest
-        if man.schema == DATASET_SCHEMA:
+        if man.schema != "mirrorlab.dataset/1":         # /2 on: the float64 truth is stored
             out = {}
             for n in man.mirror_names:
                 rec = man.truth_surfaces.get(n)
@@ -176,6 +246,14 @@ class Dataset:
                 raise InputError(f"schema /1 dataset: mirror {n!r} has a stored height field but its settings say no "
                                  f"deformation; {redo}", field="settings.deform", source=str(self.manifest_path))
         return {n: m.surface for n, m in rr.mirrors.items()}
+
+    def real_rig(self):
+        """The rig exactly as rendered as a :class:`~mirrorlab.scene.realise.RealRig` (for what needs the scene's solids
+        beside the geometry, e.g. the analytic occluders): the stored truth surfaces, poses, intrinsics and lenses, and
+        the scene's camera housings; never re-realised from seeds."""
+        from ..scene.realise import RealRig
+
+        return RealRig.from_stored(self.scene(), self.manifest.rig, self._truth_surfaces)
 
     def as_built_rig(self) -> RigModel:
         """The rig exactly as rendered (world frame): the ground-truth surfaces the folder stores (float64)

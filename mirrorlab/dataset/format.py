@@ -1,4 +1,4 @@
-"""The rendered-dataset format (schema ``mirrorlab.dataset/2``): frozen typed values, one reader, one writer.
+"""The rendered-dataset format (schema ``mirrorlab.dataset/3``): frozen typed values, one reader, one writer.
 
 A dataset folder ``DIR`` holds::
 
@@ -9,9 +9,17 @@ A dataset folder ``DIR`` holds::
     DIR/assets/surface.<m>.exr  the same height field in float32 (for viewers; not the truth)
     DIR/assets/...              render meshes, CAD bodies, textures
     DIR/frames/NNNN/<camera>.png | .exr | .gt.json   (ViewTruth)
+    DIR/frames/NNNN/<camera>.<label>.exr             an experiment's layers (float32 radiance over a window)
+    DIR/detections/<name>.json                        what a detector found in the images, keyed by its settings
+                                                      and the images' checksums (a rerun reuses it)
 
-Only this module reads or writes ``manifest.json`` and ``*.gt.json``.  Schema ``/1`` folders
-(written before the truth surfaces were stored) are read too; their truth is re-derived from their
+An experiment's frames (a scene whose ``[world.sequence]`` gives them: the LED spiral, the laser dots, the
+distance targets) are views of :class:`Layer` s and :class:`Exposure` s instead of a PNG: the digital image is
+synthesised on reading, through the scene's sensor model (:meth:`mirrorlab.dataset.Dataset.exposure`).
+
+Only this module reads or writes ``manifest.json``, ``*.gt.json`` and ``detections/*.json``.  Schema ``/2`` folders
+(before the experiments' layers) read as they are; schema ``/1`` folders (written before the truth surfaces were
+stored) are read too; their truth is re-derived from their
 own scene and settings and checked against the stored float32 height fields (see
 :meth:`mirrorlab.dataset.Dataset.as_built_rig`).
 """
@@ -29,11 +37,16 @@ from ..errors import InputError
 from ..geometry.camera import PinholeCamera
 from ..serialize import read_json, write_json_atomic
 
-__all__ = ["DATASET_SCHEMA", "READABLE_SCHEMAS", "GT_SCHEMA", "TRUTH_SCHEMA", "Settings", "Board", "View", "Frame",
-           "ViewTruth", "Manifest", "read_manifest", "write_manifest", "read_view_truth", "write_view_truth", "sha256"]
+__all__ = ["REGION_CODES", "DATASET_SCHEMA", "READABLE_SCHEMAS", "GT_SCHEMA", "TRUTH_SCHEMA", "Settings", "Board", "Layer", "Exposure", "View",
+           "Frame",
+           "ViewTruth", "Manifest", "read_manifest", "write_manifest", "read_view_truth", "write_view_truth", "sha256",
+           "DETECTIONS_SCHEMA", "detections_path", "read_detections", "write_detections"]
 
-DATASET_SCHEMA = "mirrorlab.dataset/2"
-READABLE_SCHEMAS = ("mirrorlab.dataset/1", DATASET_SCHEMA)
+#: codes of a view's per-pixel region mask (the EXR's ``mask`` channel)
+REGION_CODES = {"nothing": 0, "stereo": 1, "rim": 2, "aperture": 3, "body": 4}
+
+DATASET_SCHEMA = "mirrorlab.dataset/3"
+READABLE_SCHEMAS = ("mirrorlab.dataset/1", "mirrorlab.dataset/2", DATASET_SCHEMA)
 GT_SCHEMA = "mirrorlab.view-gt/1"
 TRUTH_SCHEMA = "mirrorlab.truth-surface/1"
 
@@ -115,22 +128,106 @@ class Board:
         return cls((int(d["pattern"][0]), int(d["pattern"][1])), float(d["square_mm"]))
 
 
+def _window(v: Any) -> tuple[int, int, int, int]:
+    x0, y0, w, h = (int(x) for x in v)
+    return (x0, y0, w, h)
+
+
+@dataclass(frozen=True)
+class Layer:
+    """Linear radiance (RGB, float32 EXR, exactly as rendered) that a view's camera recorded over ``window``
+    ``(x0, y0, w, h)`` of its film, at ``spp`` samples per pixel with render seed ``seed``; ``label`` says what it
+    shows (``background``, ``target``, an LED's name).  Several frames may name one file (a shared background)."""
+
+    label: str
+    file: str
+    window: tuple[int, int, int, int]
+    spp: int
+    seed: int
+    sha256: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"label": self.label, "file": self.file, "window": list(self.window), "spp": self.spp, "seed": self.seed,
+                "sha256": self.sha256}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "Layer":
+        return cls(str(d["label"]), str(d["file"]), _window(d["window"]), int(d["spp"]), int(d["seed"]), str(d["sha256"]))
+
+
+@dataclass(frozen=True)
+class Exposure:
+    """A digital image of a view, synthesised on reading (:meth:`mirrorlab.dataset.Dataset.exposure`): the view's
+    ``layers`` of these labels pasted in order over ``region`` ``(x0, y0, w, h)``, through the scene's sensor model
+    with its noise drawn from ``sensor_seed`` (zero outside ``region``).  Light is linear in what is rendered, so
+    this is the image the camera would have taken; storing radiance instead of digital frames lets frames that
+    differ in a small window share the rest (a 20 Mpx background is rendered and stored once)."""
+
+    label: str
+    layers: tuple[str, ...]
+    region: tuple[int, int, int, int]
+    sensor_seed: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"label": self.label, "layers": list(self.layers), "region": list(self.region),
+                "sensor_seed": self.sensor_seed}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "Exposure":
+        return cls(str(d["label"]), tuple(str(x) for x in d["layers"]), _window(d["region"]), int(d["sensor_seed"]))
+
+
 @dataclass(frozen=True)
 class View:
-    """One rendered image of one frame: file names (relative to the folder) and their checksums."""
+    """One camera's record of one frame: file names (relative to the folder) and their checksums.
+
+    A rendered image (``image``: the sensor's PNG, ``exr``: its linear radiance and maps), or, for an experiment's
+    sequence, ``layers`` of radiance over windows of the film and the ``exposures`` synthesised from them (no
+    ``image`` or ``exr`` then).  ``gt``: the :class:`ViewTruth`."""
 
     camera: str
-    image: str
-    exr: str
+    image: str | None
+    exr: str | None
     gt: str
     n_visible: int = 0
     sha256: Mapping[str, str] = field(default_factory=dict)
     render: Mapping[str, Any] | None = None
     seconds: Mapping[str, float] | None = None
+    layers: tuple[Layer, ...] = ()
+    exposures: tuple[Exposure, ...] = ()
+
+    @property
+    def layered(self) -> bool:
+        """Whether the view is an experiment's layers and exposures (no rendered image)."""
+        return self.image is None
+
+    def layer(self, label: str) -> Layer:
+        for x in self.layers:
+            if x.label == label:
+                return x
+        raise KeyError(f"view {self.camera!r} has no layer {label!r} ({', '.join(x.label for x in self.layers)})")
+
+    def exposure(self, label: str | None = None) -> Exposure:
+        """The exposure ``label`` (None: the only one)."""
+        if label is None:
+            if len(self.exposures) != 1:
+                raise KeyError(f"view {self.camera!r} has {len(self.exposures)} exposures: name one")
+            return self.exposures[0]
+        for e in self.exposures:
+            if e.label == label:
+                return e
+        raise KeyError(f"view {self.camera!r} has no exposure {label!r}")
 
     def to_dict(self) -> dict[str, Any]:
-        d: dict[str, Any] = {"camera": self.camera, "image": self.image, "exr": self.exr, "gt": self.gt,
-                             "n_visible": self.n_visible}
+        d: dict[str, Any] = {"camera": self.camera}
+        if self.image is not None:
+            d["image"] = self.image
+        if self.exr is not None:
+            d["exr"] = self.exr
+        d.update({"gt": self.gt, "n_visible": self.n_visible})
+        if self.layers:
+            d["layers"] = [x.to_dict() for x in self.layers]
+            d["exposures"] = [e.to_dict() for e in self.exposures]
         if self.render is not None:
             d["render"] = dict(self.render)
         if self.seconds is not None:
@@ -140,16 +237,21 @@ class View:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "View":
-        return cls(str(d["camera"]), str(d["image"]), str(d["exr"]), str(d["gt"]), int(d.get("n_visible", 0)),
-                   dict(d.get("sha256", {})), d.get("render"), d.get("seconds"))
+        return cls(str(d["camera"]), None if d.get("image") is None else str(d["image"]),
+                   None if d.get("exr") is None else str(d["exr"]), str(d["gt"]), int(d.get("n_visible", 0)),
+                   dict(d.get("sha256", {})), d.get("render"), d.get("seconds"),
+                   tuple(Layer.from_dict(x) for x in d.get("layers", ())),
+                   tuple(Exposure.from_dict(x) for x in d.get("exposures", ())))
 
     def complete(self, folder: Path) -> bool:
-        """All three files exist and match the checksums recorded when they were written."""
+        """Every file exists and matches the checksum recorded when it was written."""
         if not self.sha256:
             return False
-        for key in ("image", "exr", "gt"):
-            p = folder / getattr(self, key)
-            if not p.is_file() or sha256(p) != self.sha256.get(key):
+        files = [(getattr(self, k), self.sha256.get(k)) for k in ("image", "exr", "gt") if getattr(self, k) is not None]
+        files += [(x.file, x.sha256) for x in self.layers]
+        for rel, digest in files:
+            p = folder / rel
+            if not p.is_file() or sha256(p) != digest:
                 return False
         return True
 
@@ -180,7 +282,7 @@ class Frame:
 class ViewTruth:
     """What the renderer knows about one view (``<camera>.gt.json``): the camera and mirror as built,
     the board's corners (pixels, with the reason where one is not visible), their reflection points,
-    the LEDs' pixels.  Arrays: ``corners_px`` ``(N, 2)`` px and ``reflection_points_world`` ``(N, 3)``
+    the LEDs' pixels, the flat targets' poses (``targets``: per target its fields and ``T_world_target``).  Arrays: ``corners_px`` ``(N, 2)`` px and ``reflection_points_world`` ``(N, 3)``
     mm, NaN where not visible; ``corners_world`` ``(N, 3)`` mm."""
 
     camera: str
@@ -200,6 +302,7 @@ class ViewTruth:
     reflection_points_world: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     region: str = "stereo"
     kind: str = "rig"
+    targets: tuple[Mapping[str, Any], ...] = ()
 
     @property
     def visible(self) -> np.ndarray:
@@ -226,6 +329,8 @@ class ViewTruth:
         if self.kind == "rig":        # a pinhole view has no mirror to reflect in
             d["reflection_points_world"] = [p.tolist() if v and np.all(np.isfinite(p)) else None
                                             for p, v in zip(self.reflection_points_world, vis)]
+        if self.targets:
+            d["targets"] = [dict(t) for t in self.targets]
         return d
 
     @classmethod
@@ -248,7 +353,8 @@ class ViewTruth:
                    board_pattern=None if d.get("board_pattern") is None else tuple(d["board_pattern"]),
                    square_mm=d.get("square_mm"), T_world_board=_opt_array(d.get("T_world_board")),
                    corners_px=px, corners_reason=tuple(d.get("corners_reason") or ()), corners_world=pts("corners_world", 3),
-                   reflection_points_world=refl, region=str(d.get("region", "stereo")), kind=str(d.get("kind", "rig")))
+                   reflection_points_world=refl, region=str(d.get("region", "stereo")), kind=str(d.get("kind", "rig")),
+                   targets=tuple(d.get("targets") or ()))
 
 
 @dataclass(frozen=True, eq=False)
@@ -358,6 +464,32 @@ def read_manifest(folder: str | Path) -> tuple[Path, Manifest]:
 
 def write_manifest(folder: str | Path, manifest: Manifest) -> Path:
     return write_json_atomic(Path(folder) / "manifest.json", manifest.to_dict())
+
+
+DETECTIONS_SCHEMA = "mirrorlab.detections/1"
+
+
+def detections_path(folder: str | Path, name: str) -> Path:
+    return Path(folder) / "detections" / f"{name}.json"
+
+
+def read_detections(folder: str | Path, name: str, key: str) -> Mapping[str, Any] | None:
+    """The records stored under ``name`` when they were made with ``key``; None when there are none or others."""
+    p = detections_path(folder, name)
+    if not p.is_file():
+        return None
+    d = read_json(p)
+    if not isinstance(d, Mapping) or d.get("schema") != DETECTIONS_SCHEMA:
+        raise InputError(f"unsupported schema {d.get('schema') if isinstance(d, Mapping) else d!r} "
+                         f"(expected {DETECTIONS_SCHEMA})", field="schema", source=str(p))
+    return d.get("records") if d.get("key") == key else None
+
+
+def write_detections(folder: str | Path, name: str, key: str, records: Mapping[str, Any]) -> Path:
+    """Store a detector's ``records`` in the dataset under ``name``, with the ``key`` they were made with."""
+    p = detections_path(folder, name)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    return write_json_atomic(p, {"schema": DETECTIONS_SCHEMA, "name": name, "key": key, "records": dict(records)})
 
 
 def read_view_truth(path: str | Path) -> ViewTruth:

@@ -18,7 +18,7 @@ import numpy as np
 from ..atomic import atomic_path
 from ..errors import InputError
 from ..serialize import json_text, read_json, write_json_atomic
-from .format import (TRUTH_SCHEMA, Frame, Manifest, View, ViewTruth, matches_height_field, sha256, write_manifest,
+from .format import (TRUTH_SCHEMA, Frame, Layer, Manifest, View, ViewTruth, matches_height_field, sha256, write_manifest,
                      write_view_truth)
 
 __all__ = ["DatasetWriter", "merge_shards", "SHARD_STATUS"]
@@ -167,6 +167,30 @@ class DatasetWriter:
         v = View(camera, f"{rel}.png", f"{rel}.exr", f"{rel}.gt.json", int(truth.visible.sum()),
                  {x: sha256(self.folder / f"{rel}{ext}") for x, ext in (("image", ".png"), ("exr", ".exr"), ("gt", ".gt.json"))},
                  dict(render_info) if render_info is not None else None, dict(seconds))
+        self.keep_view(v)
+        return v
+
+    def write_layer(self, camera: str, label: str, rgb: np.ndarray, window, spp: int, seed: int,
+                    frame: int | None = None) -> Layer:
+        """A layer of radiance (float32 EXR) of ``camera`` over ``window`` in the current frame's folder (or that of
+        ``frame``, for a layer later frames share)."""
+        from ..io.images import write_layer_exr
+
+        k = self._frames[-1].index if frame is None else int(frame)
+        rel = f"frames/{k:04d}/{camera}.{label}.exr"
+        (self.folder / rel).parent.mkdir(parents=True, exist_ok=True)
+        write_layer_exr(self.folder / rel, rgb, meta={"camera": camera, "frame": str(k), "label": label})
+        return Layer(label, rel, tuple(int(v) for v in window), int(spp), int(seed), sha256(self.folder / rel))
+
+    def write_layered_view(self, camera: str, layers, exposures, truth: ViewTruth,
+                           render_info: Mapping[str, Any] | None, seconds: Mapping[str, float]) -> View:
+        """A view of an experiment's sequence: its ``layers`` (written with :meth:`write_layer`), the ``exposures``
+        synthesised from them on reading, and its truth."""
+        k = self._frames[-1].index
+        rel = f"frames/{k:04d}/{camera}"
+        write_view_truth(self.folder / f"{rel}.gt.json", truth)
+        v = View(camera, None, None, f"{rel}.gt.json", int(truth.visible.sum()), {"gt": sha256(self.folder / f"{rel}.gt.json")},
+                 dict(render_info) if render_info is not None else None, dict(seconds), tuple(layers), tuple(exposures))
         self.keep_view(v)
         return v
 

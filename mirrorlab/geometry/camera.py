@@ -18,7 +18,7 @@ import numpy as np
 from ..errors import InputError
 from ..serialize import dataclass_from_dict, fields_to_dict
 
-__all__ = ["PinholeCamera"]
+__all__ = ["PinholeCamera", "film_window"]
 
 
 @dataclass(frozen=True)
@@ -173,3 +173,21 @@ class PinholeCamera:
     @classmethod
     def from_dict(cls, d: Mapping[str, Any], prefix: str = "camera") -> "PinholeCamera":
         return dataclass_from_dict(cls, d, prefix=prefix, err=InputError)
+
+
+def film_window(px: np.ndarray, width: int, height: int, margin: float) -> tuple[int, int, int, int] | None:
+    """Window ``(x0, y0, w, h)`` of a ``width x height`` film around the finite pixels ``px`` ``(N, 2)``
+    plus ``margin`` px, clipped to the film; None if nothing is left."""
+    px = px[np.all(np.isfinite(px), -1)]
+    if not len(px):
+        return None
+    x0 = int(max(0, np.floor(px[:, 0].min() - margin)))
+    y0 = int(max(0, np.floor(px[:, 1].min() - margin)))
+    x1 = int(min(width, np.ceil(px[:, 0].max() + margin) + 1))
+    y1 = int(min(height, np.ceil(px[:, 1].max() + margin) + 1))
+    if x1 <= x0 or y1 <= y0:
+        return None
+    # sizes in steps of 64 px: each new film size costs a kernel compilation (about 1 s)
+    w = min(width, -(-(x1 - x0) // 64) * 64)
+    h = min(height, -(-(y1 - y0) // 64) * 64)
+    return (min(x0, width - w), min(y0, height - h), w, h)

@@ -12,7 +12,8 @@ import numpy as np
 from ..atomic import atomic_path
 from ..errors import InputError
 
-__all__ = ["IMAGE_EXTENSIONS", "is_image_file", "read_image", "write_png", "read_png", "write_view_exr", "read_view_exr"]
+__all__ = ["IMAGE_EXTENSIONS", "is_image_file", "read_image", "write_png", "read_png", "write_view_exr", "read_view_exr",
+           "write_layer_exr", "read_layer_exr"]
 
 #: File extensions (lower case, with the dot) of the formats ``cv2.imread`` reads: Windows bitmaps,
 #: JPEG, JPEG 2000, PNG, WebP, AVIF, the portable image formats (PBM, PGM, PPM, PXM, PNM), PFM,
@@ -84,6 +85,33 @@ def write_view_exr(path: str | os.PathLike, rgb: np.ndarray, maps: Mapping[str, 
     with atomic_path(path) as tmp, OpenEXR.File(header, ch) as f:
         f.write(str(tmp))
     return path
+
+
+def write_layer_exr(path: str | os.PathLike, rgb: np.ndarray, meta: Mapping[str, str] | None = None) -> Path:
+    """Channels ``R, G, B`` in float32 (linear radiance exactly as rendered: a dataset's layers are read back
+    bit for bit, so an image synthesised from them through the sensor model is the one the renderer made)."""
+    import OpenEXR
+
+    path = Path(path)
+    rgb = np.asarray(rgb)
+    if rgb.ndim != 3 or rgb.shape[2] != 3:
+        raise ValueError(f"a layer is (H, W, 3) RGB, not {rgb.shape}")
+    ch = {c: np.ascontiguousarray(rgb[..., i], dtype=np.float32) for i, c in enumerate("RGB")}
+    header: dict[str, Any] = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage,
+                              "mirrorlab_schema": "mirrorlab.layer-exr/1"}
+    for k, v in (meta or {}).items():
+        header[f"mirrorlab_{k}"] = str(v)
+    with atomic_path(path) as tmp, OpenEXR.File(header, ch) as f:
+        f.write(str(tmp))
+    return path
+
+
+def read_layer_exr(path: str | os.PathLike) -> np.ndarray:
+    """The ``(H, W, 3)`` float32 radiance :func:`write_layer_exr` wrote."""
+    rgb = read_view_exr(path).get("rgb")
+    if rgb is None:
+        raise InputError("no R, G, B channels", source=str(path))
+    return rgb
 
 
 def read_view_exr(path: str | os.PathLike) -> dict[str, np.ndarray]:

@@ -1,14 +1,17 @@
-"""Jud et al.'s LED localisation experiment (Sect. 4, Fig. 11) on renders, through a calibration and the truth.
+"""Jud et al.'s LED localisation experiment (Sect. 4, Fig. 11) as a rendered dataset, through a calibration and the truth.
 
-A satellite's LED is placed at ``N`` positions along a spiral around the camera robot (0.2-1.6 m; the LED 170 mm
-above the floor: on top of the paper's 160 mm sphere, an assumption; the sphere itself is not modelled, so
-nothing of the satellite but its LED is in the images).  What is rendered: the LEDs go into the scene in batches
-of positions at least ``min_separation_deg`` apart in azimuth (one scene load per batch), and for each LED and
-camera only a window of 64 x 64 px around its true image (at the scene's window spp, through the sensor model):
-the detector searches that window, and the rest of the frame holds nothing for it.  Each window is searched by
-:func:`mirrorlab.localise.leds.detect_led`; an LED found by both cameras is triangulated through the calibration
-and through the truth (the as-built rig exactly as rendered); a position seen by only one camera, or not found,
-is a row with the reason.
+The plan (:func:`led_spiral_scene`): a satellite's LED at ``N`` positions along a spiral around the camera robot
+(0.2-1.6 m; the LED 170 mm above the floor: on top of the paper's 160 mm sphere, an assumption; the sphere itself is
+not modelled, so nothing of the satellite but its LED is in the images), in batches of positions at least
+``min_separation_deg`` apart in azimuth: one frame of the scene's ``[world.sequence]`` per batch, each LED seen by
+each camera as a 64 x 64 px window around its true image at the scene's window spp, through the sensor model
+(``mirrorlab render dataset`` renders it: :mod:`mirrorlab.render.sequence`).
+
+The measurement (:func:`localise_leds`): the dataset read with :func:`mirrorlab.dataset.open`, each window searched
+by :func:`mirrorlab.detect.leds.detect_led` (:func:`~.observe.detect_leds`: the detections are kept in the dataset);
+an LED found by both cameras is triangulated through the calibration and through the truth (the as-built rig exactly
+as rendered, :meth:`~mirrorlab.dataset.Dataset.as_built_rig`); a position seen by only one camera, or not found, is a
+row with the reason.
 """
 
 from __future__ import annotations
@@ -16,191 +19,126 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, NamedTuple
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
-from ..serialize import write_json_atomic
-from .leds import bearing_and_radial_error, detect_led, spiral_positions, triangulate
+from ..serialize import DocumentResult, write_json_atomic
+from .leds import bearing_and_radial_error, spiral_positions, triangulate
+from .observe import azimuth_batches, detect_leds, led_frames, open_measurement
 
-__all__ = ["localise_experiment", "open_experiment", "ExperimentSetup",
-           "LOCALISATION_SCHEMA", "JUD_BEARING"]
+__all__ = ["led_spiral_scene", "localise_leds", "LocalisationResult", "LOCALISATION_SCHEMA", "JUD_BEARING",
+           "LED_EXPERIMENT"]
 
 LOCALISATION_SCHEMA = "mirrorlab.localisation/1"
+#: the sequence's name in a dataset's scene
+LED_EXPERIMENT = "led-spiral"
 #: Jud et al. Sect. 4: 50 % of the bearing errors within 0.02 rad, 90 % within 0.04 rad, sd 0.9 deg
 JUD_BEARING = {"p50_rad": 0.02, "p90_rad": 0.04, "sd_rad": math.radians(0.9)}
 DISTANCE_BANDS_MM = ((200.0, 500.0), (500.0, 800.0), (800.0, 1100.0), (1100.0, 1400.0), (1400.0, 1600.0))
 LED_COLOUR = (1.0, 0.05, 0.05)
 
 
-def _batches(X: np.ndarray, centre: np.ndarray, min_sep_deg: float) -> list[list[int]]:
-    """Positions in groups whose azimuths (about ``centre``) are at least ``min_sep_deg`` apart."""
-    az = np.degrees(np.arctan2(X[:, 1] - centre[1], X[:, 0] - centre[0]))
-    left = list(range(len(X)))
-    out = []
-    while left:
-        b: list[int] = []
-        for i in list(left):
-            if all(abs((az[i] - az[j] + 180) % 360 - 180) >= min_sep_deg for j in b):
-                b.append(i)
-                left.remove(i)
-        out.append(b)
-    return out
+def _name(k: int) -> str:
+    return f"emitter-{k}"
 
 
-class ExperimentSetup(NamedTuple):
-    """What every localisation experiment starts from (:func:`open_experiment`)."""
-
-    scene: Any              # the Scene
-    base: Any               # its as-built rig (RealRig) at the experiment's scale
-    model: Any              # the calibration's RigModel, placed in that rig's world
-    doc: Any                # the Calibration
-    placed: str             # how the calibration was placed
-    out: Path               # the output folder (made)
-
-
-def open_experiment(scene, calib: str | Path, out: str | Path, scale: float) -> ExperimentSetup:
-    """The scene, its as-built rig at ``scale``, the calibration (refused when made at another scale:
-    :func:`load_calibration_at_scale`) placed in that rig's world (:func:`place_calibration`), and ``out``, made."""
-    from ..scene.realise import realise
+def led_spiral_scene(scene, *, positions: int = 200, seed: int = 0, min_separation_deg: float = 30.0):
+    """``scene`` (a :class:`~mirrorlab.scene.scene.Scene`, a name or a file) with the LED spiral as its sequence: no
+    board, one frame per batch of positions (see the module)."""
+    from ..errors import InputError
     from ..scene.scene import load_scene
+    from ..scene.world import Sequence
 
-    from ..calibrate.calibration import Calibration
-
+    if positions < 2:
+        raise InputError(f"a spiral needs at least 2 positions, got {positions}", field="--positions")
     sc = load_scene(scene)
-    cal = Calibration.load(calib).require_scale(scale)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    base = realise(sc, scale=scale)
-    model_cal, placed = cal.placed(base.model(nominal=True))
-    return ExperimentSetup(sc, base, model_cal, cal, placed, out)
+    centre = sc.rig.T_world_rig[:3, 3]
+    X = spiral_positions(positions, centre_xy_mm=(centre[0], centre[1]))
+    batches = azimuth_batches(X, centre, min_separation_deg)
+    seq = Sequence(led_frames(X, [LED_COLOUR] * positions, [_name(k) for k in range(positions)], batches, seed),
+                   views="led-windows", window_px=64, region="stereo", experiment=LED_EXPERIMENT,
+                   parameters={"positions": positions, "seed": seed, "min_separation_deg": min_separation_deg,
+                               "led_colour": list(LED_COLOUR), "led_height_mm": 170.0})
+    return dataclasses.replace(sc, world=dataclasses.replace(sc.world, boards=False, leds=(), sequence=seq))
 
 
-def detect_led_windows(sc, X: np.ndarray, colours, batches: list[list[int]], scale: float, seed: int, out: Path,
-                       region: str, cameras, key_doc: dict, say, radius_mm: float | None = None,
-                       intensity: float | None = None, window_px: int = 64, smooth_px: float = 0.0,
-                       spp: int | None = None) -> tuple[dict, dict, dict]:
-    """Emitters at ``X`` ``(N, 3)`` (world, mm; ``colours[k]`` RGB) rendered batch by batch (one scene load per batch),
-    each seen by each of ``cameras`` through ``region`` (``"stereo"`` or ``"rim"``) of its mirror: a ``window_px``
-    window around its true image (at the scene's window spp, through the sensor model), searched by
-    :func:`~mirrorlab.localise.leds.detect_led` for its colour (``smooth_px``: its segmentation's smoothing; ``spp``:
-    the windows' samples per pixel, default the scene's window spp).  Returns per camera the detected and the true pixels
-    ``(N, 2)`` (NaN where none) and the reasons per position.  Kept batch by batch in ``out/detections.json`` (keyed by
-    ``key_doc``, which must hold all that makes the images), so a stopped run resumes and another calibration reuses them."""
-    import hashlib
-    import json
+@dataclass(frozen=True)
+class LocalisationResult(DocumentResult):
+    """The LED experiment (``localisation.json`` is :meth:`to_dict`)."""
 
-    from ..render.assets import prepare_assets
-    from ..render.dataset import RenderSession, check_rig
-    from ..render.sensor import apply_sensor
-    from ..render.truth import led_truth
-    from ..scene.realise import realise
-    from ..scene.world import Led
+    scene: str
+    calibration_model: str
+    found_by_both: int
+    summary: Mapping[str, Any] = field(repr=False, default_factory=dict)
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
 
-    n = len(X)
-    cams = list(cameras)
-    px = {c: np.full((n, 2), np.nan) for c in cams}
-    truth_px = {c: np.full((n, 2), np.nan) for c in cams}
-    reasons: dict[int, list[str]] = {k: [] for k in range(n)}
-    spp = int(spp or sc.render.window_spp)
-    led_kw = {**({} if radius_mm is None else {"radius_mm": float(radius_mm)}),
-              **({} if intensity is None else {"intensity": float(intensity)})}
-    key = hashlib.sha256(json.dumps(key_doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
-    det_path = out / "detections.json"
-    done: set[int] = set()
-    if det_path.is_file():
-        prev = json.loads(det_path.read_text())
-        if prev.get("key") == key:
-            done = set(prev["batches_done"])
-            for c in cams:
-                px[c] = np.array(prev["px"][c], float)
-                truth_px[c] = np.array(prev["truth_px"][c], float)
-            reasons = {int(k): v for k, v in prev["reasons"].items()}
-            say(f"{len(done)} of {len(batches)} batches detected before (detections.json)")
-    for bi, batch in enumerate(batches):
-        if bi in done:
-            continue
-        leds = tuple(Led(name=f"emitter-{k}", position_mm=tuple(float(v) for v in X[k]), colour=tuple(colours[k]), **led_kw)
-                     for k in batch)
-        sb = dataclasses.replace(sc, world=dataclasses.replace(sc.world, leds=leds, boards=False))
-        rr = realise(sb, scale=scale)
-        if bi == 0:
-            check_rig(rr)
-        session = RenderSession(rr, prepare_assets(out, rr, say), seed, None, boards=False)
-        for cam in cams:
-            K = rr.cameras[cam].intrinsics
-            for j, t in enumerate(led_truth(rr, session.renderer, cam)):
-                k = batch[j]
-                p = t.get(f"px_{region}")
-                if p is None:
-                    reasons[k].append(f"{cam}: {t.get(f'reason_{region}')}")
-                    continue
-                truth_px[cam][k] = p
-                w, h = min(window_px, K.width), min(window_px, K.height)
-                x0 = int(np.clip(round(p[0]) - w // 2, 0, K.width - w))
-                y0 = int(np.clip(round(p[1]) - h // 2, 0, K.height - h))
-                s0 = seed * 100003 + k * 7 + cams.index(cam)
-                lin = session.renderer.render(cam, spp=spp, seed=s0, crop=(x0, y0, w, h))
-                img = apply_sensor(lin, sb.sensor, s0 + 1, sb.rig.camera(cam).bayer).astype(float)
-                det = detect_led(img, tuple(colours[k]), smooth_px=smooth_px)
-                if det.found:
-                    px[cam][k] = det.px + [x0, y0]
-                else:
-                    reasons[k].append(f"{cam}: {det.reason}")
-        done.add(bi)
-        write_json_atomic(det_path, {"key": key, "batches_done": sorted(done),
-                                     "px": {c: np.where(np.isfinite(px[c]), px[c], None).tolist() for c in cams},
-                                     "truth_px": {c: np.where(np.isfinite(truth_px[c]), truth_px[c], None).tolist() for c in cams},
-                                     "reasons": {str(k): v for k, v in reasons.items()}})
-        say(f"batch {bi + 1}/{len(batches)}: {len(batch)} emitters")
-    return px, truth_px, reasons
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "LocalisationResult":
+        return cls(str(d["scene"]), str(d.get("calibration_model") or ""), int(d["found_by_both"]), dict(d["summary"]),
+                   dict(d))
+
+    def summary_lines(self) -> list[str]:
+        """What the command line prints: the bearing and far radial errors through the calibration, within its
+        support and through the truth, beside Jud et al.'s."""
+        S, jud = self.summary, self.document["jud2014"]
+        out = []
+        for name, s in (("calibration", S), ("within its support", S["within_support"]), ("truth", S["truth"])):
+            if s is None:
+                continue
+            if s["n"] <= 1:
+                out.append(f"{name}: fewer than 2 positions found by both cameras")
+                continue
+            b, far = s["bearing_error_rad"], s["radial_error_pct"][-1]
+            out.append(f"{name}: {s['n']} positions; bearing error p50 {b['p50']:.4f} rad, p90 {b['p90']:.4f} rad, "
+                       f"sd {b['sd']:.4f} rad (Jud et al.: 0.02, 0.04, {jud['sd_rad']:.4f}); radial at "
+                       f"{far['band_mm'][0] / 1000:g}-{far['band_mm'][1] / 1000:g} m: bias {far['bias_pct']} %, "
+                       f"sd {far['sd_pct']} %")
+        return out + [S["support"]]
 
 
-def localise_experiment(scene, calib: str | Path, out: str | Path, positions: int = 200, seed: int = 0,
-                        scale: float = 1.0, min_separation_deg: float = 30.0,
-                        echo: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run the experiment into ``out`` (``localisation.json``, ``localisation.png``); returns the document."""
-    from ..calibrate.support import DEFAULT_MAX_GAP_DEG, corner_support
+def localise_leds(dataset, calibration, out: str | Path, echo: Callable[[str], None] | None = None) -> LocalisationResult:
+    """Measure the LED spiral of ``dataset`` (a folder rendered from :func:`led_spiral_scene`, or its
+    :class:`~mirrorlab.dataset.Dataset`) through ``calibration`` (a CALIB.json or a
+    :class:`~mirrorlab.calibrate.calibration.Calibration`) and the truth, into ``out`` (``localisation.json``,
+    ``localisation.png``)."""
+    from ..calibrate.support import DEFAULT_MAX_GAP_DEG
 
     say = echo or (lambda m: None)
     t0 = time.perf_counter()
-    sc, base, model_cal, doc, placed, out = open_experiment(scene, calib, out, scale)
-    centre = base.T_world_rig[:3, 3]
-    X = spiral_positions(positions, centre_xy_mm=(centre[0], centre[1]))
-    batches = _batches(X, centre, min_separation_deg)
-    say(f"{positions} positions in {len(batches)} batches (LEDs at least {min_separation_deg:g} deg apart in azimuth)")
-    cams = list(base.cameras)
-    px, truth_px, reasons = detect_led_windows(sc, X, [LED_COLOUR] * positions, batches, scale, seed, out, "stereo",
-                                               cams, {"scene": sc.to_dict(), "positions": positions, "seed": seed,
-                                                      "scale": scale, "sep": min_separation_deg, "colour": LED_COLOUR}, say)
+    m = open_measurement(dataset, calibration)
+    ds, cal, model_cal = m.dataset, m.calibration, m.model
+    seq = ds.scene().world.sequence
+    pars = dict(seq.parameters) if seq is not None else {}
+    positions = int(pars.get("positions", 0))
+    if seq is None or seq.experiment != LED_EXPERIMENT:
+        from ..errors import InputError
+
+        raise InputError(f"not an LED spiral's dataset (its sequence is {getattr(seq, 'experiment', None)!r})",
+                         field="world.sequence.experiment", source=str(ds.scene_path))
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    obs = detect_leds(ds, [_name(k) for k in range(positions)], echo=say)
+    X, px, cams = obs.X_world, obs.px, list(obs.cameras)
+    centre = m.T_world_rig[:3, 3]
     both = np.all(np.isfinite(px[cams[0]]), 1) & np.all(np.isfinite(px[cams[1]]), 1)
-    model_truth = base.model()
-    rows = []
     results: dict[str, Any] = {}
-    for name, model in (("calibration", model_cal), ("truth", model_truth)):
+    for name, model in (("calibration", model_cal), ("truth", m.truth)):
         Xm = np.full((positions, 3), np.nan)
         if both.any():
             Xm[both], _ = triangulate(model, {c: px[c][both] for c in cams}, cameras=tuple(cams))
-        eb, er = bearing_and_radial_error(X, Xm, base.T_world_rig)
+        eb, er = bearing_and_radial_error(X, Xm, m.T_world_rig)
         results[name] = (Xm, eb, er)
     rho = np.hypot(X[:, 0] - centre[0], X[:, 1] - centre[1])
-    for k in range(positions):
-        row: dict[str, Any] = {"index": k, "true_mm": X[k].tolist(), "range_mm": float(rho[k]),
-                               "px": {c: (None if not np.all(np.isfinite(px[c][k])) else px[c][k].tolist()) for c in cams},
-                               "px_error": {c: (None if not (np.all(np.isfinite(px[c][k])) and np.all(np.isfinite(truth_px[c][k])))
-                                                else float(np.hypot(*(px[c][k] - truth_px[c][k])))) for c in cams},
-                               "reasons": reasons[k] or None}
-        for name, (Xm, eb, er) in results.items():
-            row[name] = None if not both[k] else {"measured_mm": Xm[k].tolist(), "bearing_error_rad": float(eb[k]),
-                                                  "radial_error_pct": float(er[k])}
-        rows.append(row)
+    rows = _rows(obs, results, both, rho)
     # the calibration's support: pixels within its corners' radii and azimuths (calibrate/support.py); a position
     # outside it in either camera is measured through an extrapolated part of the model
     sup = np.ones(positions, bool)
     sup_known = True
     for c in cams:
-        ok = corner_support(doc.corners(c), model_cal, c, px[c])
+        ok = cal.support(c, px[c])
         if ok is None:
             sup_known = False
         else:
@@ -215,9 +153,10 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
                            f"calibration corners' radii and {DEFAULT_MAX_GAP_DEG:g} deg of their azimuths in both cameras"
                            if sup_known else "the calibration keeps no corners: its support is unknown")}
     pe = np.array([r["px_error"][c] for r in rows for c in cams if r["px_error"][c] is not None])
-    doc_out = {"schema": LOCALISATION_SCHEMA, "scene": sc.name, "calibration": str(calib), "calibration_model": doc.model,
-               "scale": scale, "seed": seed, "positions": positions, "found_by_both": int(both.sum()),
-               "calibration_placed": placed,
+    doc_out = {"schema": LOCALISATION_SCHEMA, "scene": ds.scene_name, "calibration": cal.where,
+               "calibration_model": cal.model, "dataset": str(ds.folder),
+               "scale": ds.scale, "seed": pars.get("seed"), "positions": positions, "found_by_both": int(both.sum()),
+               "calibration_placed": m.placed,
                "led_centroid_error_px": {"mean": float(pe.mean()) if pe.size else None,
                                          "p90": float(np.percentile(pe, 90)) if pe.size else None},
                "summary": summary, "jud2014": JUD_BEARING, "rows": rows,
@@ -226,8 +165,25 @@ def localise_experiment(scene, calib: str | Path, out: str | Path, positions: in
                                "spiral": "Archimedean, 3 turns, 0.2 to 1.6 m from the rig axis"},
                "seconds": time.perf_counter() - t0}
     write_json_atomic(out / "localisation.json", doc_out)
-    _plot(out / "localisation.png", X, results, both, rho, sc.name)
-    return doc_out
+    _plot(out / "localisation.png", X, results, both, rho, ds.scene_name or "")
+    return LocalisationResult.from_dict(doc_out)
+
+
+def _rows(obs, results: Mapping[str, Any], both: np.ndarray, rho: np.ndarray) -> list[dict[str, Any]]:
+    """One row of ``localisation.json`` per position: true and measured, pixels and their errors, reasons."""
+    px, tpx, cams = obs.px, obs.truth_px, obs.cameras
+    rows = []
+    for k in range(len(obs.names)):
+        row: dict[str, Any] = {"index": k, "true_mm": obs.X_world[k].tolist(), "range_mm": float(rho[k]),
+                               "px": {c: (None if not np.all(np.isfinite(px[c][k])) else px[c][k].tolist()) for c in cams},
+                               "px_error": {c: (None if not (np.all(np.isfinite(px[c][k])) and np.all(np.isfinite(tpx[c][k])))
+                                                else float(np.hypot(*(px[c][k] - tpx[c][k])))) for c in cams},
+                               "reasons": list(obs.reasons.get(k, ())) or None}
+        for name, (Xm, eb, er) in results.items():
+            row[name] = None if not both[k] else {"measured_mm": Xm[k].tolist(), "bearing_error_rad": float(eb[k]),
+                                                  "radial_error_pct": float(er[k])}
+        rows.append(row)
+    return rows
 
 
 def _summary(eb: np.ndarray, er: np.ndarray, rho: np.ndarray) -> dict[str, Any]:

@@ -25,19 +25,25 @@ Units mm, rad, px.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from ..errors import InputError
 from ..frames import apply_T
-from ..serialize import write_json_atomic
-from .experiment import _batches, detect_led_windows, open_experiment
+from ..serialize import DocumentResult, write_json_atomic
+from .observe import azimuth_batches, detect_leds, led_frames, open_measurement
 
-__all__ = ["laser_experiment", "LASER_SCHEMA", "floor_points", "fit_rim", "GREEN", "RED"]
+__all__ = ["laser_scene", "laser_measure", "LaserResult", "LASER_SCHEMA", "LASER_EXPERIMENT", "floor_points", "fit_rim",
+           "GREEN", "RED"]
+
+#: the sequence's name in a dataset's scene
+LASER_EXPERIMENT = "laser-dots"
 
 LASER_SCHEMA = "mirrorlab.laser/1"
 GREEN = (0.05, 1.0, 0.05)
@@ -63,12 +69,13 @@ RIM_FIT_STEPS = 300
 TARGET_ERROR_MM, TARGET_OUT_TO_MM = 3.0, 300.0
 
 
-def floor_camera(rr) -> str:
-    """The camera that sees the floor through an inner rim: its mirror faces down and has a rim."""
-    for name, c in rr.cameras.items():
-        m = rr.mirrors[c.mirror]
-        if m.r_rim is not None and m.T_world_mirror[2, 2] < 0:
-            return name
+def floor_camera(model, designs) -> str:
+    """The camera that sees the floor through an inner rim: its mirror faces down and has a rim (``model``: a
+    world-frame :class:`~mirrorlab.geometry.rig.RigModel`; ``designs``: each mirror's design by name)."""
+    for c in model.camera_names:
+        m = model.mirror_names[model.mirror_of(c)]
+        if designs[m].profile.has_rim and model.T_world_mirror(m)[2, 2] < 0:
+            return c
     raise InputError("no camera views a downward-facing mirror with an inner rim: no monocular floor view",
                      field="rig.mirrors")
 
@@ -183,59 +190,139 @@ def _ring(d_from_body: np.ndarray, n_az: int, body_r: float, centre: np.ndarray,
     return np.array(rows)
 
 
-def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, scale: float = 1.0,
-                     body_diameter_mm: float = 250.0, max_distance_mm: float = 300.0, step_mm: float = 15.0,
-                     azimuths: int = 6, target_azimuths: int = 24, spp: int = DOT_SPP, fit_steps: int = RIM_FIT_STEPS,
-                     echo: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run the experiment into ``out`` (``laser.json``, ``laser.png``, ``rim.calib.json``); returns the document.
-    ``spp``: the dot windows' samples per pixel (:data:`DOT_SPP`); ``fit_steps``: the rim fit's most evaluations
-    (:data:`RIM_FIT_STEPS`); fewer of either only for a quick check."""
+def _rings(centre, body_diameter_mm: float, max_distance_mm: float, step_mm: float, azimuths: int,
+           target_azimuths: int) -> tuple[np.ndarray, np.ndarray]:
+    """The test dots (rings ``step_mm`` apart out to ``max_distance_mm`` from the body) and the floor target's dots
+    (rings between them): rows ``(distance from the body, azimuth rad, x, y, z)``."""
+    body_r = 0.5 * body_diameter_mm
+    d_test = np.arange(0.0, max_distance_mm + 1e-9, step_mm)
+    d_target = np.arange(0.5 * step_mm, max_distance_mm, 2 * step_mm)
+    return (_ring(d_test, azimuths, body_r, centre, 15.0, DOT_RADIUS_MM),
+            _ring(d_target, target_azimuths, body_r, centre, 0.0, DOT_RADIUS_MM))
+
+
+def _names(what: str, n: int) -> list[str]:
+    return [f"{what}-{k}" for k in range(n)]
+
+
+def laser_scene(scene, *, seed: int = 0, body_diameter_mm: float = 250.0, max_distance_mm: float = 300.0,
+                step_mm: float = 15.0, azimuths: int = 6, target_azimuths: int = 24, spp: int = DOT_SPP):
+    """``scene`` with the laser dots as its sequence: the floor target's blue dots (render seeds from ``seed + 7919``)
+    and the green and red test dots (from ``seed``), each in batches :data:`BATCH_SEPARATION_DEG` apart in azimuth,
+    seen by the floor camera through its mirror's inner rim in windows of 48 px at ``spp``."""
+    from ..scene.realise import realise
+    from ..scene.scene import load_scene
+    from ..scene.world import Sequence
+
+    for name, v in (("--max-distance-mm", max_distance_mm), ("--step-mm", step_mm), ("--body-diameter-mm", body_diameter_mm)):
+        if not v > 0:
+            raise InputError(f"must be > 0, got {v:g}", field=name)
+    sc = load_scene(scene)
+    nominal = realise(sc, deform=False, assembly=False)
+    cam = floor_camera(nominal.model(nominal=True), {n: m.design for n, m in nominal.mirrors.items()})
+    centre = sc.rig.T_world_rig[:3, 3]
+    test, target = _rings(centre, body_diameter_mm, max_distance_mm, step_mm, azimuths, target_azimuths)
+    frames = ()
+    for what, P, cols, s in (("target", target, [TARGET_COLOUR] * len(target), seed + 7919),
+                             ("dot", test, [GREEN if k % 2 == 0 else RED for k in range(len(test))], seed)):
+        X = P[:, 2:5]
+        frames += led_frames(X, cols, _names(what, len(P)), azimuth_batches(X, centre, BATCH_SEPARATION_DEG), s,
+                             radius_mm=DOT_RADIUS_MM, intensity=DOT_INTENSITY)
+    seq = Sequence(frames, views="led-windows", cameras=(cam,), window_px=48, region="rim", spp=int(spp),
+                   experiment=LASER_EXPERIMENT,
+                   parameters={"seed": seed, "body_diameter_mm": body_diameter_mm, "max_distance_mm": max_distance_mm,
+                               "step_mm": step_mm, "azimuths": azimuths, "target_azimuths": target_azimuths,
+                               "spp": int(spp), "dot_radius_mm": DOT_RADIUS_MM, "dot_intensity": DOT_INTENSITY})
+    return dataclasses.replace(sc, world=dataclasses.replace(sc.world, boards=False, leds=(), sequence=seq))
+
+
+@dataclass(frozen=True)
+class LaserResult(DocumentResult):
+    """The laser-dot experiment (``laser.json`` is :meth:`to_dict`)."""
+
+    scene: str
+    detected: int
+    in_view: int
+    target_met: bool
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "LaserResult":
+        return cls(str(d["scene"]), int(d["detected"]), int(d["in_view"]), bool(d["target"]["met"]), dict(d))
+
+    def summary_lines(self) -> list[str]:
+        d = self.document
+        rim = d["rim_calibration"]
+        t = d["target"]
+        return ["rim calibration: " + (rim.get("failed") or f"{rim['dots']} target dots, floor rms {rim['rms_mm']:.2f} mm"),
+                f"{d['detected']} of {d['in_view']} dots in the rim view detected ({d['dots']} placed); nearest in view "
+                f"{d['nearest_in_view_mm']} mm, nearest detected {d['nearest_detected_mm']} mm from the body",
+                f"floor position error out to {t['out_to_mm']:g} mm through the calibration: max {t['measured_max_mm']}, "
+                f"p95 {t['measured_p95_mm']} mm (target <= {t['error_mm_max']:g}: {'met' if t['met'] else 'NOT met'})"]
+
+
+def laser_measure(dataset, calibration, out: str | Path, fit_steps: int = RIM_FIT_STEPS,
+                  echo: Callable[[str], None] | None = None) -> LaserResult:
+    """Measure the laser dots of ``dataset`` (rendered from :func:`laser_scene`) through ``calibration`` and the truth
+    into ``out`` (``laser.json``, ``laser.png``, ``rim.calib.json``).  ``fit_steps``: the rim fit's most evaluations
+    (:data:`RIM_FIT_STEPS`; fewer only for a quick check)."""
     say = echo or (lambda m: None)
     t0 = time.perf_counter()
-    sc, base, model_cal, doc, placed, out = open_experiment(scene, calib, out, scale)
-    cam = floor_camera(base)
-    mir = base.mirrors[base.cameras[cam].mirror]
-    centre = base.T_world_rig[:3, 3]
-    body_r = 0.5 * body_diameter_mm
+    m = open_measurement(dataset, calibration)
+    ds, cal, model_cal, truth = m.dataset, m.calibration, m.model, m.truth
+    seq = ds.scene().world.sequence
+    if seq is None or seq.experiment != LASER_EXPERIMENT:
+        raise InputError(f"not a laser-dot dataset (its sequence is {getattr(seq, 'experiment', None)!r})",
+                         field="world.sequence.experiment", source=str(ds.scene_path))
+    p = seq.parameters
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cam = seq.cameras[0]
+    mir = truth.mirror_names[truth.mirror_of(cam)]
+    design = ds.designs[mir]
+    centre = m.T_world_rig[:3, 3]
+    body_r = 0.5 * float(p["body_diameter_mm"])
     h = DOT_RADIUS_MM
-    # the test dots (green and red in turn) and the floor target (blue), on rings about the robot
-    d_test = np.arange(0.0, max_distance_mm + 1e-9, step_mm)
-    test = _ring(d_test, azimuths, body_r, centre, 15.0, h)
-    d_target = np.arange(0.5 * step_mm, max_distance_mm, 2 * step_mm)
-    target = _ring(d_target, target_azimuths, body_r, centre, 0.0, h)
-    colours = [GREEN if k % 2 == 0 else RED for k in range(len(test))]
-    say(f"{len(target)} floor-target dots and {len(test)} laser dots, {d_test[0]:g}-{d_test[-1]:g} mm from the "
-        f"{body_diameter_mm:g} mm body, seen by camera {cam!r} through mirror {base.cameras[cam].mirror!r}'s inner rim")
-    key = {"scene": sc.to_dict(), "seed": seed, "scale": scale, "body": body_diameter_mm, "dot_radius": DOT_RADIUS_MM,
-           "dot_intensity": DOT_INTENSITY, "smooth_px": SMOOTH_PX * scale, "spp": int(spp)}
-    runs = {}
-    for what, P, cols, s in (("target", target, [TARGET_COLOUR] * len(target), seed + 7919), ("test", test, colours, seed)):
-        X = np.column_stack([P[:, 2], P[:, 3], P[:, 4]])
-        sub = out / what
-        sub.mkdir(exist_ok=True)
-        px, tpx, why = detect_led_windows(sc, X, cols, _batches(X, centre, BATCH_SEPARATION_DEG),
-                                          scale, s, sub, "rim", [cam], {**key, "what": what, "X": X.round(6).tolist()},
-                                          say, radius_mm=DOT_RADIUS_MM, intensity=DOT_INTENSITY,
-                                          window_px=48, smooth_px=SMOOTH_PX * scale, spp=int(spp))
-        runs[what] = (P, X, px[cam], tpx[cam], why)
+    test, target = _rings(centre, float(p["body_diameter_mm"]), float(p["max_distance_mm"]), float(p["step_mm"]),
+                          int(p["azimuths"]), int(p["target_azimuths"]))
+    say(f"{len(target)} floor-target dots and {len(test)} laser dots, {test[0, 0]:g}-{test[-1, 0]:g} mm from the "
+        f"{float(p['body_diameter_mm']):g} mm body, seen by camera {cam!r} through mirror {mir!r}'s inner rim")
+    names_t, names_d = _names("target", len(target)), _names("dot", len(test))
+    obs = detect_leds(ds, names_t + names_d, smooth_px=SMOOTH_PX * ds.scale, echo=say)
+    tgt, dots = obs.subset(names_t), obs.subset(names_d)
     # the rim, calibrated from the target
-    P, X, px_t, _, _ = runs["target"]
     try:
-        rim, rim_fit = fit_rim(model_cal, cam, mir.design, px_t, X[:, :2], h, max_steps=fit_steps)
-        rim_doc = {"schema": "mirrorlab.rim-calibration/1", "calibration": str(calib), "placed": placed, **rim_fit}
+        rim, rim_fit = fit_rim(model_cal, cam, design, tgt.px[cam], tgt.X_world[:, :2], h, max_steps=fit_steps)
+        rim_doc = {"schema": "mirrorlab.rim-calibration/1", "calibration": cal.where, "placed": m.placed, **rim_fit}
     except ValueError as e:
-        rim, rim_doc = None, {"schema": "mirrorlab.rim-calibration/1", "calibration": str(calib), "failed": str(e)}
+        rim, rim_doc = None, {"schema": "mirrorlab.rim-calibration/1", "calibration": cal.where, "failed": str(e)}
     write_json_atomic(out / "rim.calib.json", rim_doc)
     # the test dots through the fitted rim and through the truth
-    P, X, px, tpx, why = runs["test"]
-    ci = model_cal.camera_index(cam)
-    mi = model_cal.mirror_of(ci)
-    F_truth = floor_points(mir.surface, base.cameras[cam].intrinsics, base.T_mirror_cam(cam), mir.T_world_mirror, px, h,
-                           mir.r_rim)
+    P, X, px, tpx = test, dots.X_world, dots.px[cam], dots.truth_px[cam]
+    ti, mi = truth.camera_index(cam), truth.mirror_index(mir)
+    prof = design.profile
+    F_truth = floor_points(truth.surfaces[mi], truth.intrinsics[ti], truth.T_mirror_cam(cam), truth.T_world_mirror(mi),
+                           px, h, (prof.aperture_radius, prof.rim_junction_radius))
     F_cal = np.full((len(P), 2), np.nan)
     if rim is not None:
-        T_rc, T_wr = rim_frame(model_cal.T_mirror_cam(ci), model_cal.T_world_mirror(mi), rim_doc["offset_xy_mm"])
+        ci = model_cal.camera_index(cam)
+        T_rc, T_wr = rim_frame(model_cal.T_mirror_cam(ci), model_cal.T_world_mirror(model_cal.mirror_of(ci)),
+                               rim_doc["offset_xy_mm"])
         F_cal = floor_points(rim, model_cal.intrinsics[ci], T_rc, T_wr, px, h, tuple(rim_doc["r_range_mm"]))
+    d = _laser_document(ds, cal, m.placed, cam, mir, p, rim, rim_doc, P, X, px, tpx, F_cal, F_truth, dots.reasons)
+    d["seconds"] = time.perf_counter() - t0
+    write_json_atomic(out / "laser.json", d)
+    _plot(out / "laser.png", d, P, X, F_cal, F_truth, centre, body_r)
+    return LaserResult.from_dict(d)
+
+
+def _laser_document(ds, cal, placed: str, cam: str, mir: str, p, rim, rim_doc, P, X, px, tpx, F_cal, F_truth,
+                    why) -> dict[str, Any]:
+    """``laser.json`` (without its ``seconds``): the dots' rows, the bands, the target."""
+    max_distance_mm, step_mm = float(p["max_distance_mm"]), float(p["step_mm"])
+    body_diameter_mm = float(p["body_diameter_mm"])
+    body_r = 0.5 * body_diameter_mm
+    colours = [GREEN if k % 2 == 0 else RED for k in range(len(P))]
     e_truth = np.linalg.norm(F_truth - X[:, :2], axis=1)
     e_cal = np.linalg.norm(F_cal - X[:, :2], axis=1)
     e_px = np.linalg.norm(px - tpx, axis=1)
@@ -248,9 +335,10 @@ def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
                      "px": px[k].tolist() if found else None, "px_error": float(e_px[k]) if found and seen else None,
                      "floor_error_mm": {"calibration": None if not np.isfinite(e_cal[k]) else float(e_cal[k]),
                                         "truth": None if not np.isfinite(e_truth[k]) else float(e_truth[k])},
-                     "reasons": (why[k] + ([] if not found or np.isfinite(e_cal[k]) else
-                                           ["the calibrated rim gives this pixel no floor point (outside its fitted "
-                                            "radii)" if rim is not None else "no rim calibration"])) or None})
+                     "reasons": (list(why.get(k, ())) + ([] if not found or np.isfinite(e_cal[k]) else
+                                                        ["the calibrated rim gives this pixel no floor point (outside its "
+                                                         "fitted radii)" if rim is not None else "no rim calibration"]))
+                     or None})
     bands = []
     edges = np.arange(0.0, max_distance_mm + step_mm, 2 * step_mm)
     for lo, hi in zip(edges[:-1], edges[1:]):
@@ -263,32 +351,29 @@ def laser_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
                       "floor_error_mm": {"calibration": _stats(ec), "truth": _stats(et)}})
     seen_all = np.all(np.isfinite(tpx), 1)
     det_all = np.all(np.isfinite(px), 1)
-    nearest_seen = float(P[seen_all, 0].min()) if seen_all.any() else None
-    nearest_det = float(P[det_all, 0].min()) if det_all.any() else None
     within = det_all & (P[:, 0] <= TARGET_OUT_TO_MM)
     inside = within & np.isfinite(e_cal)
     worst = float(np.max(e_cal[inside])) if inside.any() else None
-    p95 = float(np.percentile(e_cal[inside], 95)) if inside.any() else None
-    median = float(np.median(e_cal[inside])) if inside.any() else None
-    d = {"schema": LASER_SCHEMA, "scene": sc.name, "calibration": str(calib), "calibration_model": doc.model,
-         "calibration_placed": placed, "scale": scale, "seed": seed, "spp": int(spp), "camera": cam, "mirror": base.cameras[cam].mirror,
-         "assumptions": {"body": f"Jud et al.'s {body_diameter_mm:g} mm acrylic sphere, taken as perfectly clear and not "
-                                 f"rendered; distances from its outline, {body_r:g} mm from the rig axis",
-                         "dot": f"a glowing sphere of {DOT_RADIUS_MM} mm radius resting on the floor, radiance {DOT_INTENSITY:g} "
-                                "(the LEDs': 4); green and red",
-                         "floor": "the world's z = 0, known from the mounting; the calibration placed by " + placed},
-         "rim_calibration": rim_doc,
-         "nearest_in_view_mm": nearest_seen, "nearest_detected_mm": nearest_det,
-         "detected": int(det_all.sum()), "in_view": int(seen_all.sum()), "dots": len(P),
-         "px_error": _stats(e_px[det_all & seen_all]),
-         "target": {"error_mm_max": TARGET_ERROR_MM, "out_to_mm": TARGET_OUT_TO_MM, "detected": int(within.sum()),
-                    "placed": int(inside.sum()), "measured_median_mm": median, "measured_max_mm": worst,
-                    "measured_p95_mm": p95,
-                    "met": (worst is not None and worst <= TARGET_ERROR_MM and int(inside.sum()) == int(within.sum()))},
-         "bands": bands, "rows": rows, "seconds": time.perf_counter() - t0}
-    write_json_atomic(out / "laser.json", d)
-    _plot(out / "laser.png", d, P, X, F_cal, F_truth, centre, body_r)
-    return d
+    return {"schema": LASER_SCHEMA, "scene": ds.scene_name, "calibration": cal.where, "calibration_model": cal.model,
+            "dataset": str(ds.folder), "calibration_placed": placed, "scale": ds.scale, "seed": p.get("seed"),
+            "spp": int(p["spp"]), "camera": cam, "mirror": mir,
+            "assumptions": {"body": f"Jud et al.'s {body_diameter_mm:g} mm acrylic sphere, taken as perfectly clear and not "
+                                    f"rendered; distances from its outline, {body_r:g} mm from the rig axis",
+                            "dot": f"a glowing sphere of {DOT_RADIUS_MM} mm radius resting on the floor, radiance "
+                                   f"{DOT_INTENSITY:g} (the LEDs': 4); green and red",
+                            "floor": "the world's z = 0, known from the mounting; the calibration placed by " + placed},
+            "rim_calibration": rim_doc,
+            "nearest_in_view_mm": float(P[seen_all, 0].min()) if seen_all.any() else None,
+            "nearest_detected_mm": float(P[det_all, 0].min()) if det_all.any() else None,
+            "detected": int(det_all.sum()), "in_view": int(seen_all.sum()), "dots": len(P),
+            "px_error": _stats(e_px[det_all & seen_all]),
+            "target": {"error_mm_max": TARGET_ERROR_MM, "out_to_mm": TARGET_OUT_TO_MM, "detected": int(within.sum()),
+                       "placed": int(inside.sum()),
+                       "measured_median_mm": float(np.median(e_cal[inside])) if inside.any() else None,
+                       "measured_max_mm": worst,
+                       "measured_p95_mm": float(np.percentile(e_cal[inside], 95)) if inside.any() else None,
+                       "met": (worst is not None and worst <= TARGET_ERROR_MM and int(inside.sum()) == int(within.sum()))},
+            "bands": bands, "rows": rows}
 
 
 def _stats(e: np.ndarray) -> dict[str, Any] | None:

@@ -15,19 +15,19 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from ..errors import InputError
-from ..serialize import write_json_atomic
+from ..serialize import DocumentResult, write_json_atomic
 from .ekf import OdometryNoise, wrap_angle
-from .experiment import open_experiment
 from .fixes import PixelFixes
 from .track import DEFAULT_WAYPOINTS_MM, TrackSettings, consistency, simulate_tracking
 
-__all__ = ["track_experiment", "TRACK_SCHEMA", "TRACK_TARGETS", "DEFAULT_CENTROID_SIGMA_PX"]
+__all__ = ["track_experiment", "TrackingResult", "TRACK_SCHEMA", "TRACK_TARGETS", "DEFAULT_CENTROID_SIGMA_PX"]
 
 TRACK_SCHEMA = "mirrorlab.track/1"
 #: the issue's targets: heading RMSE after the first 2 s of motion, filtered against raw position RMSE at 1-1.6 m
@@ -56,22 +56,33 @@ def _centroid_sigma(localisation: str | Path | None, scale: float) -> tuple[floa
     return float(np.sqrt(np.mean(e ** 2) / 2.0)), f"from {localisation}: rms {np.sqrt(np.mean(e ** 2)):.3f} px over {len(e)} centroids, per axis / sqrt 2"
 
 
-def track_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, scale: float = 1.0, runs: int = 20,
-                     localisation: str | Path | None = None, settings: TrackSettings | None = None,
-                     echo: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run the tracking into ``out`` (``track.json``, ``track.png``); returns the document."""
+def track_experiment(dataset, calibration, out: str | Path, *, seed: int = 0, runs: int = 20,
+                     localisation: str | Path | None = None, speed_mm_s: float = 100.0,
+                     odometry: OdometryNoise | None = None, echo: Callable[[str], None] | None = None) -> "TrackingResult":
+    """Run the tracking into ``out`` (``track.json``, ``track.png``).  ``dataset``: a rendered dataset of the rig (the
+    LED spiral's, say) whose truth the fixes are projected through; ``calibration``: a CALIB.json or a
+    :class:`~mirrorlab.calibrate.calibration.Calibration` of it at its scale; the satellite drives
+    :data:`~.track.DEFAULT_WAYPOINTS_MM` about the rig axis at ``speed_mm_s`` with ``odometry`` noise (default
+    :class:`~.ekf.OdometryNoise`)."""
+    from .observe import open_measurement
+
     say = echo or (lambda m: None)
     t0 = time.perf_counter()
     if runs < 2:
         raise InputError("the consistency check needs at least 2 runs", field="--runs")
-    sigma_px, sigma_from = _centroid_sigma(localisation, scale)
-    sc, base, model_cal, doc, placed, out = open_experiment(scene, calib, out, scale)
-    fixes = PixelFixes(base, model_cal, sigma_px, calibration_doc=doc)
+    if not speed_mm_s > 0:
+        raise InputError(f"must be > 0, got {speed_mm_s:g}", field="--speed-mm-s")
+    m = open_measurement(dataset, calibration)
+    sigma_px, sigma_from = _centroid_sigma(localisation, m.dataset.scale)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    model_cal, doc, placed = m.model, m.calibration, m.placed
+    fixes = PixelFixes(m.dataset.real_rig(), model_cal, sigma_px, calibration_doc=doc)
     o = fixes.origin_mm
-    st = settings or TrackSettings(waypoints_mm=tuple((o[0] + x, o[1] + y) for x, y in DEFAULT_WAYPOINTS_MM),
-                                   gate_nis=GATE_NIS)
+    st = TrackSettings(waypoints_mm=tuple((o[0] + x, o[1] + y) for x, y in DEFAULT_WAYPOINTS_MM), gate_nis=GATE_NIS,
+                       speed_mm_s=float(speed_mm_s), odometry=odometry or OdometryNoise())
     prof = fixes.noise_profile(seed=seed)
-    say(f"fixes through {calib}: bearing sigma {prof.sigma_bearing_rad:.4f} rad, radial sigma "
+    say(f"fixes through {doc.where}: bearing sigma {prof.sigma_bearing_rad:.4f} rad, radial sigma "
         f"{prof.sigma_radial_mm(1000):.1f} mm at 1 m, {prof.sigma_radial_mm(1600):.1f} mm at 1.6 m "
         f"(centroid noise {sigma_px:.3f} px per axis)")
     fix = fixes.fix_model()
@@ -90,8 +101,9 @@ def track_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
                                     "met": agg["heading_rmse_deg"] <= TRACK_TARGETS["heading_rmse_deg_max"]},
                "position_gain_in_band": {"measured": gain, "target_min": TRACK_TARGETS["position_gain_min"],
                                          "met": gain >= TRACK_TARGETS["position_gain_min"]}}
-    d = {"schema": TRACK_SCHEMA, "scene": sc.name, "calibration": str(calib), "calibration_model": doc.model,
-         "calibration_placed": placed, "scale": scale, "seed": seed, "runs": runs,
+    scale, sc = m.dataset.scale, m.dataset.scene()
+    d = {"schema": TRACK_SCHEMA, "scene": sc.name, "calibration": doc.where, "calibration_model": doc.model,
+         "dataset": str(m.dataset.folder), "calibration_placed": placed, "scale": scale, "seed": seed, "runs": runs,
          "fixes_from": "predicted-noise pipeline: exact projection through the as-built rig, analytic occluders, "
                        "Gaussian centroid noise, triangulation through the calibration (not rendered)",
          "centroid_sigma_px": sigma_px, "centroid_sigma_from": sigma_from, "noise_profile": prof.to_dict(),
@@ -107,7 +119,34 @@ def track_experiment(scene, calib: str | Path, out: str | Path, seed: int = 0, s
          "seconds": time.perf_counter() - t0}
     write_json_atomic(out / "track.json", d)
     _plot(out / "track.png", results, con, sc.name)
-    return d
+    return TrackingResult.from_dict(d)
+
+
+@dataclass(frozen=True)
+class TrackingResult(DocumentResult):
+    """The tracking experiment (``track.json`` is :meth:`to_dict`)."""
+
+    scene: str
+    heading_rmse_deg: float
+    position_gain_in_band: float
+    targets_met: bool
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "TrackingResult":
+        t = d["targets"]
+        return cls(str(d["scene"]), float(d["mean_over_runs"]["heading_rmse_deg"]), float(d["position_gain_in_band"]),
+                   bool(t["heading_rmse_deg"]["met"] and t["position_gain_in_band"]["met"]), dict(d))
+
+    def summary_lines(self) -> list[str]:
+        d = self.document
+        a, t, c = d["mean_over_runs"], d["targets"], d["consistency"]
+        return [f"heading RMSE {a['heading_rmse_deg']:.2f} deg (target <= 5: "
+                f"{'met' if t['heading_rmse_deg']['met'] else 'NOT met'}); at 1-1.6 m position RMSE filtered "
+                f"{a['position_rmse_band_mm']:.1f} mm, raw {a['raw_fix_rmse_band_mm']:.1f} mm, "
+                f"{d['position_gain_in_band']:.2f}x (target >= 2: {'met' if t['position_gain_in_band']['met'] else 'NOT met'})",
+                f"consistency over {c['runs']} runs: average NEES {c['anees_mean']:.2f} (3 if consistent), "
+                f"{100 * c['fraction_inside']:.0f} % of fixes inside the 95 % bounds"]
 
 
 def _plot(path: Path, results, con, name: str) -> None:

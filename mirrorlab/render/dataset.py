@@ -1,6 +1,6 @@
 """Rendering a rig dataset: ``mirrorlab render dataset --scene SCENE --out DIR``.
 
-The folder's format (schema ``mirrorlab.dataset/2``: manifest, scene, assets with the float64
+The folder's format (schema ``mirrorlab.dataset/3``: manifest, scene, assets with the float64
 ground-truth surfaces, frames) belongs to :mod:`mirrorlab.dataset`, which also writes it
 (:class:`~mirrorlab.dataset.DatasetWriter`).  Here: the resolved settings
 (:class:`RenderRequest`), the renderer with the as-built rig loaded (:class:`RenderSession`:
@@ -12,178 +12,25 @@ other settings is refused, never overwritten.
 from __future__ import annotations
 
 import functools
-import hashlib
-import json
-import math
 import sys
 import time
-import zlib
 from pathlib import Path
 from typing import Any, Callable
 
+from dataclasses import replace
+
 import numpy as np
 
-from dataclasses import dataclass, replace
-
-from ..dataset.format import DATASET_SCHEMA, Board, Frame, Manifest, Settings, ViewTruth
+from ..dataset.format import Frame, Manifest, ViewTruth
 from ..errors import InputError, RigError
-from ..frames import apply_T, invert_T
-from ..provenance import redo_command
-from ..serialize import dataclass_to_dict
+from ..frames import apply_T
+from ..geometry.camera import film_window
 from ..scene.realise import RealRig, realise
-from ..scene.scene import Scene, load_scene
+from ..scene.scene import Scene
+from .session import (LEGACY_MAX_TRIES, NEW_FIELD_DEFAULTS, RenderRequest, _config, _config_hash, _manifest,  # noqa: F401
+                      _view_seed, check_rig)
 
-__all__ = ["RigError", "check_rig", "render_dataset", "RenderRequest", "RenderSession", "film_window"]
-
-
-
-
-def check_rig(rr: RealRig):
-    """Refuse impossible rigs with a reason naming the scene file and field; returns the geometric check
-    (:class:`~mirrorlab.scene.rigcheck.RigCheck`, with its warnings)."""
-    sc = rr.scene
-    room = sc.world.room
-    for i, cm in enumerate(sc.rig.cameras):
-        cam = rr.cameras[cm.name]
-        C = cam.T_world_cam[:3, 3]
-        if not room.contains(C, 1.0):
-            raise RigError(f"camera {cm.name!r} is outside the room", field=f"rig.cameras[{i}]", source=sc.source)
-        for mname, m in rr.mirrors.items():
-            p = apply_T(invert_T(m.T_world_mirror), C)
-            prof, body = m.design.profile, m.design.body
-            r = math.hypot(p[0], p[1])
-            if r <= prof.outer_radius and -body.depth < p[2] < float(m.surface.sag(np.array(r), np.array(math.atan2(p[1], p[0])))):
-                in_bore = r < prof.aperture_radius
-                in_pocket = (abs(p[0]) < body.pocket_width / 2 and abs(p[1]) < body.pocket_height / 2
-                             and p[2] < -body.depth + body.pocket_depth)
-                if not (in_bore or in_pocket):
-                    raise RigError(f"camera {cm.name!r} has its pinhole inside the body of mirror {mname!r} "
-                                   f"(mirror frame: r = {r:.2f} mm, z = {p[2]:.2f} mm)", field=f"rig.cameras[{i}]",
-                                   source=sc.source)
-        # it must see its mirror: the vertex projects into the image, in front of the camera
-        m = rr.mirrors[cm.mirror]
-        v_cam = apply_T(invert_T(cam.T_world_cam), m.T_world_mirror[:3, 3])
-        px = cam.intrinsics.project(v_cam)
-        if not (v_cam[2] > 0 and cam.intrinsics.in_image(px)):
-            raise RigError(f"camera {cm.name!r} does not see mirror {cm.mirror!r} (its vertex is not in the image)",
-                           field=f"rig.cameras[{i}]", source=sc.source)
-    for i, mm in enumerate(sc.rig.mirrors):
-        if not room.contains(rr.mirrors[mm.name].T_world_mirror[:3, 3], 1.0):
-            raise RigError(f"mirror {mm.name!r} is outside the room", field=f"rig.mirrors[{i}]", source=sc.source)
-    for i, led in enumerate(sc.world.leds):
-        if not room.contains(np.array(led.position_mm), led.radius_mm):
-            raise RigError(f"LED {led.name!r} is outside the room (behind a wall)", field=f"world.leds[{i}]", source=sc.source)
-    for i, t in enumerate(sc.world.targets):
-        T = t.T_world_target(rr.T_world_rig)
-        w, h = t.size_mm
-        pts = apply_T(T, np.array([[sx * w / 2, sy * h / 2, 0.0] for sx in (-1, 1) for sy in (-1, 1)]))
-        if not np.all(room.contains(pts, 0.0)):
-            raise RigError(f"target {t.name!r} is not inside the room (behind a wall)", field=f"world.targets[{i}]",
-                           source=sc.source)
-    # the geometric check: views blocked, solids overlapping, a baseline that disagrees (scene/rigcheck.py); a
-    # dataset's scene.json written before the baseline was defined viewpoint to viewpoint holds the mirrors'
-    # vertex-to-vertex distance: accepted here with a warning, so that old datasets resume and redo
-    from ..scene.rigcheck import check_rig_geometry
-
-    c = check_rig_geometry(rr, legacy_baseline=True)
-    c.raise_if_refused()
-    return c
-
-
-def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform_seed: int | None, deform: bool,
-            assembly: bool) -> dict[str, Any]:
-    """What determines the images: resolved rig content (designs, deformation, poses), world,
-    sensor and render settings; not file names, so a redo from the dataset's own ``scene.json``
-    matches."""
-    from ..scene.scene import LIT_RENDER_FIELDS
-    from .scene_dict import mirror_bsdf
-    from .sensor import NOISE_MODEL
-
-    d = _without_new_defaults(scene.to_dict())
-    world, render = dict(d["world"]), dict(d["render"])
-    # of the named placements only the one drawn from changes the images (a folder rendered before a
-    # scene gained another protocol keeps its hash); nor does the name of the reports' protocol
-    world.pop("reference_placement", None)
-    named = {k: v for k, v in (world.pop("placements", None) or {}).items() if k == scene.world.placement_name}
-    if named:
-        world["placements"] = named
-    # a band's detector noise is the planner's figure, not something the renderer uses; nor does the
-    # number of draws a placement may take change a drawn pose (draws are seeded in sequence): it stands
-    # at 300, its value when the first datasets were made, so that their hashes hold
-    for pl in [world.get("placement")] + list((world.get("placements") or {}).values()):
-        if pl:
-            pl["max_tries"] = LEGACY_MAX_TRIES
-        for band in (pl or {}).get("bands") or []:
-            band.pop("detector_noise_px", None)
-    cfg: dict[str, Any] = {}
-    if scene.render.lit:
-        world["lights"] = [dataclass_to_dict(x) for x in scene.world.lamps()]   # the defaults resolved
-    else:
-        # a self-lit render does not use these: at their defaults the configuration (and the hash
-        # of every existing self-lit dataset) stays what it was before they existed
-        world.pop("lights", None)
-        for k in LIT_RENDER_FIELDS:
-            render.pop(k, None)
-    bayer = {c.name: c.bayer for c in scene.rig.cameras if c.bayer is not None}
-    if bayer:
-        cfg["bayer"] = bayer
-    rough = {n: b for n, m in rr.mirrors.items() if (b := mirror_bsdf(rr, n))["type"] != "conductor"}
-    if rough:
-        # rough chrome changed the images of deformed mirrors: a folder rendered before (smooth
-        # mirrors, same scene and spec) must not be resumed with these
-        cfg["mirror_bsdf"] = rough
-    # what a part is attached to changes no image (the rig check reads it)
-    parts = [{k: v for k, v in p.items() if k != "attached_to"} for p in d["rig"].get("parts", [])]
-    return {"rig": _config_rig(rr.to_dict()), "rig_parts": parts, "world": world, "sensor": d["sensor"],
-            "noise_model": NOISE_MODEL, "render": render, "scale": scale, "spp": spp, "seed": seed,
-            "deform": deform, "assembly": assembly, **cfg}
-
-
-def _config_rig(rig: dict[str, Any]) -> dict[str, Any]:
-    """The as-built rig's dict without what does not change the images and was not there when the first
-    datasets were made, so their hashes still hold: a mirror's manufacturing class name (its spec's
-    values are there) and a spec's provenance.  (A spec's ``form`` and a sanding ``amplitude_relative``
-    are absent from the dict unless given, so they need no dropping.)"""
-    mirrors = {}
-    for n, m in rig["mirrors"].items():
-        m = {k: v for k, v in m.items() if k != "manufacturing"}
-        if m.get("deformation") is not None:
-            m["deformation"] = {k: v for k, v in m["deformation"].items() if k != "provenance"}
-        mirrors[n] = m
-    return {**rig, "mirrors": mirrors}
-
-
-#: ``world.placement.max_tries`` as the configuration records it, whatever its value (see :func:`_config`)
-LEGACY_MAX_TRIES = 300
-
-
-#: scene fields added after datasets were made, with the value that means "as before": while a field
-#: holds it, it is left out of the configuration, so those datasets keep their config hash and resume
-NEW_FIELD_DEFAULTS: dict[str, dict[str, Any]] = {"rig.cameras": {"f_number": None, "focus_distance_mm": None},
-                                                 "rig.mirrors": {"viewpoint_mm": None},
-                                                 "world": {"placements": {}, "placement_name": ""},
-                                                 "world.placement": {"bands": []}, "world.placements.*": {"bands": []}}
-
-
-def _without_new_defaults(d: dict[str, Any]) -> dict[str, Any]:
-    """``d`` (a scene's ``to_dict``) without the fields of :data:`NEW_FIELD_DEFAULTS` at their defaults."""
-    out = json.loads(json.dumps(d))
-    for path, fields in NEW_FIELD_DEFAULTS.items():
-        node: Any = out
-        for key in path.split("."):
-            if key == "*":      # every value of a table (e.g. each named placement)
-                node = list(node.values()) if isinstance(node, dict) else None
-            else:
-                node = node.get(key) if isinstance(node, dict) else None
-        for item in (node if isinstance(node, list) else [node] if isinstance(node, dict) else []):
-            for k, v in fields.items():
-                if k in item and item[k] == v:
-                    del item[k]
-    return out
-
-
-def _config_hash(cfg: dict[str, Any]) -> str:
-    return hashlib.sha256(json.dumps(cfg, sort_keys=True).encode()).hexdigest()[:16]
+__all__ = ["RigError", "check_rig", "render_dataset", "RenderRequest", "RenderSession"]
 
 
 def _draw_board(rr: RealRig, renderer, frame: int, seed: int) -> tuple[np.ndarray, dict[str, Any], int, dict[str, int]]:
@@ -224,10 +71,6 @@ def _draw_board(rr: RealRig, renderer, frame: int, seed: int) -> tuple[np.ndarra
                    field="world.placement", source=sc.source)
 
 
-def _view_seed(seed: int, frame: int, camera: str) -> int:
-    return zlib.crc32(f"{seed}:{frame}:{camera}".encode()) & 0x7FFFFFFF
-
-
 def _feature_window(K, Kr, truths: dict[str, Any], outline_px: np.ndarray | None, spec) -> tuple[int, int, int, int] | None:
     """Window ``(x0, y0, w, h)`` of the render camera ``Kr`` around the board's image: the bounding
     box of the projected board outline (margin included) and of the visible corners, plus 2 px and
@@ -244,24 +87,6 @@ def _feature_window(K, Kr, truths: dict[str, Any], outline_px: np.ndarray | None
     sq = np.nanmax(square_px(px, spec.cols, spec.rows)) if np.isfinite(px[:, 0]).any() else np.nan
     grow = (sq if np.isfinite(sq) else 10.0) + 2.0
     return film_window(q, Kr.width, Kr.height, grow)
-
-
-def film_window(px: np.ndarray, width: int, height: int, margin: float) -> tuple[int, int, int, int] | None:
-    """Window ``(x0, y0, w, h)`` of a ``width x height`` film around the finite pixels ``px`` ``(N, 2)``
-    plus ``margin`` px, clipped to the film; None if nothing is left."""
-    px = px[np.all(np.isfinite(px), -1)]
-    if not len(px):
-        return None
-    x0 = int(max(0, np.floor(px[:, 0].min() - margin)))
-    y0 = int(max(0, np.floor(px[:, 1].min() - margin)))
-    x1 = int(min(width, np.ceil(px[:, 0].max() + margin) + 1))
-    y1 = int(min(height, np.ceil(px[:, 1].max() + margin) + 1))
-    if x1 <= x0 or y1 <= y0:
-        return None
-    # sizes in steps of 64 px: each new film size costs a kernel compilation (about 1 s)
-    w = min(width, -(-(x1 - x0) // 64) * 64)
-    h = min(height, -(-(y1 - y0) // 64) * 64)
-    return (min(x0, width - w), min(y0, height - h), w, h)
 
 
 def _led_windows(K, Kr, leds: list[dict[str, Any]], half: int = 32) -> list[tuple[int, int, int, int]]:
@@ -324,56 +149,6 @@ def _remap_grid(K, Kr) -> tuple[np.ndarray, np.ndarray]:
     return np.ascontiguousarray(q[..., 0]), np.ascontiguousarray(q[..., 1])
 
 
-@dataclass(frozen=True)
-class RenderRequest:
-    """What ``render dataset`` was asked for, with every default resolved from the scene."""
-
-    scene: Scene
-    out: Path
-    pairs: int
-    scale: float
-    spp: int
-    feature_spp: int
-    seed: int
-    deform_seed: int | None
-    deform: bool
-    assembly: bool
-    variant: str | None = None
-
-    @classmethod
-    def resolve(cls, scene: str | Path | Scene, out: str | Path, pairs: int | None = None, scale: float = 1.0,
-                spp: int | None = None, seed: int | None = None, deform_seed: int | None = None,
-                deform: bool | None = None, assembly: bool | None = None, variant: str | None = None,
-                maps: bool | None = None, placement: str | None = None) -> "RenderRequest":
-        from .scene_dict import valid_spp
-
-        sc = load_scene(scene).with_placement(placement)
-        if maps is not None and bool(maps) != sc.render.maps:
-            sc = replace(sc, render=replace(sc.render, maps=bool(maps)))
-        if scale <= 0:
-            raise InputError("must be > 0", field="--scale")
-        pairs = sc.pairs if pairs is None else int(pairs)
-        if pairs < 1:
-            raise InputError("must be >= 1", field="--pairs")
-        # spp (and --spp) of the scene's lighting: spp / feature_spp self-lit, lit_spp / lit_feature_spp lit
-        return cls(sc, Path(out), pairs, float(scale),
-                   valid_spp(sc.render.frame_spp if spp is None else int(spp), sc.render.active_sampler),
-                   valid_spp(sc.render.window_spp, sc.render.active_sampler), sc.seed if seed is None else int(seed), deform_seed,
-                   sc.deformation.enabled if deform is None else bool(deform),
-                   sc.assembly.enabled if assembly is None else bool(assembly), variant)
-
-    @property
-    def settings(self) -> Settings:
-        return Settings(scale=self.scale, spp=self.spp, seed=self.seed, deform_seed=self.deform_seed, deform=self.deform,
-                        assembly=self.assembly, pairs=self.pairs)
-
-    def redo(self) -> str:
-        """The command that redoes this dataset from its own ``scene.json``: every value resolved."""
-        return redo_command("render dataset", (), {
-            "scene": self.out / "scene.json", "out": self.out, "pairs": self.pairs, "scale": self.scale, "spp": self.spp,
-            "seed": self.seed, "deform-seed": self.deform_seed, "deform": self.deform, "assembly": self.assembly})
-
-
 class RenderSession:
     """The renderer with one as-built rig loaded: board placement, corner truth and views of it."""
 
@@ -409,7 +184,7 @@ class RenderSession:
     def view(self, camera: str, frame: int, seed: int, spp: int, feature_spp: int, truth: dict | None, T_board,
              maps: bool) -> tuple[np.ndarray, np.ndarray, dict, ViewTruth, dict, dict]:
         """``(image, linear, maps, truth, render info, seconds)`` of one view."""
-        from .sensor import apply_sensor
+        from ..scene.sensor import apply_sensor
         from .truth import led_truth, view_maps
 
         rr = self.rr
@@ -435,17 +210,6 @@ class RenderSession:
         return img, lin, mp, vt, rinfo, {"render": t_render, "maps": t_maps}
 
 
-def _manifest(req: RenderRequest, rr: RealRig, config_hash: str, variant: dict[str, Any]) -> Manifest:
-    from ..provenance import versions
-    from .truth import REGION_CODES
-
-    sc, spec = req.scene, req.scene.world.board
-    return Manifest(schema=DATASET_SCHEMA, settings=req.settings, config_hash=config_hash, status="running",
-                    scene_name=sc.name, scene_source=sc.source, scene=sc.to_dict(), scene_file="scene.json",
-                    rig=rr.to_dict(), board=Board((spec.cols, spec.rows), spec.square_mm), region_codes=REGION_CODES,
-                    variant=variant, versions=versions(), redo=req.redo())
-
-
 def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None = None, scale: float = 1.0,
                    spp: int | None = None, seed: int | None = None, deform_seed: int | None = None,
                    deform: bool | None = None, assembly: bool | None = None, variant: str | None = None,
@@ -457,6 +221,8 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
     datasets, which need only images and corners); the override is kept in the folder's scene.json.
     ``placement``: a named board placement of the scene's ``[world.placements]`` instead of its
     default (kept in scene.json too, so the redo command needs no option for it).
+    A scene with ``[world.sequence]`` (an experiment's frames) is rendered by
+    :func:`mirrorlab.render.sequence.render_sequence` instead.
     ``frames``: only these frame indices (of ``range(pairs)``), the folder then a shard of the dataset
     (status ``shard``): shards rendered side by side (e.g. on a cluster's workers) become one dataset with
     :func:`mirrorlab.dataset.writer.merge_shards`; each frame is the same as in a render of all of them.
@@ -468,6 +234,12 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
 
     say = echo or (lambda m: None)
     req = RenderRequest.resolve(scene, out, pairs, scale, spp, seed, deform_seed, deform, assembly, variant, maps, placement)
+    if req.scene.world.sequence is not None:
+        if frames is not None:
+            raise InputError("a sequence is rendered whole (no shards)", field="frames")
+        from .sequence import render_sequence
+
+        return render_sequence(req, echo=say, progress=progress)
     sc = req.scene
     t_start = time.perf_counter()
     rr = realise(sc, scale=req.scale, deform=req.deform, assembly=req.assembly, deform_seed=req.deform_seed)

@@ -86,7 +86,7 @@ def render_pinhole_dataset(scene: str | Path | Scene, camera: str, out: str | Pa
     from .dataset import _remap_grid
     from .mitsuba_adapter import Renderer
     from .scene_dict import build_scene_dict, render_intrinsics, valid_spp
-    from .sensor import NOISE_MODEL, apply_sensor
+    from ..scene.sensor import NOISE_MODEL, apply_sensor
 
     say = echo or (lambda m: None)
     sc = load_scene(scene)

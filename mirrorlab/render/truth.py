@@ -13,13 +13,11 @@ from typing import Any
 
 import numpy as np
 
+from ..dataset.format import REGION_CODES
 from ..frames import apply_T, invert_T
 from ..geometry.projection import project_points
 
 __all__ = ["REGION_CODES", "corner_truth", "led_truth", "board_outline_px", "view_maps"]
-
-#: codes of the per-pixel region mask
-REGION_CODES = {"nothing": 0, "stereo": 1, "rim": 2, "aperture": 3, "body": 4}
 
 
 def corner_truth(rr, renderer, camera: str, spec, T_world_board: np.ndarray, image_margin_px: float = 3.0) -> dict[str, Any]:

@@ -2,11 +2,10 @@
 its calibrations and the truth, beside the paper: ``results/localisation/localisation.md`` and ``.json`` and the
 figures.
 
-Per calibration (default: the compact rig's ``hyperbola:4``, Jud et al.'s model, and ``spline:8,64``, the best, both
-from ``mirrorlab report targets`` in ``runs/protocol``): the LED spiral (``localise-experiment``), the tracking
-(``track``; also through the truth) and the laser dots (``laser-experiment``).  Renders are the calibrations' common
-ground: the first calibration's detections are copied to the others (their keys do not depend on the calibration),
-so each rendering is done once and kept in ``work``.
+The LED spiral and the laser dots are rendered once each as datasets in ``work`` (``WORK/localise/dataset``,
+``WORK/laser/dataset``: :mod:`mirrorlab.experiments`) and measured through every calibration (default: the compact
+rig's ``hyperbola:4``, Jud et al.'s model, and ``spline:8,64``, the best, both from ``mirrorlab report targets`` in
+``runs/protocol``); the tracking runs through each calibration and through the truth, the LED dataset's as-built rig.
 """
 
 from __future__ import annotations
@@ -30,11 +29,19 @@ def _slug(model: str) -> str:
     return _SLUG.get(model) or model.replace(":", "-").replace(",", "_")
 
 
-def _share(src: Path, dst: Path, names: tuple[str, ...]) -> None:
-    for n in names:
-        if (src / n).is_file() and not (dst / n).is_file():
-            (dst / n).parent.mkdir(parents=True, exist_ok=True)
-            shutil.copyfile(src / n, dst / n)
+def _rim_view_predicted(scene: str) -> dict[str, Any] | None:
+    """How near the floor the rim shows it, as the design metrics predict (nominal rig, analytic occluders), against
+    the laser experiment's 250 mm body."""
+    from ..sweep.metrics import design_metrics
+    from ..scene.scene import load_scene
+
+    mono = design_metrics(load_scene(scene)).to_dict()["cameras"]
+    floor = next((v["monocular"]["floor"] for v in mono.values() if (v.get("monocular") or {}).get("floor")), None)
+    body_r = 0.5 * 250.0
+    return None if floor is None else {"nearest_floor_from_axis_mm": floor["nearest_mm"],
+                                       "farthest_floor_from_axis_mm": floor["farthest_mm"],
+                                       "nearest_from_250mm_body_mm": floor["nearest_mm"] - body_r,
+                                       "farthest_from_250mm_body_mm": floor["farthest_mm"] - body_r}
 
 
 def localisation_report(out: str | Path = "results/localisation", work: str | Path = "runs",
@@ -42,11 +49,9 @@ def localisation_report(out: str | Path = "results/localisation", work: str | Pa
                         scale: float = 1.0, positions: int = 200, runs: int = 20,
                         echo: Callable[[str], None] | None = None) -> dict[str, Any]:
     from ..calibrate.calibration import Calibration
-    from ..localise.experiment import localise_experiment
-    from ..localise.laser import laser_experiment
+    from ..dataset import open as open_dataset
+    from ..experiments import laser_experiment, led_experiment
     from ..localise.tracking import track_experiment
-    from ..scene.realise import realise
-    from ..scene.scene import load_scene
 
     say = echo or (lambda m: None)
     out, work = Path(out), Path(work)
@@ -57,46 +62,34 @@ def localisation_report(out: str | Path = "results/localisation", work: str | Pa
             raise InputError(f"no calibration {path} for {model}: `mirrorlab report targets --out results/calibration` "
                              f"renders the compact rig's protocol and calibrates it into runs/protocol (about 1.5 h)",
                              field="--calibs", source=str(path))
-    first = None
+    led_ds, laser_ds = work / "localise" / "dataset", work / "laser" / "dataset"
     led, track, laser = {}, {}, {}
     for model, path in cals.items():
         s = _slug(model)
         say(f"{model}: LED spiral")
-        for other in (_slug(o) for o in cals if o != model):       # whichever ran before
-            _share(work / "localise" / other, work / "localise" / s, ("detections.json",))
-            _share(work / "laser" / other, work / "laser" / s, ("target/detections.json", "test/detections.json"))
-        led[model] = localise_experiment(scene, path, work / "localise" / s, positions=positions, seed=seed, scale=scale,
-                                         echo=say)
+        led[model] = led_experiment(scene, path, work / "localise" / s, dataset=led_ds, positions=positions, seed=seed,
+                                    scale=scale, echo=say).to_dict()
         say(f"{model}: tracking")
-        track[model] = track_experiment(scene, path, work / "track" / s, seed=seed, scale=scale, runs=runs,
-                                        localisation=work / "localise" / s / "localisation.json", echo=say)
+        track[model] = track_experiment(led_ds, path, work / "track" / s, seed=seed, runs=runs,
+                                        localisation=work / "localise" / s / "localisation.json", echo=say).to_dict()
         say(f"{model}: laser dots")
-        laser[model] = laser_experiment(scene, path, work / "laser" / s, seed=seed, scale=scale, echo=say)
-        first = first or s
+        laser[model] = laser_experiment(scene, path, work / "laser" / s, dataset=laser_ds, seed=seed, scale=scale,
+                                        echo=say).to_dict()
         for src, dst in ((work / "localise" / s / "localisation.png", f"led-{s}.png"),
                          (work / "track" / s / "track.png", f"track-{s}.png"),
                          (work / "laser" / s / "laser.png", f"laser-{s}.png")):
             shutil.copyfile(src, out / dst)
-    # the tracking through the truth: what the filter does with white fixes (the detector's noise alone)
-    rr = realise(load_scene(scene), scale=scale)
-    truth_cal = work / "track" / "truth.calib.json"
-    Calibration.of_rig(rr.model(), scale=scale, scene=rr.scene.name).save(truth_cal)
-    track["truth"] = track_experiment(scene, truth_cal, work / "track" / "truth", seed=seed, scale=scale, runs=runs,
-                                      localisation=work / "localise" / first / "localisation.json", echo=say)
+    # the tracking through the truth (the LED dataset's rig exactly as rendered): what the filter does with white
+    # fixes (the detector's noise alone)
+    ds = open_dataset(led_ds)
+    truth_cal = Calibration.of_rig(ds.as_built_rig(), scale=ds.scale, scene=ds.scene_name or scene).save(
+        work / "track" / "truth.calib.json")
+    first = _slug(next(iter(cals)))
+    track["truth"] = track_experiment(led_ds, truth_cal, work / "track" / "truth", seed=seed, runs=runs,
+                                      localisation=work / "localise" / first / "localisation.json", echo=say).to_dict()
     shutil.copyfile(work / "track" / "truth" / "track.png", out / "track-truth.png")
-    # how near the floor the rim shows it, as the design metrics predict (nominal rig, analytic occluders), against
-    # the laser experiment's 250 mm body
-    from ..sweep.metrics import design_metrics
-
-    mono = design_metrics(load_scene(scene)).to_dict()["cameras"]
-    floor = next((v["monocular"]["floor"] for v in mono.values() if (v.get("monocular") or {}).get("floor")), None)
-    body_r = 0.5 * 250.0
-    predicted = None if floor is None else {"nearest_floor_from_axis_mm": floor["nearest_mm"],
-                                            "farthest_floor_from_axis_mm": floor["farthest_mm"],
-                                            "nearest_from_250mm_body_mm": floor["nearest_mm"] - body_r,
-                                            "farthest_from_250mm_body_mm": floor["farthest_mm"] - body_r}
     doc = {"schema": "mirrorlab.localisation-report/1", "scene": scene, "scale": scale, "seed": seed,
-           "rim_view_predicted": predicted,
+           "rim_view_predicted": _rim_view_predicted(scene),
            "calibrations": cals,
            "led": {m: {k: d[k] for k in ("found_by_both", "led_centroid_error_px", "summary", "calibration_placed", "jud2014")}
                    for m, d in led.items()},

@@ -97,6 +97,32 @@ class RealRig:
             T_world_ref=np.eye(4), hyperbolas=tuple((m.design.profile.a, m.design.profile.b, m.design.profile.r0) for m in self.mirrors.values()),
             source="nominal" if nominal else "truth", name=self.scene.name, frame="world")
 
+    @classmethod
+    def from_stored(cls, scene: Scene, d: Mapping[str, Any], surfaces: Mapping[str, Surface]) -> "RealRig":
+        """The rig :meth:`to_dict` stored (a dataset's ``manifest.rig``) with its ground-truth ``surfaces``: poses,
+        intrinsics, lenses, designs and deformation specs as stored, the cameras' housings from ``scene``; nothing is
+        re-drawn from seeds (a deformation's spec is kept, its surface is the stored one)."""
+        from ..deform.manufacturing import Deformation, DeformationSpec
+
+        def arr(v) -> np.ndarray:
+            return np.array(v, float)
+
+        mirrors = {}
+        for n, m in d["mirrors"].items():
+            design = MirrorDesign.from_dict(m["design"])
+            spec = m.get("deformation")
+            mirrors[n] = RealMirror(n, design, surfaces[n], arr(m["T_world_mirror"]), arr(m["T_world_mirror_nominal"]),
+                                    None if spec is None else Deformation(design, DeformationSpec.from_dict(spec)),
+                                    m.get("manufacturing"))
+        cameras = {}
+        for n, c in d["cameras"].items():
+            cm = scene.rig.camera(n)
+            cameras[n] = RealCamera(n, str(c["mirror"]), PinholeCamera.from_dict(c["intrinsics"]), arr(c["T_world_cam"]),
+                                    arr(c["T_world_cam_nominal"]), cm.lens_radius_mm, cm.lens_front_mm, cm.lens_length_mm,
+                                    cm.body_size_mm, None if c.get("lens") is None else ThinLens.from_dict(c["lens"]))
+        asm = None if d.get("assembly") is None else AssemblyErrors.from_dict(d["assembly"])
+        return cls(scene, mirrors, cameras, arr(d["T_world_rig"]), asm, float(d["scale"]))
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "scale": self.scale,

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -27,7 +28,7 @@ from ..errors import InputError
 from ..frames import make_T, rotation_from_rotvec
 
 __all__ = ["Room", "BoardSpec", "BoardPlacement", "PlacementBand", "Led", "FlatTarget", "AreaLight", "World", "board_pose_facing",
-           "default_lights", "DEFAULT_LAMP_RADIANCE"]
+           "default_lights", "DEFAULT_LAMP_RADIANCE", "Sequence", "SequenceFrame", "SEQUENCE_VIEWS"]
 
 #: radiance of a lamp without its own (the self-lit unit: a radiance of 1 fills ``sensor.exposure``
 #: of the full well); chosen so that the default ceiling panels light the tiny test scene's board
@@ -304,6 +305,66 @@ class FlatTarget:
         return make_T(np.stack([x, y, z], axis=1), c)
 
 
+#: what a :class:`Sequence` renders of each view: ``led-windows``, a window around each LED's image (the rest of the
+#: frame holds nothing for an LED detector); ``target-windows``, the image of the mirror and its holder once per
+#: background, with a window around each target's image rendered again at the frame's own target poses
+SEQUENCE_VIEWS = ("led-windows", "target-windows")
+
+
+@dataclass(frozen=True)
+class SequenceFrame:
+    """One frame of a :class:`Sequence`: what it shows besides the world's own content.
+
+    ``leds``: emitters (world, mm), with ``led_seeds`` the seed of each one's windows (empty: derived from the
+    dataset's seed, the frame and the LED); ``targets``: flat targets of the world's ``targets`` (by name) at this
+    frame's poses; ``background_targets``: the same at the poses the frame's background is rendered with (frames
+    with equal backgrounds share one render of it; empty: the frame's own poses).  ``sampler_seed``: the base seed
+    of the renderer's sampler for this frame (Mitsuba adds each render's seed to it; None: the dataset's seed)."""
+
+    leds: tuple[Led, ...] = ()
+    led_seeds: tuple[int, ...] = ()
+    targets: tuple[FlatTarget, ...] = ()
+    background_targets: tuple[FlatTarget, ...] = ()
+    sampler_seed: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.led_seeds and len(self.led_seeds) != len(self.leds):
+            raise InputError(f"{len(self.led_seeds)} seeds for {len(self.leds)} LEDs", field="led_seeds")
+        names = [x.name for x in self.leds]
+        if len(set(names)) != len(names):
+            raise InputError("two LEDs of one frame share a name", field="leds")
+
+
+@dataclass(frozen=True)
+class Sequence:
+    """An experiment's frames as world content: frame ``k`` of a dataset shows ``frames[k]`` (instead of a drawn
+    board), and each view of it is rendered as ``views`` says (:data:`SEQUENCE_VIEWS`) by ``cameras`` (empty: every
+    camera): LED windows of ``window_px`` around each LED's image through the mirror's ``region`` (``stereo`` or
+    ``rim``), at ``spp`` samples per pixel (0: the scene's window spp).  ``experiment`` names what made it and
+    ``parameters`` its parameters (recorded, so the dataset says what it is)."""
+
+    frames: tuple[SequenceFrame, ...]
+    views: str = "led-windows"
+    cameras: tuple[str, ...] = ()
+    window_px: int = 64
+    region: str = "stereo"
+    spp: int = 0
+    experiment: str = ""
+    parameters: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.frames:
+            raise InputError("a sequence needs at least one frame", field="frames")
+        if self.views not in SEQUENCE_VIEWS:
+            raise InputError(f"must be one of {', '.join(SEQUENCE_VIEWS)}, got {self.views!r}", field="views")
+        if self.region not in ("stereo", "rim"):
+            raise InputError(f"must be stereo or rim, got {self.region!r}", field="region")
+        if self.window_px < 8:
+            raise InputError(f"must be >= 8, got {self.window_px}", field="window_px")
+        if self.spp < 0:
+            raise InputError(f"must be >= 0, got {self.spp}", field="spp")
+
+
 @dataclass(frozen=True)
 class AreaLight:
     """A rectangular lamp of the lit world (``[render] lighting = "lit"``): centre ``position_mm``
@@ -372,8 +433,21 @@ class World:
     placements: dict[str, BoardPlacement] = field(default_factory=dict)
     placement_name: str = ""
     reference_placement: str = ""
+    sequence: Sequence | None = None
 
     def __post_init__(self) -> None:
+        if self.sequence is not None:
+            known = {t.name: t for t in self.targets}
+            for k, fr in enumerate(self.sequence.frames):
+                for t in fr.targets + fr.background_targets:
+                    if t.name not in known:
+                        raise InputError(f"frame {k} places target {t.name!r}, which [[world.targets]] does not have",
+                                         field=f"world.sequence.frames[{k}].targets")
+                    if (t.size_mm, t.texture_seed, t.feature_mm) != (known[t.name].size_mm, known[t.name].texture_seed,
+                                                                      known[t.name].feature_mm):
+                        raise InputError(f"frame {k}: target {t.name!r} differs from the world's in size or texture "
+                                         "(a frame moves a target, it does not make another)",
+                                         field=f"world.sequence.frames[{k}].targets")
         if self.reference_placement and self.reference_placement not in self.placements:
             known = ", ".join(sorted(self.placements)) or "none"
             raise InputError(f"names placement {self.reference_placement!r}, which [world.placements] does not have "

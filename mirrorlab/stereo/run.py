@@ -189,7 +189,7 @@ def _truth_distance(p: StereoPipeline, fdir: Path) -> tuple[np.ndarray, np.ndarr
     from ..frames import apply_T, invert_T
     from ..geometry.projection import backproject
     from ..io.images import read_view_exr
-    from ..render.truth import REGION_CODES
+    from ..dataset.format import REGION_CODES
     from ..dataset import open as open_dataset
     from .geometry import from_dataset
 

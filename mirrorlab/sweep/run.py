@@ -161,7 +161,7 @@ def _render_level(sc, o: Mapping[str, Any], out: Path, f: dict[str, Any]) -> Non
         for n, mm in (s.get("mirrors") or {}).items():
             f[f"score.{n}.height_rms_um"] = mm.get("height_rms_um")
         if o.get("distance_m"):
-            from ..stereo.experiment import distance_experiment
+            from ..experiments import distance_experiment
 
             d = distance_experiment(sc, out / "distance", distances_m=(float(o["distance_m"]),), repeats=1,
                                     geometries=(str(out / "calib.json"),), scale=float(o["scale"]), progress=False)

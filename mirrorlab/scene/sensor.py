@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..scene.scene import SensorModel
+from .scene import SensorModel
 
 __all__ = ["apply_sensor", "srgb_encode", "poisson_quantile", "mosaic", "demosaic", "EXACT_BELOW_E", "NOISE_MODEL"]
 
@@ -94,7 +94,7 @@ _CV_BAYER = {"RGGB": "COLOR_BayerBG2RGB", "BGGR": "COLOR_BayerRG2RGB", "GRBG": "
 
 def _channel_map(pattern: str, height: int, width: int) -> np.ndarray:
     """Which RGB channel (0, 1, 2) each pixel's filter passes, ``(height, width)``."""
-    from ..scene.rig import BAYER_PATTERNS
+    from .rig import BAYER_PATTERNS
 
     if pattern not in BAYER_PATTERNS:
         raise ValueError(f"unknown Bayer pattern {pattern!r} (one of {', '.join(BAYER_PATTERNS)})")
