@@ -1,1 +1,1 @@
-"""File formats: EXR height fields (and, later, images and datasets)."""
+"""File formats: EXR height fields and layers, view images (PNG, EXR), PLY meshes."""
