@@ -27,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _metrics_times(target, repeat: int = 3) -> dict:
     import mirrorlab.scene.realise as R
-    from mirrorlab.sweep.metrics import design_metrics
+    from mirrorlab.scene.metrics import design_metrics
 
     ts = []
     for _ in range(repeat):
@@ -58,7 +58,7 @@ def main() -> None:
     ap.add_argument("--out", default=str(ROOT / "results" / "bench" / "design.json"))
     a = ap.parse_args()
     from mirrorlab.scene import load_scene
-    from mirrorlab.sweep.metrics import design_metrics, single_mirror_scene
+    from mirrorlab.scene.metrics import design_metrics, single_mirror_scene
     from mirrorlab.sweep.run import run_sweep
 
     design_metrics("jud2014-compact")            # imports and first-call set-up out of the timings
@@ -82,11 +82,12 @@ def main() -> None:
         sw = {}
         first = run_sweep(ROOT / "examples/sweeps/compact-baseline.toml", tmp / "cb", progress=False)
         again = run_sweep(ROOT / "examples/sweeps/compact-baseline.toml", tmp / "cb", progress=False)
-        sw["compact-baseline (5 variants)"] = {"first_s": first["seconds"], "cached_rerun_s": again["seconds"],
-                                               "cached_over_first": again["seconds"] / first["seconds"],
-                                               "cluster_start_s": first["cluster_start_seconds"], "counts": first["counts"]}
+        sw["compact-baseline (5 variants)"] = {"first_s": first.seconds, "cached_rerun_s": again.seconds,
+                                               "cached_over_first": again.seconds / first.seconds,
+                                               "cluster_start_s": first.cluster_start_seconds,
+                                               "counts": first.counts.to_dict()}
         ab = run_sweep(ROOT / "examples/sweeps/small-robot-ab.toml", tmp / "ab", progress=False)
-        sw["small-robot-ab (24 variants)"] = {"seconds": ab["seconds"], "counts": ab["counts"]}
+        sw["small-robot-ab (24 variants)"] = {"seconds": ab.seconds, "counts": ab.counts.to_dict()}
         out["sweeps"] = sw
         shutil.rmtree(tmp, ignore_errors=True)
     out["targets"] = {"metrics_per_rig_s": 1.0, "metrics_with_printability_s": 15.0, "sweep_5_variants_s": 30.0,

@@ -30,8 +30,8 @@ def test_stl_is_watertight_with_the_analytic_volume(exports, name):
     analytic = load_design(name).revolved_volume_mm3()
     # the bound is 0.5 %; chordal tessellation at 3 um loses ~0.01 % (measured)
     assert abs(m.volume - analytic) / analytic < 0.005
-    assert s["volume_mm3"]["brep"] == pytest.approx(analytic, rel=1e-9)  # the B-rep itself is exact
-    assert s["watertight"] is True and s["tessellation"]["triangles"] == len(m.faces)
+    assert s.to_dict()["volume_mm3"]["brep"] == pytest.approx(analytic, rel=1e-9)  # the B-rep itself is exact
+    assert s.watertight is True and s.triangles == len(m.faces)
     with open(out / f"{name}.stl", "rb") as f:
         head = f.read(84)
     assert not head.startswith(b"solid") or int.from_bytes(head[80:84], "little") == len(m.faces)  # binary STL
@@ -40,7 +40,7 @@ def test_stl_is_watertight_with_the_analytic_volume(exports, name):
 @pytest.mark.parametrize("name", ["jud2014-top", "vstone-vs-c450mr"])
 def test_reflective_surface_within_tolerance(exports, name):
     out, tol, summaries = exports
-    rs = summaries[name]["reflective_surface"]
+    rs = summaries[name].to_dict()["reflective_surface"]
     assert rs["brep_max_error_um"] < 1e-3        # <= 1 um asked; exact curves give ~1e-11 um
     assert rs["stl_vertex_max_sag_error_um"] < 1e-3
     # between vertices the facets deviate by at most the linear deflection asked for

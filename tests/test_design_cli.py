@@ -39,7 +39,7 @@ def test_scene_describe_writes_its_figures_as_json(tmp_path):
 
 def test_design_metrics_writes_json_and_plots_and_exits_3_for_a_refused_rig(tmp_path):
     from mirrorlab.scene import load_scene
-    from mirrorlab.sweep.metrics import DesignMetrics
+    from mirrorlab.scene.metrics import DesignMetrics
 
     out = tmp_path / "m.json"
     r = CliRunner().invoke(main, ["design", "metrics", "jud2014-compact", "--json", str(out), "--plots", str(tmp_path / "p")])
@@ -65,7 +65,7 @@ def test_design_metrics_printability_checks_the_exported_stl():
     1.7 mm, the design's own clearance), found by the inward rays within their sampling; overhangs: the pocket's
     ceiling (a 36 x 34 mm bridge, less the 8 mm bore) at least; the cusp height reaches the layer height where the
     surface is level."""
-    from mirrorlab.sweep.metrics import MakeSettings, design_metrics, single_mirror_scene
+    from mirrorlab.scene.metrics import MakeSettings, design_metrics, single_mirror_scene
 
     m = design_metrics(single_mirror_scene("jud2014-bottom"), printability=True, make=MakeSettings(layer_height_mm=0.1))
     p = m.printability["mirror"]

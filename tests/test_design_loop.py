@@ -18,7 +18,7 @@ from mirrorlab.scene import load_scene
 from mirrorlab.scene.realise import realise
 from mirrorlab.scene.rigcheck import check_rig_geometry
 from mirrorlab.scene.scene import Scene
-from mirrorlab.sweep.metrics import design_metrics, single_mirror_scene
+from mirrorlab.scene.metrics import design_metrics, single_mirror_scene
 
 OZAWA = "ozawa2023-vertical"
 COMPACT = "jud2014-compact"
@@ -388,27 +388,27 @@ def test_the_as_built_body_is_watertight_and_its_volume_follows_the_surface(tmp_
 
     d = load_design("jud2014-bottom")
     nom = write_print_body(d, tmp_path / "nominal.stl", surface=DesignSurface.of(d), n_r=96, n_phi=384)
-    assert nom["watertight"] and nom["manifold"] and nom["winding_consistent"]
+    assert nom.watertight and nom.manifold and nom.winding_consistent
     # 384 segments: a circle's polygon loses 1 - sin(2 pi/n)/(2 pi/n) = 4.5e-5 of the area
-    assert nom["volume_mm3"] == pytest.approx(d.revolved_volume_mm3(), rel=2e-4)
-    assert nom["bounds_mm"][0][2] == pytest.approx(0.0, abs=1e-9)          # back face on the bed
+    assert nom.volume_mm3 == pytest.approx(d.revolved_volume_mm3(), rel=2e-4)
+    assert nom.bounds_mm[0][2] == pytest.approx(0.0, abs=1e-9)          # back face on the bed
     deformation = Deformation(d, load_deformation_spec(str(manufacturing_class_path("objet-sanded")), 1))
     hf = deformation.ground_truth()
     built = write_print_body(d, tmp_path / "built.stl", surface=hf, n_r=96, n_phi=384)
-    assert built["watertight"] and built["manifold"]
+    assert built.watertight and built.manifold
     r = np.linspace(d.profile.aperture_radius, d.profile.outer_radius, 400)
     phi = np.linspace(0, 2 * np.pi, 720, endpoint=False)
     R, P = np.meshgrid(r, phi, indexing="ij")
     dz = hf.sag(R, P) - DesignSurface.of(d).sag(R, P)
     expected = float(np.trapezoid(2 * np.pi * r * dz.mean(1), r))
-    assert built["volume_mm3"] - nom["volume_mm3"] == pytest.approx(expected, rel=0.05, abs=5.0)
+    assert built.volume_mm3 - nom.volume_mm3 == pytest.approx(expected, rel=0.05, abs=5.0)
 
 
 def test_monocular_rim_view_and_making_figures_against_closed_forms():
     """A design with an inner rim alone, facing up: its rim's rays (reflected by the profile's own slope, a closed
     form here) reach the ceiling between the distances the metric reports, to within the fan's sampling; the
     mass is the analytic volume times the density; the print time the volume over the FDM flow."""
-    from mirrorlab.sweep.metrics import MakeSettings
+    from mirrorlab.scene.metrics import MakeSettings
 
     d = load_design("jud2014-bottom")
     sc = single_mirror_scene(d)

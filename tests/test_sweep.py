@@ -96,18 +96,18 @@ def test_sweep_caches_keeps_failures_as_rows_and_retries_a_killed_worker(tmp_pat
     assert float(by[246.0]["pair.baseline_mm"]) == pytest.approx(246.0)
     assert by[60.0]["status"] == "failed" and "rig check" in by[60.0]["reason"]
     assert by[-10.0]["status"] == "failed" and "baseline_mm" in by[-10.0]["reason"]
-    assert doc["counts"] == {"ok": 2, "failed": 2, "error": 0, "cached": 0, "ran": 3, "rejected": 1}
+    assert doc.counts.to_dict() == {"ok": 2, "failed": 2, "error": 0, "cached": 0, "ran": 3, "rejected": 1}
     for r in rows[:3]:
         run_dir = out / "variants" / r["hash"]
         assert (run_dir / "variant.json").is_file() and (run_dir / "result.json").is_file()
     assert (out / "results.parquet").is_file() and (out / "figures.png").is_file()
     # the rerun: everything cached, no cluster
     doc2 = run_sweep(_spec(tmp_path, [246.0, 300.0, 60.0, -10.0]), out, workers=2, progress=False)
-    assert doc2["counts"]["ran"] == 0 and doc2["cluster_start_seconds"] == 0.0
+    assert doc2.counts.ran == 0 and doc2.cluster_start_seconds == 0.0
     assert [r["status"] for r in _rows(out)] == [r["status"] for r in rows]
     # one value changed: only that variant runs
     doc3 = run_sweep(_spec(tmp_path, [246.0, 280.0, 60.0, -10.0]), out, workers=2, progress=False)
-    assert doc3["counts"]["ran"] == 1 and doc3["counts"]["rejected"] == 1
+    assert doc3.counts.ran == 1 and doc3.counts.rejected == 1
     assert {float(r["rig.baseline_mm"]) for r in _rows(out) if r["cached"] == "True"} == {246.0, 60.0}
 
 
@@ -131,7 +131,7 @@ high = 300.0
     assert len(rows) == 4 and all(r["status"] == "ok" for r in rows)
     assert all(150.0 <= float(r["rig.baseline_mm"]) <= 300.0 for r in rows)
     assert (out / "optuna.journal").is_file() and (out / "optuna.best.json").is_file()
-    assert doc["counts"]["ok"] == 4
+    assert doc.counts.ok == 4
     import optuna
     from optuna.storages import JournalStorage
     from optuna.storages.journal import JournalFileBackend
@@ -159,7 +159,7 @@ def test_the_examples_run_at_tiny_size(tmp_path, example):
         raw["optimise"] = {**raw["optimise"], "batch": 2}
     doc = run_sweep(spec_from_dict(raw, source=sp.source), tmp_path / example, workers=2, progress=False, limit=3)
     rows = _rows(tmp_path / example)
-    assert len(rows) == 3 and doc["counts"]["error"] == 0
+    assert len(rows) == 3 and doc.counts.error == 0
     assert sum(r["status"] == "ok" for r in rows) >= 2
     if example == "small-robot-ab":
         # each variant's camera at its design's outer focus b + c (a derived viewpoint follows a and b)

@@ -18,11 +18,14 @@ from __future__ import annotations
 import math
 import tempfile
 import time
-from typing import Any
+from dataclasses import dataclass, field
+from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["printability_report", "cusp_map"]
+from ..serialize import DocumentResult
+
+__all__ = ["printability_report", "PrintabilityReport", "cusp_map"]
 
 OVERHANG_DEG = 45.0
 
@@ -42,8 +45,30 @@ def cusp_map(design, layer_height_mm: float, n: int = 161) -> dict[str, np.ndarr
     return {"x_mm": x, "cusp_mm": c}
 
 
-def printability_report(design, make, n_samples: int = 1500, tolerance_mm: float = 0.01) -> dict[str, Any]:
-    """The checks above for ``design`` printed with ``make`` (:class:`~mirrorlab.sweep.metrics.MakeSettings`)."""
+@dataclass(frozen=True)
+class PrintabilityReport(DocumentResult):
+    """The checks above for one mirror (:func:`printability_report`; the metrics' ``printability.MIRROR`` is
+    :meth:`to_dict`): watertight and consistently wound, the thinnest wall (mm) and whether it reaches the limit,
+    the overhang area (mm^2) and the largest cusp (um)."""
+
+    watertight: bool
+    winding_consistent: bool
+    min_wall_mm: float
+    wall_ok: bool
+    overhang_area_mm2: float
+    cusp_max_um: float
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "PrintabilityReport":
+        w = d["wall_thickness"]
+        return cls(bool(d["watertight"]), bool(d["winding_consistent"]), float(w["min_mm"]), bool(w["ok"]),
+                   float(d["overhang"]["area_mm2"]), float(d["cusp"]["max_um"]), dict(d))
+
+
+def printability_report(design, make, *, n_samples: int = 1500, tolerance_mm: float = 0.01) -> PrintabilityReport:
+    """The checks above for ``design`` printed with ``make`` (:class:`~mirrorlab.scene.metrics.MakeSettings`):
+    ``n_samples`` points of the STL for the wall thickness, the export at ``tolerance_mm``."""
     import trimesh
 
     from ..cad.export import export_design
@@ -52,7 +77,7 @@ def printability_report(design, make, n_samples: int = 1500, tolerance_mm: float
     t0 = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp:
         summary = export_design(design, tmp, tolerance=tolerance_mm, density_g_cm3=make.density_g_cm3)
-        mesh = trimesh.load_mesh(f"{tmp}/{summary['files']['stl']}")
+        mesh = trimesh.load_mesh(f"{tmp}/{summary.files['stl']}")
     t_export = time.perf_counter() - t0
     # print orientation: back face on the bed (mirror frame z = -depth -> 0)
     mesh.apply_translation([0.0, 0.0, float(design.body.depth)])
@@ -77,10 +102,10 @@ def printability_report(design, make, n_samples: int = 1500, tolerance_mm: float
     cm = cusp_map(design, make.layer_height_mm)
     c = cm["cusp_mm"]
     pmin = pts[k_min]
-    return {
+    return PrintabilityReport.from_dict({
         "stl_triangles": int(len(mesh.faces)), "watertight": bool(mesh.is_watertight),
         "winding_consistent": bool(mesh.is_winding_consistent),
-        "volume_error_percent": summary["volume_mm3"]["stl_error_percent"],
+        "volume_error_percent": summary.volume_error_percent,
         "orientation": "mm; +z up (build direction); back face on the bed at z = 0; reflective surface on top",
         "wall_thickness": {"min_mm": float(thick[k_min]), "p1_mm": float(np.percentile(thick[np.isfinite(thick)], 1)),
                            "limit_mm": limit, "ok": bool(thick[k_min] >= limit), "samples": int(n_samples),
@@ -91,4 +116,4 @@ def printability_report(design, make, n_samples: int = 1500, tolerance_mm: float
         "cusp": {"layer_height_mm": make.layer_height_mm, "max_um": float(np.nanmax(c) * 1000),
                  "mean_um": float(np.nanmean(c) * 1000), "min_um": float(np.nanmin(c) * 1000)},
         "seconds": {"export": t_export, "total": time.perf_counter() - t0},
-    }
+    })
