@@ -168,7 +168,7 @@ def test_ocamcalib_export_agrees_with_ocamcalibs_own_calibration(tmp_path):
     r = calibrate_single(d, (6, 7), 30.0, "hyperbola:1", tmp_path / "c.json", corners=d / "corners_ocam_subpixel.npz")
     assert r.converged, r.reason
     x = _export_against_ocamcalib(d, tmp_path / "c.json", tmp_path / "calib_results.txt")
-    assert x["angle_rms_mrad"] < 20.0 and x["swapped_angle_rms_mrad"] > 200.0, x
+    assert x.angle_rms_mrad < 20.0 and x.swapped_angle_rms_mrad > 200.0, x
 
 
 def test_export_of_a_real_style_calibration_uses_the_corners_band_and_the_rim(tmp_path):

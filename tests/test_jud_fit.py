@@ -1,4 +1,4 @@
-"""The synthetic Table 1 of mirrorlab.reports.jud_fit: its rig is the rendered truth, its views are whole
+"""The synthetic Table 1 of mirrorlab.score.jud_fit: its rig is the rendered truth, its views are whole
 boards, its targets say pass and fail where they should."""
 
 from __future__ import annotations
@@ -6,8 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mirrorlab.reports.calibration import JUD_TABLE1
-from mirrorlab.reports.jud_fit import _observations, as_built, sanding_spec, targets
+from mirrorlab.score.jud_fit import JUD_TABLE1, _observations, as_built, sanding_spec, targets
 
 
 def test_as_built_is_the_render_truth():
@@ -86,16 +85,18 @@ def test_a_failed_model_fails_its_targets():
 
 
 def test_rendered_table_is_read_with_what_it_was_rendered_with():
-    from mirrorlab.reports.jud_fit import rendered_verification
+    from mirrorlab.reports.jud_fit import RenderedTable
 
     table = {"pairs": 50, "rows": [{"model": "hyperbola:4", "test_px": 2.5, "train_px": 2.4}],
              "rendered_with": {"config_hash": "abc", "lenses": {"top": None},
                                "mirrors": {"top": {"deformation": {"sanding": {"amplitude": 0.24}}}}}}
-    r = rendered_verification(table, "t.json")
-    assert r["rows"] == {"hyperbola:4": 2.5} and r["sanding"] == {"top": {"amplitude": 0.24}} and r["config_hash"] == "abc"
+    r = RenderedTable.of(table, "t.json")
+    assert r.rows == {"hyperbola:4": 2.5} and r.sanding == {"top": {"amplitude": 0.24}} and r.config_hash == "abc"
+    assert r.matches({"amplitude": 0.24}) and not r.matches({"amplitude": 0.25})
+    assert list(r.to_dict()) == ["file", "pairs", "config_hash", "lenses", "sanding", "rows", "train_rows"]
     # a table written before it recorded its inputs: no sanding, so it cannot count as the verification
-    old = rendered_verification({"pairs": 50, "rows": table["rows"]}, "t.json")
-    assert old["sanding"] == {}
+    old = RenderedTable.of({"pairs": 50, "rows": table["rows"]}, "t.json")
+    assert old.sanding == {} and not old.matches({"amplitude": 0.24})
 
 
 @pytest.mark.parametrize("name", ["max_harmonic", "radial_modes", "spots"])

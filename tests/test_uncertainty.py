@@ -225,7 +225,7 @@ def test_assembly_prior_covariance_is_the_spread_of_drawn_rigs(rigs):
     the prior part exactly as its diagonal does when it is diagonal."""
     from mirrorlab.calibrate.dataset import rig_pose_prior_sigma
     from mirrorlab.calibrate.setup import start_state
-    from mirrorlab.reports.uncertainty import assembly_prior_covariance
+    from mirrorlab.calibrate.uncertainty import assembly_prior_covariance
 
     rt, _rn = rigs
     tol = rt.scene.assembly.tolerance

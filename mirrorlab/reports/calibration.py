@@ -3,24 +3,28 @@ could not measure, and the real-image calibrations (results/calibration/).
 
 One command regenerates everything: it renders the train and test sets if they are missing
 (resumable), calibrates every model on the train set, scores each on the test set, and writes
-``table.md`` / ``table.json`` / plots; ``--real`` adds ``real.md`` from the real image sets.
+``table.md`` / ``table.json`` / plots (:func:`calibration_report`); ``--real`` adds ``real.md`` from the
+real image sets (:func:`real_report`).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping, Sequence
 
 from ..calibrate.run import DEFAULT_REG
+from ..score.jud_fit import JUD_TABLE1
+from ..serialize import DocumentResult
 
-__all__ = ["calibration_report", "real_report", "REAL_MODELS", "REAL_SETS", "calibration_path", "model_slug", "JUD_TABLE1", "DEFAULT_MODELS"]
+__all__ = ["calibration_report", "real_report", "CalibrationReport", "ModelRow", "RenderedWith", "RealReport", "RealRow",
+           "ToolboxComparison", "OcamExportCheck", "REAL_MODELS", "REAL_SETS", "calibration_path", "model_slug",
+           "DEFAULT_MODELS", "ocamcalib_reference_model"]
 
-#: Jud et al. Table 1, test reprojection RMS on real images (px)
-JUD_TABLE1 = {"hyperbola:1": 2.72, "hyperbola:2": 2.66, "hyperbola:4": 2.2, "hyperbola:8": 2.36,
-              "poly:2": 3.93, "poly:4": 3.37, "poly:6": 3.25, "poly:8": 3.23, "poly:10": 3.21}
 DEFAULT_MODELS = ("hyperbola:1", "hyperbola:2", "hyperbola:4", "hyperbola:8", "poly:2", "poly:4", "poly:6", "poly:8",
                   "poly:10", "polyfourier:4,3", "spline:8,64")
 
@@ -63,14 +67,102 @@ def _pred(v, nd=3) -> str:
     return "" if v is None else f" (pred {v:.{nd}f})"
 
 
-def calibration_report(out_dir: str | Path = "results/calibration", work_dir: str | Path = "runs/calib",
-                       scene: str = "jud2014-compact", pairs: int = 50, models=DEFAULT_MODELS, train_seed: int = 101,
-                       test_seed: int = 202, reg_weight: float = DEFAULT_REG, echo: Callable[[str], None] | None = None,
-                       scale: float = 1.0) -> dict[str, Any]:
+# -- the rendered table ---------------------------------------------------------------------------------
+
+#: the keys of a table row a score gives (absent when the calibration failed), in the table's order
+_SCORE_KEYS = ("test_px", "n_test", "test_all_px", "n_test_all", "test_rejected", "triangulation_mm", "test_px_predicted",
+               "triangulation_predicted_mm", "mirrors")
+
+
+@dataclass(frozen=True)
+class ModelRow:
+    """One model's row of the rendered table: the calibration's figures (px, s) and, where it converged, the
+    score's on the test set (``scored``: test px, triangulation mm, the per-mirror surface errors, by the
+    table's keys); ``seconds``: calibration and score."""
+
+    model: str
+    paper_px: float | None
+    converged: bool
+    reason: str | None
+    train_px: float | None
+    train_all_px: float | None
+    rejected: int
+    n_train: int | None
+    solve_s: float | None
+    seconds: float | None
+    scored: Mapping[str, Any] | None = None
+
+    @property
+    def test_px(self) -> float | None:
+        return (self.scored or {}).get("test_px")
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "ModelRow":
+        scored = {k: d[k] for k in _SCORE_KEYS if k in d}
+        return cls(d["model"], d.get("paper_px"), d["converged"], d.get("reason"), d.get("train_px"), d.get("train_all_px"),
+                   d["rejected"], d.get("n_train"), d.get("solve_s"), d.get("seconds"), scored or None)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"model": self.model, "paper_px": self.paper_px, "converged": self.converged, "reason": self.reason,
+                "train_px": self.train_px, "train_all_px": self.train_all_px, "rejected": self.rejected,
+                "n_train": self.n_train, "solve_s": self.solve_s, **(self.scored or {}), "seconds": self.seconds}
+
+
+@dataclass(frozen=True)
+class RenderedWith:
+    """What a training set was rendered with (from its manifest): its config hash, each mirror's deformation
+    spec and manufacturing class, each camera's lens (None: pinhole)."""
+
+    dataset: str
+    config_hash: str | None
+    mirrors: Mapping[str, Mapping[str, Any]]
+    lenses: Mapping[str, Any]
+
+    @classmethod
+    def of(cls, train: Path) -> "RenderedWith":
+        m = json.loads((train / "manifest.json").read_text())
+        rig = m.get("rig") or {}
+        return cls(str(train), m.get("config_hash"),
+                   {n: {"manufacturing": v.get("manufacturing"), "deformation": v.get("deformation")}
+                    for n, v in (rig.get("mirrors") or {}).items()},
+                   {n: v.get("lens") for n, v in (rig.get("cameras") or {}).items()})
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"dataset": self.dataset, "config_hash": self.config_hash, "mirrors": dict(self.mirrors),
+                "lenses": dict(self.lenses)}
+
+
+@dataclass(frozen=True)
+class CalibrationReport(DocumentResult):
+    """The rendered table (``SCENE[-sSCALE].table.json`` is :meth:`to_dict`: the rows of this run merged with
+    those kept from the previous table); ``rows``: this run's models."""
+
+    scene: str
+    pairs: int
+    scale: float
+    rows: tuple[ModelRow, ...]
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "CalibrationReport":
+        return cls(d["scene"], int(d["pairs"]), float(d.get("scale", 1.0)),
+                   tuple(ModelRow.from_dict(r) for r in d.get("rows", [])), dict(d))
+
+    def summary_lines(self) -> list[str]:
+        """What ``mirrorlab report calibration`` prints for the rendered table: each model's test and train RMS."""
+        return [f"{r.model}: test {r.test_px} px, train {r.train_px} px" for r in self.rows]
+
+
+def calibration_report(out_dir: str | Path = "results/calibration", work_dir: str | Path = "runs/calib", *,
+                       scene: str = "jud2014-compact", pairs: int = 50, models: Sequence[str] = DEFAULT_MODELS,
+                       train_seed: int = 101, test_seed: int = 202, reg_weight: float = DEFAULT_REG,
+                       echo: Callable[[str], None] | None = None, scale: float = 1.0) -> CalibrationReport:
+    """Render ``scene``'s train and test sets (``pairs`` each, if missing), calibrate every model on the train
+    set and score it on the test set; write ``out_dir/SCENE[-sSCALE].table.{md,json}`` (after each model) and
+    each score's plots.  Rows of models not run this time are kept from the previous table of the same scale
+    and pairs (one model can be redone alone); another resolution writes its own table, beside."""
     from ..render.dataset import render_dataset
     from ..scene.scene import load_scene
-    from ..score import score_calibration
-    from ..calibrate.dataset import calibrate_dataset
 
     say = echo or (lambda m: None)
     out, work = Path(out_dir), Path(work_dir)
@@ -81,70 +173,79 @@ def calibration_report(out_dir: str | Path = "results/calibration", work_dir: st
         say(f"dataset {d} ({pairs} pairs, seed {seed}, scale {scale:g})")
         render_dataset(load_scene(scene).with_reference_placement(), d, pairs=pairs, seed=seed, maps=False, echo=say,
                        scale=scale)
-    # rows of models not run this time are kept from the previous table of the same scale and pairs (one
-    # model can be redone alone); another resolution writes its own table (-sSCALE), beside
-    old_p = out / f"{stag}.table.json"
-    old_doc = json.loads(old_p.read_text()) if old_p.exists() else {}
-    same = old_doc.get("pairs") == pairs and float(old_doc.get("scale", 1.0)) == scale
-    old = {r["model"]: r for r in old_doc.get("rows", [])} if same else {}
+    old = _previous_rows(out / f"{stag}.table.json", pairs, scale)
     order = list(DEFAULT_MODELS) + [m for m in models if m not in DEFAULT_MODELS]
-    rows = []
+    rows: list[ModelRow] = []
+    doc: dict[str, Any] = {}
     for model in models:
-        t0 = time.perf_counter()
-        safe = model_slug(model)
-        cal_p, sc_p = calibration_path(work, scene, model, scale), work / f"{stag}.{safe}.score.json"
-        say(f"calibrate {model}")
-        cal = calibrate_dataset(train, model, cal_p, reg_weight=reg_weight, echo=say)
-        paper = JUD_TABLE1.get(model) if scene.startswith("jud2014") else None   # Table 1 is Jud's rig only
-        row: dict[str, Any] = {"model": model, "paper_px": paper, "converged": cal.converged,
-                               "reason": cal.reason, "train_px": cal.train_reprojection_rms_px,
-                               "train_all_px": cal.train_reprojection_rms_all_px,
-                               "rejected": cal.n_rejected, "n_train": cal.n_points, "solve_s": cal.solve_s}
-        if cal.ok:
-            say(f"score {model}")
-            s = score_calibration(cal_p, test, sc_p, echo=say)
-            sd = s.to_dict()
-            row.update({"test_px": s.test_reprojection_rms_px, "n_test": sd["n_test_points"],
-                        "test_all_px": s.test_reprojection_rms_all_px, "n_test_all": sd["n_test_points_all"],
-                        "test_rejected": sd["test_rejected"], "triangulation_mm": s.triangulation_rms_mm,
-                        "test_px_predicted": sd.get("test_reprojection_rms_predicted_px"),
-                        "triangulation_predicted_mm": sd.get("triangulation_rms_predicted_mm"),
-                        "mirrors": sd["mirrors"]})
-            for suffix in (".residuals.png", ".surface.png"):
-                src = sc_p.with_name(sc_p.stem + suffix)
-                if src.exists():
-                    shutil.copy(src, out / f"{stag}.{safe}{suffix}")
-        row["seconds"] = time.perf_counter() - t0
+        row = _model_row(model, scene, train, test, work=work, out=out, stag=stag, reg_weight=reg_weight, say=say)
         rows.append(row)
-        old[model] = row
+        old[model] = row.to_dict()
         merged = sorted(old.values(), key=lambda r: order.index(r["model"]) if r["model"] in order else len(order))
-        _write_table(out, stag, scene, pairs, merged, reg_weight, _rendered_with(train), scale,
-                     work=str(work), models=models)
-    return {"rows": rows}
+        doc = {"scene": scene, "pairs": pairs, "scale": scale, "rendered_with": RenderedWith.of(train).to_dict(),
+               "rows": merged}
+        (out / f"{stag}.table.json").write_text(json.dumps(doc, indent=1) + "\n")
+        (out / f"{stag}.table.md").write_text(_table_md(doc, reg_weight, _command(scene, pairs, scale, str(work), models)))
+    return CalibrationReport(scene, pairs, scale, tuple(rows), doc)
 
 
-def _rendered_with(train: Path) -> dict[str, Any]:
-    """What the training set was rendered with (from its manifest): its config hash, each mirror's
-    deformation spec and manufacturing class, each camera's lens (None: pinhole)."""
-    m = json.loads((train / "manifest.json").read_text())
-    rig = m.get("rig") or {}
-    return {"dataset": str(train), "config_hash": m.get("config_hash"),
-            "mirrors": {n: {"manufacturing": v.get("manufacturing"), "deformation": v.get("deformation")}
-                        for n, v in (rig.get("mirrors") or {}).items()},
-            "lenses": {n: v.get("lens") for n, v in (rig.get("cameras") or {}).items()}}
+def _previous_rows(path: Path, pairs: int, scale: float) -> dict[str, dict[str, Any]]:
+    """The rows of the previous table at ``path`` by model, if it was made with the same pairs and scale."""
+    old_doc = json.loads(path.read_text()) if path.exists() else {}
+    same = old_doc.get("pairs") == pairs and float(old_doc.get("scale", 1.0)) == scale
+    return {r["model"]: r for r in old_doc.get("rows", [])} if same else {}
 
 
-def _write_table(out: Path, tag: str, scene: str, pairs: int, rows: list[dict[str, Any]], reg_weight: float,
-                 rendered_with: dict[str, Any] | None = None, scale: float = 1.0, work: str | None = None,
-                 models=None) -> None:
-    (out / f"{tag}.table.json").write_text(json.dumps({"scene": scene, "pairs": pairs, "scale": scale,
-                                                       "rendered_with": rendered_with, "rows": rows}, indent=1) + "\n")
+def _model_row(model: str, scene: str, train: Path, test: Path, *, work: Path, out: Path, stag: str, reg_weight: float,
+               say: Callable[[str], None]) -> ModelRow:
+    """Calibrate ``model`` on ``train`` into ``work/STAG.MODEL.calib.json`` (:func:`calibration_path`); where it
+    converged, score it on ``test`` (the score beside it) and copy the score's plots to ``out/STAG.MODEL.*.png``."""
+    from ..calibrate.dataset import CalibrateSettings, calibrate_dataset
+    from ..score import score_calibration
+
+    t0 = time.perf_counter()
+    safe = model_slug(model)
+    cal_p, sc_p = work / f"{stag}.{safe}.calib.json", work / f"{stag}.{safe}.score.json"
+    say(f"calibrate {model}")
+    cal = calibrate_dataset(train, model, cal_p, settings=CalibrateSettings(reg_weight=reg_weight), echo=say)
+    scored = None
+    if cal.ok:
+        say(f"score {model}")
+        s = score_calibration(cal_p, test, sc_p, echo=say)
+        sd = s.to_dict()
+        scored = {"test_px": s.test_reprojection_rms_px, "n_test": sd["n_test_points"],
+                  "test_all_px": s.test_reprojection_rms_all_px, "n_test_all": sd["n_test_points_all"],
+                  "test_rejected": sd["test_rejected"], "triangulation_mm": s.triangulation_rms_mm,
+                  "test_px_predicted": sd.get("test_reprojection_rms_predicted_px"),
+                  "triangulation_predicted_mm": sd.get("triangulation_rms_predicted_mm"), "mirrors": sd["mirrors"]}
+        for suffix in (".residuals.png", ".surface.png"):
+            src = sc_p.with_name(sc_p.stem + suffix)
+            if src.exists():
+                shutil.copy(src, out / f"{stag}.{safe}{suffix}")
+    paper = JUD_TABLE1.get(model) if scene.startswith("jud2014") else None   # Table 1 is Jud's rig only
+    return ModelRow(model, paper, cal.converged, cal.reason, cal.train_reprojection_rms_px, cal.train_reprojection_rms_all_px,
+                    cal.n_rejected, cal.n_points, cal.solve_s, time.perf_counter() - t0, scored)
+
+
+def _mirror_cells(e: Mapping[str, Any] | None) -> list[str]:
+    """A row's two cells of one mirror: height rms / max (piston, shape; predicted) and normals."""
+    if not e:
+        return ["n/a", "n/a"]
+    return [f"{e['height_rms_um']:.1f} / {e['height_max_um']:.1f}"
+            + (f" (piston {e['piston_um']:+.0f}, shape {e['shape_rms_um']:.1f})" if "piston_um" in e else "")
+            + _pred(e.get("height_rms_predicted_um"), 1),
+            f"{e['normal_rms_mrad']:.2f}"]
+
+
+def _table_md(doc: Mapping[str, Any], reg_weight: float, command: str) -> str:
+    """``table.md`` from its JSON document, the spline weight and the command that redoes it."""
+    scene, pairs, scale, rows = doc["scene"], doc["pairs"], doc["scale"], doc["rows"]
     names = sorted({n for r in rows for n in (r.get("mirrors") or {})})
     res = "full resolution" if scale == 1.0 else f"resolution x {scale:g}"
     lines = [f"# Calibration on renders: {scene}, {pairs} training and {pairs} test image pairs"
              + ("" if scale == 1.0 else f", {res}"),
              "",
-             "Regenerate: `" + _command(scene, pairs, scale, work, models) + "` (renders the two sets if missing, then "
+             "Regenerate: `" + command + "` (renders the two sets if missing, then "
              "calibrates and scores every model; see mirrorlab/reports/calibration.py).  The scene's deformation (its mirrors' manufacturing classes) and assembly "
              f"errors on, {res}, corners detected (never the renderer's).  `(pred X)`: the calibration's own predicted "
              "figure (its covariance: noise from the residuals and the pose prior's pull; SCORE.json `_predicted`).  Test reprojection: board poses "
@@ -158,13 +259,7 @@ def _write_table(out: Path, tag: str, scene: str, pairs: int, rows: list[dict[st
              "|---|---|---|---|---|---|---|---|" + "---|---|" * len(names) + "---|---|"]
     for r in rows:
         ms = r.get("mirrors") or {}
-        cells = []
-        for n in names:
-            e = ms.get(n)
-            cells += ([f"{e['height_rms_um']:.1f} / {e['height_max_um']:.1f}"
-                       + (f" (piston {e['piston_um']:+.0f}, shape {e['shape_rms_um']:.1f})" if "piston_um" in e else "")
-                       + _pred(e.get("height_rms_predicted_um"), 1),
-                       f"{e['normal_rms_mrad']:.2f}"] if e else ["n/a", "n/a"])
+        cells = [c for n in names for c in _mirror_cells(ms.get(n))]
         lines.append(f"| {r['model']} | {_fmt(r['paper_px'], 2)} | {_fmt(r.get('test_px'))}{_pred(r.get('test_px_predicted'))} | "
                      f"{_fmt(r.get('test_all_px'))} | {_fmt(r.get('train_px'))} | "
                      f"{_fmt(r.get('train_all_px'))} | {r['rejected']} | {_fmt(r.get('triangulation_mm'))}"
@@ -172,8 +267,10 @@ def _write_table(out: Path, tag: str, scene: str, pairs: int, rows: list[dict[st
                      + " | ".join(cells) + f" | {r['solve_s']:.0f} | {'yes' if r['converged'] else 'no: ' + r['reason']} |")
     lines += ["", f"Spline smoothness weight: {reg_weight} (1/mm).  Rig pose prior: the CAD rig with the scene's assembly "
               "tolerance (see CALIB.json data.rig_pose_prior_sigma)."]
-    (out / f"{tag}.table.md").write_text("\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
 
+
+# -- the real image sets ------------------------------------------------------------------------------
 
 REAL_MODELS = ("hyperbola:1", "hyperbola:4", "poly:4", "poly:6", "polyfourier:4,2", "spline:8,16")
 
@@ -183,56 +280,196 @@ REAL_SETS = (("ocamcalib_VMRImage", (6, 7), 30.0, "corners_ocam_subpixel.npz", "
              ("opencv_gsoc_omnidir_images", (6, 9), 80.0, None, "opencv"))
 
 
-def real_report(out_dir: str | Path = "results/calibration", real_dir: str | Path | None = None,
-                models=REAL_MODELS, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Single-mirror calibrations of the shared real image sets, every model, beside the toolbox references
-    and, on the same corners, OpenCV's omnidir calibration (:mod:`mirrorlab.calibrate.peer`)."""
-    import numpy as np
+@dataclass(frozen=True)
+class RealRow:
+    """One single-mirror calibration of a real set (``image_set``, on ``corners``: a corners file or
+    ``detected``): RMS (px) over all corners and over those kept, their counts, the images used, the held focal
+    length (px), the verdict of its plausibility check, its time (s)."""
 
-    from ..calibrate.peer import omnidir_peer
-    from ..calibrate.single import calibrate_single
+    image_set: str
+    corners: str
+    model: str
+    rms_all_px: float | None
+    rms_px: float | None
+    n_all: int | None
+    n: int | None
+    images: int
+    converged: bool
+    reason: str | None
+    verdict: str
+    focal_px: float | None
+    seconds: float
+
+    @classmethod
+    def of(cls, image_set: str, corners: str, model: str, r, seconds: float) -> "RealRow":
+        """The row of calibration ``r`` (a single-mirror :class:`~mirrorlab.calibrate.calibration.Calibration`)."""
+        from ..calibrate.verdict import verdict_line
+
+        return cls(image_set, corners, model, r.rms_all_px, r.rms_px, r.n_points_all, r.n_points, len(r.images_used),
+                   r.converged, r.reason, verdict_line(r.document.get("plausibility"), implausible="implausible"),
+                   (r.document.get("held_fixed") or {}).get("focal_px"), seconds)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "RealRow":
+        return cls(d["set"], *(d[f.name] for f in dataclasses.fields(cls)[1:]))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"set": self.image_set, **{f.name: getattr(self, f.name) for f in dataclasses.fields(self)[1:]}}
+
+    def summary_line(self) -> str:
+        return (f"{self.image_set} ({self.corners}) {self.model}: rms all "
+                + (f"{self.rms_all_px:.4f} px ({self.n_all} corners)" if self.rms_all_px is not None else "n/a")
+                + f"; {self.verdict}")
+
+
+@dataclass(frozen=True)
+class ToolboxComparison:
+    """mirrorlab's detected corners of VMRImage against the toolbox's (nearest neighbour per toolbox corner,
+    image by image: px), the best model's RMS on each (px) and the best own-corner model held fixed on the
+    toolbox's corners (px, None where it could not be fitted)."""
+
+    own_model_on_toolbox_corners_px: float | None
+    n_matched: int
+    median_px: float
+    rms_px: float
+    max_px: float
+    best_own: str | None
+    best_own_rms: float
+    best_toolbox: str | None
+    best_toolbox_rms: float
+    ratio_pct: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class OcamExportCheck:
+    """An OCamCalib export (``file``, of ``calib``; its fit residual against the non-central model, px) against
+    OCamCalib's published model at the toolbox corners, after the best rotation between the frames (deg):
+    direction RMS (mrad), pixel RMS and max through the exported world2cam, and the direction RMS with the
+    reference's centre row and column swapped (mrad); ``model``: the calibration's model, where known."""
+
+    calib: str
+    file: str
+    fit_rms_px: float
+    rotation_deg: float
+    angle_rms_mrad: float
+    px_rms: float
+    px_max: float
+    swapped_angle_rms_mrad: float
+    model: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True)
+class RealReport(DocumentResult):
+    """The real-image calibrations (``real.json`` is :meth:`to_dict`): every set and model, the peer (OpenCV's
+    omnidir) on the same corners, the own detection against the toolbox's and the OCamCalib export check."""
+
+    rows: tuple[RealRow, ...]
+    peers: tuple[Mapping[str, Any], ...]
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "RealReport":
+        return cls(tuple(RealRow.from_dict(r) for r in d["rows"]), tuple(dict(p) for p in d["peer"]), dict(d))
+
+    def summary_lines(self) -> list[str]:
+        """What ``mirrorlab report calibration`` prints for the real sets: each calibration, then each peer."""
+        return [r.summary_line() for r in self.rows] + [
+            f"{p['set']} ({p['corners']}) {p['method']}: " + (f"{p['rms_px']:.4f} px ({p['n_points']} corners)"
+                                                             if p["ok"] else p["reason"]) for p in self.peers]
+
+
+def _real_dir(real_dir: str | Path | None) -> Path:
     from ..errors import InputError
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     real = Path(real_dir) if real_dir else Path(__file__).resolve().parents[2].parent / "shared" / "data" / "real"
     if not real.exists():
         raise InputError("real image sets not found (expected ../shared/data/real beside the checkout)", source=str(real))
+    return real
+
+
+def real_report(out_dir: str | Path = "results/calibration", real_dir: str | Path | None = None, *,
+                models: Sequence[str] = REAL_MODELS, echo: Callable[[str], None] | None = None) -> RealReport:
+    """Single-mirror calibrations of the shared real image sets, every model, beside the toolbox references
+    and, on the same corners, OpenCV's omnidir calibration (:mod:`mirrorlab.calibrate.peer`); writes
+    ``real.md`` and ``real.json``."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    real = _real_dir(real_dir)
     say = echo or (lambda m: None)
     ref = json.loads((real / "ocamcalib_VMRImage" / "REFERENCE_ocamcalib_urban.json").read_text())["cases"]
-    rows, peers, docs = [], [], {}
-    for name, pattern, square, corners, kind in REAL_SETS:
-        d = real / name
-        src = corners or "detected"
-        tag = "opencv" if kind == "opencv" else ("ocamcalib" if corners else "ocamcalib.detected")
-        for model in models:
-            t0 = time.perf_counter()
-            r = calibrate_single(d, pattern, square, model, out / f"real.{tag}.{model_slug(model)}.json",
-                                 corners=None if corners is None else d / corners)
-            row = {"set": name, "corners": src, "model": model, **_single_row(r), "seconds": time.perf_counter() - t0}
-            rows.append(row)
-            docs[(name, src, model)] = r
-            say(f"{name} ({src}) {model}: {_fmt(row['rms_all_px'])} px, {row['verdict']}")
-        # the peer on the corners the calibrations used (the first model's: every model gets the same ones)
-        cal = docs[(name, src, models[0])]
-        o = cal.observations()
-        if o is not None and cal.ok:
-            K = cal.rig.intrinsics[0]
-            pr = omnidir_peer(o, (K.width, K.height))
-            peers.append({"set": name, "corners": src, **pr.to_dict()})
-            say(f"{name} ({src}) cv2.omnidir: {_fmt(pr.rms_px)} px over {pr.n_points} of {pr.n_points_given}")
+    rows: list[RealRow] = []
+    peers: list[dict[str, Any]] = []
+    docs: dict[tuple[str, str, str], Any] = {}
+    for entry in REAL_SETS:
+        peer = _calibrate_set(real, entry, models, out, rows, docs, say)
+        if peer is not None:
+            peers.append(peer)
     cross = _detection_against_toolbox(real / "ocamcalib_VMRImage", docs, models)
-    tool_rows = [r for r in rows if r["set"] == "ocamcalib_VMRImage" and r["corners"] != "detected" and r["converged"]]
-    exp = None
-    if tool_rows:
-        b = min(tool_rows, key=lambda r: r["rms_all_px"])
-        try:
-            exp = _export_against_ocamcalib(real / "ocamcalib_VMRImage",
-                                            out / f"real.ocamcalib.{model_slug(b['model'])}.json",
-                                            out / f"real.ocamcalib.{model_slug(b['model'])}.calib_results.txt")
-            exp["model"] = b["model"]
-        except (InputError, ValueError, np.linalg.LinAlgError) as e:
-            say(f"OCamCalib export check not made: {e}")
+    exp = _export_check(real, out, rows, say)
+    lines = _real_rows_md(rows, ref) + _peers_md(rows, peers) + _cross_md(cross) + _export_md(exp)
+    (out / "real.md").write_text("\n".join(lines) + "\n")
+    doc = {"rows": [r.to_dict() for r in rows], "peer": peers, "detection_vs_toolbox": None if cross is None else cross.to_dict(),
+           "ocamcalib_export": None if exp is None else exp.to_dict()}
+    (out / "real.json").write_text(json.dumps(doc, indent=1) + "\n")
+    return RealReport(tuple(rows), tuple(peers), doc)
+
+
+def _calibrate_set(real: Path, entry: tuple, models: Sequence[str], out: Path, rows: list[RealRow],
+                   docs: dict[tuple[str, str, str], Any], say: Callable[[str], None]) -> dict[str, Any] | None:
+    """Every model on one of :data:`REAL_SETS` (into ``rows`` and ``docs``); the peer's row on the corners the
+    calibrations used (the first model's: every model gets the same ones), None where there is none."""
+    from ..calibrate.peer import omnidir_peer
+    from ..calibrate.single import calibrate_single
+
+    name, pattern, square, corners, kind = entry
+    d = real / name
+    src = corners or "detected"
+    tag = "opencv" if kind == "opencv" else ("ocamcalib" if corners else "ocamcalib.detected")
+    for model in models:
+        t0 = time.perf_counter()
+        r = calibrate_single(d, pattern, square, model, out / f"real.{tag}.{model_slug(model)}.json",
+                             corners=None if corners is None else d / corners)
+        row = RealRow.of(name, src, model, r, time.perf_counter() - t0)
+        rows.append(row)
+        docs[(name, src, model)] = r
+        say(f"{name} ({src}) {model}: {_fmt(row.rms_all_px)} px, {row.verdict}")
+    cal = docs[(name, src, models[0])]
+    o = cal.observations()
+    if o is None or not cal.ok:
+        return None
+    K = cal.rig.intrinsics[0]
+    pr = omnidir_peer(o, (K.width, K.height))
+    say(f"{name} ({src}) cv2.omnidir: {_fmt(pr.rms_px)} px over {pr.n_points} of {pr.n_points_given}")
+    return {"set": name, "corners": src, **pr.to_dict()}
+
+
+def _export_check(real: Path, out: Path, rows: Sequence[RealRow], say: Callable[[str], None]) -> OcamExportCheck | None:
+    """The OCamCalib export of the best converged model on the toolbox's corners, against OCamCalib's own
+    calibration; None (said) where it cannot be made."""
+    import numpy as np
+
+    from ..errors import InputError
+
+    tool_rows = [r for r in rows if r.image_set == "ocamcalib_VMRImage" and r.corners != "detected" and r.converged]
+    if not tool_rows:
+        return None
+    b = min(tool_rows, key=lambda r: r.rms_all_px)
+    try:
+        exp = _export_against_ocamcalib(real / "ocamcalib_VMRImage", out / f"real.ocamcalib.{model_slug(b.model)}.json",
+                                        out / f"real.ocamcalib.{model_slug(b.model)}.calib_results.txt")
+    except (InputError, ValueError, np.linalg.LinAlgError) as e:
+        say(f"OCamCalib export check not made: {e}")
+        return None
+    return dataclasses.replace(exp, model=b.model)
+
+
+def _real_rows_md(rows: Sequence[RealRow], ref: Mapping[str, Any]) -> list[str]:
     lines = ["# Real single-mirror catadioptric cameras", "",
              "Regenerate: `mirrorlab report calibration --real-only`.  Same non-central model and solver as the rig "
              "calibration (one mirror, camera tilt and decentre, principal point; camera distance held, focal length "
@@ -246,46 +483,55 @@ def real_report(out_dir: str | Path = "results/calibration", real_dir: str | Pat
              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         refs = (f"OCamCalib {ref['ocamcalib_subpixel']['rms_per_point_px']:.3f}; Urban BA "
-                f"{ref['urban_BA_subpixel']['rms_per_point_px']:.3f}" if r["set"].startswith("ocam") and
-                r["corners"] != "detected" else "-")
-        lines.append(f"| {r['set']} | {r['corners']} | {r['model']} | {_fmt(r['rms_all_px'])} | {_fmt(r['rms_px'])} | "
-                     f"{r['n_all']} / {r['n']} | {r['images']} | {_fmt(r['focal_px'], 0)} | {r['verdict']} | "
-                     f"{r['seconds']:.0f} | {refs} |")
-    lines += ["", "## The peer on the same corners", "",
-              "| set | corners | method | rms (px) | points (used / given) | images (used / given) | s | best mirrorlab model (rms all px) |",
-              "|---|---|---|---|---|---|---|---|"]
+                f"{ref['urban_BA_subpixel']['rms_per_point_px']:.3f}" if r.image_set.startswith("ocam") and
+                r.corners != "detected" else "-")
+        lines.append(f"| {r.image_set} | {r.corners} | {r.model} | {_fmt(r.rms_all_px)} | {_fmt(r.rms_px)} | "
+                     f"{r.n_all} / {r.n} | {r.images} | {_fmt(r.focal_px, 0)} | {r.verdict} | "
+                     f"{r.seconds:.0f} | {refs} |")
+    return lines
+
+
+def _peers_md(rows: Sequence[RealRow], peers: Sequence[Mapping[str, Any]]) -> list[str]:
+    lines = ["", "## The peer on the same corners", "",
+             "| set | corners | method | rms (px) | points (used / given) | images (used / given) | s | best mirrorlab model (rms all px) |",
+             "|---|---|---|---|---|---|---|---|"]
     for p in peers:
-        mine = [r for r in rows if r["set"] == p["set"] and r["corners"] == p["corners"] and r["converged"]]
-        best = min(mine, key=lambda r: r["rms_all_px"]) if mine else None
+        mine = [r for r in rows if r.image_set == p["set"] and r.corners == p["corners"] and r.converged]
+        best = min(mine, key=lambda r: r.rms_all_px) if mine else None
         lines.append(f"| {p['set']} | {p['corners']} | {p['method']} | {_fmt(p['rms_px'])} | {p['n_points']} / "
                      f"{p['n_points_given']} | {p['n_images']} / {p['n_images_given']} | {p['seconds']:.2f} | "
-                     + (f"{best['model']} ({best['rms_all_px']:.3f})" if best else "none converged") + " |")
-    if cross:
-        lines += ["", "## Own detection against the toolbox's corners (VMRImage)", "",
-                  f"mirrorlab's detection (findChessboardCornersSB) against the toolbox's sub-pixel corners: "
-                  f"{cross['n_matched']} corners matched, distance median {cross['median_px']:.3f} px, rms "
-                  f"{cross['rms_px']:.3f} px, max {cross['max_px']:.3f} px.  Best model on each: own corners "
-                  f"{cross['best_own']} {cross['best_own_rms']:.3f} px, toolbox corners {cross['best_toolbox']} "
-                  f"{cross['best_toolbox_rms']:.3f} px ({cross['ratio_pct']:+.1f} %): the own corners are the less "
-                  f"noisy, so a model fits them closer.  The own-corner {cross['best_own']} held fixed on the "
-                  f"toolbox's corners (board poses re-estimated): "
-                  + (f"{cross['own_model_on_toolbox_corners_px']:.3f} px" if cross["own_model_on_toolbox_corners_px"]
-                     is not None else "n/a") + ".", ""]
-    if exp:
-        lines += ["## The OCamCalib export against OCamCalib's own calibration (VMRImage)", "",
-                  f"`mirrorlab export {exp['calib']} --format ocamcalib` ({exp['model']}, toolbox corners) gives "
-                  f"`{exp['file']}`; its fit residual against the non-central model: {exp['fit_rms_px']:.3f} px rms "
-                  f"at infinity over the corners' radii.  Its cam2world against OCamCalib's published model "
-                  f"(REFERENCE_ocamcalib_urban.json, subpixel run) at the 420 toolbox corners, after the best rotation "
-                  f"between the two frames ({exp['rotation_deg']:.2f} deg): {exp['angle_rms_mrad']:.1f} mrad rms, "
-                  f"{exp['px_rms']:.2f} px rms (max {exp['px_max']:.2f}) through the exported world2cam.  Two "
-                  f"calibrations of the same corners, each within 0.4 px of them, differ by this much where the "
-                  f"board poses absorb the difference; with the centre's row and column swapped (a wrong reading of "
-                  f"the format) the same comparison gives {exp['swapped_angle_rms_mrad']:.0f} mrad.", ""]
-    (out / "real.md").write_text("\n".join(lines) + "\n")
-    (out / "real.json").write_text(json.dumps({"rows": rows, "peer": peers, "detection_vs_toolbox": cross,
-                                               "ocamcalib_export": exp}, indent=1) + "\n")
-    return {"rows": rows, "peer": peers, "cross": cross, "ocamcalib_export": exp}
+                     + (f"{best.model} ({best.rms_all_px:.3f})" if best else "none converged") + " |")
+    return lines
+
+
+def _cross_md(cross: ToolboxComparison | None) -> list[str]:
+    if not cross:
+        return []
+    return ["", "## Own detection against the toolbox's corners (VMRImage)", "",
+            f"mirrorlab's detection (findChessboardCornersSB) against the toolbox's sub-pixel corners: "
+            f"{cross.n_matched} corners matched, distance median {cross.median_px:.3f} px, rms "
+            f"{cross.rms_px:.3f} px, max {cross.max_px:.3f} px.  Best model on each: own corners "
+            f"{cross.best_own} {cross.best_own_rms:.3f} px, toolbox corners {cross.best_toolbox} "
+            f"{cross.best_toolbox_rms:.3f} px ({cross.ratio_pct:+.1f} %): the own corners are the less "
+            f"noisy, so a model fits them closer.  The own-corner {cross.best_own} held fixed on the "
+            f"toolbox's corners (board poses re-estimated): "
+            + (f"{cross.own_model_on_toolbox_corners_px:.3f} px" if cross.own_model_on_toolbox_corners_px
+               is not None else "n/a") + ".", ""]
+
+
+def _export_md(exp: OcamExportCheck | None) -> list[str]:
+    if not exp:
+        return []
+    return ["## The OCamCalib export against OCamCalib's own calibration (VMRImage)", "",
+            f"`mirrorlab export {exp.calib} --format ocamcalib` ({exp.model}, toolbox corners) gives "
+            f"`{exp.file}`; its fit residual against the non-central model: {exp.fit_rms_px:.3f} px rms "
+            f"at infinity over the corners' radii.  Its cam2world against OCamCalib's published model "
+            f"(REFERENCE_ocamcalib_urban.json, subpixel run) at the 420 toolbox corners, after the best rotation "
+            f"between the two frames ({exp.rotation_deg:.2f} deg): {exp.angle_rms_mrad:.1f} mrad rms, "
+            f"{exp.px_rms:.2f} px rms (max {exp.px_max:.2f}) through the exported world2cam.  Two "
+            f"calibrations of the same corners, each within 0.4 px of them, differ by this much where the "
+            f"board poses absorb the difference; with the centre's row and column swapped (a wrong reading of "
+            f"the format) the same comparison gives {exp.swapped_angle_rms_mrad:.0f} mrad.", ""]
 
 
 def ocamcalib_reference_model(d: Path):
@@ -298,7 +544,7 @@ def ocamcalib_reference_model(d: Path):
                      768, 1024)
 
 
-def _export_against_ocamcalib(d: Path, calib: Path, out_file: Path) -> dict[str, Any]:
+def _export_against_ocamcalib(d: Path, calib: Path, out_file: Path) -> OcamExportCheck:
     """Export ``calib`` as OCamCalib and compare its cam2world with OCamCalib's published model at the toolbox
     corners, after the best rotation between the frames (Kabsch); also with the reference's centre swapped."""
     import numpy as np
@@ -324,13 +570,13 @@ def _export_against_ocamcalib(d: Path, calib: Path, out_file: Path) -> dict[str,
     e = np.linalg.norm(ocam_world2cam(ours, Ar) - px, axis=1)
     sw = OcamModel(theirs.ss, (0.0,), theirs.yc_col, theirs.xc_row, theirs.c, theirs.d, theirs.e, 768, 1024)
     _, _, ang_sw = aligned(sw)
-    return {"calib": str(calib), "file": str(out_file), "fit_rms_px": rep.residual["infinity"]["rms_px"],
-            "rotation_deg": float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))),
-            "angle_rms_mrad": float(1e3 * np.sqrt(np.mean(ang ** 2))), "px_rms": float(np.sqrt(np.mean(e ** 2))),
-            "px_max": float(e.max()), "swapped_angle_rms_mrad": float(1e3 * np.sqrt(np.mean(ang_sw ** 2)))}
+    return OcamExportCheck(str(calib), str(out_file), rep.residual["infinity"].rms_px,
+                           float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))),
+                           float(1e3 * np.sqrt(np.mean(ang ** 2))), float(np.sqrt(np.mean(e ** 2))), float(e.max()),
+                           float(1e3 * np.sqrt(np.mean(ang_sw ** 2))))
 
 
-def _detection_against_toolbox(d: Path, docs: dict, models) -> dict[str, Any] | None:
+def _detection_against_toolbox(d: Path, docs: dict, models) -> ToolboxComparison | None:
     """How far mirrorlab's detected corners are from the toolbox's (nearest neighbour per toolbox corner,
     image by image), and the best model's RMS on each."""
     import numpy as np
@@ -358,9 +604,8 @@ def _detection_against_toolbox(d: Path, docs: dict, models) -> dict[str, Any] | 
         return min(ok, key=lambda t: t[1]) if ok else (None, float("nan"))
     bo, bt = best(own), best(tool)
     on_tool = _model_on_corners(own[list(models).index(bo[0])], names, cxy, board_xy) if bo[0] else None
-    return {"own_model_on_toolbox_corners_px": on_tool, "n_matched": int(dist.size), "median_px": float(np.median(dist)), "rms_px": float(np.sqrt(np.mean(dist ** 2))),
-            "max_px": float(dist.max()), "best_own": bo[0], "best_own_rms": bo[1], "best_toolbox": bt[0],
-            "best_toolbox_rms": bt[1], "ratio_pct": 100.0 * (bo[1] / bt[1] - 1.0)}
+    return ToolboxComparison(on_tool, int(dist.size), float(np.median(dist)), float(np.sqrt(np.mean(dist ** 2))),
+                             float(dist.max()), bo[0], bo[1], bt[0], bt[1], 100.0 * (bo[1] / bt[1] - 1.0))
 
 
 def _model_on_corners(cal, names, cxy, board_xy) -> float | None:
@@ -385,12 +630,3 @@ def _model_on_corners(cal, names, cxy, board_xy) -> float | None:
     if failed or not np.isfinite(r.rms_px) or r.obs.n != obs.n:
         return None
     return float(r.rms_px)
-
-
-def _single_row(r) -> dict[str, Any]:
-    from ..calibrate.verdict import verdict_line
-
-    verdict = verdict_line(r.document.get("plausibility"), implausible="implausible")
-    return {"rms_all_px": r.rms_all_px, "rms_px": r.rms_px, "n_all": r.n_points_all, "n": r.n_points,
-            "images": len(r.images_used), "converged": r.converged, "reason": r.reason, "verdict": verdict,
-            "focal_px": (r.document.get("held_fixed") or {}).get("focal_px")}

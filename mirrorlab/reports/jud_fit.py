@@ -1,20 +1,11 @@
-"""``mirrorlab report jud-fit``: fit the printed-sanded deformation to Jud et al. Table 1 on synthetic corners.
+"""``mirrorlab report jud-fit``: the printed-sanded deformation against Jud et al. Table 1 on synthetic corners.
 
-A rendered Table 1 costs about an hour, so the sanding parameters are fitted on *synthetic* corners:
-the exact non-central projection of the board corners through the as-built rig (the true deformed
-surfaces and the seeded assembly errors: :func:`mirrorlab.scene.realise.realise`,
-:func:`mirrorlab.calibrate.synthetic.synthetic_observations`) plus Gaussian noise at the level the
-corner detector shows on renders.  Everything after the corners is the rendered table's protocol:
-the calibration starts from the CAD rig with the scene's assembly prior
-(:func:`mirrorlab.calibrate.run.calibrate_observations`, as ``mirrorlab calibrate`` calls it) and the
-test RMS re-estimates the test boards with the calibrated rig held fixed
-(:func:`mirrorlab.score.score.fit_test_boards`, as ``mirrorlab score``).
-
-Board poses come from the scene's board placement exactly as a render draws them (the render session's
-seeded draw with its visibility and occlusion tests, :meth:`mirrorlab.render.dataset.RenderSession.place_board`),
-on the as-built rig without deformation (so the poses do not depend on the deformation being fitted);
-they are cached in the work folder.  Like the detector, which finds whole boards only, a synthetic view
-is kept only when all corners of the board project through the stereo part of the deformed mirror.
+A rendered Table 1 costs about an hour, so the sanding parameters are judged (and with ``--search`` fitted)
+on *synthetic* corners through the as-built rig, with the rendered table's calibration and test protocol:
+the method is :mod:`mirrorlab.score.jud_fit` (synthetic tables, the :class:`~mirrorlab.score.jud_fit.Evaluator`
+that keeps them in the work folder, the coordinate search, the targets).  This module runs its sections
+(:data:`SECTIONS`, with :class:`JudFitSettings`) and writes ``jud-table1.md`` / ``.json``; the board poses and
+every evaluated table are kept in the work folder, so a rerun redoes only what is new.
 
 What the probes showed (results/realism/jud-table1.md lists them):
 
@@ -36,522 +27,236 @@ Units: mm and rad inside; reprojection errors in px (full resolution).
 from __future__ import annotations
 
 import json
-import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
-import numpy as np
+from ..score.jud_fit import (FIT_MODELS, FIT_PARAMS, JUD_TABLE1, TABLE_MODELS, Evaluator, Protocol, SearchResult,
+                             coordinate_search, evaluated_sets, json_default, perturbed, sanding_spec, targets)
+from ..serialize import DocumentResult
 
-from .calibration import JUD_TABLE1
-
-__all__ = ["Protocol", "board_poses", "as_built", "sanding_spec", "synthetic_table", "fig10_span", "misfit",
-           "FIT_MODELS", "TABLE_MODELS", "Evaluator", "objective", "coordinate_search"]
-
-#: the models the search evaluates (cheap and telling: symmetric, the best, the over-fitting one, a polynomial)
-FIT_MODELS = ("hyperbola:1", "hyperbola:4", "hyperbola:8", "poly:6")
-#: every row of Jud et al. Table 1
-TABLE_MODELS = tuple(JUD_TABLE1)
-#: Jud et al. Fig. 10: the four-hyperbola shape's deviation from its rotational average spans about +-0.25 mm
-FIG10_HALF_SPAN_MM = 0.25
-
-
-@dataclass(frozen=True)
-class Protocol:
-    """What one synthetic Table 1 is: the scene, how many train and test pairs with which board seeds
-    (the rendered table's: 101 and 202), and the corner noise (px, per coordinate)."""
-
-    scene: str = "jud2014-compact"
-    train_pairs: int = 15
-    test_pairs: int = 15
-    train_seed: int = 101
-    test_seed: int = 202
-    noise_px: float = 0.2
-
-    def to_dict(self) -> dict[str, Any]:
-        return dict(self.__dict__)
-
-
-def _scene(name: str):
-    from ..scene import load_scene
-
-    return load_scene(name).with_reference_placement()     # Jud et al.'s protocol
-
-
-def board_poses(scene: str, seed: int, pairs: int, work: str | Path, echo: Callable[[str], None] | None = None) -> np.ndarray:
-    """``(pairs, 4, 4)`` ``T_world_board`` of frames ``0 .. pairs-1`` drawn as ``mirrorlab render dataset
-    --seed SEED`` draws them (frame ``k``'s draw depends on ``seed`` and ``k`` only), on the scene's
-    as-built rig without deformation.  Cached in ``work`` (the renderer is loaded only to draw new ones)."""
-    from ..scene.realise import realise
-
-    work = Path(work)
-    work.mkdir(parents=True, exist_ok=True)
-    cache = work / f"poses.{scene}.seed{seed}.json"
-    have: dict[int, Any] = {}
-    if cache.exists():
-        have = {int(k): v for k, v in json.loads(cache.read_text())["frames"].items()}
-    missing = [k for k in range(pairs) if k not in have]
-    if missing:
-        from ..render.assets import prepare_assets
-        from ..render.dataset import RenderSession
-
-        say = echo or (lambda m: None)
-        sc = _scene(scene)
-        rr = realise(sc, deform=False)
-        say(f"board poses of seed {seed}: drawing {len(missing)} with the renderer's visibility tests")
-        session = RenderSession(rr, prepare_assets(work / "pose-assets", rr, say), seed)
-        for k in missing:
-            T, _truths, _tries = session.place_board(k, seed, None)
-            have[k] = np.asarray(T, float).tolist()
-        cache.write_text(json.dumps({"scene": scene, "seed": seed, "rig": "as built, no deformation",
-                                     "frames": {str(k): have[k] for k in sorted(have)}}) + "\n")
-    return np.array([have[k] for k in range(pairs)], float)
-
-
-def sanding_spec(params: Mapping[str, Any] | None, seed: int, spec_file: str | Path | None = None):
-    """The deformation spec of the scene's default file (``cad/deformations/objet-sanded.toml`` unless
-    ``spec_file``) with ``params`` (``sanding`` field -> value) overriding it, for deformation ``seed``."""
-    from ..deform.manufacturing import load_deformation_spec
-
-    if spec_file is None:
-        spec_file = _scene("jud2014-compact").deformation_spec_path()
-    ints = {"max_harmonic", "radial_modes", "spots"}
-    over = {f"sanding.{k}": (int(round(v)) if k in ints else float(v)) for k, v in (params or {}).items()}
-    return load_deformation_spec(str(spec_file), seed, **over)
-
-
-def as_built(scene: str, spec) -> Any:
-    """The scene's as-built rig (assembly errors as the scene seeds them) with every mirror made by
-    deformation ``spec`` (a :class:`~mirrorlab.deform.manufacturing.DeformationSpec`, its seed included)."""
-    from ..deform.manufacturing import Deformation
-    from ..scene.realise import RealRig, realise
-
-    rr = realise(_scene(scene), deform=False)
-    mirrors = {}
-    for n, m in rr.mirrors.items():
-        d = Deformation(m.design, spec)
-        mirrors[n] = replace(m, surface=d.ground_truth(), deformation=d)
-    return RealRig(rr.scene, mirrors, rr.cameras, rr.T_world_rig, rr.assembly, rr.scale)
-
-
-def _observations(truth, T_world_ref: np.ndarray, T_world_board: np.ndarray, board: np.ndarray, noise_px: float,
-                  rng: np.random.Generator):
-    """Synthetic corners of every board in every camera, noisy, whole boards only (as the detector)."""
-    from ..calibrate.synthetic import synthetic_observations, whole_boards
-    from ..frames import invert_T
-
-    T_ref_board = invert_T(T_world_ref)[None] @ T_world_board
-    obs = synthetic_observations(truth, T_ref_board, board, noise_px, rng)
-    return whole_boards(obs, len(board), len(truth.camera_names))
-
-
-def synthetic_table(rr, protocol: Protocol, models: Sequence[str], poses_train: np.ndarray, poses_test: np.ndarray,
-                    noise_seed: int = 0, echo: Callable[[str], None] | None = None,
-                    on_row: Callable[[str, dict[str, Any]], None] | None = None) -> dict[str, dict[str, Any]]:
-    """Per model: train and test reprojection RMS (px) of a calibration of the as-built rig ``rr`` from
-    synthetic corners of ``poses_train``, scored on ``poses_test`` (the rendered table's protocol).
-    ``on_row(model, row)`` is called as each model is done."""
-    from ..calibrate.dataset import rig_pose_prior_sigma
-    from ..calibrate.run import calibrate_observations
-    from ..calibrate.setup import start_state, state_from_rig
-    from ..calibrate.synthetic import board_grid
-    from ..score.score import fit_test_boards
-
-    say = echo or (lambda m: None)
-    spec = rr.scene.world.board
-    pattern = (spec.cols, spec.rows)
-    board = board_grid(spec.cols, spec.rows, spec.square_mm)
-    truth = state_from_rig(rr, nominal=False)
-    T_world_ref = rr.mirrors[truth.mirror_names[0]].T_world_mirror
-    rng = np.random.default_rng(np.random.SeedSequence([noise_seed, 0x5EC0]))
-    obs_train = _observations(truth, T_world_ref, poses_train, board, protocol.noise_px, rng)
-    obs_test = _observations(truth, T_world_ref, poses_test, board, protocol.noise_px, rng)
-    st0 = start_state(rr.model(nominal=True))
-    hyp = {i: h for i, h in enumerate(st0.hyperbolas)}
-    # the pose prior as results/realism/jud-table1 was made with (in tolerance units beside px); mirrorlab
-    # calibrate now weights it against the detector noise (rig_pose_prior_sigma's second argument)
-    prior = rig_pose_prior_sigma(rr.scene.assembly.tolerance)
-    out: dict[str, dict[str, Any]] = {}
-    for model in models:
-        t0 = time.perf_counter()
-        res = calibrate_observations(st0, obs_train, pattern, model, hyperbolas=hyp, prior_sigma=prior)
-        row: dict[str, Any] = {"converged": res.converged, "reason": res.reason, "n_train": int(obs_train.n),
-                               "n_test": int(obs_test.n)}
-        if res.state is not None:
-            r, _obs, failed, rms_all, _e = fit_test_boards(res.state, obs_test, pattern)
-            row.update({"train_px": float(res.result.rms_px), "rejected": len(res.result.rejected),
-                        "test_px": float(r.rms_px), "test_all_px": rms_all, "test_rejected": len(r.rejected),
-                        "test_failed_frames": len(failed)})
-        row["seconds"] = time.perf_counter() - t0
-        say(f"  {model}: train {row.get('train_px', float('nan')):.3f} px, test {row.get('test_px', float('nan')):.3f} px "
-            f"({row['seconds']:.0f} s)")
-        out[model] = row
-        if on_row is not None:
-            on_row(model, row)
-    return out
-
-
-def _deviation_span(surface, r_range, n_r: int = 48, n_phi: int = 256) -> dict[str, float]:
-    """min / max (mm) of ``surface``'s deviation from its rotational average (the mean over phi at each
-    radius) over ``r_range``."""
-    r = np.linspace(r_range[0], r_range[1], n_r)
-    phi = 2 * np.pi * np.arange(n_phi) / n_phi
-    R, P = np.meshgrid(r, phi, indexing="ij")
-    z = surface.sag(R, P)
-    d = z - z.mean(axis=1, keepdims=True)
-    return {"min_mm": float(d.min()), "max_mm": float(d.max()), "rms_mm": float(np.sqrt(np.mean(d ** 2)))}
-
-
-def fig10_span(rr) -> dict[str, dict[str, Any]]:
-    """Per mirror: the deviation from the rotational average of (a) a least-squares four-hyperbola fit
-    (Jud et al. eq. 1, ``r0`` of the design) of the true surface over the stereo band -- Jud et al.
-    Fig. 10's quantity -- and (b) the true surface itself."""
-    from scipy.optimize import least_squares
-
-    from ..surfaces.hyperbolas import InterpolatedHyperbolas
-
-    out = {}
-    for n, m in rr.mirrors.items():
-        p = m.design.profile
-        lo, hi = m.r_stereo
-        R, P = np.meshgrid(np.linspace(lo, hi, 40), 2 * np.pi * np.arange(128) / 128, indexing="ij")
-        z = m.surface.sag(R, P)
-        s0 = InterpolatedHyperbolas.uniform(4, p.a, p.b, p.r0)
-        # in log a, log b: a and b stay positive whatever step the solver tries
-        sol = least_squares(lambda q: (s0.with_params(np.exp(q)).sag(R, P) - z).ravel(), np.log(s0.params))
-        fit = s0.with_params(np.exp(sol.x))
-        out[n] = {"four_hyperbolas": _deviation_span(fit, (lo, hi)), "truth": _deviation_span(m.surface, (lo, hi)),
-                  "fit_rms_mm": float(np.sqrt(np.mean(sol.fun ** 2))), "r_band_mm": [float(lo), float(hi)]}
-    return out
-
-
-def misfit(table: Mapping[str, Mapping[str, Any]]) -> float:
-    """Mean squared log ratio of the synthetic test RMS to the paper's over the models in ``table``."""
-    v = [math.log(r["test_px"] / JUD_TABLE1[m]) ** 2 for m, r in table.items() if r.get("test_px") and m in JUD_TABLE1]
-    return float(np.mean(v)) if v else float("inf")
-
-
-# -- the fit ------------------------------------------------------------------------------------------
-
-#: the searched sanding parameters: (kind, lower bound, upper bound); "log": multiplicative steps,
-#: "int": steps of one
-SEARCH_SPACE: dict[str, tuple[str, float, float]] = {
-    "amplitude": ("log", 0.02, 1.0),
-    "radial_variation": ("log", 0.001, 0.2),
-    "corner_harmonic": ("log", 0.3, 8.0),
-    "spectral_slope": ("log", 0.5, 8.0),
-    "max_harmonic": ("int", 1, 16),
-    "radial_modes": ("int", 1, 8),
-    "spots": ("int", 0, 24),
-    "spot_size": ("log", 0.5, 10.0),
-}
-
-
-class Evaluator:
-    """Synthetic tables of a protocol, one per (parameters, deformation seed, model), kept in
-    ``work/tables.json`` (a result depends only on its key: the full sanding spec, the seed, the model
-    and the protocol), so a rerun of the report redoes only what is new."""
-
-    def __init__(self, protocol: Protocol, work: str | Path, echo: Callable[[str], None] | None = None):
-        self.protocol = protocol
-        self.work = Path(work)
-        self.say = echo or (lambda m: None)
-        self.poses = (board_poses(protocol.scene, protocol.train_seed, protocol.train_pairs, work, echo),
-                      board_poses(protocol.scene, protocol.test_seed, protocol.test_pairs, work, echo))
-        self.path = self.work / "tables.json"
-        self.cache: dict[str, Any] = json.loads(self.path.read_text()) if self.path.exists() else {}
-
-    def _key(self, spec, model: str | None) -> str:
-        from dataclasses import asdict
-
-        d = {k: v for k, v in asdict(spec).items() if k != "provenance"}   # provenance does not change a surface
-        return json.dumps([d, model, self.protocol.to_dict()], sort_keys=True, default=float)
-
-    def table(self, params: Mapping[str, Any], seed: int, models: Sequence[str] = FIT_MODELS) -> dict[str, Any]:
-        spec = sanding_spec(params, seed)
-        todo = [m for m in models if self._key(spec, m) not in self.cache]
-        if todo or self._key(spec, None) not in self.cache:
-            t0 = time.perf_counter()
-            self.say(f"seed {seed}: {dict(params)}")
-            rr = as_built(self.protocol.scene, spec)
-
-            def save() -> None:
-                self.path.parent.mkdir(parents=True, exist_ok=True)
-                tmp = self.path.with_suffix(".tmp")
-                tmp.write_text(json.dumps(self.cache, default=_json_default))
-                tmp.replace(self.path)
-
-            self.cache[self._key(spec, None)] = fig10_span(rr)
-            save()
-
-            def keep(m: str, row: dict[str, Any]) -> None:     # each model is kept as soon as it is done
-                self.cache[self._key(spec, m)] = row
-                save()
-
-            synthetic_table(rr, self.protocol, todo, *self.poses, noise_seed=seed, echo=self.say, on_row=keep)
-            self.say(f"seed {seed}: {len(todo)} model(s) in {time.perf_counter() - t0:.0f} s")
-        return {"rows": {m: self.cache[self._key(spec, m)] for m in models}, "fig10": self.cache[self._key(spec, None)]}
-
-    def mean_table(self, params: Mapping[str, Any], seeds: Sequence[int], models: Sequence[str] = FIT_MODELS) -> dict[str, Any]:
-        """Per model the test RMS averaged over the deformation seeds (and each seed's), the misfit, Fig. 10."""
-        per = {s: self.table(params, s, models) for s in seeds}
-        rows = {}
-        for m in models:
-            v = [per[s]["rows"][m].get("test_px") for s in seeds]
-            ok = [x for x in v if x is not None and np.isfinite(x)]
-            rows[m] = {"test_px": float(np.mean(ok)) if ok else None, "per_seed_test_px": v,
-                       "train_px": float(np.mean([per[s]["rows"][m].get("train_px") or np.nan for s in seeds]))}
-        fig = [max(abs(e["four_hyperbolas"]["min_mm"]), abs(e["four_hyperbolas"]["max_mm"]))
-               for s in seeds for e in per[s]["fig10"].values()]
-        out = {"params": dict(params), "seeds": list(seeds), "rows": rows, "misfit": misfit(rows),
-               "fig10_half_span_mm": float(np.mean(fig))}
-        return out
-
-
-def objective(mt: Mapping[str, Any], fig10_weight: float = 0.25) -> float:
-    """What the search minimises: the Table 1 misfit (mean squared log ratio) plus ``fig10_weight`` times
-    the squared log ratio of the four-hyperbola deviation's half span to Fig. 10's 0.25 mm."""
-    return float(mt["misfit"] + fig10_weight * math.log(mt["fig10_half_span_mm"] / FIG10_HALF_SPAN_MM) ** 2)
-
-
-def _step(name: str, value: float, direction: int, factor: float) -> float | None:
-    kind, lo, hi = SEARCH_SPACE[name]
-    if kind == "int":
-        v = int(round(value)) + direction * max(1, int(round(factor)) if factor >= 1.5 else 1)
-    else:
-        v = value * (factor ** direction)
-    if not lo <= v <= hi:
-        return None
-    return v
-
-
-def coordinate_search(ev: Evaluator, start: Mapping[str, Any], names: Sequence[str], seeds: Sequence[int],
-                      rounds: int = 2, factors: Sequence[float] = (1.5, 1.2)) -> dict[str, Any]:
-    """Coordinate descent on ``names`` from ``start``: per round and step factor, try each parameter up
-    and down (multiplicatively; integers by ``round(factor)``, at least one) and keep the first step
-    that improves :func:`objective`; deterministic, so the same command gives the same path."""
-    x = dict(start)
-    best = ev.mean_table(x, seeds)
-    best_f = objective(best)
-    path = [{"params": dict(x), "objective": best_f, "misfit": best["misfit"], "fig10_half_span_mm": best["fig10_half_span_mm"],
-             "rows": {m: r["test_px"] for m, r in best["rows"].items()}}]
-    ev.say(f"start: objective {best_f:.4f}")
-    for factor in factors:
-        for _ in range(rounds):
-            improved = False
-            for n in names:
-                for direction in (+1, -1):
-                    v = _step(n, x[n], direction, factor)
-                    if v is None:
-                        continue
-                    y = {**x, n: v}
-                    mt = ev.mean_table(y, seeds)
-                    f = objective(mt)
-                    path.append({"params": dict(y), "objective": f, "misfit": mt["misfit"],
-                                 "fig10_half_span_mm": mt["fig10_half_span_mm"],
-                                 "rows": {m: r["test_px"] for m, r in mt["rows"].items()}})
-                    ev.say(f"{n} = {v:.4g}: objective {f:.4f} (best {best_f:.4f})")
-                    if f < best_f:
-                        x, best, best_f, improved = y, mt, f, True
-                        break
-            if not improved:
-                break
-    return {"params": x, "objective": best_f, "best": best, "path": path}
-
-
-# -- the report ---------------------------------------------------------------------------------------
-
-#: the parameters the fit moves (and the sensitivity study perturbs)
-FIT_PARAMS = ("amplitude", "radial_variation", "corner_harmonic", "spectral_slope", "radial_modes", "spots", "spot_size")
-
-
-def _perturbed(name: str, value: float, rel: float) -> float:
-    kind = SEARCH_SPACE[name][0]
-    if kind == "int":
-        step = max(1, int(round(abs(value * rel))))
-        return max(SEARCH_SPACE[name][1], int(round(value)) + (step if rel > 0 else -step))
-    return value * (1.0 + rel)
-
-
-def targets(rows: Mapping[str, Mapping[str, Any]], fig10_half_span_mm: float | None) -> list[dict[str, Any]]:
-    """The issue's targets, each with pass/fail: every Table 1 row within +-30 % of the paper; hyperbola:4
-    better than hyperbola:1, hyperbola:2 and every polynomial; hyperbola:8 not better than hyperbola:4 by
-    more than 10 %; Fig. 10's four-hyperbola deviation about +-0.25 mm (here: within +-30 %)."""
-    t = []
-    v = {m: r.get("test_px") for m, r in rows.items()}
-    for m, p in JUD_TABLE1.items():
-        if m in v:      # a model that failed (no test RMS) fails its row
-            t.append({"target": f"{m} within +-30 % of {p:.2f} px", "value": round(v[m], 3) if v[m] is not None else "failed",
-                      "pass": v[m] is not None and bool(abs(v[m] / p - 1.0) <= 0.30)})
-    h4 = v.get("hyperbola:4")
-    if h4 is not None:
-        others = [m for m in v if m in ("hyperbola:1", "hyperbola:2") or m.startswith("poly:")]
-        worse = [m for m in others if v[m] is None or not h4 < v[m]]    # a failed model proves nothing
-        t.append({"target": "hyperbola:4 better than hyperbola:1, hyperbola:2 and every poly",
-                  "value": "all" if not worse else "not: " + ", ".join(worse), "pass": not worse})
-        if v.get("hyperbola:8") is not None:
-            t.append({"target": "hyperbola:8 not better than hyperbola:4 by more than 10 %",
-                      "value": round(v["hyperbola:8"] / h4, 3), "pass": bool(v["hyperbola:8"] >= 0.9 * h4)})
-    if fig10_half_span_mm is not None:
-        t.append({"target": "Fig. 10: four-hyperbola deviation from the rotational average about +-0.25 mm (+-30 %)",
-                  "value": round(fig10_half_span_mm, 3), "pass": bool(abs(fig10_half_span_mm / FIG10_HALF_SPAN_MM - 1) <= 0.3)})
-    return t
-
-
-def rendered_verification(table: Mapping[str, Any], file: str) -> dict[str, Any]:
-    """The rendered Table 1 (``mirrorlab report calibration``'s table JSON) for the report: test RMS per
-    model and the sanding values each mirror was rendered with (from the table's ``rendered_with``;
-    empty for a table written before it recorded them)."""
-    rw = table.get("rendered_with") or {}
-    sanding = {n: ((m.get("deformation") or {}).get("sanding") or {}) for n, m in (rw.get("mirrors") or {}).items()}
-    return {"file": file, "pairs": table.get("pairs"), "config_hash": rw.get("config_hash"), "lenses": rw.get("lenses"),
-            "sanding": sanding, "rows": {r["model"]: r.get("test_px") for r in table["rows"]},
-            "train_rows": {r["model"]: r.get("train_px") for r in table["rows"]}}
-
+__all__ = ["SECTIONS", "JudFitSettings", "RenderedTable", "JudTarget", "JudFitReport", "jud_fit_report"]
 
 #: the parts of the report, in the order they run (each is written out as soon as it is done)
 SECTIONS = ("full", "fit", "verify", "sensitivity")
 
 
-def jud_fit_report(out_dir: str | Path = "results/realism", work_dir: str | Path = "runs/jud-fit",
-                   noise_px: float = 0.03, fit_seeds: Sequence[int] = (1, 2, 3), verify_seeds: Sequence[int] = (4, 5, 6),
-                   seed_pairs: int = 50, full_pairs: int = 50, full_seeds: Sequence[int] = (1,),
-                   sensitivity_seeds: Sequence[int] = (1,), sensitivity_pairs: int = 15,
-                   sensitivity_models: Sequence[str] = ("hyperbola:1", "hyperbola:4", "poly:6"),
-                   sensitivity_params: Sequence[str] = FIT_PARAMS,
-                   sensitivity_rel: float = 0.2, sections: Sequence[str] = SECTIONS, search: bool = False,
-                   start: Mapping[str, Any] | None = None,
-                   rendered_table: str | Path | None = "results/calibration/jud2014-compact.table.json",
-                   baseline: str | Path | None = "results/realism/jud-table1.baseline.json",
-                   echo: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Evaluate (and with ``search`` fit) the default printed-sanded class against Jud et al. Table 1 and
-    Fig. 10 on synthetic corners; write ``jud-table1.md`` / ``.json`` to ``out_dir`` (after each section).
+@dataclass(frozen=True)
+class JudFitSettings:
+    """What ``mirrorlab report jud-fit`` runs.
 
-    Sections: ``full`` (every Table 1 model at ``full_pairs`` + ``full_pairs`` pairs on ``full_seeds``;
-    the targets are judged on it), ``fit`` / ``verify`` (:data:`FIT_MODELS` at ``seed_pairs`` pairs on
-    the fit and verification seeds), ``sensitivity`` (each of ``sensitivity_params`` moved by
-    +-``sensitivity_rel`` alone, ``sensitivity_models`` at ``sensitivity_pairs`` pairs).  Fewer than
-    about 50 training pairs leave azimuth gaps between the boards that the richer models do not
-    generalise across (measured: ``hyperbola:8`` at 15 pairs, train 1.5 px, test 8.9 px), so the
-    table-level numbers use 50.  The evaluated parameters are the default spec file's
-    (``cad/deformations/objet-sanded.toml``); with ``search``, :func:`coordinate_search` from ``start``
-    (default: the file's values) on ``fit_seeds`` at ``seed_pairs`` pairs finds them first (many hours)."""
+    Sections (:data:`SECTIONS`): ``full`` (every Table 1 model at ``full_pairs`` + ``full_pairs`` pairs on
+    ``full_seeds``; the targets are judged on it), ``fit`` / ``verify`` (:data:`~mirrorlab.score.jud_fit.FIT_MODELS`
+    at ``seed_pairs`` pairs on the fit and verification seeds), ``sensitivity`` (each of ``sensitivity_params``
+    moved by +-``sensitivity_rel`` alone, ``sensitivity_models`` at ``sensitivity_pairs`` pairs).  Fewer than
+    about 50 training pairs leave azimuth gaps between the boards that the richer models do not generalise
+    across (measured: ``hyperbola:8`` at 15 pairs, train 1.5 px, test 8.9 px), so the table-level numbers use
+    50.  ``noise_px``: corner noise (px per coordinate).  With ``search``,
+    :func:`~mirrorlab.score.jud_fit.coordinate_search` from ``start`` (default: the spec file's values) on
+    ``fit_seeds`` at ``seed_pairs`` pairs finds the parameters first (many hours).  ``rendered_table``: the
+    rendered Table 1 (``mirrorlab report calibration``'s table JSON), the verification on renders;
+    ``baseline``: the values before the fit (both skipped if absent)."""
+
+    noise_px: float = 0.03
+    fit_seeds: tuple[int, ...] = (1, 2, 3)
+    verify_seeds: tuple[int, ...] = (4, 5, 6)
+    seed_pairs: int = 50
+    full_pairs: int = 50
+    full_seeds: tuple[int, ...] = (1,)
+    sensitivity_seeds: tuple[int, ...] = (1,)
+    sensitivity_pairs: int = 15
+    sensitivity_models: tuple[str, ...] = ("hyperbola:1", "hyperbola:4", "poly:6")
+    sensitivity_params: tuple[str, ...] = FIT_PARAMS
+    sensitivity_rel: float = 0.2
+    sections: tuple[str, ...] = SECTIONS
+    search: bool = False
+    start: Mapping[str, Any] | None = None
+    rendered_table: str | Path | None = "results/calibration/jud2014-compact.table.json"
+    baseline: str | Path | None = "results/realism/jud-table1.baseline.json"
+
+    def __post_init__(self) -> None:
+        for sec in self.sections:
+            if sec not in SECTIONS:
+                raise ValueError(f"unknown section {sec!r} (known: {', '.join(SECTIONS)})")
+
+    def protocol(self, pairs: int) -> Protocol:
+        """The synthetic protocol of ``pairs`` + ``pairs`` pairs at this noise."""
+        return Protocol(train_pairs=pairs, test_pairs=pairs, noise_px=self.noise_px)
+
+
+@dataclass(frozen=True)
+class RenderedTable:
+    """The rendered Table 1 (``mirrorlab report calibration``'s table JSON, ``file``) for the report: test and
+    train RMS per model (px) and the sanding values each mirror was rendered with (from the table's
+    ``rendered_with``; empty for a table written before it recorded them)."""
+
+    file: str
+    pairs: int | None
+    config_hash: str | None
+    lenses: Mapping[str, Any] | None
+    sanding: Mapping[str, Mapping[str, Any]]
+    rows: Mapping[str, float | None]
+    train_rows: Mapping[str, float | None]
+
+    @classmethod
+    def of(cls, table: Mapping[str, Any], file: str) -> "RenderedTable":
+        rw = table.get("rendered_with") or {}
+        sanding = {n: ((m.get("deformation") or {}).get("sanding") or {}) for n, m in (rw.get("mirrors") or {}).items()}
+        return cls(file, table.get("pairs"), rw.get("config_hash"), rw.get("lenses"), sanding,
+                   {r["model"]: r.get("test_px") for r in table["rows"]},
+                   {r["model"]: r.get("train_px") for r in table["rows"]})
+
+    def matches(self, params: Mapping[str, Any]) -> bool:
+        """Whether every mirror was rendered with ``params`` (a table without its sanding values never is)."""
+        return bool(self.sanding) and all(all(sd.get(n) == v for n, v in params.items()) for sd in self.sanding.values())
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"file": self.file, "pairs": self.pairs, "config_hash": self.config_hash, "lenses": self.lenses,
+                "sanding": dict(self.sanding), "rows": dict(self.rows), "train_rows": dict(self.train_rows)}
+
+
+class JudTarget(NamedTuple):
+    """One of the issue's targets (:func:`~mirrorlab.score.jud_fit.targets`): what, the value, whether it passed."""
+
+    target: str
+    value: Any
+    passed: bool
+
+
+@dataclass(frozen=True)
+class JudFitReport(DocumentResult):
+    """The jud-fit report (``jud-table1.json`` is :meth:`to_dict`): the evaluated sanding ``params`` and the
+    targets judged on the synthetic full table (none when it was neither run nor kept)."""
+
+    params: Mapping[str, Any]
+    targets: tuple[JudTarget, ...]
+    out_dir: str = ""
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], out_dir: str | Path = "") -> "JudFitReport":
+        return cls(dict(d["params"]), tuple(JudTarget(t["target"], t["value"], bool(t["pass"])) for t in d.get("targets", [])),
+                   str(out_dir), dict(d))
+
+    def summary_lines(self) -> list[str]:
+        """What ``mirrorlab report jud-fit`` prints: each target's verdict, then the files written."""
+        return ([f"{'PASS' if t.passed else 'FAIL'}: {t.target}: {t.value}" for t in self.targets]
+                + [f"wrote {self.out_dir}/jud-table1.md, jud-table1.json"])
+
+
+def jud_fit_report(out_dir: str | Path = "results/realism", work_dir: str | Path = "runs/jud-fit",
+                   settings: JudFitSettings | None = None, *, echo: Callable[[str], None] | None = None) -> JudFitReport:
+    """Evaluate (and with ``settings.search`` fit) the default printed-sanded class against Jud et al. Table 1
+    and Fig. 10 on synthetic corners; write ``jud-table1.md`` / ``.json`` to ``out_dir`` (after each section).
+    The evaluated parameters are the default spec file's (``cad/deformations/objet-sanded.toml``) unless the
+    search finds others; sections not run this time are kept from the previous report of the same parameters
+    and noise."""
+    st = settings or JudFitSettings()
     say = echo or (lambda m: None)
     t_start = time.perf_counter()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     base = sanding_spec(None, 0).sanding
     params = {n: getattr(base, n) for n in FIT_PARAMS}
-    seeded = Protocol(train_pairs=seed_pairs, test_pairs=seed_pairs, noise_px=noise_px)
-    doc: dict[str, Any] = {"schema": "mirrorlab.jud-fit/1", "noise_px": noise_px, "fit_seeds": list(fit_seeds),
-                           "verify_seeds": list(verify_seeds), "sections_run": []}
-    if rendered_table and Path(rendered_table).exists():
-        doc["rendered"] = rendered_verification(json.loads(Path(rendered_table).read_text()), str(rendered_table))
-    if baseline and Path(baseline).exists():
-        doc["baseline"] = json.loads(Path(baseline).read_text())
-    if search:
-        ev = Evaluator(seeded, work_dir, say)
-        st = {**params, **(start or {})}
-        sr = coordinate_search(ev, st, FIT_PARAMS, fit_seeds)
-        params = sr["params"]
-        doc["search"] = {"start": st, "path": sr["path"], "objective": sr["objective"]}
+    doc: dict[str, Any] = {"schema": "mirrorlab.jud-fit/1", "noise_px": st.noise_px, "fit_seeds": list(st.fit_seeds),
+                           "verify_seeds": list(st.verify_seeds), "sections_run": []}
+    rendered = RenderedTable.of(json.loads(Path(st.rendered_table).read_text()), str(st.rendered_table)) \
+        if st.rendered_table and Path(st.rendered_table).exists() else None
+    if rendered is not None:
+        doc["rendered"] = rendered.to_dict()
+    if st.baseline and Path(st.baseline).exists():
+        doc["baseline"] = json.loads(Path(st.baseline).read_text())
+    if st.search:
+        params = dict(_search(doc, Evaluator(st.protocol(st.seed_pairs), work_dir, say), {**params, **(st.start or {})},
+                              st).params)
     doc["params"] = params
-    if doc.get("rendered") is not None:
-        r = doc["rendered"]
-        r["sanding_matches"] = bool(r["sanding"]) and all(
-            all(sd.get(n) == v for n, v in params.items()) for sd in r["sanding"].values())
-        r["targets"] = targets({m: {"test_px": v} for m, v in r["rows"].items()}, None) if r["sanding_matches"] else None
-    # sections not run this time are kept from the previous report of the same parameters and noise
-    prev_p = out / "jud-table1.json"
-    if prev_p.exists():
-        prev = json.loads(prev_p.read_text())
-        if prev.get("params") == params and prev.get("noise_px") == noise_px:
-            for sec in SECTIONS:
-                if sec not in sections and sec in prev:
-                    doc[sec] = prev[sec]
-                    doc["sections_run"].append(sec)
-                    if sec == "full":
-                        doc["targets"] = prev["targets"]
-
-    doc["tried"] = _tried(Path(work_dir) / "tables.json", params)
-
-    def write() -> None:
-        doc["seconds"] = time.perf_counter() - t_start
-        (out / "jud-table1.json").write_text(json.dumps(doc, indent=1, default=_json_default) + "\n")
-        (out / "jud-table1.md").write_text(_markdown(doc))
-
-    for sec in sections:
-        if sec not in SECTIONS:
-            raise ValueError(f"unknown section {sec!r} (known: {', '.join(SECTIONS)})")
+    if rendered is not None:
+        ok = rendered.matches(params)
+        doc["rendered"].update(sanding_matches=ok,
+                               targets=targets({m: {"test_px": v} for m, v in rendered.rows.items()}, None) if ok else None)
+    _keep_previous(doc, out / "jud-table1.json", st)
+    doc["tried"] = evaluated_sets(work_dir)
     for sec in SECTIONS:
-        if sec not in sections:
+        if sec not in st.sections:
             continue
         say(f"section {sec}")
         if sec == "full":
-            full = Protocol(train_pairs=full_pairs, test_pairs=full_pairs, noise_px=noise_px)
-            evf = Evaluator(full, work_dir, say)
-            fm = evf.mean_table(params, full_seeds, TABLE_MODELS)
-            doc["full"] = {"protocol": full.to_dict(), "seeds": list(full_seeds), "mean": fm,
-                           "per_seed": {s: evf.table(params, s, TABLE_MODELS) for s in full_seeds}}
-            doc["targets"] = targets(fm["rows"], fm["fig10_half_span_mm"])
-        elif sec in ("fit", "verify"):
-            ev = Evaluator(seeded, work_dir, say)
-            doc[sec] = {**ev.mean_table(params, fit_seeds if sec == "fit" else verify_seeds), "protocol": seeded.to_dict()}
+            _run_full(doc, st, work_dir, say)
+        elif sec == "sensitivity":
+            _run_sensitivity(doc, st, work_dir, say)
         else:
-            sp = Protocol(train_pairs=sensitivity_pairs, test_pairs=sensitivity_pairs, noise_px=noise_px)
-            ev = Evaluator(sp, work_dir, say)
-            centre = ev.mean_table(params, sensitivity_seeds, sensitivity_models)
-            rows = []
-            for n in sensitivity_params:
-                for rel in (-sensitivity_rel, sensitivity_rel):
-                    v = _perturbed(n, params[n], rel)
-                    mt = ev.mean_table({**params, n: v}, sensitivity_seeds, sensitivity_models)
-                    rows.append({"param": n, "value": v, "rel": rel, "rows": {m: r["test_px"] for m, r in mt["rows"].items()},
-                                 "fig10_half_span_mm": mt["fig10_half_span_mm"]})
-            doc["sensitivity"] = {"protocol": sp.to_dict(), "seeds": list(sensitivity_seeds), "rel": sensitivity_rel,
-                                  "models": list(sensitivity_models),
-                                  "centre": {m: r["test_px"] for m, r in centre["rows"].items()},
-                                  "centre_fig10_half_span_mm": centre["fig10_half_span_mm"], "rows": rows}
+            _run_seeds(doc, sec, st, work_dir, say)
         doc["sections_run"].append(sec)
-        write()
-    write()
-    return doc
+        _write(out, doc, t_start)
+    _write(out, doc, t_start)
+    return JudFitReport.from_dict(doc, out_dir)
 
 
-def _tried(path: Path, params: Mapping[str, Any]) -> list[dict[str, Any]]:
-    """Every parameter set evaluated in this work folder (the search and probes that led to ``params``):
-    per (sanding values that differ from the built-in defaults, seed, pairs) the test RMS per model."""
-    from dataclasses import asdict
-
-    from ..deform.manufacturing import SandingSpec
-
-    if not path.exists():
-        return []
-    dflt = asdict(SandingSpec())
-    groups: dict[str, dict[str, Any]] = {}
-    for key, row in json.loads(path.read_text()).items():
-        spec, model, prot = json.loads(key)
-        if model is None or spec.get("sanding") is None:
-            continue
-        diff = {k: v for k, v in spec["sanding"].items() if dflt.get(k) != v}
-        g = json.dumps([diff, spec["seed"], prot["train_pairs"], prot["test_pairs"], prot["noise_px"]], sort_keys=True)
-        e = groups.setdefault(g, {"sanding_changed": diff, "seed": spec["seed"], "pairs": [prot["train_pairs"], prot["test_pairs"]],
-                                  "noise_px": prot["noise_px"], "rows": {}})
-        e["rows"][model] = {"test_px": row.get("test_px"), "train_px": row.get("train_px")}
-    out = sorted(groups.values(), key=lambda e: (e["pairs"], json.dumps(e["sanding_changed"], sort_keys=True), e["seed"]))
-    return out
+def _search(doc: dict[str, Any], ev: Evaluator, start: Mapping[str, Any], st: JudFitSettings) -> SearchResult:
+    """The coordinate search from ``start`` on the fit seeds (its path into ``doc["search"]``)."""
+    sr = coordinate_search(ev, start, FIT_PARAMS, st.fit_seeds)
+    doc["search"] = {"start": dict(start), "path": [q.to_dict() for q in sr.path], "objective": sr.objective}
+    return sr
 
 
-def _json_default(o):
-    if isinstance(o, (np.integer,)):
-        return int(o)
-    if isinstance(o, (np.floating,)):
-        return float(o)
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o))
+def _keep_previous(doc: dict[str, Any], prev_p: Path, st: JudFitSettings) -> None:
+    """Into ``doc``: the sections not run this time from the previous report, if it has the same parameters
+    and noise (the full table with its targets)."""
+    if not prev_p.exists():
+        return
+    prev = json.loads(prev_p.read_text())
+    if prev.get("params") != doc["params"] or prev.get("noise_px") != st.noise_px:
+        return
+    for sec in SECTIONS:
+        if sec not in st.sections and sec in prev:
+            doc[sec] = prev[sec]
+            doc["sections_run"].append(sec)
+            if sec == "full":
+                doc["targets"] = prev["targets"]
 
+
+def _run_full(doc: dict[str, Any], st: JudFitSettings, work_dir: str | Path, say: Callable[[str], None]) -> None:
+    """Every Table 1 model at the full protocol on ``full_seeds``, and the targets judged on it."""
+    full = st.protocol(st.full_pairs)
+    evf = Evaluator(full, work_dir, say)
+    fm = evf.mean_table(doc["params"], st.full_seeds, TABLE_MODELS)
+    doc["full"] = {"protocol": full.to_dict(), "seeds": list(st.full_seeds), "mean": fm.to_dict(),
+                   "per_seed": {s: evf.table(doc["params"], s, TABLE_MODELS).to_dict() for s in st.full_seeds}}
+    doc["targets"] = targets(fm.rows, fm.fig10_half_span_mm)
+
+
+def _run_seeds(doc: dict[str, Any], key: str, st: JudFitSettings, work_dir: str | Path, say: Callable[[str], None]) -> None:
+    """The ``fit`` or ``verify`` section (``key``): :data:`~mirrorlab.score.jud_fit.FIT_MODELS` on those seeds."""
+    seeded = st.protocol(st.seed_pairs)
+    mt = Evaluator(seeded, work_dir, say).mean_table(doc["params"], st.fit_seeds if key == "fit" else st.verify_seeds)
+    doc[key] = {**mt.to_dict(), "protocol": seeded.to_dict()}
+
+
+def _run_sensitivity(doc: dict[str, Any], st: JudFitSettings, work_dir: str | Path, say: Callable[[str], None]) -> None:
+    """Each of ``sensitivity_params`` moved alone by -+``sensitivity_rel``, beside the evaluated values."""
+    params = doc["params"]
+    sp = st.protocol(st.sensitivity_pairs)
+    ev = Evaluator(sp, work_dir, say)
+    centre = ev.mean_table(params, st.sensitivity_seeds, st.sensitivity_models)
+    rows = []
+    for n in st.sensitivity_params:
+        for rel in (-st.sensitivity_rel, st.sensitivity_rel):
+            v = perturbed(n, params[n], rel)
+            mt = ev.mean_table({**params, n: v}, st.sensitivity_seeds, st.sensitivity_models)
+            rows.append({"param": n, "value": v, "rel": rel, "rows": mt.test_px, "fig10_half_span_mm": mt.fig10_half_span_mm})
+    doc["sensitivity"] = {"protocol": sp.to_dict(), "seeds": list(st.sensitivity_seeds), "rel": st.sensitivity_rel,
+                          "models": list(st.sensitivity_models), "centre": centre.test_px,
+                          "centre_fig10_half_span_mm": centre.fig10_half_span_mm, "rows": rows}
+
+
+def _write(out: Path, doc: dict[str, Any], t_start: float) -> None:
+    doc["seconds"] = time.perf_counter() - t_start
+    (out / "jud-table1.json").write_text(json.dumps(doc, indent=1, default=json_default) + "\n")
+    (out / "jud-table1.md").write_text(_markdown(doc))
+
+
+# -- jud-table1.md ------------------------------------------------------------------------------------
 
 def _f(v, nd=2):
     return "n/a" if v is None else f"{v:.{nd}f}"
@@ -561,11 +266,12 @@ def _row_cells(rows: Mapping[str, Any], models: Sequence[str]) -> str:
     return " | ".join(_f((rows.get(m) or {}).get("test_px") if isinstance(rows.get(m), Mapping) else rows.get(m)) for m in models)
 
 
-def _markdown(doc: Mapping[str, Any]) -> str:
-    rd = doc.get("rendered") or {}
-    rend = rd.get("rows", {}) if rd.get("sanding_matches") else {}     # rendered with the evaluated values
-    basel = (doc.get("baseline") or {}).get("rows", {})
-    rend_before = {m: r.get("test_px") for m, r in ((doc.get("baseline") or {}).get("rendered_rows") or {}).items()}
+def _targets_table(ts: Sequence[Mapping[str, Any]]) -> list[str]:
+    return ["| target | value | pass |", "|---|---|---|"] + [
+        f"| {t['target']} | {t['value']} | {'PASS' if t['pass'] else 'FAIL'} |" for t in ts]
+
+
+def _md_head(doc: Mapping[str, Any]) -> list[str]:
     L = ["# The printed-sanded class against Jud et al. Table 1 and Fig. 10 (synthetic corners)", "",
          "Regenerate: `mirrorlab report jud-fit --out results/realism` (see mirrorlab/reports/jud_fit.py; sections "
          f"in this report: {', '.join(doc['sections_run']) or 'none'}).  Corners: exact non-central projection through the "
@@ -576,46 +282,52 @@ def _markdown(doc: Mapping[str, Any]) -> str:
          "the calibrated rig held fixed: the rendered table's functions (`calibrate_observations`, `fit_test_boards`).", "",
          "## Sanding parameters evaluated (`cad/deformations/objet-sanded.toml`)", "",
          "| parameter | value |", "|---|---|"]
-    for n, v in doc["params"].items():
-        L.append(f"| {n} | {v:g} |")
-    if "full" in doc:
-        fu = doc["full"]
-        fm = fu["mean"]["rows"]
-        L += ["", f"## Table 1 at {fu['protocol']['train_pairs']} + {fu['protocol']['test_pairs']} pairs, deformation seed(s) "
-              f"{', '.join(map(str, fu['seeds']))}", "",
-              "| model | paper (px) | synthetic test (px) | / paper | synthetic train (px) | rendered test (px) | / paper | "
-              "before the fit: synthetic (px) | before the fit: rendered (px) |", "|---|---|---|---|---|---|---|---|---|"]
-        for m in TABLE_MODELS:
-            r = fm.get(m, {})
-            t = r.get("test_px")
-            rt = rend.get(m)
-            L.append(f"| {m} | {JUD_TABLE1[m]:.2f} | {_f(t)} | {_f(t / JUD_TABLE1[m] if t else None)} | "
-                     f"{_f(r.get('train_px'))} | {_f(rt)} | {_f(rt / JUD_TABLE1[m] if rt else None)} | "
-                     f"{_f((basel.get(m) or {}).get('test_px'))} | {_f(rend_before.get(m))} |")
-        lens = ", ".join(f"{c} " + ("pinhole" if v is None else f"f/{v['f_number']:g} at {v['focus_distance_mm']:g} mm")
-                         for c, v in (rd.get("lenses") or {}).items())
-        L += ["", "Rendered test: " + (f"`{rd['file']}` ({rd['pairs']} + {rd['pairs']} pairs, full resolution, corners detected; "
-              f"rendered with these sanding values, lenses {lens or 'n/a'}, the class's rough chrome; config {rd.get('config_hash')}), "
-              "the verification on renders." if rend else
-              "no rendered table with these sanding values (`mirrorlab report calibration` renders and writes it)."),
-              "Before the fit: the old default values (synthetic: `jud-table1.baseline.json`, the same functions, seed 1, "
-              "50 + 50 pairs; rendered: the rendered table then, pinhole renders).", "",
-              "## Targets (synthetic)", "", "| target | value | pass |", "|---|---|---|"]
-        for t in doc["targets"]:
-            L.append(f"| {t['target']} | {t['value']} | {'PASS' if t['pass'] else 'FAIL'} |")
-        if rd.get("targets"):
-            L += ["", "## Targets (on renders)", "", "| target | value | pass |", "|---|---|---|"]
-            for t in rd["targets"]:
-                L.append(f"| {t['target']} | {t['value']} | {'PASS' if t['pass'] else 'FAIL'} |")
-        L += ["", "Fig. 10 half span: the largest |deviation| from the rotational average of a least-squares four-hyperbola "
-              "fit (eq. 1, the design's r0) of the true surface over the stereo band, averaged over both mirrors and seeds.", "",
-              "| seed | mirror | four hyperbolas min / max (mm) | true surface min / max (mm) |", "|---|---|---|---|"]
-        for sd, t in fu["per_seed"].items():
-            for n, e in t["fig10"].items():
-                L.append(f"| {sd} | {n} | {e['four_hyperbolas']['min_mm']:+.3f} / {e['four_hyperbolas']['max_mm']:+.3f} | "
-                         f"{e['truth']['min_mm']:+.3f} / {e['truth']['max_mm']:+.3f} |")
-    else:
-        L += ["", "## Table 1", "", "Not run this time."]
+    return L + [f"| {n} | {v:g} |" for n, v in doc["params"].items()]
+
+
+def _md_table1(doc: Mapping[str, Any]) -> list[str]:
+    """The full Table 1 beside the paper, the rendered table and the values before the fit."""
+    rd = doc.get("rendered") or {}
+    rend = rd.get("rows", {}) if rd.get("sanding_matches") else {}     # rendered with the evaluated values
+    basel = (doc.get("baseline") or {}).get("rows", {})
+    rend_before = {m: r.get("test_px") for m, r in ((doc.get("baseline") or {}).get("rendered_rows") or {}).items()}
+    fu = doc["full"]
+    fm = fu["mean"]["rows"]
+    L = ["", f"## Table 1 at {fu['protocol']['train_pairs']} + {fu['protocol']['test_pairs']} pairs, deformation seed(s) "
+         f"{', '.join(map(str, fu['seeds']))}", "",
+         "| model | paper (px) | synthetic test (px) | / paper | synthetic train (px) | rendered test (px) | / paper | "
+         "before the fit: synthetic (px) | before the fit: rendered (px) |", "|---|---|---|---|---|---|---|---|---|"]
+    for m in TABLE_MODELS:
+        r = fm.get(m, {})
+        t = r.get("test_px")
+        rt = rend.get(m)
+        L.append(f"| {m} | {JUD_TABLE1[m]:.2f} | {_f(t)} | {_f(t / JUD_TABLE1[m] if t else None)} | "
+                 f"{_f(r.get('train_px'))} | {_f(rt)} | {_f(rt / JUD_TABLE1[m] if rt else None)} | "
+                 f"{_f((basel.get(m) or {}).get('test_px'))} | {_f(rend_before.get(m))} |")
+    lens = ", ".join(f"{c} " + ("pinhole" if v is None else f"f/{v['f_number']:g} at {v['focus_distance_mm']:g} mm")
+                     for c, v in (rd.get("lenses") or {}).items())
+    L += ["", "Rendered test: " + (f"`{rd['file']}` ({rd['pairs']} + {rd['pairs']} pairs, full resolution, corners detected; "
+          f"rendered with these sanding values, lenses {lens or 'n/a'}, the class's rough chrome; config {rd.get('config_hash')}), "
+          "the verification on renders." if rend else
+          "no rendered table with these sanding values (`mirrorlab report calibration` renders and writes it)."),
+          "Before the fit: the old default values (synthetic: `jud-table1.baseline.json`, the same functions, seed 1, "
+          "50 + 50 pairs; rendered: the rendered table then, pinhole renders).", "",
+          "## Targets (synthetic)", ""] + _targets_table(doc["targets"])
+    if rd.get("targets"):
+        L += ["", "## Targets (on renders)", ""] + _targets_table(rd["targets"])
+    L += ["", "Fig. 10 half span: the largest |deviation| from the rotational average of a least-squares four-hyperbola "
+          "fit (eq. 1, the design's r0) of the true surface over the stereo band, averaged over both mirrors and seeds.", "",
+          "| seed | mirror | four hyperbolas min / max (mm) | true surface min / max (mm) |", "|---|---|---|---|"]
+    for sd, t in fu["per_seed"].items():
+        for n, e in t["fig10"].items():
+            L.append(f"| {sd} | {n} | {e['four_hyperbolas']['min_mm']:+.3f} / {e['four_hyperbolas']['max_mm']:+.3f} | "
+                     f"{e['truth']['min_mm']:+.3f} / {e['truth']['max_mm']:+.3f} |")
+    return L
+
+
+def _md_seed_tables(doc: Mapping[str, Any]) -> list[str]:
+    """The fit and verification seeds' tables."""
+    L: list[str] = []
     for key, title in (("fit", "Fit seeds"), ("verify", "Verification seeds")):
         L += ["", f"## {title}"]
         if key not in doc:
@@ -629,20 +341,29 @@ def _markdown(doc: Mapping[str, Any]) -> str:
               "| mean | " + _row_cells(mt["rows"], FIT_MODELS) + f" | {mt['fig10_half_span_mm']:.3f} |"]
         for i, sd in enumerate(mt["seeds"]):
             L.append(f"| seed {sd} | " + " | ".join(_f(mt["rows"][m]["per_seed_test_px"][i]) for m in FIT_MODELS) + " | |")
-    L += ["", "## Sensitivity"]
-    if "sensitivity" in doc:
-        se = doc["sensitivity"]
-        ms = se["models"]
-        L += ["", f"Each parameter moved alone by +-{se['rel'] * 100:.0f} % (integers by at least one); seed(s) "
-              f"{', '.join(map(str, se['seeds']))}, {se['protocol']['train_pairs']} + {se['protocol']['test_pairs']} pairs "
-              "(cheap: read the directions, not the levels; fewer pairs inflate the test RMS of the flexible models).", "",
-              "| parameter | value | " + " | ".join(ms) + " | Fig. 10 half span (mm) |", "|---|---|" + "---|" * (len(ms) + 1),
-              "| (evaluated) | | " + " | ".join(_f(se["centre"][m]) for m in ms) + f" | {se['centre_fig10_half_span_mm']:.3f} |"]
-        for r in se["rows"]:
-            L.append(f"| {r['param']} | {r['value']:g} | " + " | ".join(_f(r["rows"][m]) for m in ms)
-                     + f" | {r['fig10_half_span_mm']:.3f} |")
-    else:
-        L += ["", "Not run this time."]
+    return L
+
+
+def _md_sensitivity(doc: Mapping[str, Any]) -> list[str]:
+    L = ["", "## Sensitivity"]
+    if "sensitivity" not in doc:
+        return L + ["", "Not run this time."]
+    se = doc["sensitivity"]
+    ms = se["models"]
+    L += ["", f"Each parameter moved alone by +-{se['rel'] * 100:.0f} % (integers by at least one); seed(s) "
+          f"{', '.join(map(str, se['seeds']))}, {se['protocol']['train_pairs']} + {se['protocol']['test_pairs']} pairs "
+          "(cheap: read the directions, not the levels; fewer pairs inflate the test RMS of the flexible models).", "",
+          "| parameter | value | " + " | ".join(ms) + " | Fig. 10 half span (mm) |", "|---|---|" + "---|" * (len(ms) + 1),
+          "| (evaluated) | | " + " | ".join(_f(se["centre"][m]) for m in ms) + f" | {se['centre_fig10_half_span_mm']:.3f} |"]
+    for r in se["rows"]:
+        L.append(f"| {r['param']} | {r['value']:g} | " + " | ".join(_f(r["rows"][m]) for m in ms)
+                 + f" | {r['fig10_half_span_mm']:.3f} |")
+    return L
+
+
+def _md_tried(doc: Mapping[str, Any]) -> list[str]:
+    """Every parameter set evaluated in the work folder, and those of the baseline's logs."""
+    L: list[str] = []
     if doc.get("tried"):
         ms = [m for m in TABLE_MODELS if any(m in e["rows"] for e in doc["tried"])]
         L += ["", "## Every parameter set evaluated in the work folder", "",
@@ -665,6 +386,14 @@ def _markdown(doc: Mapping[str, Any]) -> str:
         for e in logged["sets"]:
             cells = "; ".join(f"{m} {_f(r['test_px'])} ({_f(r['train_px'])})" for m, r in e["rows"].items())
             L.append(f"| {json.dumps(e['sanding_changed'])} | {cells} | {e.get('reading', '')} |")
+    return L
+
+
+def _markdown(doc: Mapping[str, Any]) -> str:
+    """``jud-table1.md`` from its JSON document."""
+    L = _md_head(doc)
+    L += _md_table1(doc) if "full" in doc else ["", "## Table 1", "", "Not run this time."]
+    L += _md_seed_tables(doc) + _md_sensitivity(doc) + _md_tried(doc)
     if "search" in doc:
         L += ["", "## Search path", "", "| params | objective |", "|---|---|"]
         for q in doc["search"]["path"]:

@@ -12,14 +12,15 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 
-from ..serialize import write_json_atomic
+from ..serialize import DocumentResult, write_json_atomic
 
-__all__ = ["LensSetting", "lens_report", "DEFAULT_SETTINGS"]
+__all__ = ["LensSetting", "LensMeasurement", "LensRow", "LensReport", "lens_report", "DEFAULT_SETTINGS"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,7 +58,32 @@ def _scene_for(scene, s: LensSetting):
     return dataclasses.replace(scene, rig=dataclasses.replace(scene.rig, cameras=tuple(cams)))
 
 
-def _measure(folder: Path) -> dict[str, Any]:
+@dataclass(frozen=True)
+class LensMeasurement:
+    """One lens setting's dataset measured: over its ``corners``, the refined-minus-truth error's RMS, 95th
+    percentile and max (px), the mean over the views of the length of a view's mean error (``mean_bias_px``), the
+    predicted blur diameter's median and max (px), each camera's lens (None: pinhole), per view its figures; per
+    corner the error magnitude ``err`` and predicted blur ``blur`` (px; not written)."""
+
+    corners: int
+    rms_px: float
+    p95_px: float
+    max_px: float
+    mean_bias_px: float
+    blur_median_px: float
+    blur_max_px: float
+    lenses: Mapping[str, Any]
+    views: tuple[Mapping[str, Any], ...]
+    err: np.ndarray = field(repr=False)
+    blur: np.ndarray = field(repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"corners": self.corners, "rms_px": self.rms_px, "p95_px": self.p95_px, "max_px": self.max_px,
+                "mean_bias_px": self.mean_bias_px, "blur_median_px": self.blur_median_px, "blur_max_px": self.blur_max_px,
+                "lenses": dict(self.lenses), "views": list(self.views)}
+
+
+def _measure(folder: Path) -> LensMeasurement:
     """Per corner: refined-minus-truth error (px) and the predicted blur diameter (px)."""
     import cv2
 
@@ -97,15 +123,46 @@ def _measure(folder: Path) -> dict[str, Any]:
     d = np.concatenate(diam)
     mag = np.linalg.norm(e, axis=1)
     lenses = {n: (c.lens.to_dict() if c.lens is not None else None) for n, c in rr.cameras.items()}
-    return {"corners": int(len(e)), "rms_px": float(np.sqrt(np.mean(mag**2))), "p95_px": float(np.percentile(mag, 95)),
-            "max_px": float(mag.max()), "mean_bias_px": float(np.mean([np.hypot(*v["bias_px"]) for v in per_view])),
-            "blur_median_px": float(np.median(d)), "blur_max_px": float(d.max()), "lenses": lenses,
-            "views": per_view, "_err": mag, "_blur": d}
+    return LensMeasurement(int(len(e)), float(np.sqrt(np.mean(mag**2))), float(np.percentile(mag, 95)), float(mag.max()),
+                           float(np.mean([np.hypot(*v["bias_px"]) for v in per_view])), float(np.median(d)), float(d.max()),
+                           lenses, tuple(per_view), mag, d)
+
+
+class LensRow(NamedTuple):
+    """A lens setting's headline: its tag, the corner error's RMS and 95th percentile (px), the predicted blur's
+    median (px)."""
+
+    tag: str
+    rms_px: float
+    p95_px: float
+    blur_median_px: float
+
+
+@dataclass(frozen=True)
+class LensReport(DocumentResult):
+    """The lens report (``lens.json`` is :meth:`to_dict`): per lens setting its headline; ``out_dir`` as the
+    caller named it."""
+
+    scene: str
+    rows: tuple[LensRow, ...]
+    out_dir: str = ""
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], out_dir: str | Path = "") -> "LensReport":
+        return cls(d["scene"], tuple(LensRow(r["tag"], r["rms_px"], r["p95_px"], r["blur_median_px"]) for r in d["rows"]),
+                   str(out_dir), dict(d))
+
+    def summary_lines(self) -> list[str]:
+        """What ``mirrorlab report lens`` prints."""
+        return [f"{r.tag}: corner error rms {r.rms_px:.3f} px, p95 {r.p95_px:.3f} px; "
+                f"predicted blur median {r.blur_median_px:.2f} px" for r in self.rows] + [
+            f"wrote {self.out_dir}/lens.md, lens.json, lens.png"]
 
 
 def lens_report(scene: str = "jud2014-compact", out_dir: str | Path = "results/realism", work: str | Path = "runs/realism-lens",
-                settings: tuple[LensSetting, ...] = DEFAULT_SETTINGS, pairs: int = 4, scale: float = 1.0,
-                echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+                *, settings: Sequence[LensSetting] = DEFAULT_SETTINGS, pairs: int = 4, scale: float = 1.0,
+                echo: Callable[[str], None] | None = None) -> LensReport:
     """Render ``pairs`` board frames of ``scene`` per lens setting, measure, write ``lens.md``,
     ``lens.json`` and ``lens.png`` into ``out_dir``."""
     from ..provenance import redo_command, versions
@@ -116,24 +173,25 @@ def lens_report(scene: str = "jud2014-compact", out_dir: str | Path = "results/r
     sc = load_scene(scene).with_reference_placement()
     out, work = Path(out_dir), Path(work)
     out.mkdir(parents=True, exist_ok=True)
-    rows = []
+    measured = []
     for s in settings:
         folder = work / f"{sc.name}.{s.tag}"
         say(f"{s.tag}: rendering {pairs} frames into {folder}")
         render_dataset(_scene_for(sc, s), folder, pairs=pairs, scale=scale, maps=False, progress=False)
         r = _measure(folder)
-        say(f"  corner error rms {r['rms_px']:.3f} px, predicted blur median {r['blur_median_px']:.2f} px")
-        rows.append({"setting": dataclasses.asdict(s), "tag": s.tag, "dataset": str(folder), **r})
-    _plot(rows, out / "lens.png", sc.name)
+        say(f"  corner error rms {r.rms_px:.3f} px, predicted blur median {r.blur_median_px:.2f} px")
+        measured.append((s, folder, r))
+    _plot(measured, out / "lens.png", sc.name)
     cmd = redo_command("report lens", (), {"scene": scene, "out": out_dir, "work": work, "pairs": pairs, "scale": scale})
     doc = {"schema": "mirrorlab.lens-report/1", "scene": sc.name, "pairs": pairs, "scale": scale, "redo": cmd,
-           "versions": versions(), "rows": [{k: v for k, v in r.items() if not k.startswith("_")} for r in rows]}
+           "versions": versions(), "rows": [{"setting": dataclasses.asdict(s), "tag": s.tag, "dataset": str(folder),
+                                             **r.to_dict()} for s, folder, r in measured]}
     write_json_atomic(out / "lens.json", doc)
     (out / "lens.md").write_text(_markdown(doc, sc))
-    return doc
+    return LensReport.from_dict(doc, out_dir)
 
 
-def _markdown(doc: dict[str, Any], sc) -> str:
+def _markdown(doc: Mapping[str, Any], sc) -> str:
     lines = [f"# Defocus and corner detection: {doc['scene']}", "",
              f"{doc['pairs']} board frames x {len(sc.rig.cameras)} cameras per row, the same poses and seeds in every row "
              f"(scale {doc['scale']:g}: {sc.rig.cameras[0].width * doc['scale']:.0f} px wide), deformation and assembly as the "
@@ -156,25 +214,25 @@ def _markdown(doc: dict[str, Any], sc) -> str:
     return "\n".join(lines)
 
 
-def _plot(rows: list[dict[str, Any]], png: Path, name: str) -> None:
+def _plot(measured: Sequence[tuple[LensSetting, Path, LensMeasurement]], png: Path, name: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(1, 2, figsize=(11, 4.2))
-    for r in rows:
-        ax[0].scatter(r["_blur"], r["_err"], s=6, label=r["tag"], alpha=0.7)
+    for s, _folder, r in measured:
+        ax[0].scatter(r.blur, r.err, s=6, label=s.tag, alpha=0.7)
     ax[0].set_xlabel("predicted blur diameter (px)")
     ax[0].set_ylabel("|refined - truth| (px)")
     ax[0].set_title(f"{name}: corner error against predicted blur")
     ax[0].legend(fontsize=7)
-    at_default = [r for r in rows if r["setting"]["focus_offset_mm"] == 0]
-    xs = [math.inf if r["setting"]["f_number"] is None else r["setting"]["f_number"] for r in at_default]
+    at_default = [(s, r) for s, _folder, r in measured if s.focus_offset_mm == 0]
+    xs = [math.inf if s.f_number is None else s.f_number for s, _r in at_default]
     order = np.argsort(xs)
-    labels = [at_default[i]["tag"] for i in order]
-    ax[1].plot(range(len(order)), [at_default[i]["rms_px"] for i in order], "o-", label="error rms")
-    ax[1].plot(range(len(order)), [at_default[i]["p95_px"] for i in order], "s--", label="error p95")
+    labels = [at_default[i][0].tag for i in order]
+    ax[1].plot(range(len(order)), [at_default[i][1].rms_px for i in order], "o-", label="error rms")
+    ax[1].plot(range(len(order)), [at_default[i][1].p95_px for i in order], "s--", label="error p95")
     ax[1].set_xticks(range(len(order)), labels, rotation=30)
     ax[1].set_ylabel("px")
     ax[1].set_title("default focus, by f-number")

@@ -11,14 +11,15 @@ rig's ``hyperbola:4``, Jud et al.'s model, and ``spline:8,64``, the best, both f
 from __future__ import annotations
 
 import shutil
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping, NamedTuple
 
 from ..errors import InputError
 from ..provenance import redo_command
-from ..serialize import write_json_atomic
+from ..serialize import DocumentResult, write_json_atomic
 
-__all__ = ["localisation_report", "DEFAULT_CALIBRATIONS"]
+__all__ = ["localisation_report", "LocalisationReport", "LocalisationFigures", "DEFAULT_CALIBRATIONS"]
 
 DEFAULT_CALIBRATIONS = {"hyperbola:4": "runs/protocol/jud2014-compact-train.calib.json",
                         "spline:8,64": "runs/protocol/jud2014-compact-train.spline-8_64.calib.json"}
@@ -32,7 +33,7 @@ def _slug(model: str) -> str:
 def _rim_view_predicted(scene: str) -> dict[str, Any] | None:
     """How near the floor the rim shows it, as the design metrics predict (nominal rig, analytic occluders), against
     the laser experiment's 250 mm body."""
-    from ..sweep.metrics import design_metrics
+    from ..scene.metrics import design_metrics
     from ..scene.scene import load_scene
 
     mono = design_metrics(load_scene(scene)).to_dict()["cameras"]
@@ -44,16 +45,62 @@ def _rim_view_predicted(scene: str) -> dict[str, Any] | None:
                                        "farthest_from_250mm_body_mm": floor["farthest_mm"] - body_r}
 
 
+class LocalisationFigures(NamedTuple):
+    """Through one calibration: the LED bearing error's median and 90th percentile (rad), the tracking's position
+    gain at 1-1.6 m over the raw fixes, the laser dots' largest floor error out to 300 mm (mm; None: none placed)."""
+
+    bearing_p50_rad: float
+    bearing_p90_rad: float
+    tracking_gain: float
+    laser_max_error_mm: float | None
+
+
+@dataclass(frozen=True)
+class LocalisationReport(DocumentResult):
+    """The localisation report (``localisation.json`` is :meth:`to_dict`): per calibration model its headline
+    figures; ``out_dir`` as the caller named it."""
+
+    scene: str
+    models: Mapping[str, LocalisationFigures]
+    out_dir: str = ""
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], out_dir: str | Path = "") -> "LocalisationReport":
+        models = {}
+        for m, led in d["led"].items():
+            b = led["summary"]["bearing_error_rad"]
+            models[m] = LocalisationFigures(b["p50"], b["p90"], d["track"][m]["position_gain_in_band"],
+                                            d["laser"][m]["target"]["measured_max_mm"])
+        return cls(d["scene"], models, str(out_dir), dict(d))
+
+    def summary_lines(self) -> list[str]:
+        """What ``mirrorlab report localisation`` prints."""
+        return [f"{m}: LED bearing p50 {f.bearing_p50_rad:.4f}, p90 {f.bearing_p90_rad:.4f} rad; tracking gain "
+                f"{f.tracking_gain:.2f}x; laser max error to 300 mm {f.laser_max_error_mm} mm"
+                for m, f in self.models.items()] + [f"wrote {self.out_dir}/localisation.md, localisation.json and figures"]
+
+
+#: what the report keeps of each experiment's document
+_LED_KEYS = ("found_by_both", "led_centroid_error_px", "summary", "calibration_placed", "jud2014")
+_TRACK_KEYS = ("mean_over_runs", "position_gain_in_band", "targets", "consistency", "noise_profile", "centroid_sigma_px",
+               "fixes_from")
+_LASER_KEYS = ("rim_calibration", "nearest_in_view_mm", "nearest_detected_mm", "detected", "in_view", "dots", "px_error",
+               "target", "bands", "assumptions")
+
+
 def localisation_report(out: str | Path = "results/localisation", work: str | Path = "runs",
-                        calibrations: dict[str, str] | None = None, scene: str = "jud2014-compact", seed: int = 0,
+                        calibrations: dict[str, str] | None = None, *, scene: str = "jud2014-compact", seed: int = 0,
                         scale: float = 1.0, positions: int = 200, runs: int = 20,
-                        echo: Callable[[str], None] | None = None) -> dict[str, Any]:
-    from ..calibrate.calibration import Calibration
-    from ..dataset import open as open_dataset
+                        echo: Callable[[str], None] | None = None) -> LocalisationReport:
+    """The LED spiral, the tracking and the laser dots through every calibration (``MODEL -> CALIB.json``;
+    default :data:`DEFAULT_CALIBRATIONS`), the tracking also through the truth; the figures copied into ``out``
+    beside ``localisation.md`` / ``.json``."""
     from ..experiments import laser_experiment, led_experiment
     from ..localise.tracking import track_experiment
 
     say = echo or (lambda m: None)
+    out_dir = out
     out, work = Path(out), Path(work)
     out.mkdir(parents=True, exist_ok=True)
     cals = dict(calibrations or DEFAULT_CALIBRATIONS)
@@ -79,38 +126,43 @@ def localisation_report(out: str | Path = "results/localisation", work: str | Pa
                          (work / "track" / s / "track.png", f"track-{s}.png"),
                          (work / "laser" / s / "laser.png", f"laser-{s}.png")):
             shutil.copyfile(src, out / dst)
-    # the tracking through the truth (the LED dataset's rig exactly as rendered): what the filter does with white
-    # fixes (the detector's noise alone)
-    ds = open_dataset(led_ds)
-    truth_cal = Calibration.of_rig(ds.as_built_rig(), scale=ds.scale, scene=ds.scene_name or scene).save(
-        work / "track" / "truth.calib.json")
-    first = _slug(next(iter(cals)))
-    track["truth"] = track_experiment(led_ds, truth_cal, work / "track" / "truth", seed=seed, runs=runs,
-                                      localisation=work / "localise" / first / "localisation.json", echo=say).to_dict()
+    track["truth"] = _track_truth(led_ds, work, _slug(next(iter(cals))), scene, seed=seed, runs=runs, say=say).to_dict()
     shutil.copyfile(work / "track" / "truth" / "track.png", out / "track-truth.png")
     doc = {"schema": "mirrorlab.localisation-report/1", "scene": scene, "scale": scale, "seed": seed,
            "rim_view_predicted": _rim_view_predicted(scene),
            "calibrations": cals,
-           "led": {m: {k: d[k] for k in ("found_by_both", "led_centroid_error_px", "summary", "calibration_placed", "jud2014")}
-                   for m, d in led.items()},
-           "track": {m: {k: d[k] for k in ("mean_over_runs", "position_gain_in_band", "targets", "consistency",
-                                           "noise_profile", "centroid_sigma_px", "fixes_from")} for m, d in track.items()},
-           "laser": {m: {k: d[k] for k in ("rim_calibration", "nearest_in_view_mm", "nearest_detected_mm", "detected",
-                                           "in_view", "dots", "px_error", "target", "bands", "assumptions")}
-                     for m, d in laser.items()},
+           "led": {m: {k: d[k] for k in _LED_KEYS} for m, d in led.items()},
+           "track": {m: {k: d[k] for k in _TRACK_KEYS} for m, d in track.items()},
+           "laser": {m: {k: d[k] for k in _LASER_KEYS} for m, d in laser.items()},
            "redo": redo_command("report localisation", (), {"out": out, "work": work, "scale": scale, "seed": seed})}
     for m in doc["laser"]:
         doc["laser"][m]["rim_calibration"] = {k: v for k, v in doc["laser"][m]["rim_calibration"].items() if k != "surface"}
     write_json_atomic(out / "localisation.json", doc)
     (out / "localisation.md").write_text(_markdown(doc))
-    return doc
+    return LocalisationReport.from_dict(doc, out_dir)
+
+
+def _track_truth(led_ds: Path, work: Path, first: str, scene: str, *, seed: int, runs: int,
+                 say: Callable[[str], None]):
+    """The tracking through the truth (the LED dataset's rig exactly as rendered): what the filter does with white
+    fixes (the detector's noise alone), with the first calibration's localisation
+    (:class:`~mirrorlab.localise.tracking.TrackingResult`)."""
+    from ..calibrate.calibration import Calibration
+    from ..dataset import open as open_dataset
+    from ..localise.tracking import track_experiment
+
+    ds = open_dataset(led_ds)
+    truth_cal = Calibration.of_rig(ds.as_built_rig(), scale=ds.scale, scene=ds.scene_name or scene).save(
+        work / "track" / "truth.calib.json")
+    return track_experiment(led_ds, truth_cal, work / "track" / "truth", seed=seed, runs=runs,
+                            localisation=work / "localise" / first / "localisation.json", echo=say)
 
 
 def _mm(s) -> str:
     return "-" if not s else "{:.2f} / {:.2f} mm".format(s["median"], s["max"])
 
 
-def _band_row(label: str, summary: dict[str, Any]) -> str:
+def _band_row(label: str, summary: Mapping[str, Any]) -> str:
     """A row of the radial-error table: bias and sd (%) per distance band of ``summary``."""
     return (f"| {label} | " + " | ".join(f"{_f(b['bias_pct'], '{:.2f}')}, {_f(b['sd_pct'], '{:.2f}')}"
                                          for b in summary["radial_error_pct"]) + " |")
@@ -120,7 +172,8 @@ def _f(v, fmt="{:.4f}") -> str:
     return "-" if v is None else fmt.format(v)
 
 
-def _markdown(doc: dict[str, Any]) -> str:
+def _led_md(doc: Mapping[str, Any]) -> list[str]:
+    """The LED spiral's section."""
     L = ["# Localisation on the compact rig (Jud et al. Sect. 4-5), through its calibrations and the truth", "",
          f"Regenerate: `{doc['redo']}` (the calibrations from `mirrorlab report targets`; the renders are kept in the "
          f"work folder and reused).  Scale {doc['scale']:g}, seed {doc['seed']}.", "",
@@ -159,6 +212,12 @@ def _markdown(doc: dict[str, Any]) -> str:
         for d in list(doc["led"].values())[:1]) + ".", ""]
     for m in doc["led"]:
         L.append(f"![LED localisation through {m}](led-{_slug(m)}.png)")
+    return L
+
+
+def _track_md(doc: Mapping[str, Any]) -> list[str]:
+    """The tracking's section."""
+    L: list[str] = []
     L += ["", "## Tracking with odometry (Sect. 5, Figs. 12-13)", "",
           "A satellite at 0.1 m/s on a loop 1.2-1.5 m around the camera robot; odometry at 40 Hz (2 % of the distance, "
           "1 deg per metre), fixes at 5 Hz from the predicted-noise pipeline (the LED projected exactly through the "
@@ -176,6 +235,12 @@ def _markdown(doc: dict[str, Any]) -> str:
           "the raw fixes' at 1-1.6 m.  The paper gives these as plots (Figs. 12-13), not numbers.", ""]
     for m in doc["track"]:
         L.append(f"![tracking through {m}](track-{_slug(m) if m != 'truth' else 'truth'}.png)")
+    return L
+
+
+def _laser_md(doc: Mapping[str, Any]) -> list[str]:
+    """The laser dots' section."""
+    L: list[str] = []
     L += ["", "## Laser dots in the monocular view (Sect. 5, Fig. 14)", "",
           "Green and red dots on the floor 0-300 mm from Jud et al.'s 250 mm sphere (its acrylic taken as clear), seen by "
           "the bottom camera through the top mirror's inner rim, detected by colour and placed on the floor through the "
@@ -210,5 +275,9 @@ def _markdown(doc: dict[str, Any]) -> str:
     L += ["", "Jud et al.: the bottom camera detects the dot as close as 5 cm to the robot body.", ""]
     for m in doc["laser"]:
         L.append(f"![laser dots through {m}](laser-{_slug(m)}.png)")
-    L.append("")
-    return "\n".join(L)
+    return L
+
+
+def _markdown(doc: Mapping[str, Any]) -> str:
+    """``localisation.md`` from its JSON document."""
+    return "\n".join(_led_md(doc) + _track_md(doc) + _laser_md(doc) + [""])

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
 from ..dataset.format import View
-from ..serialize import write_json_atomic
+from ..serialize import DocumentResult, write_json_atomic
 
-__all__ = ["render_report", "plot_view_maps", "RENDER_SCENES"]
+__all__ = ["render_report", "RenderReport", "SceneFidelity", "plot_view_maps", "geometric_scene", "RENDER_SCENES"]
 
 
 RENDER_SCENES = ("jud2014-compact", "ozawa2023-vertical")
@@ -101,53 +102,118 @@ def geometric_scene(name: str, work: Path):
     return dataclasses.replace(sc, rig=dataclasses.replace(sc.rig, mirrors=tuple(mirrors)))
 
 
-def render_report(out_dir: str | Path = "results/render", work_dir: str | Path = "runs/render-report",
-                  pairs: int = 2, scale: float = 1.0, echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+@dataclass(frozen=True)
+class SceneFidelity:
+    """One rendered dataset of the report: ``kind`` (``geometric``: pinhole, smooth coat; ``defaults``: the scene
+    as it is), the render check's figures (``check``: overall, per camera, passed, spp, the SB detection), the
+    resolution (px), the render variant, the mean render and maps time per view (s), the feature spp and the
+    deformation seed."""
+
+    kind: str
+    check: Mapping[str, Any]
+    resolution: tuple[int, int]
+    variant: str
+    render_s_per_view: float
+    maps_s_per_view: float
+    feature_spp: int
+    deformation_seed: int
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "SceneFidelity":
+        return cls(d["kind"], dict(d["check"]), tuple(d["resolution"]), d["variant"], d["render_s_per_view"],
+                   d["maps_s_per_view"], d["feature_spp"], d["deformation_seed"])
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "check": dict(self.check), "resolution": list(self.resolution), "variant": self.variant,
+                "render_s_per_view": self.render_s_per_view, "maps_s_per_view": self.maps_s_per_view,
+                "feature_spp": self.feature_spp, "deformation_seed": self.deformation_seed}
+
+    def summary_line(self, name: str) -> str:
+        o = self.check["overall"]
+        verdict = ("pass" if self.check["passed"] else "FAIL") if self.kind == "geometric" else "no bound"
+        return f"{name}: mean {o['mean_px']:.3f} px, max {o['max_px']:.3f} px ({verdict})"
+
+
+@dataclass(frozen=True)
+class RenderReport(DocumentResult):
+    """The render fidelity report (``fidelity.json`` is :meth:`to_dict`): per dataset (``SCENE`` for the defaults,
+    ``SCENE-geometric``) its figures; ``out_dir`` as the caller named it."""
+
+    scenes: Mapping[str, SceneFidelity]
+    out_dir: str = ""
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], out_dir: str | Path = "") -> "RenderReport":
+        return cls({k: SceneFidelity.from_dict(v) for k, v in d["scenes"].items()}, str(out_dir), dict(d))
+
+    def summary_lines(self) -> list[str]:
+        """What ``mirrorlab report render`` prints."""
+        return ([r.summary_line(name) for name, r in self.scenes.items()]
+                + [f"wrote {self.out_dir}/fidelity.md, fidelity.json and overlays"])
+
+
+def render_report(out_dir: str | Path = "results/render", work_dir: str | Path = "runs/render-report", *,
+                  pairs: int = 2, scale: float = 1.0, echo: Callable[[str], None] | None = None) -> RenderReport:
     """Render both seed rigs at ``scale`` with deformation and assembly errors on, run the
     fidelity check, and write ``fidelity.md``, ``fidelity.json`` and overlay crops to ``out_dir``."""
-    from ..dataset import open as open_dataset
-    from ..render.check import MAX_BOUND_PX, MEAN_BOUND_PX, check_dataset
-    from ..render.dataset import render_dataset
-    from ..scene.scene import load_scene
-
     say = echo or (lambda m: None)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     work = Path(work_dir)
-    rows = []
+    rows: list[str] = []
     summary: dict[str, Any] = {"schema": "mirrorlab.render-report/1", "pairs": pairs, "scale": scale, "scenes": {}}
     for name, kind in [(n, k) for n in RENDER_SCENES for k in ("geometric", "defaults")]:
-        say(f"rendering {name}, {kind} ({pairs} pairs, scale {scale:g})")
         key = f"{name}-geometric" if kind == "geometric" else name   # the dataset folder and the summary's key
-        ds = work / key
-        sc = geometric_scene(name, work) if kind == "geometric" else load_scene(name).with_reference_placement()
-        m = render_dataset(sc, ds, pairs=pairs, scale=scale, echo=say)
-        chk = check_dataset(ds)
-        dset = open_dataset(ds)
-        views = [v for _f, v in dset.views()]
-        rt = [v.seconds["render"] for v in views]
-        mt = [v.seconds["maps"] for v in views]
-        K = dset.nominal_rig().intrinsics[0]     # the cameras' intrinsics (the truth surfaces are not needed here)
-        cd = chk.to_dict()
-        summary["scenes"][key] = {"kind": kind, "check": {k: cd[k] for k in ("overall", "per_camera", "passed", "spp")},
-                                   "resolution": [K.width, K.height], "variant": m.variant["variant"],
-                                   "render_s_per_view": float(np.mean(rt)), "maps_s_per_view": float(np.mean(mt)),
-                                   "feature_spp": dset.scene().render.feature_spp,
-                                   "deformation_seed": next(iter(m.rig["mirrors"].values()))["deformation"]["seed"]}
-        o, b = chk.overall, chk.sb
-        summary["scenes"][key]["check"]["sb"] = cd["sb"]
-        verdict = ('pass' if chk.passed else 'FAIL') if kind == "geometric" else "(no bound)"
-        rows.append(f"| {name}, {kind} | {K.width}x{K.height} | {len(views)} | subpix | {o.n} | {o.mean_px:.3f} | "
-                    f"{o.median_px:.3f} | {o.p95_px:.3f} | {o.max_px:.3f} | {verdict} | "
-                    f"{np.mean(rt):.1f} | {np.mean(mt):.1f} |")
-        if b.n:
-            rows.append(f"| | | {chk.sb_views_found} found, {chk.sb_views_not_found} not | SB | {b.n} | {b.mean_px:.3f} | "
-                        f"{b.median_px:.3f} | {b.p95_px:.3f} | {b.max_px:.3f} | | | |")
-        if kind == "geometric":
-            _overlay(ds, views[0], out / f"{name}.corners.png")
-            plot_view_maps(ds, views[0], out / f"{name}.{views[0].camera}.maps.png")
-        else:
-            _overlay(ds, views[0], out / f"{name}.defaults.corners.png")
+        entry, lines = _render_scene(name, kind, work / key, work, out, pairs=pairs, scale=scale, say=say)
+        summary["scenes"][key] = entry.to_dict()
+        rows += lines
+    (out / "fidelity.md").write_text(_fidelity_md(out, work, pairs, scale, rows))
+    write_json_atomic(out / "fidelity.json", summary)
+    return RenderReport.from_dict(summary, out_dir)
+
+
+def _render_scene(name: str, kind: str, ds: Path, work: Path, out: Path, *, pairs: int, scale: float,
+                  say: Callable[[str], None]) -> tuple[SceneFidelity, list[str]]:
+    """Render ``name`` as ``kind`` into ``ds``, check it, draw its overlays into ``out``: its entry and its rows of
+    the fidelity table."""
+    from ..dataset import open as open_dataset
+    from ..render.check import check_dataset
+    from ..render.dataset import render_dataset
+    from ..scene.scene import load_scene
+
+    say(f"rendering {name}, {kind} ({pairs} pairs, scale {scale:g})")
+    sc = geometric_scene(name, work) if kind == "geometric" else load_scene(name).with_reference_placement()
+    m = render_dataset(sc, ds, pairs=pairs, scale=scale, echo=say)
+    chk = check_dataset(ds)
+    dset = open_dataset(ds)
+    views = [v for _f, v in dset.views()]
+    rt = [v.seconds["render"] for v in views]
+    mt = [v.seconds["maps"] for v in views]
+    K = dset.nominal_rig().intrinsics[0]     # the cameras' intrinsics (the truth surfaces are not needed here)
+    cd = chk.to_dict()
+    entry = SceneFidelity(kind, {**{k: cd[k] for k in ("overall", "per_camera", "passed", "spp")}, "sb": cd["sb"]},
+                          (K.width, K.height), m.variant["variant"], float(np.mean(rt)), float(np.mean(mt)),
+                          dset.scene().render.feature_spp, next(iter(m.rig["mirrors"].values()))["deformation"]["seed"])
+    o, b = chk.overall, chk.sb
+    verdict = ('pass' if chk.passed else 'FAIL') if kind == "geometric" else "(no bound)"
+    rows = [f"| {name}, {kind} | {K.width}x{K.height} | {len(views)} | subpix | {o.n} | {o.mean_px:.3f} | "
+            f"{o.median_px:.3f} | {o.p95_px:.3f} | {o.max_px:.3f} | {verdict} | "
+            f"{np.mean(rt):.1f} | {np.mean(mt):.1f} |"]
+    if b.n:
+        rows.append(f"| | | {chk.sb_views_found} found, {chk.sb_views_not_found} not | SB | {b.n} | {b.mean_px:.3f} | "
+                    f"{b.median_px:.3f} | {b.p95_px:.3f} | {b.max_px:.3f} | | | |")
+    if kind == "geometric":
+        _overlay(ds, views[0], out / f"{name}.corners.png")
+        plot_view_maps(ds, views[0], out / f"{name}.{views[0].camera}.maps.png")
+    else:
+        _overlay(ds, views[0], out / f"{name}.defaults.corners.png")
+    return entry, rows
+
+
+def _fidelity_md(out: Path, work: Path, pairs: int, scale: float, rows: list[str]) -> str:
+    from ..render.check import MAX_BOUND_PX, MEAN_BOUND_PX
+
     md = [
         "# Render fidelity: rendered corners against the exact ground truth",
         "",
@@ -179,6 +245,4 @@ def render_report(out_dir: str | Path = "results/render", work_dir: str | Path =
         "circle: refined corner, 4x nearest-neighbour zoom); `*.maps.png`: image, region mask and depth map of one view.",
         "",
     ]
-    (out / "fidelity.md").write_text("\n".join(md))
-    write_json_atomic(out / "fidelity.json", summary)
-    return summary
+    return "\n".join(md)

@@ -12,13 +12,15 @@ target, the measured figure and the planned one (total, and noise alone: the inf
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping, Sequence
 
 from ..calibrate.run import DEFAULT_REG
+from ..serialize import DocumentResult
 
-__all__ = ["ProtocolRun", "DEFAULT_RUNS", "TARGET_MODELS", "targets_report", "replan_targets"]
+__all__ = ["ProtocolRun", "DEFAULT_RUNS", "TARGET_MODELS", "PlannedFigures", "TargetsReport", "targets_report",
+           "replan_targets"]
 
 
 @dataclass(frozen=True)
@@ -60,33 +62,51 @@ def _plan(scene: str, run: ProtocolRun, entry: str, say: Callable[[str], None]):
     """The planner for ``run``'s very board draws and ``entry`` (``MODEL`` or ``MODEL@noise``: the prior
     weighted against the detector noise, planned with ``--prior bayes``); None with the reason said when
     it cannot be made (a row without its plan)."""
-    from ..calibrate.plan import plan_calibration
+    from ..calibrate.plan import PlanSettings, plan_calibration
 
     model, _, weighting = entry.partition("@")
     say(f"{run.label}: plan {entry}")
     try:
-        return plan_calibration(scene, boards=run.pairs, test_boards=run.test_pairs, model=model,
-                                seed=run.train_seed, test_seed=run.test_seed, scale=run.scale,
-                                prior="bayes" if weighting == "noise" else "tolerance")
+        return plan_calibration(scene, PlanSettings(boards=run.pairs, test_boards=run.test_pairs, model=model,
+                                                    seed=run.train_seed, test_seed=run.test_seed, scale=run.scale,
+                                                    prior="bayes" if weighting == "noise" else "tolerance"))
     except Exception as e:  # noqa: BLE001 - a plan that cannot be made is a row without it, with the reason
         say(f"  plan failed: {e}")
         return None
 
 
-def _planned(plan) -> dict[str, Any]:
-    """A row's ``planned`` columns from a :class:`~mirrorlab.calibrate.plan.PlanResult`."""
-    h, pn = plan.headline(), plan.prediction
-    return {"test_px": h["test_reprojection_rms_predicted_px"],
-            "test_px_noise": pn["test_reprojection"]["noise"]["rms_px"],
-            "triangulation_mm": h["triangulation_rms_predicted_mm"],
-            "triangulation_noise_mm": pn.get("triangulation", {}).get("noise", {}).get("rms_mm"),
-            "mirrors": {n: {"height_rms_um": h[f"{n}.height_rms_predicted_um"],
-                            "piston_um": h[f"{n}.piston_predicted_um"],
-                            "normal_rms_mrad": h[f"{n}.normal_rms_predicted_mrad"]} for n in pn["mirrors"]},
-            "seconds": plan.seconds}
+@dataclass(frozen=True)
+class PlannedFigures:
+    """A row's ``planned`` columns, the planner's prediction for the row's board draws: test reprojection RMS
+    (px) in total and from the noise alone, triangulation RMS (mm) likewise, per mirror the predicted height RMS,
+    piston (um) and normal RMS (mrad), and the planner's time (s)."""
+
+    test_px: float | None
+    test_px_noise: float | None
+    triangulation_mm: float | None
+    triangulation_noise_mm: float | None
+    mirrors: Mapping[str, Mapping[str, float | None]]
+    seconds: float
+
+    @classmethod
+    def of(cls, plan) -> "PlannedFigures":
+        """From a :class:`~mirrorlab.calibrate.plan.PlanResult`."""
+        h, pn = plan.headline().to_dict(), plan.prediction
+        return cls(h["test_reprojection_rms_predicted_px"], pn["test_reprojection"]["noise"]["rms_px"],
+                   h["triangulation_rms_predicted_mm"], pn.get("triangulation", {}).get("noise", {}).get("rms_mm"),
+                   {n: {"height_rms_um": h[f"{n}.height_rms_predicted_um"], "piston_um": h[f"{n}.piston_predicted_um"],
+                        "normal_rms_mrad": h[f"{n}.normal_rms_predicted_mrad"]} for n in pn["mirrors"]},
+                   plan.seconds)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"test_px": self.test_px, "test_px_noise": self.test_px_noise, "triangulation_mm": self.triangulation_mm,
+                "triangulation_noise_mm": self.triangulation_noise_mm, "mirrors": dict(self.mirrors),
+                "seconds": self.seconds}
 
 
 def _row(model: str, run: ProtocolRun, cal, score, score_jud, plan) -> dict[str, Any]:
+    """A row of ``targets.json``: ``model``'s calibration on ``run``, its score on the protocol's test set and on
+    the Jud-protocol one (None: not scored), and the planner's prediction (None: not made)."""
     row: dict[str, Any] = {"model": model, "run": run.label, "scale": run.scale, "converged": cal.converged,
                            "reason": cal.reason, "solve_s": cal.solve_s, "train_px": cal.train_reprojection_rms_px}
     if score is not None:
@@ -106,52 +126,90 @@ def _row(model: str, run: ProtocolRun, cal, score, score_jud, plan) -> dict[str,
         row["jud_test"] = {"test_px": score_jud.test_reprojection_rms_px, "test_all_px": score_jud.test_reprojection_rms_all_px,
                            "triangulation_mm": score_jud.triangulation_rms_mm, "by_range": t.get("by_range", [])}
     if plan is not None:
-        row["planned"] = _planned(plan)
+        row["planned"] = PlannedFigures.of(plan).to_dict()
     return row
 
 
-def targets_report(out_dir: str | Path = "results/calibration", work_dir: str | Path = "runs/protocol",
-                   scene: str = "jud2014-compact", models=TARGET_MODELS, runs=DEFAULT_RUNS,
+@dataclass(frozen=True)
+class TargetsReport(DocumentResult):
+    """The targets report (``targets.json`` is :meth:`to_dict`): its rows, the targets, ``markdown`` (the
+    ``targets.md`` written beside) and whether only the planner's columns were redone (``replanned``)."""
+
+    scene: str
+    markdown: Path
+    replanned: bool = False
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], markdown: str | Path = "targets.md") -> "TargetsReport":
+        return cls(d["scene"], Path(markdown), d.get("replanned_s") is not None, dict(d))
+
+    @property
+    def rows(self) -> list[dict[str, Any]]:
+        return list(self.document.get("rows", []))
+
+    def summary_lines(self) -> list[str]:
+        """What ``mirrorlab report targets`` prints."""
+        return [f"wrote {self.markdown} and targets.json" + (" (planned columns redone)" if self.replanned else "")]
+
+
+def targets_report(out_dir: str | Path = "results/calibration", work_dir: str | Path = "runs/protocol", *,
+                   scene: str = "jud2014-compact", models: Sequence[str] = TARGET_MODELS,
+                   runs: Sequence[ProtocolRun] = DEFAULT_RUNS,
                    jud_test: str | Path | None = "runs/calib-fit2/jud2014-compact-test", reg_weight: float = DEFAULT_REG,
-                   echo: Callable[[str], None] | None = None) -> Path:
-    from ..calibrate.dataset import calibrate_dataset
+                   echo: Callable[[str], None] | None = None) -> TargetsReport:
+    """Render each run's train and test sets (if missing), calibrate every model on the train set, score it on
+    the test set (and on ``jud_test``, if it is a dataset, at full resolution), plan the same board draws;
+    write ``targets.json`` / ``targets.md`` into ``out_dir`` after each model."""
     from ..render.dataset import render_dataset
-    from ..score import score_calibration
-    from .calibration import model_slug
 
     say = echo or (lambda m: None)
     out, work = Path(out_dir), Path(work_dir)
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    rows = []
+    rows: list[dict[str, Any]] = []
     jud = Path(jud_test) if jud_test is not None and (Path(jud_test) / "manifest.json").is_file() else None
+    report = None
     for run in runs:
         train, test = run.folders(work, scene)
         for d, n, seed in ((train, run.pairs, run.train_seed), (test, run.test_pairs, run.test_seed)):
             say(f"{run.label}: dataset {d} ({n} pairs, seed {seed})")
             render_dataset(scene, d, pairs=n, scale=run.scale, seed=seed, maps=False, echo=say)
         for entry in models:
-            model, _, weighting = entry.partition("@")
-            weighting = weighting or "tolerance"
-            if run.scale != 1.0 and weighting != "tolerance":
+            if run.scale != 1.0 and (entry.partition("@")[2] or "tolerance") != "tolerance":
                 continue                 # the weighting comparison is made at full resolution only
-            stem = train.with_name(f"{train.name}.{model_slug(model)}{'' if weighting == 'tolerance' else '.' + weighting}")
-            say(f"{run.label}: calibrate {entry}")
-            cal = calibrate_dataset(train, model, stem.with_suffix(".calib.json"), reg_weight=reg_weight, echo=say,
-                                    prior_weighting=weighting)
-            score = score_jud = None
-            if cal.ok:
-                score = score_calibration(stem.with_suffix(".calib.json"), test, stem.with_suffix(".score.json"), echo=say)
-                if jud is not None and run.scale == 1.0:
-                    score_jud = score_calibration(stem.with_suffix(".calib.json"), jud, stem.with_suffix(".score-jud.json"),
-                                                  echo=say, plot=False)
+            cal, score, score_jud = _calibrate_and_score(run, entry, train, test, jud, reg_weight, say)
             rows.append(_row(entry, run, cal, score, score_jud, _plan(scene, run, entry, say)))
-            _write(out, rows, scene, time.perf_counter() - t0, jud)
-    return out / "targets.md"
+            report = _written(out, rows, scene, time.perf_counter() - t0, jud)
+    return report or TargetsReport(scene, out / "targets.md")
 
 
-def replan_targets(out_dir: str | Path = "results/calibration", scene: str = "jud2014-compact", runs=DEFAULT_RUNS,
-                   echo: Callable[[str], None] | None = None) -> Path:
+def _calibrate_and_score(run: ProtocolRun, entry: str, train: Path, test: Path, jud: Path | None, reg_weight: float,
+                         say: Callable[[str], None]) -> tuple[Any, Any, Any]:
+    """``entry`` (``MODEL`` or ``MODEL@WEIGHTING``) calibrated on ``train`` (beside it: ``TRAIN.MODEL[.WEIGHTING].*``)
+    and, where it converged, scored on ``test`` and at full resolution on ``jud``: the calibration and the two
+    scores (None: not made)."""
+    from ..calibrate.dataset import CalibrateSettings, calibrate_dataset
+    from ..score import score_calibration
+    from .calibration import model_slug
+
+    model, _, weighting = entry.partition("@")
+    weighting = weighting or "tolerance"
+    stem = train.with_name(f"{train.name}.{model_slug(model)}{'' if weighting == 'tolerance' else '.' + weighting}")
+    say(f"{run.label}: calibrate {entry}")
+    cal = calibrate_dataset(train, model, stem.with_suffix(".calib.json"), echo=say,
+                            settings=CalibrateSettings(reg_weight=reg_weight, prior_weighting=weighting))
+    score = score_jud = None
+    if cal.ok:
+        score = score_calibration(stem.with_suffix(".calib.json"), test, stem.with_suffix(".score.json"), echo=say)
+        if jud is not None and run.scale == 1.0:
+            score_jud = score_calibration(stem.with_suffix(".calib.json"), jud, stem.with_suffix(".score-jud.json"),
+                                          echo=say, plot=False)
+    return cal, score, score_jud
+
+
+def replan_targets(out_dir: str | Path = "results/calibration", *, scene: str = "jud2014-compact",
+                   runs: Sequence[ProtocolRun] = DEFAULT_RUNS, echo: Callable[[str], None] | None = None) -> TargetsReport:
     """Redo only the planner's columns of an existing ``targets.json`` (the measured figures, the renders'
     and calibrations' outcome, are kept as they are): for a change of the planner alone, in seconds
     instead of the hour of renders and calibrations."""
@@ -173,24 +231,53 @@ def replan_targets(out_dir: str | Path = "results/calibration", scene: str = "ju
         if run is None:
             raise InputError(f"run {row['run']!r} is not one of this report's runs", field="rows.run", source=str(path))
         plan = _plan(scene, run, row["model"], say)
-        rows.append({k: v for k, v in row.items() if k != "planned"} | ({"planned": _planned(plan)} if plan else {}))
-    _write(out, rows, scene, float(doc.get("seconds", 0.0)), Path(doc["jud_test"]) if doc.get("jud_test") else None,
-           replanned_s=time.perf_counter() - t0)
-    return out / "targets.md"
+        rows.append({k: v for k, v in row.items() if k != "planned"}
+                    | ({"planned": PlannedFigures.of(plan).to_dict()} if plan else {}))
+    return _written(out, rows, scene, float(doc.get("seconds", 0.0)), Path(doc["jud_test"]) if doc.get("jud_test") else None,
+                    replanned_s=time.perf_counter() - t0)
 
 
 def _f(v, nd=3):
     return "n/a" if v is None else f"{v:.{nd}f}"
 
 
-def _write(out: Path, rows: list[dict[str, Any]], scene: str, seconds: float, jud: Path | None,
-           replanned_s: float | None = None) -> None:
+#: the command that regenerates the report
+COMMAND = "mirrorlab report targets --out results/calibration"
+
+
+def _written(out: Path, rows: list[dict[str, Any]], scene: str, seconds: float, jud: Path | None,
+             replanned_s: float | None = None) -> TargetsReport:
+    """Write ``targets.json`` and ``targets.md`` of ``rows`` into ``out``."""
     from ..serialize import write_json_atomic
 
-    cmd = "mirrorlab report targets --out results/calibration"
-    write_json_atomic(out / "targets.json", {"scene": scene, "rows": rows, "targets": TARGETS, "seconds": seconds,
-                                             "command": cmd, "jud_test": None if jud is None else str(jud),
-                                             **({"replanned_s": replanned_s} if replanned_s is not None else {})})
+    doc = {"scene": scene, "rows": rows, "targets": TARGETS, "seconds": seconds, "command": COMMAND,
+           "jud_test": None if jud is None else str(jud), **({"replanned_s": replanned_s} if replanned_s is not None else {})}
+    write_json_atomic(out / "targets.json", doc)
+    (out / "targets.md").write_text(_markdown(doc))
+    return TargetsReport.from_dict(doc, out / "targets.md")
+
+
+def _measured_line(r: Mapping[str, Any]) -> str:
+    """A row of the main table: measured beside planned, and on the Jud-protocol test set."""
+    if "test_px" not in r:
+        return f"| {r['run']} | {r['model']} | {_f(r['solve_s'], 0)} | failed: {r['reason']} |"
+    ms = r["mirrors"].values()
+    hw = max(m["height_rms_um"] for m in ms)
+    pw = max(abs(m["piston_um"] or 0) for m in ms)
+    nw = max(m["normal_rms_mrad"] for m in ms)
+    pl = r.get("planned", {})
+    ph = max((m["height_rms_um"] for m in pl.get("mirrors", {}).values()), default=None)
+    jt = r.get("jud_test", {})
+    near = _band(jt.get("by_range", []), 450.0, 600.0) if jt else None
+    return (f"| {r['run']} | {r['model']} | {_f(r['solve_s'], 0)} | {_f(r['train_px'])} | {_f(r['test_px'])} "
+            f"({_f(r['test_all_px'])}) | {_f(pl.get('test_px'))} | {_f(hw, 1)} | {_f(pw, 1)} | {_f(ph, 1)} | {_f(nw, 2)} | "
+            f"{_f(r['triangulation_mm'], 2)} | {_f(pl.get('triangulation_mm'), 2)} ({_f(pl.get('triangulation_noise_mm'), 2)}) | "
+            f"{_f(near, 2)} | {_f(jt.get('test_px'))} |")
+
+
+def _markdown(doc: Mapping[str, Any]) -> str:
+    """``targets.md`` from its JSON document."""
+    cmd, seconds, replanned_s, rows = doc["command"], doc["seconds"], doc.get("replanned_s"), doc["rows"]
     L = ["# The compact rig's default protocol on renders: targets, measured, planned", "",
          f"Regenerate: `{cmd}` (renders the sets if missing: about 1 h on 2 cores for 50 + 50 full-resolution pairs; "
          f"then every model; {seconds / 60:.0f} min this time)"
@@ -208,22 +295,7 @@ def _write(out: Path, rows: list[dict[str, Any]], scene: str, seconds: float, ju
     L += ["| run | model | solve s | train px | test px (all) | planned test px | height um (worst) | piston um | "
           "planned height um | normals mrad | tri mm | planned tri mm (noise) | Jud test: tri 0.45-0.6 m mm | Jud test px |",
           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for r in rows:
-        if "test_px" not in r:
-            L.append(f"| {r['run']} | {r['model']} | {_f(r['solve_s'], 0)} | failed: {r['reason']} |")
-            continue
-        ms = r["mirrors"].values()
-        hw = max(m["height_rms_um"] for m in ms)
-        pw = max(abs(m["piston_um"] or 0) for m in ms)
-        nw = max(m["normal_rms_mrad"] for m in ms)
-        pl = r.get("planned", {})
-        ph = max((m["height_rms_um"] for m in pl.get("mirrors", {}).values()), default=None)
-        jt = r.get("jud_test", {})
-        near = _band(jt.get("by_range", []), 450.0, 600.0) if jt else None
-        L.append(f"| {r['run']} | {r['model']} | {_f(r['solve_s'], 0)} | {_f(r['train_px'])} | {_f(r['test_px'])} "
-                 f"({_f(r['test_all_px'])}) | {_f(pl.get('test_px'))} | {_f(hw, 1)} | {_f(pw, 1)} | {_f(ph, 1)} | {_f(nw, 2)} | "
-                 f"{_f(r['triangulation_mm'], 2)} | {_f(pl.get('triangulation_mm'), 2)} ({_f(pl.get('triangulation_noise_mm'), 2)}) | "
-                 f"{_f(near, 2)} | {_f(jt.get('test_px'))} |")
+    L += [_measured_line(r) for r in rows]
     L += ["", "Targets (full resolution): test <= 0.10 px over kept corners and <= 0.15 px over all; height <= 5 um RMS "
           "including the piston; normals <= 1 mrad; triangulation <= 0.5 mm at 0.45-0.6 m and within 1.3x of the planner's "
           "noise-only prediction; solve <= 30 s. Triangulation by range (test set of the protocol):", ""]
@@ -232,4 +304,4 @@ def _write(out: Path, rows: list[dict[str, Any]], scene: str, seconds: float, ju
         for b in r.get("triangulation_by_range", []):
             L.append(f"| {r['run']} | {r['model']} | {b['range_mm'][0] / 1000:g}-{b['range_mm'][1] / 1000:g} | {b['n']} | "
                      f"{_f(b['rms_mm'])} | {_f(b.get('rms_predicted_mm'))} |")
-    (out / "targets.md").write_text("\n".join(L) + "\n")
+    return "\n".join(L) + "\n"

@@ -14,34 +14,48 @@
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
 from ..calibrate.uncertainty import assembly_prior_covariance
+from ..serialize import DocumentResult
 
-__all__ = ["validation", "assembly_prior_covariance", "uncertainty_report"]
-
-#: the as-built spread of a scene's assembly model (:func:`assembly_prior_covariance`), by scene and prior
-_SPREAD_CACHE: dict = {}
+__all__ = ["Validation", "ProtocolPlan", "UncertaintyReport", "validation", "uncertainty_report", "PROTOCOLS"]
 
 
-def _one_seed(scene: str, seed: int, kind: str, model: str, boards: int, test_boards: int, noise_px: float | None):
+def _triangulation_rms(st, obs_t, Tt: np.ndarray, board: np.ndarray) -> tuple[float, np.ndarray]:
+    """RMS (mm) of the test corners triangulated through ``st`` against the true ones (boards ``Tt``), after one
+    rigid alignment, as ``mirrorlab score`` measures it; and the triangulated points ``(N, 3)``."""
+    from ..geometry.align import kabsch
+    from ..score.score import triangulate_corners
+
+    X_all = (np.einsum("nij,kj->nki", Tt[:, :3, :3], board) + Tt[:, None, :3, 3]).reshape(-1, 3)
+    both, X = triangulate_corners(st, obs_t)
+    Xt = X_all[both]
+    Ta, _ = kabsch(X, Xt)
+    return float(np.sqrt(np.mean(np.sum((X @ Ta[:3, :3].T + Ta[:3, 3] - Xt) ** 2, 1)))), X
+
+
+def _one_seed(scene: str, seed: int, kind: str, *, model: str, boards: int, test_boards: int, noise_px: float | None,
+              spreads: dict):
+    """One seed of :func:`validation`: its row (``failed``: the reason, where the calibration failed).
+    ``spreads``: the as-built spread of the scene's assembly model (:func:`assembly_prior_covariance`) by scene,
+    tolerance and prior, computed once for the seeds of one validation (the same nominal rig for every seed)."""
     from ..calibrate import uncertainty as U
     from ..calibrate.dataset import rig_pose_prior_sigma
     from ..calibrate.models import parse_model
     from ..calibrate.plan import draw_boards
     from ..calibrate.problem import PosePrior
-    from ..calibrate.run import DEFAULT_REG, calibrate_observations, model_state
+    from ..calibrate.run import DEFAULT_REG, FitSettings, calibrate_observations, model_state
     from ..calibrate.setup import start_state, state_from_rig
     from ..calibrate.synthetic import board_grid, synthetic_observations, whole_boards
     from ..frames import invert_T
-    from ..geometry.align import kabsch
     from ..scene.realise import realise
     from ..scene.scene import load_scene
-    from ..score.score import align_gauge, fit_test_boards, surface_errors, triangulate_corners
+    from ..score.score import align_gauge, fit_test_boards, surface_errors
 
     sc = load_scene(scene)
     sc = replace(sc, assembly=replace(sc.assembly, seed=seed), deformation=replace(sc.deformation, seed=seed))
@@ -62,7 +76,8 @@ def _one_seed(scene: str, seed: int, kind: str, model: str, boards: int, test_bo
     obs_t = whole_boards(synthetic_observations(truth, Tt, board, sigma, g), len(board), n_c)
     ps = rig_pose_prior_sigma(sc.assembly.tolerance)   # as calibrate weights it by default
     t0 = time.perf_counter()
-    res = calibrate_observations(nominal, obs, (spec.cols, spec.rows), model, hyperbolas=hyp, prior_sigma=ps)
+    res = calibrate_observations(nominal, obs, (spec.cols, spec.rows), model, hyperbolas=hyp,
+                                 settings=FitSettings(prior_sigma=ps))
     t_solve = time.perf_counter() - t0
     if res.result is None or not np.isfinite(res.result.rms_px):
         return {"seed": seed, "failed": res.reason}
@@ -70,9 +85,9 @@ def _one_seed(scene: str, seed: int, kind: str, model: str, boards: int, test_bo
     st = r.state
     prior = PosePrior(nominal.T_ref_mirror, nominal.T_ref_cam, ps[0], ps[1])
     key = (sc.name, repr(sc.assembly.tolerance), ps)    # the same nominal rig and tolerances for every seed
-    if key not in _SPREAD_CACHE:
-        _SPREAD_CACHE[key] = assembly_prior_covariance(rr, nominal, prior)
-    spread = _SPREAD_CACHE[key]
+    if key not in spreads:
+        spreads[key] = assembly_prior_covariance(rr, nominal, prior)
+    spread = spreads[key]
     reg = DEFAULT_REG if parse_model(model).kind == "spline" else 0.0
     cov = U.parameter_covariance(st, r.T_ref_board, r.obs, r.layout, reg, prior, prior_spread=spread)
     # -- measured, as the score measures ----------------------------------------------------------
@@ -81,19 +96,15 @@ def _one_seed(scene: str, seed: int, kind: str, model: str, boards: int, test_bo
     T_true_ref = {m: invert_T(truth.T_ref_mirror[m]) for m in range(len(truth.mirror_names))}
     samples = {m: np.meshgrid(np.linspace(*bands[m], 24), 2 * np.pi * np.arange(96) / 96, indexing="ij") for m in bands}
     G = align_gauge(st, T_true_ref, truth.surfaces, samples)
-    se = surface_errors(st, T_true_ref, truth.surfaces, G, bands, 20, 72)
+    se = surface_errors(st, T_true_ref, truth.surfaces, G, bands, n_r=20, n_phi=72)
     su = U.surface_uncertainty(st, cov, bands)
-    X_all = (np.einsum("nij,kj->nki", Tt[:, :3, :3], board) + Tt[:, None, :3, 3]).reshape(-1, 3)
-    both, X = triangulate_corners(st, obs_t)
-    Xt = X_all[both]
-    Ta, _ = kabsch(X, Xt)
-    tri = float(np.sqrt(np.mean(np.sum((X @ Ta[:3, :3].T + Ta[:3, 3] - Xt) ** 2, 1))))
+    tri, X = _triangulation_rms(st, obs_t, Tt, board)
     tu = U.triangulation_uncertainty(st, cov, X, (0, 1), max_points=1500)
     rp = U.reprojection_uncertainty(st, cov, rt.T_ref_board, rt.obs, board.mean(0))
     row: dict[str, Any] = {"seed": seed, "solve_s": t_solve, "sigma_px_estimated": cov.sigma_px, "train_px": r.rms_px,
-                           "test_px": rt.rms_px, "test_px_predicted": rp["total"]["rms_px"],
-                           "triangulation_mm": tri, "triangulation_predicted_mm": tu["total"]["rms_mm"],
-                           "triangulation_predicted_noise_mm": tu["noise"]["rms_mm"], "mirrors": {}}
+                           "test_px": rt.rms_px, "test_px_predicted": rp.rms_px["total"],
+                           "triangulation_mm": tri, "triangulation_predicted_mm": tu.rms_mm["total"],
+                           "triangulation_predicted_noise_mm": tu.rms_mm["noise"], "mirrors": {}}
     for m, e in se.items():
         p, pn = su[m]["total"], su[m]["noise"]
         row["mirrors"][truth.mirror_names[m]] = {
@@ -123,13 +134,42 @@ def _ratios(rows: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
     return out
 
 
-def validation(scene: str = "jud2014-compact", kind: str = "exact", model: str = "hyperbola:1", seeds: int = 20,
+@dataclass(frozen=True)
+class Validation:
+    """The predicted uncertainty against the truth over seeds (see the module): ``kind`` (``exact`` or
+    ``deformed``) truth, ``model``, ``seeds`` seeds of ``boards`` + ``test_boards`` boards; per seed its row,
+    per figure the ratios (:func:`_ratios`)."""
+
+    scene: str
+    kind: str
+    model: str
+    seeds: int
+    boards: int
+    test_boards: int
+    rows: tuple[Mapping[str, Any], ...]
+    ratios: Mapping[str, Mapping[str, float]]
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "Validation":
+        return cls(d["scene"], d["kind"], d["model"], d["seeds"], d["boards"], d["test_boards"], tuple(d["rows"]),
+                   dict(d["ratios"]))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"scene": self.scene, "kind": self.kind, "model": self.model, "seeds": self.seeds, "boards": self.boards,
+                "test_boards": self.test_boards, "rows": list(self.rows), "ratios": dict(self.ratios)}
+
+
+def validation(scene: str = "jud2014-compact", kind: str = "exact", *, model: str = "hyperbola:1", seeds: int = 20,
                boards: int = 20, test_boards: int = 10, noise_px: float | None = None,
-               echo: Callable[[str], None] | None = None) -> dict[str, Any]:
+               echo: Callable[[str], None] | None = None) -> Validation:
+    """Seeds ``1 .. seeds`` of the validation of ``model`` against the ``kind`` truth of ``scene`` (see the
+    module); ``noise_px``: the corner noise (default: the scene's detector noise)."""
     say = echo or (lambda m: None)
     rows = []
+    spreads: dict = {}
     for k in range(1, seeds + 1):
-        row = _one_seed(scene, k, kind, model, boards, test_boards, noise_px)
+        row = _one_seed(scene, k, kind, model=model, boards=boards, test_boards=test_boards, noise_px=noise_px,
+                        spreads=spreads)
         rows.append(row)
         if "failed" in row:
             say(f"  {kind} seed {k}: failed ({row['failed']})")
@@ -139,8 +179,7 @@ def validation(scene: str = "jud2014-compact", kind: str = "exact", model: str =
             f"{row['triangulation_mm']:.3f} mm (pred {row['triangulation_predicted_mm']:.3f}), piston {mt['piston_um']:+.1f} um "
             f"(sigma {mt['piston_predicted_um']:.1f}), shape {mt['shape_rms_um']:.2f} (pred {mt['shape_rms_predicted_um']:.2f}) "
             f"[{row['solve_s']:.0f} s]")
-    return {"scene": scene, "kind": kind, "model": model, "seeds": seeds, "boards": boards, "test_boards": test_boards,
-            "rows": rows, "ratios": _ratios(rows)}
+    return Validation(scene, kind, model, seeds, boards, test_boards, tuple(rows), _ratios(rows))
 
 
 #: the protocols the planner compares: (named placement, overrides, description); all start from a
@@ -156,13 +195,69 @@ PROTOCOLS = {
 }
 
 
-def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int = 0,
-                       models=("spline:8,64", "spline:8,16", "hyperbola:4"),
-                       echo: Callable[[str], None] | None = None) -> Path:
-    from ..calibrate.plan import plan_calibration
-    from ..serialize import write_json_atomic
+@dataclass(frozen=True)
+class ProtocolPlan:
+    """The planner on one of :data:`PROTOCOLS` for one model and prior weighting: its headline
+    (:meth:`~mirrorlab.calibrate.plan.PlanHeadline.to_dict`), the noise-only test reprojection (px) and
+    triangulation (mm), its time (s); or, where the rig cannot see the protocol, why (``failed``)."""
 
+    protocol: str
+    what: str
+    model: str
+    prior: str
+    headline: Mapping[str, Any] | None = None
+    noise_only: Mapping[str, float] | None = None
+    seconds: float | None = None
+    failed: str | None = None
+
+    @classmethod
+    def made(cls, name: str, model: str, prior: str, noise_px: float) -> "ProtocolPlan":
+        """Plan protocol ``name`` (50 boards at ``noise_px``, one detector noise for every protocol, so that they
+        compare by their geometry)."""
+        from ..calibrate.plan import PlanSettings, plan_calibration
+
+        placement, over, what = PROTOCOLS[name]
+        try:
+            p = plan_calibration("jud2014-compact", PlanSettings(placement=placement, boards=50, model=model,
+                                                                 placement_overrides=over, prior=prior, noise_px=noise_px))
+        except Exception as e:  # noqa: BLE001 - a protocol the rig cannot see is a row with its reason
+            return cls(name, what, model, prior, failed=str(e))
+        return cls(name, what, model, prior, p.headline().to_dict(),
+                   {"test_px": p.prediction["test_reprojection"]["noise"]["rms_px"],
+                    "triangulation_mm": p.prediction["triangulation"]["noise"]["rms_mm"]}, p.seconds)
+
+    def to_dict(self) -> dict[str, Any]:
+        head = {"protocol": self.protocol, "what": self.what, "model": self.model, "prior": self.prior}
+        if self.failed is not None:
+            return {**head, "failed": self.failed}
+        return {**head, "headline": dict(self.headline or {}), "noise_only": dict(self.noise_only or {}),
+                "seconds": self.seconds}
+
+
+@dataclass(frozen=True)
+class UncertaintyReport(DocumentResult):
+    """The uncertainty report (``uncertainty.json`` is :meth:`to_dict`): the planner's protocols and the two
+    validations; ``markdown``: the ``uncertainty.md`` written beside."""
+
+    validations: tuple[Validation, ...]
+    markdown: Path
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any], markdown: str | Path = "uncertainty.md") -> "UncertaintyReport":
+        return cls(tuple(Validation.from_dict(v) for v in d["validation"]), Path(markdown), dict(d))
+
+    def summary_lines(self) -> list[str]:
+        """What ``mirrorlab report uncertainty`` prints."""
+        return [f"wrote {self.markdown} and uncertainty.json"]
+
+
+def uncertainty_report(out_dir: str | Path, *, seeds: int = 20, models: Sequence[str] = ("spline:8,64", "spline:8,16", "hyperbola:4"),
+                       echo: Callable[[str], None] | None = None) -> UncertaintyReport:
+    """The planner on every protocol of :data:`PROTOCOLS` for ``models`` (both prior weightings on Jud's and the
+    default protocol), and the validations over ``seeds`` seeds; writes ``uncertainty.md`` / ``.json``."""
     from ..scene.scene import load_scene
+    from ..serialize import write_json_atomic
 
     say = echo or (lambda m: None)
     out = Path(out_dir)
@@ -171,25 +266,24 @@ def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int
     noise = load_scene("jud2014-compact").calibration.detector_noise_px
     plans = []
     for model in models:
-        for name, (placement, over, what) in PROTOCOLS.items():
+        for name in PROTOCOLS:
             # both weightings on Jud's protocol and the default one; the others as calibrate weights by default
             for prior in (("tolerance", "bayes") if name in ("jud2014", "near-to-far") else ("tolerance",)):
-                try:
-                    # one detector noise for every protocol (the scene's), so they compare by their geometry
-                    p = plan_calibration("jud2014-compact", placement=placement, boards=50, model=model,
-                                         placement_overrides=over, prior=prior, noise_px=noise)
-                except Exception as e:  # noqa: BLE001 - a protocol the rig cannot see is a row with its reason
-                    plans.append({"protocol": name, "what": what, "model": model, "prior": prior, "failed": str(e)})
-                    continue
-                plans.append({"protocol": name, "what": what, "model": model, "prior": prior, "headline": p.headline(),
-                              "noise_only": {"test_px": p.prediction["test_reprojection"]["noise"]["rms_px"],
-                                             "triangulation_mm": p.prediction["triangulation"]["noise"]["rms_mm"]},
-                              "seconds": p.seconds})
-                say(f"  plan {model} {name} ({prior}): " + ", ".join(f"{k} {v:.3g}" for k, v in p.headline().items() if v is not None))
+                p = ProtocolPlan.made(name, model, prior, noise)
+                plans.append(p.to_dict())
+                if p.failed is None:
+                    say(f"  plan {model} {name} ({prior}): " + ", ".join(f"{k} {v:.3g}" for k, v in p.headline.items()
+                                                                       if v is not None))
     val = [validation(kind="exact", seeds=seeds, echo=say), validation(kind="deformed", seeds=seeds, echo=say)]
-    doc = {"plans": plans, "validation": val, "seconds": time.perf_counter() - t0,
+    doc = {"plans": plans, "validation": [v.to_dict() for v in val], "seconds": time.perf_counter() - t0,
            "command": f"mirrorlab report uncertainty --out {out_dir} --seeds {seeds}"}
     write_json_atomic(out / "uncertainty.json", doc)
+    (out / "uncertainty.md").write_text(_markdown(doc))
+    return UncertaintyReport.from_dict(doc, out / "uncertainty.md")
+
+
+def _markdown(doc: Mapping[str, Any]) -> str:
+    """``uncertainty.md`` from its JSON document."""
     L = ["# Calibration uncertainty: predicted against the truth, and the planner's protocols", "",
          f"Regenerate: `{doc['command']}` ({doc['seconds'] / 60:.0f} min on 2 cores).", "",
          "## Predicted against measured over seeds (synthetic corners)", "",
@@ -200,7 +294,7 @@ def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int
          "as-built spread of the scene's assembly model: the covariance of the prior's residual over 400 drawn rigs, "
          "`assembly_prior_covariance`). Ratio: RMS over seeds of measured / predicted (target 0.75-1.25). "
          "Bias: sqrt(mean measured^2 - mean predicted^2), the part the uncertainty does not explain (model error).", ""]
-    for v in val:
+    for v in doc["validation"]:
         L += [f"### {v['kind']} truth, {v['model']}, {v['seeds']} seeds", "",
               "| figure | measured (RMS over seeds) | predicted | ratio | bias |", "|---|---|---|---|---|"]
         for k, e in v["ratios"].items():
@@ -220,7 +314,7 @@ def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int
           "near-to-far bands, `mirrorlab render check runs/protocol/jud2014-compact-train`), which targets.md's plans take.", "",
           "| model | protocol | prior | test px | (noise only) | triangulation mm | (noise only) | height um (top) | piston um | shape um | normals mrad |",
           "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for p in plans:
+    for p in doc["plans"]:
         if "failed" in p:
             L.append(f"| {p['model']} | {p['protocol']}: {p['what']} | {p['prior']} | failed: {p['failed']} |")
             continue
@@ -229,5 +323,4 @@ def uncertainty_report(out_dir: str | Path, seeds: int = 20, rendered_seeds: int
                  f"{p['noise_only']['test_px']:.3f} | {h['triangulation_rms_predicted_mm']:.2f} | {p['noise_only']['triangulation_mm']:.2f} | "
                  f"{h['top.height_rms_predicted_um']:.1f} | {h['top.piston_predicted_um']:.1f} | {h['top.shape_rms_predicted_um']:.2f} | "
                  f"{h['top.normal_rms_predicted_mrad']:.3f} |")
-    (out / "uncertainty.md").write_text("\n".join(L) + "\n")
-    return out / "uncertainty.md"
+    return "\n".join(L) + "\n"
