@@ -1,7 +1,7 @@
 """Timings of the design loop, measured side by side in one run; writes results/bench/design.json.
 
 * ``design_metrics`` of each seed rig and of a design alone, in a warm process (imports done) with the
-  per-process lens-focus cache cleared before every call (a sweep's variants each have a new design): the
+  lens-focus values of the cache (:mod:`mirrorlab.cache`) cleared before every call (a sweep's variants each have a new design): the
   median of 3 calls; with ``--printability`` once (it exports the STL with cadquery);
 * the rig check refusing a blocked and a colliding rig, as ``render dataset`` sees it (scene load to the error);
 * the example sweeps: the 5-variant ``compact-baseline`` into a fresh folder, then its cached rerun (the ratio
@@ -26,12 +26,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _metrics_times(target, repeat: int = 3) -> dict:
-    import mirrorlab.scene.realise as R
+    from mirrorlab.cache import clear
     from mirrorlab.scene.metrics import design_metrics
 
     ts = []
     for _ in range(repeat):
-        R._FOCUS_CACHE.clear()
+        clear("focus-choice")
         t0 = time.perf_counter()
         design_metrics(target)
         ts.append(time.perf_counter() - t0)

@@ -142,7 +142,7 @@ def lit_view(tmp: Path, quick: bool) -> dict:
     def corners(cam, fspp, seed):
         lin, info = _render_view(rr, s.renderer, cam, st.lit_spp, fspp, seed, truths[cam], None)
         grey = apply_sensor(lin, clean, 0).mean(-1).astype(np.float32)
-        gt = truths[cam]["px"]
+        gt = truths[cam].px
         det, used = refine_corners(grey, gt, square_px(gt, spec.cols, spec.rows), 6.0)
         return det, used, gt
 

@@ -49,7 +49,7 @@ def main() -> None:
     from mirrorlab.render.dataset import _draw_board
     from mirrorlab.render.edges import edge_profiles, rise_10_90
     from mirrorlab.render.mitsuba_adapter import Renderer
-    from mirrorlab.render.scene_dict import build_scene_dict, mirror_bsdf, render_intrinsics
+    from mirrorlab.render.scene_dict import build_scene_dict, mirror_bsdf_dict, render_intrinsics
     from mirrorlab.render.truth import board_outline_px
     from mirrorlab.scene import load_scene
     from mirrorlab.scene.realise import realise
@@ -68,7 +68,7 @@ def main() -> None:
     sc = sc.with_pinhole_cameras()
     rr = realise(sc, scale=a.scale)
     spec = sc.world.board
-    default_alpha = {n: mirror_bsdf(rr, n).get("alpha", 0.0) for n in rr.mirrors}
+    default_alpha = {n: mirror_bsdf_dict(rr, n).get("alpha", 0.0) for n in rr.mirrors}
     res = {"schema": "mirrorlab.realism-blur/1", "scene": a.scene, "scale": a.scale, "spp": a.spp,
            "board": {"cols": spec.cols, "rows": spec.rows, "square_mm": spec.square_mm},
            "default_alpha": default_alpha, "method": __doc__.split("\n\n")[2].replace("\n", " "), "versions": versions(),
@@ -83,7 +83,7 @@ def main() -> None:
         for alpha in alphas:
             d = dict(base)
             for n in rr.mirrors:
-                b = mirror_bsdf(rr, n)
+                b = mirror_bsdf_dict(rr, n)
                 d[f"mirror__{n}"] = {**d[f"mirror__{n}"], "bsdf": {"type": "conductor", "material": b["material"]} if alpha <= 0
                                      else {"type": "roughconductor", "material": b["material"], "distribution": "ggx", "alpha": alpha}}
             r = Renderer(d)
@@ -95,20 +95,20 @@ def main() -> None:
                 K = rr.cameras[cam].intrinsics
                 Kr, _ = render_intrinsics(K)
                 assert Kr is K, "the blur measurement samples the ideal render (undistorted cameras)"
-                win = film_window(np.concatenate([truths[cam]["px"], board_outline_px(rr, cam, spec, T)]), K.width, K.height, 8.0)
+                win = film_window(np.concatenate([truths[cam].px, board_outline_px(rr, cam, spec, T)]), K.width, K.height, 8.0)
                 img = np.zeros((K.height, K.width, 3), np.float32)
                 t0 = time.perf_counter()
                 x0, y0, w, h = win
                 img[y0:y0 + h, x0:x0 + w] = r.render(cam, spp=a.spp, seed=11, crop=win)
                 secs = time.perf_counter() - t0
                 grey = img.mean(-1)
-                prof = edge_profiles(rr, cam, spec, T, grey, truths[cam]["visible"])
+                prof = edge_profiles(rr, cam, spec, T, grey, truths[cam].visible)
                 w = np.array([rise_10_90(x, v) for x, v in prof])
                 w = w[np.isfinite(w)]
                 from mirrorlab.render.truth import square_px
 
                 per_cam[cam] = {"edges": int(len(w)), "rise_10_90_px_median": float(np.median(w)),
-                                "square_px_median": float(np.nanmedian(square_px(truths[cam]["px"], spec.cols, spec.rows))),
+                                "square_px_median": float(np.nanmedian(square_px(truths[cam].px, spec.cols, spec.rows))),
                                 "rise_10_90_px_p90": float(np.percentile(w, 90)), "window": list(win), "seconds": secs}
                 print(f"alpha {alpha:g} {cam}: {len(w)} edges, 10-90 rise median {np.median(w):.3f} px", flush=True)
             res["alphas"][f"{alpha:g}"] = per_cam

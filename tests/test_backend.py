@@ -22,17 +22,17 @@ def test_a_bad_library_fails_its_probe_without_harming_this_process(tmp_path):
     fake = tmp_path / "libLLVM-99.so"
     fake.write_bytes(b"not a library")
     pr = backend.probe_llvm(str(fake))
-    assert pr["ok"] is False and pr["reason"]
+    assert pr.ok is False and pr.reason
     # the verdict is cached per file
-    assert backend.probe_llvm(str(fake))["cached"] is True
-    assert backend.probe_llvm(str(tmp_path / "missing.so"))["reason"] == "file does not exist"
+    assert backend.probe_llvm(str(fake)).cached is True
+    assert backend.probe_llvm(str(tmp_path / "missing.so")).reason == "file does not exist"
 
 
 @pytest.mark.skipif(not os.path.exists("/usr/lib/x86_64-linux-gnu/libLLVM-15.so"), reason="no libLLVM 15 here")
 def test_the_aborting_llvm15_is_contained_in_its_probe():
     pr = backend.probe_llvm("/usr/lib/x86_64-linux-gnu/libLLVM-15.so", use_cache=False)
-    assert pr["ok"] is False
-    assert "signal" in pr["reason"] or "LLVM ERROR" in pr["reason"]
+    assert pr.ok is False
+    assert "signal" in pr.reason or "LLVM ERROR" in pr.reason
 
 
 def test_fallback_to_scalar_warns_once(tmp_path):
@@ -103,3 +103,19 @@ def test_a_user_pointing_drjit_at_llvm15_still_gets_a_working_render(tmp_path):
     assert out.returncode == 0, out.stderr[-2000:]
     variant, path = out.stdout.split()
     assert variant == "llvm_ad_rgb" and "19" in os.path.basename(path)
+
+
+def test_a_choice_writes_its_probes_and_prints_them_as_doctor_does(tmp_path):
+    fake = tmp_path / "libLLVM-42.so"
+    fake.write_bytes(b"")
+    probes = (backend.probe_llvm(str(fake)), backend.probe_llvm(str(tmp_path / "missing.so")))
+    c = backend.VariantChoice("scalar_rgb", None, "no working libLLVM found", probes)
+    d = c.to_dict()
+    assert list(d) == ["variant", "llvm_path", "reason", "probes"]
+    assert [list(p) for p in d["probes"]] == [["path", "ok", "reason", "seconds", "cached"]] * 2
+    assert backend.Probe.from_dict(d["probes"][1]) == c.probes[1]
+    lines = c.summary_lines()
+    assert lines[1] == f"  probe {tmp_path / 'missing.so'}: FAILED (file does not exist)"
+    assert lines[-2:] == ["variant: scalar_rgb", "reason: no working libLLVM found"]
+    assert backend.LlvmTarget(None, 2, "znver3", 8).to_dict() == {"forced": None, "threads": 2, "target_cpu": "znver3",
+                                                                  "vector_width": 8}

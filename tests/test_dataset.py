@@ -60,8 +60,8 @@ def _renderer_input(folder: Path):
     from mirrorlab.scene.realise import realise
 
     s = open_dataset(folder).settings
-    req = RenderRequest.resolve(folder / "scene.json", folder, s.pairs, s.scale, s.spp, s.seed, s.deform_seed, s.deform,
-                                s.assembly)
+    req = RenderRequest.resolve(folder / "scene.json", folder, pairs=s.pairs, scale=s.scale, spp=s.spp, seed=s.seed,
+                                deform_seed=s.deform_seed, deform=s.deform, assembly=s.assembly)
     return realise(req.scene, scale=req.scale, deform=req.deform, assembly=req.assembly, deform_seed=req.deform_seed)
 
 

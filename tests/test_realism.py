@@ -34,16 +34,16 @@ def _fake_assets(rr):
 def test_mirror_bsdf_follows_the_coat_roughness():
     """Deformed mirrors are GGX rough conductors with the coat's alpha; without deformation, or with
     roughness 0 (the tiny scene's objet-sanded-smooth spec), smooth conductors."""
-    from mirrorlab.render.scene_dict import build_scene_dict, mirror_bsdf
+    from mirrorlab.render.scene_dict import build_scene_dict, mirror_bsdf_dict
 
     rough = realise(load_scene("jud2014-compact"))
     for n, m in rough.mirrors.items():
-        b = mirror_bsdf(rough, n)
+        b = mirror_bsdf_dict(rough, n)
         assert b == {"type": "roughconductor", "material": "Cr", "distribution": "ggx",
                      "alpha": m.deformation.spec.coat.roughness} and b["alpha"] == 0.001   # objet-sanded's coat
     for rr in (realise(load_scene("jud2014-compact"), deform=False), realise(load_scene(TINY))):
         for n in rr.mirrors:
-            assert mirror_bsdf(rr, n) == {"type": "conductor", "material": "Cr"}
+            assert mirror_bsdf_dict(rr, n) == {"type": "conductor", "material": "Cr"}
     d = build_scene_dict(rough, _fake_assets(rough), rough.scene.render, rough.scene.world.board, np.eye(4))
     assert {d[f"mirror__{n}"]["bsdf"]["type"] for n in rough.mirrors} == {"roughconductor"}
 
@@ -131,7 +131,7 @@ def test_rough_chrome_blurs_the_board_edges_but_not_the_ground_truth(rough_windo
     for key in ("smooth", "rough"):
         grey = np.zeros((K.height, K.width), np.float32)
         grey[y0:y0 + h, x0:x0 + w] = rough_windows[key].mean(0).mean(-1)
-        prof = edge_profiles(rr, "upper", rr.scene.world.board, T, grey, rough_windows["truths"]["upper"]["visible"])
+        prof = edge_profiles(rr, "upper", rr.scene.world.board, T, grey, rough_windows["truths"]["upper"].visible)
         assert len(prof) >= 10
         widths[key] = float(np.nanmedian([rise_10_90(x, v) for x, v in prof]))
     assert widths["rough"] > widths["smooth"] + 1.0, widths
@@ -140,8 +140,8 @@ def test_rough_chrome_blurs_the_board_edges_but_not_the_ground_truth(rough_windo
     spec = rr.scene.world.board
     a = corner_truth(rr, rough_windows["renderer_smooth"], "upper", spec, T)
     b = corner_truth(rr, rough_windows["renderer_rough"], "upper", spec, T)
-    assert np.array_equal(a["px"], b["px"], equal_nan=True) and a["visible"].sum() >= 10
-    assert np.array_equal(a["px"], rough_windows["truths"]["upper"]["px"], equal_nan=True)
+    assert np.array_equal(a.px, b.px, equal_nan=True) and a.visible.sum() >= 10
+    assert np.array_equal(a.px, rough_windows["truths"]["upper"].px, equal_nan=True)
 
 
 # -- the lit world ----------------------------------------------------------------------------------
@@ -261,8 +261,8 @@ def test_lit_world_has_the_self_lit_ground_truth(tmp_path):
     (Ta, ta, na, la), (Tb, tb, nb, lb) = got["self-lit"], got["lit"]
     assert np.array_equal(Ta, Tb) and na == nb and la == lb
     for cam in ta:
-        assert np.array_equal(ta[cam]["px"], tb[cam]["px"], equal_nan=True) and ta[cam]["visible"].sum() >= 10
-        assert list(ta[cam]["reason"]) == list(tb[cam]["reason"])
+        assert np.array_equal(ta[cam].px, tb[cam].px, equal_nan=True) and ta[cam].visible.sum() >= 10
+        assert list(ta[cam].reason) == list(tb[cam].reason)
 
 
 def test_lit_render_matches_a_plain_mitsuba_path_render_in_mean_and_variance(lit_session):

@@ -278,13 +278,14 @@ def test_describe_rig_reports_mirror_size_bands_and_overlap():
     from mirrorlab.scene.describe import describe_rig
 
     d = describe_rig(realise(load_scene("jud2014-compact"), deform=False), distance_mm=1000.0)
-    bot, top = d["cameras"]["bottom"]["stereo_elevation_deg"], d["cameras"]["top"]["stereo_elevation_deg"]
+    bot, top = d.cameras["bottom"].stereo_elevation_deg, d.cameras["top"].stereo_elevation_deg
     assert bot[1] < 15 and top[0] > -15 and bot[0] < -60 and top[1] > 60
-    lo, hi = d["overlap"]["heights_mm"]
+    lo, hi = d.heights_mm
     assert lo < 175.0 < hi and hi - lo < 600
+    assert type(d).from_dict(d.to_dict()) == d and d.summary_lines()[-1].startswith("at 1000 mm from the axis")
     oz = describe_rig(realise(load_scene("ozawa2023-vertical"), deform=False, assembly=False))
-    assert oz["cameras"]["lower"]["rim_radius_px"] == pytest.approx(1125.0, rel=0.01)
-    assert all(c["rim_inside_image"] for c in oz["cameras"].values())
+    assert oz.cameras["lower"].rim_radius_px == pytest.approx(1125.0, rel=0.01)
+    assert all(c.rim_inside_image for c in oz.cameras.values())
     r = CliRunner().invoke(main, ["scene", "describe", "jud2014-compact"])
     assert r.exit_code == 0 and "every camera sees heights" in r.output
 
@@ -431,42 +432,3 @@ def test_a_protocol_of_bands_draws_each_prefix_in_its_shares(tmp_path):
     assert h(with_band0(distance_mm=(210.0, 300.0))) != h(sc)
     with pytest.raises(Exception, match="detector_noise_px"):
         PlacementBand((200.0, 300.0), (-1.0, 1.0), 1.0, detector_noise_px=0.0)
-
-
-def test_a_texture_copied_from_an_earlier_dataset_is_the_one_generated_and_a_changed_file_is_not_copied(tmp_path):
-    from mirrorlab.render import assets
-
-    args = ((40, 60), 3.0, 123, 0.1, 0.9)
-    assets._texture_file(tmp_path / "a.png", *args)
-    assets._texture_file(tmp_path / "b.png", *args)                 # copied from a.png
-    assets.write_texture(tmp_path / "fresh.png", assets.noise_texture(*args))
-    fresh = (tmp_path / "fresh.png").read_bytes()
-    assert (tmp_path / "a.png").read_bytes() == fresh and (tmp_path / "b.png").read_bytes() == fresh
-    # the last file written (b.png) is damaged: the next one is generated again, not copied from it
-    (tmp_path / "b.png").write_bytes(b"damaged")
-    assets._texture_file(tmp_path / "c.png", *args)
-    assert (tmp_path / "c.png").read_bytes() == fresh
-
-
-def test_a_realised_ground_truth_and_its_render_mesh_are_made_once_per_process_and_equal_a_fresh_one(tmp_path):
-    from mirrorlab.deform.manufacturing import _GROUND_TRUTHS
-    from mirrorlab.render.assets import _mirror_mesh, mirror_mesh_file
-
-    sc = load_scene("jud2014-compact")
-    a, b = realise(sc, scale=0.25), realise(sc, scale=0.25)
-    m = a.mirrors["top"]
-    assert m.surface is b.mirrors["top"].surface                                 # sampled once
-    assert realise(sc, scale=0.25, deform_seed=sc.deformation.seed + 1).mirrors["top"].surface is not m.surface
-    key = next(k for k, v in _GROUND_TRUTHS.items() if v is m.surface)
-    _GROUND_TRUTHS.pop(key)
-    again = m.deformation.ground_truth()
-    assert again is not m.surface and np.array_equal(again.values, m.surface.values)   # resampled: the same values
-    prof = m.design.profile
-    grid = (16, 64)
-    _mirror_mesh(tmp_path / "a.ply", m.surface, prof.inner_radius, prof.outer_radius, grid)
-    _mirror_mesh(tmp_path / "b.ply", m.surface, prof.inner_radius, prof.outer_radius, grid)     # copied
-    mirror_mesh_file(tmp_path / "fresh.ply", m.surface, prof.inner_radius, prof.outer_radius, grid)
-    assert (tmp_path / "a.ply").read_bytes() == (tmp_path / "b.ply").read_bytes() == (tmp_path / "fresh.ply").read_bytes()
-    (tmp_path / "b.ply").write_bytes(b"damaged")                   # the last one written: not copied from
-    _mirror_mesh(tmp_path / "c.ply", m.surface, prof.inner_radius, prof.outer_radius, grid)
-    assert (tmp_path / "c.ply").read_bytes() == (tmp_path / "fresh.ply").read_bytes()

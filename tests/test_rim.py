@@ -137,7 +137,7 @@ def test_detects_the_rim_in_a_render(tmp_path):
     rr = realise(sc, scale=0.25)
     assets = prepare_assets(tmp_path, rr, lambda m: None)
     bodies = {n: read_ply(assets[f"mirror_body.{n}"]) for n in rr.mirrors}
-    ren = Renderer(build_scene_dict(rr, assets, sc.render, None, None, 0, bodies=bodies), prefer=sc.render.variant)
+    ren = Renderer(build_scene_dict(rr, assets, sc.render, None, None, bodies=bodies), prefer=sc.render.variant)
     for cam, c in rr.cameras.items():
         m = rr.mirrors[c.mirror]
         R = m.design.profile.outer_radius

@@ -54,12 +54,9 @@ one seed get the same surface: for a moulded mirror, two parts from one mould.)
 from __future__ import annotations
 
 import functools
-import json
 import math
 import os
-import threading
 import zlib
-from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -67,6 +64,7 @@ from typing import Any, Mapping
 import numpy as np
 from scipy.special import i0e, ndtr
 
+from ..cache import ARRAY, cached, code_identity
 from ..design.mirror import MirrorDesign
 from ..errors import DeformationError
 from ..serialize import dataclass_from_dict, dataclass_to_dict
@@ -313,12 +311,6 @@ def smoothed_sawtooth(x: np.ndarray, kappa: np.ndarray) -> np.ndarray:
     return out
 
 
-#: ground truths sampled in this process, by design, spec and grid (the most recent few; a few MB each)
-_GROUND_TRUTHS: "OrderedDict[str, HeightField]" = OrderedDict()
-_GROUND_TRUTHS_KEPT = 16
-_GROUND_TRUTHS_LOCK = threading.Lock()
-
-
 @dataclass(frozen=True, eq=False)
 class Deformation:
     """A realised manufacturing deformation of one design (a ground-truth generator).
@@ -535,23 +527,16 @@ class Deformation:
 
     # -- products -----------------------------------------------------------------------
     def ground_truth(self, n_r: int | None = None, n_phi: int | None = None) -> HeightField:
-        """The made mirror as a :class:`HeightField` over the reflective surface (design base + grid).  Sampled once
-        per process for a design, spec (seed included) and grid (1-3 s for a compact-rig mirror); later calls return
-        the same (frozen) height field."""
+        """The made mirror as a :class:`HeightField` over the reflective surface (design base + grid), sampled
+        (1-3 s for a compact-rig mirror) or read back, the same values bit for bit, from the cache
+        (:mod:`mirrorlab.cache`: by design, spec with its seed, grid and this module's code)."""
         g = self.spec.grid
         n_r, n_phi = int(n_r or g.n_r), int(n_phi or g.n_phi)
-        key = json.dumps([self.design.to_dict(), self.spec.to_dict(), n_r, n_phi], sort_keys=True, default=str)
-        with _GROUND_TRUTHS_LOCK:
-            hf = _GROUND_TRUTHS.get(key)
-            if hf is not None:
-                _GROUND_TRUTHS.move_to_end(key)
-                return hf
-        hf = HeightField.sample(self.deviation, self.r_in, self.r_out, n_r, n_phi, base=DesignSurface.of(self.design))
-        with _GROUND_TRUTHS_LOCK:
-            hf = _GROUND_TRUTHS.setdefault(key, hf)          # another thread's, if it was quicker: one object per key
-            while len(_GROUND_TRUTHS) > _GROUND_TRUTHS_KEPT:
-                _GROUND_TRUTHS.popitem(last=False)
-        return hf
+        values = cached("ground-truth", {"design": self.design.to_dict(), "spec": self.spec.to_dict(), "n_r": n_r,
+                                         "n_phi": n_phi},
+                        lambda: HeightField.sample(self.deviation, self.r_in, self.r_out, n_r, n_phi).values,
+                        code=code_identity(__name__, libraries=("numpy", "scipy")), codec=ARRAY)
+        return HeightField(values, self.r_in, self.r_out, DesignSurface.of(self.design))
 
     def interpolation_error(self, hf: HeightField, n_angles: int = 16) -> dict[str, float]:
         """How well the grid of ``hf`` represents this deformation: the largest |error| (mm) at cell centres.

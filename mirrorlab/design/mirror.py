@@ -335,8 +335,19 @@ def _clearances(d: "MirrorDesign", r: np.ndarray, z: np.ndarray) -> dict[str, fl
 
 
 def _validate(d: MirrorDesign) -> None:
-    """Check a design; raise :class:`DesignError` naming the offending field."""
-    p, bd = d.profile, d.body
+    """Check a design; raise :class:`DesignError` naming the offending field (the profile's values, how the
+    viewpoint sees the profile, then the body and its mount, in that order)."""
+    _validate_profile(d)
+    # profile sampled densely for the shape checks below
+    r = np.linspace(d.profile.aperture_radius, d.profile.outer_radius, 4001)
+    z, dz, _ = d.profile.derivs(r)
+    _validate_sight(d, r, z, dz)
+    _validate_body(d, r, z)
+
+
+def _validate_profile(d: MirrorDesign) -> None:
+    """The name and the profile's own values: positive sizes, vertex ring, aperture and inner rim in order."""
+    p = d.profile
     E = DesignError
     if not d.name or any(c in d.name for c in "/\\ \t"):
         raise E(f"must be a non-empty file-name-safe string, got {d.name!r}", field="name")
@@ -366,9 +377,12 @@ def _validate(d: MirrorDesign) -> None:
     elif p.rim_inner_slope is not None:
         raise E("given without profile.rim_junction_radius", field="profile.rim_inner_slope")
 
-    # profile sampled densely for the shape checks below
-    r = np.linspace(p.aperture_radius, p.outer_radius, 4001)
-    z, dz, _ = p.derivs(r)
+
+def _validate_sight(d: MirrorDesign, r: np.ndarray, z: np.ndarray, dz: np.ndarray) -> None:
+    """The profile as the viewpoint sees it, on the sample ``z(r)``, ``dz(r)``: in front of the surface, no
+    fold-back, printable slopes."""
+    p, bd = d.profile, d.body
+    E = DesignError
     vz = d.viewpoint_z
     zmax = float(z.max())
     if not vz > zmax + bd.min_wall:
@@ -390,7 +404,12 @@ def _validate(d: MirrorDesign) -> None:
         rb = float(r[np.argmax(np.abs(dz) > math.tan(math.radians(80.0)))])
         raise E(f"profile slope exceeds 80 deg at r={rb:.2f} mm (not printable as a mirror)", field="profile")
 
-    # body and mount
+
+def _validate_body(d: MirrorDesign, r: np.ndarray, z: np.ndarray) -> None:
+    """The body and its mount on the profile sample ``z(r)``: wall thicknesses (:func:`_clearances`), flange,
+    bolt holes and camera pocket."""
+    p, bd = d.profile, d.body
+    E = DesignError
     w = bd.min_wall
     if not w > 0:
         raise E(f"must be positive, got {w!r}", field="body.min_wall")
@@ -411,28 +430,44 @@ def _validate(d: MirrorDesign) -> None:
     if bd.bolt_count < 0:
         raise E(f"must be >= 0, got {bd.bolt_count}", field="body.bolt_count")
     if bd.bolt_count > 0:
-        hr = bd.bolt_hole_diameter / 2.0
-        if not hr > 0:
-            raise E(f"must be positive when body.bolt_count > 0, got {bd.bolt_hole_diameter!r}", field="body.bolt_hole_diameter")
-        if cl["holes_to_body"] < 0:
-            raise E(f"bolt holes (circle {bd.bolt_circle_radius}, diameter {bd.bolt_hole_diameter}) cut into the "
-                    f"mirror body (outer radius {p.outer_radius})", field="body.bolt_circle_radius")
-        if cl["flange_outside_holes"] < w:
-            raise E(f"bolt holes leave {cl['flange_outside_holes']:.3f} mm of flange outside them; "
-                    f"need body.min_wall={w}", field="body.flange_radius")
-        if cl["between_holes"] < w:
-            raise E(f"{bd.bolt_count} holes of diameter {bd.bolt_hole_diameter} do not fit on the bolt circle with "
-                    f"body.min_wall={w} between them", field="body.bolt_count")
+        _validate_bolts(d, cl)
     if bd.has_pocket:
-        for name in ("pocket_width", "pocket_height", "pocket_depth"):
-            if not getattr(bd, name) > 0:
-                raise E(f"must be positive when a pocket is given, got {getattr(bd, name)!r}", field=f"body.{name}")
-        half_diag = math.hypot(bd.pocket_width, bd.pocket_height) / 2.0
-        if cl["pocket_side_wall"] < w:
-            raise E(f"pocket corner at radius {half_diag:.3f} leaves {cl['pocket_side_wall']:.3f} mm of outer wall; "
-                    f"need body.min_wall={w}", field="body.pocket_width")
-        if p.aperture_radius > min(bd.pocket_width, bd.pocket_height) / 2.0:
-            raise E(f"aperture radius {p.aperture_radius} is wider than the camera pocket", field="profile.aperture_radius")
-        if cl["pocket_roof"] < w:
-            raise E(f"pocket ceiling z={bd.pocket_top_z:.3f} leaves {cl['pocket_roof']:.3f} mm under the reflective surface; "
-                    f"need body.min_wall={w}", field="body.pocket_depth")
+        _validate_pocket(d, cl)
+
+
+def _validate_bolts(d: MirrorDesign, cl: dict[str, float]) -> None:
+    """The bolt holes of a body that has them, against its clearances ``cl``."""
+    p, bd = d.profile, d.body
+    E = DesignError
+    w = bd.min_wall
+    hr = bd.bolt_hole_diameter / 2.0
+    if not hr > 0:
+        raise E(f"must be positive when body.bolt_count > 0, got {bd.bolt_hole_diameter!r}", field="body.bolt_hole_diameter")
+    if cl["holes_to_body"] < 0:
+        raise E(f"bolt holes (circle {bd.bolt_circle_radius}, diameter {bd.bolt_hole_diameter}) cut into the "
+                f"mirror body (outer radius {p.outer_radius})", field="body.bolt_circle_radius")
+    if cl["flange_outside_holes"] < w:
+        raise E(f"bolt holes leave {cl['flange_outside_holes']:.3f} mm of flange outside them; "
+                f"need body.min_wall={w}", field="body.flange_radius")
+    if cl["between_holes"] < w:
+        raise E(f"{bd.bolt_count} holes of diameter {bd.bolt_hole_diameter} do not fit on the bolt circle with "
+                f"body.min_wall={w} between them", field="body.bolt_count")
+
+
+def _validate_pocket(d: MirrorDesign, cl: dict[str, float]) -> None:
+    """The camera pocket of a body that has one, against its clearances ``cl``."""
+    p, bd = d.profile, d.body
+    E = DesignError
+    w = bd.min_wall
+    for name in ("pocket_width", "pocket_height", "pocket_depth"):
+        if not getattr(bd, name) > 0:
+            raise E(f"must be positive when a pocket is given, got {getattr(bd, name)!r}", field=f"body.{name}")
+    half_diag = math.hypot(bd.pocket_width, bd.pocket_height) / 2.0
+    if cl["pocket_side_wall"] < w:
+        raise E(f"pocket corner at radius {half_diag:.3f} leaves {cl['pocket_side_wall']:.3f} mm of outer wall; "
+                f"need body.min_wall={w}", field="body.pocket_width")
+    if p.aperture_radius > min(bd.pocket_width, bd.pocket_height) / 2.0:
+        raise E(f"aperture radius {p.aperture_radius} is wider than the camera pocket", field="profile.aperture_radius")
+    if cl["pocket_roof"] < w:
+        raise E(f"pocket ceiling z={bd.pocket_top_z:.3f} leaves {cl['pocket_roof']:.3f} mm under the reflective surface; "
+                f"need body.min_wall={w}", field="body.pocket_depth")

@@ -5,16 +5,21 @@ Mirror render meshes are regular (r, phi) grids of the ground-truth surface
 with analytic per-vertex normals, never the CAD tessellation and never flat
 facets (flat facets move corners seen in the mirror by 0.3 to 8 px; a
 256 x 1024 grid with analytic normals by about 0.001 px).
+
+The mirror meshes, CAD bodies and textures of :func:`prepare_assets` are kept in the cache (:mod:`mirrorlab.cache`,
+by content: the surface's values, the design, the texture's parameters, and the code that makes them); a later
+dataset, in this process or another, copies their bytes.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Callable
+from typing import Callable
 
 import numpy as np
 
 from ..atomic import atomic_path
+from ..cache import cached_file, code_identity
 from ..io.ply import write_ply
 from ..surfaces.mesh import surface_mesh
 from ..scene.world import BoardSpec
@@ -124,44 +129,29 @@ def board_meshes(spec: BoardSpec) -> dict[str, tuple[np.ndarray, np.ndarray, np.
     return out
 
 
-#: files made earlier in this process, by what makes them: ``key -> (object kept alive, path, SHA-256)``; a later
-#: dataset copies the bytes instead of making them again (a room texture 0.3-0.6 s, a mirror mesh 1-1.6 s)
-_MADE: dict[tuple, tuple[Any, Path, str]] = {}
-_MADE_KEPT = 32
-
-
-def _made_once(p: Path, key: tuple, make: Callable[[Path], Any], keep: Any = None) -> None:
-    """Make ``p`` with ``make(p)``, or copy the file an earlier call of this process made for ``key`` if it still has
-    the bytes it was made with (SHA-256: a file changed since is not copied).  ``keep``: an object the key names by
-    its ``id`` (held, so the id is not reused; an entry counts only for that very object)."""
-    import hashlib
-
-    prev = _MADE.get(key)
-    data = prev[1].read_bytes() if prev is not None and prev[0] is keep and prev[1].is_file() else None
-    if data is not None and hashlib.sha256(data).hexdigest() == prev[2]:
-        with atomic_path(p) as tmp:
-            tmp.write_bytes(data)
-    else:
-        make(p)
-        data = p.read_bytes()
-    _MADE.pop(key, None)
-    _MADE[key] = (keep, p, hashlib.sha256(data).hexdigest())
-    while len(_MADE) > _MADE_KEPT:                 # the most recent few
-        _MADE.pop(next(iter(_MADE)))
-
-
 def _texture_file(p: Path, shape: tuple[int, int], feature_px: float, seed: int, lo: float, hi: float) -> None:
-    """Write :func:`noise_texture` ``(shape, feature_px, seed, lo, hi)`` to ``p`` as :func:`write_texture` does, once
-    per process for those parameters (:func:`_made_once`)."""
+    """Write :func:`noise_texture` ``(shape, feature_px, seed, lo, hi)`` to ``p`` as :func:`write_texture` does, or
+    copy the bytes it wrote before for those parameters and this code (:func:`mirrorlab.cache.cached_file`)."""
     args = (tuple(int(v) for v in shape), float(feature_px), int(seed), float(lo), float(hi))
-    _made_once(p, ("texture", *args), lambda q: write_texture(q, noise_texture(*args)))
+    cached_file(p, "texture", list(args), lambda q: write_texture(q, noise_texture(*args)),
+                code=code_identity(__name__, libraries=("numpy", "cv2")))
 
 
 def _mirror_mesh(p: Path, surface, r_min: float, r_max: float, grid: tuple[int, int]) -> None:
-    """:func:`mirror_mesh_file`, once per process for that very surface object (a realised ground truth is shared
-    within a process), radii and grid (:func:`_made_once`)."""
-    key = ("mirror", id(surface), float(r_min), float(r_max), tuple(int(v) for v in grid))
-    _made_once(p, key, lambda q: mirror_mesh_file(q, surface, r_min, r_max, grid), keep=surface)
+    """:func:`mirror_mesh_file`, or the bytes it wrote before for a surface of the same content (its ``to_dict``: a
+    height field's values exactly), radii, grid and this code (:func:`mirrorlab.cache.cached_file`)."""
+    inputs = {"surface": surface.to_dict(), "r_min": float(r_min), "r_max": float(r_max),
+              "grid": [int(v) for v in grid]}
+    cached_file(p, "mirror-mesh", inputs, lambda q: mirror_mesh_file(q, surface, r_min, r_max, grid),
+                code=code_identity(__name__))
+
+
+def _body_mesh(p: Path, design, tolerance: float) -> None:
+    """:func:`body_mesh_file`, or the bytes it wrote before for the same design, tolerance and code (cadquery and its
+    OCC kernel included; :func:`mirrorlab.cache.cached_file`): a process that finds it there imports no cadquery."""
+    cached_file(p, "body-mesh", {"design": design.to_dict(), "tolerance": float(tolerance)},
+                lambda q: body_mesh_file(q, design, tolerance),
+                code=code_identity(__name__, libraries=("numpy", "cadquery", "cadquery-ocp")))
 
 
 def prepare_assets(out: Path, rr, say: Callable[[str], None]) -> dict[str, str]:
@@ -183,7 +173,7 @@ def prepare_assets(out: Path, rr, say: Callable[[str], None]) -> dict[str, str]:
         b = a / f"mirror_body.{m.design.name}.ply"
         if not b.exists():
             say(f"CAD body of {m.design.name}")
-            body_mesh_file(b, m.design, sc.render.body_tolerance_mm)
+            _body_mesh(b, m.design, sc.render.body_tolerance_mm)
         paths[f"mirror_body.{name}"] = str(b)
     room = sc.world.room
     size = np.array(room.size_mm)

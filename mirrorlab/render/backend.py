@@ -39,15 +39,17 @@ import subprocess
 import sys
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 from ..atomic import atomic_path
+from ..cache import cache_root
+from ..errors import InputError
 
-__all__ = ["VariantChoice", "llvm_candidates", "probe_llvm", "select_variant", "load_mitsuba", "cache_path",
-           "configure_llvm"]
+__all__ = ["VariantChoice", "Probe", "LlvmTarget", "llvm_candidates", "probe_llvm", "select_variant", "load_mitsuba",
+           "cache_path", "configure_llvm"]
 
 LLVM_VARIANT = "llvm_ad_rgb"
 SCALAR_VARIANT = "scalar_rgb"
@@ -92,20 +94,77 @@ _warned_fallback = False
 
 
 @dataclass(frozen=True)
+class Probe:
+    """One probe's verdict on a libLLVM (or, with ``variant``, on the CUDA variant): whether a tiny scene rendered
+    in a subprocess, why not, how long it took and whether the verdict came from the probe cache."""
+
+    path: str | None
+    ok: bool
+    reason: str
+    seconds: float
+    cached: bool = False
+    variant: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        d = {"path": self.path, "ok": self.ok, "reason": self.reason, "seconds": self.seconds, "cached": self.cached}
+        if self.variant is not None:
+            d["variant"] = self.variant
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "Probe":
+        return cls(d.get("path"), bool(d["ok"]), str(d["reason"]), float(d["seconds"]), bool(d.get("cached", False)),
+                   d.get("variant"))
+
+
+@dataclass(frozen=True)
+class LlvmTarget:
+    """What drjit's LLVM kernels run with (:func:`configure_llvm`): the target CPU and vector width drjit reports
+    (None where this drjit does not say), its thread count, the ``MIRRORLAB_LLVM_TARGET`` applied (None: the
+    host's) and, where drjit's core library could not be opened, why."""
+
+    forced: str | None
+    threads: int
+    target_cpu: str | None = None
+    vector_width: int | None = None
+    error: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"forced": self.forced}
+        if self.error is not None:
+            d["error"] = self.error
+        d["threads"] = self.threads
+        if self.target_cpu is not None:
+            d["target_cpu"] = self.target_cpu
+        if self.vector_width is not None:
+            d["vector_width"] = self.vector_width
+        return d
+
+
+@dataclass(frozen=True)
 class VariantChoice:
     """The chosen Mitsuba variant, the libLLVM it uses (if any) and why."""
 
     variant: str
     llvm_path: str | None
     reason: str
-    probes: tuple[dict[str, Any], ...] = field(default=())
-    llvm: dict[str, Any] | None = None     # target CPU, vector width and threads the kernels run with
+    probes: tuple[Probe, ...] = field(default=())
+    llvm: LlvmTarget | None = None     # target CPU, vector width and threads the kernels run with
 
     def to_dict(self) -> dict[str, Any]:
-        d = {"variant": self.variant, "llvm_path": self.llvm_path, "reason": self.reason, "probes": list(self.probes)}
+        d = {"variant": self.variant, "llvm_path": self.llvm_path, "reason": self.reason,
+             "probes": [p.to_dict() for p in self.probes]}
         if self.llvm is not None:
-            d["llvm"] = self.llvm
+            d["llvm"] = self.llvm.to_dict()
         return d
+
+    def summary_lines(self) -> list[str]:
+        """What ``mirrorlab doctor`` prints of the choice: each probe, the variant and the reason."""
+        out = [f"  probe {p.path or p.variant}: {'ok' if p.ok else 'FAILED'} ({p.reason})"
+               f"{' [cached]' if p.cached else ''}" for p in self.probes]
+        out.append(f"variant: {self.variant}" + (f" with {self.llvm_path}" if self.llvm_path else ""))
+        out.append(f"reason: {self.reason}")
+        return out
 
 
 def _version_of(path: str) -> int | None:
@@ -135,9 +194,9 @@ def llvm_candidates() -> list[str]:
 
 
 def cache_path() -> Path:
-    """File caching probe verdicts (``MIRRORLAB_CACHE_DIR`` or ``~/.cache/mirrorlab``)."""
-    base = os.environ.get("MIRRORLAB_CACHE_DIR") or os.path.join(os.path.expanduser("~"), ".cache", "mirrorlab")
-    return Path(base) / "llvm-probe.json"
+    """File caching probe verdicts, in the cache's folder (:func:`mirrorlab.cache.cache_root`:
+    ``MIRRORLAB_CACHE_DIR`` or ``~/.cache/mirrorlab``)."""
+    return cache_root() / "llvm-probe.json"
 
 
 def _versions() -> str:
@@ -155,14 +214,24 @@ def _cache_key(path: str) -> str:
         return f"{path}|missing|{_versions()}"
 
 
-def _load_cache(cp: Path) -> dict[str, Any]:
+def _load_cache(cp: Path) -> dict[str, Probe]:
+    """The probe verdicts cached in ``cp``, by :func:`_cache_key` and variant (entries that do not read are
+    left out)."""
     try:
-        return json.loads(cp.read_text())
+        data = json.loads(cp.read_text())
     except (OSError, ValueError):
         return {}
+    out = {}
+    for k, v in (data.items() if isinstance(data, dict) else ()):
+        try:
+            out[k] = Probe.from_dict(v)
+        except (KeyError, TypeError, ValueError, AttributeError):
+            continue
+    return out
 
 
-def _store_cache(cp: Path, data: dict[str, Any]) -> None:
+def _store_cache(cp: Path, probes: Mapping[str, Probe]) -> None:
+    data = {k: {"path": p.path, "ok": p.ok, "reason": p.reason, "seconds": p.seconds} for k, p in probes.items()}
     try:
         with atomic_path(cp) as tmp:
             tmp.write_text(json.dumps(data, indent=1))
@@ -170,20 +239,17 @@ def _store_cache(cp: Path, data: dict[str, Any]) -> None:
         pass  # a cache is an optimisation; a read-only home must not break rendering
 
 
-def probe_llvm(path: str | None, variant: str = LLVM_VARIANT, timeout: float = 120.0, use_cache: bool = True) -> dict[str, Any]:
-    """Render a tiny scene with ``variant`` in a subprocess using libLLVM ``path``.
-
-    Returns ``{"path", "ok", "reason", "seconds", "cached"}``; never raises and
-    never takes this process down, whatever the library does.
-    """
+def probe_llvm(path: str | None, variant: str = LLVM_VARIANT, timeout: float = 120.0, use_cache: bool = True) -> Probe:
+    """Render a tiny scene with ``variant`` in a subprocess using libLLVM ``path``; never raises and never takes
+    this process down, whatever the library does."""
     cp = cache_path()
     key = _cache_key(path or "<default>") + f"|{variant}"
     if use_cache:
         hit = _load_cache(cp).get(key)
         if hit is not None:
-            return {**hit, "path": path, "cached": True}
+            return replace(hit, path=path, cached=True)
     if path is not None and not os.path.exists(path):
-        return {"path": path, "ok": False, "reason": "file does not exist", "seconds": 0.0, "cached": False}
+        return Probe(path, False, "file does not exist", 0.0)
     env = dict(os.environ)
     if path is not None:
         env["DRJIT_LIBLLVM_PATH"] = path
@@ -203,12 +269,10 @@ def probe_llvm(path: str | None, variant: str = LLVM_VARIANT, timeout: float = 1
         ok, reason = False, f"probe timed out after {timeout:.0f} s"
     except OSError as e:
         ok, reason = False, f"probe could not start: {e}"
-    res = {"path": path, "ok": ok, "reason": reason, "seconds": time.perf_counter() - t0}
+    res = Probe(path, ok, reason, time.perf_counter() - t0)
     if use_cache and "timed out" not in reason:
-        data = _load_cache(cp)
-        data[key] = res
-        _store_cache(cp, data)
-    return {**res, "cached": False}
+        _store_cache(cp, {**_load_cache(cp), key: res})
+    return res
 
 
 def select_variant(prefer: str | None = None, candidates: list[str] | None = None, warn: bool = True) -> VariantChoice:
@@ -226,27 +290,27 @@ def select_variant(prefer: str | None = None, candidates: list[str] | None = Non
     prefer = (prefer or "auto").lower()
     if prefer in ("scalar", SCALAR_VARIANT):
         return VariantChoice(SCALAR_VARIANT, None, "asked for")
-    probes: list[dict[str, Any]] = []
+    probes: list[Probe] = []
     if prefer in ("cuda", CUDA_VARIANT):
         pr = probe_llvm(None, variant=CUDA_VARIANT)
-        probes.append({**pr, "variant": CUDA_VARIANT})
-        if pr["ok"]:
+        probes.append(replace(pr, variant=CUDA_VARIANT))
+        if pr.ok:
             return VariantChoice(CUDA_VARIANT, None, "asked for; a GPU probe rendered", tuple(probes))
     if "drjit" in sys.modules:
         # too late to choose a library: drjit has loaded one already (or none)
         current = os.environ.get("DRJIT_LIBLLVM_PATH")
         pr = probe_llvm(current)
         probes.append(pr)
-        if pr["ok"]:
+        if pr.ok:
             return VariantChoice(LLVM_VARIANT, current, "drjit already imported with a working libLLVM", tuple(probes))
     else:
         for path in (llvm_candidates() if candidates is None else candidates):
             pr = probe_llvm(path)
             probes.append(pr)
-            if pr["ok"]:
+            if pr.ok:
                 os.environ["DRJIT_LIBLLVM_PATH"] = path
                 return VariantChoice(LLVM_VARIANT, path, f"libLLVM {_version_of(path) or '?'} renders", tuple(probes))
-    reason = ("no working libLLVM found (" + "; ".join(f"{p['path']}: {p['reason']}" for p in probes if p.get("path"))
+    reason = ("no working libLLVM found (" + "; ".join(f"{p.path}: {p.reason}" for p in probes if p.path)
               + "); install Debian's libllvm19 for the fast llvm_ad_rgb variant") if probes else \
         "no libLLVM found; install Debian's libllvm19 for the fast llvm_ad_rgb variant"
     if warn and not _warned_fallback:
@@ -262,8 +326,6 @@ def load_mitsuba(prefer: str | None = None):
 
     mi.set_variant(choice.variant)
     if choice.variant.startswith("llvm"):
-        from dataclasses import replace
-
         choice = replace(choice, llvm=configure_llvm())
     return mi, choice
 
@@ -283,49 +345,55 @@ _SYM_TARGET_CPU = "_Z19jit_llvm_target_cpuv"
 _SYM_VECTOR_WIDTH = "_Z21jit_llvm_vector_widthv"
 
 
-def configure_llvm() -> dict[str, Any]:
+def configure_llvm() -> LlvmTarget:
     """Apply ``MIRRORLAB_LLVM_TARGET`` / ``MIRRORLAB_RENDER_THREADS`` to drjit's LLVM backend and
-    return what the kernels will run with: ``{"target_cpu", "vector_width", "threads", "forced"}``."""
+    return what the kernels will run with."""
     import ctypes
 
     import drjit as dr
 
-    from ..errors import InputError
-
     x = dr.llvm.Float(0.0, 1.0) + 1.0   # initialises the LLVM backend (its target is read from the host)
     dr.eval(x)
-    info: dict[str, Any] = {"forced": None}
+    error = None
     try:
         lib = _core_lib()
     except OSError as e:  # pragma: no cover - a drjit build without the core library beside it
-        lib = None
-        info["error"] = str(e)
-    want = os.environ.get("MIRRORLAB_LLVM_TARGET", "").strip()
-    if want and want != "native":
-        parts = want.split(":")
-        if len(parts) != 3 or not parts[2].isdigit():
-            raise InputError(f"{want!r}: expected CPU:FEATURES:WIDTH, e.g. haswell:+avx2,+fma,+avx:8",
-                             field="MIRRORLAB_LLVM_TARGET", source="environment")
-        fn = getattr(lib, _SYM_SET_TARGET, None) if lib is not None else None
-        if fn is None:
-            warnings.warn(f"mirrorlab: MIRRORLAB_LLVM_TARGET ignored: this drjit has no {_SYM_SET_TARGET}",
-                          RuntimeWarning, stacklevel=2)
-        else:
-            fn.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_uint32]
-            fn.restype = None
-            fn(parts[0].encode(), parts[1].encode(), int(parts[2]))
-            info["forced"] = want
+        lib, error = None, str(e)
+    forced = _set_llvm_target(lib)
     threads = os.environ.get("MIRRORLAB_RENDER_THREADS", "").strip()
     if threads:
         if not threads.isdigit() or int(threads) < 1:
             raise InputError(f"{threads!r}: expected a positive integer", field="MIRRORLAB_RENDER_THREADS",
                              source="environment")
         dr.set_thread_count(int(threads))
-    info["threads"] = int(dr.thread_count())
+    found = {}
     for key, sym, typ in (("target_cpu", _SYM_TARGET_CPU, ctypes.c_char_p), ("vector_width", _SYM_VECTOR_WIDTH, ctypes.c_uint32)):
         fn = getattr(lib, sym, None) if lib is not None else None
         if fn is not None:
             fn.restype = typ
             v = fn()
-            info[key] = v.decode() if isinstance(v, bytes) else int(v)
-    return info
+            found[key] = v.decode() if isinstance(v, bytes) else int(v)
+    return LlvmTarget(forced, int(dr.thread_count()), found.get("target_cpu"), found.get("vector_width"), error)
+
+
+def _set_llvm_target(lib) -> str | None:
+    """Point drjit's LLVM backend at ``MIRRORLAB_LLVM_TARGET`` (``CPU:FEATURES:WIDTH``) through drjit-core ``lib``;
+    returns the target applied, None when there is none to apply (or this drjit cannot, with a warning)."""
+    import ctypes
+
+    want = os.environ.get("MIRRORLAB_LLVM_TARGET", "").strip()
+    if not want or want == "native":
+        return None
+    parts = want.split(":")
+    if len(parts) != 3 or not parts[2].isdigit():
+        raise InputError(f"{want!r}: expected CPU:FEATURES:WIDTH, e.g. haswell:+avx2,+fma,+avx:8",
+                         field="MIRRORLAB_LLVM_TARGET", source="environment")
+    fn = getattr(lib, _SYM_SET_TARGET, None) if lib is not None else None
+    if fn is None:
+        warnings.warn(f"mirrorlab: MIRRORLAB_LLVM_TARGET ignored: this drjit has no {_SYM_SET_TARGET}",
+                      RuntimeWarning, stacklevel=3)
+        return None
+    fn.argtypes = [ctypes.c_char_p, ctypes.c_char_p, ctypes.c_uint32]
+    fn.restype = None
+    fn(parts[0].encode(), parts[1].encode(), int(parts[2]))
+    return want

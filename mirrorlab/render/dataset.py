@@ -15,7 +15,7 @@ import functools
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 from dataclasses import replace
 
@@ -27,13 +27,17 @@ from ..frames import apply_T
 from ..geometry.camera import film_window
 from ..scene.realise import RealRig, realise
 from ..scene.scene import Scene
-from .session import (LEGACY_MAX_TRIES, NEW_FIELD_DEFAULTS, RenderRequest, _config, _config_hash, _manifest,  # noqa: F401
-                      _view_seed, check_rig)
+from .session import (LEGACY_MAX_TRIES, NEW_FIELD_DEFAULTS, RenderOptions, RenderRequest, _config,  # noqa: F401
+                      _config_hash, _manifest, _view_seed, check_rig)
+from .truth import CornerTruth
 
-__all__ = ["RigError", "check_rig", "render_dataset", "RenderRequest", "RenderSession"]
+__all__ = ["RigError", "check_rig", "render_dataset", "RenderOptions", "RenderRequest", "RenderSession"]
 
 
-def _draw_board(rr: RealRig, renderer, frame: int, seed: int) -> tuple[np.ndarray, dict[str, Any], int, dict[str, int]]:
+def _draw_board(rr: RealRig, renderer, frame: int, seed: int) -> tuple[np.ndarray, dict[str, CornerTruth], int, dict[str, int]]:
+    """A seeded board pose of ``frame`` that every camera sees well enough (the placement's visible fraction and
+    square size): ``(T_world_board, corner truth per camera, tries, why earlier tries were refused)``; the board
+    is left there.  Refused with the reasons after ``max_tries``."""
     from .truth import corner_truth, square_px
 
     sc = rr.scene
@@ -51,10 +55,10 @@ def _draw_board(rr: RealRig, renderer, frame: int, seed: int) -> tuple[np.ndarra
         ok = True
         for cam in rr.cameras:
             t = corner_truth(rr, renderer, cam, spec, T)
-            frac = float(t["visible"].mean())
-            sq = np.nanmin(square_px(t["px"], spec.cols, spec.rows)) / rr.scale if t["visible"].any() else 0.0
+            frac = float(t.visible.mean())
+            sq = np.nanmin(square_px(t.px, spec.cols, spec.rows)) / rr.scale if t.visible.any() else 0.0
             if frac < pl.min_visible_fraction:
-                reasons = [r for r in t["reason"] if r]
+                reasons = [r for r in t.reason if r]
                 key = f"{cam}: {max(set(reasons), key=reasons.count)}"
                 why[key] = why.get(key, 0) + 1
                 ok = False
@@ -71,13 +75,13 @@ def _draw_board(rr: RealRig, renderer, frame: int, seed: int) -> tuple[np.ndarra
                    field="world.placement", source=sc.source)
 
 
-def _feature_window(K, Kr, truths: dict[str, Any], outline_px: np.ndarray | None, spec) -> tuple[int, int, int, int] | None:
+def _feature_window(K, Kr, truths: CornerTruth, outline_px: np.ndarray | None, spec) -> tuple[int, int, int, int] | None:
     """Window ``(x0, y0, w, h)`` of the render camera ``Kr`` around the board's image: the bounding
     box of the projected board outline (margin included) and of the visible corners, plus 2 px and
     one local square size (for outline points whose image fell outside the stereo part)."""
     from .truth import square_px
 
-    px = truths["px"]
+    px = truths.px
     pts = px[np.isfinite(px[:, 0])]
     if outline_px is not None:
         pts = np.concatenate([pts, outline_px[np.isfinite(outline_px[:, 0])]])
@@ -108,7 +112,7 @@ def _led_windows(K, Kr, leds: list[dict[str, Any]], half: int = 32) -> list[tupl
 
 
 def _render_view(rr: RealRig, renderer, camera: str, spp: int, feature_spp: int, seed: int,
-                 truths: dict[str, Any] | None, leds: list[dict[str, Any]] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
+                 truths: CornerTruth | None, leds: list[dict[str, Any]] | None = None) -> tuple[np.ndarray, dict[str, Any]]:
     """Linear RGB at the camera's pixels: ``spp`` everywhere, ``feature_spp`` in the board and LED windows;
     distortion applied by resampling the ideal render.  Returns ``(image, info)``."""
     import cv2
@@ -125,7 +129,7 @@ def _render_view(rr: RealRig, renderer, camera: str, spp: int, feature_spp: int,
     if truths is not None and feature_spp > spp:
         from .truth import board_outline_px
 
-        win = _feature_window(K, Kr, truths, board_outline_px(rr, camera, spec, truths["T_world_board"]), spec)
+        win = _feature_window(K, Kr, truths, board_outline_px(rr, camera, spec, truths.T_world_board), spec)
     windows = [win] if win is not None else []
     if leds and feature_spp > spp:
         windows += _led_windows(K, Kr, leds)
@@ -152,7 +156,7 @@ def _remap_grid(K, Kr) -> tuple[np.ndarray, np.ndarray]:
 class RenderSession:
     """The renderer with one as-built rig loaded: board placement, corner truth and views of it."""
 
-    def __init__(self, rr: RealRig, assets: dict[str, str], seed: int, variant: str | None = None, boards: bool = True):
+    def __init__(self, rr: RealRig, assets: dict[str, str], seed: int, *, variant: str | None = None, boards: bool = True):
         from ..io.ply import read_ply
         from .mitsuba_adapter import Renderer
         from .scene_dict import build_scene_dict
@@ -163,10 +167,11 @@ class RenderSession:
         T0 = np.eye(4)
         T0[:3, 3] = sc.world.room.hi - 1.0  # parked in a corner until the first frame
         bodies = {n: read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
-        sdict = build_scene_dict(rr, assets, sc.render, self.spec if boards else None, T0, seed, bodies=bodies)
+        sdict = build_scene_dict(rr, assets, sc.render, self.spec if boards else None, T0, seed=seed, bodies=bodies)
         self.renderer = Renderer(sdict, prefer=variant or sc.render.variant)
 
-    def place_board(self, frame: int, seed: int, previous: Frame | None) -> tuple[np.ndarray | None, dict, int | None]:
+    def place_board(self, frame: int, seed: int,
+                    previous: Frame | None) -> tuple[np.ndarray | None, dict[str, CornerTruth | None], int | None]:
         """``(T_world_board, corner truth per camera, tries)`` of ``frame``: the earlier run's pose when
         there is one (a resumed frame must show the same board), else a new seeded draw."""
         from .truth import corner_truth
@@ -181,8 +186,8 @@ class RenderSession:
         T, truths, tries, _why = _draw_board(self.rr, self.renderer, frame, seed)   # leaves the board at T
         return T, truths, tries
 
-    def view(self, camera: str, frame: int, seed: int, spp: int, feature_spp: int, truth: dict | None, T_board,
-             maps: bool) -> tuple[np.ndarray, np.ndarray, dict, ViewTruth, dict, dict]:
+    def view(self, camera: str, frame: int, *, seed: int, spp: int, feature_spp: int, truth: CornerTruth | None,
+             T_board, maps: bool) -> tuple[np.ndarray, np.ndarray, dict, ViewTruth, dict, dict]:
         """``(image, linear, maps, truth, render info, seconds)`` of one view."""
         from ..scene.sensor import apply_sensor
         from .truth import led_truth, view_maps
@@ -201,45 +206,50 @@ class RenderSession:
                        T_world_mirror=rr.mirrors[cam.mirror].T_world_mirror, scale=rr.scale, render_seed=vseed,
                        leds=tuple(leds))
         if truth is not None:
-            vis = truth["visible"]
+            vis = truth.visible
             vt = replace(vt, board_pattern=(self.spec.cols, self.spec.rows), square_mm=self.spec.square_mm,
                          T_world_board=np.asarray(T_board, float),
-                         corners_px=np.where(vis[:, None], truth["px"], np.nan),
-                         corners_reason=tuple(r or None for r in truth["reason"]), corners_world=truth["X_world"],
-                         reflection_points_world=np.where(vis[:, None], truth["P_world"], np.nan))
+                         corners_px=np.where(vis[:, None], truth.px, np.nan),
+                         corners_reason=tuple(r or None for r in truth.reason), corners_world=truth.X_world,
+                         reflection_points_world=np.where(vis[:, None], truth.P_world, np.nan))
         return img, lin, mp, vt, rinfo, {"render": t_render, "maps": t_maps}
 
 
-def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None = None, scale: float = 1.0,
-                   spp: int | None = None, seed: int | None = None, deform_seed: int | None = None,
-                   deform: bool | None = None, assembly: bool | None = None, variant: str | None = None,
+def render_dataset(scene: str | Path | Scene, out: str | Path, options: RenderOptions | None = None, *,
                    progress: bool = True, echo: Callable[[str], None] | None = None,
-                   maps: bool | None = None, placement: str | None = None, frames=None) -> Manifest:
-    """Render ``pairs`` frames (one board pose each, every camera) into ``out``; returns the manifest.
+                   frames: Iterable[int] | None = None, **asked: Any) -> Manifest:
+    """Render ``options.pairs`` frames (one board pose each, every camera) into ``out``; returns the manifest.
 
-    ``maps`` overrides the scene's ``render.maps`` (depth/region maps in the EXR; off for calibration
-    datasets, which need only images and corners); the override is kept in the folder's scene.json.
-    ``placement``: a named board placement of the scene's ``[world.placements]`` instead of its
-    default (kept in scene.json too, so the redo command needs no option for it).
-    A scene with ``[world.sequence]`` (an experiment's frames) is rendered by
+    ``options``: :class:`~mirrorlab.render.session.RenderOptions`, or its fields by name in ``asked``
+    (``render_dataset(scene, out, pairs=2, scale=0.5)``).  Its ``maps`` overrides the scene's ``render.maps``
+    (depth/region maps in the EXR; off for calibration datasets, which need only images and corners); the override
+    is kept in the folder's scene.json.  ``placement``: a named board placement of the scene's
+    ``[world.placements]`` instead of its default (kept in scene.json too, so the redo command needs no option for
+    it).  A scene with ``[world.sequence]`` (an experiment's frames) is rendered by
     :func:`mirrorlab.render.sequence.render_sequence` instead.
     ``frames``: only these frame indices (of ``range(pairs)``), the folder then a shard of the dataset
     (status ``shard``): shards rendered side by side (e.g. on a cluster's workers) become one dataset with
     :func:`mirrorlab.dataset.writer.merge_shards`; each frame is the same as in a render of all of them.
     """
-    from tqdm import tqdm
-
-    from ..dataset.writer import DatasetWriter
-    from .assets import prepare_assets
-
     say = echo or (lambda m: None)
-    req = RenderRequest.resolve(scene, out, pairs, scale, spp, seed, deform_seed, deform, assembly, variant, maps, placement)
+    req = RenderRequest.resolve(scene, out, options, **asked)
     if req.scene.world.sequence is not None:
         if frames is not None:
             raise InputError("a sequence is rendered whole (no shards)", field="frames")
         from .sequence import render_sequence
 
         return render_sequence(req, echo=say, progress=progress)
+    return _render_board_frames(req, say, progress, frames)
+
+
+def _render_board_frames(req: RenderRequest, say: Callable[[str], None], progress: bool,
+                         frames: Iterable[int] | None) -> Manifest:
+    """:func:`render_dataset` of a scene without a sequence: its board frames ``frames`` (None: all)."""
+    from tqdm import tqdm
+
+    from ..dataset.writer import SHARD_STATUS, DatasetWriter
+    from .assets import prepare_assets
+
     sc = req.scene
     t_start = time.perf_counter()
     rr = realise(sc, scale=req.scale, deform=req.deform, assembly=req.assembly, deform_seed=req.deform_seed)
@@ -249,47 +259,57 @@ def render_dataset(scene: str | Path | Scene, out: str | Path, pairs: int | None
     writer = DatasetWriter(req.out, _manifest(req, rr, chash, {}))
     writer.write_inputs(sc, rr)
     writer.write_truth(rr)
-    session = RenderSession(rr, prepare_assets(req.out, rr, say), req.seed, req.variant, boards=bool(sc.world.boards))
+    session = RenderSession(rr, prepare_assets(req.out, rr, say), req.seed, variant=req.variant,
+                            boards=bool(sc.world.boards))
     r = session.renderer
     say(f"variant {r.choice.variant} ({r.choice.reason}); scene loaded in {r.load_seconds:.1f} s")
     writer.manifest = replace(writer.manifest, variant=r.choice.to_dict())
     cams = list(rr.cameras)
-    done_views = skipped = 0
-    view_times: list[float] = []
     todo = list(range(req.pairs)) if frames is None else sorted({int(k) for k in frames})
     if any(not 0 <= k < req.pairs for k in todo):
         raise InputError(f"frames {todo} must lie in 0..{req.pairs - 1}", field="frames")
+    done_views = skipped = 0
+    view_times: list[float] = []
     with tqdm(total=len(todo) * len(cams), desc=f"render {sc.name}", unit="view", file=sys.stderr, disable=not progress) as bar:
         for k in todo:
-            prev = writer.previous_frame(k)
-            if writer.frame_complete(prev, cams):
-                writer.keep_frame(prev)
-                skipped += len(cams)
-                bar.update(len(cams))
-                continue
-            try:
-                T, truths, tries = session.place_board(k, req.seed, prev)
-            except RigError as e:
-                writer.fail(k, e.message)
-                raise
-            writer.begin_frame(k, T, tries)  # filled view by view: an interrupted frame keeps its finished views
-            for cam in cams:
-                vp = prev.view(cam) if prev is not None else None
-                if vp is not None and vp.complete(writer.folder):
-                    writer.keep_view(vp)
-                    skipped += 1
-                    bar.update()
-                    continue
-                t0 = time.perf_counter()
-                img, lin, mp, vt, rinfo, secs = session.view(cam, k, req.seed, req.spp, req.feature_spp, truths[cam], T,
-                                                             sc.render.maps)
-                view_times.append(secs["render"])
-                writer.write_view(cam, img, lin, mp, vt, rinfo, {**secs, "total": time.perf_counter() - t0})
-                done_views += 1
-                bar.update()
-    from ..dataset.writer import SHARD_STATUS
-
+            done, kept, times = _render_frame(req, session, writer, k, bar)
+            done_views, skipped = done_views + done, skipped + kept
+            view_times += times
     return writer.complete(req.pairs, {
         "total": time.perf_counter() - t_start, "rendered_views": done_views, "skipped_views": skipped,
         "render_per_view_mean": float(np.mean(view_times)) if view_times else None, "scene_load": r.load_seconds},
         status="complete" if frames is None else SHARD_STATUS)
+
+
+def _render_frame(req: RenderRequest, session: RenderSession, writer, k: int, bar) -> tuple[int, int, list[float]]:
+    """Frame ``k``: kept whole from an earlier run, or its board placed (the earlier run's pose if it has one) and each
+    camera's view rendered unless finished before.  Returns ``(views rendered, views kept, render seconds of each)``."""
+    cams = list(session.rr.cameras)
+    prev = writer.previous_frame(k)
+    if writer.frame_complete(prev, cams):
+        writer.keep_frame(prev)
+        bar.update(len(cams))
+        return 0, len(cams), []
+    try:
+        T, truths, tries = session.place_board(k, req.seed, prev)
+    except RigError as e:
+        writer.fail(k, e.message)
+        raise
+    writer.begin_frame(k, T, tries)  # filled view by view: an interrupted frame keeps its finished views
+    done = kept = 0
+    times: list[float] = []
+    for cam in cams:
+        vp = prev.view(cam) if prev is not None else None
+        if vp is not None and vp.complete(writer.folder):
+            writer.keep_view(vp)
+            kept += 1
+            bar.update()
+            continue
+        t0 = time.perf_counter()
+        img, lin, mp, vt, rinfo, secs = session.view(cam, k, seed=req.seed, spp=req.spp, feature_spp=req.feature_spp,
+                                                     truth=truths[cam], T_board=T, maps=req.scene.render.maps)
+        times.append(secs["render"])
+        writer.write_view(cam, img, lin, mp, vt, rinfo, {**secs, "total": time.perf_counter() - t0})
+        done += 1
+        bar.update()
+    return done, kept, times

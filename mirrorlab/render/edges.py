@@ -18,7 +18,7 @@ def _bilinear(img: np.ndarray, p: np.ndarray) -> np.ndarray:
                      borderMode=cv2.BORDER_CONSTANT, borderValue=np.nan)[0]
 
 
-def edge_profiles(rr, camera: str, spec, T_world_board: np.ndarray, grey: np.ndarray, visible: np.ndarray,
+def edge_profiles(rr, camera: str, spec, T_world_board: np.ndarray, grey: np.ndarray, visible: np.ndarray, *,
                   n: int = 201, half: float = 0.45) -> list[tuple[np.ndarray, np.ndarray]]:
     """(signed image distance px, grey value) along the board line through the middle of each interior
     square edge whose two end corners are visible, perpendicular to it, +-``half`` squares."""

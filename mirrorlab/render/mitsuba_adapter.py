@@ -108,7 +108,7 @@ class Renderer:
             import tempfile
 
             self._tmp = tempfile.TemporaryDirectory(prefix="mirrorlab-scalar-")
-        self.scene = self.mi.load_dict(self._convert(self._scalar_meshes(scene_dict) if not self.vectorised else scene_dict))
+        self.scene = self.mi.load_dict(self._convert(self._scalar_scene_dict(scene_dict) if not self.vectorised else scene_dict))
         self.load_seconds = time.perf_counter() - t0
         self._index_scene()
         self.params = self.mi.traverse(self.scene) if self.vectorised else None
@@ -153,7 +153,7 @@ class Renderer:
         p.update()
         return mesh
 
-    def _scalar_meshes(self, d: dict[str, Any]) -> dict[str, Any]:
+    def _scalar_scene_dict(self, d: dict[str, Any]) -> dict[str, Any]:
         """Scalar variants crash on in-memory meshes here: write them as PLY files instead, one
         file per colour piece (constant radiance) for vertex-coloured meshes."""
         from pathlib import Path
@@ -213,7 +213,7 @@ class Renderer:
             for k in self._board_keys:
                 v, n = self._board_local[k]
                 self._dict[k] = {**self._dict[k], "vertices": v @ T[:3, :3].T + T[:3, 3], "normals": n @ T[:3, :3].T}
-            self.scene = self.mi.load_dict(self._convert(self._scalar_meshes(self._dict)))
+            self.scene = self.mi.load_dict(self._convert(self._scalar_scene_dict(self._dict)))
             self._index_scene()
             return
         for k in self._board_keys:
@@ -237,7 +237,7 @@ class Renderer:
             self.params.update()
             return
         # scalar variants (no parameter updates): rebuild the scene
-        self.scene = self.mi.load_dict(self._convert(self._scalar_meshes(self._dict) if not self.vectorised else self._dict))
+        self.scene = self.mi.load_dict(self._convert(self._scalar_scene_dict(self._dict) if not self.vectorised else self._dict))
         self._index_scene()
         self.params = self.mi.traverse(self.scene) if self.vectorised else None
 

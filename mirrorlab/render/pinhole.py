@@ -13,17 +13,19 @@ import dataclasses
 import math
 import sys
 import time
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
+from ..dataset.format import Manifest, ViewTruth
 from ..errors import InputError
 from ..frames import apply_T, invert_T, make_T, rotation_from_rotvec
 from ..scene.realise import RealRig, realise
 from ..scene.scene import Scene, load_scene
 
-__all__ = ["render_pinhole_dataset"]
+__all__ = ["PinholeOptions", "render_pinhole_dataset"]
 
 
 def _camera_pose(room) -> np.ndarray:
@@ -69,92 +71,129 @@ def _pose_in_view(K, spec, T_world_cam: np.ndarray, rng: np.random.Generator, fi
     raise InputError(f"no board pose fully in view after {max_tries} tries", field="world.board", source=source)
 
 
-def render_pinhole_dataset(scene: str | Path | Scene, camera: str, out: str | Path, views: int = 12,
-                           scale: float = 1.0, spp: int | None = None, board_spp: int = 16, seed: int = 0,
-                           fill: tuple[float, float] = (0.3, 0.6), tilt_deg: float = 40.0, max_tries: int = 200,
-                           progress: bool = True, echo: Callable[[str], None] | None = None):
-    """Render ``views`` images of the scene's board seen directly by rig camera ``camera``.
+@dataclass(frozen=True)
+class PinholeOptions:
+    """What a pinhole dataset is asked for: ``views`` images at the resolution factor ``scale``, each frame at
+    ``spp`` (None: the scene's) and the board's window at ``board_spp`` (its squares are tens of pixels here, so 16
+    spp suffices; the mirror datasets use 64); board poses drawn with ``seed``, the board's width a fraction
+    ``fill`` of the image width, tilted up to ``tilt_deg`` about both board axes, at most ``max_tries`` draws each."""
 
-    The frame is rendered at ``spp`` (default: the scene's), the board's window at ``board_spp``
-    (its squares are tens of pixels here, so 16 spp suffices; the mirror datasets use 64)."""
+    views: int = 12
+    scale: float = 1.0
+    spp: int | None = None
+    board_spp: int = 16
+    seed: int = 0
+    fill: tuple[float, float] = (0.3, 0.6)
+    tilt_deg: float = 40.0
+    max_tries: int = 200
+
+
+def render_pinhole_dataset(scene: str | Path | Scene, camera: str, out: str | Path, options: PinholeOptions | None = None,
+                           *, progress: bool = True, echo: Callable[[str], None] | None = None, **asked: Any) -> Manifest:
+    """Render ``options.views`` images of the scene's board seen directly by rig camera ``camera``.
+
+    ``options``: :class:`PinholeOptions`, or its fields by name in ``asked`` (``views=10, scale=0.5``)."""
     from tqdm import tqdm
 
-    from ..dataset.format import DATASET_SCHEMA, Board, Manifest, Settings, ViewTruth
     from ..dataset.writer import DatasetWriter
-    from ..provenance import redo_command, versions
     from .assets import prepare_assets
-    from .dataset import _remap_grid
     from .mitsuba_adapter import Renderer
     from .scene_dict import build_scene_dict, render_intrinsics, valid_spp
-    from ..scene.sensor import NOISE_MODEL, apply_sensor
+    from ..scene.sensor import apply_sensor
 
+    o = replace(options if options is not None else PinholeOptions(), **asked)
     say = echo or (lambda m: None)
     sc = load_scene(scene)
     sc.rig.camera(camera)  # names the camera in the error if it is not there
-    if views < 1:
+    if o.views < 1:
         raise InputError("must be >= 1", field="--views")
-    # the camera alone: no mirrors, parts, LEDs or targets in view
-    alone = dataclasses.replace(sc, rig=dataclasses.replace(sc.rig, parts=()),
-                                world=dataclasses.replace(sc.world, leds=(), targets=()))
-    rr_full = realise(alone, scale=scale, deform=False, assembly=False)
-    room = alone.world.room
-    T_wc = _camera_pose(room)
-    cam0 = rr_full.cameras[camera]
-    # as a pinhole: a camera calibrated alone is focused on the board, not on its mirror's virtual image
-    cam = dataclasses.replace(cam0, T_world_cam=T_wc, T_world_cam_nominal=T_wc, lens=None)
-    rr = RealRig(alone, {}, {camera: cam}, rr_full.T_world_rig, None, scale)
-    K = cam.intrinsics
-    spec = alone.world.board
-    spp = valid_spp(alone.render.frame_spp if spp is None else int(spp), alone.render.active_sampler)
-    fspp = valid_spp(board_spp, alone.render.sampler)
+    rr = _camera_alone(sc, camera, o.scale)
+    alone, cam = rr.scene, rr.cameras[camera]
+    K, T_wc, spec = cam.intrinsics, cam.T_world_cam, alone.world.board
+    spp = valid_spp(alone.render.frame_spp if o.spp is None else int(o.spp), alone.render.active_sampler)
+    fspp = valid_spp(o.board_spp, alone.render.sampler)
     out = Path(out)
     if (out / "manifest.json").exists():
         raise InputError("folder already holds a dataset; choose another --out", source=str(out / "manifest.json"))
     out.mkdir(parents=True, exist_ok=True)
     assets = prepare_assets(out, rr, say)
     T0 = np.eye(4)
-    T0[:3, 3] = room.hi - 1.0
-    renderer = Renderer(build_scene_dict(rr, assets, alone.render, spec, T0, seed, bodies={}), prefer=alone.render.variant)
+    T0[:3, 3] = alone.world.room.hi - 1.0
+    renderer = Renderer(build_scene_dict(rr, assets, alone.render, spec, T0, seed=o.seed, bodies={}),
+                        prefer=alone.render.variant)
     Kr, _ = render_intrinsics(K)
-    writer = DatasetWriter(out, Manifest(
-        schema=DATASET_SCHEMA, kind="pinhole", status="running", scene_name=sc.name, scene_source=sc.source,
-        camera=camera, intrinsics=K, T_world_cam=T_wc,
-        settings=Settings(scale=scale, spp=spp, seed=seed, deform=False, views=views, feature_spp=fspp, fill=tuple(fill),
-                          tilt_deg=tilt_deg),
-        board=Board((spec.cols, spec.rows), spec.square_mm),
-        sensor={**dataclasses.asdict(alone.sensor), "noise_model": NOISE_MODEL}, variant=renderer.choice.to_dict(),
-        versions=versions(), rig={"cameras": {camera: {"intrinsics": K.to_dict(), "T_world_cam": T_wc.tolist()}}, "mirrors": {}},
-        redo=redo_command("render pinhole", (camera,), {"scene": sc.source or sc.name, "out": out, "views": views,
-                                                          "scale": scale, "spp": spp, "seed": seed})))
-    rng = np.random.default_rng(np.random.SeedSequence([seed, 0x9140]))
+    writer = DatasetWriter(out, _manifest(sc, rr, camera, o, spp, fspp, renderer.choice.to_dict(), out))
+    rng = np.random.default_rng(np.random.SeedSequence([o.seed, 0x9140]))
     X_board = spec.corners_board()
     t_start = time.perf_counter()
-    with tqdm(total=views, desc=f"pinhole {camera}", unit="view", file=sys.stderr, disable=not progress) as bar:
-        for k in range(views):
-            T, px, outline = _pose_in_view(K, spec, T_wc, rng, fill, tilt_deg, max_tries, sc.source)
+    with tqdm(total=o.views, desc=f"pinhole {camera}", unit="view", file=sys.stderr, disable=not progress) as bar:
+        for k in range(o.views):
+            T, px, outline = _pose_in_view(K, spec, T_wc, rng, o.fill, o.tilt_deg, o.max_tries, sc.source)
             renderer.set_board(T)
-            vseed = (seed * 1_000_003 + k) & 0x7FFFFFFF
+            vseed = (o.seed * 1_000_003 + k) & 0x7FFFFFFF
             t0 = time.perf_counter()
-            img = renderer.render(camera, spp=spp, seed=vseed)
-            # the board at feature_spp: window around its outline (render-camera pixels)
-            q = Kr.project(K.rays(outline))
-            x0, y0 = np.maximum(np.floor(q.min(0) - 4).astype(int), 0)
-            x1 = min(Kr.width, int(np.ceil(q[:, 0].max() + 5)))
-            y1 = min(Kr.height, int(np.ceil(q[:, 1].max() + 5)))
-            if fspp > spp and x1 > x0 and y1 > y0:
-                img[y0:y1, x0:x1] = renderer.render(camera, spp=fspp, seed=vseed + 1, crop=(x0, y0, x1 - x0, y1 - y0))
-            if Kr is not K:
-                import cv2
-
-                mx, my = _remap_grid(K, Kr)
-                img = cv2.remap(img, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+            img = _render_view(renderer, camera, K, Kr, outline, spp, fspp, vseed)
             t_render = time.perf_counter() - t0
             writer.begin_frame(k, T, None)
-            vt = ViewTruth(camera=camera, mirror=None, intrinsics=K, T_world_cam=T_wc, T_world_mirror=None, scale=scale,
+            vt = ViewTruth(camera=camera, mirror=None, intrinsics=K, T_world_cam=T_wc, T_world_mirror=None, scale=o.scale,
                            render_seed=vseed, board_pattern=(spec.cols, spec.rows), square_mm=spec.square_mm,
                            T_world_board=T, corners_px=px, corners_reason=(None,) * len(px),
                            corners_world=apply_T(T, X_board), reflection_points_world=np.full((len(px), 3), np.nan),
                            kind="pinhole")
-            writer.write_view(camera, apply_sensor(img, alone.sensor, vseed + 2, sc.rig.camera(camera).bayer), img, {}, vt, None, {"render": t_render})
+            writer.write_view(camera, apply_sensor(img, alone.sensor, vseed + 2, sc.rig.camera(camera).bayer), img, {}, vt,
+                              None, {"render": t_render})
             bar.update()
-    return writer.complete(views, {"total": time.perf_counter() - t_start})
+    return writer.complete(o.views, {"total": time.perf_counter() - t_start})
+
+
+def _camera_alone(sc: Scene, camera: str, scale: float) -> RealRig:
+    """The rig of ``camera`` alone in ``sc``'s room (no mirrors, parts, LEDs or targets in view), at the room's centre
+    (:func:`_camera_pose`), as a pinhole: a camera calibrated alone is focused on the board, not on its mirror's
+    virtual image."""
+    alone = dataclasses.replace(sc, rig=dataclasses.replace(sc.rig, parts=()),
+                                world=dataclasses.replace(sc.world, leds=(), targets=()))
+    rr_full = realise(alone, scale=scale, deform=False, assembly=False)
+    T_wc = _camera_pose(alone.world.room)
+    cam = dataclasses.replace(rr_full.cameras[camera], T_world_cam=T_wc, T_world_cam_nominal=T_wc, lens=None)
+    return RealRig(alone, {}, {camera: cam}, rr_full.T_world_rig, None, scale)
+
+
+def _manifest(sc: Scene, rr: RealRig, camera: str, o: PinholeOptions, spp: int, fspp: int, variant: dict[str, Any],
+              out: Path) -> Manifest:
+    """The running pinhole dataset's manifest (``kind = "pinhole"``): the camera alone, its settings and redo."""
+    from ..dataset.format import DATASET_SCHEMA, Board, Settings
+    from ..provenance import redo_command, versions
+    from ..scene.sensor import NOISE_MODEL
+
+    alone, cam = rr.scene, rr.cameras[camera]
+    K, T_wc, spec = cam.intrinsics, cam.T_world_cam, rr.scene.world.board
+    return Manifest(
+        schema=DATASET_SCHEMA, kind="pinhole", status="running", scene_name=sc.name, scene_source=sc.source,
+        camera=camera, intrinsics=K, T_world_cam=T_wc,
+        settings=Settings(scale=o.scale, spp=spp, seed=o.seed, deform=False, views=o.views, feature_spp=fspp,
+                          fill=tuple(o.fill), tilt_deg=o.tilt_deg),
+        board=Board((spec.cols, spec.rows), spec.square_mm),
+        sensor={**dataclasses.asdict(alone.sensor), "noise_model": NOISE_MODEL}, variant=variant,
+        versions=versions(), rig={"cameras": {camera: {"intrinsics": K.to_dict(), "T_world_cam": T_wc.tolist()}}, "mirrors": {}},
+        redo=redo_command("render pinhole", (camera,), {"scene": sc.source or sc.name, "out": out, "views": o.views,
+                                                          "scale": o.scale, "spp": spp, "seed": o.seed}))
+
+
+def _render_view(renderer, camera: str, K, Kr, outline: np.ndarray, spp: int, fspp: int, vseed: int) -> np.ndarray:
+    """Linear RGB of one view at ``camera``'s pixels: the frame at ``spp``, the window around the board's
+    ``outline`` (pixels) at ``fspp`` (render-camera pixels), resampled from the ideal render ``Kr`` if ``K`` differs."""
+    img = renderer.render(camera, spp=spp, seed=vseed)
+    q = Kr.project(K.rays(outline))
+    x0, y0 = np.maximum(np.floor(q.min(0) - 4).astype(int), 0)
+    x1 = min(Kr.width, int(np.ceil(q[:, 0].max() + 5)))
+    y1 = min(Kr.height, int(np.ceil(q[:, 1].max() + 5)))
+    if fspp > spp and x1 > x0 and y1 > y0:
+        img[y0:y1, x0:x1] = renderer.render(camera, spp=fspp, seed=vseed + 1, crop=(x0, y0, x1 - x0, y1 - y0))
+    if Kr is not K:
+        import cv2
+
+        from .dataset import _remap_grid
+
+        mx, my = _remap_grid(K, Kr)
+        img = cv2.remap(img, mx, my, interpolation=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return img

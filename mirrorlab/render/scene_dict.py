@@ -13,7 +13,7 @@ black BSDF (integrator ``mirrorlab_selflit``); ``lit``, the same surfaces are di
 self-lit radiances as albedos, LEDs stay emitters, the world's lamps (``light__<name>``, one-sided
 rectangles) light them, and Mitsuba's ``path`` integrator renders it.  Mirrors are conductors,
 rough (GGX ``roughconductor``) with the alpha of their deformation's chrome coat
-(:func:`mirror_bsdf`).  Units: mm.
+(:func:`mirror_bsdf_dict`).  Units: mm.
 """
 
 from __future__ import annotations
@@ -27,29 +27,29 @@ from ..geometry.camera import PinholeCamera
 from ..scene.world import BoardSpec
 
 __all__ = ["valid_spp", "MITSUBA_FROM_OPENCV", "render_intrinsics", "camera_render_intrinsics", "build_scene_dict",
-           "sensor_dict", "rect_T", "mirror_bsdf", "integrator_dict"]
+           "sensor_dict", "rect_T", "mirror_bsdf_dict", "integrator_dict"]
 
 #: Mitsuba's camera frame (image u along -x, v along -y, looking along +z) from OpenCV's
 MITSUBA_FROM_OPENCV = np.diag([-1.0, -1.0, 1.0, 1.0])
 
 
-def _tf(T: np.ndarray) -> dict[str, Any]:
+def _transform_dict(T: np.ndarray) -> dict[str, Any]:
     return {"transform": np.asarray(T, float).tolist()}
 
 
-def _selflit(value: float | list[float] | dict) -> dict[str, Any]:
+def _selflit_dict(value: float | list[float] | dict) -> dict[str, Any]:
     rad = value if isinstance(value, dict) else {"type": "rgb", "value": [float(value)] * 3 if np.isscalar(value) else list(value)}
     return {"bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
             "emitter": {"type": "area", "radiance": rad}}
 
 
-def _lit(value: float | list[float] | dict) -> dict[str, Any]:
+def _lit_dict(value: float | list[float] | dict) -> dict[str, Any]:
     """The lit world's surface of a self-lit value: diffuse, that value its albedo, no emission."""
     alb = value if isinstance(value, dict) else {"type": "rgb", "value": [float(value)] * 3 if np.isscalar(value) else list(value)}
     return {"bsdf": {"type": "diffuse", "reflectance": alb}}
 
 
-def mirror_bsdf(rr, name: str) -> dict[str, Any]:
+def mirror_bsdf_dict(rr, name: str) -> dict[str, Any]:
     """BSDF of mirror ``name`` of a realised rig: a GGX ``roughconductor`` whose alpha is the chrome
     coat's roughness of its deformation (:class:`~mirrorlab.deform.manufacturing.CoatSpec`); a smooth
     ``conductor`` for a mirror without deformation or with roughness 0.  Material: the mount's."""
@@ -112,7 +112,7 @@ def valid_spp(spp: int, sampler: str) -> int:
     return 4**k
 
 
-def sensor_dict(K_render: PinholeCamera, T_world_cam: np.ndarray, spp: int, sampler: str, seed: int = 0,
+def sensor_dict(K_render: PinholeCamera, T_world_cam: np.ndarray, spp: int, sampler: str, *, seed: int = 0,
                 lens=None) -> dict[str, Any]:
     """A Mitsuba sensor reproducing ``K_render`` exactly (OpenCV pixel convention): ``perspective``
     (a pinhole), or with ``lens`` (:class:`~mirrorlab.geometry.lens.ThinLens`) ``thinlens`` with the
@@ -138,7 +138,7 @@ def sensor_dict(K_render: PinholeCamera, T_world_cam: np.ndarray, spp: int, samp
         "fov": fov,
         "near_clip": 0.05,
         "far_clip": 1.0e6,
-        "to_world": _tf(np.asarray(T_world_cam) @ MITSUBA_FROM_OPENCV),
+        "to_world": _transform_dict(np.asarray(T_world_cam) @ MITSUBA_FROM_OPENCV),
         "sampler": {"type": sampler, "sample_count": int(spp), "seed": int(seed)},
         "film": {"type": "hdrfilm", "width": int(W), "height": int(H), "rfilter": {"type": "box"},
                  "pixel_format": "rgb", "component_format": "float32"},
@@ -176,10 +176,10 @@ def _sphere_mesh(centre, radius) -> tuple[np.ndarray, np.ndarray]:
     return np.asarray(m.vertices, float) + np.asarray(centre, float), np.asarray(m.faces, np.int64)
 
 
-def _merged(pieces: list[tuple[str, np.ndarray, np.ndarray, Any]], surface=_selflit) -> dict[str, Any]:
+def _merged_mesh_dict(pieces: list[tuple[str, np.ndarray, np.ndarray, Any]], surface=_selflit_dict) -> dict[str, Any]:
     """One self-lit mesh from ``(name, vertices, faces, shade)`` pieces; the shade becomes a
     per-vertex colour (Mitsuba ``mesh_attribute``), so the renderer has one emitter, not dozens
-    (each emitter instance costs a virtual-call branch per sample).  ``surface``: :func:`_lit` makes
+    (each emitter instance costs a virtual-call branch per sample).  ``surface``: :func:`_lit_dict` makes
     the colours albedos of one diffuse mesh instead."""
     verts, faces, cols, index = [], [], [], []
     n_v = n_f = 0
@@ -206,7 +206,7 @@ def target_to_world(target, T_world_rig: np.ndarray) -> np.ndarray:
 
 
 def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec | None,
-                     T_world_board: np.ndarray | None, seed: int = 0,
+                     T_world_board: np.ndarray | None, *, seed: int = 0,
                      bodies: dict[str, tuple[np.ndarray, np.ndarray]] | None = None) -> dict[str, Any]:
     """Scene dict of a realised rig (:class:`~mirrorlab.scene.realise.RealRig`) in its world.
 
@@ -216,62 +216,85 @@ def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec
     with per-vertex colours; its ``pieces`` list says which faces belong to what.  ``settings``: :class:`~mirrorlab.scene.scene.RenderSettings`.
     The board (if any) is an in-memory mesh placed at ``T_world_board``.
     """
-    from .assets import board_meshes
-
-    sc = rr.scene
-    world = sc.world
+    world = rr.scene.world
     lit = bool(settings.lit)
-    surface = _lit if lit else _selflit
+    surface = _lit_dict if lit else _selflit_dict
     d: dict[str, Any] = {"type": "scene", "integrator": integrator_dict(settings)}
     pieces: list[tuple[str, np.ndarray, np.ndarray, Any]] = []
-    led_pieces: list[tuple[str, np.ndarray, np.ndarray, Any]] = []
     for name, c in rr.cameras.items():
         d[f"sensor__{name}"] = sensor_dict(camera_render_intrinsics(c), c.T_world_cam, settings.frame_spp,
-                                           settings.active_sampler, seed, lens=c.lens)
-        # body: lens barrel (closed cylinder) + housing, behind the pinhole (camera frame, +z forward)
-        T = c.T_world_cam
-        z0, z1 = -c.lens_front_mm, -c.lens_front_mm - c.lens_length_mm
-        p0 = T[:3, :3] @ [0, 0, z0] + T[:3, 3]
-        p1 = T[:3, :3] @ [0, 0, z1] + T[:3, 3]
-        pieces.append((f"camera_lens__{name}", *_cylinder_mesh(p1, p0, c.lens_radius_mm), 0.02))
-        bx, by, bz = c.body_size_mm
-        pieces.append((f"camera_body__{name}", *_box_mesh([-bx / 2, -by / 2, z1 - bz], [bx / 2, by / 2, z1], T), 0.05))
+                                           settings.active_sampler, seed=seed, lens=c.lens)
+        pieces += _camera_pieces(name, c)
     for name, m in rr.mirrors.items():
         d[f"mirror__{name}"] = {"type": "ply", "filename": assets[f"mirror__{name}"], "face_normals": False,
-                               "to_world": _tf(m.T_world_mirror),
-                               "bsdf": mirror_bsdf(rr, name)}
+                               "to_world": _transform_dict(m.T_world_mirror),
+                               "bsdf": mirror_bsdf_dict(rr, name)}
         body = bodies.get(name) if bodies else None
         if body is not None:
             v, f = body
             pieces.append((f"mirror_body__{name}", v @ m.T_world_mirror[:3, :3].T + m.T_world_mirror[:3, 3], f, 0.3))
-    for part in sc.rig.parts:
+    pieces += _part_pieces(rr)
+    # self-lit: the LEDs are in one mesh with the other solids; lit: they stay emitters, in meshes of their own
+    leds = [(f"led__{led.name}", *_sphere_mesh(led.position_mm, led.radius_mm), [led.intensity * v for v in led.colour])
+            for led in world.leds]
+    if not lit:
+        pieces += leds
+    if pieces:
+        d["static__solids"] = _merged_mesh_dict(pieces, surface)
+    if lit:
+        d.update(_lit_emitters_dict(leds, world))
+    d.update(_room_dict(rr, assets, surface))
+    if board_spec is not None and T_world_board is not None:
+        d.update(_board_dict(board_spec, np.asarray(T_world_board, float), surface))
+    return d
+
+
+def _camera_pieces(name: str, c) -> list[tuple[str, np.ndarray, np.ndarray, Any]]:
+    """The self-lit body of realised camera ``c``: its lens barrel (a closed cylinder) and its housing, behind the
+    pinhole (camera frame, +z forward), in the world."""
+    T = c.T_world_cam
+    z0, z1 = -c.lens_front_mm, -c.lens_front_mm - c.lens_length_mm
+    p0 = T[:3, :3] @ [0, 0, z0] + T[:3, 3]
+    p1 = T[:3, :3] @ [0, 0, z1] + T[:3, 3]
+    bx, by, bz = c.body_size_mm
+    return [(f"camera_lens__{name}", *_cylinder_mesh(p1, p0, c.lens_radius_mm), 0.02),
+            (f"camera_body__{name}", *_box_mesh([-bx / 2, -by / 2, z1 - bz], [bx / 2, by / 2, z1], T), 0.05)]
+
+
+def _part_pieces(rr) -> list[tuple[str, np.ndarray, np.ndarray, Any]]:
+    """The rig's parts (cylinders and boxes, in the rig's frame or the world's) as self-lit pieces in the world."""
+    out = []
+    for part in rr.scene.rig.parts:
         T = rr.T_world_rig if part.frame == "rig" else np.eye(4)
         if part.kind == "cylinder":
             p0 = T[:3, :3] @ np.array(part.p0_mm) + T[:3, 3]
             p1 = T[:3, :3] @ np.array(part.p1_mm) + T[:3, 3]
-            pieces.append((f"part__{part.name}", *_cylinder_mesh(p0, p1, part.radius_mm), part.shade))
+            out.append((f"part__{part.name}", *_cylinder_mesh(p0, p1, part.radius_mm), part.shade))
         else:
             c = np.array(part.centre_mm)
             h = np.array(part.size_mm) / 2
-            pieces.append((f"part__{part.name}", *_box_mesh(c - h, c + h, T), part.shade))
-    for led in world.leds:
-        # self-lit: one mesh with the other solids; lit: LEDs stay emitters, in a mesh of their own
-        (led_pieces if lit else pieces).append((f"led__{led.name}", *_sphere_mesh(led.position_mm, led.radius_mm),
-                                                [led.intensity * v for v in led.colour]))
-    if pieces:
-        d["static__solids"] = _merged(pieces, surface)
-    for name, v, f, rgb in led_pieces:
-        # one shape per LED with a constant radiance, so that the path integrator's emitter sampling
-        # (next-event estimation) needs no per-vertex radiance (mesh_attribute), which this project
-        # has not checked under emitter sampling
+            out.append((f"part__{part.name}", *_box_mesh(c - h, c + h, T), part.shade))
+    return out
+
+
+def _lit_emitters_dict(leds: list[tuple[str, np.ndarray, np.ndarray, Any]], world) -> dict[str, Any]:
+    """A lit world's emitters: one shape per LED with a constant radiance, so that the path integrator's emitter
+    sampling (next-event estimation) needs no per-vertex radiance (mesh_attribute), which this project has not
+    checked under emitter sampling; and the world's lamps (one-sided rectangles)."""
+    d: dict[str, Any] = {}
+    for name, v, f, rgb in leds:
         d[f"static__{name}"] = {"type": "mirrorlab_mesh", "vertices": v, "faces": f, "normals": None, "uv": None,
-                                **_selflit([float(x) for x in rgb])}
-    if lit:
-        for lamp in world.lamps():
-            d[f"light__{lamp.name}"] = {"type": "rectangle", "to_world": _tf(lamp.to_world()),
-                                        "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
-                                        "emitter": {"type": "area", "radiance": {"type": "rgb", "value": list(lamp.radiance)}}}
-    # room: six inward-facing textured walls
+                                **_selflit_dict([float(x) for x in rgb])}
+    for lamp in world.lamps():
+        d[f"light__{lamp.name}"] = {"type": "rectangle", "to_world": _transform_dict(lamp.to_world()),
+                                    "bsdf": {"type": "diffuse", "reflectance": {"type": "rgb", "value": [0.0, 0.0, 0.0]}},
+                                    "emitter": {"type": "area", "radiance": {"type": "rgb", "value": list(lamp.radiance)}}}
+    return d
+
+
+def _room_dict(rr, assets: dict[str, str], surface) -> dict[str, Any]:
+    """The room's six inward-facing textured walls and the world's flat targets (``surface``: self-lit or lit)."""
+    world = rr.scene.world
     lo, hi = world.room.lo, world.room.hi
     c = (lo + hi) / 2
     hx, hy, hz = (hi - lo) / 2
@@ -282,29 +305,34 @@ def build_scene_dict(rr, assets: dict[str, str], settings, board_spec: BoardSpec
              "wall_xmax": (np.array([hi[0], c[1], c[2]]), -hy * Y, hz * Z),
              "wall_ymin": (np.array([c[0], lo[1], c[2]]), -hx * X, hz * Z),
              "wall_ymax": (np.array([c[0], hi[1], c[2]]), hx * X, hz * Z)}
+    d: dict[str, Any] = {}
     for wall, (ctr, u, v) in walls.items():
         tex = {"type": "bitmap", "filename": assets[f"room__{wall}"], "raw": True, "filter_type": "bilinear",
                "wrap_mode": "clamp"}
-        d[f"room__{wall}"] = {"type": "rectangle", "to_world": _tf(rect_T(ctr, u, v)), **surface(tex)}
+        d[f"room__{wall}"] = {"type": "rectangle", "to_world": _transform_dict(rect_T(ctr, u, v)), **surface(tex)}
     for t in world.targets:
         tex = {"type": "bitmap", "filename": assets[f"target__{t.name}"], "raw": True, "filter_type": "bilinear"}
-        d[f"target__{t.name}"] = {"type": "rectangle", "to_world": _tf(target_to_world(t, rr.T_world_rig)), **surface(tex)}
-    if board_spec is not None and T_world_board is not None:
-        shades = {"margin": board_spec.white, "back": 0.2}
-        Tb = np.asarray(T_world_board, float)
-        parts = board_meshes(board_spec)
-        v, f, n, uv = parts["checker"]
-        d["board__checker"] = {"type": "mirrorlab_mesh", "vertices": v @ Tb[:3, :3].T + Tb[:3, 3], "faces": f,
-                               "normals": n @ Tb[:3, :3].T, "uv": uv, "board_vertices": v, "board_normals": n,
-                               **surface({"type": "checkerboard",
-                                           "color0": {"type": "rgb", "value": [board_spec.black] * 3},
-                                           "color1": {"type": "rgb", "value": [board_spec.white] * 3}})}
-        # margin and back in one self-lit mesh with per-vertex shades; flat, so no normals needed
-        vm, fm, nm, _ = parts["margin"]
-        vb, fb, nb, _ = parts["back"]
-        vv = np.concatenate([vm, vb])
-        nn = np.concatenate([nm, nb])
-        m = _merged([("margin", vm, fm, shades["margin"]), ("back", vb, fb, shades["back"])], surface)
-        m.update(vertices=vv @ Tb[:3, :3].T + Tb[:3, 3], normals=nn @ Tb[:3, :3].T, board_vertices=vv, board_normals=nn)
-        d["board__surround"] = m
+        d[f"target__{t.name}"] = {"type": "rectangle", "to_world": _transform_dict(target_to_world(t, rr.T_world_rig)),
+                                  **surface(tex)}
     return d
+
+
+def _board_dict(board_spec: BoardSpec, Tb: np.ndarray, surface) -> dict[str, Any]:
+    """The board at ``Tb`` (``T_world_board``): its checker (an in-memory mesh with uv), and its margin and back in
+    one mesh with per-vertex shades (flat, so no normals needed); the board-frame vertices kept for moving it."""
+    from .assets import board_meshes
+
+    parts = board_meshes(board_spec)
+    v, f, n, uv = parts["checker"]
+    checker = {"type": "mirrorlab_mesh", "vertices": v @ Tb[:3, :3].T + Tb[:3, 3], "faces": f,
+               "normals": n @ Tb[:3, :3].T, "uv": uv, "board_vertices": v, "board_normals": n,
+               **surface({"type": "checkerboard",
+                          "color0": {"type": "rgb", "value": [board_spec.black] * 3},
+                          "color1": {"type": "rgb", "value": [board_spec.white] * 3}})}
+    vm, fm, nm, _ = parts["margin"]
+    vb, fb, nb, _ = parts["back"]
+    vv = np.concatenate([vm, vb])
+    nn = np.concatenate([nm, nb])
+    m = _merged_mesh_dict([("margin", vm, fm, board_spec.white), ("back", vb, fb, 0.2)], surface)
+    m.update(vertices=vv @ Tb[:3, :3].T + Tb[:3, 3], normals=nn @ Tb[:3, :3].T, board_vertices=vv, board_normals=nn)
+    return {"board__checker": checker, "board__surround": m}

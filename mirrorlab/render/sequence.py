@@ -86,7 +86,7 @@ def _view_truth(rr: RealRig, camera: str, seed: int, **kw) -> ViewTruth:
                      T_world_mirror=rr.mirrors[c.mirror].T_world_mirror, scale=rr.scale, render_seed=seed, **kw)
 
 
-def _target_doc(t, T_world_rig: np.ndarray) -> dict[str, Any]:
+def _target_dict(t, T_world_rig: np.ndarray) -> dict[str, Any]:
     from ..serialize import dataclass_to_dict
 
     return {**dataclass_to_dict(t), "T_world_target": t.T_world_target(T_world_rig).tolist()}
@@ -110,7 +110,7 @@ def _renderer(rr: RealRig, assets: dict[str, str], seed: int, variant: str | Non
     T0 = np.eye(4)
     T0[:3, 3] = sc.world.room.hi - 1.0          # where a board dataset parks its board until the first frame
     bodies = {n: read_ply(Path(assets[f"mirror_body.{n}"])) for n in rr.mirrors}
-    return Renderer(build_scene_dict(rr, assets, sc.render, None, T0, seed, bodies=bodies), prefer=variant or sc.render.variant)
+    return Renderer(build_scene_dict(rr, assets, sc.render, None, T0, seed=seed, bodies=bodies), prefer=variant or sc.render.variant)
 
 
 class _Sequence:
@@ -204,7 +204,7 @@ class _Sequence:
         s = self.session(fr)
         r, T_wr = s.renderer, self.rr.T_world_rig
         back = fr.background_targets or fr.targets
-        key = json.dumps([_target_doc(t, T_wr) for t in back], sort_keys=True)
+        key = json.dumps([_target_dict(t, T_wr) for t in back], sort_keys=True)
         bg = self.backgrounds.setdefault(key, {}).get(camera)
         if bg is None:
             for t in back:
@@ -225,7 +225,7 @@ class _Sequence:
             lin = r.render(camera, spp=self.window_spp, seed=vseed + 2 + n, crop=win)
             layers.append(self.writer.write_layer(camera, label, lin, win, self.window_spp, vseed + 2 + n))
             names.append(label)
-        vt = _view_truth(self.rr, camera, self.req.seed, targets=tuple(_target_doc(t, T_wr) for t in fr.targets))
+        vt = _view_truth(self.rr, camera, self.req.seed, targets=tuple(_target_dict(t, T_wr) for t in fr.targets))
         dt = time.perf_counter() - t0
         self.timing["render"].append(dt)
         self.writer.write_layered_view(camera, layers, (Exposure("frame", tuple(names), bg.window, vseed + 1),), vt,
@@ -236,7 +236,7 @@ class _Sequence:
         """A finished frame of an earlier run: kept, and its backgrounds known to the frames that share them."""
         self.writer.keep_frame(frame)
         if self.seq.views == "target-windows":
-            key = json.dumps([_target_doc(t, self.rr.T_world_rig) for t in (fr.background_targets or fr.targets)],
+            key = json.dumps([_target_dict(t, self.rr.T_world_rig) for t in (fr.background_targets or fr.targets)],
                              sort_keys=True)
             for v in frame.views:
                 self.backgrounds.setdefault(key, {}).setdefault(v.camera, v.layer("background"))

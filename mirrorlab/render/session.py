@@ -23,7 +23,7 @@ from ..scene.realise import RealRig
 from ..scene.scene import Scene, load_scene
 from ..serialize import dataclass_to_dict
 
-__all__ = ["check_rig", "RenderRequest", "view_seed"]
+__all__ = ["check_rig", "RenderOptions", "RenderRequest", "view_seed"]
 
 
 def check_rig(rr: RealRig):
@@ -84,7 +84,7 @@ def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform
     sensor and render settings; not file names, so a redo from the dataset's own ``scene.json``
     matches."""
     from ..scene.scene import LIT_RENDER_FIELDS
-    from .scene_dict import mirror_bsdf
+    from .scene_dict import mirror_bsdf_dict
     from ..scene.sensor import NOISE_MODEL
 
     d = _without_new_defaults(scene.to_dict())
@@ -115,7 +115,7 @@ def _config(scene: Scene, rr: RealRig, scale: float, spp: int, seed: int, deform
     bayer = {c.name: c.bayer for c in scene.rig.cameras if c.bayer is not None}
     if bayer:
         cfg["bayer"] = bayer
-    rough = {n: b for n, m in rr.mirrors.items() if (b := mirror_bsdf(rr, n))["type"] != "conductor"}
+    rough = {n: b for n, m in rr.mirrors.items() if (b := mirror_bsdf_dict(rr, n))["type"] != "conductor"}
     if rough:
         # rough chrome changed the images of deformed mirrors: a folder rendered before (smooth
         # mirrors, same scene and spec) must not be resumed with these
@@ -179,6 +179,30 @@ def view_seed(seed: int, frame: int, camera: str) -> int:
 
 
 @dataclass(frozen=True)
+class RenderOptions:
+    """What ``render dataset`` is asked for, before the scene's defaults: ``pairs`` (frames), ``scale``
+    (resolution factor), ``spp``, ``seed`` (board poses and renders), ``deform_seed``, ``deform`` and ``assembly``
+    (the seeded errors on or off), ``variant`` (Mitsuba's), ``maps`` (depth/region maps) and ``placement`` (a named
+    board placement of the scene).  None: the scene's value."""
+
+    pairs: int | None = None
+    scale: float = 1.0
+    spp: int | None = None
+    seed: int | None = None
+    deform_seed: int | None = None
+    deform: bool | None = None
+    assembly: bool | None = None
+    variant: str | None = None
+    maps: bool | None = None
+    placement: str | None = None
+
+    @classmethod
+    def of(cls, options: "RenderOptions | None" = None, **asked: Any) -> "RenderOptions":
+        """``options`` (None: nothing asked) with the fields named in ``asked`` replaced (another name: TypeError)."""
+        return replace(options if options is not None else cls(), **asked)
+
+
+@dataclass(frozen=True)
 class RenderRequest:
     """What ``render dataset`` was asked for, with every default resolved from the scene."""
 
@@ -195,17 +219,18 @@ class RenderRequest:
     variant: str | None = None
 
     @classmethod
-    def resolve(cls, scene: str | Path | Scene, out: str | Path, pairs: int | None = None, scale: float = 1.0,
-                spp: int | None = None, seed: int | None = None, deform_seed: int | None = None,
-                deform: bool | None = None, assembly: bool | None = None, variant: str | None = None,
-                maps: bool | None = None, placement: str | None = None) -> "RenderRequest":
+    def resolve(cls, scene: str | Path | Scene, out: str | Path, options: RenderOptions | None = None,
+                **asked: Any) -> "RenderRequest":
+        """The request for ``options`` (:class:`RenderOptions`; or its fields given by name in ``asked``)."""
         from .scene_dict import valid_spp
 
-        sc = load_scene(scene).with_placement(placement)
-        if maps is not None and bool(maps) != sc.render.maps:
-            sc = replace(sc, render=replace(sc.render, maps=bool(maps)))
-        if scale <= 0:
+        o = RenderOptions.of(options, **asked)
+        sc = load_scene(scene).with_placement(o.placement)
+        if o.maps is not None and bool(o.maps) != sc.render.maps:
+            sc = replace(sc, render=replace(sc.render, maps=bool(o.maps)))
+        if o.scale <= 0:
             raise InputError("must be > 0", field="--scale")
+        pairs = o.pairs
         seq = sc.world.sequence
         if seq is not None:
             # an experiment's sequence renders every one of its frames, no maps (its views are windows)
@@ -218,11 +243,11 @@ class RenderRequest:
         if pairs < 1:
             raise InputError("must be >= 1", field="--pairs")
         # spp (and --spp) of the scene's lighting: spp / feature_spp self-lit, lit_spp / lit_feature_spp lit
-        return cls(sc, Path(out), pairs, float(scale),
-                   valid_spp(sc.render.frame_spp if spp is None else int(spp), sc.render.active_sampler),
-                   valid_spp(sc.render.window_spp, sc.render.active_sampler), sc.seed if seed is None else int(seed), deform_seed,
-                   sc.deformation.enabled if deform is None else bool(deform),
-                   sc.assembly.enabled if assembly is None else bool(assembly), variant)
+        return cls(sc, Path(out), pairs, float(o.scale),
+                   valid_spp(sc.render.frame_spp if o.spp is None else int(o.spp), sc.render.active_sampler),
+                   valid_spp(sc.render.window_spp, sc.render.active_sampler), sc.seed if o.seed is None else int(o.seed),
+                   o.deform_seed, sc.deformation.enabled if o.deform is None else bool(o.deform),
+                   sc.assembly.enabled if o.assembly is None else bool(o.assembly), o.variant)
 
     @property
     def settings(self) -> Settings:

@@ -9,6 +9,7 @@ is blocked by anything in the scene.  Otherwise it is ``None`` with a reason.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -17,11 +18,27 @@ from ..dataset.format import REGION_CODES
 from ..frames import apply_T, invert_T
 from ..geometry.projection import project_points
 
-__all__ = ["REGION_CODES", "corner_truth", "led_truth", "board_outline_px", "view_maps"]
+__all__ = ["REGION_CODES", "CornerTruth", "corner_truth", "led_truth", "board_outline_px", "view_maps"]
 
 
-def corner_truth(rr, renderer, camera: str, spec, T_world_board: np.ndarray, image_margin_px: float = 3.0) -> dict[str, Any]:
-    """Ground-truth pixels of all board corners in ``camera`` (row-major; NaN where not visible)."""
+@dataclass(frozen=True, eq=False)
+class CornerTruth:
+    """The ground truth of a board's ``N`` corners (row-major) in one camera: ``px`` ``(N, 2)`` pixels (NaN where
+    not visible), ``visible`` ``(N,)``, ``reason`` ``(N,)`` why a corner is not visible (``""`` where it is),
+    ``X_world`` ``(N, 3)`` the corners and ``P_world`` ``(N, 3)`` their reflection points on the mirror (mm, world;
+    NaN where no reflection point was found), and the board's pose ``T_world_board``."""
+
+    px: np.ndarray
+    visible: np.ndarray
+    reason: np.ndarray
+    X_world: np.ndarray
+    P_world: np.ndarray
+    T_world_board: np.ndarray
+
+
+def corner_truth(rr, renderer, camera: str, spec, T_world_board: np.ndarray, *,
+                 image_margin_px: float = 3.0) -> CornerTruth:
+    """Ground-truth pixels of all board corners in ``camera`` (see the module on visibility)."""
     cam = rr.cameras[camera]
     mir = rr.mirrors[cam.mirror]
     K = cam.intrinsics
@@ -57,8 +74,7 @@ def corner_truth(rr, renderer, camera: str, spec, T_world_board: np.ndarray, ima
         reason[todo] = r
     visible = reason == ""
     px = np.where(visible[:, None], px, np.nan)
-    return {"px": px, "visible": visible, "reason": reason, "X_world": X_world, "P_world": P_world,
-            "T_world_board": np.asarray(T_world_board, float)}
+    return CornerTruth(px, visible, reason, X_world, P_world, np.asarray(T_world_board, float))
 
 
 def led_truth(rr, renderer, camera: str, image_margin_px: float = 2.0) -> list[dict[str, Any]]:
@@ -99,7 +115,7 @@ def led_truth(rr, renderer, camera: str, image_margin_px: float = 2.0) -> list[d
     return out
 
 
-def board_outline_px(rr, camera: str, spec, T_world_board: np.ndarray, per_edge: int = 16) -> np.ndarray:
+def board_outline_px(rr, camera: str, spec, T_world_board: np.ndarray, *, per_edge: int = 16) -> np.ndarray:
     """Pixels ``(M, 2)`` of points along the board's outer edge (margin included) seen through the
     stereo part of the mirror; NaN where a point has no image there."""
     cam = rr.cameras[camera]

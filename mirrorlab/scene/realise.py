@@ -15,11 +15,12 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..cache import JSON, Codec, cached, code_identity
 from ..deform.assembly import AssemblyErrors
 from ..design.mirror import MirrorDesign
 from ..design.presets import load_design
 from ..errors import InputError
-from ..geometry.lens import ThinLens
+from ..geometry.lens import FocusChoice, ThinLens
 from ..geometry.rig import RigModel, T_mirror_cam
 from ..surfaces.base import Surface
 from ..surfaces.design import DesignSurface
@@ -140,7 +141,7 @@ class RealRig:
         }
 
 
-def realise(scene: Scene, scale: float = 1.0, deform: bool | None = None, assembly: bool | None = None,
+def realise(scene: Scene, scale: float = 1.0, *, deform: bool | None = None, assembly: bool | None = None,
             deform_seed: int | None = None) -> RealRig:
     """Build the as-built rig of ``scene``.  ``deform``/``assembly`` default to the scene's settings;
     ``deform_seed`` overrides the deformation seed (assembly errors keep their own seed)."""
@@ -205,26 +206,25 @@ def band_distances_mm(scene: Scene) -> tuple[float, ...]:
 
 
 def _nominal_focus_choice(scene: Scene, cm, f_number: float, design: MirrorDesign, T_world_mirror_nom: np.ndarray,
-                          T_world_cam_nom: np.ndarray, n_grid: int = 400):
+                          T_world_cam_nom: np.ndarray, n_grid: int = 400) -> FocusChoice:
     """:class:`~mirrorlab.geometry.lens.FocusChoice` of camera ``cm`` through the nominal ``design`` at
     the nominal poses, full-resolution intrinsics (see :func:`focus_choice`); ``n_grid``: the search's
-    coarse grid (400 for the renders; the design metrics use a coarser one)."""
+    coarse grid (400 for the renders; the design metrics use a coarser one).  The same camera on the same design at
+    the same relative pose (two identical sensors) gives the same choice: searched once, then read back from the
+    cache (:mod:`mirrorlab.cache`, the floats exactly)."""
     import math
 
     from ..frames import invert_T
     from ..geometry.lens import band_points, default_focus
 
-    import json
-
     T = T_mirror_cam(T_world_mirror_nom, T_world_cam_nom)
     up = invert_T(T_world_mirror_nom)[:3, :3] @ scene.rig.T_world_rig[:3, 2]
-    # the same camera on the same design at the same relative pose (two identical sensors) gives the
-    # same choice: solved once per process
-    key = json.dumps([design.to_dict(), cm.intrinsics().to_dict(), np.round(T, 12).tolist(), np.round(up, 12).tolist(),
-                      list(scene.stereo.panorama_elevation_deg), list(band_distances_mm(scene)), cm.focal_mm, f_number,
-                      n_grid],
-                     sort_keys=True, default=str)
-    if key not in _FOCUS_CACHE:
+    inputs = {"design": design.to_dict(), "intrinsics": cm.intrinsics().to_dict(),
+              "T_mirror_cam": np.round(T, 12).tolist(), "up": np.round(up, 12).tolist(), "elevation_deg": list(scene.stereo.panorama_elevation_deg),
+              "distances_mm": list(band_distances_mm(scene)), "focal_mm": cm.focal_mm, "f_number": f_number,
+              "n_grid": n_grid}
+
+    def search() -> FocusChoice:
         surf = DesignSurface.of(design)
         r = (design.profile.stereo_inner_radius, design.profile.outer_radius)
         el = tuple(math.radians(v) for v in scene.stereo.panorama_elevation_deg)
@@ -232,17 +232,23 @@ def _nominal_focus_choice(scene: Scene, cm, f_number: float, design: MirrorDesig
             X = band_points(surf, T, r, band_distances_mm(scene), elevation_rad=el, up_mirror=up)
         except ValueError:   # a design that does not image the scene's band (a sweep's variant): its whole stereo part
             X = band_points(surf, T, r, band_distances_mm(scene), up_mirror=up)
-        _FOCUS_CACHE[key] = default_focus(surf, cm.intrinsics(), T, X, r, ThinLens.unfocused(cm.focal_mm, f_number),
-                                          n_grid=n_grid)
-        while len(_FOCUS_CACHE) > 256:
-            try:
-                _FOCUS_CACHE.pop(next(iter(_FOCUS_CACHE)), None)
-            except (StopIteration, RuntimeError):   # emptied or changed by another thread meanwhile
-                break
-    return _FOCUS_CACHE[key]
+        return default_focus(surf, cm.intrinsics(), T, X, r, ThinLens.unfocused(cm.focal_mm, f_number), n_grid=n_grid)
+
+    return cached("focus-choice", inputs, search, code=code_identity(__name__, libraries=("numpy", "scipy")),
+                  codec=_FOCUS_CODEC)
 
 
-_FOCUS_CACHE: dict[str, Any] = {}
+def _focus_bytes(c: FocusChoice) -> bytes:
+    return JSON.encode([c.focus_distance_mm, c.worst_blur_px, c.median_blur_px, list(c.in_focus_range_mm)])
+
+
+def _focus_of(data: bytes) -> FocusChoice:
+    s, worst, median, (lo, hi) = JSON.decode(data)
+    return FocusChoice(float(s), float(worst), float(median), (float(lo), float(hi)))
+
+
+#: a :class:`~mirrorlab.geometry.lens.FocusChoice` as JSON (its floats exactly, NaN kept) and back
+_FOCUS_CODEC = Codec(_focus_bytes, _focus_of)
 
 
 def _rounded_focus(choice) -> float:

@@ -208,7 +208,7 @@ def vertex_distance_mm(rr: RealRig) -> float | None:
     return float(np.linalg.norm(ms[0].T_world_mirror_nominal[:3, 3] - ms[1].T_world_mirror_nominal[:3, 3]))
 
 
-def check_rig_geometry(rr: RealRig, sights: dict[str, CameraSight] | None = None, n_az: int = 72,
+def check_rig_geometry(rr: RealRig, sights: dict[str, CameraSight] | None = None, *, n_az: int = 72,
                        n_r: int = 160, legacy_baseline: bool = False) -> RigCheck:
     """The geometric check of ``rr`` (its poses as given for the rays, nominal poses for the solids).
     ``legacy_baseline``: a declared baseline equal to the vertex-to-vertex distance (a scene written before the

@@ -218,7 +218,7 @@ def legs_blocked(occ: tuple[Occluder, ...], camera: str, mirror: str, C: np.ndar
     return bi, bo, to
 
 
-def camera_sight(rr: RealRig, camera: str, n_az: int = 72, n_r: int = 160, occ: tuple[Occluder, ...] | None = None,
+def camera_sight(rr: RealRig, camera: str, *, n_az: int = 72, n_r: int = 160, occ: tuple[Occluder, ...] | None = None,
                  surface=None, far_mm: float = 1e5) -> CameraSight:
     """Rays of ``camera`` on ``n_az`` image radii from its mirror's centre pixel, ``n_r`` pixels each
     (those inside the image), through ``surface`` (default: the mirror's design surface, fast; the

@@ -105,7 +105,7 @@ class BoardSpec:
         return np.array([[x0, y0, 0.0], [x1, y0, 0.0], [x1, y1, 0.0], [x0, y1, 0.0]])
 
 
-def board_pose_facing(spec: BoardSpec, centre_world: np.ndarray, towards_world: np.ndarray,
+def board_pose_facing(spec: BoardSpec, centre_world: np.ndarray, towards_world: np.ndarray, *,
                       yaw: float = 0.0, pitch: float = 0.0, roll: float = 0.0) -> np.ndarray:
     """``T_world_board`` with the board centre at ``centre_world`` and its face towards ``towards_world``
     (a point), then turned by ``yaw`` (about world z), ``pitch`` (about the board's x) and ``roll``
@@ -239,7 +239,7 @@ class BoardPlacement:
         c = T_world_rig[:3, :3] @ c_rig + T_world_rig[:3, 3]
         axis_pt = T_world_rig[:3, :3] @ np.array([0.0, 0.0, c_rig[2]]) + T_world_rig[:3, 3]
         yaw, pitch, roll = (math.radians(rng.uniform(-v, v)) for v in (self.yaw_deg, self.pitch_deg, self.roll_deg))
-        return board_pose_facing(spec, c, axis_pt, yaw, pitch, roll)
+        return board_pose_facing(spec, c, axis_pt, yaw=yaw, pitch=pitch, roll=roll)
 
 
 @dataclass(frozen=True)
