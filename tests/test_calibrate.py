@@ -158,8 +158,8 @@ def test_recovers_a_known_perturbation_from_noise_free_corners(rigs, model):
     # noise-free data end at the rounding floor, not on a stopping test that rounding noise decides
     assert "rounding floor" in res.reason, res.reason
     if model == "hyperbola:4":   # a weak-roll model: the rolls held, then freed (see solve_model)
-        assert [s["stage"] for s in res.stages] == ["boards", "hyperbola:1", "hyperbola:4 (rolls held)", "hyperbola:4"]
-        assert res.result.iterations == sum(s["iterations"] for s in res.stages[2:])
+        assert [s.stage for s in res.stages] == ["boards", "hyperbola:1", "hyperbola:4 (rolls held)", "hyperbola:4"]
+        assert res.result.iterations == sum(s.iterations for s in res.stages[2:])
     r = res.result
     assert r.rms_px < 1e-7 and not r.rejected
     for s_fit, s_true in zip(r.state.surfaces, truth.surfaces):

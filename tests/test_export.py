@@ -45,7 +45,7 @@ def test_omnidir_export_reads_back_with_opencv_and_reprojects(central):
 
     d, st = central
     rep, = export_calibration(d / "calib.json", "omnidir", d / "omni.yaml")
-    assert rep.residual["infinity"]["rms_px"] < 0.02 and rep.noncentrality_mm["rms_mm"] < 1e-6
+    assert rep.residual["infinity"].rms_px < 0.02 and rep.noncentrality_mm["rms_mm"] < 1e-6
     K, xi, Dd, size, T = read_omnidir(d / "omni.yaml")
     assert size == (W, H) and np.linalg.det(T[:3, :3]) == pytest.approx(-1.0)
     # the viewpoint of a central hyperbola is its inner focus: 2c in front of the pinhole
@@ -70,7 +70,7 @@ def test_kalibr_camchain_holds_the_same_model(central):
     X = _far_points_in_model(rays, cam["T_cam_model_mm"])
     e = np.linalg.norm(mei_project(X, fu, fv, pu, pv, 0.0, xi, cam["distortion_coeffs"]) - rays.px, axis=1)
     assert np.sqrt(np.mean(e ** 2)) < 0.05
-    assert ka.residual["infinity"]["rms_px"] == pytest.approx(om.residual["infinity"]["rms_px"], rel=1e-6)
+    assert ka.residual["infinity"].rms_px == pytest.approx(om.residual["infinity"].rms_px, rel=1e-6)
 
 
 def test_ocamcalib_file_reads_back_to_its_reported_residual(central):
@@ -82,12 +82,12 @@ def test_ocamcalib_file_reads_back_to_its_reported_residual(central):
     rep, = export_calibration(d / "calib.json", "ocamcalib", d / "calib_results.txt")
     m = read_ocamcalib(d / "calib_results.txt")
     assert m.ss[0] < 0 and m.ss[1] == 0.0 and (m.height, m.width) == (H, W)
-    assert rep.residual["infinity"]["rms_px"] < 0.5
+    assert rep.residual["infinity"].rms_px < 0.5
     step = rep.document["sample_step_px"]
     rays, _ = camera_rays(st, 0, _grid(W, H, step))
     Ti = np.linalg.inv(np.asarray(rep.document["T_cam_model"]))
     e = np.linalg.norm(ocam_world2cam(m, rays.direction @ Ti[:3, :3].T) - rays.px, axis=1)
-    assert np.sqrt(np.mean(e ** 2)) == pytest.approx(rep.residual["infinity"]["rms_px"], rel=1e-6)
+    assert np.sqrt(np.mean(e ** 2)) == pytest.approx(rep.residual["infinity"].rms_px, rel=1e-6)
     # the centre is where the mirror's axis is seen (the principal point for this untilted camera), (row, col)
     assert abs(m.xc_row - (H / 2 + 2.0)) < 0.5 and abs(m.yc_col - (W / 2 - 3.0)) < 0.5
 
@@ -125,7 +125,7 @@ def test_rig_export_writes_every_camera(tmp_path):
     reps = export_calibration(tmp_path / "calib.json", "omnidir", tmp_path / "o.yaml")
     assert [r.camera for r in reps] == list(rig.camera_names)
     for r in reps:
-        assert (tmp_path / f"o.{r.camera}.yaml").exists() and np.isfinite(r.residual["infinity"]["rms_px"])
+        assert (tmp_path / f"o.{r.camera}.yaml").exists() and np.isfinite(r.residual["infinity"].rms_px)
     export_calibration(tmp_path / "calib.json", "kalibr", tmp_path / "chain.yaml")
     ch = read_kalibr(tmp_path / "chain.yaml")
     T = np.array(ch["cam1"]["T_cn_cnm1"])
@@ -186,7 +186,7 @@ def test_export_of_a_real_style_calibration_uses_the_corners_band_and_the_rim(tm
     assert r.converged
     rep, = export_calibration(tmp_path / "c.json", "omnidir", tmp_path / "o.yaml")
     assert "inside the rim" in rep.document["fitted_over"] and "corners' radii" in rep.document["fitted_over"]
-    assert rep.residual["infinity"]["rms_px"] < 0.3
+    assert rep.residual["infinity"].rms_px < 0.3
     assert rep.n_pixels < rep.document["whole_mirror_region"]["n_pixels"]
     doc = json.loads((tmp_path / "c.json").read_text())
     doc["converged"] = False

@@ -60,7 +60,7 @@ def test_predicted_sigmas_match_a_monte_carlo_of_resolves(rigs):
         st = r.state
         SIG.append(parameter_covariance(st, r.T_ref_board, o, lay, 0.0, prior).sigma_px)
         G = align_gauge(st, T_true_ref, truth.surfaces, samples)
-        se = surface_errors(st, T_true_ref, truth.surfaces, G, bands, 20, 72)
+        se = surface_errors(st, T_true_ref, truth.surfaces, G, bands, n_r=20, n_phi=72)
         H.append([(se[m]["rms_um"], se[m]["piston_um"], se[m]["shape_rms_um"], se[m]["normal_rms_mrad"]) for m in range(2)])
         keys, X = triangulate_corners(st, obs_t, obs_t.px + g.normal(0, SIGMA, obs_t.px.shape))
         assert np.array_equal(keys, both)
@@ -81,10 +81,10 @@ def test_predicted_sigmas_match_a_monte_carlo_of_resolves(rigs):
         assert 0.55 < rms(H[:, m, 1]) / p["piston_sigma_um"] < 1.5
         assert 0.8 < rms(H[:, m, 2]) / p["shape_rms_um"] < 1.25
         assert 0.8 < rms(H[:, m, 3]) / p["normal_rms_mrad"] < 1.25
-    assert 0.8 < rms(np.array(TR)) / tu["noise"]["rms_mm"] < 1.25
+    assert 0.8 < rms(np.array(TR)) / tu.rms_mm["noise"] < 1.25
     # the test board fit: the calibration's error through each board's own pose plus the new noise
     rp = reprojection_uncertainty(truth, cov, Tt, obs_t, board.mean(0), sigma_px=SIGMA)
-    assert rp["noise"]["rms_px"] > rp["pixel_noise_rms_px"] > 0.9 * SIGMA * np.sqrt(2) * np.sqrt(1 - 6 / 70)
+    assert rp.rms_px["noise"] > rp.pixel_noise_rms_px > 0.9 * SIGMA * np.sqrt(2) * np.sqrt(1 - 6 / 70)
 
 
 def test_a_prior_only_adds_information(rigs):
@@ -99,19 +99,20 @@ def test_a_prior_only_adds_information(rigs):
 
 
 def test_planner_predicts_in_seconds_and_says_what_the_protocol_gives():
-    from mirrorlab.calibrate.plan import plan_calibration
+    from mirrorlab.calibrate.plan import PlanSettings, plan_calibration
 
-    r = plan_calibration("jud2014-compact", boards=8, test_boards=6, model="hyperbola:1", prior="bayes")
+    r = plan_calibration("jud2014-compact", PlanSettings(boards=8, test_boards=6, model="hyperbola:1", prior="bayes"))
     assert r.seconds < 30
     d = r.to_dict()
     assert d["schema"] == "mirrorlab.plan/1" and d["detector_noise_px"] == pytest.approx(0.062)
     h = r.headline()
-    assert 0 < h["test_reprojection_rms_predicted_px"] < 1.0 and h["triangulation_rms_predicted_mm"] > 0
-    assert all(h[f"{n}.piston_predicted_um"] <= h[f"{n}.height_rms_predicted_um"] * 1.0001 for n in ("top", "bottom"))
+    assert d["headline"] == h.to_dict() and d["headline"]["top.height_rms_predicted_um"] == h.mirrors["top"].height_rms_um
+    assert 0 < h.test_reprojection_rms_predicted_px < 1.0 and h.triangulation_rms_predicted_mm > 0
+    assert all(h.mirrors[n].piston_sigma_um <= h.mirrors[n].height_rms_um * 1.0001 for n in ("top", "bottom"))
     # more boards of the same protocol never predict a worse calibration
-    r2 = plan_calibration("jud2014-compact", boards=24, test_boards=6, model="hyperbola:1", prior="bayes")
+    r2 = plan_calibration("jud2014-compact", PlanSettings(boards=24, test_boards=6, model="hyperbola:1", prior="bayes"))
     for n in ("top", "bottom"):
-        assert r2.headline()[f"{n}.height_rms_predicted_um"] < h[f"{n}.height_rms_predicted_um"]
+        assert r2.headline().mirrors[n].height_rms_um < h.mirrors[n].height_rms_um
     dr = r.prediction["depth_against_range"]
     assert [row["range_mm"] for row in dr] == sorted(row["range_mm"] for row in dr)
     s = [row["total"]["depth_sigma_mm"] for row in dr if "total" in row]
@@ -134,7 +135,7 @@ def test_bayes_weighted_prior_gives_the_posterior_covariance(rigs):
     prior = PosePrior(truth.T_ref_mirror, truth.T_ref_cam, *pb)
     cov = parameter_covariance(truth, Tb, obs, lay, 0.0, prior, sigma_px=noise, prior_spread=noise)
     # the posterior, written out: (J_o^T J_o / s^2 + J_p^T J_p / s^2 ...) in tolerance units, boards marginalised
-    ev = evaluate(truth, Tb, obs, lay, None, 0.0, None)
+    ev = evaluate(truth, Tb, obs, lay)
     Jo = ev.J.toarray()[np.repeat(ev.valid, 2)]
     _r, Jp = _prior_rows(truth, PosePrior(truth.T_ref_mirror, truth.T_ref_cam, *ps), {(b.kind, b.index): b for b in lay.blocks}, lay.n)
     post = np.linalg.inv(Jo.T @ Jo / noise ** 2 + Jp.T @ Jp)[:lay.n_shared, :lay.n_shared]
@@ -187,7 +188,7 @@ def test_a_noise_per_board_enters_as_the_sandwich_of_an_unweighted_solve(rigs):
     """A constant per-observation noise is the scalar one; noisier boards add their share, exactly
     A^-1 J^T diag(s^2) J A^-1 (the solve weights every corner alike); and the planner takes a band's
     measured noise for the boards drawn in it."""
-    from mirrorlab.calibrate.plan import band_noise, plan_calibration
+    from mirrorlab.calibrate.plan import PlanSettings, band_noise, plan_calibration
     from mirrorlab.calibrate.problem import evaluate
 
     _nominal, _hyp, truth, Tb, obs, board = _problem(rigs, "hyperbola:1", n_boards=6)
@@ -198,7 +199,7 @@ def test_a_noise_per_board_enters_as_the_sandwich_of_an_unweighted_solve(rigs):
     assert np.allclose(same.noise, one.noise, rtol=1e-6, atol=1e-9 * np.abs(one.noise).max()) and same.sigma_px == pytest.approx(0.1)
     s = np.where(obs.frame < 3, 0.3, 0.1)
     het = parameter_covariance(truth, Tb, obs, lay, 0.0, None, obs_sigma_px=s)
-    ev = evaluate(truth, Tb, obs, lay, None, 0.0, None)
+    ev = evaluate(truth, Tb, obs, lay)
     keep = np.repeat(ev.valid, 2)
     J = ev.J.toarray()[keep]
     Ai = np.linalg.inv(J.T @ J)[:, :lay.n_shared]
@@ -213,8 +214,8 @@ def test_a_noise_per_board_enters_as_the_sandwich_of_an_unweighted_solve(rigs):
     f = band_noise(pl, 9, 0.062)
     assert f is not None and [f[k] for k in range(3)] == [pl.bands[pl.band_index(k)].detector_noise_px for k in range(3)]
     assert band_noise(sc.with_placement("jud2014").world.placement, 9, 0.062) is None
-    p = plan_calibration("jud2014-compact", boards=6, test_boards=3, model="hyperbola:1")
-    q = plan_calibration("jud2014-compact", boards=6, test_boards=3, model="hyperbola:1", noise_px=0.062)
+    p = plan_calibration("jud2014-compact", PlanSettings(boards=6, test_boards=3, model="hyperbola:1"))
+    q = plan_calibration("jud2014-compact", PlanSettings(boards=6, test_boards=3, model="hyperbola:1", noise_px=0.062))
     assert p.prediction["detector_noise"]["per_band"] and not q.prediction["detector_noise"]["per_band"]
     assert p.prediction["test_reprojection"]["noise"]["rms_px"] > q.prediction["test_reprojection"]["noise"]["rms_px"]
 

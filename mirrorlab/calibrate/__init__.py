@@ -3,8 +3,8 @@ datasets -> CALIB.json, real single-mirror cameras (see README "Calibration and 
 
 from .models import MODEL_HELP, ModelSpec, parse_model
 from .problem import Layout, Observations, PosePrior, RigState
-from .run import CalibrationResult, calibrate_observations
+from .run import CalibrationResult, FitSettings, StageRecord, calibrate_observations
 from .solver import SolveOptions, SolveResult, solve
 
 __all__ = ["MODEL_HELP", "ModelSpec", "parse_model", "Layout", "Observations", "PosePrior", "RigState",
-           "CalibrationResult", "calibrate_observations", "SolveOptions", "SolveResult", "solve"]
+           "CalibrationResult", "FitSettings", "StageRecord", "calibrate_observations", "SolveOptions", "SolveResult", "solve"]

@@ -195,6 +195,38 @@ class Calibration(DocumentResult):
     def corner_accounting(self) -> Mapping[str, Any]:
         return dict(self.document.get("corner_accounting", {}))
 
+    @property
+    def rim(self) -> Mapping[str, Any] | None:
+        """The mirror's rim in the images (``centre_px``, ``radius_px``, ...) where the calibration found one."""
+        return self.document.get("rim")
+
+    @property
+    def solver_converged(self) -> bool:
+        """The solver's own convergence (``converged`` is the solver's and the verdict's together)."""
+        return bool(self.document.get("solver_converged"))
+
+    def summary_lines(self) -> list[str]:
+        """What ``mirrorlab calibrate`` (a rig calibration: the fit, then the verdict) or ``mirrorlab
+        calibrate-single`` (one line) prints; a failed calibration: why.  Each first line ends with where the
+        calibration was written (when it was)."""
+        from .verdict import verdict_line
+
+        wrote = "" if self.path is None else f"; wrote {self.path}"
+        if not self.ok:
+            return [f"calibration failed: {self.reason}{wrote}"]
+        solved = "solver converged" if self.solver_converged else "solver NOT converged"
+        verdict = verdict_line(self.plausibility)
+        if self.kind == "single":
+            acc = self.corner_accounting
+            extra = (f"; of {acc['detected']} detected, {sum(acc['rejected'].values())} rejected and "
+                     f"{sum(acc['dropped_at_start'].values())} dropped at the start" if acc else "")
+            return [f"{self.model}: rms {self.rms_all_px:.4f} px over all {self.n_points_all} corners "
+                    f"({self.rms_px:.4f} px over {self.n_points} kept{extra}), {len(self.images_used)} images; "
+                    f"{solved}; {verdict}{wrote}"]
+        return [f"{self.model}: train reprojection rms {self.train_reprojection_rms_px:.4f} px over {self.n_points} "
+                f"corners, {self.n_rejected} rejected; {solved} ({self.reason}); solve {self.solve_s:.1f} s, "
+                f"detection {self.detection_s:.1f} s{wrote}", "verdict: " + verdict]
+
     # -- the rules every consumer shares -----------------------------------------------------------------
     def require_ok(self) -> RigModel:
         """The calibrated model; an :class:`InputError` when the calibration failed."""
@@ -270,7 +302,7 @@ class Calibration(DocumentResult):
         from .support import DEFAULT_MAX_GAP_DEG, corner_support
 
         return corner_support(self.corners(camera), self.require_ok(), camera, px,
-                              DEFAULT_MAX_GAP_DEG if max_gap_deg is None else max_gap_deg)
+                              max_gap_deg=DEFAULT_MAX_GAP_DEG if max_gap_deg is None else max_gap_deg)
 
     def covariance(self):
         """``(ParameterCovariance, None)``, or ``(None, reason)`` when there is none (written before the

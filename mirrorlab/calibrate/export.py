@@ -40,7 +40,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping, NamedTuple
 
 import numpy as np
 
@@ -51,7 +51,7 @@ from ..serialize import write_json_atomic
 from .calibration import Calibration
 
 __all__ = ["FORMATS", "camera_rays", "CameraRays", "fit_ocamcalib", "fit_mei", "OcamModel",
-           "MeiModel", "read_ocamcalib", "read_omnidir", "read_kalibr", "export_calibration", "ExportReport",
+           "MeiModel", "read_ocamcalib", "read_omnidir", "read_kalibr", "export_calibration", "ExportReport", "PixelErrors",
            "mei_project", "ocam_world2cam", "ocam_cam2world"]
 
 FORMATS = ("ocamcalib", "omnidir", "kalibr", "rays")
@@ -232,7 +232,7 @@ def ocam_world2cam(m: OcamModel, X: np.ndarray) -> np.ndarray:
     return np.stack([col, row], 1)
 
 
-def fit_ocamcalib(rays: CameraRays, width: int, height: int, order: int = 4, inv_order: int | None = None,
+def fit_ocamcalib(rays: CameraRays, width: int, height: int, *, order: int = 4, inv_order: int | None = None,
                   centre_px: tuple[float, float] | None = None) -> tuple[OcamModel, np.ndarray, np.ndarray]:
     """OCamCalib's model fitted to the rays' directions: centre, affine and rotation by least squares on the
     directions (the Taylor polynomial linear for each), then the inverse polynomial fitted to pixels (orders
@@ -294,10 +294,23 @@ def fit_ocamcalib(rays: CameraRays, width: int, height: int, order: int = 4, inv
 
 # -- residuals against the non-central model --------------------------------------------------------
 
+class PixelErrors(NamedTuple):
+    """Distances (px) between the central model's image of points on the calibrated rays and the rays' pixels:
+    RMS, 95th percentile and maximum."""
+
+    rms_px: float
+    p95_px: float
+    max_px: float
+
+    def to_dict(self) -> dict[str, float]:
+        return {"rms_px": self.rms_px, "p95_px": self.p95_px, "max_px": self.max_px}
+
+
 def _residuals(project, rays: CameraRays, R_full: np.ndarray, v: np.ndarray, distances=EVAL_DISTANCES_MM
-               ) -> dict[str, Any]:
-    """Pixel distances of the central model's image of each ray's points, at infinity and at ``distances``."""
-    out: dict[str, Any] = {}
+               ) -> dict[str, PixelErrors]:
+    """Pixel distances of the central model's image of each ray's points, at infinity (``"infinity"``) and at
+    ``distances`` (``"1000_mm"``, ...)."""
+    out: dict[str, PixelErrors] = {}
     for name, dist in [("infinity", None)] + [(f"{int(D)}_mm", D) for D in distances]:
         if dist is None:
             Xc = rays.direction
@@ -308,8 +321,7 @@ def _residuals(project, rays: CameraRays, R_full: np.ndarray, v: np.ndarray, dis
             t = -bq + np.sqrt(np.maximum(bq * bq - (w * w).sum(1) + dist * dist, 0.0))
             Xc = rays.origin_mm + t[:, None] * rays.direction - v
         e = np.linalg.norm(project(Xc @ R_full.T) - rays.px, axis=1)
-        out[name] = {"rms_px": float(np.sqrt(np.mean(e ** 2))), "p95_px": float(np.percentile(e, 95)),
-                     "max_px": float(e.max())}
+        out[name] = PixelErrors(float(np.sqrt(np.mean(e ** 2))), float(np.percentile(e, 95)), float(e.max()))
     return out
 
 
@@ -321,21 +333,23 @@ class ExportReport:
     camera: str
     files: tuple[str, ...]
     n_pixels: int
-    residual: Mapping[str, Any]
+    residual: Mapping[str, PixelErrors]
     noncentrality_mm: Mapping[str, float]
     document: Mapping[str, Any] = field(default_factory=dict, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         return {"format": self.format, "camera": self.camera, "files": list(self.files), "n_pixels": self.n_pixels,
-                "residual": dict(self.residual), "noncentrality_mm": dict(self.noncentrality_mm), **self.document}
+                "residual": {k: v.to_dict() for k, v in self.residual.items()},
+                "noncentrality_mm": dict(self.noncentrality_mm), **self.document}
 
     def line(self) -> str:
+        """What ``mirrorlab export`` prints for this camera."""
         if not self.residual:
             return f"{self.format} {self.camera}: exact per-pixel rays ({self.n_pixels} pixels) -> {', '.join(self.files)}"
         r = self.residual
         return (f"{self.format} {self.camera}: central fit against the non-central model over {self.n_pixels} pixels: "
-                f"rms {r['infinity']['rms_px']:.3f} px (max {r['infinity']['max_px']:.3f}) at infinity, "
-                + ", ".join(f"{r[k]['rms_px']:.3f} px at {k.replace('_mm', ' mm')}" for k in r if k != "infinity")
+                f"rms {r['infinity'].rms_px:.3f} px (max {r['infinity'].max_px:.3f}) at infinity, "
+                + ", ".join(f"{r[k].rms_px:.3f} px at {k.replace('_mm', ' mm')}" for k in r if k != "infinity")
                 + f"; rays pass {self.noncentrality_mm['rms_mm']:.3f} mm rms from one viewpoint"
                 + (f"; over the whole mirror region (extrapolated beyond the corners) "
                    f"{self.document['whole_mirror_region']['rms_px']:.3f} px rms, max "
@@ -389,7 +403,7 @@ def read_ocamcalib(path: str | Path) -> OcamModel:
     return OcamModel(ss, inv, xc, yc, c, d, e, h, w)
 
 
-def _write_omnidir(path: Path, m: MeiModel, T_cam_model: np.ndarray, report: Mapping[str, Any]) -> None:
+def _write_omnidir(path: Path, m: MeiModel, T_cam_model: np.ndarray, residual: Mapping[str, PixelErrors]) -> None:
     import cv2
 
     fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
@@ -401,7 +415,7 @@ def _write_omnidir(path: Path, m: MeiModel, T_cam_model: np.ndarray, report: Map
     fs.write("distortion_coefficients", np.array([m.D], float))
     fs.writeComment("T_cam_model: model frame -> camera frame (mm); rotation determinant -1 (a mirror image)")
     fs.write("T_cam_model", T_cam_model)
-    fs.write("fit_rms_px_at_infinity", float(report["infinity"]["rms_px"]))
+    fs.write("fit_rms_px_at_infinity", float(residual["infinity"].rms_px))
     fs.release()
 
 
@@ -477,21 +491,128 @@ def _camera_file(out: Path, name: str, several: bool) -> Path:
     return out.with_name(f"{out.stem}.{name}{out.suffix}") if several else out
 
 
-def export_calibration(calib: str | Path, fmt: str, out: str | Path, camera: str | None = None, step_px: float | None = None,
-                       accept_unconverged: bool = False) -> list[ExportReport]:
-    """Export ``calib`` (CALIB.json) as ``fmt`` to ``out``: one file per camera (``OUT.CAMERA.EXT`` when there
-    are several), one camchain for ``kalibr``; each with ``OUT.fit.json`` beside it (the reports).  A
-    calibration that is not converged (or is implausible) is refused unless ``accept_unconverged``."""
-    if fmt not in FORMATS:
-        raise InputError(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}", field="--format")
+def _exportable(calib: str | Path, accept_unconverged: bool) -> Calibration:
+    """The calibration at ``calib``; refused when it failed, or is not converged (or implausible) unless
+    ``accept_unconverged``."""
     cal = Calibration.load(calib)
-    rig = cal.require_ok()
-    rim = cal.document.get("rim")
+    cal.require_ok()
     if not cal.converged and not accept_unconverged:
         pl = cal.plausibility or {}
         raise InputError("the calibration is not converged or implausible (" + ("; ".join(pl.get("problems", []))
                          or cal.reason) + "); --accept-unconverged exports it anyway",
                          field="converged", source=str(calib))
+    return cal
+
+
+def _export_rays(rig: RigModel, c: int, name: str, f: Path, rim) -> ExportReport:
+    """``rays``: every pixel's exact ray (origin on the mirror, direction; camera frame, mm) to ``f`` (NPZ)."""
+    K = rig.intrinsics[c]
+    W, H = int(K.width), int(K.height)
+    px = _grid(W, H, 1.0)
+    rays, ok = camera_rays(rig, c, px, rim)
+    o = np.full((H * W, 3), np.nan, np.float32)
+    dd = np.full((H * W, 3), np.nan, np.float32)
+    o[ok], dd[ok] = rays.origin_mm, rays.direction
+    np.savez_compressed(f, origin_mm=o.reshape(H, W, 3), direction=dd.reshape(H, W, 3), valid=ok.reshape(H, W),
+                        T_ref_cam=rig.T_ref_cam[c], camera=name,
+                        frame="camera frame (x right, y down, z forward), mm; pixel (row v, column u) centre at "
+                              "(u, v) in OpenCV's convention; origin: the reflection point on the mirror")
+    return ExportReport("rays", name, (str(f),), int(ok.sum()), {}, viewpoint(rays)[1])
+
+
+class _Samples(NamedTuple):
+    """The pixels a central fit is made over: every sampled pixel with a ray (``every``), those within the
+    calibration corners' radii (``rays``; all when it keeps no corners), that band (px), the mirror axis's pixel
+    and the sample step (px)."""
+
+    every: CameraRays
+    rays: CameraRays
+    band: tuple[float, float] | None
+    axis_px: tuple[float, float]
+    step: float
+
+
+def _samples(cal: Calibration, rig: RigModel, c: int, rim, step_px: float | None) -> _Samples:
+    K = rig.intrinsics[c]
+    W, H = int(K.width), int(K.height)
+    step = step_px or max(1.0, round(min(W, H) / 120.0))
+    T_cm = np.linalg.inv(rig.T_mirror_cam(c))
+    axis_px = tuple(float(x) for x in K.project(T_cm[:3, 3][None])[0])     # the mirror's vertex, seen directly
+    every, _ = camera_rays(rig, c, _grid(W, H, step), rim)
+    band = _corner_band(cal, c, axis_px)
+    rho = np.hypot(every.px[:, 0] - axis_px[0], every.px[:, 1] - axis_px[1])
+    sel = np.ones(len(rho), bool) if band is None else (rho >= band[0]) & (rho <= band[1])
+    return _Samples(every, CameraRays(every.px[sel], every.origin_mm[sel], every.direction[sel]), band, axis_px, step)
+
+
+class _CentralFit(NamedTuple):
+    """A central model fitted to a camera's rays: the model, its projection of model-frame directions, the
+    camera -> model rotation (``R_full``), the viewpoint (camera frame, mm) and the model's fields for the report."""
+
+    model: Any
+    project: Callable[[np.ndarray], np.ndarray]
+    R_full: np.ndarray
+    viewpoint: np.ndarray
+    extra: dict[str, Any]
+
+
+def _fit_central(fmt: str, rays: CameraRays, W: int, H: int, axis_px: tuple[float, float]) -> _CentralFit:
+    if fmt == "ocamcalib":
+        m, R, v = fit_ocamcalib(rays, W, H, centre_px=axis_px)
+        Rf = R @ PERM_OCAM
+        return _CentralFit(m, lambda X: ocam_world2cam(m, X), Rf, v,
+                           {"T_cam_model": _T_cam_model(Rf, v).tolist(), "ss": list(m.ss),
+                            "centre_row_col_px": [m.xc_row, m.yc_col]})
+    m, R, v = fit_mei(rays, W, H, centre_px=axis_px)
+    Rf = R @ FLIP_MEI
+    return _CentralFit(m, lambda X: mei_project(X, m.fx, m.fy, m.cx, m.cy, m.s, m.xi, m.D), Rf, v,
+                       {"T_cam_model": _T_cam_model(Rf, v).tolist(), "K": m.K.tolist(), "xi": m.xi, "D": list(m.D)})
+
+
+def _export_central(cal: Calibration, fmt: str, name: str, f: Path, rim, step_px: float | None, kalibr: list,
+                    where: str) -> ExportReport:
+    """A central model of camera ``name`` fitted to its rays, written to ``f`` (``kalibr``: kept in ``kalibr`` for
+    the one camchain), with its residual against the calibrated model; ``where``: the calibration's file."""
+    rig = cal.rig
+    c = rig.camera_index(name)
+    K = rig.intrinsics[c]
+    W, H = int(K.width), int(K.height)
+    smp = _samples(cal, rig, c, rim, step_px)
+    rays = smp.rays
+    if len(rays.px) < 50:
+        raise InputError(f"camera {name!r}: only {len(rays.px)} sampled pixels see the modelled mirror",
+                         source=where)
+    _, nc = viewpoint(rays)
+    fit = _fit_central(fmt, rays, W, H, smp.axis_px)
+    resid = _residuals(fit.project, rays, fit.R_full, fit.viewpoint)
+    if fmt == "ocamcalib":
+        _write_ocam(f, fit.model)
+    elif fmt == "omnidir":
+        _write_omnidir(f, fit.model, _T_cam_model(fit.R_full, fit.viewpoint), resid)
+    else:
+        kalibr.append((name, fit.model, _T_cam_model(fit.R_full, fit.viewpoint), rig.T_ref_cam[c]))
+    band = smp.band
+    region = {"fitted_over": ("pixels whose rays meet the modelled mirror" + (" inside the rim" if rim else "")
+                              + ("" if band is None else f", {band[0]:.0f}-{band[1]:.0f} px from the mirror axis's "
+                                                         f"image (the calibration corners' radii)")),
+              "whole_mirror_region": {"n_pixels": len(smp.every.px),
+                                      **_residuals(fit.project, smp.every, fit.R_full, fit.viewpoint, ())["infinity"].to_dict()}}
+    return ExportReport(fmt, name, (str(f),), len(rays.px), resid, nc,
+                        {"sample_step_px": smp.step, "viewpoint_cam_mm": fit.viewpoint.tolist(), "axis_px": list(smp.axis_px),
+                         **region, **fit.extra})
+
+
+def export_calibration(calib: str | Path, fmt: str, out: str | Path, *, camera: str | None = None,
+                       step_px: float | None = None, accept_unconverged: bool = False) -> list[ExportReport]:
+    """Export ``calib`` (CALIB.json) as ``fmt`` to ``out``: one file per camera (``OUT.CAMERA.EXT`` when there
+    are several), one camchain for ``kalibr``; each with ``OUT.fit.json`` beside it (the reports).  ``camera``:
+    only that camera; ``step_px``: the central fits' sample step (default about 1/120 of the image's smaller
+    side).  A calibration that is not converged (or is implausible) is refused unless ``accept_unconverged``."""
+    if fmt not in FORMATS:
+        raise InputError(f"unknown format {fmt!r}; known: {', '.join(FORMATS)}", field="--format")
+    cal = _exportable(calib, accept_unconverged)
+    rig = cal.rig
+    rim = cal.rim
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     names = list(rig.camera_names)
@@ -502,64 +623,13 @@ def export_calibration(calib: str | Path, fmt: str, out: str | Path, camera: str
         names = [camera]
     several = len(names) > 1
     reports: list[ExportReport] = []
-    kalibr = []
+    kalibr: list = []
     for name in names:
-        c = rig.camera_index(name)
-        K = rig.intrinsics[c]
-        W, H = int(K.width), int(K.height)
         if fmt == "rays":
-            px = _grid(W, H, 1.0)
-            rays, ok = camera_rays(rig, c, px, rim)
-            f = _camera_file(out.with_suffix(".npz"), name, several)
-            o = np.full((H * W, 3), np.nan, np.float32)
-            dd = np.full((H * W, 3), np.nan, np.float32)
-            o[ok], dd[ok] = rays.origin_mm, rays.direction
-            np.savez_compressed(f, origin_mm=o.reshape(H, W, 3), direction=dd.reshape(H, W, 3), valid=ok.reshape(H, W),
-                                T_ref_cam=rig.T_ref_cam[c], camera=name,
-                                frame="camera frame (x right, y down, z forward), mm; pixel (row v, column u) centre at "
-                                      "(u, v) in OpenCV's convention; origin: the reflection point on the mirror")
-            reports.append(ExportReport(fmt, name, (str(f),), int(ok.sum()), {}, viewpoint(rays)[1]))
-            continue
-        step = step_px or max(1.0, round(min(W, H) / 120.0))
-        T_cm = np.linalg.inv(rig.T_mirror_cam(c))
-        axis_px = tuple(float(x) for x in K.project(T_cm[:3, 3][None])[0])     # the mirror's vertex, seen directly
-        every, _ = camera_rays(rig, c, _grid(W, H, step), rim)
-        band = _corner_band(cal, c, axis_px)
-        rho = np.hypot(every.px[:, 0] - axis_px[0], every.px[:, 1] - axis_px[1])
-        sel = np.ones(len(rho), bool) if band is None else (rho >= band[0]) & (rho <= band[1])
-        rays = CameraRays(every.px[sel], every.origin_mm[sel], every.direction[sel])
-        if len(rays.px) < 50:
-            raise InputError(f"camera {name!r}: only {len(rays.px)} sampled pixels see the modelled mirror",
-                             source=str(calib))
-        _, nc = viewpoint(rays)
-        if fmt == "ocamcalib":
-            m, R, v = fit_ocamcalib(rays, W, H, centre_px=axis_px)
-            Rf = R @ PERM_OCAM
-            proj = lambda X: ocam_world2cam(m, X)          # noqa: E731
-            resid = _residuals(proj, rays, Rf, v)
-            f = _camera_file(out, name, several)
-            _write_ocam(f, m)
-            extra = {"T_cam_model": _T_cam_model(Rf, v).tolist(), "ss": list(m.ss), "centre_row_col_px": [m.xc_row, m.yc_col]}
+            reports.append(_export_rays(rig, rig.camera_index(name), name, _camera_file(out.with_suffix(".npz"), name, several), rim))
         else:
-            m, R, v = fit_mei(rays, W, H, centre_px=axis_px)
-            Rf = R @ FLIP_MEI
-            proj = lambda X: mei_project(X, m.fx, m.fy, m.cx, m.cy, m.s, m.xi, m.D)          # noqa: E731
-            resid = _residuals(proj, rays, Rf, v)
-            T_cm = _T_cam_model(Rf, v)
-            extra = {"T_cam_model": T_cm.tolist(), "K": m.K.tolist(), "xi": m.xi, "D": list(m.D)}
-            if fmt == "omnidir":
-                f = _camera_file(out, name, several)
-                _write_omnidir(f, m, T_cm, resid)
-            else:
-                kalibr.append((name, m, T_cm, rig.T_ref_cam[c]))
-                f = out
-        region = {"fitted_over": ("pixels whose rays meet the modelled mirror" + (" inside the rim" if rim else "")
-                                  + ("" if band is None else f", {band[0]:.0f}-{band[1]:.0f} px from the mirror axis's "
-                                                             f"image (the calibration corners' radii)")),
-                  "whole_mirror_region": {"n_pixels": len(every.px), **_residuals(proj, every, Rf, v, ())["infinity"]}}
-        reports.append(ExportReport(fmt, name, (str(f),), len(rays.px), resid, nc,
-                                    {"sample_step_px": step, "viewpoint_cam_mm": v.tolist(), "axis_px": list(axis_px),
-                                     **region, **extra}))
+            f = out if fmt == "kalibr" else _camera_file(out, name, several)
+            reports.append(_export_central(cal, fmt, name, f, rim, step_px, kalibr, str(calib)))
     if fmt == "kalibr":
         _write_kalibr(out, kalibr)
     fit = out.with_name(out.stem + ".fit.json") if fmt != "rays" else out.with_suffix(".fit.json")

@@ -121,8 +121,8 @@ def _fit_linear(model: Surface, ref: Surface, r_range: tuple[float, float], n_r:
     return model.with_params(c)
 
 
-def initial_surface(spec: ModelSpec, ref: Surface, r_range: tuple[float, float], hyperbola: tuple[float, float, float] | None = None,
-                    base: Surface | None = None) -> Surface:
+def initial_surface(spec: ModelSpec, ref: Surface, r_range: tuple[float, float], *,
+                    hyperbola: tuple[float, float, float] | None = None, base: Surface | None = None) -> Surface:
     """The start surface of model ``spec``: the reference shape ``ref`` (usually the design) in that model.
 
     ``hyperbola = (a, b, r0)`` (mm) starts the hyperbola model exactly on a design's main part;

@@ -257,7 +257,7 @@ class Layout:
     board_centre: tuple[float, float, float] = (0.0, 0.0, 0.0)   # board-frame point boards turn about (mm)
 
     @classmethod
-    def build(cls, state: RigState, n_frames: int, surfaces: bool = True, rig: bool = True,
+    def build(cls, state: RigState, n_frames: int, *, surfaces: bool = True, rig: bool = True,
               intrinsics: dict[int, tuple[str, ...]] | None = None, boards: bool = True,
               fixed_surfaces: tuple[int, ...] = (), board_centre=(0.0, 0.0, 0.0),
               camera_fixed: dict[int, tuple[int, ...]] | None = None, hold_weak_rolls: bool = False) -> "Layout":
@@ -349,7 +349,164 @@ def _with_intrinsics(K: PinholeCamera, v: np.ndarray) -> PinholeCamera:
     return PinholeCamera(K.width, K.height, float(v[0]), float(v[1]), float(v[2]), float(v[3]), tuple(float(x) for x in v[4:9]))
 
 
-def evaluate(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: Layout | None,
+class _Triplets:
+    """The sparse Jacobian's entries as they are found: rows, columns and values (summed into CSR at the end)."""
+
+    def __init__(self) -> None:
+        self.rows: list[np.ndarray] = []
+        self.cols: list[np.ndarray] = []
+        self.vals: list[np.ndarray] = []
+
+    def put(self, idx: np.ndarray, block: Block | None, D: np.ndarray) -> None:
+        """``D`` ``(n, 2, full_size)``: derivatives of observations ``idx`` by ``block``'s full vector; its free
+        components are kept."""
+        if block is None:
+            return
+        D = D[:, :, list(block.mask)]
+        r = (2 * idx[:, None, None] + np.arange(2)[None, :, None]) * np.ones((1, 1, block.size), int)
+        c = block.start + np.arange(block.size)[None, None, :] * np.ones((len(idx), 2, 1), int)
+        self.rows.append(r.ravel())
+        self.cols.append(c.ravel())
+        self.vals.append(D.ravel())
+
+    def matrix(self, n_rows: int, n_cols: int) -> sp.csr_matrix:
+        if self.rows:
+            return sp.csr_matrix((np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
+                                 shape=(n_rows, n_cols))
+        return sp.csr_matrix((n_rows, n_cols))
+
+
+@dataclass(frozen=True, eq=False)
+class _CameraView:
+    """The corners ``sel`` seen by camera ``c`` through mirror ``m``: the mirror-frame transforms, the board poses
+    ``Tb`` ``(n, 4, 4)`` and corners ``xb`` ``(n, 3)`` (board frame), and the points ``X_m`` ``(n, 3)`` (mirror
+    frame)."""
+
+    c: int
+    m: int
+    sel: np.ndarray
+    T_m_ref: np.ndarray
+    T_m_c: np.ndarray
+    Tb: np.ndarray
+    xb: np.ndarray
+    X_m: np.ndarray
+
+
+def _camera_view(state: RigState, T_ref_board: np.ndarray, obs: Observations, c: int, sel: np.ndarray) -> _CameraView:
+    m = state.camera_mirror[c]
+    T_m_ref = invert_T(state.T_ref_mirror[m])
+    T_m_c = T_m_ref @ state.T_ref_cam[c]
+    Tb = T_ref_board[obs.frame[sel]]                                   # (n, 4, 4)
+    xb = obs.board_points[obs.corner[sel]]                             # (n, 3)
+    X_ref = np.einsum("nij,nj->ni", Tb[:, :3, :3], xb) + Tb[:, :3, 3]
+    X_m = X_ref @ T_m_ref[:3, :3].T + T_m_ref[:3, 3]
+    return _CameraView(c, m, sel, T_m_ref, T_m_c, Tb, xb, X_m)
+
+
+def _project_view(state: RigState, v: _CameraView, layout: Layout | None, blocks: dict, start_xy: np.ndarray | None):
+    """``(px, reflection, jacobian or None)`` of the view's corners: the forward projection alone without a
+    ``layout``, else with the Jacobian (compiled where it can be)."""
+    surf = state.surfaces[v.m]
+    K = state.intrinsics[v.c]
+    want_sb = (("surface", v.m) in blocks)
+    lo, hi = state.r_ranges[v.m]
+    # a cold start searches only where the model is backed by data: a spline deviation continues
+    # linearly past its grid, which can make a spurious shortest path there
+    slo, shi = (max(lo, surf.r_min), min(hi, surf.r_max)) if isinstance(surf, HeightField) else (lo, hi)
+    kw = {"search_range": (slo, shi) if shi > slo else (lo, hi)}
+    if start_xy is not None:
+        st = start_xy[v.sel]
+        if np.all(np.isfinite(st)):
+            kw["start_xy"] = st
+    span = hi - lo   # the models extend smoothly past the stereo region: a point the start model puts
+    r_ext = (max(0.0, lo - 0.15 * span), hi + 0.15 * span)  # just outside it must not flicker in and out
+    if layout is None:     # residuals only: the forward projection
+        px, refl = project_points(surf, K, v.T_m_c, v.X_m, r_ext, **kw)
+        return px, refl, None
+    if COMPILED and kernels.supports(surf):     # the numba Jacobian: the numpy one's result to ~1e-11 px
+        J = kernels.projection_jacobian(surf, K, v.T_m_c, v.X_m, r_ext, params=want_sb, **kw)
+    else:
+        J = project_points_jacobian(surf, K, v.T_m_c, v.X_m, r_ext,
+                                    param_derivatives=(lambda x, y, s=surf: surface_param_derivatives(s, x, y)) if want_sb else None,
+                                    **kw)
+    return J.px, J.reflection, J
+
+
+def _intrinsics_columns(K: PinholeCamera, p_cam: np.ndarray, mask: tuple[int, ...]) -> np.ndarray:
+    """``(n, 2, 9)``: d px / d intrinsics of points ``p_cam`` ``(n, 3)`` (camera frame) by central differences,
+    for the components in ``mask`` (the others zero)."""
+    v0 = _intrinsics_vector(K)
+    D = np.zeros((len(p_cam), 2, 9))
+    for i in mask:
+        h = 1e-6 * max(1.0, abs(v0[i]))
+        vp, vm = v0.copy(), v0.copy()
+        vp[i] += h
+        vm[i] -= h
+        D[:, :, i] = (_with_intrinsics(K, vp).project(p_cam) - _with_intrinsics(K, vm).project(p_cam)) / (2 * h)
+    return D
+
+
+def _view_jacobian(jac: _Triplets, state: RigState, obs: Observations, layout: Layout, blocks: dict,
+                   v: _CameraView, J, ok: np.ndarray) -> None:
+    """The Jacobian entries of the view's corners (zero where a corner has no reflection point ``ok``): its
+    mirror's surface and pose, its camera's pose and intrinsics, and each board."""
+    m, c, sel = v.m, v.c, v.sel
+    z = lambda D: np.where(ok[:, None, None], D, 0.0)  # noqa: E731
+    dP, dC, dW = z(J.d_point), z(J.d_centre), z(J.d_rotation)
+    R_m_c = v.T_m_c[:3, :3]
+    if ("surface", m) in blocks:
+        jac.put(sel, blocks[("surface", m)], z(J.d_params))
+    if ("mirror_pose", m) in blocks:
+        c_m = v.T_m_c[:3, 3]
+        d_w = dP @ skew(v.X_m) + dC @ skew(c_m)[None] - dW @ R_m_c.T[None]
+        d_t = -(dP + dC)
+        jac.put(sel, blocks[("mirror_pose", m)], np.concatenate([d_w, d_t], axis=2))
+    if ("camera_pose", c) in blocks:
+        c_ref = state.T_ref_cam[c][:3, 3]
+        R_ref_c = state.T_ref_cam[c][:3, :3]
+        A = dC @ v.T_m_ref[:3, :3][None]
+        d_w = A @ (-skew(c_ref))[None] + dW @ R_ref_c.T[None]
+        jac.put(sel, blocks[("camera_pose", c)], np.concatenate([d_w, A], axis=2))
+    if ("intrinsics", c) in blocks:
+        p_cam = (J.reflection.point - v.T_m_c[:3, 3]) @ R_m_c
+        jac.put(sel, blocks[("intrinsics", c)], z(_intrinsics_columns(state.intrinsics[c], p_cam,
+                                                                      blocks[("intrinsics", c)].mask)))
+    B = np.einsum("ij,njk->nik", v.T_m_ref[:3, :3], v.Tb[:, :3, :3])          # R_m_ref R_ref_b
+    A = dP @ B
+    d_w = A @ (-skew(v.xb - np.array(layout.board_centre)))
+    D_board = np.concatenate([d_w, A], axis=2)
+    fr = obs.frame[sel]
+    for f in np.unique(fr):
+        b = blocks.get(("board", int(f)))
+        if b is not None:
+            i = fr == f
+            jac.put(sel[i], b, D_board[i])
+
+
+def _smoothness_rows(state: RigState, reg_weight: float, layout: Layout | None, blocks: dict):
+    """``(residual, Jacobian or None)`` of the spline smoothness rows (:func:`.models.regularisation_rows`)."""
+    reg_r, reg_J = np.zeros(0), None
+    parts_r, parts_J = [], []
+    for m, s in enumerate(state.surfaces):
+        rr = regularisation_rows(s, reg_weight)
+        if rr is None:
+            continue
+        A, b0 = rr
+        parts_r.append(A @ s.params - b0)
+        if layout is not None:
+            blk = blocks.get(("surface", m))
+            if blk is not None:
+                Am = A[:, list(blk.mask)].tocoo()
+                parts_J.append(sp.csr_matrix((Am.data, (Am.row, blk.start + Am.col)), shape=(A.shape[0], layout.n)))
+            else:
+                parts_J.append(sp.csr_matrix((A.shape[0], layout.n)))
+    if parts_r:
+        reg_r = np.concatenate(parts_r)
+        reg_J = sp.vstack(parts_J, format="csr") if parts_J else None
+    return reg_r, reg_J
+
+
+def evaluate(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: Layout | None, *,
              start_xy: np.ndarray | None = None, reg_weight: float = 0.0, prior=None) -> Evaluation:
     """Residuals (and, with a ``layout``, the sparse Jacobian) at the current state.
 
@@ -364,123 +521,22 @@ def evaluate(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout
     valid = np.zeros(N, bool)
     new_start = np.full((N, 2), np.nan)
     blocks = {} if layout is None else {(b.kind, b.index): b for b in layout.blocks}
-    rows, cols, vals = [], [], []
-
-    def put(idx: np.ndarray, block: Block | None, D: np.ndarray) -> None:
-        # D: (n, 2, full_size) derivatives for observations idx; keep the free components
-        if block is None:
-            return
-        D = D[:, :, list(block.mask)]
-        r = (2 * idx[:, None, None] + np.arange(2)[None, :, None]) * np.ones((1, 1, block.size), int)
-        c = block.start + np.arange(block.size)[None, None, :] * np.ones((len(idx), 2, 1), int)
-        rows.append(r.ravel())
-        cols.append(c.ravel())
-        vals.append(D.ravel())
-
+    jac = _Triplets()
     for c in range(len(state.camera_names)):
-        m = state.camera_mirror[c]
         sel = np.nonzero(obs.camera == c)[0]
         if sel.size == 0:
             continue
-        surf = state.surfaces[m]
-        K = state.intrinsics[c]
-        T_m_ref = invert_T(state.T_ref_mirror[m])
-        T_m_c = T_m_ref @ state.T_ref_cam[c]
-        Tb = T_ref_board[obs.frame[sel]]                                   # (n, 4, 4)
-        xb = obs.board_points[obs.corner[sel]]                             # (n, 3)
-        X_ref = np.einsum("nij,nj->ni", Tb[:, :3, :3], xb) + Tb[:, :3, 3]
-        X_m = X_ref @ T_m_ref[:3, :3].T + T_m_ref[:3, 3]
-        want_sb = (("surface", m) in blocks)
-        lo, hi = state.r_ranges[m]
-        # a cold start searches only where the model is backed by data: a spline deviation continues
-        # linearly past its grid, which can make a spurious shortest path there
-        slo, shi = (max(lo, surf.r_min), min(hi, surf.r_max)) if isinstance(surf, HeightField) else (lo, hi)
-        kw = {"search_range": (slo, shi) if shi > slo else (lo, hi)}
-        if start_xy is not None:
-            st = start_xy[sel]
-            if np.all(np.isfinite(st)):
-                kw["start_xy"] = st
-        span = hi - lo   # the models extend smoothly past the stereo region: a point the start model puts
-        r_ext = (max(0.0, lo - 0.15 * span), hi + 0.15 * span)  # just outside it must not flicker in and out
-        if layout is None:     # residuals only: the forward projection
-            px, refl = project_points(surf, K, T_m_c, X_m, r_ext, **kw)
-        elif COMPILED and kernels.supports(surf):     # the numba Jacobian: the numpy one's result to ~1e-11 px
-            J = kernels.projection_jacobian(surf, K, T_m_c, X_m, r_ext, params=want_sb, **kw)
-            px, refl = J.px, J.reflection
-        else:
-            J = project_points_jacobian(surf, K, T_m_c, X_m, r_ext,
-                                        param_derivatives=(lambda x, y, s=surf: surface_param_derivatives(s, x, y)) if want_sb else None,
-                                        **kw)
-            px, refl = J.px, J.reflection
+        v = _camera_view(state, T_ref_board, obs, c, sel)
+        px, refl, J = _project_view(state, v, layout, blocks, start_xy)
         ok = refl.converged & np.all(np.isfinite(px), axis=1)
         valid[sel] = ok
         px_all[sel] = px
         res[sel] = np.where(ok[:, None], px - obs.px[sel], 0.0)
         new_start[sel] = refl.point[:, :2]
-        if layout is None:
-            continue
-        z = lambda D: np.where(ok[:, None, None], D, 0.0)  # noqa: E731
-        dP, dC, dW = z(J.d_point), z(J.d_centre), z(J.d_rotation)
-        R_m_c = T_m_c[:3, :3]
-        if ("surface", m) in blocks:
-            put(sel, blocks[("surface", m)], z(J.d_params))
-        if ("mirror_pose", m) in blocks:
-            c_m = T_m_c[:3, 3]
-            d_w = dP @ skew(X_m) + dC @ skew(c_m)[None] - dW @ R_m_c.T[None]
-            d_t = -(dP + dC)
-            put(sel, blocks[("mirror_pose", m)], np.concatenate([d_w, d_t], axis=2))
-        if ("camera_pose", c) in blocks:
-            c_ref = state.T_ref_cam[c][:3, 3]
-            R_ref_c = state.T_ref_cam[c][:3, :3]
-            A = dC @ T_m_ref[:3, :3][None]
-            d_w = A @ (-skew(c_ref))[None] + dW @ R_ref_c.T[None]
-            put(sel, blocks[("camera_pose", c)], np.concatenate([d_w, A], axis=2))
-        if ("intrinsics", c) in blocks:
-            p_cam = (J.reflection.point - T_m_c[:3, 3]) @ R_m_c
-            v0 = _intrinsics_vector(K)
-            D = np.zeros((sel.size, 2, 9))
-            for i in blocks[("intrinsics", c)].mask:
-                h = 1e-6 * max(1.0, abs(v0[i]))
-                vp, vm = v0.copy(), v0.copy()
-                vp[i] += h
-                vm[i] -= h
-                D[:, :, i] = (_with_intrinsics(K, vp).project(p_cam) - _with_intrinsics(K, vm).project(p_cam)) / (2 * h)
-            put(sel, blocks[("intrinsics", c)], z(D))
-        B = np.einsum("ij,njk->nik", T_m_ref[:3, :3], Tb[:, :3, :3])          # R_m_ref R_ref_b
-        A = dP @ B
-        d_w = A @ (-skew(xb - np.array(layout.board_centre)))
-        D_board = np.concatenate([d_w, A], axis=2)
-        fr = obs.frame[sel]
-        for f in np.unique(fr):
-            b = blocks.get(("board", int(f)))
-            if b is not None:
-                i = fr == f
-                put(sel[i], b, D_board[i])
-    Jm = None
-    if layout is not None:
-        if rows:
-            Jm = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(2 * N, layout.n))
-        else:
-            Jm = sp.csr_matrix((2 * N, layout.n))
-    reg_r, reg_J = np.zeros(0), None
-    if reg_weight > 0:
-        parts_r, parts_J = [], []
-        for m, s in enumerate(state.surfaces):
-            rr = regularisation_rows(s, reg_weight)
-            if rr is None:
-                continue
-            A, b0 = rr
-            parts_r.append(A @ s.params - b0)
-            if layout is not None:
-                blk = blocks.get(("surface", m))
-                if blk is not None:
-                    Am = A[:, list(blk.mask)].tocoo()
-                    parts_J.append(sp.csr_matrix((Am.data, (Am.row, blk.start + Am.col)), shape=(A.shape[0], layout.n)))
-                else:
-                    parts_J.append(sp.csr_matrix((A.shape[0], layout.n)))
-        if parts_r:
-            reg_r = np.concatenate(parts_r)
-            reg_J = sp.vstack(parts_J, format="csr") if parts_J else None
+        if layout is not None:
+            _view_jacobian(jac, state, obs, layout, blocks, v, J, ok)
+    Jm = None if layout is None else jac.matrix(2 * N, layout.n)
+    reg_r, reg_J = _smoothness_rows(state, reg_weight, layout, blocks) if reg_weight > 0 else (np.zeros(0), None)
     if prior is not None:
         pr, pJ = _any_prior_rows(state, prior, blocks, None if layout is None else layout.n)
         reg_r = np.concatenate([reg_r, pr])

@@ -29,7 +29,8 @@ from .problem import Layout, Observations, PosePrior, RigState
 from .setup import init_board_poses
 from .solver import SolveOptions, SolveResult, solve
 
-__all__ = ["CalibrationResult", "calibrate_observations", "model_state", "solve_model", "fit_boards_to_rig", "DEFAULT_REG"]
+__all__ = ["CalibrationResult", "FitSettings", "StageRecord", "calibrate_observations", "model_state", "solve_model",
+           "fit_boards_to_rig", "DEFAULT_REG"]
 
 #: spline smoothness weight (1/mm), see models.regularisation_rows: a 1 um kink per grid step
 #: costs as much as 0.02 px of reprojection error
@@ -38,11 +39,47 @@ __all__ = ["CalibrationResult", "calibrate_observations", "model_state", "solve_
 DEFAULT_REG = 2.0
 
 
+@dataclass(frozen=True)
+class StageRecord:
+    """One solve of the protocol (an entry of CALIB.json's ``stages``): its name, outcome, iterations, RMS over
+    the kept corners (px), how many corners it kept and rejected, and its time (s)."""
+
+    stage: str
+    converged: bool
+    reason: str
+    iterations: int
+    rms_px: float
+    n_obs: int
+    rejected: int
+    seconds: float
+
+    @classmethod
+    def of(cls, name: str, r: SolveResult) -> "StageRecord":
+        return cls(name, r.converged, r.reason, r.iterations, r.rms_px, int(r.obs.n), len(r.rejected), r.seconds)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"stage": self.stage, "converged": self.converged, "reason": self.reason, "iterations": self.iterations,
+                "rms_px": self.rms_px, "n_obs": self.n_obs, "rejected": self.rejected, "seconds": self.seconds}
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """How :func:`calibrate_observations` fits: the solver's ``options``, the spline smoothness weight
+    ``reg_weight`` (1/mm; spline models only), ``prior_sigma = (rad, mm)`` of the Gaussian prior holding the rig
+    poses near the start state's (the CAD rig, see :class:`.problem.PosePrior`; None: no prior) and the fewest
+    board poses with corners, ``min_frames``."""
+
+    options: SolveOptions = SolveOptions()
+    reg_weight: float = DEFAULT_REG
+    prior_sigma: tuple[float, float] | None = None
+    min_frames: int = 3
+
+
 @dataclass(eq=False)
 class CalibrationResult:
     model: str
     result: SolveResult | None
-    stages: list[dict[str, Any]] = field(default_factory=list)
+    stages: list[StageRecord] = field(default_factory=list)
     failed_frames: dict[str, str] = field(default_factory=dict)
     obs_all: Observations | None = None      # every detected corner, numbered as the boards were initialised
     converged: bool = False
@@ -54,14 +91,15 @@ class CalibrationResult:
         return None if self.result is None else self.result.state
 
 
-def model_state(state: RigState, spec: ModelSpec, refs: dict[int, Any] | None = None,
+def model_state(state: RigState, spec: ModelSpec, *, refs: dict[int, Any] | None = None,
                 hyperbolas: dict[int, tuple[float, float, float]] | None = None,
                 bases: dict[int, Any] | None = None) -> RigState:
     """``state`` with every mirror's surface replaced by the start surface of model ``spec``."""
     surfs = []
     for m, s in enumerate(state.surfaces):
         ref = (refs or {}).get(m, s)
-        surfs.append(initial_surface(spec, ref, state.r_ranges[m], (hyperbolas or {}).get(m), (bases or {}).get(m)))
+        surfs.append(initial_surface(spec, ref, state.r_ranges[m], hyperbola=(hyperbolas or {}).get(m),
+                                     base=(bases or {}).get(m)))
     return replace(state, surfaces=tuple(surfs))
 
 
@@ -84,14 +122,9 @@ def _spline_on_band(surf, r: SolveResult, m: int, margin: float = 0.25):
     return HeightField(np.zeros(surf.shape), lo, hi, surf.base)
 
 
-def _stage(name: str, r: SolveResult) -> dict[str, Any]:
-    return {"stage": name, "converged": r.converged, "reason": r.reason, "iterations": r.iterations,
-            "rms_px": r.rms_px, "n_obs": int(r.obs.n), "rejected": len(r.rejected), "seconds": r.seconds}
-
-
-def solve_model(state: RigState, T_ref_board: np.ndarray, obs: Observations, options: SolveOptions, name: str,
+def solve_model(state: RigState, T_ref_board: np.ndarray, obs: Observations, options: SolveOptions, name: str, *,
                 log: Callable[[str], None] | None = None, prior: PosePrior | None = None,
-                **layout_kw: Any) -> tuple[SolveResult, list[dict[str, Any]]]:
+                **layout_kw: Any) -> tuple[SolveResult, list[StageRecord]]:
     """One stage: solve ``state``'s models with every freedom the images observe.
 
     A model whose roll is ``"weak"`` (:func:`.models.roll_freedom`) starts (nearly) symmetric, where
@@ -105,14 +138,14 @@ def solve_model(state: RigState, T_ref_board: np.ndarray, obs: Observations, opt
     weak = any(roll_freedom(s) == "weak" for s in state.surfaces)
     lay = Layout.build(state, obs.n_frames, hold_weak_rolls=weak, **layout_kw)
     r = solve(state, T_ref_board, obs, lay, options, log=log, prior=prior)
-    stages = [_stage(f"{name} (rolls held)" if weak else name, r)]
+    stages = [StageRecord.of(f"{name} (rolls held)" if weak else name, r)]
     if not weak or not np.isfinite(r.rms_px):
         return r, stages
     if log:
         log(f"{name}: the mirror rolls freed")
     lay = Layout.build(r.state, r.obs.n_frames, **layout_kw)
     r2 = solve(r.state, r.T_ref_board, r.obs, lay, replace(options, outlier_rounds=0), log=log, prior=prior)
-    stages.append(_stage(name, r2))      # each stage record counts its own solve
+    stages.append(StageRecord.of(name, r2))      # each stage record counts its own solve
     if not np.isfinite(r2.rms_px):       # the free solve failed: keep the held one, and say so
         r.reason = f"{r.reason}; with the rolls freed: {r2.reason}"
         return r, stages
@@ -124,25 +157,7 @@ def solve_model(state: RigState, T_ref_board: np.ndarray, obs: Observations, opt
     return r2, stages
 
 
-def calibrate_observations(state0: RigState, obs: Observations, pattern: tuple[int, int], model: str | ModelSpec,
-                           hyperbolas: dict[int, tuple[float, float, float]] | None = None,
-                           intrinsics: dict[int, tuple[str, ...]] | None = None,
-                           options: SolveOptions | None = None, reg_weight: float = DEFAULT_REG,
-                           min_frames: int = 3, log: Callable[[str], None] | None = None,
-                           T_ref_board0: np.ndarray | None = None,
-                           prior_sigma: tuple[float, float] | None = None) -> CalibrationResult:
-    """Calibrate ``model`` from detected corners; ``state0`` holds the design (start) surfaces and poses.
-
-    ``hyperbolas``: per mirror ``(a, b, r0)`` of the design's main part (exact hyperbola start).
-    ``intrinsics``: per camera index, the intrinsic names to estimate (default: none, fixed).
-    ``prior_sigma = (rad, mm)``: a Gaussian prior holding the rig poses near ``state0``'s (the CAD
-    rig) with the assembly tolerance (see :class:`.problem.PosePrior`); None: no prior.
-    Never raises on a calibration that fails: the result says why.
-    """
-    t0 = time.perf_counter()
-    spec = parse_model(model) if isinstance(model, str) else model
-    opt = options or SolveOptions()
-    say = log or (lambda m: None)
+def _check_corners(obs: Observations, min_frames: int) -> None:
     if obs.n == 0:
         raise InputError("no corners were detected in any image", field="corners")
     n_frames_used = len(set(obs.frame.tolist()))
@@ -151,6 +166,58 @@ def calibrate_observations(state0: RigState, obs: Observations, pattern: tuple[i
                          field="corners")
     if not np.all(np.isfinite(obs.px)):
         raise InputError("corner pixels contain NaN or infinite values", field="corners")
+
+
+def _symmetric_stages(out: CalibrationResult, state: RigState, Tb: np.ndarray, obs: Observations, final: bool,
+                      settings: FitSettings, intrinsics, prior: PosePrior | None, say) -> SolveResult:
+    """Stages 1 and 2 (see the module): the board poses alone, then ``hyperbola:1`` mirrors, rig and boards;
+    converged to the end when it is the ``final`` model, else only as far as a start needs."""
+    opt = settings.options
+    centre = obs.board_points.mean(0)
+    stage_opt = replace(opt, outlier_rounds=0, max_iter=8)
+    say("stage 1: board poses at the design")
+    lay = Layout.build(state, obs.n_frames, surfaces=False, rig=False, board_centre=centre)
+    r = solve(state, Tb, obs, lay, stage_opt, log=say)
+    out.stages.append(StageRecord.of("boards", r))
+    say("stage 2: hyperbola:1 mirrors, rig and boards")
+    lay = Layout.build(state, obs.n_frames, intrinsics=intrinsics, board_centre=centre)
+    # as a start for a richer model the symmetric fit need not be converged to the last digit: its
+    # (a, b, camera distance) valley is long and flat and costs hundreds of iterations to crawl along
+    r = solve(r.state, r.T_ref_board, obs, lay, replace(opt, reg_weight=0.0) if final else
+              replace(opt, reg_weight=0.0, outlier_rounds=0, max_iter=40), log=say, prior=prior)
+    out.stages.append(StageRecord.of("hyperbola:1", r))
+    return r
+
+
+def _richer_start(r: SolveResult, spec: ModelSpec) -> RigState:
+    """The start of model ``spec`` from the fitted ``hyperbola:1`` ``r``: a zero spline deviation on the fitted
+    surfaces (its grid on the radii the corners use), or the model fitted to them."""
+    fitted = {m: s for m, s in enumerate(r.state.surfaces)}
+    hyp = {m: (s.a[0], s.b[0], s.r0) for m, s in fitted.items()}
+    if spec.kind == "spline":
+        st = model_state(r.state, spec, bases=fitted)
+        return replace(st, surfaces=tuple(_spline_on_band(s, r, m) for m, s in enumerate(st.surfaces)))
+    return model_state(r.state, spec, refs=fitted, hyperbolas=hyp)
+
+
+def calibrate_observations(state0: RigState, obs: Observations, pattern: tuple[int, int], model: str | ModelSpec, *,
+                           hyperbolas: dict[int, tuple[float, float, float]] | None = None,
+                           intrinsics: dict[int, tuple[str, ...]] | None = None,
+                           settings: FitSettings = FitSettings(), T_ref_board0: np.ndarray | None = None,
+                           log: Callable[[str], None] | None = None) -> CalibrationResult:
+    """Calibrate ``model`` from detected corners; ``state0`` holds the design (start) surfaces and poses.
+
+    ``hyperbolas``: per mirror ``(a, b, r0)`` of the design's main part (exact hyperbola start).
+    ``intrinsics``: per camera index, the intrinsic names to estimate (default: none, fixed).
+    ``settings``: the solver options, smoothness weight, pose prior (held near ``state0``'s poses) and the
+    fewest board poses (:class:`FitSettings`).  ``T_ref_board0``: start board poses (default: initialised
+    from the corners).  Never raises on a calibration that fails: the result says why.
+    """
+    t0 = time.perf_counter()
+    spec = parse_model(model) if isinstance(model, str) else model
+    say = log or (lambda m: None)
+    min_frames = settings.min_frames
+    _check_corners(obs, min_frames)
     out = CalibrationResult(spec.name, None)
     # coarse to fine: every model starts from a fitted rotationally symmetric hyperbola (hyperbola:1),
     # which has few parameters, converges from the CAD start and leaves fewer local minima to the
@@ -169,33 +236,16 @@ def calibrate_observations(state0: RigState, obs: Observations, pattern: tuple[i
         out.reason = f"only {len(set(obs.frame.tolist()))} board poses could be initialised (need {min_frames})"
         out.seconds = time.perf_counter() - t0
         return out
-    centre = obs.board_points.mean(0)
-    prior = (PosePrior(state0.T_ref_mirror, state0.T_ref_cam, float(prior_sigma[0]), float(prior_sigma[1]))
-             if prior_sigma is not None else None)
-    stage_opt = replace(opt, outlier_rounds=0, max_iter=8)
-    say("stage 1: board poses at the design")
-    lay = Layout.build(state, obs.n_frames, surfaces=False, rig=False, board_centre=centre)
-    r = solve(state, Tb, obs, lay, stage_opt, log=say)
-    out.stages.append(_stage("boards", r))
+    ps = settings.prior_sigma
+    prior = PosePrior(state0.T_ref_mirror, state0.T_ref_cam, float(ps[0]), float(ps[1])) if ps is not None else None
     final_base = spec == base_spec
-    say(f"stage 2: {base_spec.name} mirrors, rig and boards")
-    lay = Layout.build(state, obs.n_frames, intrinsics=intrinsics, board_centre=centre)
-    # as a start for a richer model the symmetric fit need not be converged to the last digit: its
-    # (a, b, camera distance) valley is long and flat and costs hundreds of iterations to crawl along
-    r = solve(r.state, r.T_ref_board, obs, lay, replace(opt, reg_weight=0.0) if final_base else
-              replace(opt, reg_weight=0.0, outlier_rounds=0, max_iter=40), log=say, prior=prior)
-    out.stages.append(_stage(base_spec.name, r))
+    r = _symmetric_stages(out, state, Tb, obs, final_base, settings, intrinsics, prior, say)
     if not final_base:
-        fitted = {m: s for m, s in enumerate(r.state.surfaces)}
-        hyp = {m: (s.a[0], s.b[0], s.r0) for m, s in fitted.items()}
-        if spec.kind == "spline":
-            st = model_state(r.state, spec, bases=fitted)
-            st = replace(st, surfaces=tuple(_spline_on_band(s, r, m) for m, s in enumerate(st.surfaces)))
-        else:
-            st = model_state(r.state, spec, refs=fitted, hyperbolas=hyp)
+        st = _richer_start(r, spec)
         say(f"stage 3: {spec.name} from the fitted {base_spec.name}")
-        r, stages = solve_model(st, r.T_ref_board, obs, replace(opt, reg_weight=reg_weight if spec.kind == "spline" else 0.0),
-                                spec.name, log=say, prior=prior, intrinsics=intrinsics, board_centre=centre)
+        opt = replace(settings.options, reg_weight=settings.reg_weight if spec.kind == "spline" else 0.0)
+        r, stages = solve_model(st, r.T_ref_board, obs, opt, spec.name, log=say, prior=prior, intrinsics=intrinsics,
+                                board_centre=obs.board_points.mean(0))
         out.stages += stages
     out.result = r
     out.converged = bool(r.converged)

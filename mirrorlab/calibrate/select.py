@@ -24,7 +24,7 @@ import numpy as np
 from ..errors import InputError
 from .models import parse_model
 from .problem import Observations, RigState
-from .run import DEFAULT_REG, CalibrationResult, calibrate_observations, fit_boards_to_rig
+from .run import CalibrationResult, FitSettings, calibrate_observations, fit_boards_to_rig
 
 __all__ = ["DEFAULT_CANDIDATES", "CandidateScore", "ModelChoice", "choose_model", "frames_subset", "parse_candidates"]
 
@@ -116,7 +116,7 @@ def _predicted_px(res: CalibrationResult, state0: RigState, reg_weight: float, p
     except (np.linalg.LinAlgError, ValueError):
         return None
     rp = reprojection_uncertainty(r.state, cov, r.T_ref_board, r.obs, r.obs.board_points.mean(0))
-    return rp.get("total", rp.get("noise", {})).get("rms_px")
+    return rp.rms_px.get("total", rp.rms_px.get("noise"))
 
 
 def _joined(why: str, more: str) -> str:
@@ -124,16 +124,16 @@ def _joined(why: str, more: str) -> str:
     return f"{why}; {more}" if why else more
 
 
-def choose_model(state0: RigState, obs: Observations, pattern: tuple[int, int], candidates=DEFAULT_CANDIDATES,
+def choose_model(state0: RigState, obs: Observations, pattern: tuple[int, int], candidates=DEFAULT_CANDIDATES, *,
                  folds: int = 3, hyperbolas: dict[int, tuple[float, float, float]] | None = None,
-                 reg_weight: float = DEFAULT_REG, prior_sigma: tuple[float, float] | None = None,
-                 prior_spread: float = 1.0, options=None,
+                 settings: FitSettings = FitSettings(), prior_spread: float = 1.0,
                  echo: Callable[[str], None] | None = None) -> tuple[ModelChoice, dict[str, CalibrationResult]]:
     """Cross-validate ``candidates`` (model names) on ``obs`` and pick one (see the module's rule).
 
     Returns the choice and every candidate's calibration on all boards (by model name), so the chosen
-    one need not be solved again.  ``prior_sigma`` / ``prior_spread``: the pose prior as
-    :func:`.run.calibrate_observations` takes it and its as-built spread in its units (uncertainty)."""
+    one need not be solved again.  ``settings``: how each candidate is fitted (:class:`.run.FitSettings`, its
+    pose prior among them); ``prior_spread``: the as-built spread of the rig about that prior in its units
+    (uncertainty)."""
     say = echo or (lambda m: None)
     frames = np.unique(obs.frame)
     if folds < 2:
@@ -146,14 +146,14 @@ def choose_model(state0: RigState, obs: Observations, pattern: tuple[int, int], 
     for name in candidates:
         spec = parse_model(name)
         t0 = time.perf_counter()
-        reg = reg_weight if spec.kind == "spline" else 0.0
+        reg = settings.reg_weight if spec.kind == "spline" else 0.0
         fold_rms: list[float | None] = []
         sq, cnt, ok, why = 0.0, 0, True, ""
         for k in range(folds):
             test_f = np.array([f for f in frames if fold_of[int(f)] == k])
             train_f = np.array([f for f in frames if fold_of[int(f)] != k])
             res = calibrate_observations(state0, frames_subset(obs, train_f), pattern, spec, hyperbolas=hyperbolas,
-                                         options=options, reg_weight=reg_weight, prior_sigma=prior_sigma)
+                                         settings=settings)
             if res.result is None or not np.isfinite(res.result.rms_px):
                 fold_rms.append(None)
                 ok, why = False, _joined(why, f"fold {k + 1}: {res.reason or 'no result'}")
@@ -170,14 +170,13 @@ def choose_model(state0: RigState, obs: Observations, pattern: tuple[int, int], 
                 cnt += int(e_all.size)
             say(f"  {name}, fold {k + 1}/{folds}: train {res.result.rms_px:.4f} px, held-out {rms_all:.4f} px "
                 f"({len(test_f)} boards)")
-        res = calibrate_observations(state0, obs, pattern, spec, hyperbolas=hyperbolas, options=options,
-                                     reg_weight=reg_weight, prior_sigma=prior_sigma)
+        res = calibrate_observations(state0, obs, pattern, spec, hyperbolas=hyperbolas, settings=settings)
         full[name] = res
         pred = n_par = train = None
         if res.result is not None and np.isfinite(res.result.rms_px) and res.result.layout is not None:
             train = float(res.result.rms_px)
             n_par = int(res.result.layout.n_shared)
-            pred = _predicted_px(res, state0, reg, prior_sigma, prior_spread)
+            pred = _predicted_px(res, state0, reg, settings.prior_sigma, prior_spread)
         else:
             ok, why = False, _joined(why, f"all boards: {res.reason or 'no result'}")
         if ok and not res.converged:     # the model that is chosen is the one fitted here: it must converge

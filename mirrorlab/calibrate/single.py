@@ -50,9 +50,9 @@ Images without a detected board contribute no corners; ``per_image`` gives each 
 from __future__ import annotations
 
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Mapping, NamedTuple
 
 import numpy as np
 
@@ -64,14 +64,15 @@ from .calibration import SINGLE_SCHEMA, Calibration
 from ..surfaces.hyperbolas import InterpolatedHyperbolas
 from .models import parse_model
 from .problem import Layout, Observations, RigState
+from .run import CalibrationResult, StageRecord
 from .setup import init_board_poses
-from .solver import NO_REFLECTION_REASON, SolveOptions, solve
+from .solver import NO_REFLECTION_REASON, SolveOptions, SolveResult, solve
 from .synthetic import board_grid
-from .verdict import MAX_RMS_PX, Verdict, solve_checks, verdict_line
+from .verdict import MAX_RMS_PX, Verdict, solve_checks
 
 MIN_USED_FRACTION = 0.8      # of the detected corners (dropped at the start included) the fit must keep
 
-__all__ = ["calibrate_single", "single_summary", "load_corners_npz", "detect_images"]
+__all__ = ["calibrate_single", "single_summary", "load_corners_npz", "detect_images", "CornerAccounting"]
 
 N_FULL_STARTS = 3            # the best starts (distinct focal lengths) that get a full hyperbola:1 solve
 F_GRID = tuple(0.8 * 1.25 ** k for k in range(10))      # focal length / rim radius: 0.8 .. 6 (tan of 51 .. 9.5 deg)
@@ -134,40 +135,115 @@ def _start_state(W: int, H: int, f: float, ecc: float, D: float, cx: float, cy: 
     return RigState(("mirror",), (surf,), ((0.0, r_max),), (np.eye(4),), ("camera",), (0,), (K,), (T,))
 
 
-def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm: float, model: str, out: str | Path,
-                     corners: str | Path | None = None, distance_mm: float = 100.0, workers: int = 2,
-                     echo: Callable[[str], None] | None = None, max_rms_px: float | None = None) -> Calibration:
-    """Calibrate one real mirror camera from the board images in ``images_dir`` (or the corners file
-    ``corners``); writes ``out`` (its :class:`~.calibration.Calibration`) and returns the result -- a
-    failed one too, with its reason.  ``max_rms_px``: the verdict's RMS limit (None: MAX_RMS_PX)."""
-    t0 = time.perf_counter()
-    say = echo or (lambda m: None)
-    spec = parse_model(model)
-    images_dir = Path(images_dir)
-    if not images_dir.is_dir():
-        raise InputError("not a folder", source=str(images_dir))
-    cols, rows = pattern
-    per_image: list[dict[str, Any]] = []
-    if corners is not None:
-        names, cxy, bxy = load_corners_npz(corners)
+class _Inputs(NamedTuple):
+    """What :func:`calibrate_single` was asked (for the document and its redo command)."""
+
+    images_dir: Path
+    pattern: tuple[int, int]
+    square_mm: float
+    corners: str | Path | None
+    distance_mm: float
+    max_rms_px: float | None
+    out: str | Path
+
+
+@dataclass(eq=False)
+class _Candidate:
+    """A start that fits: focal length (px), eccentricity ``a/b``, its state, board-only solve, the observations
+    it passed on (board numbering fixed), the frames it could not initialise, its score (px) and its row of
+    ``start_search.candidates`` (written to as the search goes on)."""
+
+    f: float
+    ecc: float
+    state: RigState
+    result: SolveResult
+    obs_start: Observations
+    failed: dict[int, str]
+    score_px: float
+    record: dict[str, Any]
+
+
+@dataclass(frozen=True, eq=False)
+class _StartSearch:
+    """:func:`_start_search`: the candidates ranked (the best per focal length, best first), the score's cap
+    (px), a function ``(f, ecc) -> candidate or None`` that makes one more, and the ``start_search`` record."""
+
+    ranked: list[_Candidate]
+    cap_px: float
+    make: Callable[[float, float], _Candidate | None]
+    record: dict[str, Any]
+
+
+@dataclass(frozen=True, eq=False)
+class _Try:
+    """A full ``hyperbola:1`` solve from a start: the start, the result, its stage records, the prior maker of
+    its focal length (:func:`_prior_maker`) and its score on all the corners (px; inf when it failed)."""
+
+    cand: _Candidate
+    result: SolveResult
+    stages: list[StageRecord]
+    prior_of: Callable
+    score_px: float
+
+
+class _SingleFit(NamedTuple):
+    """:func:`_solve_single`: the calibration, the symmetric fit a richer model is judged against
+    (``(name, result)``; None) and the camera hold it was fitted with (None without a reference)."""
+
+    res: CalibrationResult
+    reference: tuple[str, SolveResult] | None
+    camera_hold: dict[str, float] | None
+
+
+@dataclass(frozen=True)
+class CornerAccounting:
+    """Where the detected corners went (see the module): ``detected = kept + rejected + dropped_at_start``, the
+    last two counted by reason; the images without a board; ``n_points_all`` and the corners the fitted model
+    does not map.  :meth:`to_dict` is CALIB.json's ``corner_accounting``."""
+
+    detected: int
+    kept: int
+    rejected: Mapping[str, int]
+    dropped_at_start: Mapping[str, int]
+    images_without_board: int
+    n_points_all: int
+    not_mapped_by_the_fitted_model: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"detected": self.detected, "kept": self.kept, "rejected": dict(self.rejected),
+                "dropped_at_start": dict(self.dropped_at_start), "images_without_board": self.images_without_board,
+                "n_points_all": self.n_points_all, "not_mapped_by_the_fitted_model": self.not_mapped_by_the_fitted_model,
+                "definition": "detected = kept + rejected + dropped_at_start (corners of the images with a detected "
+                              "board); n_points_all = the detected corners of the images with a board pose that the "
+                              "fitted model maps onto the image (kept, and rejected or dropped ones that still have a "
+                              "reflection point), so n_points_all >= n_points (kept)"}
+
+    def line(self) -> str:
+        return (f"corners: {self.detected} detected = {self.kept} kept + {sum(self.rejected.values())} rejected "
+                f"+ {sum(self.dropped_at_start.values())} dropped at the start")
+
+
+def _detections(inp: _Inputs, workers: int) -> tuple[list[str], list[dict[str, Any]], np.ndarray, bool]:
+    """``(image names, detections, board points (mm), whether the board numbering is to be fixed)``: from the
+    corners file, or detected in the folder's images."""
+    cols, rows = inp.pattern
+    if inp.corners is not None:
+        names, cxy, bxy = load_corners_npz(inp.corners)
         board = np.column_stack([bxy, np.zeros(len(bxy))])
         dets = [{"found": bool(np.all(np.isfinite(c))), "corners_px": c, "method": "file",
                  "reason": None if np.all(np.isfinite(c)) else "NaN corners in the corners file"} for c in cxy]
-        numbering = False
-    else:
-        files = sorted(p for p in images_dir.iterdir() if is_image_file(p))
-        names = [p.name for p in files]
-        if not files:
-            raise InputError(f"no images ({', '.join(e[1:] for e in IMAGE_EXTENSIONS)}; any case) in the folder",
-                             source=str(images_dir))
-        board = board_grid(cols, rows, square_mm)
-        dets = detect_images(files, (cols, rows), workers)
-        numbering = True
-    first = images_dir / names[0]
-    try:
-        H, W = read_image(first).shape[:2]
-    except InputError as e:
-        raise InputError("cannot read the first image (for the image size)", source=str(first)) from e
+        return names, dets, board, False
+    files = sorted(p for p in inp.images_dir.iterdir() if is_image_file(p))
+    if not files:
+        raise InputError(f"no images ({', '.join(e[1:] for e in IMAGE_EXTENSIONS)}; any case) in the folder",
+                         source=str(inp.images_dir))
+    return [p.name for p in files], detect_images(files, (cols, rows), workers), board_grid(cols, rows, inp.square_mm), True
+
+
+def _observations(names: list[str], dets: list[dict[str, Any]], board: np.ndarray
+                  ) -> tuple[Observations, list[dict[str, Any]]]:
+    """The detected corners as observations of one camera, and CALIB.json's ``per_image`` rows."""
+    per_image: list[dict[str, Any]] = []
     F, K_, P = [], [], []
     labels = []
     for n, dt in zip(names, dets):
@@ -185,119 +261,174 @@ def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm
         raise InputError(f"boards found in {len(labels)} image(s); at least 3 are needed", field="corners")
     obs = Observations(np.concatenate(F), np.zeros(sum(len(p) for p in P), int), np.concatenate(K_), np.concatenate(P),
                        board, tuple(labels))
+    return obs, per_image
+
+
+def _focal_search(search: _StartSearch, obs: Observations, rim, size: tuple[int, int], D: float, say) -> _Try:
+    """The full ``hyperbola:1`` solve from the best few starts; the best on all the corners wins; its focal
+    length is then refined (full solves at ``f *`` / F_REFINE, walking downhill, and at the parabola's vertex in
+    log f).  Returns the best try."""
+    tries: list[_Try] = []
+
+    def full(cand: _Candidate) -> _Try:
+        prior = _prior_maker(rim, size, D, cand.f)
+        s0 = cand.state.surfaces[0]
+        rb = _solve_stage(cand.state, cand.result.obs, cand.result.T_ref_board, parse_model("hyperbola:1"),
+                          {0: (s0.a[0], s0.b[0], 0.0)}, prior, say)
+        sc = _score(rb[0].state, rb[0].T_ref_board, cand.obs_start, obs.n, search.cap_px) if np.isfinite(rb[0].rms_px) else np.inf
+        t = _Try(cand, rb[0], rb[1], prior, sc)
+        tries.append(t)
+        cand.record["hyperbola1_score_px"] = None if not np.isfinite(sc) else float(sc)
+        say(f"  start f {cand.f:.0f} px, a/b {cand.ecc}: hyperbola:1 {sc:.3f} px on all {obs.n} corners")
+        return t
+
+    for cand in search.ranked[:N_FULL_STARTS]:
+        full(cand)
+    top = min(tries, key=lambda t: t.score_px)
+    if np.isfinite(top.score_px):
+        _refine_focal(top, search, full)
+    return min(tries, key=lambda t: t.score_px)
+
+
+def _refine_focal(top: _Try, search: _StartSearch, full: Callable[[_Candidate], _Try]) -> None:
+    """Full solves (``full``) at ``top``'s focal length times F_REFINE ** k: walking downhill in steps of one (at
+    most F_WALK), then at the vertex of the parabola through the lowest and its two neighbours."""
+    f0, e0 = top.cand.f, top.cand.ecc
+    pts: dict[float, float] = {0.0: top.score_px}
+
+    def at(k: float) -> float:
+        if k not in pts:
+            c = search.make(f0 * F_REFINE ** k, e0)
+            pts[k] = full(c).score_px if c is not None else np.inf
+        return pts[k]
+
+    step = -1.0 if at(-1.0) < at(1.0) else 1.0
+    k = 0.0
+    while abs(k + step) <= F_WALK and at(k + step) < at(k):
+        k += step
+    at(k - 1.0), at(k + 1.0)
+    ym, y0, yp = pts[k - 1.0], pts[k], pts[k + 1.0]
+    curv = ym - 2 * y0 + yp
+    if np.isfinite(curv) and curv > 0:
+        x = float(np.clip(0.5 * (ym - yp) / curv, -0.5, 0.5))
+        if abs(x) > 0.05:
+            at(k + x)
+
+
+def _no_start(inp: _Inputs, obs: Observations, per_image, rim, rim_why: str, search: _StartSearch) -> Calibration:
+    """The calibration written when no central start fits the detected boards."""
+    v = Verdict()
+    v.check("solver_converged", False, True, False, "no central start fits the detected boards")
+    doc = {"schema": SINGLE_SCHEMA, "converged": False, "solver_converged": False,
+           "reason": "no central start fits the detected boards", "per_image": per_image, "rim": rim,
+           "rim_reason": rim_why, "start_search": search.record, "plausibility": v.to_dict(),
+           "corner_accounting": {"detected": int(obs.n), "kept": 0, "rejected": {},
+                                 "dropped_at_start": {"no central start fits the detected boards": int(obs.n)}}}
+    return Calibration.from_dict(doc).save(inp.out)
+
+
+def _single_dict(inp: _Inputs, spec, fit: _SingleFit, win: _Try, rim, rim_why: str, search: _StartSearch,
+              per_image, seconds: float) -> dict[str, Any]:
+    """CALIB.json of a single-mirror calibration without the fit's own sections (:func:`_fit_sections`)."""
+    res, r = fit.res, fit.res.result
+    cols, rows = inp.pattern
+    return {
+        "schema": SINGLE_SCHEMA, "model": spec.name, "converged": False,
+        "solver_converged": bool(res.converged), "reason": res.reason,
+        "images_dir": str(inp.images_dir), "pattern": [cols, rows], "square_mm": inp.square_mm,
+        "corners": None if inp.corners is None else str(inp.corners),
+        "held_fixed": {"distance_mm": inp.distance_mm, "focal_px": win.cand.f,
+                       "why": "scale and focal length trade against the mirror's size and shape (see module doc)"},
+        "rim": rim, "rim_reason": rim_why, "start_search": search.record,
+        "priors": {**win.prior_of(r.state).to_dict(), "sigma_pp_px": win.prior_of.sigma_pp,
+                   "corner_noise_px": CORNER_NOISE_PX,
+                   "row_scale": "each prior row is (x - mean) / sigma * corner_noise_px, beside corner residuals in "
+                                "px: the Gaussian's sigma in the rows above is sigma / corner_noise_px",
+                   "centre_px": list(win.prior_of.centre),
+                   "camera_hold": fit.camera_hold,
+                   "camera_hold_why": "a richer model's camera (centre, rotation, principal point) ~ N(the symmetric "
+                                      "reference fit's, camera_hold): its extra terms trade with the camera's pose"},
+        "stages": [st.to_dict() for st in res.stages], "per_image": per_image, "timing_s": seconds,
+    }
+
+
+def _fit_sections(doc: dict[str, Any], inp: _Inputs, fit: _SingleFit, win: _Try, obs: Observations,
+                  dropped: list[dict[str, Any]], say) -> None:
+    """The fit's sections of ``doc`` (RMS over the kept and over every mapped corner, images used, rejections and
+    start drops, the corners passed to the solve, state, gauge), the per-image counts, the corner accounting, the
+    reference fit and the verdict."""
+    r, obs_start, r0 = fit.res.result, win.cand.obs_start, win.cand.result
+    rejected = [dict(x) for x in r.rejected]
+    e = np.linalg.norm(r.residuals_px, axis=1)
+    e_all, n_unmapped = _errors_all(r, obs_start)
+    doc.update({"rms_px": r.rms_px, "n_points": int(r.obs.n),
+                "rms_all_px": float(np.sqrt(np.mean(e_all ** 2))) if e_all.size else float("nan"),
+                "n_points_all": int(e_all.size),
+                "images_used": sorted(set(r.obs.frame_labels[i] for i in set(r.obs.frame.tolist()))),
+                "rejected": rejected, "dropped_at_start": dropped,
+                "solver_inputs": {"observations": obs_start.to_dict(),
+                                  "note": "the corners the start passed to the solve (board numbering fixed)"},
+                "state": r.state.to_dict(), "gauge": list(r.layout.gauge)})
+    per_image = doc["per_image"]
+    for pi in per_image:
+        if pi["image"] in r.obs.frame_labels:
+            sel = r.obs.frame == r.obs.frame_labels.index(pi["image"])
+            pi["n_used"] = int(sel.sum())
+            pi["rms_px"] = float(np.sqrt(np.mean(e[sel] ** 2))) if sel.any() and len(e) == len(sel) else None
+    acc = _account(per_image, int(obs.n), int(r.obs.n), rejected, dropped, int(e_all.size), n_unmapped)
+    doc["corner_accounting"] = acc.to_dict()
+    ref = fit.reference
+    if ref is not None:
+        doc["reference_fit"] = {"model": ref[0], "rms_px": ref[1].rms_px,
+                                "principal_point_px": [ref[1].state.intrinsics[0].cx, ref[1].state.intrinsics[0].cy]}
+    _plausibility(r, ref, win.prior_of, doc["rms_all_px"], doc["n_points_all"], int(obs.n),
+                  int(obs_start.n - len(r0.rejected)), MAX_RMS_PX if inp.max_rms_px is None else inp.max_rms_px
+                  ).settle(doc, fit.res.converged)
+    say(acc.line())
+
+
+def calibrate_single(images_dir: str | Path, pattern: tuple[int, int], square_mm: float, model: str, out: str | Path, *,
+                     corners: str | Path | None = None, distance_mm: float = 100.0, workers: int = 2,
+                     echo: Callable[[str], None] | None = None, max_rms_px: float | None = None) -> Calibration:
+    """Calibrate one real mirror camera from the board images in ``images_dir`` (or the corners file
+    ``corners``); writes ``out`` (its :class:`~.calibration.Calibration`) and returns the result -- a
+    failed one too, with its reason.  ``distance_mm``: the pinhole-to-vertex distance held fixed (the scale
+    gauge); ``workers``: processes for corner detection; ``max_rms_px``: the verdict's RMS limit (None:
+    MAX_RMS_PX)."""
+    t0 = time.perf_counter()
+    say = echo or (lambda m: None)
+    spec = parse_model(model)
+    images_dir = Path(images_dir)
+    if not images_dir.is_dir():
+        raise InputError("not a folder", source=str(images_dir))
+    inp = _Inputs(images_dir, tuple(pattern), square_mm, corners, distance_mm, max_rms_px, out)
+    names, dets, board, numbering = _detections(inp, workers)
+    first = images_dir / names[0]
+    try:
+        H, W = read_image(first).shape[:2]
+    except InputError as e:
+        raise InputError("cannot read the first image (for the image size)", source=str(first)) from e
+    obs, per_image = _observations(names, dets, board)
     # -- start: the rim, then the best central hyperbola (focal length, eccentricity) on the same corners --
     rim, rim_why = _rim_from_images(images_dir, names, (W, H))
     say(f"rim: centre ({rim['centre_px'][0]:.1f}, {rim['centre_px'][1]:.1f}) px, radius {rim['radius_px']:.1f} px "
         f"from {rim['n_images']} images" if rim else f"rim: {rim_why}; the start uses the image centre and the corners' extent")
-    search = _start_search(obs, (W, H), rim, distance_mm, (cols, rows), numbering, say)
-    if not search["ranked"]:
-        v = Verdict()
-        v.check("solver_converged", False, True, False, "no central start fits the detected boards")
-        doc = {"schema": SINGLE_SCHEMA, "converged": False, "solver_converged": False,
-               "reason": "no central start fits the detected boards", "per_image": per_image, "rim": rim,
-               "rim_reason": rim_why, "start_search": search["record"], "plausibility": v.to_dict(),
-               "corner_accounting": {"detected": int(obs.n), "kept": 0, "rejected": {},
-                                     "dropped_at_start": {"no central start fits the detected boards": int(obs.n)}}}
-        return Calibration.from_dict(doc).save(out)
-    # the full hyperbola:1 solve from the best few starts; the best on all the corners wins; its focal
-    # length is then refined (full solves at f * / F_REFINE and at the parabola's vertex in log f)
-    tries = []
-
-    def full(cand: dict[str, Any]) -> dict[str, Any]:
-        prior = _prior_maker(rim, (W, H), distance_mm, cand["f"])
-        s0 = cand["state"].surfaces[0]
-        rb = _solve_stage(cand["state"], cand["result"].obs, cand["result"].T_ref_board, parse_model("hyperbola:1"),
-                          {0: (s0.a[0], s0.b[0], 0.0)}, prior, say)
-        sc = _score(rb[0].state, rb[0].T_ref_board, cand["obs_start"], obs.n, search["cap_px"]) if np.isfinite(rb[0].rms_px) else np.inf
-        t = {"cand": cand, "result": rb[0], "stages": rb[1], "prior_of": prior, "score_px": sc}
-        tries.append(t)
-        cand["record"]["hyperbola1_score_px"] = None if not np.isfinite(sc) else float(sc)
-        say(f"  start f {cand['f']:.0f} px, a/b {cand['ecc']}: hyperbola:1 {sc:.3f} px on all {obs.n} corners")
-        return t
-
-    for cand in search["ranked"][:N_FULL_STARTS]:
-        full(cand)
-    top = min(tries, key=lambda t: t["score_px"])
-    if np.isfinite(top["score_px"]):
-        f0, e0 = top["cand"]["f"], top["cand"]["ecc"]
-        pts: dict[float, float] = {0.0: top["score_px"]}
-
-        def at(k: float) -> float:
-            if k not in pts:
-                c = search["make"](f0 * F_REFINE ** k, e0)
-                pts[k] = full(c)["score_px"] if c is not None else np.inf
-            return pts[k]
-
-        # walk downhill in steps of F_REFINE (at most F_WALK steps), then a parabola through the lowest and
-        # its two neighbours
-        step = -1.0 if at(-1.0) < at(1.0) else 1.0
-        k = 0.0
-        while abs(k + step) <= F_WALK and at(k + step) < at(k):
-            k += step
-        at(k - 1.0), at(k + 1.0)
-        ym, y0, yp = pts[k - 1.0], pts[k], pts[k + 1.0]
-        curv = ym - 2 * y0 + yp
-        if np.isfinite(curv) and curv > 0:
-            x = float(np.clip(0.5 * (ym - yp) / curv, -0.5, 0.5))
-            if abs(x) > 0.05:
-                at(k + x)
-    win = min(tries, key=lambda t: t["score_px"])
-    cand = win["cand"]
-    cand["record"]["chosen"] = True
-    f, ecc, r0, obs_start, failed = cand["f"], cand["ecc"], cand["result"], cand["obs_start"], cand["failed"]
-    start_name = f"central hyperbola, f {f:.0f} px, a/b {ecc}"
-    dropped = _start_drops(obs, failed, r0, start_name)
-    say(f"start: f {f:.0f} px, hyperbola eccentricity a/b {ecc}, board-only {cand['score_px']:.2f} px on all corners")
+    search = _start_search(obs, (W, H), rim, distance_mm, inp.pattern, numbering, say)
+    if not search.ranked:
+        return _no_start(inp, obs, per_image, rim, rim_why, search)
+    win = _focal_search(search, obs, rim, (W, H), distance_mm, say)
+    cand = win.cand
+    cand.record["chosen"] = True
+    start_name = f"central hyperbola, f {cand.f:.0f} px, a/b {cand.ecc}"
+    dropped = _start_drops(obs, cand.failed, cand.result, start_name)
+    say(f"start: f {cand.f:.0f} px, hyperbola eccentricity a/b {cand.ecc}, board-only {cand.score_px:.2f} px on all corners")
     # the solve: mirror model, camera tilt/decentre (not its distance; its roll as the model allows), principal point, boards
-    res = _solve_single(win, spec, say)
-    r = res.result
-    rejected = [dict(x) for x in r.rejected] if r is not None else []
-    doc: dict[str, Any] = {
-        "schema": SINGLE_SCHEMA, "model": spec.name, "converged": False,
-        "solver_converged": bool(res.converged), "reason": res.reason,
-        "images_dir": str(images_dir), "pattern": [cols, rows], "square_mm": square_mm,
-        "corners": None if corners is None else str(corners),
-        "held_fixed": {"distance_mm": distance_mm, "focal_px": f,
-                       "why": "scale and focal length trade against the mirror's size and shape (see module doc)"},
-        "rim": rim, "rim_reason": rim_why, "start_search": search["record"],
-        "priors": {**win["prior_of"](r.state).to_dict(), "sigma_pp_px": win["prior_of"].sigma_pp,
-                   "corner_noise_px": CORNER_NOISE_PX,
-                   "row_scale": "each prior row is (x - mean) / sigma * corner_noise_px, beside corner residuals in "
-                                "px: the Gaussian's sigma in the rows above is sigma / corner_noise_px",
-                   "centre_px": list(win["prior_of"].centre),
-                   "camera_hold": getattr(res, "camera_hold", None),
-                   "camera_hold_why": "a richer model's camera (centre, rotation, principal point) ~ N(the symmetric "
-                                      "reference fit's, camera_hold): its extra terms trade with the camera's pose"},
-        "stages": res.stages, "per_image": per_image, "timing_s": time.perf_counter() - t0,
-    }
+    fit = _solve_single(win, spec, say)
+    r = fit.res.result
+    doc = _single_dict(inp, spec, fit, win, rim, rim_why, search, per_image, time.perf_counter() - t0)
     if r is not None:
-        e = np.linalg.norm(r.residuals_px, axis=1)
-        e_all, n_unmapped = _errors_all(r, obs_start)
-        doc.update({"rms_px": r.rms_px, "n_points": int(r.obs.n),
-                    "rms_all_px": float(np.sqrt(np.mean(e_all ** 2))) if e_all.size else float("nan"),
-                    "n_points_all": int(e_all.size),
-                    "images_used": sorted(set(r.obs.frame_labels[i] for i in set(r.obs.frame.tolist()))),
-                    "rejected": rejected, "dropped_at_start": dropped,
-                    "solver_inputs": {"observations": obs_start.to_dict(),
-                                      "note": "the corners the start passed to the solve (board numbering fixed)"},
-                    "state": r.state.to_dict(), "gauge": list(r.layout.gauge)})
-        for pi in per_image:
-            if pi["image"] in r.obs.frame_labels:
-                sel = r.obs.frame == r.obs.frame_labels.index(pi["image"])
-                pi["n_used"] = int(sel.sum())
-                pi["rms_px"] = float(np.sqrt(np.mean(e[sel] ** 2))) if sel.any() and len(e) == len(sel) else None
-        doc["corner_accounting"] = _account(per_image, int(obs.n), int(r.obs.n), rejected, dropped, int(e_all.size),
-                                            n_unmapped)
-        acc = doc["corner_accounting"]
-        ref = getattr(res, "reference", None)
-        if ref is not None:
-            doc["reference_fit"] = {"model": ref[0], "rms_px": ref[1].rms_px,
-                                    "principal_point_px": [ref[1].state.intrinsics[0].cx, ref[1].state.intrinsics[0].cy]}
-        _plausibility(r, ref, win["prior_of"], doc["rms_all_px"], doc["n_points_all"], int(obs.n),
-                      int(obs_start.n - len(r0.rejected)), MAX_RMS_PX if max_rms_px is None else max_rms_px
-                      ).settle(doc, res.converged)
-        say(f"corners: {acc['detected']} detected = {acc['kept']} kept + {sum(acc['rejected'].values())} rejected "
-            f"+ {sum(acc['dropped_at_start'].values())} dropped at the start")
+        _fit_sections(doc, inp, fit, win, obs, dropped, say)
+    cols, rows = inp.pattern
     doc["redo"] = redo_command("calibrate-single", (images_dir,), {
         "pattern": f"{cols}x{rows}", "square-mm": square_mm, "corners": corners, "model": spec.name, "out": out,
         "distance-mm": distance_mm, "max-rms-px": max_rms_px})
@@ -339,15 +470,15 @@ def _solve_stage(state: RigState, obs: Observations, Tb: np.ndarray, spec, hyp, 
                        board_centre=obs.board_points.mean(0), camera_fixed={0: (5,)}, prior=prior)
 
 
-def _solve_single(win: dict[str, Any], spec, say):
+def _solve_single(win: _Try, spec, say) -> _SingleFit:
     """The requested model from the winning ``hyperbola:1`` fit; for a model with more freedom than a
     rotationally symmetric one, also the symmetric fit it is judged against (``reference``)."""
-    from .run import DEFAULT_REG, CalibrationResult, model_state
+    from .run import DEFAULT_REG, model_state
 
     out = CalibrationResult(spec.name, None)
-    h1, obs = win["result"], win["cand"]["result"].obs
-    prior_of = win["prior_of"]
-    out.stages += win["stages"]
+    h1, obs = win.result, win.cand.result.obs
+    prior_of = win.prior_of
+    out.stages += win.stages
     reference = None
     r = h1
 
@@ -388,11 +519,10 @@ def _solve_single(win: dict[str, Any], spec, say):
     if spec.name != "hyperbola:1" and not np.isfinite(h1.rms_px):
         out.converged = False
         out.reason = f"{spec.name} not fitted: the hyperbola:1 stage it starts from failed ({h1.reason})"
-    out.reference = reference
-    out.camera_hold = ({"centre_mm": CAMERA_HOLD_MM, "rotation_rad": CAMERA_HOLD_RAD,
-                        "principal_point_px": float(reference[1].state.intrinsics[0].fx * np.tan(CAMERA_HOLD_RAD))}
-                       if reference is not None else None)
-    return out
+    camera_hold = ({"centre_mm": CAMERA_HOLD_MM, "rotation_rad": CAMERA_HOLD_RAD,
+                    "principal_point_px": float(reference[1].state.intrinsics[0].fx * np.tan(CAMERA_HOLD_RAD))}
+                   if reference is not None else None)
+    return _SingleFit(out, reference, camera_hold)
 
 
 def _rim_from_images(images_dir: Path, names: list[str], size: tuple[int, int], n_max: int = 15
@@ -458,7 +588,7 @@ def _score(state: RigState, Tb: np.ndarray, obs_start: Observations, n_total: in
 
 def _start_candidate(obs: Observations, size: tuple[int, int], centre: tuple[float, float], R_px: float, margin: float,
                      D: float, f: float, ecc: float, pattern: tuple[int, int], numbering: bool, cap: float
-                     ) -> tuple[dict[str, Any], dict[str, Any] | None]:
+                     ) -> tuple[dict[str, Any], _Candidate | None]:
     """One start: a central hyperbola (``f``, ``a/b = ecc``, pinhole at its outer focus ``D`` from the vertex)
     centred on ``centre``, its modelled radii up to where the pinhole sees ``R_px`` (times ``margin``); board poses and a few
     board-only iterations; scored on all the corners.  ``(record, candidate or None)``."""
@@ -486,12 +616,11 @@ def _start_candidate(obs: Observations, size: tuple[int, int], centre: tuple[flo
         return row, None
     sc = _score(st, r.T_ref_board, o2, obs.n, cap)
     row["score_px"] = sc
-    return row, {"f": float(f), "ecc": float(ecc), "state": st, "result": r, "obs_start": o2, "failed": failed,
-                 "score_px": sc, "record": row}
+    return row, _Candidate(float(f), float(ecc), st, r, o2, failed, sc, row)
 
 
 def _start_search(obs: Observations, size: tuple[int, int], rim: dict[str, Any] | None, D: float,
-                  pattern: tuple[int, int], numbering: bool, say) -> dict[str, Any]:
+                  pattern: tuple[int, int], numbering: bool, say) -> _StartSearch:
     """Every (focal length, eccentricity) of the grid (:func:`_start_candidate`), centred on the rim (or the
     image centre), the mirror's edge where the rim is seen (or beyond the corners), each scored on all the
     corners (:func:`_score`).  Returns the candidates ranked (the best one per focal length, best first),
@@ -512,7 +641,7 @@ def _start_search(obs: Observations, size: tuple[int, int], rim: dict[str, Any] 
     rec: list[dict[str, Any]] = []
     cands = []
 
-    def make(f: float, ecc: float):
+    def make(f: float, ecc: float) -> _Candidate | None:
         row, c = _start_candidate(obs, size, centre, R_model, margin, D, f, ecc, pattern, numbering, cap)
         rec.append(row)
         return c
@@ -522,21 +651,21 @@ def _start_search(obs: Observations, size: tuple[int, int], rim: dict[str, Any] 
             c = make(kf * R_px, ecc)
             if c is not None:
                 cands.append(c)
-    by_f: dict[float, dict[str, Any]] = {}
+    by_f: dict[float, _Candidate] = {}
     for c in cands:
-        if c["f"] not in by_f or c["score_px"] < by_f[c["f"]]["score_px"]:
-            by_f[c["f"]] = c
-    ranked = sorted(by_f.values(), key=lambda c: c["score_px"])
+        if c.f not in by_f or c.score_px < by_f[c.f].score_px:
+            by_f[c.f] = c
+    ranked = sorted(by_f.values(), key=lambda c: c.score_px)
     if ranked:
-        say(f"start search: {len(cands)} of {len(rec)} candidates fit; best f {ranked[0]['f']:.0f} px "
-            f"a/b {ranked[0]['ecc']} at {ranked[0]['score_px']:.2f} px (capped at {cap:.1f} px) on all {obs.n} corners")
-    return {"ranked": ranked, "cap_px": cap, "make": make,
-            "record": {"candidates": rec, "cap_px": cap, "centre_px": list(centre), "rim_radius_px": R_px,
-                       "modelled_radius_px": R_model, "modelled_radius_margin": margin,
-                       "centre_from": "rim" if rim is not None else "image centre (no rim found)",
-                       "f_over_rim_radius": list(F_GRID), "ecc": list(ECC_GRID), "n_full_starts": N_FULL_STARTS,
-                       "f_refine_ratio": F_REFINE,
-                       "score": "RMS over all detected corners, each capped at cap_px; unusable corners count cap_px"}}
+        say(f"start search: {len(cands)} of {len(rec)} candidates fit; best f {ranked[0].f:.0f} px "
+            f"a/b {ranked[0].ecc} at {ranked[0].score_px:.2f} px (capped at {cap:.1f} px) on all {obs.n} corners")
+    return _StartSearch(ranked, cap, make,
+                        {"candidates": rec, "cap_px": cap, "centre_px": list(centre), "rim_radius_px": R_px,
+                         "modelled_radius_px": R_model, "modelled_radius_margin": margin,
+                         "centre_from": "rim" if rim is not None else "image centre (no rim found)",
+                         "f_over_rim_radius": list(F_GRID), "ecc": list(ECC_GRID), "n_full_starts": N_FULL_STARTS,
+                         "f_refine_ratio": F_REFINE,
+                         "score": "RMS over all detected corners, each capped at cap_px; unusable corners count cap_px"})
 
 
 def _prior_maker(rim: dict[str, Any] | None, size: tuple[int, int], D: float, f: float):
@@ -578,7 +707,7 @@ def _plausibility(r, ref, prior_of, rms_all: float, n_all: int, n_detected: int,
     """The verdict (:mod:`.verdict`): the checks every calibration makes, and the single camera's own; ``ref``
     (the symmetric fit a richer model started from, None for a symmetric model) for the camera-move checks."""
     v = Verdict()
-    solve_checks(v, r.converged, r.reason, r.rms_px, r.obs.n, n_solve, max_rms_px)
+    solve_checks(v, r.converged, r.reason, r.rms_px, r.obs.n, n_solve, max_rms_px=max_rms_px)
     used = r.obs.n / max(n_detected, 1)
     v.check("fraction_of_detected_corners_kept", used, MIN_USED_FRACTION, used >= MIN_USED_FRACTION,
             f"only {used:.0%} of the {n_detected} detected corners are kept (the rest dropped at the start or "
@@ -648,8 +777,8 @@ def _errors_all(r, obs_start: Observations) -> tuple[np.ndarray, int]:
 
 
 def _account(per_image: list[dict[str, Any]], n_detected: int, n_kept: int, rejected: list[dict[str, Any]],
-             dropped: list[dict[str, Any]], n_all: int, n_unmapped: int) -> dict[str, Any]:
-    """Summary and per-image counts: detected = kept + rejected + dropped at the start."""
+             dropped: list[dict[str, Any]], n_all: int, n_unmapped: int) -> CornerAccounting:
+    """The corner accounting (detected = kept + rejected + dropped at the start); each image's row gets its counts."""
     def count(items: list[dict[str, Any]]) -> dict[str, int]:
         c: dict[str, int] = {}
         for x in items:
@@ -664,13 +793,8 @@ def _account(per_image: list[dict[str, Any]], n_detected: int, n_kept: int, reje
         pi["n_rejected"], pi["n_dropped_at_start"] = len(rej), len(drp)
         if rej or drp:
             pi["not_used"] = count(rej + drp)
-    acc = {"detected": n_detected, "kept": n_kept, "rejected": count(rejected), "dropped_at_start": count(dropped),
-           "images_without_board": sum(1 for pi in per_image if not pi["found"]),
-           "n_points_all": n_all, "not_mapped_by_the_fitted_model": n_unmapped,
-           "definition": "detected = kept + rejected + dropped_at_start (corners of the images with a detected board); "
-                         "n_points_all = the detected corners of the images with a board pose that the fitted model "
-                         "maps onto the image (kept, and rejected or dropped ones that still have a reflection point), "
-                         "so n_points_all >= n_points (kept)"}
+    acc = CornerAccounting(n_detected, n_kept, count(rejected), count(dropped),
+                           sum(1 for pi in per_image if not pi["found"]), n_all, n_unmapped)
     total = n_kept + len(rejected) + len(dropped)
     if total != n_detected:   # a bookkeeping error of this module, never a property of the data
         raise RuntimeError(f"corner accounting: {n_detected} detected but {total} accounted for")
@@ -678,14 +802,7 @@ def _account(per_image: list[dict[str, Any]], n_detected: int, n_kept: int, reje
 
 
 def single_summary(r: Calibration) -> tuple[bool, str]:
-    """``(converged and plausible?, the lines the command line prints)`` of a single-mirror calibration."""
-    verdict = verdict_line(r.document.get("plausibility"))
-    if not r.ok:
-        return False, f"calibration failed: {r.reason}"
-    acc = r.corner_accounting
-    extra = (f"; of {acc['detected']} detected, {sum(acc['rejected'].values())} rejected and "
-             f"{sum(acc['dropped_at_start'].values())} dropped at the start" if acc else "")
-    solved = "solver converged" if r.document.get("solver_converged") else "solver NOT converged"
-    return r.converged, (f"{r.model}: rms {r.rms_all_px:.4f} px over all {r.n_points_all} corners "
-                         f"({r.rms_px:.4f} px over {r.n_points} kept{extra}), {len(r.images_used)} images; "
-                         f"{solved}; {verdict}")
+    """``(converged and plausible?, the line)`` of a single-mirror calibration: its
+    :meth:`~.calibration.Calibration.summary_lines` without where it was written (what cli.py printed it
+    with before it printed the summary lines)."""
+    return r.ok and r.converged, replace(r, path=None).summary_lines()[0]

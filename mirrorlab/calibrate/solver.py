@@ -15,12 +15,12 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 import scipy.linalg as sla
 
-from .problem import Layout, Observations, PosePrior, RigState, apply_step, evaluate
+from .problem import Evaluation, Layout, Observations, PosePrior, RigState, apply_step, evaluate
 
 __all__ = ["SolveOptions", "SolveResult", "solve", "per_point_errors"]
 
@@ -140,7 +140,7 @@ def _geodesic(v: np.ndarray, cf, state, Tb, obs, layout, ev, J, W, opt) -> np.nd
     h = 0.1
     try:
         s2, Tb2 = apply_step(state, Tb, layout, h * v)
-        r2 = evaluate(s2, Tb2, obs, None, ev.start_xy, 0.0).residual
+        r2 = evaluate(s2, Tb2, obs, None, start_xy=ev.start_xy, reg_weight=0.0).residual
     except (ValueError, FloatingPointError):
         return v
     rpp = (2.0 / h) * ((r2 - ev.residual) / h - J @ v)
@@ -151,16 +151,111 @@ def _geodesic(v: np.ndarray, cf, state, Tb, obs, layout, ev, J, W, opt) -> np.nd
     return v
 
 
-def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt: SolveOptions,
-        history: list, log: Callable[[str], None] | None, prior: PosePrior | None = None,
-        start_xy: np.ndarray | None = None):
-    ev = evaluate(state, Tb, obs, layout, start_xy, opt.reg_weight, prior)
+class _Fit(NamedTuple):
+    """What stays fixed through one Levenberg-Marquardt run."""
+
+    obs: Observations
+    layout: Layout
+    opt: SolveOptions
+    prior: PosePrior | None
+    log: Callable[[str], None] | None
+
+
+class _Step(NamedTuple):
+    """An accepted step: the increment, the state and board poses it gives, their evaluation (with the
+    Jacobian) and cost, and how many pose blocks were limited."""
+
+    step: np.ndarray
+    state: RigState
+    Tb: np.ndarray
+    ev: Evaluation
+    cost: float
+    n_clip: int
+
+
+def _huber_threshold(ev: Evaluation, opt: SolveOptions) -> float:
+    """The Huber threshold (px): the given one, or 3 robust sigmas when the fit is still far off (a threshold
+    below the typical error turns IRLS into a slow, linearly converging iteration)."""
+    e0 = per_point_errors(ev.residual)[ev.valid]
+    return max(opt.huber_px, 3.0 * float(np.median(e0)) / 1.1774)
+
+
+def _normal_equations(ev: Evaluation, layout: Layout, k: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(A, g, W)``: ``J^T W J`` plus the regularisation and prior rows' ``J_r^T J_r`` (dense ``(n, n)``),
+    the gradient ``J^T W r + J_r^T r_r`` ``(n,)`` and the IRLS weights ``W`` ``(2 N,)`` of the Huber loss at
+    threshold ``k`` (px)."""
+    e = per_point_errors(ev.residual)
+    w = np.where(ev.valid, np.where(e <= k, 1.0, k / np.maximum(e, 1e-300)), 0.0)
+    W = np.repeat(w, 2)
+    J = ev.J
+    A = _normal_matrix(J, W, layout.n_shared)
+    g = J.T @ (W * ev.residual)
+    if ev.reg_J is not None:
+        A += (ev.reg_J.T @ ev.reg_J).toarray()
+        g += ev.reg_J.T @ ev.reg_residual
+    return A, g, W
+
+
+def _damped_step(fit: _Fit, state: RigState, Tb: np.ndarray, ev: Evaluation, A: np.ndarray, g: np.ndarray,
+                 W: np.ndarray, k: float, cost: float, lam: float) -> tuple[_Step | None, float]:
+    """The first damped step ``(A + lam diag(A)) d = -g`` that lowers the cost, ``lam`` raised until one does
+    (tenfold after a failed factorisation or a step out of a model's domain, by Nielsen's growing factor after a
+    step that does not lower the cost); ``(None, lam)`` when none does below ``lam = 1e12``."""
+    opt, layout = fit.opt, fit.layout
+    d = np.diag(A).copy()
+    d[d <= 0] = 1.0
+    nu = 2.0
+    diag = np.arange(len(d))
+    while lam < 1e12:
+        M = A.copy()
+        M[diag, diag] += lam * d
+        try:
+            cf = sla.cho_factor(M, check_finite=False, overwrite_a=True)
+            step = -sla.cho_solve(cf, g, check_finite=False)
+        except (np.linalg.LinAlgError, ValueError):
+            lam *= 10
+            continue
+        if opt.geodesic:
+            step = _geodesic(step, cf, state, Tb, fit.obs, layout, ev, ev.J, W, opt)
+        n_clip = 0
+        if opt.pose_clip > 0:
+            step, n_clip = _clip_pose_steps(step, layout, opt.pose_clip)
+        s2, Tb2 = apply_step(state, Tb, layout, step)
+        try:   # a trial step needs the cost only: the Jacobian is formed once a step is accepted
+            ev2 = evaluate(s2, Tb2, fit.obs, None, start_xy=ev.start_xy, reg_weight=opt.reg_weight, prior=fit.prior)
+        except (ValueError, FloatingPointError) as ex:  # a step that leaves a model's domain
+            lam *= 10
+            if fit.log:
+                fit.log(f"  step refused ({ex})")
+            continue
+        lost = int(ev.valid.sum() - (ev2.valid & ev.valid).sum())
+        cost2 = _cost(ev2, k) if lost == 0 else np.inf
+        if cost2 < cost:
+            ev2 = evaluate(s2, Tb2, fit.obs, layout, start_xy=ev2.start_xy, reg_weight=opt.reg_weight, prior=fit.prior)
+            return _Step(step, s2, Tb2, ev2, _cost(ev2, k), n_clip), lam
+        lam *= nu   # Nielsen's update: grow faster after repeated failures
+        nu *= 2
+    return None, lam
+
+
+def _record(history: list, ev: Evaluation, cost: float, lam: float, rho: float, n_clip: int,
+            log: Callable[[str], None] | None) -> None:
+    """One accepted iteration in the cost history (and the log)."""
+    rms = float(np.sqrt(np.mean(per_point_errors(ev.residual)[ev.valid] ** 2)))
+    history.append({"iteration": len(history) + 1, "cost": cost, "rms_px": rms, "lambda": lam})
+    if log:
+        log(f"  iteration {len(history)}: rms {rms:.4f} px, cost {cost:.6g}, lambda {lam:.2g}, "
+            f"gain ratio {rho:.3f}" + (f", {n_clip} pose steps limited" if n_clip else ""))
+
+
+def _lm(state: RigState, Tb: np.ndarray, fit: _Fit, history: list, start_xy: np.ndarray | None = None):
+    """Levenberg-Marquardt from ``state`` and board poses ``Tb``: ``(state, Tb, evaluation, converged, reason,
+    iterations)``; the accepted iterations are appended to ``history``."""
+    opt, layout = fit.opt, fit.layout
+    ev = evaluate(state, Tb, fit.obs, layout, start_xy=start_xy, reg_weight=opt.reg_weight, prior=fit.prior)
     if not ev.valid.any():
         return state, Tb, ev, False, "no corner has a reflection point on the mirror under the start model", 0
-    e0 = per_point_errors(ev.residual)[ev.valid]
-    # Huber threshold: the given one, or 3 robust sigmas when the fit is still far off (a threshold
-    # below the typical error turns IRLS into a slow, linearly converging iteration)
-    k = max(opt.huber_px, 3.0 * float(np.median(e0)) / 1.1774)
+    k = _huber_threshold(ev, opt)
     cost = _cost(ev, k)
     lam = 1e-3
     reason = "iteration limit"
@@ -171,70 +266,23 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
     if cost <= floor_cost:   # already there (a start at the solution): no step to take
         return state, Tb, ev, True, floor_reason, 0
     for it in range(1, opt.max_iter + 1):
-        e = per_point_errors(ev.residual)
-        w = np.where(ev.valid, np.where(e <= k, 1.0, k / np.maximum(e, 1e-300)), 0.0)
-        W = np.repeat(w, 2)
-        J = ev.J
-        A = _normal_matrix(J, W, layout.n_shared)
-        g = J.T @ (W * ev.residual)
-        if ev.reg_J is not None:
-            A += (ev.reg_J.T @ ev.reg_J).toarray()
-            g += ev.reg_J.T @ ev.reg_residual
-        d = np.diag(A).copy()
-        d[d <= 0] = 1.0
-        accepted = False
-        nu = 2.0
-        diag = np.arange(len(d))
-        while lam < 1e12:
-            M = A.copy()
-            M[diag, diag] += lam * d
-            try:
-                cf = sla.cho_factor(M, check_finite=False, overwrite_a=True)
-                step = -sla.cho_solve(cf, g, check_finite=False)
-            except (np.linalg.LinAlgError, ValueError):
-                lam *= 10
-                continue
-            if opt.geodesic:
-                step = _geodesic(step, cf, state, Tb, obs, layout, ev, J, W, opt)
-            n_clip = 0
-            if opt.pose_clip > 0:
-                step, n_clip = _clip_pose_steps(step, layout, opt.pose_clip)
-            s2, Tb2 = apply_step(state, Tb, layout, step)
-            try:   # a trial step needs the cost only: the Jacobian is formed once a step is accepted
-                ev2 = evaluate(s2, Tb2, obs, None, ev.start_xy, opt.reg_weight, prior)
-            except (ValueError, FloatingPointError) as ex:  # a step that leaves a model's domain
-                lam *= 10
-                if log:
-                    log(f"  step refused ({ex})")
-                continue
-            lost = int(ev.valid.sum() - (ev2.valid & ev.valid).sum())
-            cost2 = _cost(ev2, k) if lost == 0 else np.inf
-            if cost2 < cost:
-                accepted = True
-                ev2 = evaluate(s2, Tb2, obs, layout, ev2.start_xy, opt.reg_weight, prior)
-                cost2 = _cost(ev2, k)
-                break
-            lam *= nu   # Nielsen's update: grow faster after repeated failures
-            nu *= 2
-        if not accepted:
+        A, g, W = _normal_equations(ev, layout, k)
+        s, lam = _damped_step(fit, state, Tb, ev, A, g, W, k, cost, lam)
+        if s is None:
             conv = True
             reason = "converged (no step decreases the cost)"
             break
-        rel = (cost - cost2) / max(cost, 1e-300)
-        pred = -(2.0 * step @ g + step @ (A @ step))     # decrease the (IRLS) quadratic model predicts
-        rho = (cost - cost2) / pred if pred > 0 else 0.0
-        state, Tb, ev, cost = s2, Tb2, ev2, cost2
+        rel = (cost - s.cost) / max(cost, 1e-300)
+        pred = -(2.0 * s.step @ g + s.step @ (A @ s.step))     # decrease the (IRLS) quadratic model predicts
+        rho = (cost - s.cost) / pred if pred > 0 else 0.0
+        state, Tb, ev, cost = s.state, s.Tb, s.ev, s.cost
         lam = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-12)
-        rms = float(np.sqrt(np.mean(per_point_errors(ev.residual)[ev.valid] ** 2)))
-        history.append({"iteration": len(history) + 1, "cost": cost, "rms_px": rms, "lambda": lam})
-        if log:
-            log(f"  iteration {len(history)}: rms {rms:.4f} px, cost {cost:.6g}, lambda {lam:.2g}, "
-                f"gain ratio {rho:.3f}" + (f", {n_clip} pose steps limited" if n_clip else ""))
+        _record(history, ev, cost, lam, rho, s.n_clip, fit.log)
         if cost <= floor_cost:
             conv = True
             reason = floor_reason
             break
-        if rel < opt.ftol or np.linalg.norm(step) < opt.xtol:
+        if rel < opt.ftol or np.linalg.norm(s.step) < opt.xtol:
             conv = True
             reason = "converged (relative cost decrease below ftol)"
             break
@@ -242,7 +290,7 @@ def _lm(state: RigState, Tb: np.ndarray, obs: Observations, layout: Layout, opt:
 
 
 def solve(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: Layout,
-          options: SolveOptions | None = None, log: Callable[[str], None] | None = None,
+          options: SolveOptions | None = None, *, log: Callable[[str], None] | None = None,
           prior: PosePrior | None = None) -> SolveResult:
     """Minimise the robust reprojection cost; reject outliers between rounds (each with its reason)."""
     opt = options or SolveOptions()
@@ -255,7 +303,7 @@ def solve(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: L
     #               another stationary point of a model far outside the data, e.g. a spline's extension)
     for rnd in range(opt.outlier_rounds + 1):
         try:
-            state, Tb, ev, conv, reason, it = _lm(state, Tb, obs, layout, opt, history, log, prior, start)
+            state, Tb, ev, conv, reason, it = _lm(state, Tb, _Fit(obs, layout, opt, prior, log), history, start)
         except (np.linalg.LinAlgError, FloatingPointError, ValueError) as ex:
             return SolveResult(state, Tb, obs, False, f"solver failed: {ex}", its, float("nan"), np.zeros(0),
                                np.zeros((0, 2)), rejected, history, time.perf_counter() - t0, layout)

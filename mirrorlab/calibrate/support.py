@@ -28,7 +28,7 @@ def axis_pixel(model, camera: int | str) -> np.ndarray:
     return model.intrinsics[c].project(apply_T(invert_T(model.T_mirror_cam(c)), np.zeros((1, 3))))[0]
 
 
-def corner_support(corners: np.ndarray | None, model, camera: int | str, px: np.ndarray,
+def corner_support(corners: np.ndarray | None, model, camera: int | str, px: np.ndarray, *,
                    max_gap_deg: float = DEFAULT_MAX_GAP_DEG) -> np.ndarray | None:
     """Booleans ``(N,)``: pixels ``px`` ``(N, 2)`` of ``camera`` inside the support (see the module) of the
     calibration ``model``'s ``corners`` ``(M, 2)`` in that camera; None when there are none (or fewer than 10).

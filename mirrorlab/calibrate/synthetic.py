@@ -19,7 +19,7 @@ def board_grid(cols: int, rows: int, square_mm: float) -> np.ndarray:
     return np.stack([j.ravel() * square_mm, i.ravel() * square_mm, np.zeros(j.size)], axis=-1).astype(float)
 
 
-def boards_around(n: int, board: np.ndarray, rng: np.random.Generator, distance_mm=(500.0, 900.0),
+def boards_around(n: int, board: np.ndarray, rng: np.random.Generator, *, distance_mm=(500.0, 900.0),
                   height_mm: float = 0.0, elevation_frac: float = 0.05, tilt: float = 0.15) -> np.ndarray:
     """``(n, 4, 4)`` poses ``T_ref_board`` of boards facing the axis of the reference frame (mm).
 
@@ -48,7 +48,7 @@ def boards_around(n: int, board: np.ndarray, rng: np.random.Generator, distance_
 
 
 def synthetic_observations(state: RigState, T_ref_board: np.ndarray, board: np.ndarray, noise_px: float = 0.0,
-                           rng: np.random.Generator | None = None, margin_px: float = 5.0) -> Observations:
+                           rng: np.random.Generator | None = None, *, margin_px: float = 5.0) -> Observations:
     """Every corner of every board in every camera that projects into the image (exact, plus noise)."""
     F, C, K = len(T_ref_board), len(state.camera_names), len(board)
     fr, ca, co = np.meshgrid(np.arange(F), np.arange(C), np.arange(K), indexing="ij")

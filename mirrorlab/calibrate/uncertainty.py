@@ -35,19 +35,22 @@ from __future__ import annotations
 import hashlib
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 import scipy.linalg as sla
 
 from ..geometry.projection import backproject
+from ..serialize import DocumentResult
 from .models import surface_param_derivatives
 from .problem import Block, Layout, Observations, PosePrior, RigState, _prior_rows, evaluate, skew
 from .solver import _normal_matrix
 
 __all__ = ["ParameterCovariance", "parameter_covariance", "assembly_prior_covariance", "surface_uncertainty", "point_jacobians",
            "triangulation_uncertainty", "depth_against_range", "ray_uncertainty", "UNCERTAINTY_NOTE",
-           "rig_centre_axis", "reprojection_uncertainty", "used_bands", "describe", "for_solve", "DEPTH_RANGES_MM"]
+           "rig_centre_axis", "reprojection_uncertainty", "used_bands", "describe", "for_solve", "DEPTH_RANGES_MM",
+           "ReprojectionUncertainty", "TriangulationUncertainty", "RayUncertainty", "RayPart", "SurfacePrediction",
+           "UncertaintySummary", "headline_part"]
 
 UNCERTAINTY_NOTE = ("linearised at the solution; pixel noise Gaussian and independent per coordinate, its sigma from "
                     "the residuals with the effective-degrees-of-freedom correction (or the planner's detector noise); "
@@ -90,7 +93,8 @@ class ParameterCovariance:
             out["total"] = self.total()
         return out
 
-    def summary(self) -> dict[str, Any]:
+    def summary_dict(self) -> dict[str, Any]:
+        """The covariance's figures as the uncertainty section of a CALIB.json (or a plan) opens with them."""
         return {"sigma_px": self.sigma_px, "sigma_source": self.sigma_source, "n_obs": self.n_obs,
                 "n_params": self.n_params, "n_shared_params": self.n, "n_eff": self.n_eff,
                 "has_prior_term": self.prior is not None, "assumptions": UNCERTAINTY_NOTE, **self.extra}
@@ -133,7 +137,7 @@ def _shared_blocks(layout: Layout) -> tuple[Block, ...]:
 
 
 def parameter_covariance(state: RigState, T_ref_board: np.ndarray, obs: Observations, layout: Layout,
-                         reg_weight: float = 0.0, prior: PosePrior | None = None,
+                         reg_weight: float = 0.0, prior: PosePrior | None = None, *,
                          sigma_px: float | None = None, prior_spread: float | np.ndarray = 1.0,
                          obs_sigma_px: np.ndarray | None = None) -> ParameterCovariance:
     """Covariance of the shared parameters of ``layout`` at ``state`` (the solution of a solve with the same
@@ -144,7 +148,7 @@ def parameter_covariance(state: RigState, T_ref_board: np.ndarray, obs: Observat
     (e.g. per board distance; the planner): the solve weights every corner alike, so the noise term is
     the sandwich ``A^-1 J^T diag(sigma^2) J A^-1``; ``sigma_px`` is then their RMS over the valid ones.
     Raises ``np.linalg.LinAlgError`` when the normal matrix is singular (a freedom nothing observes)."""
-    ev = evaluate(state, T_ref_board, obs, layout, None, reg_weight, None)
+    ev = evaluate(state, T_ref_board, obs, layout, reg_weight=reg_weight)
     W = np.repeat(ev.valid.astype(float), 2)
     ns = layout.n_shared
     B = _normal_matrix(ev.J, W, ns)                     # J_o^T J_o
@@ -192,6 +196,140 @@ def parameter_covariance(state: RigState, T_ref_board: np.ndarray, obs: Observat
     names = tuple(layout.names(state)[:ns])
     return ParameterCovariance(names, _shared_blocks(layout), C_noise, C_prior, sigma, source, int(ev.valid.sum()),
                                layout.n, AiB_trace)
+
+
+# -- the predictions, typed ---------------------------------------------------------------------
+
+def headline_part(parts) -> str:
+    """The covariance part a headline figure is taken from: ``"total"`` when there is one (a pose prior), else
+    ``"noise"``."""
+    return "total" if "total" in parts else "noise"
+
+
+class SurfacePrediction(NamedTuple):
+    """One mirror's predicted surface figures for one covariance part: expected RMS of the height error (um),
+    the piston's sigma (um), the expected RMS of the shape (um) and of the normal angle (mrad)."""
+
+    height_rms_um: float
+    piston_sigma_um: float
+    shape_rms_um: float
+    normal_rms_mrad: float
+
+    @classmethod
+    def of(cls, part: Mapping[str, Any]) -> "SurfacePrediction":
+        """From one part of a :func:`surface_uncertainty` entry (``e["total"]``, ``e["noise"]``)."""
+        return cls(part["height_rms_um"], part["piston_sigma_um"], part["shape_rms_um"], part["normal_rms_mrad"])
+
+
+@dataclass(frozen=True)
+class ReprojectionUncertainty:
+    """:func:`reprojection_uncertainty`: over ``n`` corners, the new corners' noise alone and, per covariance part
+    (``noise``, ``prior``, ``total``), the calibration's part and the whole expected RMS (px); ``reason`` when no
+    corner projects (then ``n`` is 0 and there are no figures)."""
+
+    n: int
+    pixel_noise_rms_px: float | None = None
+    calibration_rms_px: Mapping[str, float] = field(default_factory=dict)
+    rms_px: Mapping[str, float] = field(default_factory=dict)
+    reason: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        if self.reason is not None:
+            return {"n": self.n, "reason": self.reason}
+        out: dict[str, Any] = {"n": self.n, "pixel_noise_rms_px": self.pixel_noise_rms_px}
+        for part, v in self.rms_px.items():
+            out[part] = {"calibration_rms_px": self.calibration_rms_px[part], "rms_px": v}
+        return out
+
+
+@dataclass(frozen=True)
+class TriangulationUncertainty:
+    """:func:`triangulation_uncertainty`: over ``n`` points, the new pixels' noise alone and, per covariance part,
+    the calibration's part and the whole expected RMS (mm); ``reason`` when no point is seen by both cameras."""
+
+    n: int
+    pixel_noise_rms_mm: float | None = None
+    sigma_px: float | None = None
+    rigid_alignment_removed: bool = True
+    calibration_rms_mm: Mapping[str, float] = field(default_factory=dict)
+    rms_mm: Mapping[str, float] = field(default_factory=dict)
+    reason: str | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        if self.reason is not None:
+            return {"n": self.n, "reason": self.reason}
+        out: dict[str, Any] = {"n": self.n, "pixel_noise_rms_mm": self.pixel_noise_rms_mm, "sigma_px": self.sigma_px,
+                               "rigid_alignment_removed": self.rigid_alignment_removed}
+        for part, v in self.rms_mm.items():
+            out[part] = {"calibration_rms_mm": self.calibration_rms_mm[part], "rms_mm": v}
+        return out
+
+
+class RayPart(NamedTuple):
+    """One covariance part of :func:`ray_uncertainty`: per pixel ``(K,)`` the sigma of the ray's direction
+    (mrad) and of its origin's offset (um), NaN where the pixel has no ray, and their medians over the rays."""
+
+    angle_sigma_mrad: np.ndarray
+    origin_sigma_um: np.ndarray
+    angle_sigma_median_mrad: float
+    origin_sigma_median_um: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"angle_sigma_mrad": self.angle_sigma_mrad.round(6).tolist(),
+                "origin_sigma_um": self.origin_sigma_um.round(3).tolist(),
+                "angle_sigma_median_mrad": self.angle_sigma_median_mrad,
+                "origin_sigma_median_um": self.origin_sigma_median_um}
+
+    def medians_dict(self) -> dict[str, float]:
+        return {"angle_sigma_median_mrad": self.angle_sigma_median_mrad,
+                "origin_sigma_median_um": self.origin_sigma_median_um}
+
+
+@dataclass(frozen=True, eq=False)
+class RayUncertainty:
+    """:func:`ray_uncertainty` of pixels ``px`` ``(K, 2)``: which have a ray (``valid`` ``(K,)``) and, per
+    covariance part, the sigmas of their rays (:class:`RayPart`; none when no pixel has a ray)."""
+
+    px: np.ndarray
+    valid: np.ndarray
+    parts: Mapping[str, RayPart] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"px": self.px.tolist(), "valid": self.valid.tolist(), **{k: v.to_dict() for k, v in self.parts.items()}}
+
+
+@dataclass(frozen=True)
+class UncertaintySummary(DocumentResult):
+    """The uncertainty section of a CALIB.json (or a plan's prediction): the covariance's figures, per mirror
+    the predicted height and normal errors with sigma maps, per camera the median ray sigmas, depth against
+    range (:func:`describe`); for a calibration also where its covariance file is.  A calibration without a
+    covariance has only the ``reason``."""
+
+    sigma_px: float | None = None
+    reason: str | None = None
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "UncertaintySummary":
+        return cls(d.get("sigma_px"), d.get("reason"), dict(d))
+
+    @classmethod
+    def unavailable(cls, reason: str) -> "UncertaintySummary":
+        return cls.from_dict({"reason": reason})
+
+    @property
+    def ok(self) -> bool:
+        return "mirrors" in self.document
+
+    def surfaces(self) -> dict[str, tuple[SurfacePrediction, SurfacePrediction]]:
+        """Per mirror name: ``(headline, noise alone)`` predictions (the headline: the total where there is one)."""
+        return {n: (SurfacePrediction.of(e.get("total", e["noise"])), SurfacePrediction.of(e["noise"]))
+                for n, e in (self.document.get("mirrors") or {}).items()}
+
+    def with_covariance_file(self, name: str, sha256: str, seconds: float) -> "UncertaintySummary":
+        """The same with the covariance file's name and checksum and the seconds it took (a calibration's)."""
+        return UncertaintySummary.from_dict({**self.document, "covariance_file": name, "covariance_sha256": sha256,
+                                             "seconds": seconds})
 
 
 # -- surfaces ----------------------------------------------------------------------------------
@@ -277,7 +415,7 @@ def surface_maps(state: RigState, cov: ParameterCovariance, samples: Mapping[int
 
 
 def surface_uncertainty(state: RigState, cov: ParameterCovariance,
-                        bands: Mapping[int, tuple[float, float]], n_r: int = 20, n_phi: int = 72) -> dict[int, dict[str, Any]]:
+                        bands: Mapping[int, tuple[float, float]], *, n_r: int = 20, n_phi: int = 72) -> dict[int, dict[str, Any]]:
     """Per mirror (index): predicted height (um) and normal (mrad) errors over ``bands`` (mm, the radii the score
     uses), for each part of the covariance (``noise``, ``prior``, ``total``): expected RMS of the height
     error, the piston's sigma, the expected RMS of the shape (height minus its mean), the expected RMS of
@@ -345,7 +483,7 @@ def _rigid_basis(X: np.ndarray) -> np.ndarray:
     return np.concatenate([-skew(X), np.broadcast_to(np.eye(3), (len(X), 3, 3))], 2).reshape(-1, 6)
 
 
-def point_uncertainty(state: RigState, cov: ParameterCovariance, X_ref: np.ndarray, cameras=(0, 1),
+def point_uncertainty(state: RigState, cov: ParameterCovariance, X_ref: np.ndarray, cameras=(0, 1), *,
                       sigma_px: float | None = None):
     """Triangulation of ``X_ref`` ``(P, 3)`` from two cameras by least squares in the pixels.
 
@@ -367,9 +505,9 @@ def point_uncertainty(state: RigState, cov: ParameterCovariance, X_ref: np.ndarr
     return M, D, ok
 
 
-def triangulation_uncertainty(state: RigState, cov: ParameterCovariance, X_ref: np.ndarray, cameras=(0, 1),
+def triangulation_uncertainty(state: RigState, cov: ParameterCovariance, X_ref: np.ndarray, cameras=(0, 1), *,
                               sigma_px: float | None = None, remove_rigid: bool = True,
-                              max_points: int | None = None) -> dict[str, Any]:
+                              max_points: int | None = None) -> TriangulationUncertainty:
     """Expected RMS (mm) of the triangulation error of points ``X_ref`` ``(P, 3)`` (the score's rule: after one
     rigid alignment of all points when ``remove_rigid``), split into the calibration's part (per
     covariance part) and the new pixels' noise.  ``max_points``: an expected RMS needs only a sample of
@@ -377,12 +515,12 @@ def triangulation_uncertainty(state: RigState, cov: ParameterCovariance, X_ref: 
     X_ref = np.asarray(X_ref, float).reshape(-1, 3)
     if max_points is not None and len(X_ref) > 0:
         X_ref = X_ref[np.random.default_rng(0).choice(len(X_ref), min(len(X_ref), max_points), replace=False)]
-    M, D, ok = point_uncertainty(state, cov, X_ref, cameras, sigma_px)
+    M, D, ok = point_uncertainty(state, cov, X_ref, cameras, sigma_px=sigma_px)
     X = X_ref[ok]
     M, D = M[ok], D[ok]
     P = len(X)
     if P == 0:
-        return {"n": 0, "reason": "no point is seen by both cameras"}
+        return TriangulationUncertainty(0, reason="no point is seen by both cameras")
     Mf = M.reshape(-1, cov.n)
     tr_noise = float(np.trace(D.sum(0)))
     if remove_rigid and P >= 3:
@@ -393,14 +531,13 @@ def triangulation_uncertainty(state: RigState, cov: ParameterCovariance, X_ref: 
         Bb = Bm.reshape(P, 3, 6)
         BDB = np.einsum("pia,pij,pjb->ab", Bb, D, Bb)
         tr_noise -= float(np.trace(BtB_i @ BDB))
-    out: dict[str, Any] = {"n": int(P), "pixel_noise_rms_mm": float(np.sqrt(max(tr_noise, 0.0) / P)),
-                           "sigma_px": cov.sigma_px if sigma_px is None else float(sigma_px),
-                           "rigid_alignment_removed": bool(remove_rigid)}
+    cal_rms, rms = {}, {}
     for part, C in cov.parts().items():
         cal = float(_trace_rows(Mf, C).sum())
-        out[part] = {"calibration_rms_mm": float(np.sqrt(max(cal, 0.0) / P)),
-                     "rms_mm": float(np.sqrt(max(cal + tr_noise, 0.0) / P))}
-    return out
+        cal_rms[part] = float(np.sqrt(max(cal, 0.0) / P))
+        rms[part] = float(np.sqrt(max(cal + tr_noise, 0.0) / P))
+    return TriangulationUncertainty(int(P), float(np.sqrt(max(tr_noise, 0.0) / P)),
+                                    cov.sigma_px if sigma_px is None else float(sigma_px), bool(remove_rigid), cal_rms, rms)
 
 
 def rig_centre_axis(state: RigState) -> tuple[np.ndarray, np.ndarray]:
@@ -409,7 +546,7 @@ def rig_centre_axis(state: RigState) -> tuple[np.ndarray, np.ndarray]:
     return c, state.T_ref_mirror[0][:3, 2].copy()
 
 
-def depth_against_range(state: RigState, cov: ParameterCovariance, ranges_mm: Sequence[float], cameras=(0, 1),
+def depth_against_range(state: RigState, cov: ParameterCovariance, ranges_mm: Sequence[float], cameras=(0, 1), *,
                         n_azimuth: int = 24, elevation_deg: float = 0.0, sigma_px: float | None = None) -> list[dict[str, Any]]:
     """Per range (mm, horizontal from the rig axis): predicted sigma of the depth (the range component of a
     triangulated point, mm) and of the whole point, median over ``n_azimuth`` azimuths at ``elevation_deg``
@@ -423,7 +560,7 @@ def depth_against_range(state: RigState, cov: ParameterCovariance, ranges_mm: Se
     for rng in ranges_mm:
         u = np.cos(az)[:, None] * e1 + np.sin(az)[:, None] * e2
         X = c + rng * u + rng * np.tan(np.radians(elevation_deg)) * ax
-        M, D, ok = point_uncertainty(state, cov, X, cameras, sigma_px)
+        M, D, ok = point_uncertainty(state, cov, X, cameras, sigma_px=sigma_px)
         row: dict[str, Any] = {"range_mm": float(rng), "n": int(ok.sum())}
         if ok.any():
             uu = u[ok]
@@ -440,8 +577,8 @@ def depth_against_range(state: RigState, cov: ParameterCovariance, ranges_mm: Se
     return rows
 
 
-def ray_uncertainty(state: RigState, cov: ParameterCovariance, camera: int, px: np.ndarray,
-                    near_mm: float = 300.0, far_mm: float = 3000.0) -> dict[str, Any]:
+def ray_uncertainty(state: RigState, cov: ParameterCovariance, camera: int, px: np.ndarray, *,
+                    near_mm: float = 300.0, far_mm: float = 3000.0) -> RayUncertainty:
     """Each pixel's back-projected ray: sigma of its direction (mrad) and of its origin's offset (um), per
     covariance part.  ``px`` ``(K, 2)``.  The ray is taken through two points at ``near_mm`` and
     ``far_mm`` along it; each moves perpendicular to the ray by the least change that keeps its pixel."""
@@ -451,9 +588,8 @@ def ray_uncertainty(state: RigState, cov: ParameterCovariance, camera: int, px: 
     o = bp.origin @ T[:3, :3].T + T[:3, 3]
     d = bp.direction @ T[:3, :3].T
     ok = np.asarray(bp.hit, bool) & np.all(np.isfinite(o), 1)
-    res: dict[str, Any] = {"px": np.asarray(px, float).tolist(), "valid": ok.tolist()}
     if not ok.any():
-        return res
+        return RayUncertainty(np.asarray(px, float), ok)
     Xs = [o[ok] + near_mm * d[ok], o[ok] + far_mm * d[ok]]
     moves = []
     for X in Xs:
@@ -464,14 +600,14 @@ def ray_uncertainty(state: RigState, cov: ParameterCovariance, camera: int, px: 
         moves.append(-np.einsum("kia,kan->kin", pinv, Jp))
     dM = (moves[1] - moves[0]) / (far_mm - near_mm)                 # direction change per parameter
     M0 = moves[0] - near_mm * dM                                   # the ray's displacement at its origin
+    parts = {}
     for part, C in cov.parts().items():
         ang = np.sqrt(np.maximum(np.einsum("kin,nm,kim->k", dM, C, dM), 0)) * 1e3
         off = np.sqrt(np.maximum(np.einsum("kin,nm,kim->k", M0, C, M0), 0)) * 1e3
         a, b = np.full(len(ok), np.nan), np.full(len(ok), np.nan)
         a[ok], b[ok] = ang, off
-        res[part] = {"angle_sigma_mrad": a.round(6).tolist(), "origin_sigma_um": b.round(3).tolist(),
-                     "angle_sigma_median_mrad": float(np.median(ang)), "origin_sigma_median_um": float(np.median(off))}
-    return res
+        parts[part] = RayPart(a, b, float(np.median(ang)), float(np.median(off)))
+    return RayUncertainty(np.asarray(px, float), ok, parts)
 
 
 # -- a calibration's uncertainty, as CALIB.json stores it --------------------------------------------
@@ -497,13 +633,13 @@ DEPTH_RANGES_MM = (250.0, 450.0, 600.0, 900.0, 1200.0, 1600.0, 2500.0, 4000.0)
 
 
 def describe(state: RigState, cov: ParameterCovariance, bands: Mapping[int, tuple[float, float]],
-             obs: Observations | None = None, ranges_mm: Sequence[float] = DEPTH_RANGES_MM,
-             sigma_px: float | None = None, n_rays: int = 60) -> dict[str, Any]:
+             obs: Observations | None = None, *, ranges_mm: Sequence[float] = DEPTH_RANGES_MM,
+             sigma_px: float | None = None, n_rays: int = 60) -> UncertaintySummary:
     """The uncertainty section of a CALIB.json (or of a plan): covariance summary, per mirror height and
     normal predictions with sigma maps, per camera the median ray sigmas over ``n_rays`` pixels of ``obs``
     (drawn with a fixed seed), depth against range for the first two cameras."""
     su = surface_uncertainty(state, cov, bands)
-    out: dict[str, Any] = {**cov.summary(),
+    out: dict[str, Any] = {**cov.summary_dict(),
                            "mirrors": {state.mirror_names[m]: e for m, e in su.items()}}
     rays = {}
     g = np.random.default_rng(0)
@@ -511,29 +647,28 @@ def describe(state: RigState, cov: ParameterCovariance, bands: Mapping[int, tupl
         px = obs.px[obs.camera == c]
         if len(px):
             r = ray_uncertainty(state, cov, c, px[g.choice(len(px), min(len(px), n_rays), replace=False)])
-            rays[state.camera_names[c]] = {part: {k: v for k, v in r[part].items() if k.endswith("_median_mrad")
-                                                  or k.endswith("_median_um")} for part in cov.parts() if part in r}
+            rays[state.camera_names[c]] = {part: r.parts[part].medians_dict() for part in cov.parts() if part in r.parts}
     out["rays"] = rays
     if len(state.camera_names) >= 2:
         out["depth_against_range"] = depth_against_range(state, cov, ranges_mm, (0, 1), sigma_px=sigma_px)
-    return out
+    return UncertaintySummary.from_dict(out)
 
 
-def for_solve(result, reg_weight: float, prior: PosePrior | None, sigma_px: float | None = None,
-              prior_spread: float | np.ndarray = 1.0):
+def for_solve(result, reg_weight: float, prior: PosePrior | None, *, sigma_px: float | None = None,
+              prior_spread: float | np.ndarray = 1.0) -> tuple[ParameterCovariance | None, UncertaintySummary]:
     """``(covariance, description)`` of a :class:`.solver.SolveResult` (its layout, kept observations and
-    solution), or ``(None, {"reason": ...})`` when the normal matrix is singular."""
+    solution), or ``(None, description with only its reason)`` when the normal matrix is singular."""
     try:
-        cov = parameter_covariance(result.state, result.T_ref_board, result.obs, result.layout, reg_weight, prior, sigma_px,
-                                   prior_spread)
+        cov = parameter_covariance(result.state, result.T_ref_board, result.obs, result.layout, reg_weight, prior,
+                                   sigma_px=sigma_px, prior_spread=prior_spread)
     except (np.linalg.LinAlgError, ValueError) as e:
-        return None, {"reason": f"no covariance: the normal matrix is singular ({e})"}
+        return None, UncertaintySummary.unavailable(f"no covariance: the normal matrix is singular ({e})")
     bands = used_bands(result.state, result.T_ref_board, result.obs)
     return cov, describe(result.state, cov, bands, result.obs, sigma_px=sigma_px)
 
 
 def reprojection_uncertainty(state: RigState, cov: ParameterCovariance, T_ref_board: np.ndarray, obs: Observations,
-                             board_centre=(0.0, 0.0, 0.0), sigma_px: float | None = None) -> dict[str, Any]:
+                             board_centre=(0.0, 0.0, 0.0), *, sigma_px: float | None = None) -> ReprojectionUncertainty:
     """Expected per-corner RMS (px) of the residuals of boards ``T_ref_board`` ``(F, 4, 4)`` fitted with the
     calibrated rig held (the score's test protocol): the calibration's error seen through each board's
     own pose fit, plus the new corners' noise (``2 K - 6`` degrees of freedom per board of ``K`` corners)."""
@@ -561,14 +696,13 @@ def reprojection_uncertainty(state: RigState, cov: ParameterCovariance, T_ref_bo
         n_noise += len(rows) - np.linalg.matrix_rank(Jb)
     N = int(ok.sum())
     if N == 0:
-        return {"n": 0, "reason": "no corner projects under the calibration"}
-    out: dict[str, Any] = {"n": N, "pixel_noise_rms_px": float(np.sqrt(sig ** 2 * n_noise / N))}
-    for part, t in tr.items():
-        out[part] = {"calibration_rms_px": float(np.sqrt(t / N)), "rms_px": float(np.sqrt((t + sig ** 2 * n_noise) / N))}
-    return out
+        return ReprojectionUncertainty(0, reason="no corner projects under the calibration")
+    return ReprojectionUncertainty(N, float(np.sqrt(sig ** 2 * n_noise / N)),
+                                   {part: float(np.sqrt(t / N)) for part, t in tr.items()},
+                                   {part: float(np.sqrt((t + sig ** 2 * n_noise) / N)) for part, t in tr.items()})
 
 
-def assembly_prior_covariance(rr, state, prior, n: int = 400, seed: int = 0x5EED) -> np.ndarray:
+def assembly_prior_covariance(rr, state, prior, *, n: int = 400, seed: int = 0x5EED) -> np.ndarray:
     """``(R, R)``: the covariance of the pose prior's residual rows (:func:`~mirrorlab.calibrate.problem._prior_rows`:
     mirrors ``m >= 1`` then cameras, in units of the prior's sigmas) over ``n`` as-built rigs drawn from the
     scene's assembly model (each part's error about its nominal pose, as :func:`~mirrorlab.scene.realise.realise`

@@ -61,7 +61,7 @@ def verdict_line(plausibility: dict[str, Any] | None, implausible: str = "IMPLAU
     return f"{implausible}: " + "; ".join(plausibility.get("problems", []))
 
 
-def solve_checks(v: Verdict, solver_converged: bool, reason: str, rms_kept_px: float | None, n_kept: int, n_solve: int,
+def solve_checks(v: Verdict, solver_converged: bool, reason: str, rms_kept_px: float | None, n_kept: int, n_solve: int, *,
                  max_rms_px: float = MAX_RMS_PX) -> None:
     """The checks every calibration makes: the solver converged, the kept corners' RMS below ``max_rms_px``,
     at least MIN_KEPT_FRACTION of the ``n_solve`` corners passed to the fit kept."""

@@ -100,7 +100,7 @@ class PixelFixes:
         noisy = {c: p + self.sigma_px * rng.standard_normal(p.shape) for c, p in px.items()}
         if self.doc is not None:
             for c, p in noisy.items():
-                ok = corner_support(self.doc.corners(c), self.calibration, c, p, self.max_gap_deg)
+                ok = corner_support(self.doc.corners(c), self.calibration, c, p, max_gap_deg=self.max_gap_deg)
                 if ok is not None:
                     p[~ok] = np.nan
         X, _ = triangulate(self.calibration, noisy, cameras=self.cameras)

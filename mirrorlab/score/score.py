@@ -19,9 +19,9 @@ Protocol (Jud et al.: calibrate on one set of images, evaluate on another):
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, NamedTuple
 
 import numpy as np
 
@@ -30,7 +30,7 @@ from ..calibrate.dataset import detect_dataset, load_dataset, observations_from_
 from ..calibrate.problem import RigState
 from ..calibrate.run import fit_boards_to_rig
 from ..calibrate.synthetic import board_grid
-from ..calibrate.uncertainty import used_bands
+from ..calibrate.uncertainty import ReprojectionUncertainty, SurfacePrediction, TriangulationUncertainty, used_bands
 from ..errors import InputError
 from ..frames import invert_T, rotation_from_rotvec
 from ..geometry.align import kabsch
@@ -39,7 +39,7 @@ from ..geometry.rays import ray_midpoints
 from ..serialize import DocumentResult, read_json, write_json_atomic
 
 __all__ = ["SCORE_SCHEMA", "ScoreSummary", "MirrorScore", "score_calibration", "fit_test_boards", "align_gauge", "surface_errors", "GAUGE_NOTE",
-           "triangulate_corners"]
+           "triangulate_corners", "TriangulationScore", "RangeBand", "ScorePrediction", "RANGE_BANDS_MM"]
 
 SCORE_SCHEMA = "mirrorlab.score/1"
 GAUGE_NOTE = ("one rigid transform (6 DOF) of the whole calibrated rig, fitted to the true mirror surfaces: the board "
@@ -66,7 +66,7 @@ def _heights(state: RigState, T_true_ref: dict[int, np.ndarray], true_surfaces, 
     return out
 
 
-def align_gauge(state: RigState, T_true_ref: dict[int, np.ndarray], true_surfaces, samples, iters: int = 8) -> np.ndarray:
+def align_gauge(state: RigState, T_true_ref: dict[int, np.ndarray], true_surfaces, samples, *, iters: int = 8) -> np.ndarray:
     """Rigid ``G`` (ref_cal -> ref_true) minimising the height errors of all mirrors together."""
     G = np.eye(4)
     for _ in range(iters):
@@ -86,7 +86,7 @@ def align_gauge(state: RigState, T_true_ref: dict[int, np.ndarray], true_surface
     return G
 
 
-def surface_errors(state: RigState, T_true_ref, true_surfaces, G, r_bands: dict[int, tuple[float, float]],
+def surface_errors(state: RigState, T_true_ref, true_surfaces, G, r_bands: dict[int, tuple[float, float]], *,
                    n_r: int = 60, n_phi: int = 360) -> dict[int, dict[str, Any]]:
     """Per mirror: height error map (um) and its statistics over ``r_bands`` (mm, calibrated frame)."""
     res = {}
@@ -131,7 +131,8 @@ class MirrorScore:
 
 @dataclass(frozen=True)
 class ScoreSummary(DocumentResult):
-    """A score (SCORE.json is :meth:`to_dict`: the fields below and the rest of ``document``)."""
+    """A score (SCORE.json is :meth:`to_dict`: the fields below and the rest of ``document``); ``path``: the file
+    it was written to or read from (None for one made in memory)."""
 
     model: str
     test_reprojection_rms_px: float
@@ -139,6 +140,7 @@ class ScoreSummary(DocumentResult):
     triangulation_rms_mm: float | None
     mirrors: Mapping[str, MirrorScore]
     document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+    path: Path | None = None
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "ScoreSummary":
@@ -147,7 +149,25 @@ class ScoreSummary(DocumentResult):
 
     @classmethod
     def load(cls, path: str | Path) -> "ScoreSummary":
-        return cls.from_dict(read_json(path))
+        return replace(cls.from_dict(read_json(path)), path=Path(path))
+
+    @property
+    def test_reprojection_rms_predicted_px(self) -> float | None:
+        """What the calibration's covariance predicted for the test reprojection (None without one)."""
+        return self.document.get("test_reprojection_rms_predicted_px")
+
+    @property
+    def triangulation_rms_predicted_mm(self) -> float | None:
+        return self.document.get("triangulation_rms_predicted_mm")
+
+    def summary_lines(self) -> list[str]:
+        """What ``mirrorlab score`` prints (ending with where the score was written, when it was)."""
+        ms = "; ".join(f"{n}: height rms {e.height_rms_um:.2f} um, max {e.height_max_um:.2f} um, normals "
+                       f"{e.normal_rms_mrad:.3f} mrad" for n, e in self.mirrors.items())
+        tri = self.triangulation_rms_mm
+        wrote = "" if self.path is None else f"; wrote {self.path}"
+        return [f"{self.model}: test reprojection rms {self.test_reprojection_rms_px:.4f} px; triangulation rms "
+                f"{'n/a' if tri is None else f'{tri:.3f} mm'}; {ms}{wrote}"]
 
 
 def fit_test_boards(state: RigState, obs, pattern: tuple[int, int]):
@@ -156,111 +176,166 @@ def fit_test_boards(state: RigState, obs, pattern: tuple[int, int]):
     return fit_boards_to_rig(state, obs, pattern)
 
 
-def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | Path,
-                      echo: Callable[[str], None] | None = None, workers: int = 2, plot: bool = True,
-                      max_frames: int | None = None) -> ScoreSummary:
-    t0 = time.perf_counter()
-    say = echo or (lambda m: None)
-    calib_path = Path(calib_path)
+class _TestFit(NamedTuple):
+    """Step 1 of the protocol (:func:`fit_test_boards`): the solve, the observations renumbered as the boards were
+    initialised, the frames not initialised, and the RMS (px) and per-corner errors over every detected corner."""
+
+    result: Any
+    obs: Any
+    failed: dict[int, str]
+    rms_all_px: float | None
+    errors_all_px: np.ndarray
+
+
+class _Truth(NamedTuple):
+    """The truth as rendered, per calibrated mirror index: its world pose, the true reference -> true mirror
+    transform, its true surface."""
+
+    T_world: dict[int, np.ndarray]
+    T_true_ref: dict[int, np.ndarray]
+    surfaces: dict[int, Any]
+
+
+def _scored(calib_path: Path, test_dir, max_frames: int | None):
+    """``(calibration, test dataset)``: refused when the calibration failed or the dataset is of another scene or
+    other cameras."""
     calibration = Calibration.load(calib_path)
     if not calibration.ok:
         raise InputError(f"the calibration has no result to score ({calibration.reason or 'failed'})", field="state",
                          source=str(calib_path))
-    state, cal = calibration.rig, calibration.document
     ds = load_dataset(test_dir, max_frames)
-    d = ds.folder
     if ds.scene_name != calibration.scene:
         raise InputError(f"the test dataset is of scene {ds.scene_name!r}, the calibration of "
                          f"{calibration.scene!r}", field="scene_name", source=str(ds.manifest_path))
-    if sorted(state.camera_names) != sorted(ds.camera_names()):
+    if sorted(calibration.rig.camera_names) != sorted(ds.camera_names()):
         raise InputError("the test dataset's cameras differ from the calibration's", field="rig.cameras",
                          source=str(ds.manifest_path))
-    cols, rows = ds.manifest.board.pattern
-    board = board_grid(cols, rows, ds.manifest.board.square_mm)
-    out = Path(out)
-    from ..calibrate.dataset import detection_cache
+    return calibration, ds
 
-    views = detect_dataset(ds, detection_cache(out, ds), workers, echo)
-    obs = observations_from_views(views, state, board)
-    r, obs, failed, rms_all, e_all = fit_test_boards(state, obs, (cols, rows))
-    say(f"test: {r.obs.n} corners in {r.obs.n_frames} board poses, reprojection rms {r.rms_px:.4f} px "
-        f"({rms_all:.4f} px over all {e_all.size} detected corners)")
-    # -- truth ---------------------------------------------------------------------------------
+
+def _truth(ds, state: RigState) -> _Truth:
     rt = ds.as_built_rig()     # the truth exactly as rendered, read from the dataset
     names = state.mirror_names
     T_world_true = {m: rt.T_world_mirror(n) for m, n in enumerate(names)}
     T_true_ref = {m: invert_T(T_world_true[m]) @ T_world_true[0] for m in range(len(names))}  # true ref -> true mirror m
-    true_surf = {m: rt.surfaces[rt.mirror_index(n)] for m, n in enumerate(names)}
-    # region the cameras use: radii of the test reflection points on each mirror
-    bands = used_bands(r.state, r.T_ref_board, r.obs)
+    return _Truth(T_world_true, T_true_ref, {m: rt.surfaces[rt.mirror_index(n)] for m, n in enumerate(names)})
+
+
+def _surfaces(state: RigState, truth: _Truth, bands) -> tuple[np.ndarray, dict[int, dict[str, Any]]]:
+    """Step 3: ``(G, per mirror its surface errors)``: the gauge fitted to the true surfaces over ``bands`` and
+    the errors over them (:func:`surface_errors`)."""
     samples = {}
     for m, (lo, hi) in bands.items():
         R, P = np.meshgrid(np.linspace(lo, hi, 24), 2 * np.pi * np.arange(96) / 96, indexing="ij")
         samples[m] = (R, P)
-    G = align_gauge(state, T_true_ref, true_surf, samples)
-    surf = surface_errors(state, T_true_ref, true_surf, G, bands)
-    # -- triangulation of corners seen by two cameras --------------------------------------------
-    tri = _triangulation(r, views, ds, state, G, T_world_true[0])
+    G = align_gauge(state, truth.T_true_ref, truth.surfaces, samples)
+    return G, surface_errors(state, truth.T_true_ref, truth.surfaces, G, bands)
+
+
+def _mirror_rows(names, surf: dict[int, dict[str, Any]], pred: ScorePrediction) -> dict[str, dict[str, Any]]:
+    """SCORE.json's ``mirrors``: each mirror's surface figures and, where predicted, what the covariance predicted."""
+    rows = {}
+    for m, e in surf.items():
+        row = {k: v for k, v in e.items() if k not in ("r", "phi", "error_um", "rms_um", "max_um")}
+        if pred.reason is None:
+            p_, noise = pred.surface(names[m])
+            row.update({"height_rms_predicted_um": p_.height_rms_um, "piston_predicted_um": p_.piston_sigma_um,
+                        "shape_rms_predicted_um": p_.shape_rms_um, "normal_rms_predicted_mrad": p_.normal_rms_mrad,
+                        "height_rms_predicted_noise_um": noise.height_rms_um})
+        row["height_rms_um"], row["height_max_um"] = e["rms_um"], e["max_um"]
+        rows[names[m]] = row
+    return rows
+
+
+def _score_dict(calib_path: Path, calibration: Calibration, ds, fit: _TestFit, tri: TriangulationScore,
+              mirrors: dict[str, dict[str, Any]], G: np.ndarray, pred: ScorePrediction, seconds: float) -> dict[str, Any]:
+    """SCORE.json (``seconds``: the time to the score, the prediction's aside)."""
+    r = fit.result
     doc: dict[str, Any] = {
-        "schema": SCORE_SCHEMA, "calibration": str(calib_path), "model": cal["model"], "test_dataset": str(d),
+        "schema": SCORE_SCHEMA, "calibration": str(calib_path), "model": calibration.model,
+        "test_dataset": str(ds.folder),
         "test_reprojection_rms_px": r.rms_px, "n_test_points": int(r.obs.n), "n_test_boards": int(r.obs.n_frames),
-        "test_reprojection_rms_all_px": rms_all, "n_test_points_all": int(e_all.size),
+        "test_reprojection_rms_all_px": fit.rms_all_px, "n_test_points_all": int(fit.errors_all_px.size),
         "test_rejected": len(r.rejected), "test_fit_converged": r.converged,
-        "train_reprojection_rms_px": cal.get("train_reprojection_rms_px"),
-        "triangulation_rms_mm": tri.get("rms_mm"), "triangulation": tri,
-        "mirrors": {names[m]: {k: v for k, v in e.items() if k not in ("r", "phi", "error_um")} for m, e in surf.items()},
+        "train_reprojection_rms_px": calibration.train_reprojection_rms_px,
+        "triangulation_rms_mm": tri.rms_mm, "triangulation": tri.to_dict(),
+        "mirrors": mirrors,
         "gauge_removed": GAUGE_NOTE,
         "gauge_transform_ref_cal_to_ref_true": G.tolist(),
         "gauge_translation_mm": float(np.linalg.norm(G[:3, 3])),
         "gauge_rotation_mrad": float(np.arccos(np.clip((np.trace(G[:3, :3]) - 1) / 2, -1, 1)) * 1e3),
-        "failed_frames": {obs.frame_labels[f]: w for f, w in failed.items()},
-        "timing_s": time.perf_counter() - t0,
+        "failed_frames": {fit.obs.frame_labels[f]: w for f, w in fit.failed.items()},
+        "timing_s": seconds,
+        "predicted": pred.to_dict(),
     }
-    pred = _predicted(calibration, state, r, bands, tri)
-    doc["predicted"] = pred
-    if "reason" not in pred:
-        tp = pred["test_reprojection"]
-        doc["test_reprojection_rms_predicted_px"] = tp.get(pred["part"], {}).get("rms_px")
-        t = pred.get("triangulation", {})
-        doc["triangulation_rms_predicted_mm"] = t.get(pred["part"], {}).get("rms_mm")
-        for m, e in pred["mirrors"].items():
-            p_ = e[pred["part"]]
-            me = doc["mirrors"][names[m]]
-            me["height_rms_predicted_um"] = p_["height_rms_um"]
-            me["piston_predicted_um"] = p_["piston_sigma_um"]
-            me["shape_rms_predicted_um"] = p_["shape_rms_um"]
-            me["normal_rms_predicted_mrad"] = p_["normal_rms_mrad"]
-            me["height_rms_predicted_noise_um"] = e["noise"]["height_rms_um"]
-        pred["mirrors"] = {names[m]: {k: {kk: vv for kk, vv in v.items() if kk != "sigma_um"} if isinstance(v, dict) else v
-                                      for k, v in e.items() if k not in ("r_mm", "phi_rad")}
-                           for m, e in pred["mirrors"].items()}
+    if pred.reason is None:
+        doc["test_reprojection_rms_predicted_px"] = pred.test_reprojection.rms_px.get(pred.part)
+        doc["triangulation_rms_predicted_mm"] = (None if pred.triangulation is None else
+                                                 pred.triangulation.rms_mm.get(pred.part))
+    return doc
+
+
+def _report(say, doc: Mapping[str, Any], tri: TriangulationScore, rms_px: float) -> None:
+    """The score's figures, said as it goes (``echo``)."""
     for n, e in doc["mirrors"].items():
-        say(f"mirror {n}: height rms {e['rms_um']:.2f} um, max {e['max_um']:.2f} um, normals {e['normal_rms_mrad']:.3f} mrad "
-            f"over r {e['r_band_mm'][0]:.1f}..{e['r_band_mm'][1]:.1f} mm")
-        e["height_rms_um"], e["height_max_um"] = e.pop("rms_um"), e.pop("max_um")
+        say(f"mirror {n}: height rms {e['height_rms_um']:.2f} um, max {e['height_max_um']:.2f} um, normals "
+            f"{e['normal_rms_mrad']:.3f} mrad over r {e['r_band_mm'][0]:.1f}..{e['r_band_mm'][1]:.1f} mm")
         if "height_rms_predicted_um" in e:
             say(f"  predicted: height rms {e['height_rms_predicted_um']:.2f} um (piston sigma {e['piston_predicted_um']:.2f}, "
                 f"shape {e['shape_rms_predicted_um']:.2f}), normals {e['normal_rms_predicted_mrad']:.3f} mrad")
-    tri.pop("points_ref_cal", None)
-    tri.pop("band_of_point", None)
-    for b in tri.get("by_range", []):
-        say(f"triangulation at {b['range_mm'][0] / 1000:g}-{b['range_mm'][1] / 1000:g} m: rms {b['rms_mm']:.3f} mm over {b['n']} corners"
-            + (f" (predicted {b['rms_predicted_mm']:.3f} mm)" if b.get("rms_predicted_mm") else ""))
-    if tri.get("rms_mm") is not None:
-        say(f"triangulation: rms {tri['rms_mm']:.3f} mm over {tri['n']} corners"
+    for b in tri.by_range:
+        say(f"triangulation at {b.range_mm[0] / 1000:g}-{b.range_mm[1] / 1000:g} m: rms {b.rms_mm:.3f} mm over {b.n} corners"
+            + (f" (predicted {b.predicted[0]:.3f} mm)" if b.predicted is not None and b.predicted[0] else ""))
+    if tri.rms_mm is not None:
+        say(f"triangulation: rms {tri.rms_mm:.3f} mm over {tri.n} corners"
             + (f" (predicted {doc['triangulation_rms_predicted_mm']:.3f} mm)" if doc.get("triangulation_rms_predicted_mm") else ""))
     if doc.get("test_reprojection_rms_predicted_px") is not None:
         say(f"test reprojection: predicted {doc['test_reprojection_rms_predicted_px']:.4f} px "
-            f"(measured {r.rms_px:.4f} px over the kept corners)")
+            f"(measured {rms_px:.4f} px over the kept corners)")
+
+
+def score_calibration(calib_path: str | Path, test_dir: str | Path, out: str | Path, *,
+                      echo: Callable[[str], None] | None = None, workers: int = 2, plot: bool = True,
+                      max_frames: int | None = None) -> ScoreSummary:
+    """Score the calibration ``calib_path`` (CALIB.json) on the test dataset ``test_dir`` (its first ``max_frames``
+    frames) against the truth it was rendered with (see the module) and write ``out`` (SCORE.json; with ``plot``
+    the test residuals and surface error maps beside it).  ``workers``: processes for corner detection."""
+    from ..calibrate.dataset import detection_cache
+
+    t0 = time.perf_counter()
+    say = echo or (lambda m: None)
+    calib_path = Path(calib_path)
+    calibration, ds = _scored(calib_path, test_dir, max_frames)
+    state = calibration.rig
+    cols, rows = ds.manifest.board.pattern
+    board = board_grid(cols, rows, ds.manifest.board.square_mm)
+    out = Path(out)
+    views = detect_dataset(ds, detection_cache(out, ds), workers, echo)
+    fit = _TestFit(*fit_test_boards(state, observations_from_views(views, state, board), (cols, rows)))
+    r = fit.result
+    say(f"test: {r.obs.n} corners in {r.obs.n_frames} board poses, reprojection rms {r.rms_px:.4f} px "
+        f"({fit.rms_all_px:.4f} px over all {fit.errors_all_px.size} detected corners)")
+    truth = _truth(ds, state)
+    # region the cameras use: radii of the test reflection points on each mirror
+    bands = used_bands(r.state, r.T_ref_board, r.obs)
+    G, surf = _surfaces(state, truth, bands)
+    # -- triangulation of corners seen by two cameras --------------------------------------------
+    tri = _triangulation(r, ds, state, G, truth.T_world[0])
+    seconds = time.perf_counter() - t0
+    pred = _predicted(calibration, state, r, bands, tri)
+    tri = tri.with_predicted(pred.by_range)
+    doc = _score_dict(calib_path, calibration, ds, fit, tri, _mirror_rows(state.mirror_names, surf, pred), G, pred, seconds)
+    _report(say, doc, tri, r.rms_px)
     out.parent.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out, doc)
     if plot:
         from ..calibrate.plots import residual_maps, surface_error_maps
 
-        residual_maps(r, out.with_name(out.stem + ".residuals.png"), f"test residuals, {cal['model']}")
-        surface_error_maps({names[m]: e for m, e in surf.items()}, out.with_name(out.stem + ".surface.png"),
-                           f"{cal['model']}: calibrated - true surface")
-    return ScoreSummary.from_dict(doc)
+        model = calibration.model
+        residual_maps(r, out.with_name(out.stem + ".residuals.png"), f"test residuals, {model}")
+        surface_error_maps({state.mirror_names[m]: e for m, e in surf.items()}, out.with_name(out.stem + ".surface.png"),
+                           f"{model}: calibrated - true surface")
+    return replace(ScoreSummary.from_dict(doc), path=out)
 
 
 def triangulate_corners(state: RigState, obs, px: np.ndarray | None = None, cameras=(0, 1)):
@@ -301,14 +376,89 @@ def _range_band(X_ref: np.ndarray, state: RigState) -> tuple[np.ndarray, np.ndar
     return d, band
 
 
-def _triangulation(r, views, ds, state: RigState, G: np.ndarray, T_world_reftrue: np.ndarray) -> dict[str, Any]:
-    """Triangulate test corners seen by two cameras; compare with the true corners (ground truth)."""
-    obs = r.obs
+#: how the triangulation is scored (SCORE.json's ``triangulation.rule``)
+TRIANGULATION_RULE = ("midpoint of the two calibrated rays vs the true corner, after one rigid alignment of all test "
+                      "corners (the rig's placement is not observed; with a nearly symmetric mirror the surface gauge "
+                      "leaves the rotation about the axis loose, which moves far points by metres); "
+                      "rms_in_surface_gauge_mm: the same in the surface-fitted gauge")
+
+
+@dataclass(frozen=True)
+class RangeBand:
+    """The triangulation in one band of :data:`RANGE_BANDS_MM`: its range (mm), corners, RMS (mm; None without
+    corners) and what the calibration's covariance predicted for it, in total and from the noise alone (mm; None
+    when not predicted)."""
+
+    range_mm: tuple[float, float]
+    n: int
+    rms_mm: float | None
+    predicted: tuple[float | None, float | None] | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"range_mm": list(self.range_mm), "n": self.n, "rms_mm": self.rms_mm}
+        if self.predicted is not None:
+            out["rms_predicted_mm"], out["rms_predicted_noise_mm"] = self.predicted
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class TriangulationScore:
+    """Step 2 of the protocol: the test corners seen by two cameras triangulated and compared with the true
+    corners (mm): RMS, median, maximum, the horizontal range covered, per range band (the bands with corners),
+    the RMS in the surface-fitted gauge, the cameras; and the points (reference frame of the calibration) with
+    each one's band, for the prediction.  ``reason`` when no corner was seen by two cameras."""
+
+    n: int
+    rms_mm: float | None
+    reason: str | None = None
+    median_mm: float | None = None
+    max_mm: float | None = None
+    range_mm: tuple[float, float] | None = None
+    by_range: tuple[RangeBand, ...] = ()
+    rms_in_surface_gauge_mm: float | None = None
+    cameras: tuple[int, int] = (0, 1)
+    points_ref_cal: np.ndarray | None = field(default=None, repr=False)
+    band_of_point: np.ndarray | None = field(default=None, repr=False)
+
+    def to_dict(self) -> dict[str, Any]:
+        if self.reason is not None:
+            return {"n": self.n, "rms_mm": self.rms_mm, "reason": self.reason}
+        return {"n": self.n, "rms_mm": self.rms_mm, "median_mm": self.median_mm, "max_mm": self.max_mm,
+                "range_mm": list(self.range_mm), "by_range": [b.to_dict() for b in self.by_range],
+                "rms_in_surface_gauge_mm": self.rms_in_surface_gauge_mm, "cameras": list(self.cameras),
+                "rule": TRIANGULATION_RULE}
+
+    def with_predicted(self, by_range: tuple[tuple[float | None, float | None], ...] | None) -> "TriangulationScore":
+        """The same with each band's prediction (``by_range``: one ``(total, noise)`` per band; None: none)."""
+        if by_range is None:
+            return self
+        return replace(self, by_range=tuple(replace(b, predicted=p) for b, p in zip(self.by_range, by_range)))
+
+
+def _true_corners(ds) -> dict[tuple[str, str], tuple[np.ndarray, np.ndarray]]:
+    """Per (frame label, camera): the true corners' pixels and world points (a view whose truth file is gone is
+    left out, as before)."""
     gt = {}
     for f, v in ds.views():
-        if (ds.folder / v.gt).is_file():      # a view whose truth file is gone is left out, as before
+        if (ds.folder / v.gt).is_file():
             g = ds.truth(v)
             gt[(f"frame{f.index:04d}", v.camera)] = (g.corners_px, g.corners_world)
+    return gt
+
+
+def _frame_rays(obs, state: RigState, f: int, c: int, T_world_refcal: np.ndarray):
+    """Camera ``c``'s corners of frame ``f``: corner indices, ray origins and directions (world, mm), pixels, hits."""
+    s = np.nonzero((obs.frame == f) & (obs.camera == c))[0]
+    m = state.camera_mirror[c]
+    bp = backproject(state.surfaces[m], state.intrinsics[c], state.T_mirror_cam(c), obs.px[s])
+    T = T_world_refcal @ state.T_ref_mirror[m]
+    return obs.corner[s], bp.origin @ T[:3, :3].T + T[:3, 3], bp.direction @ T[:3, :3].T, obs.px[s], bp.hit
+
+
+def _triangulation(r, ds, state: RigState, G: np.ndarray, T_world_reftrue: np.ndarray) -> TriangulationScore:
+    """Triangulate test corners seen by two cameras; compare with the true corners (ground truth)."""
+    obs = r.obs
+    gt = _true_corners(ds)
     T_world_refcal = T_world_reftrue @ G
     errs = []
     pair = (0, 1)
@@ -318,13 +468,7 @@ def _triangulation(r, views, ds, state: RigState, G: np.ndarray, T_world_reftrue
             continue
         ca, cb = cams[:2]
         pair = (ca, cb)
-        rays = {}
-        for c in (ca, cb):
-            s = np.nonzero((obs.frame == f) & (obs.camera == c))[0]
-            m = state.camera_mirror[c]
-            bp = backproject(state.surfaces[m], state.intrinsics[c], state.T_mirror_cam(c), obs.px[s])
-            T = T_world_refcal @ state.T_ref_mirror[m]
-            rays[c] = (obs.corner[s], bp.origin @ T[:3, :3].T + T[:3, 3], bp.direction @ T[:3, :3].T, obs.px[s], bp.hit)
+        rays = {c: _frame_rays(obs, state, f, c, T_world_refcal) for c in (ca, cb)}
         key = (lab, state.camera_names[ca])
         if key not in gt:
             continue
@@ -343,7 +487,7 @@ def _triangulation(r, views, ds, state: RigState, G: np.ndarray, T_world_reftrue
             ok = (dist[np.arange(len(k)), k] < 2.0) & ha[ia] & hb[ib] & (t1 > 0) & (t2 > 0)
         errs.append((X[ok], gworld[k[ok]]))
     if not errs:
-        return {"n": 0, "rms_mm": None, "reason": "no test corner was seen by two cameras"}
+        return TriangulationScore(0, None, "no test corner was seen by two cameras")
     Xc = np.concatenate([a for a, _ in errs])
     X_refcal = (Xc - T_world_refcal[:3, 3]) @ T_world_refcal[:3, :3]
     Xt = np.concatenate([b for _, b in errs])
@@ -351,41 +495,70 @@ def _triangulation(r, views, ds, state: RigState, G: np.ndarray, T_world_reftrue
     Ta, _ = kabsch(Xc, Xt)
     e = np.linalg.norm(Xc @ Ta[:3, :3].T + Ta[:3, 3] - Xt, axis=1)
     rng, band = _range_band(X_refcal, state)
-    by_range = [{"range_mm": list(b), "n": int((band == i).sum()),
-                 "rms_mm": float(np.sqrt(np.mean(e[band == i] ** 2))) if (band == i).any() else None}
+    by_range = [RangeBand(b, int((band == i).sum()),
+                          float(np.sqrt(np.mean(e[band == i] ** 2))) if (band == i).any() else None)
                 for i, b in enumerate(RANGE_BANDS_MM)]
-    return {"n": int(e.size), "rms_mm": float(np.sqrt(np.mean(e ** 2))), "median_mm": float(np.median(e)),
-            "max_mm": float(e.max()), "range_mm": [float(rng.min()), float(rng.max())],
-            "by_range": [b for b in by_range if b["n"]], "band_of_point": band,
-            "rms_in_surface_gauge_mm": float(np.sqrt(np.mean(direct ** 2))), "points_ref_cal": X_refcal,
-            "cameras": [int(c) for c in pair],
-            "rule": "midpoint of the two calibrated rays vs the true corner, after one rigid alignment of all test "
-                    "corners (the rig's placement is not observed; with a nearly symmetric mirror the surface gauge "
-                    "leaves the rotation about the axis loose, which moves far points by metres); "
-                    "rms_in_surface_gauge_mm: the same in the surface-fitted gauge"}
+    return TriangulationScore(int(e.size), float(np.sqrt(np.mean(e ** 2))), None, float(np.median(e)), float(e.max()),
+                              (float(rng.min()), float(rng.max())), tuple(b for b in by_range if b.n),
+                              float(np.sqrt(np.mean(direct ** 2))), (int(pair[0]), int(pair[1])), X_refcal, band)
 
 
-def _predicted(calibration: Calibration, state: RigState, r, bands, tri) -> dict[str, Any]:
+@dataclass(frozen=True, eq=False)
+class ScorePrediction:
+    """What the calibration's covariance (``<calib>.cov.npz``) predicts for every figure the score measures
+    (SCORE.json's ``predicted``): the covariance ``part`` the headline figures are (``total`` with a pose prior,
+    else ``noise``), the pixel noise (px), per mirror name its surface prediction over the same radii
+    (:func:`~mirrorlab.calibrate.uncertainty.surface_uncertainty`), the test board fit, the triangulation of the
+    same corners and per range band ``(total, noise)`` RMS (mm).  ``reason`` when there is no covariance."""
+
+    part: str | None = None
+    sigma_px: float | None = None
+    mirrors: Mapping[str, Mapping[str, Any]] = field(default_factory=dict, repr=False)
+    test_reprojection: ReprojectionUncertainty | None = None
+    triangulation: TriangulationUncertainty | None = None
+    by_range: tuple[tuple[float | None, float | None], ...] | None = None
+    reason: str | None = None
+
+    def surface(self, name: str) -> tuple[SurfacePrediction, SurfacePrediction]:
+        """``(the part's, noise alone)`` surface prediction of mirror ``name``."""
+        e = self.mirrors[name]
+        return SurfacePrediction.of(e[self.part]), SurfacePrediction.of(e["noise"])
+
+    def to_dict(self) -> dict[str, Any]:
+        if self.reason is not None:
+            return {"reason": self.reason}
+        from ..calibrate.uncertainty import UNCERTAINTY_NOTE
+
+        out: dict[str, Any] = {"part": self.part, "sigma_px": self.sigma_px, "assumptions": UNCERTAINTY_NOTE,
+                               "mirrors": {n: {k: {kk: vv for kk, vv in v.items() if kk != "sigma_um"}
+                                               if isinstance(v, dict) else v
+                                               for k, v in e.items() if k not in ("r_mm", "phi_rad")}
+                                           for n, e in self.mirrors.items()},
+                               "test_reprojection": self.test_reprojection.to_dict()}
+        if self.triangulation is not None:
+            out["triangulation"] = self.triangulation.to_dict()
+        return out
+
+
+def _predicted(calibration: Calibration, state: RigState, r, bands, tri: TriangulationScore) -> ScorePrediction:
     """What the calibration's covariance (``<calib>.cov.npz``) predicts for every figure the score measures:
     per mirror over the same radii, the test board fit, the triangulation of the same corners."""
     from ..calibrate import uncertainty as U
 
     cov, why = calibration.covariance()
     if cov is None:
-        return {"reason": why}
+        return ScorePrediction(reason=why)
     part = "total" if cov.prior is not None else "noise"
-    out: dict[str, Any] = {"part": part, "sigma_px": cov.sigma_px, "assumptions": U.UNCERTAINTY_NOTE,
-                           "mirrors": U.surface_uncertainty(state, cov, bands),
-                           "test_reprojection": U.reprojection_uncertainty(state, cov, r.T_ref_board, r.obs,
-                                                                           r.obs.board_points.mean(0))}
-    X = tri.get("points_ref_cal")
-    if X is not None and len(X):
-        pair = tuple(tri.get("cameras", (0, 1)))
-        out["triangulation"] = U.triangulation_uncertainty(state, cov, X, pair, max_points=1500)
-        band = tri["band_of_point"]
-        for b in tri.get("by_range", []):
-            i = RANGE_BANDS_MM.index(tuple(b["range_mm"]))
-            t = U.triangulation_uncertainty(state, cov, X[band == i], pair, max_points=400)
-            b["rms_predicted_mm"] = t.get(part, {}).get("rms_mm")
-            b["rms_predicted_noise_mm"] = t.get("noise", {}).get("rms_mm")
-    return out
+    mirrors = {state.mirror_names[m]: e for m, e in U.surface_uncertainty(state, cov, bands).items()}
+    test = U.reprojection_uncertainty(state, cov, r.T_ref_board, r.obs, r.obs.board_points.mean(0))
+    X = tri.points_ref_cal
+    if X is None or not len(X):
+        return ScorePrediction(part, cov.sigma_px, mirrors, test)
+    pair = tri.cameras
+    whole = U.triangulation_uncertainty(state, cov, X, pair, max_points=1500)
+    by_range = []
+    for b in tri.by_range:
+        i = RANGE_BANDS_MM.index(tuple(b.range_mm))
+        t = U.triangulation_uncertainty(state, cov, X[tri.band_of_point == i], pair, max_points=400)
+        by_range.append((t.rms_mm.get(part), t.rms_mm.get("noise")))
+    return ScorePrediction(part, cov.sigma_px, mirrors, test, whole, tuple(by_range))
