@@ -38,22 +38,22 @@ def led_experiment(scene, calib, out: str | Path, *, dataset: str | Path | None 
     return localise_leds(ds, cal, out, echo=echo)
 
 
-def laser_experiment(scene, calib, out: str | Path, *, dataset: str | Path | None = None, seed: int = 0,
-                     scale: float = 1.0, body_diameter_mm: float = 250.0, max_distance_mm: float = 300.0,
-                     step_mm: float = 15.0, azimuths: int = 6, target_azimuths: int = 24, spp: int | None = None,
-                     fit_steps: int | None = None, echo: Callable[[str], None] | None = None, progress: bool = False):
+def laser_experiment(scene, calib, out: str | Path, settings=None, *, dataset: str | Path | None = None,
+                     scale: float = 1.0, fit_steps: int | None = None, echo: Callable[[str], None] | None = None,
+                     progress: bool = False, **asked):
     """Jud et al.'s laser dots through the inner rim (:mod:`mirrorlab.localise.laser`); returns its
-    :class:`~mirrorlab.localise.laser.LaserResult`.  ``spp`` and ``fit_steps``: fewer only for a quick check."""
+    :class:`~mirrorlab.localise.laser.LaserResult`.  ``settings``: a :class:`~mirrorlab.localise.laser.LaserSettings`,
+    or its fields by name in ``asked``; fewer ``spp`` and ``fit_steps`` only for a quick check."""
+    import dataclasses
+
     from .calibrate.calibration import Calibration
-    from .localise.laser import DOT_SPP, RIM_FIT_STEPS, laser_measure, laser_scene
+    from .localise.laser import RIM_FIT_STEPS, LaserSettings, laser_measure, laser_scene
     from .render.dataset import render_dataset
 
+    st = dataclasses.replace(settings or LaserSettings(), **asked)
     cal = Calibration.load(calib).require_scale(scale)
-    sc = laser_scene(scene, seed=seed, body_diameter_mm=body_diameter_mm, max_distance_mm=max_distance_mm,
-                     step_mm=step_mm, azimuths=azimuths, target_azimuths=target_azimuths,
-                     spp=DOT_SPP if spp is None else spp)
     ds = dataset_folder(out, dataset)
-    render_dataset(sc, ds, scale=scale, seed=seed, echo=echo, progress=progress)
+    render_dataset(laser_scene(scene, st), ds, scale=scale, seed=st.seed, echo=echo, progress=progress)
     return laser_measure(ds, cal, out, fit_steps=RIM_FIT_STEPS if fit_steps is None else fit_steps, echo=echo)
 
 
@@ -65,6 +65,7 @@ def distance_experiment(scene, out: str | Path, settings=None, *, dataset: str |
     import dataclasses
 
     from .render.dataset import render_dataset
+    from .render.session import RenderOptions
     from .stereo.experiment import (ExperimentSettings, calibration_geometries, distance_redo, distance_scene,
                                     measure_distances)
 
@@ -72,6 +73,7 @@ def distance_experiment(scene, out: str | Path, settings=None, *, dataset: str |
     calibration_geometries(st)          # a calibration of another scale is refused before anything is rendered
     sc = distance_scene(scene, st)
     ds = dataset_folder(out, dataset)
-    render_dataset(sc, ds, echo=echo, progress=progress, **st.render_options())
+    render_dataset(sc, ds, RenderOptions(scale=st.scale, spp=st.spp, seed=st.seed, deform=st.deform,
+                                         assembly=st.assembly, variant=st.variant), echo=echo, progress=progress)
     return measure_distances(ds, out, st, echo=echo, progress=progress,
                              redo=distance_redo(out, scene, st, dataset))

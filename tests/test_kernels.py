@@ -192,8 +192,7 @@ def test_compiled_panorama_expansion_equals_numpy():
     geom = from_scene("ozawa2023-vertical", "truth", scale=0.25)
     spec = PanoramaSpec(256, None, (-50.0, 3.0))
     s = geom.sensor(geom.upper_lower()[1])
-    e = [model_expansion(spec, s.surface, s.intrinsics, s.T_mirror_cam, s.T_rig_mirror, s.T_rig_pano, s.r_range,
-                         compiled=comp) for comp in (False, True)]
+    e = [model_expansion(spec, s, compiled=comp) for comp in (False, True)]
     assert np.array_equal(e[0].valid, e[1].valid) and e[0].valid.mean() > 0.8
     v = e[0].valid
     for k in ("map_x", "map_y"):

@@ -17,11 +17,13 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Callable, Mapping, NamedTuple
 
 import numpy as np
 
 from ..errors import InputError
+from ..serialize import write_json_atomic
 from .models import parse_model
 from .problem import Layout, PosePrior, RigState
 from .run import DEFAULT_REG, model_state
@@ -120,6 +122,16 @@ class PlanResult:
         return cls(str(d["scene"]), str(d["placement"]), str(d["model"]), int(d["boards"]), int(d["test_boards"]),
                    float(d["detector_noise_px"]), dict(d["prediction"]), float(d.get("seconds", 0.0)),
                    dict(d.get("inputs", {})))
+
+    def save(self, path: str | Path) -> Path:
+        """Write the plan's JSON (:meth:`to_dict`) to ``path`` (``mirrorlab plan --json``)."""
+        return write_json_atomic(path, self.to_dict())
+
+    def plot(self, path: str | Path) -> Path:
+        """The predicted uncertainty plot (PNG) to ``path`` (``mirrorlab plan --plot``)."""
+        from .plots import uncertainty_plot
+
+        return uncertainty_plot(self.prediction, path, f"plan: {self.scene}, {self.placement}, {self.boards} boards, {self.model}")
 
     def summary_lines(self) -> list[str]:
         """What ``mirrorlab plan`` prints."""

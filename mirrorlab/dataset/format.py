@@ -401,6 +401,12 @@ class Manifest:
     def with_frames(self, frames) -> "Manifest":
         return replace(self, frames=tuple(frames))
 
+    def summary_lines(self) -> list[str]:
+        """What ``mirrorlab render dataset`` prints of a render just made: the frames and views, and the time."""
+        t = self.timing_s
+        return [f"{len(self.frames)} frames, {t.get('rendered_views', 0)} views rendered, {t.get('skipped_views', 0)} "
+                f"already done; {float(t.get('total') or 0.0):.1f} s"]
+
     def to_dict(self) -> dict[str, Any]:
         d: dict[str, Any] = {"schema": self.schema}
         if self.kind != "rig":

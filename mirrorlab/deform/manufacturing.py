@@ -74,7 +74,7 @@ from ..surfaces.heightfield import HeightField
 __all__ = [
     "PrintSpec", "SandingSpec", "CoatSpec", "FormSpec", "GridSpec", "DeformationSpec", "Deformation",
     "smoothed_sawtooth", "load_deformation_spec", "manufacturing_classes", "manufacturing_class_path",
-    "write_smooth_coat_copy", "DEFAULT_CLASS",
+    "write_smooth_coat_copy", "DEFAULT_CLASS", "deformation_of_class",
 ]
 
 DEFAULT_CLASS = "objet-sanded"
@@ -600,6 +600,21 @@ def manufacturing_class_path(ref: str, base_dir: str | os.PathLike | None = None
         if cand.suffix == ".toml" and cand.is_file():
             return cand
     return None
+
+
+def deformation_of_class(design: MirrorDesign, seed: int, spec: str | None = None,
+                         overrides: Mapping[str, Any] | None = None) -> "Deformation":
+    """The seeded deformation of ``design`` made by manufacturing class ``spec``: a spec TOML or a class name of
+    ``cad/deformations/`` (None: :data:`DEFAULT_CLASS`), with ``overrides`` (dotted spec fields, None values left
+    out) applied; an unknown class is refused, naming the classes there are."""
+    from ..errors import DeformationError
+
+    ref = DEFAULT_CLASS if spec is None else spec
+    path = manufacturing_class_path(ref)
+    if path is None:
+        raise DeformationError(f"no spec file or manufacturing class of that name (classes: "
+                               f"{', '.join(manufacturing_classes())})", source=ref)
+    return Deformation(design, load_deformation_spec(str(path), seed, **{k: v for k, v in (overrides or {}).items()}))
 
 
 def write_smooth_coat_copy(src: str | os.PathLike, out: str | os.PathLike, why: str) -> Path:

@@ -293,6 +293,25 @@ class MirrorDesign:
         r = np.linspace(self.profile.aperture_radius, self.profile.outer_radius, 4001)
         return _clearances(self, r, self.profile.z(r))
 
+    def summary_lines(self, provenance: bool = True) -> list[str]:
+        """What ``mirrorlab cad list`` prints of the design: its key values (and where each comes from)."""
+        p, b = self.profile, self.body
+        rim = (f"rim {p.aperture_radius:g}-{p.rim_junction_radius:g} mm (inner slope {p.rim_inner_slope:g})"
+               if p.has_rim else "no rim")
+        out = [f"\n{self.name}: {self.description}",
+               f"  a = {p.a:g} mm, b = {p.b:g} mm, c = {p.c:.1f} mm, r0 = {p.r0:g} mm, diameter {2 * p.outer_radius:g} mm, "
+               f"aperture radius {p.aperture_radius:g} mm, {rim}",
+               f"  viewpoint z = {self.viewpoint_z:.1f} mm, body depth {b.depth:g} mm, flange radius {b.flange_radius:g} mm, "
+               f"{b.bolt_count} bolt holes" + (f", camera pocket {b.pocket_width:g} x {b.pocket_height:g} x "
+                                               f"{b.pocket_depth:g} mm" if b.has_pocket else "")]
+        return out + ([f"    {k}: {v}" for k, v in self.provenance.items()] if provenance else [])
+
+    def validation_line(self) -> str:
+        """What ``mirrorlab cad validate`` prints of a valid design: its outer radius, viewpoint and clearances."""
+        cl = {k: v for k, v in self.wall_clearances().items() if v != float("inf")}
+        return (f"{self.name}: valid; outer radius {self.profile.outer_radius:g} mm, viewpoint z {self.viewpoint_z:.3f} mm, "
+                f"body.min_wall {self.body.min_wall:g} mm; clearances (mm): " + ", ".join(f"{k} {v:.3f}" for k, v in cl.items()))
+
     def surface_area_mm2(self) -> float:
         """Area (mm^2) of the reflective surface (for coating estimates)."""
         from scipy import integrate

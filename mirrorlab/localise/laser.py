@@ -30,7 +30,7 @@ import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, NamedTuple
 
 import numpy as np
 
@@ -39,7 +39,7 @@ from ..frames import apply_T
 from ..serialize import DocumentResult, write_json_atomic
 from .observe import azimuth_batches, detect_leds, led_frames, open_measurement
 
-__all__ = ["laser_scene", "laser_measure", "LaserResult", "LASER_SCHEMA", "LASER_EXPERIMENT", "floor_points", "fit_rim",
+__all__ = ["laser_scene", "LaserSettings", "laser_measure", "LaserResult", "DotMeasurements", "LASER_SCHEMA", "LASER_EXPERIMENT", "floor_points", "fit_rim",
            "GREEN", "RED"]
 
 #: the sequence's name in a dataset's scene
@@ -190,49 +190,74 @@ def _ring(d_from_body: np.ndarray, n_az: int, body_r: float, centre: np.ndarray,
     return np.array(rows)
 
 
-def _rings(centre, body_diameter_mm: float, max_distance_mm: float, step_mm: float, azimuths: int,
-           target_azimuths: int) -> tuple[np.ndarray, np.ndarray]:
+def _rings(centre, st: "LaserSettings") -> tuple[np.ndarray, np.ndarray]:
     """The test dots (rings ``step_mm`` apart out to ``max_distance_mm`` from the body) and the floor target's dots
     (rings between them): rows ``(distance from the body, azimuth rad, x, y, z)``."""
-    body_r = 0.5 * body_diameter_mm
-    d_test = np.arange(0.0, max_distance_mm + 1e-9, step_mm)
-    d_target = np.arange(0.5 * step_mm, max_distance_mm, 2 * step_mm)
-    return (_ring(d_test, azimuths, body_r, centre, 15.0, DOT_RADIUS_MM),
-            _ring(d_target, target_azimuths, body_r, centre, 0.0, DOT_RADIUS_MM))
+    body_r = 0.5 * st.body_diameter_mm
+    d_test = np.arange(0.0, st.max_distance_mm + 1e-9, st.step_mm)
+    d_target = np.arange(0.5 * st.step_mm, st.max_distance_mm, 2 * st.step_mm)
+    return (_ring(d_test, st.azimuths, body_r, centre, 15.0, DOT_RADIUS_MM),
+            _ring(d_target, st.target_azimuths, body_r, centre, 0.0, DOT_RADIUS_MM))
 
 
 def _names(what: str, n: int) -> list[str]:
     return [f"{what}-{k}" for k in range(n)]
 
 
-def laser_scene(scene, *, seed: int = 0, body_diameter_mm: float = 250.0, max_distance_mm: float = 300.0,
-                step_mm: float = 15.0, azimuths: int = 6, target_azimuths: int = 24, spp: int = DOT_SPP):
-    """``scene`` with the laser dots as its sequence: the floor target's blue dots (render seeds from ``seed + 7919``)
-    and the green and red test dots (from ``seed``), each in batches :data:`BATCH_SEPARATION_DEG` apart in azimuth,
-    seen by the floor camera through its mirror's inner rim in windows of 48 px at ``spp``."""
+@dataclass(frozen=True)
+class LaserSettings:
+    """The laser-dot experiment's dots: rings ``step_mm`` apart from the ``body_diameter_mm`` body out to
+    ``max_distance_mm`` (``azimuths`` test dots per ring, ``target_azimuths`` floor-target dots per ring between
+    them), their windows at ``spp`` samples per pixel, render seeds from ``seed``."""
+
+    seed: int = 0
+    body_diameter_mm: float = 250.0
+    max_distance_mm: float = 300.0
+    step_mm: float = 15.0
+    azimuths: int = 6
+    target_azimuths: int = 24
+    spp: int = DOT_SPP
+
+    def __post_init__(self) -> None:
+        for name, v in (("--max-distance-mm", self.max_distance_mm), ("--step-mm", self.step_mm),
+                        ("--body-diameter-mm", self.body_diameter_mm), ("azimuths", self.azimuths),
+                        ("target_azimuths", self.target_azimuths), ("spp", self.spp)):
+            if not v > 0:
+                raise InputError(f"must be > 0, got {v:g}", field=name)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"seed": self.seed, "body_diameter_mm": self.body_diameter_mm, "max_distance_mm": self.max_distance_mm,
+                "step_mm": self.step_mm, "azimuths": self.azimuths, "target_azimuths": self.target_azimuths,
+                "spp": int(self.spp), "dot_radius_mm": DOT_RADIUS_MM, "dot_intensity": DOT_INTENSITY}
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "LaserSettings":
+        return cls(int(d["seed"]), float(d["body_diameter_mm"]), float(d["max_distance_mm"]), float(d["step_mm"]),
+                   int(d["azimuths"]), int(d["target_azimuths"]), int(d["spp"]))
+
+
+def laser_scene(scene, settings: LaserSettings | None = None):
+    """``scene`` with the laser dots of ``settings`` as its sequence: the floor target's blue dots (render seeds from
+    ``seed + 7919``) and the green and red test dots (from ``seed``), each in batches :data:`BATCH_SEPARATION_DEG`
+    apart in azimuth, seen by the floor camera through its mirror's inner rim in windows of 48 px."""
     from ..scene.realise import realise
     from ..scene.scene import load_scene
     from ..scene.world import Sequence
 
-    for name, v in (("--max-distance-mm", max_distance_mm), ("--step-mm", step_mm), ("--body-diameter-mm", body_diameter_mm)):
-        if not v > 0:
-            raise InputError(f"must be > 0, got {v:g}", field=name)
+    st = settings or LaserSettings()
     sc = load_scene(scene)
     nominal = realise(sc, deform=False, assembly=False)
     cam = floor_camera(nominal.model(nominal=True), {n: m.design for n, m in nominal.mirrors.items()})
     centre = sc.rig.T_world_rig[:3, 3]
-    test, target = _rings(centre, body_diameter_mm, max_distance_mm, step_mm, azimuths, target_azimuths)
+    test, target = _rings(centre, st)
     frames = ()
-    for what, P, cols, s in (("target", target, [TARGET_COLOUR] * len(target), seed + 7919),
-                             ("dot", test, [GREEN if k % 2 == 0 else RED for k in range(len(test))], seed)):
+    for what, P, cols, s in (("target", target, [TARGET_COLOUR] * len(target), st.seed + 7919),
+                             ("dot", test, [GREEN if k % 2 == 0 else RED for k in range(len(test))], st.seed)):
         X = P[:, 2:5]
         frames += led_frames(X, cols, _names(what, len(P)), azimuth_batches(X, centre, BATCH_SEPARATION_DEG), s,
                              radius_mm=DOT_RADIUS_MM, intensity=DOT_INTENSITY)
-    seq = Sequence(frames, views="led-windows", cameras=(cam,), window_px=48, region="rim", spp=int(spp),
-                   experiment=LASER_EXPERIMENT,
-                   parameters={"seed": seed, "body_diameter_mm": body_diameter_mm, "max_distance_mm": max_distance_mm,
-                               "step_mm": step_mm, "azimuths": azimuths, "target_azimuths": target_azimuths,
-                               "spp": int(spp), "dot_radius_mm": DOT_RADIUS_MM, "dot_intensity": DOT_INTENSITY})
+    seq = Sequence(frames, views="led-windows", cameras=(cam,), window_px=48, region="rim", spp=int(st.spp),
+                   experiment=LASER_EXPERIMENT, parameters=st.to_dict())
     return dataclasses.replace(sc, world=dataclasses.replace(sc.world, boards=False, leds=(), sequence=seq))
 
 
@@ -274,19 +299,17 @@ def laser_measure(dataset, calibration, out: str | Path, fit_steps: int = RIM_FI
     if seq is None or seq.experiment != LASER_EXPERIMENT:
         raise InputError(f"not a laser-dot dataset (its sequence is {getattr(seq, 'experiment', None)!r})",
                          field="world.sequence.experiment", source=str(ds.scene_path))
-    p = seq.parameters
+    st = LaserSettings.from_dict(seq.parameters)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     cam = seq.cameras[0]
     mir = truth.mirror_names[truth.mirror_of(cam)]
     design = ds.designs[mir]
     centre = m.T_world_rig[:3, 3]
-    body_r = 0.5 * float(p["body_diameter_mm"])
     h = DOT_RADIUS_MM
-    test, target = _rings(centre, float(p["body_diameter_mm"]), float(p["max_distance_mm"]), float(p["step_mm"]),
-                          int(p["azimuths"]), int(p["target_azimuths"]))
+    test, target = _rings(centre, st)
     say(f"{len(target)} floor-target dots and {len(test)} laser dots, {test[0, 0]:g}-{test[-1, 0]:g} mm from the "
-        f"{float(p['body_diameter_mm']):g} mm body, seen by camera {cam!r} through mirror {mir!r}'s inner rim")
+        f"{st.body_diameter_mm:g} mm body, seen by camera {cam!r} through mirror {mir!r}'s inner rim")
     names_t, names_d = _names("target", len(target)), _names("dot", len(test))
     obs = detect_leds(ds, names_t + names_d, smooth_px=SMOOTH_PX * ds.scale, echo=say)
     tgt, dots = obs.subset(names_t), obs.subset(names_d)
@@ -309,18 +332,33 @@ def laser_measure(dataset, calibration, out: str | Path, fit_steps: int = RIM_FI
         T_rc, T_wr = rim_frame(model_cal.T_mirror_cam(ci), model_cal.T_world_mirror(model_cal.mirror_of(ci)),
                                rim_doc["offset_xy_mm"])
         F_cal = floor_points(rim, model_cal.intrinsics[ci], T_rc, T_wr, px, h, tuple(rim_doc["r_range_mm"]))
-    d = _laser_document(ds, cal, m.placed, cam, mir, p, rim, rim_doc, P, X, px, tpx, F_cal, F_truth, dots.reasons)
+    dm = DotMeasurements(P, X, px, tpx, F_cal, F_truth, dots.reasons)
+    d = _laser_document(ds, cal, m.placed, cam, mir, st, rim, rim_doc, dm)
     d["seconds"] = time.perf_counter() - t0
     write_json_atomic(out / "laser.json", d)
-    _plot(out / "laser.png", d, P, X, F_cal, F_truth, centre, body_r)
+    _plot(out / "laser.png", d, P, X, F_cal, F_truth, centre, 0.5 * st.body_diameter_mm)
     return LaserResult.from_dict(d)
 
 
-def _laser_document(ds, cal, placed: str, cam: str, mir: str, p, rim, rim_doc, P, X, px, tpx, F_cal, F_truth,
-                    why) -> dict[str, Any]:
+class DotMeasurements(NamedTuple):
+    """The test dots as measured: rows ``P`` ``(N, 5)`` (distance from the body, azimuth, x, y, z), true positions
+    ``X`` ``(N, 3)``, detected and true pixels ``px``, ``tpx`` ``(N, 2)``, floor points through the calibration and
+    the truth ``F_cal``, ``F_truth`` ``(N, 2)`` (NaN: none), and per dot the reasons it was not seen or found."""
+
+    P: np.ndarray
+    X: np.ndarray
+    px: np.ndarray
+    tpx: np.ndarray
+    F_cal: np.ndarray
+    F_truth: np.ndarray
+    why: Mapping[int, tuple[str, ...]]
+
+
+def _laser_document(ds, cal, placed: str, cam: str, mir: str, st: "LaserSettings", rim, rim_doc,
+                    dm: DotMeasurements) -> dict[str, Any]:
     """``laser.json`` (without its ``seconds``): the dots' rows, the bands, the target."""
-    max_distance_mm, step_mm = float(p["max_distance_mm"]), float(p["step_mm"])
-    body_diameter_mm = float(p["body_diameter_mm"])
+    P, X, px, tpx, F_cal, F_truth, why = dm
+    max_distance_mm, step_mm, body_diameter_mm = st.max_distance_mm, st.step_mm, st.body_diameter_mm
     body_r = 0.5 * body_diameter_mm
     colours = [GREEN if k % 2 == 0 else RED for k in range(len(P))]
     e_truth = np.linalg.norm(F_truth - X[:, :2], axis=1)
@@ -355,8 +393,8 @@ def _laser_document(ds, cal, placed: str, cam: str, mir: str, p, rim, rim_doc, P
     inside = within & np.isfinite(e_cal)
     worst = float(np.max(e_cal[inside])) if inside.any() else None
     return {"schema": LASER_SCHEMA, "scene": ds.scene_name, "calibration": cal.where, "calibration_model": cal.model,
-            "dataset": str(ds.folder), "calibration_placed": placed, "scale": ds.scale, "seed": p.get("seed"),
-            "spp": int(p["spp"]), "camera": cam, "mirror": mir,
+            "dataset": str(ds.folder), "calibration_placed": placed, "scale": ds.scale, "seed": st.seed,
+            "spp": int(st.spp), "camera": cam, "mirror": mir,
             "assumptions": {"body": f"Jud et al.'s {body_diameter_mm:g} mm acrylic sphere, taken as perfectly clear and not "
                                     f"rendered; distances from its outline, {body_r:g} mm from the rig axis",
                             "dot": f"a glowing sphere of {DOT_RADIUS_MM} mm radius resting on the floor, radiance "

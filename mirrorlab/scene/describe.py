@@ -14,7 +14,8 @@ from ..geometry.projection import backproject, project_points
 from ..serialize import DocumentResult
 from .realise import RealRig
 
-__all__ = ["describe_rig", "RigDescription", "CameraView"]
+__all__ = ["describe_rig", "RigDescription", "CameraView", "describe_scene", "SceneDescription", "describe_lenses",
+           "LensDescription", "LensChoice"]
 
 
 def _elevations(rr: RealRig, camera: str, n: int = 256) -> np.ndarray:
@@ -131,3 +132,101 @@ def _camera_view(rr: RealRig, name: str) -> CameraView:
     el = np.degrees(_elevations(rr, name))
     return CameraView(c.mirror, (K.width, K.height), float(np.mean(np.linalg.norm(rim_px - centre, axis=1))),
                       bool(np.all(K.in_image(rim_px))), (float(el.min()), float(el.max())) if el.size else None)
+
+
+@dataclass(frozen=True)
+class SceneDescription(DocumentResult):
+    """``mirrorlab scene describe``: what each camera of a scene's rig sees (:class:`RigDescription`) and the rig
+    check (:class:`~mirrorlab.scene.rigcheck.RigCheck`); its JSON is :meth:`to_dict`."""
+
+    rig: RigDescription
+    check: Any
+    document: Mapping[str, Any] = field(repr=False, default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return bool(self.check.ok)
+
+    def summary_lines(self) -> list[str]:
+        c = self.check
+        return self.rig.summary_lines() + [
+            f"rig check: {'passed' if c.ok else 'REFUSED'} ({len(c.problems)} problems, {len(c.warnings)} warnings; "
+            f"occlusion, collisions and the baseline: mirrorlab design metrics for the figures with occlusion)"
+        ] + [f"  problem {p.field}: {p.message}" for p in c.problems]
+
+
+def describe_scene(scene, *, distance_mm: float = 1000.0, deform: bool = False) -> SceneDescription:
+    """:func:`describe_rig` of ``scene``'s as-built rig (``deform``: with its deformed surfaces, else the designs),
+    with the geometric rig check that render, design metrics and sweep apply (occlusion included)."""
+    from .realise import realise
+    from .rigcheck import check_rig_geometry
+    from .scene import load_scene
+
+    if not distance_mm > 0:
+        from ..errors import InputError
+
+        raise InputError(f"must be > 0, got {distance_mm:g}", field="--distance")
+    sc = load_scene(scene)
+    rr = realise(sc, deform=deform)
+    d = describe_rig(rr, distance_mm=distance_mm)
+    c = check_rig_geometry(rr)
+    doc = {"schema": "mirrorlab.scene-describe/1", "scene": scene if isinstance(scene, str) else sc.name, "deform": deform,
+           **d.to_dict(),
+           "rig_check": c.to_dict()}
+    return SceneDescription(d, c, doc)
+
+
+class LensChoice(NamedTuple):
+    """A camera's lens at one f-number: the default focus and the blur it leaves (``mirrorlab scene lens``)."""
+
+    camera: str
+    f_number: float | None              # None: a pinhole
+    focus_distance_mm: float | None
+    scene_focus_mm: float | None
+    median_blur_px: float | None
+    worst_blur_px: float | None
+    in_focus_range_mm: tuple[float, float] | None
+
+    def line(self) -> str:
+        if self.f_number is None:
+            return f"  {self.camera}: pinhole (no f_number)"
+        given = f", scene focus {self.scene_focus_mm:g} mm" if self.scene_focus_mm is not None else ""
+        return (f"  {self.camera}: f/{self.f_number:g}: default focus {self.focus_distance_mm:.1f} mm{given}; blur over "
+                f"the band median {self.median_blur_px:.2f} px, worst {self.worst_blur_px:.2f} px; virtual images at "
+                f"{self.in_focus_range_mm[0]:.1f} .. {self.in_focus_range_mm[1]:.1f} mm")
+
+
+@dataclass(frozen=True)
+class LensDescription:
+    """Each camera's lens of a scene: the stereo band and its distances, and per camera and f-number a
+    :class:`LensChoice`."""
+
+    scene: str
+    band_deg: tuple[float, float]
+    distances_mm: tuple[float, ...]
+    choices: tuple[LensChoice, ...]
+
+    def summary_lines(self) -> list[str]:
+        d = self.distances_mm
+        return [f"{self.scene}: stereo band {self.band_deg[0]:g} .. {self.band_deg[1]:g} deg, distances {d[0]:.0f} .. "
+                f"{d[-1]:.0f} mm (full resolution)"] + [c.line() for c in self.choices]
+
+
+def describe_lenses(scene, f_numbers: tuple[float, ...] | None = None) -> LensDescription:
+    """Each camera's default focus (the minimax of the blur over the stereo band) and the blur it leaves, at its own
+    f-number or at each of ``f_numbers``."""
+    from .realise import band_distances_mm, focus_choice
+    from .scene import load_scene
+
+    sc = load_scene(scene)
+    out = []
+    for cm in sc.rig.cameras:
+        ns = tuple(f_numbers) if f_numbers else ((cm.f_number,) if cm.f_number else ())
+        if not ns:
+            out.append(LensChoice(cm.name, None, None, None, None, None, None))
+        for n in ns:
+            fc = focus_choice(sc, cm.name, n)
+            out.append(LensChoice(cm.name, float(n), float(fc.focus_distance_mm), cm.focus_distance_mm,
+                                  float(fc.median_blur_px), float(fc.worst_blur_px),
+                                  (float(fc.in_focus_range_mm[0]), float(fc.in_focus_range_mm[1]))))
+    return LensDescription(sc.name, tuple(sc.stereo.panorama_elevation_deg), band_distances_mm(sc), tuple(out))

@@ -147,11 +147,6 @@ class ExperimentSettings:
         object.__setattr__(self, "distances_m", d)
         object.__setattr__(self, "geometries", tuple(self.geometries))
 
-    def render_options(self) -> dict[str, Any]:
-        """The options of ``render dataset`` this experiment's frames are rendered with."""
-        return {"scale": self.scale, "spp": self.spp, "seed": self.seed, "deform": self.deform,
-                "assembly": self.assembly, "variant": self.variant}
-
 
 @dataclass(frozen=True)
 class DistanceSummary(DocumentResult):

@@ -299,8 +299,7 @@ def expand(geometry: StereoGeometry, camera: str, spec, method: str = "auto", ra
                                  camera=camera, extra_top=extra_top)
     if method != "model":
         raise InputError(f"unknown expansion method {method!r} (auto, central, model)", field="--method")
-    return model_expansion(spec, s.surface, s.intrinsics, s.T_mirror_cam, s.T_rig_mirror, s.T_rig_pano, s.r_range,
-                           radius_mm=radius_mm, camera=camera, extra_top=extra_top, progress=progress)
+    return model_expansion(spec, s, radius_mm=radius_mm, camera=camera, extra_top=extra_top, progress=progress)
 
 
 def rim_points_px(surface: Surface, intrinsics: PinholeCamera, T_mirror_cam: np.ndarray, radius_mm: float,

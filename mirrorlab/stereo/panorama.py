@@ -40,7 +40,6 @@ import numpy as np
 from ..errors import InputError
 from ..frames import apply_R, apply_T, invert_T
 from ..geometry.camera import PinholeCamera
-from ..surfaces.base import Surface
 
 __all__ = ["PanoramaSpec", "Expansion", "central_expansion", "model_expansion", "ozawa_image_point",
            "central_reflection_points", "axis_distance"]
@@ -274,11 +273,13 @@ def central_expansion(spec: PanoramaSpec, a: float, b: float, intrinsics: Pinhol
 
 
 # ----------------------------------------------------------------------------- model based (reflection solve)
-def model_expansion(spec: PanoramaSpec, surface: Surface, intrinsics: PinholeCamera, T_mirror_cam: np.ndarray,
-                    T_rig_mirror: np.ndarray, T_rig_pano: np.ndarray, r_range: tuple[float, float],
-                    radius_mm: float = 3000.0, camera: str = "camera", extra_top: int = 0, step: int = 8,
-                    progress=None, compiled: bool = True) -> Expansion:
+def model_expansion(spec: PanoramaSpec, sensor, *, radius_mm: float = 3000.0, camera: str = "camera",
+                    extra_top: int = 0, step: int = 8, progress=None, compiled: bool = True) -> Expansion:
     """Expansion of any mirror surface and camera pose by the reflection solve.
+
+    ``sensor``: a camera and its mirror (a :class:`~mirrorlab.stereo.geometry.SensorGeometry`): its ``surface``
+    (mirror frame), ``intrinsics``, ``T_mirror_cam``, ``T_rig_mirror``, ``T_rig_pano`` and the stereo part's radii
+    ``r_range``.
 
     Each pixel's point ``radius_mm * (cos phi, sin phi, tan e)`` of the panorama frame is
     projected into the camera through ``surface`` (mirror frame, ``T_rig_mirror``);
@@ -294,6 +295,8 @@ def model_expansion(spec: PanoramaSpec, surface: Surface, intrinsics: PinholeCam
 
     from ..geometry.projection import reflection_points
 
+    surface, intrinsics, r_range = sensor.surface, sensor.intrinsics, sensor.r_range
+    T_mirror_cam, T_rig_mirror, T_rig_pano = sensor.T_mirror_cam, sensor.T_rig_mirror, sensor.T_rig_pano
     d_pano = spec.directions(extra_top)
     H, W = d_pano.shape[:2]
     T_mirror_pano = invert_T(T_rig_mirror) @ T_rig_pano

@@ -21,7 +21,7 @@ from .depth import MatcherSettings, StereoPipeline, depth_colour
 from .geometry import GeometrySource, StereoGeometry, find_dataset_folder
 from .panorama import PanoramaSpec, axis_distance
 
-__all__ = ["DepthSummary", "DepthQuality", "panorama_summary", "resolve_geometry", "default_disparities", "default_spec", "panorama_file", "depth_frame", "dense_quality"]
+__all__ = ["DepthSummary", "DepthQuality", "PanoramaResult", "resolve_geometry", "default_disparities", "default_spec", "panorama_file", "depth_frame", "dense_quality"]
 
 
 def resolve_geometry(rig: str | None, geometry: str, near: str | Path | None = None) -> StereoGeometry:
@@ -51,9 +51,33 @@ def default_spec(geom: StereoGeometry, width: int = 2048, height: int | None = N
     return PanoramaSpec(width, height, elevation)
 
 
-def panorama_file(image: str | Path, out: str | Path, geom: StereoGeometry, camera: str, spec: PanoramaSpec,
-                  method: str = "auto", radius_mm: float = 3000.0) -> dict[str, Any]:
-    """Expand one image; writes ``out`` (PNG) and returns a summary."""
+@dataclass(frozen=True)
+class PanoramaResult:
+    """One image expanded (:func:`panorama_file`): the file, the expansion, its size and how long it took."""
+
+    out: str
+    method: str
+    geometry: str
+    size: tuple[int, int]
+    f_v_px: float
+    valid_fraction: float
+    map_s: float
+    remap_s: float
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"out": self.out, "method": self.method, "geometry": self.geometry, "size": list(self.size),
+                "f_v_px": self.f_v_px, "valid_fraction": self.valid_fraction, "map_s": self.map_s, "remap_s": self.remap_s}
+
+    def summary_lines(self) -> list[str]:
+        """What ``mirrorlab panorama`` prints."""
+        return [f"{self.method} expansion ({self.geometry} geometry) {self.size[0]}x{self.size[1]}, f_v {self.f_v_px:.1f} px, "
+                f"{self.valid_fraction * 100:.1f} % of the pixels see the mirror; map {self.map_s:.2f} s, remap "
+                f"{self.remap_s * 1000:.0f} ms; wrote {self.out}"]
+
+
+def panorama_file(image: str | Path, out: str | Path, geom: StereoGeometry, camera: str, spec: PanoramaSpec, *,
+                  method: str = "auto", radius_mm: float = 3000.0) -> PanoramaResult:
+    """Expand one image; writes ``out`` (PNG) and returns what was done."""
     from ..io.images import read_png, write_png
     from .geometry import expand
 
@@ -69,16 +93,8 @@ def panorama_file(image: str | Path, out: str | Path, geom: StereoGeometry, came
     t1 = time.perf_counter()
     pano = e.apply(img)
     write_png(out, pano)
-    return {"out": str(out), "method": e.method, "geometry": geom.source, "size": [spec.width, spec.height],
-            "f_v_px": spec.f_v, "valid_fraction": e.info["valid_fraction"], "map_s": t1 - t0,
-            "remap_s": time.perf_counter() - t1}
-
-
-def panorama_summary(r: dict[str, Any]) -> str:
-    """The line ``mirrorlab panorama`` prints of :func:`panorama_file`'s summary."""
-    return (f"{r['method']} expansion ({r['geometry']} geometry) {r['size'][0]}x{r['size'][1]}, f_v {r['f_v_px']:.1f} px, "
-            f"{r['valid_fraction'] * 100:.1f} % of the pixels see the mirror; map {r['map_s']:.2f} s, remap "
-            f"{r['remap_s'] * 1000:.0f} ms")
+    return PanoramaResult(str(out), e.method, geom.source, (spec.width, spec.height), spec.f_v,
+                          float(e.info["valid_fraction"]), t1 - t0, time.perf_counter() - t1)
 
 
 def _frame_inputs(inputs: list[str], geom: StereoGeometry) -> tuple[dict[str, Path], Path | None]:
@@ -135,8 +151,22 @@ class DepthSummary(DocumentResult):
         return cls(d["upper"], d["lower"], d["geometry"]["source"], d["expansion"], float(d["baseline_mm"]),
                    float(d["valid_fraction"]), dict(d["timing_s"]), None if q is None else DepthQuality.from_dict(q), dict(d))
 
+    def summary_lines(self) -> list[str]:
+        """What ``mirrorlab depth`` prints."""
+        d, t = self.document, self.timing_s
+        p = d["panorama"]
+        out = [f"{self.expansion} expansion ({self.geometry}), baseline {self.baseline_mm:.1f} mm, "
+               f"{p['width']}x{p['height']} px, {d['matcher']['num_disparities']} disparities: matched "
+               f"{self.valid_fraction * 100:.1f} % of the panorama; {t['total'] * 1000:.0f} ms per frame (expansion "
+               f"{t['expansion'] * 1000:.0f}, SGM {t['matching'] * 1000:.0f}, distance {t['distance'] * 1000:.0f})"]
+        q = self.quality
+        if q:
+            out.append(f"against the ground truth: {q.matched_fraction * 100:.1f} % matched, median relative error "
+                       f"{q.median_rel_error_pct:.2f} %, p90 {q.p90_rel_error_pct:.2f} %")
+        return out
 
-def depth_frame(inputs: list[str], out: str | Path, geom: StereoGeometry, spec: PanoramaSpec,
+
+def depth_frame(inputs: list[str], out: str | Path, geom: StereoGeometry, spec: PanoramaSpec, *,
                 matcher: MatcherSettings | None = None, method: str = "auto", distance: str = "auto",
                 range_mm: tuple[float, float] = (300.0, 10000.0), echo: Callable[[str], None] | None = None,
                 pipeline: StereoPipeline | None = None) -> DepthSummary:
