@@ -72,7 +72,7 @@ from .verdict import MAX_RMS_PX, Verdict, solve_checks
 
 MIN_USED_FRACTION = 0.8      # of the detected corners (dropped at the start included) the fit must keep
 
-__all__ = ["calibrate_single", "single_summary", "load_corners_npz", "detect_images", "CornerAccounting"]
+__all__ = ["calibrate_single", "load_corners_npz", "detect_images", "CornerAccounting"]
 
 N_FULL_STARTS = 3            # the best starts (distinct focal lengths) that get a full hyperbola:1 solve
 F_GRID = tuple(0.8 * 1.25 ** k for k in range(10))      # focal length / rim radius: 0.8 .. 6 (tan of 51 .. 9.5 deg)
@@ -799,10 +799,3 @@ def _account(per_image: list[dict[str, Any]], n_detected: int, n_kept: int, reje
     if total != n_detected:   # a bookkeeping error of this module, never a property of the data
         raise RuntimeError(f"corner accounting: {n_detected} detected but {total} accounted for")
     return acc
-
-
-def single_summary(r: Calibration) -> tuple[bool, str]:
-    """``(converged and plausible?, the line)`` of a single-mirror calibration: its
-    :meth:`~.calibration.Calibration.summary_lines` without where it was written (what cli.py printed it
-    with before it printed the summary lines)."""
-    return r.ok and r.converged, replace(r, path=None).summary_lines()[0]
