@@ -16,7 +16,7 @@ from mirrorlab.scene.realise import realise
 @pytest.fixture(scope="module")
 def rig():
     rr = realise(load_scene("jud2014-compact"), scale=1.0)       # deformed, assembled: the as-built rig
-    cam = floor_camera(rr)
+    cam = floor_camera(rr.model(), {n: m.design for n, m in rr.mirrors.items()})
     return rr, cam
 
 
