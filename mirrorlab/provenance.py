@@ -11,7 +11,7 @@ import shlex
 from importlib import metadata
 from typing import Any, Iterable, Mapping
 
-__all__ = ["versions", "redo_command"]
+__all__ = ["versions", "redo_command", "code_commit"]
 
 PACKAGES = ("mirrorlab", "numpy", "scipy", "trimesh", "cadquery", "mitsuba", "drjit", "OpenEXR", "matplotlib")
 
@@ -25,6 +25,25 @@ def versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             out[pkg] = "not installed"
     return out
+
+
+def code_commit() -> str | None:
+    """The git commit of the mirrorlab checkout that runs (``<hash>-dirty`` with uncommitted changes to tracked
+    files); None outside a git checkout (an installed wheel)."""
+    import subprocess
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    if not (root / ".git").exists():
+        return None
+    try:
+        head = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no", "--",
+                                "mirrorlab"], capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return f"{head}-dirty" if dirty else head
 
 
 def _fmt(v: Any) -> str:

@@ -53,6 +53,18 @@ def test_leds_on_renders_are_found_at_their_true_pixels_and_triangulate_within_t
     # measured again from the dataset alone (another calibration would be too): the same document, nothing rendered
     again = localise_leds(ds.folder, cal, tmp_path / "again").to_dict()
     assert {k: v for k, v in again.items() if k != "seconds"} == {k: v for k, v in d.items() if k != "seconds"}
+    # an interrupted experiment resumes from its dataset: a frame whose window is lost is rendered again, the same
+    # bytes, and the finished ones are kept
+    frame = next(f for f in ds.frames if any(v.layers for v in f.views))
+    lost = next(x for v in frame.views for x in v.layers)
+    (ds.folder / lost.file).unlink()
+    led_experiment(sc, cal, tmp_path / "out", positions=6, scale=0.5, min_separation_deg=40.0)
+    m = open_dataset(ds.folder).manifest
+    views = sum(len(f.views) for f in ds.frames)
+    assert m.timing_s["rendered_views"] == len(frame.views) and m.timing_s["skipped_views"] == views - len(frame.views)
+    from mirrorlab.dataset.format import sha256
+
+    assert sha256(ds.folder / lost.file) == lost.sha256
     assert d["found_by_both"] >= 4, [r["reasons"] for r in d["rows"]]
     # the centroid against the ground-truth pixel (measured: mean 0.05, p90 0.08 px at half resolution)
     assert d["led_centroid_error_px"]["p90"] < 0.25

@@ -16,12 +16,12 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, NamedTuple
 
 from ..errors import InputError
-from ..provenance import redo_command
+from ..provenance import code_commit, redo_command
 from ..serialize import DocumentResult, write_json_atomic
 
 __all__ = ["localisation_report", "LocalisationReport", "LocalisationFigures", "DEFAULT_CALIBRATIONS"]
 
-DEFAULT_CALIBRATIONS = {"hyperbola:4": "runs/protocol/jud2014-compact-train.calib.json",
+DEFAULT_CALIBRATIONS = {"hyperbola:4": "runs/protocol/jud2014-compact-train.hyperbola-4.calib.json",
                         "spline:8,64": "runs/protocol/jud2014-compact-train.spline-8_64.calib.json"}
 _SLUG = {"hyperbola:4": "h4", "spline:8,64": "spline"}
 
@@ -134,7 +134,8 @@ def localisation_report(out: str | Path = "results/localisation", work: str | Pa
            "led": {m: {k: d[k] for k in _LED_KEYS} for m, d in led.items()},
            "track": {m: {k: d[k] for k in _TRACK_KEYS} for m, d in track.items()},
            "laser": {m: {k: d[k] for k in _LASER_KEYS} for m, d in laser.items()},
-           "redo": redo_command("report localisation", (), {"out": out, "work": work, "scale": scale, "seed": seed})}
+           "redo": redo_command("report localisation", (), {"out": out, "work": work, "scale": scale, "seed": seed}),
+           "commit": code_commit()}
     for m in doc["laser"]:
         doc["laser"][m]["rim_calibration"] = {k: v for k, v in doc["laser"][m]["rim_calibration"].items() if k != "surface"}
     write_json_atomic(out / "localisation.json", doc)
@@ -175,8 +176,9 @@ def _f(v, fmt="{:.4f}") -> str:
 def _led_md(doc: Mapping[str, Any]) -> list[str]:
     """The LED spiral's section."""
     L = ["# Localisation on the compact rig (Jud et al. Sect. 4-5), through its calibrations and the truth", "",
-         f"Regenerate: `{doc['redo']}` (the calibrations from `mirrorlab report targets`; the renders are kept in the "
-         f"work folder and reused).  Scale {doc['scale']:g}, seed {doc['seed']}.", "",
+         f"Regenerate: `{doc['redo']}` (the calibrations from `mirrorlab report targets`; the LED and laser datasets are "
+         f"kept in the work folder and reused).  Scale {doc['scale']:g}, seed {doc['seed']}"
+         + (f"; code at commit {doc['commit']}" if doc.get("commit") else "") + ".", "",
          "## LED localisation on the spiral (Sect. 4, Fig. 11)", "",
          "An LED 170 mm above the floor at 200 positions on a 0.2-1.6 m spiral; each LED rendered in a 64 px window "
          "around its true image in both cameras, detected by colour and triangulated.  *Within support*: positions whose "

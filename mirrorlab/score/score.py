@@ -210,6 +210,8 @@ def _scored(calib_path: Path, test_dir, max_frames: int | None):
     if sorted(calibration.rig.camera_names) != sorted(ds.camera_names()):
         raise InputError("the test dataset's cameras differ from the calibration's", field="rig.cameras",
                          source=str(ds.manifest_path))
+    if calibration.scale is not None:          # (a CALIB.json written before the scale was recorded is taken as is)
+        calibration.require_scale(ds.scale, None)
     return calibration, ds
 
 

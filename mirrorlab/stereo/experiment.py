@@ -34,6 +34,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..frames import apply_T, invert_T
+from ..provenance import code_commit
 from ..serialize import DocumentResult, write_json_atomic
 from .depth import MatcherSettings, StereoPipeline, depth_colour, refine_region
 from .experiment_figures import depth_resolution, distance_plot, distance_table, examples_figure
@@ -463,7 +464,7 @@ def _document(status: str, run: _Run, redo: str | None, total_s: float) -> dict[
         "timing_s": {"total": total_s, "render_total": rt.get("total"), "render_per_view_mean": rt.get("render_per_view_mean"),
                      "synthesis_per_frame_mean": _mean(run.timing["synthesis"]),
                      "depth_per_frame_mean": {n: _mean(v) for n, v in run.timing["depth"].items()}},
-        "redo": redo,
+        "redo": redo, "commit": code_commit(),
     }
 
 

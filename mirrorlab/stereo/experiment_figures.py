@@ -114,7 +114,8 @@ def distance_table(doc: dict[str, Any]) -> str:
 
     lines += ["", "Max relative error: " + "; ".join(f"{n} {worst(n):.2f} % (refined {worst(n, 'refined'):.2f} %)"
                                                       for n in names)
-              + "; Ozawa et al. 2.6 %.", "", f"Redo: `{doc['redo']}`", ""]
+              + "; Ozawa et al. 2.6 %.", "", f"Redo: `{doc['redo']}`"
+              + (f" (code at commit {doc['commit']})" if doc.get("commit") else ""), ""]
     return "\n".join(lines)
 
 
