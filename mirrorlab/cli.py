@@ -151,12 +151,12 @@ def design() -> None:
 @click.option("--noise-px", default=None, type=float, help="Pixel noise of the depth sigma (default: the scene's detector noise).")
 @click.option("--plan-boards", default=None, type=int,
               help="Add the calibration planner's predicted test reprojection sigma for this many boards (seconds more).")
-@click.option("--density", default=1.18, show_default=True, type=float, help="Material density (g/cm^3) for the mass.")
-@click.option("--layer-height", default=0.2, show_default=True, type=float, help="Layer height (mm): print time and cusp map.")
-@click.option("--nozzle", default=0.4, show_default=True, type=float, help="Nozzle width (mm): walls must be >= 2x.")
-@click.option("--speed", default=40.0, show_default=True, type=float, help="Print speed (mm/s) for the print-time estimate.")
-def design_metrics_cmd(target, json_path, plots_dir, printability, distances, ranges, noise_px, plan_boards, density,
-                       layer_height, nozzle, speed) -> None:
+@click.option("--density", "density_g_cm3", default=1.18, show_default=True, type=float, help="Material density (g/cm^3) for the mass.")
+@click.option("--layer-height", "layer_height_mm", default=0.2, show_default=True, type=float, help="Layer height (mm): print time and cusp map.")
+@click.option("--nozzle", "nozzle_mm", default=0.4, show_default=True, type=float, help="Nozzle width (mm): walls must be >= 2x.")
+@click.option("--speed", "speed_mm_s", default=40.0, show_default=True, type=float, help="Print speed (mm/s) for the print-time estimate.")
+def design_metrics_cmd(target, json_path, plots_dir, printability, distances, ranges, noise_px, plan_boards,
+                       **make) -> None:
     """Figures of merit of TARGET (a scene, or a design alone with a camera at its viewpoint): stereo bands with
     occlusion, common band, overlap, blind zone, depth and angular resolution, image fill, defocus, the monocular
     rim view, mass and print time; refused rigs (blocked views, colliding solids, a wrong baseline) exit 3."""
@@ -166,9 +166,7 @@ def design_metrics_cmd(target, json_path, plots_dir, printability, distances, ra
     from .sweep.planned import planned_reprojection_px
 
     scene = metrics_target(target)
-    m = design_metrics(scene, distances, ranges, noise_px=noise_px, printability=printability,
-                       make=MakeSettings(density_g_cm3=density, layer_height_mm=layer_height, nozzle_mm=nozzle,
-                                         speed_mm_s=speed),
+    m = design_metrics(scene, distances, ranges, noise_px=noise_px, printability=printability, make=MakeSettings(**make),
                        planned_px=planned_reprojection_px(scene, plan_boards) if plan_boards else None)
     _print(m.summary_lines())
     if json_path:
@@ -384,20 +382,19 @@ def _exit_of(cal, accept_unconverged: bool) -> None:
               help="RMS over the kept corners above which the result is implausible (default 1 px).")
 @click.option("--accept-unconverged", is_flag=True,
               help="Exit 0 even when the calibration did not converge or its verdict says implausible (CALIB.json says so).")
-def calibrate(train_dir, model, candidates, folds, prior_weighting, out_path, reg_weight, max_frames, workers,
-              intrinsics_dirs, max_rms_px, accept_unconverged) -> None:
+def calibrate(train_dir, model, out_path, reg_weight, max_frames, workers, intrinsics_dirs, accept_unconverged,
+              **settings) -> None:
     """Calibrate a rendered rig dataset (mirror shapes, rig poses, board poses) from detected corners.
 
     Exit status 3 when the calibration did not converge or its verdict says implausible (CALIB.json is
     written either way), unless --accept-unconverged; 1 when it failed outright."""
     from .calibrate.dataset import CalibrateSettings, calibrate_dataset
 
-    if candidates is not None and model != "auto":
+    st = CalibrateSettings(**settings, **({} if reg_weight is None else {"reg_weight": reg_weight}))
+    if st.candidates is not None and model != "auto":
         raise click.BadParameter("only with --model auto", param_hint="--candidates")
-    settings = CalibrateSettings(candidates=candidates, folds=folds, prior_weighting=prior_weighting,
-                                 max_rms_px=max_rms_px, **({} if reg_weight is None else {"reg_weight": reg_weight}))
-    r = calibrate_dataset(train_dir, model, out_path, settings=settings, echo=_say(""), workers=workers,
-                          max_frames=max_frames, intrinsics_dirs=intrinsics_dirs)
+    r = calibrate_dataset(train_dir, model, out_path, settings=st, echo=_say(""), workers=workers, max_frames=max_frames,
+                          intrinsics_dirs=intrinsics_dirs)
     lines = r.summary_lines()
     click.echo(lines[0], err=not r.ok)
     _print(lines[1:], err=not r.converged)
@@ -529,21 +526,20 @@ def panorama(image, rig, camera, out_path, radius_mm, width, height, elevation, 
 @click.option("--rig", default=None, help="Scene name/file or CALIB.json (default: the dataset holding the frame).")
 @click.option("--disparities", default=None, type=int, help="SGBM disparity range (multiple of 16); default from --min-distance.")
 @click.option("--min-distance", default=800.0, show_default=True, type=float, help="Nearest distance to match (mm).")
-@click.option("--block", default=5, show_default=True, type=int, help="SGBM block size (odd).")
+@click.option("--block", "block_size", default=5, show_default=True, type=int, help="SGBM block size (odd).")
 @click.option("--mode", default="3way", show_default=True, type=click.Choice(["3way", "sgbm", "hh", "hh4"]))
 @click.option("--distance", "distance_method", default="auto", show_default=True, type=click.Choice(["auto", "formula", "rays"]),
               help="formula: Y = B f / d; rays: triangulate the two pixels' rays (exact for non-central mirrors).")
 @_pano_options
-def depth(inputs, out_dir, rig, disparities, min_distance, block, mode, distance_method, width, height, elevation,
-          geometry, method) -> None:
+def depth(inputs, out_dir, rig, disparities, min_distance, distance_method, width, height, elevation, geometry, method,
+          **matcher) -> None:
     """Vertical-disparity depth of one frame: INPUTS is a dataset frame folder, or the upper and lower images."""
     from .stereo.depth import MatcherSettings
     from .stereo.run import default_disparities, default_spec, depth_frame, resolve_geometry
 
     g = resolve_geometry(rig, geometry, near=inputs[0])
     spec = default_spec(g, width, height, elevation)
-    m = MatcherSettings(num_disparities=disparities or default_disparities(spec, g, min_distance), block_size=block,
-                        mode=mode)
+    m = MatcherSettings(num_disparities=disparities or default_disparities(spec, g, min_distance), **matcher)
     _print(depth_frame(list(inputs), out_dir, g, spec, matcher=m, method=method, distance=distance_method,
                        echo=_say()).summary_lines())
     click.echo(f"wrote {out_dir}/depth.png, depth.exr, depth.json")
