@@ -53,8 +53,7 @@ def _expansion(width: int = 2048) -> dict:
     g = from_scene("ozawa2023-vertical", "truth")
     s = g.sensor(g.upper_lower()[1])
     spec = PanoramaSpec(width, None, (-50.0, 3.0))
-    run = lambda compiled: model_expansion(spec, s.surface, s.intrinsics, s.T_mirror_cam, s.T_rig_mirror,  # noqa: E731
-                                           s.T_rig_pano, s.r_range, compiled=compiled)
+    run = lambda compiled: model_expansion(spec, s, compiled=compiled)  # noqa: E731
     res, t = {}, {}
     for compiled in (False, True):
         t0 = time.perf_counter()

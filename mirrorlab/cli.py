@@ -58,7 +58,8 @@ class _Numbers(click.ParamType):
         except ValueError:
             out = None
         if out is None or (self.count is not None and len(out) != self.count) or not out:
-            self.fail(f"expected {self.name}, got {value!r}", param, ctx)
+            # the project's own error line (error: --OPTION: message, exit 2), as for every other bad input
+            raise InputError(f"expected {self.name}, got {value!r}", field=param.opts[0] if param and param.opts else None)
         return out
 
 
@@ -633,11 +634,17 @@ def laser_experiment_cmd(scene_ref, calib, out_dir, **options) -> None:
 @click.option("--odometry-distance-pct", default=2.0, show_default=True, type=float, help="Odometry: 1-sigma distance error, % of each step.")
 @click.option("--odometry-heading-deg-per-m", default=1.0, show_default=True, type=float, help="Odometry: heading random walk, deg after 1 m.")
 @click.option("--speed-mm-s", default=100.0, show_default=True, type=float)
-def track_cmd(dataset_dir, calib, out_dir, odometry_distance_pct, odometry_heading_deg_per_m, **options) -> None:
+@click.option("--scene", "old_scene", default=None, hidden=True)
+@click.option("--scale", "old_scale", default=None, hidden=True)
+def track_cmd(dataset_dir, calib, out_dir, odometry_distance_pct, odometry_heading_deg_per_m, old_scene, old_scale,
+              **options) -> None:
     """Jud et al.'s tracking (Sect. 5, Figs. 12-13): a satellite driving waypoints around the camera robot, odometry at
     40 Hz, position fixes at 5 Hz through CALIB.json, an EKF; OUT/track.json and track.png."""
     from .localise.tracking import odometry_from_options, track_experiment
 
+    if old_scene is not None or old_scale is not None:
+        raise click.UsageError("track takes the rig, its truth and its scale from a rendered dataset now: pass --dataset "
+                               "(e.g. localise-experiment's OUT/dataset) instead of --scene / --scale")
     _print(track_experiment(dataset_dir, calib, out_dir, echo=_say(), **options,
                             odometry=odometry_from_options(odometry_distance_pct, odometry_heading_deg_per_m)
                             ).summary_lines())

@@ -50,6 +50,12 @@ def test_leds_on_renders_are_found_at_their_true_pixels_and_triangulate_within_t
     assert ds.scene().world.sequence.experiment == "led-spiral" and len(ds.frames) >= 2
     assert all(v.layered and v.image is None for _f, v in ds.views())
     assert (ds.folder / "detections" / "leds.json").is_file()
+    # board-image commands refuse it, naming what it is (not a traceback)
+    from mirrorlab.calibrate.dataset import load_dataset
+
+    with pytest.raises(InputError, match="an experiment's dataset \\(led-spiral\\)") as e:
+        load_dataset(ds.folder)
+    assert e.value.field == "frames.views"
     # measured again from the dataset alone (another calibration would be too): the same document, nothing rendered
     again = localise_leds(ds.folder, cal, tmp_path / "again").to_dict()
     assert {k: v for k, v in again.items() if k != "seconds"} == {k: v for k, v in d.items() if k != "seconds"}

@@ -7,7 +7,8 @@ calibration is a value too: :attr:`Calibration.rig` is None and :attr:`Calibrati
 
 What every consumer needs of a calibration goes through its methods, so that each rule exists once:
 
-* :meth:`Calibration.require_scale`: the one scale check (its intrinsics hold at the resolution it was made at);
+* :meth:`Calibration.require_scale`: the one scale check (its intrinsics hold at the resolution it was made at), and
+  :meth:`Calibration.require_fits`: with it, the rig's cameras, mirrors and image sizes;
 * :meth:`Calibration.placed`: the one placement rule (as calibrated when it knows its world pose; otherwise its
   first camera at that camera's nominal pose -- never a mirror: a mirror's turn about its own axis is a gauge
   freedom of the calibration, a camera's is fixed by its pixels; placing by the first mirror gave the LED
@@ -262,6 +263,20 @@ class Calibration(DocumentResult):
             raise InputError(f"a calibration of cameras {sorted(rig.camera_names)} / mirrors {sorted(rig.mirror_names)}, "
                              f"not of rig {name!r} ({sorted(cameras)}" + ("" if mirrors is None else f" / {sorted(mirrors)}")
                              + ")", field="state", source=self.where)
+        return self
+
+    def require_fits(self, rig: RigModel, scale: float, *, option: str | None = "--scale", name: str = "") -> "Calibration":
+        """Itself, when it is a calibration of ``rig`` (its cameras and mirrors by name, and the cameras' image sizes)
+        at resolution ``scale``; else an :class:`InputError` naming the file and field: what an experiment checks of
+        a calibration before it renders or measures anything (``option``: as for :meth:`require_scale`)."""
+        self.require_scale(scale, option).require_rig(rig.camera_names, rig.mirror_names, name)
+        mine = self.require_ok()
+        for c in rig.camera_names:
+            K, Km = rig.intrinsics[rig.camera_index(c)], mine.intrinsics[mine.camera_index(c)]
+            if (K.width, K.height) != (Km.width, Km.height):
+                raise InputError(f"camera {c!r} is {Km.width}x{Km.height} px in the calibration but {K.width}x{K.height} "
+                                 f"px in rig {name!r} at scale {float(scale):g}: a calibration of another sensor",
+                                 field="state.cameras.intrinsics", source=self.where)
         return self
 
     def placed(self, nominal: RigModel) -> tuple[RigModel, str]:

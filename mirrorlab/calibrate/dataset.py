@@ -38,10 +38,11 @@ __all__ = ["load_dataset", "detect_dataset", "calibrate_dataset", "CalibrateSett
 
 
 def load_dataset(path: str | Path, max_frames: int | None = None) -> Dataset:
-    """The rig dataset in ``path`` (its first ``max_frames`` frames); refuses a pinhole dataset or one without frames."""
+    """The rig dataset in ``path`` (its first ``max_frames`` frames); refuses a pinhole dataset, an experiment's
+    dataset (windows, not board images) or one without frames."""
     from ..dataset import open as open_dataset
 
-    return open_dataset(path, kind="rig").head(max_frames).require_frames()
+    return open_dataset(path, kind="rig").require_board_frames().head(max_frames).require_frames()
 
 
 def _detect_one(args):

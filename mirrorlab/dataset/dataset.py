@@ -71,6 +71,17 @@ class Dataset:
             raise InputError("the dataset has no frames", field="frames", source=str(self.manifest_path))
         return self
 
+    def require_board_frames(self) -> "Dataset":
+        """Itself, when its views are rendered images (of boards); an experiment's dataset, whose views are windows of
+        layers, is refused naming what it is."""
+        if any(v.layered for _f, v in self.views()):
+            seq = self.scene().world.sequence
+            raise InputError(f"an experiment's dataset ({seq.experiment if seq else 'layered views'}): its views are "
+                             "windows of radiance, not board images; calibrate, score and render check need a board "
+                             "dataset (render dataset of a scene without [world.sequence])", field="frames.views",
+                             source=str(self.manifest_path))
+        return self
+
     def views(self) -> Iterator[tuple[Frame, View]]:
         for f in self.frames:
             for v in f.views:
@@ -109,11 +120,17 @@ class Dataset:
         filter, the noise drawn from the exposure's seed (:class:`~.format.Exposure`)."""
         from ..scene.sensor import apply_sensor
 
-        e = view.exposure(label)
+        try:
+            e = view.exposure(label)
+        except KeyError as err:
+            raise InputError(str(err.args[0]), field="frames.views.exposures", source=str(self.manifest_path)) from None
         x0, y0, w, h = e.region
         lin = np.zeros((h, w, 3), np.float32)
         for name in e.layers:
-            layer = view.layer(name)
+            try:
+                layer = view.layer(name)
+            except KeyError as err:
+                raise InputError(str(err.args[0]), field="frames.views.layers", source=str(self.manifest_path)) from None
             lx, ly, lw, lh = layer.window
             a = self._layer(layer.file, layer.sha256)
             if a.shape[:2] != (lh, lw):

@@ -96,8 +96,11 @@ def _detection_key(ds, smooth_px: float) -> str:
         for e in v.exposures:
             items.append([f.index, v.camera, e.label, e.sensor_seed, list(e.region),
                           [v.layer(n).sha256 for n in e.layers]])
-    doc = {"detector": "detect_led", "smooth_px": float(smooth_px), "sensor": ds.manifest.scene.get("sensor")
-           if ds.manifest.scene else None, "exposures": items}
+    from ..cache import code_identity
+
+    # the detector's own code is part of the key: a changed detect_led never reuses older detections
+    doc = {"detector": "detect_led", "code": code_identity("mirrorlab.detect.leds"), "smooth_px": float(smooth_px),
+           "sensor": ds.manifest.scene.get("sensor") if ds.manifest.scene else None, "exposures": items}
     return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
@@ -138,6 +141,15 @@ def detect_leds(ds, names, smooth_px: float = 0.0, echo: Callable[[str], None] |
         write_detections(ds.folder, DETECTIONS_NAME, key, found)
     else:
         say(f"LED detections read from {ds.folder / 'detections'} (made before with these settings)")
+    try:
+        return _observations(ds, seq, names, found)
+    except (KeyError, IndexError) as e:
+        raise InputError(f"the dataset's frames, truth and detections do not agree ({type(e).__name__}: {e}); render it "
+                         f"again: {ds.manifest.redo}", field="frames", source=str(ds.manifest_path)) from e
+
+
+def _observations(ds, seq, names, found) -> LedObservations:
+    """The LEDs ``names`` of ``ds`` from its truth and the detections ``found`` (see :func:`detect_leds`)."""
     cams = tuple(seq.cameras or ds.camera_names())
     index = {n: i for i, n in enumerate(names)}
     n = len(names)
@@ -199,6 +211,6 @@ def open_measurement(dataset, calibration) -> MeasurementInputs:
     ds = dataset if isinstance(dataset, Dataset) else open_dataset(Path(dataset), kind="rig")
     cal = calibration if isinstance(calibration, Calibration) else Calibration.load(calibration)
     nominal = ds.nominal_rig()
-    cal.require_scale(ds.scale, None).require_rig(nominal.camera_names, nominal.mirror_names, ds.scene_name or "")
+    cal.require_fits(nominal, ds.scale, option=None, name=ds.scene_name or "")
     model, how = cal.placed(nominal)
     return MeasurementInputs(ds, cal, model, how, ds.as_built_rig())

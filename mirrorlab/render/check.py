@@ -171,7 +171,7 @@ def check_dataset(dataset: str | Path, min_square_px: float = 6.0, write: bool =
     from ..io.images import read_png
     from .truth import square_px
 
-    dset = open_dataset(dataset)
+    dset = open_dataset(dataset).require_board_frames()
     ds = dset.folder
     scale = dset.scale
     per_cam: dict[str, list[np.ndarray]] = {}

@@ -209,12 +209,14 @@ def distance_scene(scene, st: ExperimentSettings):
     return dataclasses.replace(sc, world=dataclasses.replace(world, sequence=seq), sensor=sens)
 
 
-def calibration_geometries(st: ExperimentSettings):
+def calibration_geometries(scene, st: ExperimentSettings):
     """The calibrations among ``st.geometries`` (:class:`~mirrorlab.calibrate.calibration.Calibration` by name),
-    each refused when made at another scale than ``st.scale`` (before anything is rendered)."""
+    each refused when it is not one of ``scene``'s rig at ``st.scale`` (checked before anything is rendered)."""
     from ..calibrate.calibration import Calibration
+    from ..scene.realise import realise
+    from ..scene.scene import load_scene
 
-    cals = {}
+    cals, nominal = {}, None
     for g in st.geometries:
         if g in ("nominal", "truth", CENTRED):
             continue
@@ -222,7 +224,10 @@ def calibration_geometries(st: ExperimentSettings):
         if p.suffix != ".json" or not p.is_file():
             raise InputError(f"{g!r} is neither nominal, nominal-centred, truth nor an existing CALIB.json",
                              field="--geometry")
-        cals[p.stem] = Calibration.load(p).require_scale(st.scale, "--scale")
+        if nominal is None:
+            sc = load_scene(scene)
+            nominal = realise(sc, scale=st.scale, deform=False, assembly=False).model(nominal=True)
+        cals[p.stem] = Calibration.load(p).require_fits(nominal, st.scale, name=sc.name)
     return cals
 
 
@@ -241,7 +246,7 @@ def _geometries(ds, names: tuple[str, ...]) -> dict[str, Any]:
         else:
             from ..calibrate.calibration import Calibration
 
-            cal = Calibration.load(g).require_scale(ds.scale, None)
+            cal = Calibration.load(g).require_fits(ds.nominal_rig(), ds.scale, option=None, name=ds.scene_name or "")
             geoms[Path(g).stem] = from_calibration(cal, ds.scene_path)
     return geoms
 
