@@ -275,6 +275,12 @@ def test_small_rendered_distance_experiment(tmp_path):
     assert "Ozawa" in table and "| 1.00 | 1.00 |" in table
     assert (tmp_path / "distance.png").stat().st_size > 10_000
     assert (tmp_path / "examples" / "1m" / "depth.truth.png").exists()
+    # a frame of the experiment's dataset is read through the dataset (synthesised from its layers) by depth too
+    from mirrorlab.stereo.run import default_spec, depth_frame, resolve_geometry
+
+    g = resolve_geometry(None, "truth", near=tmp_path / "dataset" / "frames" / "0000")
+    d = depth_frame([str(tmp_path / "dataset" / "frames" / "0000")], tmp_path / "depth", g, default_spec(g, 512))
+    assert d.valid_fraction > 0.5 and d.quality is None          # no renderer's depth maps in an experiment's frame
 
 
 def test_cli_panorama_and_bad_rig(tmp_path):

@@ -97,21 +97,42 @@ def panorama_file(image: str | Path, out: str | Path, geom: StereoGeometry, came
                           float(e.info["valid_fraction"]), t1 - t0, time.perf_counter() - t1)
 
 
-def _frame_inputs(inputs: list[str], geom: StereoGeometry) -> tuple[dict[str, Path], Path | None]:
-    """Image paths per camera, and the frame folder (for ground truth) when ``inputs`` is one."""
+def _frame_inputs(inputs: list[str], geom: StereoGeometry) -> tuple[dict[str, Path], dict[str, np.ndarray], Path | None]:
+    """Per camera the image's path and the image, and the frame folder (for ground truth) when ``inputs`` is one.  A
+    frame folder of a dataset is read through the dataset (:meth:`mirrorlab.dataset.Dataset.image`: an experiment's
+    frame is synthesised from its layers); two image files are read as they are."""
+    from ..io.images import read_png
+
     up, lo = geom.upper_lower()
     if len(inputs) == 1 and Path(inputs[0]).is_dir():
         d = Path(inputs[0])
+        folder = find_dataset_folder(d)
+        if folder is not None:
+            return (*_dataset_frame(folder, d, (up, lo)), d)
         paths = {c: d / f"{c}.png" for c in (up, lo)}
         missing = [str(p) for p in paths.values() if not p.exists()]
         if missing:
             raise InputError(f"frame folder lacks the images of cameras {up!r} and {lo!r} ({', '.join(missing)})",
                              source=str(d))
-        return paths, d
+        return paths, {c: read_png(p) for c, p in paths.items()}, d
     if len(inputs) != 2:
         raise InputError("give a dataset frame folder, or two images: the upper camera's, then the lower's",
                          field="INPUTS")
-    return {up: Path(inputs[0]), lo: Path(inputs[1])}, None
+    paths = {up: Path(inputs[0]), lo: Path(inputs[1])}
+    return paths, {c: read_png(p) for c, p in paths.items()}, None
+
+
+def _dataset_frame(folder: Path, d: Path, cameras) -> tuple[dict[str, Path], dict[str, np.ndarray]]:
+    """The views of ``cameras`` of the dataset frame in folder ``d`` of the dataset ``folder``."""
+    from ..dataset import open as open_dataset
+
+    ds = open_dataset(folder)
+    frame = next((f for f in ds.frames if (ds.folder / "frames" / f"{f.index:04d}").resolve() == d.resolve()), None)
+    views = {c: frame.view(c) if frame is not None else None for c in cameras}
+    if frame is None or any(v is None for v in views.values()):
+        raise InputError(f"not a frame of the dataset with views of cameras {', '.join(map(repr, cameras))}",
+                         source=str(d))
+    return ({c: ds.folder / (v.image or v.gt) for c, v in views.items()}, {c: ds.image(v) for c, v in views.items()})
 
 
 @dataclass(frozen=True)
@@ -173,12 +194,11 @@ def depth_frame(inputs: list[str], out: str | Path, geom: StereoGeometry, spec: 
     """Depth of one frame into ``out``: panoramas, disparity, colour depth image (``depth.png``),
     float EXR (``depth.exr``: ``distance`` mm, ``disparity`` px), ``depth.json``; against the
     ground truth when the frame folder has the renderer's maps (``quality`` in ``depth.json``)."""
-    from ..io.images import read_png, write_png, write_view_exr
+    from ..io.images import write_png, write_view_exr
 
     say = echo or (lambda m: None)
-    paths, fdir = _frame_inputs(inputs, geom)
+    paths, imgs, fdir = _frame_inputs(inputs, geom)
     up, lo = geom.upper_lower()
-    imgs = {c: read_png(p) for c, p in paths.items()}
     if imgs[up].shape[:2] != imgs[lo].shape[:2]:
         raise InputError(f"the two images differ in size: {paths[up]} is {imgs[up].shape[1]}x{imgs[up].shape[0]}, "
                          f"{paths[lo]} is {imgs[lo].shape[1]}x{imgs[lo].shape[0]}", field="INPUTS")
