@@ -12,17 +12,30 @@ import json
 import sys
 from pathlib import Path
 
+from mirrorlab.deform.manufacturing import load_deformation_spec, manufacturing_class_path
+
 TARGET_PCT = (0.5, 5.0)   # the range issue 13 asks the defaults to land in (Ozawa et al. Table 2: 2.6 %)
 
 
-def _render_settings(scene_file: Path, coat: str = "rendered with their coat's roughness") -> str:
+def _coat(cls: str) -> str:
+    """How the render made a manufacturing class's mirror: a GGX rough conductor of the class's coat roughness, or
+    a smooth conductor where the coat has none (the render's rule, ``mirrorlab/render/scene_dict.py``)."""
+    path = manufacturing_class_path(cls)
+    if path is None:
+        return f"{cls} (class file not found)"
+    alpha = load_deformation_spec(str(path), 0).coat.roughness
+    return f"{cls} (smooth conductors)" if alpha == 0 else f"{cls} (rough conductors, the coat's GGX alpha {alpha:g})"
+
+
+def _render_settings(scene_file: Path) -> str:
     """One sentence on how the folder's images were rendered (lens and mirror coat), from its scene.json."""
     sc = json.loads(scene_file.read_text())
     lens = sorted({(c.get("f_number"), c.get("focus_distance_mm")) for c in sc["rig"]["cameras"]}, key=str)
     lenses = ", ".join("pinhole" if n is None else f"thin lens f/{n:g} " + ("at the default focus" if f is None else f"focused at {f:g} mm")
                        for n, f in lens)
     classes = sorted({m.get("manufacturing") or sc["deformation"]["spec"] for m in sc["rig"]["mirrors"]})
-    return (f"Rendered with: cameras {lenses}; mirrors {', '.join(classes)} ({coat}); "
+    coats = ", ".join(_coat(c) for c in classes) if sc["deformation"].get("enabled", True) else "undeformed (smooth conductors)"
+    return (f"Rendered with: cameras {lenses}; mirrors {coats}; "
             f"lighting {sc['render'].get('lighting', 'self-lit')}.")
 
 
@@ -114,8 +127,7 @@ def main(folder: str) -> None:
     inside = TARGET_PCT[0] <= worst <= TARGET_PCT[1]
     lines = ["# Ozawa et al. Table 2 with the rig's manufacturing and assembly defaults", "",
              f"Run: `{doc['redo']}` (folder `ozawa-table2/`; {doc['settings']['repeats']} repeats per distance, full "
-             "resolution, sensor noise on).  " + _render_settings(root / "ozawa-table2" / "scene.json",
-                                                                   "smooth conductors: made before the coat's roughness was rendered")
+             "resolution, sensor noise on).  " + _render_settings(root / "ozawa-table2" / "scene.json")
              + "  Rig defaults (`scenes/ozawa2023-vertical.toml`): both mirrors "
              "`commercial-moulded` (2 um RMS low-order form error, seed 1; `cad/deformations/commercial-moulded.toml`), "
              "assembly tolerances of bought sensors on a frame (1 sigma: mirror tilt 1 mrad, decentre 0.05 mm, axial "
